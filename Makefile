@@ -1,0 +1,45 @@
+# The two commands of the README:
+#   make serve   start the planning service with the shipped model
+#   make test    run every test (Rust unit, integration and doc tests; Python pipeline tests)
+#
+# Both install what they need themselves: a Python virtual environment (.venv) with the pipeline's
+# requirements, which also provides the ONNX Runtime shared library (PyPI wheel onnxruntime==1.31.1)
+# that the `ort` crate loads at run time (load-dynamic: nothing is downloaded at build time).
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+REQ    := models/train/requirements.txt
+STAMP  := $(VENV)/.installed
+
+.PHONY: test test-rust test-python serve venv bench fmt
+
+$(STAMP): $(REQ)
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r $(REQ)
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+# ONNX Runtime from the wheel in the venv.
+ORT_LIB = $(shell $(PY) -c "import onnxruntime, glob, os; print(sorted(glob.glob(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi', 'libonnxruntime.so*')))[-1])" 2>/dev/null)
+
+test: venv
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
+	cd models/train && ../../$(PY) -m pytest -q tests
+
+test-rust:
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
+
+test-python: venv
+	cd models/train && ../../$(PY) -m pytest -q tests
+
+serve: venv
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo run --release --locked -- serve
+
+bench: venv
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo bench --locked
+
+fmt:
+	cargo fmt --all

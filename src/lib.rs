@@ -1,0 +1,21 @@
+//! DEFT planning service: failure-aware joint-space trajectory planning for the Franka Panda.
+//!
+//! The crate is one library and one binary (`deft`). See `ARCHITECTURE.md` for the parts and the data
+//! flow of a request. The public API is flat and small:
+//!
+//! - [`robot`]: the Panda model from `models/panda.urdf` (FK, Jacobian, manipulability, collision);
+//! - [`embodiment`]: the failure ξ, its validation and normalization;
+//! - [`problem`]: a planning problem (start, goal, ξ, task, max duration);
+//! - [`trajectory`]: the trajectory type, derivatives, timing;
+//! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere.
+
+pub mod embodiment;
+pub mod problem;
+pub mod robot;
+pub mod trajectory;
+pub mod validate;
+
+pub use embodiment::{Embodiment, EmbodimentError, JointFailure};
+pub use problem::{Problem, Task};
+pub use robot::{DOF, Joints, Robot};
+pub use trajectory::Trajectory;

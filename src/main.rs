@@ -1,0 +1,33 @@
+//! `deft`: the DEFT planning service's one binary. `deft --help` lists the subcommands.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "deft", version, about = "DEFT: failure-aware trajectory planning for the Franka Panda")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
+    Fk(cli::fk::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Fk(args) => cli::fk::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(cli::EXIT_BAD_INPUT)
+        }
+    }
+}

@@ -1,0 +1,411 @@
+//! The robot model: loaded from `models/panda.urdf` (kinematic chain, position and velocity limits,
+//! collision spheres) and `models/panda.robot.json` (what URDF has no field for: acceleration and jerk
+//! limits, the checked self-collision pairs, the floor links, the TCP frame).
+//!
+//! Nothing about the robot is hard-coded outside those two files: [`Robot::panda`] parses copies of them
+//! embedded in the binary, [`Robot::from_files`] parses them from disk.
+
+mod collision;
+mod kinematics;
+
+pub use collision::{Contact, FloorContact};
+pub use kinematics::{Frames, Pose};
+
+use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
+use serde::Deserialize;
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Number of actuated joints. The service is built for the 7-DoF Panda; the loader refuses any other
+/// URDF so that fixed-size arrays can be used on the hot paths (FK, collision, validation).
+pub const DOF: usize = 7;
+
+/// One value per actuated joint.
+pub type Joints = [f64; DOF];
+
+/// A rigid transform (rotation matrix + translation); the rotation-matrix form composes faster than
+/// quaternions, which matters for FK in the collision checker.
+pub type Transform = IsometryMatrix3<f64>;
+
+/// The embedded robot description (the files under `models/`).
+pub const PANDA_URDF: &str = include_str!("../../models/panda.urdf");
+/// The embedded robot extras (acceleration/jerk limits, collision pairs).
+pub const PANDA_EXTRAS: &str = include_str!("../../models/panda.robot.json");
+
+/// Errors while loading a robot description.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("URDF: {0}")]
+    Urdf(String),
+    #[error("robot extras JSON: {0}")]
+    Extras(String),
+    #[error("expected {required} actuated (revolute) joints in a serial chain, found {found}")]
+    JointCount { found: usize, required: usize },
+    #[error("unknown link `{0}`")]
+    UnknownLink(String),
+    #[error("joint `{joint}`: {reason}")]
+    Joint { joint: String, reason: String },
+}
+
+/// The robot's nominal limits, per joint, in rad, rad/s, rad/s², rad/s³.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NominalLimits {
+    pub q_min: Joints,
+    pub q_max: Joints,
+    pub qd_max: Joints,
+    pub qdd_max: Joints,
+    pub jerk_max: Joints,
+}
+
+/// A collision sphere, its centre in its link's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sphere {
+    pub center: Point3<f64>,
+    pub radius: f64,
+}
+
+/// A link of the model: which moving frame it hangs from and at which fixed offset.
+#[derive(Debug, Clone)]
+pub struct Link {
+    pub name: String,
+    /// Index into [`Frames`]' moving frames: 0 is the base, i is the child of actuated joint i.
+    pub moving_frame: usize,
+    /// `moving_from_link`: the fixed transform from the moving frame to this link.
+    pub moving_from_link: Transform,
+    pub spheres: Vec<Sphere>,
+    /// A sphere enclosing all of `spheres` (radius 0 when the link has none).
+    pub bounding: Sphere,
+}
+
+#[derive(Debug, Clone)]
+struct RevoluteJoint {
+    /// `parent_from_joint`: origin of the joint in the parent's moving frame (fixed links folded in).
+    origin: Transform,
+    axis: Unit<Vector3<f64>>,
+    /// Axis is +z (every Panda joint): rotation built without the general Rodrigues formula.
+    axis_is_z: bool,
+}
+
+#[derive(Debug, Deserialize)]
+struct Extras {
+    base_link: String,
+    flange_link: String,
+    tcp_link: String,
+    joints: Vec<String>,
+    acceleration_limits: Vec<f64>,
+    jerk_limits: Vec<f64>,
+    floor: FloorSpec,
+    self_collision_pairs: Vec<(String, String)>,
+}
+
+#[derive(Debug, Deserialize)]
+struct FloorSpec {
+    z: f64,
+    links: Vec<String>,
+}
+
+/// The kinematic and collision model of the arm.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub name: String,
+    pub joint_names: Vec<String>,
+    pub limits: NominalLimits,
+    joints: Vec<RevoluteJoint>,
+    pub links: Vec<Link>,
+    /// Checked self-collision pairs, as indices into `links`.
+    pub collision_pairs: Vec<(usize, usize)>,
+    /// Links whose spheres must stay above the floor.
+    pub floor_links: Vec<usize>,
+    pub floor_z: f64,
+    /// Start of each link's spheres in the checker's flat sphere buffer.
+    sphere_offsets: Vec<usize>,
+    flange: usize,
+    tcp: usize,
+}
+
+fn parse_err(e: impl std::fmt::Display) -> RobotError {
+    RobotError::Urdf(e.to_string())
+}
+
+fn transform_of(pose: &urdf_rs::Pose) -> Transform {
+    let [x, y, z] = pose.xyz.0;
+    let [r, p, yaw] = pose.rpy.0;
+    Transform::from_parts(
+        Translation3::new(x, y, z),
+        Rotation3::from_euler_angles(r, p, yaw),
+    )
+}
+
+impl Robot {
+    /// The Panda from the description embedded in the binary (`models/panda.urdf`, `models/panda.robot.json`).
+    pub fn panda() -> Result<Self, RobotError> {
+        Self::from_strs(PANDA_URDF, PANDA_EXTRAS)
+    }
+
+    /// Load from a URDF file and its extras JSON.
+    pub fn from_files(urdf: &Path, extras: &Path) -> Result<Self, RobotError> {
+        let read = |p: &Path| {
+            std::fs::read_to_string(p).map_err(|source| RobotError::Io {
+                path: p.display().to_string(),
+                source,
+            })
+        };
+        Self::from_strs(&read(urdf)?, &read(extras)?)
+    }
+
+    /// Load from the URDF text and the extras JSON text.
+    pub fn from_strs(urdf: &str, extras: &str) -> Result<Self, RobotError> {
+        let model = urdf_rs::read_from_string(urdf).map_err(parse_err)?;
+        let extras: Extras =
+            serde_json::from_str(extras).map_err(|e| RobotError::Extras(e.to_string()))?;
+
+        // Walk the tree from the base, folding fixed joints into offsets from the last moving frame.
+        let mut children: HashMap<&str, Vec<&urdf_rs::Joint>> = HashMap::new();
+        for j in &model.joints {
+            children.entry(j.parent.link.as_str()).or_default().push(j);
+        }
+        let link_by_name: HashMap<&str, &urdf_rs::Link> =
+            model.links.iter().map(|l| (l.name.as_str(), l)).collect();
+        if !link_by_name.contains_key(extras.base_link.as_str()) {
+            return Err(RobotError::UnknownLink(extras.base_link.clone()));
+        }
+
+        let mut joints: Vec<RevoluteJoint> = Vec::new();
+        let mut joint_names = Vec::new();
+        let mut q_min = Vec::new();
+        let mut q_max = Vec::new();
+        let mut qd_max = Vec::new();
+        let mut links: Vec<Link> = Vec::new();
+        // (link name, moving frame index, moving_from_link)
+        let mut stack: Vec<(&str, usize, Transform)> =
+            vec![(extras.base_link.as_str(), 0, Transform::identity())];
+        while let Some((name, frame, offset)) = stack.pop() {
+            let urdf_link = link_by_name
+                .get(name)
+                .ok_or_else(|| RobotError::UnknownLink(name.to_string()))?;
+            let mut spheres = Vec::new();
+            for c in &urdf_link.collision {
+                if let urdf_rs::Geometry::Sphere { radius } = c.geometry {
+                    let o = transform_of(&c.origin);
+                    spheres.push(Sphere {
+                        center: Point3::from(o.translation.vector),
+                        radius,
+                    });
+                }
+            }
+            links.push(Link {
+                name: name.to_string(),
+                moving_frame: frame,
+                moving_from_link: offset,
+                bounding: bounding_sphere(&spheres),
+                spheres,
+            });
+            let kids = children.get(name).cloned().unwrap_or_default();
+            let revolute: Vec<_> = kids
+                .iter()
+                .filter(|j| matches!(j.joint_type, urdf_rs::JointType::Revolute))
+                .collect();
+            if revolute.len() > 1 {
+                return Err(RobotError::Joint {
+                    joint: revolute[1].name.clone(),
+                    reason: "the actuated joints must form one serial chain".into(),
+                });
+            }
+            for j in kids {
+                let origin = offset * transform_of(&j.origin);
+                match j.joint_type {
+                    urdf_rs::JointType::Fixed | urdf_rs::JointType::Prismatic => {
+                        // Prismatic joints (the fingers) are held at their origin: the collision model
+                        // fixes them fully open, which the URDF's finger origins already encode.
+                        stack.push((j.child.link.as_str(), frame, origin));
+                    }
+                    urdf_rs::JointType::Revolute => {
+                        if frame != joints.len() {
+                            return Err(RobotError::Joint {
+                                joint: j.name.clone(),
+                                reason: "actuated joints must form one serial chain".into(),
+                            });
+                        }
+                        let axis = Vector3::new(j.axis.xyz.0[0], j.axis.xyz.0[1], j.axis.xyz.0[2]);
+                        let axis = Unit::try_new(axis, 1e-9).ok_or_else(|| RobotError::Joint {
+                            joint: j.name.clone(),
+                            reason: "zero axis".into(),
+                        })?;
+                        let axis_is_z = (axis.into_inner() - Vector3::z()).norm() < 1e-12;
+                        joints.push(RevoluteJoint {
+                            origin,
+                            axis,
+                            axis_is_z,
+                        });
+                        joint_names.push(j.name.clone());
+                        if !(j.limit.lower < j.limit.upper) || !(j.limit.velocity > 0.0) {
+                            return Err(RobotError::Joint {
+                                joint: j.name.clone(),
+                                reason: format!(
+                                    "limits lower {} upper {} velocity {} are not a valid range",
+                                    j.limit.lower, j.limit.upper, j.limit.velocity
+                                ),
+                            });
+                        }
+                        q_min.push(j.limit.lower);
+                        q_max.push(j.limit.upper);
+                        qd_max.push(j.limit.velocity);
+                        stack.push((j.child.link.as_str(), joints.len(), Transform::identity()));
+                    }
+                    _ => {
+                        return Err(RobotError::Joint {
+                            joint: j.name.clone(),
+                            reason: "only revolute, prismatic (held) and fixed joints are supported"
+                                .into(),
+                        });
+                    }
+                }
+            }
+        }
+        if joints.len() != DOF {
+            return Err(RobotError::JointCount {
+                found: joints.len(),
+                required: DOF,
+            });
+        }
+        if joint_names != extras.joints {
+            return Err(RobotError::Extras(format!(
+                "joint names {:?} do not match the URDF's chain {:?}",
+                extras.joints, joint_names
+            )));
+        }
+        let to_joints = |v: &[f64], what: &str| -> Result<Joints, RobotError> {
+            <Joints>::try_from(v).map_err(|_| {
+                RobotError::Extras(format!("{what}: {} values, expected {DOF}", v.len()))
+            })
+        };
+        let find = |name: &str| -> Result<usize, RobotError> {
+            links
+                .iter()
+                .position(|l| l.name == name)
+                .ok_or_else(|| RobotError::UnknownLink(name.to_string()))
+        };
+        let collision_pairs = extras
+            .self_collision_pairs
+            .iter()
+            .map(|(a, b)| Ok((find(a)?, find(b)?)))
+            .collect::<Result<Vec<_>, RobotError>>()?;
+        let floor_links = extras
+            .floor
+            .links
+            .iter()
+            .map(|l| find(l))
+            .collect::<Result<Vec<_>, _>>()?;
+        let limits = NominalLimits {
+            q_min: to_joints(&q_min, "q_min")?,
+            q_max: to_joints(&q_max, "q_max")?,
+            qd_max: to_joints(&qd_max, "qd_max")?,
+            qdd_max: to_joints(&extras.acceleration_limits, "acceleration_limits")?,
+            jerk_max: to_joints(&extras.jerk_limits, "jerk_limits")?,
+        };
+        let mut sphere_offsets = Vec::with_capacity(links.len());
+        let mut total = 0;
+        for l in &links {
+            sphere_offsets.push(total);
+            total += l.spheres.len();
+        }
+        if total > collision::MAX_SPHERES || links.len() > collision::MAX_LINKS {
+            return Err(RobotError::Urdf(format!(
+                "{total} collision spheres on {} links: the checker holds at most {} spheres on {} links",
+                links.len(),
+                collision::MAX_SPHERES,
+                collision::MAX_LINKS
+            )));
+        }
+        Ok(Robot {
+            sphere_offsets,
+            name: model.name,
+            joint_names,
+            limits,
+            joints,
+            flange: find(&extras.flange_link)?,
+            tcp: find(&extras.tcp_link)?,
+            links,
+            collision_pairs,
+            floor_links,
+            floor_z: extras.floor.z,
+        })
+    }
+
+    /// Index of a link by name.
+    pub fn link_index(&self, name: &str) -> Option<usize> {
+        self.links.iter().position(|l| l.name == name)
+    }
+
+    /// Total number of collision spheres.
+    pub fn sphere_count(&self) -> usize {
+        self.links.iter().map(|l| l.spheres.len()).sum()
+    }
+
+    /// Whether q lies inside the nominal position limits (with `tol` rad of slack).
+    pub fn within_nominal(&self, q: &Joints, tol: f64) -> bool {
+        (0..DOF).all(|j| q[j] >= self.limits.q_min[j] - tol && q[j] <= self.limits.q_max[j] + tol)
+    }
+}
+
+/// A sphere enclosing `spheres`: centred at their centroid, radius to the farthest surface. Derived from
+/// the spheres (rather than tabulated) so that it always encloses them.
+fn bounding_sphere(spheres: &[Sphere]) -> Sphere {
+    if spheres.is_empty() {
+        return Sphere {
+            center: Point3::origin(),
+            radius: 0.0,
+        };
+    }
+    let n = spheres.len() as f64;
+    let c = spheres
+        .iter()
+        .fold(Vector3::zeros(), |acc, s| acc + s.center.coords)
+        / n;
+    let center = Point3::from(c);
+    let radius = spheres
+        .iter()
+        .map(|s| (s.center - center).norm() + s.radius)
+        .fold(0.0, f64::max);
+    Sphere { center, radius }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loads_the_panda() {
+        let r = Robot::panda().unwrap();
+        assert_eq!(r.joint_names.len(), 7);
+        assert_eq!(r.sphere_count(), 59);
+        assert_eq!(r.collision_pairs.len(), 22);
+        assert_eq!(r.limits.q_min[3], -3.0718);
+        assert_eq!(r.limits.q_max[5], 3.7525);
+        assert_eq!(r.limits.qd_max[4], 2.61);
+        assert_eq!(r.limits.qdd_max[1], 7.5);
+        assert_eq!(r.floor_links.len(), 9);
+    }
+
+    #[test]
+    fn bounding_spheres_enclose_their_spheres() {
+        let r = Robot::panda().unwrap();
+        for l in &r.links {
+            for s in &l.spheres {
+                assert!((s.center - l.bounding.center).norm() + s.radius <= l.bounding.radius + 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn refuses_a_wrong_joint_count() {
+        let urdf = PANDA_URDF.replace(
+            "<joint name=\"panda_joint7\" type=\"revolute\">",
+            "<joint name=\"panda_joint7\" type=\"fixed\">",
+        );
+        let err = Robot::from_strs(&urdf, PANDA_EXTRAS).unwrap_err();
+        assert!(matches!(err, RobotError::JointCount { found: 6, required: 7 }), "{err}");
+    }
+}

@@ -1,0 +1,1 @@
+//! The validator: filled in by the validator work (issue 2, item 7).
