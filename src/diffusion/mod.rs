@@ -1,0 +1,12 @@
+//! DEFT inference: the model card, the noise schedule, the denoiser backend (ONNX Runtime through
+//! `ort`), the sampler (DESIGN.md §5, paper Algorithm 1) and the continuous-batching engine.
+
+pub mod card;
+pub mod denoiser;
+pub mod sampler;
+pub mod schedule;
+
+pub use card::{CardError, ModelCard};
+pub use denoiser::{Denoiser, DenoiserBatch, DenoiserError, OrtDenoiser, OrtOptions};
+pub use sampler::{NoiseSource, SampleRequest, SampleState, Sampler, SeededNoise};
+pub use schedule::{Schedule, Scheduler};
