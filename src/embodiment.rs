@@ -38,10 +38,16 @@ impl std::fmt::Display for XiField {
 /// Why a failure specification is invalid. Every variant names the joint (0-based) and the numbers.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EmbodimentError {
-    #[error("xi has {input} values, expected {required} (q_min, q_max, qd_min, qd_max for {DOF} joints)")]
+    #[error(
+        "xi has {input} values, expected {required} (q_min, q_max, qd_min, qd_max for {DOF} joints)"
+    )]
     WrongLength { input: usize, required: usize },
     #[error("{field}[{joint}] is {value}, not a finite number")]
-    NotFinite { field: XiField, joint: usize, value: f64 },
+    NotFinite {
+        field: XiField,
+        joint: usize,
+        value: f64,
+    },
     #[error("joint {joint}: {min_field} {min} is above {max_field} {max}")]
     MinAboveMax {
         joint: usize,
@@ -58,7 +64,9 @@ pub enum EmbodimentError {
         lo: f64,
         hi: f64,
     },
-    #[error("joint {joint}: velocity range [{min}, {max}] does not contain 0, so the joint could not stop")]
+    #[error(
+        "joint {joint}: velocity range [{min}, {max}] does not contain 0, so the joint could not stop"
+    )]
     ZeroNotInVelocityRange { joint: usize, min: f64, max: f64 },
     #[error("failure names joint {joint}, but the robot has joints 0..{DOF}")]
     UnknownJoint { joint: usize },
@@ -73,7 +81,9 @@ impl EmbodimentError {
             EmbodimentError::WrongLength { .. } => "xi".into(),
             EmbodimentError::NotFinite { field, joint, .. }
             | EmbodimentError::OutsideNominal { field, joint, .. } => format!("{field}[{joint}]"),
-            EmbodimentError::MinAboveMax { joint, min_field, .. } => format!("{min_field}[{joint}]"),
+            EmbodimentError::MinAboveMax {
+                joint, min_field, ..
+            } => format!("{min_field}[{joint}]"),
             EmbodimentError::ZeroNotInVelocityRange { joint, .. } => format!("qd_min[{joint}]"),
             EmbodimentError::UnknownJoint { joint } | EmbodimentError::BadScale { joint, .. } => {
                 format!("failures[joint={joint}]")
@@ -206,7 +216,11 @@ impl Embodiment {
                 (XiField::QdMax, self.qd_max[j]),
             ] {
                 if !v.is_finite() {
-                    return Err(EmbodimentError::NotFinite { field, joint: j, value: v });
+                    return Err(EmbodimentError::NotFinite {
+                        field,
+                        joint: j,
+                        value: v,
+                    });
                 }
             }
             if self.q_min[j] > self.q_max[j] {
@@ -228,15 +242,33 @@ impl Embodiment {
                 });
             }
             let (lo, hi) = (limits.q_min[j], limits.q_max[j]);
-            for (field, v) in [(XiField::QMin, self.q_min[j]), (XiField::QMax, self.q_max[j])] {
+            for (field, v) in [
+                (XiField::QMin, self.q_min[j]),
+                (XiField::QMax, self.q_max[j]),
+            ] {
                 if v < lo - NOMINAL_TOL || v > hi + NOMINAL_TOL {
-                    return Err(EmbodimentError::OutsideNominal { field, joint: j, value: v, lo, hi });
+                    return Err(EmbodimentError::OutsideNominal {
+                        field,
+                        joint: j,
+                        value: v,
+                        lo,
+                        hi,
+                    });
                 }
             }
             let (lo, hi) = (-limits.qd_max[j], limits.qd_max[j]);
-            for (field, v) in [(XiField::QdMin, self.qd_min[j]), (XiField::QdMax, self.qd_max[j])] {
+            for (field, v) in [
+                (XiField::QdMin, self.qd_min[j]),
+                (XiField::QdMax, self.qd_max[j]),
+            ] {
                 if v < lo - NOMINAL_TOL || v > hi + NOMINAL_TOL {
-                    return Err(EmbodimentError::OutsideNominal { field, joint: j, value: v, lo, hi });
+                    return Err(EmbodimentError::OutsideNominal {
+                        field,
+                        joint: j,
+                        value: v,
+                        lo,
+                        hi,
+                    });
                 }
             }
             if self.qd_min[j] > 0.0 || self.qd_max[j] < 0.0 {
@@ -376,10 +408,24 @@ mod tests {
         let l = limits();
         let e = Embodiment::from_failures(
             &[
-                JointFailure::Locked { joint: 3, angle: -2.59 },
-                JointFailure::PositionRange { joint: 0, min: -1.0, max: 0.5 },
-                JointFailure::VelocityRange { joint: 4, min: 0.0, max: 1.0 },
-                JointFailure::VelocityScale { joint: 6, factor: 0.25 },
+                JointFailure::Locked {
+                    joint: 3,
+                    angle: -2.59,
+                },
+                JointFailure::PositionRange {
+                    joint: 0,
+                    min: -1.0,
+                    max: 0.5,
+                },
+                JointFailure::VelocityRange {
+                    joint: 4,
+                    min: 0.0,
+                    max: 1.0,
+                },
+                JointFailure::VelocityScale {
+                    joint: 6,
+                    factor: 0.25,
+                },
             ],
             &l,
         )
@@ -403,35 +449,85 @@ mod tests {
         };
         assert_eq!(
             Embodiment::from_xi(&nominal[..27], &l).unwrap_err(),
-            EmbodimentError::WrongLength { input: 27, required: 28 }
+            EmbodimentError::WrongLength {
+                input: 27,
+                required: 28
+            }
         );
-        assert!(matches!(with(2, f64::NAN), EmbodimentError::NotFinite { field: XiField::QMin, joint: 2, .. }));
-        assert!(matches!(with(7 + 1, f64::INFINITY), EmbodimentError::NotFinite { field: XiField::QMax, joint: 1, .. }));
+        assert!(matches!(
+            with(2, f64::NAN),
+            EmbodimentError::NotFinite {
+                field: XiField::QMin,
+                joint: 2,
+                ..
+            }
+        ));
+        assert!(matches!(
+            with(7 + 1, f64::INFINITY),
+            EmbodimentError::NotFinite {
+                field: XiField::QMax,
+                joint: 1,
+                ..
+            }
+        ));
         // q_min above q_max on joint 0.
         let mut xi = nominal;
         xi[0] = 1.0;
         xi[7] = 0.5;
         assert!(matches!(
             Embodiment::from_xi(&xi, &l).unwrap_err(),
-            EmbodimentError::MinAboveMax { joint: 0, min_field: XiField::QMin, min: 1.0, max: 0.5, .. }
+            EmbodimentError::MinAboveMax {
+                joint: 0,
+                min_field: XiField::QMin,
+                min: 1.0,
+                max: 0.5,
+                ..
+            }
         ));
         // Outside the nominal range.
         let e = with(3, -3.2);
-        assert!(matches!(e, EmbodimentError::OutsideNominal { field: XiField::QMin, joint: 3, value: -3.2, .. }));
+        assert!(matches!(
+            e,
+            EmbodimentError::OutsideNominal {
+                field: XiField::QMin,
+                joint: 3,
+                value: -3.2,
+                ..
+            }
+        ));
         assert_eq!(e.field(), "q_min[3]");
         // Zero outside the velocity range.
         let mut xi = nominal;
         xi[14 + 5] = 0.5;
         xi[21 + 5] = 1.0;
         let e = Embodiment::from_xi(&xi, &l).unwrap_err();
-        assert_eq!(e, EmbodimentError::ZeroNotInVelocityRange { joint: 5, min: 0.5, max: 1.0 });
+        assert_eq!(
+            e,
+            EmbodimentError::ZeroNotInVelocityRange {
+                joint: 5,
+                min: 0.5,
+                max: 1.0
+            }
+        );
         assert!(e.to_string().contains("does not contain 0"));
         assert!(matches!(
-            Embodiment::from_failures(&[JointFailure::Locked { joint: 7, angle: 0.0 }], &l),
+            Embodiment::from_failures(
+                &[JointFailure::Locked {
+                    joint: 7,
+                    angle: 0.0
+                }],
+                &l
+            ),
             Err(EmbodimentError::UnknownJoint { joint: 7 })
         ));
         assert!(matches!(
-            Embodiment::from_failures(&[JointFailure::VelocityScale { joint: 1, factor: 1.5 }], &l),
+            Embodiment::from_failures(
+                &[JointFailure::VelocityScale {
+                    joint: 1,
+                    factor: 1.5
+                }],
+                &l
+            ),
             Err(EmbodimentError::BadScale { joint: 1, .. })
         ));
     }

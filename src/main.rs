@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "deft", version, about = "DEFT: failure-aware trajectory planning for the Franka Panda")]
+#[command(
+    name = "deft",
+    version,
+    about = "DEFT: failure-aware trajectory planning for the Franka Panda"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

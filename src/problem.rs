@@ -43,7 +43,9 @@ impl std::str::FromStr for Task {
         match s {
             "unconstrained" => Ok(Task::Unconstrained),
             "constrained" => Ok(Task::Constrained),
-            other => Err(format!("unknown task `{other}`: expected unconstrained or constrained")),
+            other => Err(format!(
+                "unknown task `{other}`: expected unconstrained or constrained"
+            )),
         }
     }
 }
@@ -52,21 +54,42 @@ impl std::str::FromStr for Task {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProblemError {
     #[error("{field}[{joint}] is {value}, not a finite number")]
-    NotFinite { field: &'static str, joint: usize, value: f64 },
+    NotFinite {
+        field: &'static str,
+        joint: usize,
+        value: f64,
+    },
     #[error("{field}[{joint}] = {value} is outside the failure's position range [{min}, {max}]")]
-    OutsideRange { field: &'static str, joint: usize, value: f64, min: f64, max: f64 },
+    OutsideRange {
+        field: &'static str,
+        joint: usize,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
     #[error("max_duration {0} must be a positive finite number of seconds")]
     BadDuration(f64),
     #[error("{field} has {input} values, expected {required}")]
-    WrongLength { field: &'static str, input: usize, required: usize },
-    #[error("joint {joint} may only move {direction} (one-sided velocity range), but goal − start = {delta}")]
-    WrongDirection { joint: usize, direction: &'static str, delta: f64 },
+    WrongLength {
+        field: &'static str,
+        input: usize,
+        required: usize,
+    },
+    #[error(
+        "joint {joint} may only move {direction} (one-sided velocity range), but goal − start = {delta}"
+    )]
+    WrongDirection {
+        joint: usize,
+        direction: &'static str,
+        delta: f64,
+    },
 }
 
 impl ProblemError {
     pub fn field(&self) -> String {
         match self {
-            ProblemError::NotFinite { field, joint, .. } | ProblemError::OutsideRange { field, joint, .. } => {
+            ProblemError::NotFinite { field, joint, .. }
+            | ProblemError::OutsideRange { field, joint, .. } => {
                 format!("{field}[{joint}]")
             }
             ProblemError::BadDuration(_) => "max_duration".into(),
@@ -103,9 +126,14 @@ impl Problem {
         for (field, q) in [("start", &start), ("goal", &goal)] {
             for j in 0..DOF {
                 if !q[j].is_finite() {
-                    return Err(ProblemError::NotFinite { field, joint: j, value: q[j] });
+                    return Err(ProblemError::NotFinite {
+                        field,
+                        joint: j,
+                        value: q[j],
+                    });
                 }
-                if q[j] < embodiment.q_min[j] - RANGE_TOL || q[j] > embodiment.q_max[j] + RANGE_TOL {
+                if q[j] < embodiment.q_min[j] - RANGE_TOL || q[j] > embodiment.q_max[j] + RANGE_TOL
+                {
                     return Err(ProblemError::OutsideRange {
                         field,
                         joint: j,
@@ -122,23 +150,53 @@ impl Problem {
         for j in 0..DOF {
             let delta = goal[j] - start[j];
             if embodiment.qd_max[j] <= 0.0 && delta > RANGE_TOL {
-                return Err(ProblemError::WrongDirection { joint: j, direction: "down (qd_max = 0)", delta });
+                return Err(ProblemError::WrongDirection {
+                    joint: j,
+                    direction: "down (qd_max = 0)",
+                    delta,
+                });
             }
             if embodiment.qd_min[j] >= 0.0 && delta < -RANGE_TOL {
-                return Err(ProblemError::WrongDirection { joint: j, direction: "up (qd_min = 0)", delta });
+                return Err(ProblemError::WrongDirection {
+                    joint: j,
+                    direction: "up (qd_min = 0)",
+                    delta,
+                });
             }
         }
-        Ok(Problem { start, goal, embodiment, task, max_duration })
+        Ok(Problem {
+            start,
+            goal,
+            embodiment,
+            task,
+            max_duration,
+        })
     }
 
     /// Parse a joint vector from a slice, naming the field on a wrong length.
     pub fn joints(field: &'static str, v: &[f64]) -> Result<Joints, ProblemError> {
-        v.try_into().map_err(|_| ProblemError::WrongLength { field, input: v.len(), required: DOF })
+        v.try_into().map_err(|_| ProblemError::WrongLength {
+            field,
+            input: v.len(),
+            required: DOF,
+        })
     }
 
     /// The healthy robot moving between two configurations.
-    pub fn nominal(robot: &Robot, start: Joints, goal: Joints, task: Task, max_duration: f64) -> Result<Self, ProblemError> {
-        Problem::new(start, goal, Embodiment::nominal(&robot.limits), task, max_duration)
+    pub fn nominal(
+        robot: &Robot,
+        start: Joints,
+        goal: Joints,
+        task: Task,
+        max_duration: f64,
+    ) -> Result<Self, ProblemError> {
+        Problem::new(
+            start,
+            goal,
+            Embodiment::nominal(&robot.limits),
+            task,
+            max_duration,
+        )
     }
 }
 
@@ -151,7 +209,17 @@ mod tests {
     fn checks_the_problem() {
         let r = Robot::panda().unwrap();
         let e = Embodiment::from_failures(
-            &[JointFailure::Locked { joint: 3, angle: -2.0 }, JointFailure::VelocityRange { joint: 0, min: 0.0, max: 1.0 }],
+            &[
+                JointFailure::Locked {
+                    joint: 3,
+                    angle: -2.0,
+                },
+                JointFailure::VelocityRange {
+                    joint: 0,
+                    min: 0.0,
+                    max: 1.0,
+                },
+            ],
             &r.limits,
         )
         .unwrap();
@@ -170,10 +238,18 @@ mod tests {
             Problem::new(s, back, e, Task::Unconstrained, 5.0).unwrap_err(),
             ProblemError::WrongDirection { joint: 0, .. }
         ));
-        assert!(matches!(Problem::new(s, g, e, Task::Unconstrained, 0.0), Err(ProblemError::BadDuration(_))));
+        assert!(matches!(
+            Problem::new(s, g, e, Task::Unconstrained, 0.0),
+            Err(ProblemError::BadDuration(_))
+        ));
         let mut nan = s;
         nan[2] = f64::NAN;
-        assert_eq!(Problem::new(nan, g, e, Task::Unconstrained, 5.0).unwrap_err().field(), "start[2]");
+        assert_eq!(
+            Problem::new(nan, g, e, Task::Unconstrained, 5.0)
+                .unwrap_err()
+                .field(),
+            "start[2]"
+        );
         assert!("wipe".parse::<Task>().is_err());
     }
 }

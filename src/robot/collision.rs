@@ -134,7 +134,10 @@ impl Robot {
             for s in &link.spheres {
                 let z = (pose * s.center).z - s.radius - self.floor_z;
                 if z < worst.clearance {
-                    worst = FloorContact { link: l, clearance: z };
+                    worst = FloorContact {
+                        link: l,
+                        clearance: z,
+                    };
                 }
             }
         }
@@ -188,7 +191,15 @@ mod tests {
     use super::*;
     use std::f64::consts::PI;
 
-    const READY: Joints = [0.0, -PI / 4.0, 0.0, -3.0 * PI / 4.0, 0.0, PI / 2.0, PI / 4.0];
+    const READY: Joints = [
+        0.0,
+        -PI / 4.0,
+        0.0,
+        -3.0 * PI / 4.0,
+        0.0,
+        PI / 2.0,
+        PI / 4.0,
+    ];
 
     #[test]
     fn ready_pose_is_free() {
@@ -207,8 +218,14 @@ mod tests {
         assert!(r.in_self_collision(&q));
         let c = r.closest_self_contact(&q).unwrap();
         assert!(c.distance < 0.0);
-        let names = (r.links[c.link_a].name.as_str(), r.links[c.link_b].name.as_str());
-        assert!(["panda_link0", "panda_link1", "panda_link2"].contains(&names.0), "{names:?}");
+        let names = (
+            r.links[c.link_a].name.as_str(),
+            r.links[c.link_b].name.as_str(),
+        );
+        assert!(
+            ["panda_link0", "panda_link1", "panda_link2"].contains(&names.0),
+            "{names:?}"
+        );
         // Unfolding the elbow frees it.
         assert!(!r.in_self_collision(&[0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]));
     }
@@ -230,7 +247,8 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let mut collisions = 0;
         for _ in 0..5000 {
-            let q: Joints = std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]));
+            let q: Joints =
+                std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]));
             let fast = r.in_self_collision(&q);
             let full = r.closest_self_contact(&q).unwrap().distance < 0.0;
             assert_eq!(fast, full, "{q:?}");

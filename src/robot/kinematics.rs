@@ -132,7 +132,15 @@ mod tests {
     // Reference values from shared/panda/PANDA.md.
     const CASES: [(Joints, [f64; 3], [f64; 3]); 3] = [
         (
-            [0.0, -PI / 4.0, 0.0, -3.0 * PI / 4.0, 0.0, PI / 2.0, PI / 4.0],
+            [
+                0.0,
+                -PI / 4.0,
+                0.0,
+                -3.0 * PI / 4.0,
+                0.0,
+                PI / 2.0,
+                PI / 4.0,
+            ],
             [0.30689, 0.0, 0.59028],
             [0.30689, 0.0, 0.48688],
         ),
@@ -154,8 +162,18 @@ mod tests {
         for (q, flange, tcp) in CASES {
             let f = Pose::from(&r.flange(&q));
             let t = Pose::from(&r.tcp(&q));
-            assert!(close(f.position, flange, 1e-4), "flange {:?} vs {:?}", f.position, flange);
-            assert!(close(t.position, tcp, 1e-4), "tcp {:?} vs {:?}", t.position, tcp);
+            assert!(
+                close(f.position, flange, 1e-4),
+                "flange {:?} vs {:?}",
+                f.position,
+                flange
+            );
+            assert!(
+                close(t.position, tcp, 1e-4),
+                "tcp {:?} vs {:?}",
+                t.position,
+                tcp
+            );
         }
     }
 
@@ -164,7 +182,11 @@ mod tests {
         let r = Robot::panda().unwrap();
         let t = r.tcp(&CASES[0].0);
         let expected = Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0);
-        assert!((t.rotation.matrix() - expected).norm() < 1e-4, "{}", t.rotation.matrix());
+        assert!(
+            (t.rotation.matrix() - expected).norm() < 1e-4,
+            "{}",
+            t.rotation.matrix()
+        );
     }
 
     #[test]

@@ -36,7 +36,10 @@ pub const PANDA_EXTRAS: &str = include_str!("../../models/panda.robot.json");
 #[derive(Debug, thiserror::Error)]
 pub enum RobotError {
     #[error("cannot read {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("URDF: {0}")]
     Urdf(String),
     #[error("robot extras JSON: {0}")]
@@ -257,8 +260,9 @@ impl Robot {
                     _ => {
                         return Err(RobotError::Joint {
                             joint: j.name.clone(),
-                            reason: "only revolute, prismatic (held) and fixed joints are supported"
-                                .into(),
+                            reason:
+                                "only revolute, prismatic (held) and fixed joints are supported"
+                                    .into(),
                         });
                     }
                 }
@@ -394,7 +398,9 @@ mod tests {
         let r = Robot::panda().unwrap();
         for l in &r.links {
             for s in &l.spheres {
-                assert!((s.center - l.bounding.center).norm() + s.radius <= l.bounding.radius + 1e-12);
+                assert!(
+                    (s.center - l.bounding.center).norm() + s.radius <= l.bounding.radius + 1e-12
+                );
             }
         }
     }
@@ -406,6 +412,15 @@ mod tests {
             "<joint name=\"panda_joint7\" type=\"fixed\">",
         );
         let err = Robot::from_strs(&urdf, PANDA_EXTRAS).unwrap_err();
-        assert!(matches!(err, RobotError::JointCount { found: 6, required: 7 }), "{err}");
+        assert!(
+            matches!(
+                err,
+                RobotError::JointCount {
+                    found: 6,
+                    required: 7
+                }
+            ),
+            "{err}"
+        );
     }
 }

@@ -14,14 +14,24 @@ pub enum TrajectoryError {
     #[error("a trajectory needs at least {required} points, got {input}")]
     TooShort { input: usize, required: usize },
     #[error("{field} has {input} values, expected {required}")]
-    WrongLength { field: String, input: usize, required: usize },
+    WrongLength {
+        field: String,
+        input: usize,
+        required: usize,
+    },
     #[error("{field} is {value}, not a finite number")]
     NotFinite { field: String, value: f64 },
     #[error("points[{index}].time_from_start = {time} does not increase from {previous}")]
-    TimeNotIncreasing { index: usize, previous: f64, time: f64 },
+    TimeNotIncreasing {
+        index: usize,
+        previous: f64,
+        time: f64,
+    },
     #[error("points[0].time_from_start is {time}, must be 0")]
     StartTimeNotZero { time: f64 },
-    #[error("points[{index}].{field} is missing while other points have it: give it for every point or none")]
+    #[error(
+        "points[{index}].{field} is missing while other points have it: give it for every point or none"
+    )]
     Inconsistent { index: usize, field: &'static str },
     #[error("joint_names has {input} names, expected {required}")]
     JointNames { input: usize, required: usize },
@@ -32,9 +42,8 @@ impl TrajectoryError {
     pub fn field(&self) -> String {
         match self {
             TrajectoryError::TooShort { .. } => "points".into(),
-            TrajectoryError::WrongLength { field, .. } | TrajectoryError::NotFinite { field, .. } => {
-                field.clone()
-            }
+            TrajectoryError::WrongLength { field, .. }
+            | TrajectoryError::NotFinite { field, .. } => field.clone(),
             TrajectoryError::TimeNotIncreasing { index, .. } => {
                 format!("points[{index}].time_from_start")
             }
@@ -118,16 +127,28 @@ impl TryFrom<&TrajectoryJson> for Trajectory {
         for (i, p) in t.points.iter().enumerate() {
             positions.push(joints_from(format!("points[{i}].positions"), &p.positions)?);
             match (&p.velocities, has_vel) {
-                (Some(v), true) => velocities.push(joints_from(format!("points[{i}].velocities"), v)?),
+                (Some(v), true) => {
+                    velocities.push(joints_from(format!("points[{i}].velocities"), v)?)
+                }
                 (None, false) => {}
-                _ => return Err(TrajectoryError::Inconsistent { index: i, field: "velocities" }),
+                _ => {
+                    return Err(TrajectoryError::Inconsistent {
+                        index: i,
+                        field: "velocities",
+                    });
+                }
             }
             match (&p.accelerations, has_acc) {
                 (Some(a), true) => {
                     accelerations.push(joints_from(format!("points[{i}].accelerations"), a)?)
                 }
                 (None, false) => {}
-                _ => return Err(TrajectoryError::Inconsistent { index: i, field: "accelerations" }),
+                _ => {
+                    return Err(TrajectoryError::Inconsistent {
+                        index: i,
+                        field: "accelerations",
+                    });
+                }
             }
             times.push(p.time_from_start);
         }
@@ -167,7 +188,10 @@ impl Trajectory {
     ) -> Result<Self, TrajectoryError> {
         let n = positions.len();
         if n < 2 {
-            return Err(TrajectoryError::TooShort { input: n, required: 2 });
+            return Err(TrajectoryError::TooShort {
+                input: n,
+                required: 2,
+            });
         }
         if times.len() != n {
             return Err(TrajectoryError::WrongLength {
@@ -176,11 +200,18 @@ impl Trajectory {
                 required: n,
             });
         }
-        for (name, arr) in [("velocities", &velocities), ("accelerations", &accelerations)] {
+        for (name, arr) in [
+            ("velocities", &velocities),
+            ("accelerations", &accelerations),
+        ] {
             if let Some(a) = arr
                 && a.len() != n
             {
-                return Err(TrajectoryError::WrongLength { field: name.into(), input: a.len(), required: n });
+                return Err(TrajectoryError::WrongLength {
+                    field: name.into(),
+                    input: a.len(),
+                    required: n,
+                });
             }
         }
         for (i, &t) in times.iter().enumerate() {
@@ -219,7 +250,12 @@ impl Trajectory {
                 }
             }
         }
-        Ok(Trajectory { times, positions, velocities, accelerations })
+        Ok(Trajectory {
+            times,
+            positions,
+            velocities,
+            accelerations,
+        })
     }
 
     /// Positions at uniform spacing `dt`, no derivatives.
@@ -230,7 +266,8 @@ impl Trajectory {
 
     /// Parse the JSON file format.
     pub fn from_json(text: &str) -> Result<Self, String> {
-        let raw: TrajectoryJson = serde_json::from_str(text).map_err(|e| format!("trajectory JSON: {e}"))?;
+        let raw: TrajectoryJson =
+            serde_json::from_str(text).map_err(|e| format!("trajectory JSON: {e}"))?;
         Trajectory::try_from(&raw).map_err(|e| e.to_string())
     }
 
@@ -280,9 +317,16 @@ impl Trajectory {
         let n = self.len();
         let mut out = vec![[0.0; DOF]; n];
         for k in 1..n.saturating_sub(1) {
-            let (h0, h1) = (self.times[k] - self.times[k - 1], self.times[k + 1] - self.times[k]);
+            let (h0, h1) = (
+                self.times[k] - self.times[k - 1],
+                self.times[k + 1] - self.times[k],
+            );
             for j in 0..DOF {
-                let (q0, q1, q2) = (self.positions[k - 1][j], self.positions[k][j], self.positions[k + 1][j]);
+                let (q0, q1, q2) = (
+                    self.positions[k - 1][j],
+                    self.positions[k][j],
+                    self.positions[k + 1][j],
+                );
                 out[k][j] = (h0 * h0 * (q2 - q1) + h1 * h1 * (q1 - q0)) / (h0 * h1 * (h0 + h1));
             }
         }
@@ -319,8 +363,16 @@ mod tests {
     #[test]
     fn finite_differences_of_a_line_are_constant() {
         let t = line(10, 0.5);
-        assert!(t.fd_velocities().iter().all(|v| v.iter().all(|x| (x - 0.2).abs() < 1e-12)));
-        assert!(t.fd_accelerations().iter().all(|a| a.iter().all(|x| x.abs() < 1e-9)));
+        assert!(
+            t.fd_velocities()
+                .iter()
+                .all(|v| v.iter().all(|x| (x - 0.2).abs() < 1e-12))
+        );
+        assert!(
+            t.fd_accelerations()
+                .iter()
+                .all(|a| a.iter().all(|x| x.abs() < 1e-9))
+        );
         assert_eq!(t.fd_velocities().len(), 9);
         assert_eq!(t.fd_accelerations().len(), 8);
         let v = t.central_velocities();
@@ -348,7 +400,11 @@ mod tests {
         raw.points[1].positions.pop();
         assert_eq!(
             Trajectory::try_from(&raw).unwrap_err(),
-            TrajectoryError::WrongLength { field: "points[1].positions".into(), input: 6, required: 7 }
+            TrajectoryError::WrongLength {
+                field: "points[1].positions".into(),
+                input: 6,
+                required: 7
+            }
         );
         let mut raw = TrajectoryJson::from(&t);
         raw.points[2].velocities.as_mut().unwrap()[4] = f64::NAN;
@@ -356,18 +412,30 @@ mod tests {
         assert_eq!(e.field(), "points[2].velocities[4]");
         let mut raw = TrajectoryJson::from(&t);
         raw.points[2].time_from_start = 0.1;
-        assert!(matches!(Trajectory::try_from(&raw).unwrap_err(), TrajectoryError::TimeNotIncreasing { index: 2, .. }));
+        assert!(matches!(
+            Trajectory::try_from(&raw).unwrap_err(),
+            TrajectoryError::TimeNotIncreasing { index: 2, .. }
+        ));
         let mut raw = TrajectoryJson::from(&t);
         raw.points[1].velocities = None;
         assert_eq!(
             Trajectory::try_from(&raw).unwrap_err(),
-            TrajectoryError::Inconsistent { index: 1, field: "velocities" }
+            TrajectoryError::Inconsistent {
+                index: 1,
+                field: "velocities"
+            }
         );
         let mut raw = TrajectoryJson::from(&t);
         raw.points.truncate(1);
-        assert!(matches!(Trajectory::try_from(&raw).unwrap_err(), TrajectoryError::TooShort { input: 1, .. }));
+        assert!(matches!(
+            Trajectory::try_from(&raw).unwrap_err(),
+            TrajectoryError::TooShort { input: 1, .. }
+        ));
         let mut raw = TrajectoryJson::from(&t);
         raw.points[0].time_from_start = 0.2;
-        assert!(matches!(Trajectory::try_from(&raw).unwrap_err(), TrajectoryError::StartTimeNotZero { .. }));
+        assert!(matches!(
+            Trajectory::try_from(&raw).unwrap_err(),
+            TrajectoryError::StartTimeNotZero { .. }
+        ));
     }
 }
