@@ -122,6 +122,8 @@ def parse_args(argv=None):
     p.add_argument("--limit", type=int, default=None, help="use only the first N samples of the dataset")
     p.add_argument("--val-fraction", type=float, default=0.02, help="held-out share of the dataset")
     p.add_argument("--max-steps", type=int, default=20000)
+    p.add_argument("--stop-at", type=int, default=None,
+                   help="stop after this step as if interrupted (schedule still spans --max-steps); continue with --resume")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and finish cleanly) after this wall time")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -250,7 +252,7 @@ def train(args) -> dict:
         ema.update_parameters(model)
         step += 1
         seen += args.batch_size
-        lv = float(loss)
+        lv = loss.detach().item()
         window_loss += lv
         window_n += 1
         bar.update(1)
@@ -263,13 +265,19 @@ def train(args) -> dict:
                  "elapsed_s": elapsed_prev + now - t0})
             window_loss, window_n, window_t = 0.0, 0, time.time()
         if vt is not None and (step % args.val_every == 0 or step == args.max_steps):
+            tv = time.time()
             val_loss = evaluate(ema.module, trainer, vt, args.seed + 7, args.batch_size)
             model.train()
             log({"event": "val", "step": step, "val_loss_ema": val_loss})
             bar.set_postfix(loss=f"{last_loss:.4f}", val=f"{val_loss:.4f}")
-            window_t = time.time()  # do not count validation in samples/s
+            window_t += time.time() - tv  # validation time does not count in samples/s
         if step % args.ckpt_every == 0:
+            tc = time.time()
             save_checkpoint()
+            window_t += time.time() - tc
+        if args.stop_at is not None and step >= args.stop_at:
+            log({"event": "stopped", "step": step, "reason": f"--stop-at {args.stop_at}"})
+            break
         if deadline and time.time() > deadline:
             log({"event": "stopped", "step": step, "reason": f"--max-minutes {args.max_minutes}"})
             break
