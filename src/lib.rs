@@ -12,6 +12,7 @@
 pub mod diffusion;
 pub mod embodiment;
 pub mod problem;
+pub mod refine;
 pub mod robot;
 pub mod trajectory;
 pub mod validate;

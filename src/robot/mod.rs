@@ -8,7 +8,7 @@
 mod collision;
 mod kinematics;
 
-pub use collision::{Contact, FloorContact};
+pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, Pose};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
