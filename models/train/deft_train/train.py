@@ -49,6 +49,16 @@ def git_commit() -> str:
         return "unknown"
 
 
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def lr_lambda(warmup: int, total: int):
     def f(step: int) -> float:
         if warmup > 0 and step < warmup:
@@ -294,14 +304,16 @@ def train(args) -> dict:
     provenance = {
         "dataset": {"dir": str(Path(args.data).resolve()), "count": len(data), "train": len(train_data),
                     "heldout": len(val_data), "horizon": data.horizon, "dt": data.dt,
-                    "generator_params": manifest.params, "split_seed": args.seed},
+                    "seed": manifest.params.get("seed"), "tasks": manifest.params.get("task"),
+                    "bytes": sum((Path(args.data) / sh["file"]).stat().st_size for sh in manifest.shards),
+                    "generator_params": manifest.params, "generator_stats": manifest.stats, "split_seed": args.seed},
         "training": {"steps": step, "batch_size": args.batch_size, "samples_seen": seen_prev + seen, "lr": args.lr,
                      "weight_decay": args.weight_decay, "warmup_steps": args.warmup_steps, "lr_schedule": "warmup+cosine",
                      "ema_decay": args.ema_decay, "grad_clip": args.grad_clip, "seed": args.seed,
                      "final_train_loss": last_loss, "final_val_loss_ema": val_loss,
                      "samples_per_s_median": float(np.median(sps_all)) if sps_all else None,
                      "wall_time_s": wall, "device": str(device),
-                     "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or platform.machine(),
+                     "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name(),
                      "threads": threads, "no_conditioning": args.no_conditioning},
         "git_commit": git_commit(),
         "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
