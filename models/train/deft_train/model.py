@@ -13,7 +13,7 @@ forward(sample [B,T,2N] f32, timestep [B] i64, embodiment [B,4N] f32, task [B,K]
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn as nn

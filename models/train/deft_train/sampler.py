@@ -150,11 +150,12 @@ def sample(denoiser: Denoiser, start_norm, goal_norm, xi_norm, task_idx, initial
 def sample_raw(denoiser: Denoiser, norm: Normalizer, q_start, q_goal, xi_raw, task_idx, initial_noise,
                schedule: NoiseSchedule, **kw):
     """Raw units in and out: returns (positions rad [B,T,N], velocities rad/s [B,T,N], x0_hat normalized)."""
-    x0 = sample(denoiser, norm.pos(q_start), norm.pos(q_goal), norm.embodiment(xi_raw), task_idx, initial_noise,
-                schedule, **kw)
-    x0_hat = x0[0] if isinstance(x0, tuple) else x0
+    if kw.get("trace"):
+        raise ValueError("sample_raw: use sample(..., trace=True) for the per-step trace")
+    x0_hat = sample(denoiser, norm.pos(q_start), norm.pos(q_goal), norm.embodiment(xi_raw), task_idx, initial_noise,
+                    schedule, **kw)
     pos, vel = norm.traj_inv(x0_hat)
-    return pos, vel, x0
+    return pos, vel, x0_hat
 
 
 class OnnxDenoiser:

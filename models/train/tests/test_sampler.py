@@ -169,3 +169,18 @@ def test_numpy_and_torch_inpaint_clamp_agree(robot, rng):
     a = clamp(inpaint(x, s, g), xi)
     b = clamp_torch(inpaint_torch(torch.from_numpy(x), torch.from_numpy(s), torch.from_numpy(g)), torch.from_numpy(xi)).numpy()
     assert np.array_equal(a, b)
+
+
+def test_sample_raw_denormalizes(robot, rng):
+    from deft_train.sampler import sample_raw
+
+    norm, s, g, xi = _problem(robot, rng, b=3)
+    xi_raw = norm.embodiment_inv(xi)
+    den = lambda x, t, e, k: np.zeros_like(x)  # predicts the mid-range, zero velocity
+    q, qd, x0 = sample_raw(den, norm, norm.pos_inv(s), norm.pos_inv(g), xi_raw, [0, 1, 0],
+                           np.zeros((3, T, C), np.float32), SCHED, steps=5, scheduler="ddim")
+    assert q.shape == (3, T, 7) and qd.shape == (3, T, 7)
+    assert np.abs(q[:, 0] - norm.pos_inv(s)).max() < 1e-5
+    mid = np.clip((robot.q_lo + robot.q_hi) / 2, xi_raw[:, None, :7], xi_raw[:, None, 7:14])
+    assert np.abs(q[:, 1:-1] - mid).max() < 1e-4
+    assert np.allclose(qd[:, 1:-1], np.clip(0.0, xi_raw[:, None, 14:21], xi_raw[:, None, 21:]))
