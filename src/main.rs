@@ -20,12 +20,15 @@ struct Cli {
 enum Command {
     /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
     Fk(cli::fk::Args),
+    /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
+    BenchEngine(cli::bench_engine::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => cli::fk::run(args),
+        Command::BenchEngine(args) => cli::bench_engine::run(args),
     };
     match result {
         Ok(code) => code,

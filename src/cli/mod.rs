@@ -1,5 +1,6 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
+pub mod bench_engine;
 pub mod fk;
 
 /// Exit status for bad input (a message on stderr names the field and the reason).

@@ -1,6 +1,7 @@
 //! DEFT inference: the model card, the noise schedule, the denoiser backend (ONNX Runtime through
 //! `ort`), the sampler (DESIGN.md §5, paper Algorithm 1) and the continuous-batching engine.
 
+pub mod bench;
 pub mod card;
 pub mod denoiser;
 pub mod engine;
