@@ -110,7 +110,7 @@ def _train_args(data, out, *extra):
     return ["--data", str(data), "--out", str(out), "--batch-size", "16", "--max-steps", "6", "--warmup-steps", "2",
             "--log-every", "2", "--val-every", "3", "--ckpt-every", "3", "--val-fraction", "0.1", "--no-progress",
             "--down-dims", "8", "16", "32", "--kernel-size", "3", "--timestep-embed-dim", "16",
-            "--embodiment-embed-dim", "16", "--embodiment-hidden-dim", "32", *extra]
+            "--embodiment-embed-dim", "16", "--embodiment-hidden-dim", "32", "--threads", "1", *extra]
 
 
 def test_train_cli_resume_is_exact(tmp_path, robot, capsys):
