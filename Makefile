@@ -12,7 +12,7 @@ PY     := $(VENV)/bin/python
 REQ    := models/train/requirements.txt
 STAMP  := $(VENV)/.installed
 
-.PHONY: test test-rust test-python serve venv bench fmt
+.PHONY: test test-rust test-python serve venv bench fmt report
 
 $(STAMP): $(REQ)
 	$(PYTHON) -m venv $(VENV)
@@ -28,12 +28,18 @@ ORT_LIB = $(shell $(PY) -c "import onnxruntime, glob, os; print(sorted(glob.glob
 test: venv
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
 	cd models/train && ../../$(PY) -m pytest -q tests
+	cd eval && ../$(PY) -m pytest -q tests
 
 test-rust:
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
 
 test-python: venv
 	cd models/train && ../../$(PY) -m pytest -q tests
+	cd eval && ../$(PY) -m pytest -q tests
+
+# The evaluation report from `deft eval` results: make report RESULTS=runs/quick.jsonl OUT=out/report
+report: venv
+	cd eval && ../$(PY) -m deft_report --results ../$(RESULTS) --out ../$(OUT) --paper-table
 
 serve: venv
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo run --release --locked -- serve
