@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "deft", version, about = "DEFT: failure-aware trajectory planning for the Franka Panda")]
+#[command(
+    name = "deft",
+    version,
+    about = "DEFT: failure-aware trajectory planning for the Franka Panda"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -16,12 +20,16 @@ struct Cli {
 enum Command {
     /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
     Fk(cli::fk::Args),
+    /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
+    /// status 0 valid, 1 invalid, 2 bad input.
+    Validate(cli::validate::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => cli::fk::run(args),
+        Command::Validate(args) => cli::validate::run(args),
     };
     match result {
         Ok(code) => code,

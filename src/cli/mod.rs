@@ -1,7 +1,7 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
 pub mod fk;
-
+pub mod validate;
 
 /// Exit status for bad input (a message on stderr names the field and the reason).
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -11,7 +11,10 @@ pub fn parse_joints(field: &str, s: &str) -> anyhow::Result<deft::Joints> {
     let v: Vec<f64> = s
         .split(|c: char| c == ',' || c.is_whitespace())
         .filter(|t| !t.is_empty())
-        .map(|t| t.parse::<f64>().map_err(|e| anyhow::anyhow!("{field}: `{t}` is not a number: {e}")))
+        .map(|t| {
+            t.parse::<f64>()
+                .map_err(|e| anyhow::anyhow!("{field}: `{t}` is not a number: {e}"))
+        })
         .collect::<Result<_, _>>()?;
     let q: deft::Joints = v
         .as_slice()
