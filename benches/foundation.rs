@@ -1,1 +1,153 @@
-fn main(){}
+//! Foundation benchmarks: FK of the TCP, one full self-collision check, validation of a 64-waypoint
+//! constrained trajectory, time-optimal retiming of a 64-point path.
+//!
+//! `cargo bench --bench foundation -- --warm-up-time 1 --measurement-time 3`
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use deft::embodiment::{Embodiment, JointFailure};
+use deft::trajectory::timing::{
+    Derivatives, RetimeOptions, min_jerk_path, min_jerk_rest_to_rest, retime_time_optimal,
+    retime_time_optimal_with,
+};
+use deft::validate::Validator;
+use deft::{DOF, Joints, Problem, Robot, Task, Trajectory};
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use std::hint::black_box;
+
+const READY: Joints = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+
+/// A level, straight push from READY (TCP +0.15 m x, +0.1 m y, orientation kept) by damped least
+/// squares at the min-jerk profile: 64 waypoints over 4 s, the kind of trajectory the service
+/// validates for a constrained request.
+fn constrained_push(r: &Robot) -> Trajectory {
+    let n = 64;
+    let tcp = r.tcp_link();
+    let start = r.tcp(&READY);
+    let (p0, rot) = (start.translation.vector, *start.rotation.matrix());
+    let d = Vector3::new(0.15, 0.1, 0.0);
+    let mut q = READY;
+    let mut out = vec![READY];
+    for k in 1..n {
+        let tau = k as f64 / (n - 1) as f64;
+        let s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+        let p = p0 + d * s;
+        for _ in 0..30 {
+            let pose = r.tcp(&q);
+            let ep = p - pose.translation.vector;
+            let re: Matrix3<f64> = rot * pose.rotation.matrix().transpose();
+            let w = 0.5
+                * Vector3::new(
+                    re[(2, 1)] - re[(1, 2)],
+                    re[(0, 2)] - re[(2, 0)],
+                    re[(1, 0)] - re[(0, 1)],
+                );
+            let e = Vector6::new(ep.x, ep.y, ep.z, w.x, w.y, w.z);
+            if e.norm() < 1e-10 {
+                break;
+            }
+            let j = r.jacobian(&q, tcp);
+            let jjt: Matrix6<f64> = j * j.transpose() + Matrix6::identity() * 1e-6;
+            let dq = j.transpose() * jjt.try_inverse().expect("invertible") * e;
+            for i in 0..DOF {
+                q[i] += dq[i];
+            }
+        }
+        out.push(q);
+    }
+    Trajectory::from_positions(out, 4.0 / (n - 1) as f64).expect("trajectory")
+}
+
+fn bench(c: &mut Criterion) {
+    let r = Robot::panda().expect("robot");
+    let q = [0.3, -0.2, 0.5, -1.8, 0.4, 1.9, -0.6];
+
+    c.bench_function("fk/tcp", |b| b.iter(|| r.tcp(black_box(&q))));
+    c.bench_function("fk/all_frames", |b| b.iter(|| r.frames(black_box(&q))));
+    c.bench_function("collision/in_self_collision (free, full check)", |b| {
+        b.iter(|| r.in_self_collision(black_box(&READY)))
+    });
+    c.bench_function("collision/closest_self_contact", |b| {
+        b.iter(|| r.closest_self_contact(black_box(&READY)))
+    });
+    c.bench_function("collision/floor_clearance", |b| {
+        b.iter(|| r.floor_clearance(black_box(&READY)))
+    });
+
+    let v = Validator::new(&r);
+    let push = constrained_push(&r);
+    let goal = *push.positions.last().expect("goal");
+    let cp = Problem::nominal(&r, READY, goal, Task::Constrained, 5.0).expect("problem");
+    assert!(
+        v.validate(&cp, &push).valid,
+        "{}",
+        v.validate(&cp, &push).summary()
+    );
+    c.bench_function("validate/constrained_64 (full report)", |b| {
+        b.iter(|| v.validate(black_box(&cp), black_box(&push)))
+    });
+    c.bench_function("validate/constrained_64 is_valid", |b| {
+        b.iter(|| v.is_valid(black_box(&cp), black_box(&push)))
+    });
+    let mut g = READY;
+    g[0] += 1.0;
+    g[1] += 0.3;
+    g[3] += 0.4;
+    g[5] -= 0.3;
+    let free = min_jerk_rest_to_rest(&READY, &g, 3.0, 64).expect("min jerk");
+    let up = Problem::nominal(&r, READY, g, Task::Unconstrained, 5.0).expect("problem");
+    assert!(v.validate(&up, &free).valid);
+    c.bench_function(
+        "validate/unconstrained_64 with velocities (full report)",
+        |b| b.iter(|| v.validate(black_box(&up), black_box(&free))),
+    );
+
+    // Retiming: the 64 waypoints of the constrained push, nominal limits and a slowed joint.
+    let e = Embodiment::nominal(&r.limits);
+    let qdd = r.limits.qdd_max;
+    c.bench_function("timing/retime_time_optimal 64 points", |b| {
+        b.iter(|| {
+            retime_time_optimal(
+                black_box(&push.positions),
+                &e.qd_min,
+                &e.qd_max,
+                &qdd,
+                Some(10.0),
+                Some(64),
+            )
+        })
+    });
+    let slowed = Embodiment::from_failures(
+        &[JointFailure::VelocityScale {
+            joint: 1,
+            factor: 0.1,
+        }],
+        &r.limits,
+    )
+    .expect("failure");
+    c.bench_function(
+        "timing/retime_time_optimal 64 points, slowed joint, analytic",
+        |b| {
+            let opts = RetimeOptions {
+                derivatives: Derivatives::Analytic,
+                ..RetimeOptions::default()
+            };
+            b.iter(|| {
+                retime_time_optimal_with(
+                    black_box(&push.positions),
+                    &slowed.qd_min,
+                    &slowed.qd_max,
+                    &qdd,
+                    None,
+                    Some(64),
+                    &opts,
+                )
+            })
+        },
+    );
+    c.bench_function("timing/min_jerk_path 64 points", |b| {
+        b.iter(|| min_jerk_path(black_box(&push.positions), 4.0, 64))
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

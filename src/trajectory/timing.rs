@@ -697,24 +697,25 @@ impl IntervalBounds {
         let n = self.n;
         // Bound k's lower and upper are (−α_k, β_k) and (α_k, β_k). Lower k ≤ upper l reads
         // (β_k − β_l)·x ≤ α_k + α_l: for every unordered pair the one with the larger β binds.
+        // Compare before dividing: only the few binding pairs pay for a division.
         for k in 0..n {
             let (ak, bk) = self.hi[k];
-            for l in k + 1..n {
-                let (al, bl) = self.hi[l];
+            for &(al, bl) in &self.hi[k + 1..n] {
                 let slope = (bk - bl).abs();
-                if slope > 0.0 {
-                    x = x.min((ak + al) / slope);
+                if ak + al < x * slope {
+                    x = (ak + al) / slope;
                 }
             }
             // Lower k ≤ (next − x)/2h: (β_k + 1/2h)·x ≤ next/2h + α_k.
             let slope = bk + inv;
-            if slope > 0.0 {
-                x = x.min((next * inv + ak) / slope);
+            let rhs = next * inv + ak;
+            if slope > 0.0 && rhs < x * slope {
+                x = rhs / slope;
             }
             // −x/2h ≤ upper k: (−1/2h − β_k)·x ≤ α_k.
             let slope = -inv - bk;
-            if slope > 0.0 {
-                x = x.min(ak / slope);
+            if slope > 0.0 && ak < x * slope {
+                x = ak / slope;
             }
         }
         x.max(0.0)
