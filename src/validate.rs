@@ -516,6 +516,10 @@ pub struct Validator<'r> {
     /// Start of each link's spheres in the flat centre buffer.
     offsets: Vec<usize>,
     spheres: usize,
+    /// Most interpolation steps a segment can need inside the nominal ranges; a segment jumping
+    /// further (its waypoints are outside the ranges, which the positions check reports) is checked
+    /// at this many configurations, so that absurd input cannot stall the validator.
+    max_steps: usize,
 }
 
 /// The TCP references of a constrained problem.
@@ -550,12 +554,23 @@ impl<'r> Validator<'r> {
             offsets.push(total);
             total += l.spheres.len();
         }
-        Validator {
+        let mut v = Validator {
             robot,
             tol: Tolerances::default(),
             offsets,
             spheres: total,
-        }
+            max_steps: 1,
+        };
+        v.max_steps = v.steps_cap();
+        v
+    }
+
+    fn steps_cap(&self) -> usize {
+        let l = &self.robot.limits;
+        let span = (0..DOF)
+            .map(|j| l.q_max[j] - l.q_min[j])
+            .fold(0.0, f64::max);
+        ((span / self.tol.interpolation_resolution).ceil() as usize).max(1)
     }
 
     /// With the given tolerances, checked.
@@ -563,6 +578,7 @@ impl<'r> Validator<'r> {
         tol.check()?;
         let mut v = Validator::new(robot);
         v.tol = tol;
+        v.max_steps = v.steps_cap();
         Ok(v)
     }
 
@@ -861,6 +877,7 @@ impl<'r> Validator<'r> {
         'outer: for k in 0..n {
             let steps = if k + 1 < n {
                 interpolation_steps(&q[k], &q[k + 1], tol.interpolation_resolution)
+                    .min(self.max_steps)
             } else {
                 1
             };
@@ -1553,6 +1570,24 @@ pub(crate) mod tests {
         let mut q = p;
         q.max_duration = f64::NAN;
         assert!(!v.validate(&q, &t).valid);
+    }
+
+    #[test]
+    fn absurd_positions_are_reported_quickly() {
+        let r = robot();
+        let v = Validator::new(&r);
+        let (p, mut t) = clean_unconstrained(&r);
+        t.positions[10][2] = 1e300;
+        t.velocities = None;
+        let started = std::time::Instant::now();
+        let report = v.validate(&p, &t);
+        assert!(started.elapsed().as_secs_f64() < 1.0);
+        assert!(!report.passed(CheckKind::Positions));
+        assert!(
+            report.configurations_checked < 1000,
+            "{}",
+            report.configurations_checked
+        );
     }
 
     #[test]

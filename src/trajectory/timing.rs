@@ -1322,6 +1322,43 @@ mod tests {
     }
 
     #[test]
+    fn time_optimal_analytic_derivatives_match_the_motion() {
+        let (lo, hi, qdd) = nominal();
+        let opts = RetimeOptions {
+            derivatives: Derivatives::Analytic,
+            ..RetimeOptions::default()
+        };
+        let n = 4001;
+        let t = retime_time_optimal_with(&zigzag(), &lo, &hi, &qdd, None, Some(n), &opts).unwrap();
+        let (v, a) = (
+            t.velocities.as_ref().unwrap(),
+            t.accelerations.as_ref().unwrap(),
+        );
+        let cv = t.central_velocities();
+        let h = t.times[1];
+        for k in 1..n - 1 {
+            for j in 0..DOF {
+                // Central differences err by at most h·|Δa|/4 where the acceleration switches.
+                let tol = 1e-9 + h * 2.0 * qdd[j];
+                assert!(
+                    (cv[k][j] - v[k][j]).abs() < tol,
+                    "{k} {j}: {} vs {}",
+                    cv[k][j],
+                    v[k][j]
+                );
+                assert!(
+                    a[k][j].abs() <= qdd[j] * (1.0 + 1e-9),
+                    "{k} {j}: {}",
+                    a[k][j]
+                );
+            }
+        }
+        // The default derives them from the samples: central differences exactly.
+        let d = retime_time_optimal(&zigzag(), &lo, &hi, &qdd, None, Some(64)).unwrap();
+        assert_eq!(d.velocities.as_ref().unwrap(), &d.central_velocities());
+    }
+
+    #[test]
     fn time_optimal_honours_one_sided_ranges() {
         let (mut lo, mut hi, qdd) = nominal();
         lo[2] = 0.0; // joint 3 may only move up
