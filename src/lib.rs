@@ -11,6 +11,8 @@
 
 pub mod diffusion;
 pub mod embodiment;
+pub mod planner;
+pub mod postprocess;
 pub mod problem;
 pub mod refine;
 pub mod robot;

@@ -439,3 +439,10 @@ mod tests {
         ));
     }
 }
+
+/// Serialized in the JSON file format ([`TrajectoryJson`]).
+impl Serialize for Trajectory {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        TrajectoryJson::from(self).serialize(s)
+    }
+}

@@ -1,0 +1,350 @@
+//! The request-level planner: what a `Plan` call runs (DESIGN.md §3). DEFT samples from the shared
+//! engine, each post-processed and validated; the best valid one is returned with its report; when
+//! none is valid and the request allows it, the classical planner runs under ξ.
+
+use crate::diffusion::sampler::SampleRequest;
+use crate::diffusion::{Engine, EngineError, EngineRequest};
+use crate::postprocess::{PostOptions, postprocess};
+use crate::problem::{Problem, Task};
+use crate::robot::Robot;
+use crate::trajectory::Trajectory;
+use crate::validate::{Report, Tolerances, Validator};
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Which planner a request asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannerChoice {
+    /// DEFT when a model is loaded, the classical planner for the task otherwise.
+    Auto,
+    Deft,
+    RrtConnect,
+    Cartesian,
+}
+
+impl std::str::FromStr for PlannerChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "auto" => Ok(PlannerChoice::Auto),
+            "deft" => Ok(PlannerChoice::Deft),
+            "rrt_connect" | "rrt-connect" | "rrt" => Ok(PlannerChoice::RrtConnect),
+            "cartesian" => Ok(PlannerChoice::Cartesian),
+            other => Err(format!(
+                "unknown planner `{other}`: expected auto, deft, rrt_connect or cartesian"
+            )),
+        }
+    }
+}
+
+/// Per-request options.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanOptions {
+    /// DEFT samples drawn (best-of-N).
+    pub samples: usize,
+    pub seed: u64,
+    /// Refine constrained samples onto the task geometry.
+    pub refine: bool,
+    /// Run the classical planner when no sample is valid.
+    pub fallback: bool,
+    pub planner: PlannerChoice,
+    pub deadline: Option<Instant>,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        PlanOptions {
+            samples: 8,
+            seed: 0,
+            refine: true,
+            fallback: true,
+            planner: PlannerChoice::Auto,
+            deadline: None,
+        }
+    }
+}
+
+/// Where the time went, per request.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Timings {
+    pub queue: Duration,
+    pub inference: Duration,
+    pub postprocess: Duration,
+    pub fallback: Duration,
+    pub total: Duration,
+}
+
+/// What a plan request produced. "No valid trajectory" is a result, not an error.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanOutcome {
+    pub found: bool,
+    /// The returned trajectory (the best valid one, or the best attempt when none is valid).
+    pub trajectory: Option<Trajectory>,
+    /// The validation report of `trajectory`.
+    pub report: Option<Report>,
+    /// `deft`, `rrt_connect`, `cartesian`.
+    pub planner: &'static str,
+    pub samples_tried: usize,
+    pub valid_samples: usize,
+    pub seed: u64,
+    pub timings: Timings,
+}
+
+/// Transport-neutral planning errors (mapped to gRPC status in `service::error`).
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum PlanError {
+    #[error(transparent)]
+    Engine(#[from] EngineError),
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("{0}")]
+    Unavailable(String),
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+/// One candidate: a trajectory and its report.
+struct Candidate {
+    trajectory: Trajectory,
+    report: Report,
+}
+
+/// Order: valid first; then fewer failed checks; then shorter duration.
+fn better(a: &Candidate, b: &Candidate) -> bool {
+    let fa = a.report.failures().count();
+    let fb = b.report.failures().count();
+    (
+        a.report.valid,
+        std::cmp::Reverse(fa),
+        std::cmp::Reverse(ordered(a.trajectory.duration())),
+    ) > (
+        b.report.valid,
+        std::cmp::Reverse(fb),
+        std::cmp::Reverse(ordered(b.trajectory.duration())),
+    )
+}
+
+fn ordered(x: f64) -> u64 {
+    // Durations are positive and finite: their bit patterns order like the values.
+    x.max(0.0).to_bits()
+}
+
+/// The planner: the robot, the shared engine (when a model is loaded) and the validator's tolerances.
+#[derive(Clone)]
+pub struct Planner {
+    robot: Arc<Robot>,
+    engine: Option<Engine>,
+    tolerances: Tolerances,
+    post: PostOptions,
+}
+
+impl Planner {
+    pub fn new(robot: Arc<Robot>, engine: Option<Engine>) -> Self {
+        Planner {
+            robot,
+            engine,
+            tolerances: Tolerances::default(),
+            post: PostOptions::default(),
+        }
+    }
+
+    pub fn with_tolerances(mut self, tolerances: Tolerances) -> Self {
+        self.tolerances = tolerances;
+        self
+    }
+
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    pub fn engine(&self) -> Option<&Engine> {
+        self.engine.as_ref()
+    }
+
+    /// Validate with the planner's tolerances (or the given ones).
+    pub fn validate(
+        &self,
+        problem: &Problem,
+        traj: &Trajectory,
+        tol: Option<&Tolerances>,
+    ) -> Result<Report, PlanError> {
+        let tol = tol.cloned().unwrap_or_else(|| self.tolerances.clone());
+        let v = Validator::with_tolerances(&self.robot, tol).map_err(|e| PlanError::Invalid {
+            field: "tolerances".into(),
+            reason: e.to_string(),
+        })?;
+        Ok(v.validate(problem, traj))
+    }
+
+    /// Plan one problem.
+    pub async fn plan(
+        &self,
+        problem: Problem,
+        opts: PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
+        let t0 = Instant::now();
+        let choice = match opts.planner {
+            PlannerChoice::Auto if self.engine.is_some() => PlannerChoice::Deft,
+            PlannerChoice::Auto => classical_for(problem.task),
+            c => c,
+        };
+        let mut outcome = match choice {
+            PlannerChoice::Deft => self.plan_deft(&problem, &opts).await?,
+            c => {
+                let started = Instant::now();
+                let mut o = self.run_classical(problem, c, opts).await?;
+                o.timings.fallback = started.elapsed();
+                o
+            }
+        };
+        if !outcome.found && opts.fallback && choice == PlannerChoice::Deft {
+            let started = Instant::now();
+            let fb = self
+                .run_classical(problem, classical_for(problem.task), opts)
+                .await?;
+            let fallback = started.elapsed();
+            if fb.found {
+                let timings = outcome.timings;
+                outcome = PlanOutcome {
+                    samples_tried: outcome.samples_tried,
+                    valid_samples: outcome.valid_samples,
+                    ..fb
+                };
+                outcome.timings = Timings {
+                    fallback,
+                    ..timings
+                };
+            } else {
+                outcome.timings.fallback = fallback;
+            }
+        }
+        outcome.timings.total = t0.elapsed();
+        Ok(outcome)
+    }
+
+    async fn plan_deft(
+        &self,
+        problem: &Problem,
+        opts: &PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
+        let engine = self.engine.as_ref().ok_or_else(|| {
+            PlanError::Unavailable(
+                "no DEFT model is loaded: use planner rrt_connect or cartesian".into(),
+            )
+        })?;
+        let req = EngineRequest {
+            request: SampleRequest {
+                start: problem.start,
+                goal: problem.goal,
+                embodiment: problem.embodiment,
+                task: problem.task,
+            },
+            samples: opts.samples,
+            seed: opts.seed,
+            deadline: opts.deadline,
+        };
+        let out = engine.sample(req).await?;
+        let started = Instant::now();
+        let me = self.clone();
+        let problem = *problem;
+        let refine = opts.refine;
+        // CPU work (retiming, refinement, validation) off the async runtime.
+        let (best, valid) =
+            tokio::task::spawn_blocking(move || me.select(&problem, &out.trajectories, refine))
+                .await
+                .map_err(|e| PlanError::Internal(format!("post-processing task failed: {e}")))??;
+        let postprocess = started.elapsed();
+        Ok(PlanOutcome {
+            found: best.as_ref().is_some_and(|c| c.report.valid),
+            report: best.as_ref().map(|c| c.report.clone()),
+            trajectory: best.map(|c| c.trajectory),
+            planner: "deft",
+            samples_tried: opts.samples,
+            valid_samples: valid,
+            seed: opts.seed,
+            timings: Timings {
+                queue: out.queue_wait,
+                inference: out.inference,
+                postprocess,
+                ..Default::default()
+            },
+        })
+    }
+
+    /// Post-process and validate every sample; the best one and the number of valid ones.
+    fn select(
+        &self,
+        problem: &Problem,
+        samples: &[Trajectory],
+        refine: bool,
+    ) -> Result<(Option<Candidate>, usize), PlanError> {
+        let validator = Validator::with_tolerances(&self.robot, self.tolerances.clone())
+            .map_err(|e| PlanError::Internal(e.to_string()))?;
+        let post = PostOptions {
+            refine,
+            ..self.post
+        };
+        let mut best: Option<Candidate> = None;
+        let mut valid = 0;
+        for s in samples {
+            let trajectory = match postprocess(&self.robot, problem, &s.positions, &post) {
+                Ok(t) => t,
+                // Retiming failed (e.g. the path needs longer than max_duration): judge the sample as
+                // sampled, so that the report says what is wrong with it.
+                Err(_) => s.clone().with_derived_derivatives(),
+            };
+            let report = validator.validate(problem, &trajectory);
+            valid += report.valid as usize;
+            let c = Candidate { trajectory, report };
+            if best.as_ref().is_none_or(|b| better(&c, b)) {
+                best = Some(c);
+            }
+        }
+        Ok((best, valid))
+    }
+
+    async fn run_classical(
+        &self,
+        problem: Problem,
+        choice: PlannerChoice,
+        opts: PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
+        let me = self.clone();
+        tokio::task::spawn_blocking(move || me.classical_blocking(&problem, choice, &opts))
+            .await
+            .map_err(|e| PlanError::Internal(format!("classical planner task failed: {e}")))?
+    }
+
+    /// The classical planner under ξ, validated. Wired in with the planners (src/plan/).
+    fn classical_blocking(
+        &self,
+        problem: &Problem,
+        choice: PlannerChoice,
+        opts: &PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
+        let _ = (problem, opts);
+        Err(PlanError::Unavailable(format!(
+            "the {} planner is not available in this build yet",
+            planner_name(choice)
+        )))
+    }
+}
+
+/// The classical planner for a task: RRT-Connect for free motion, the Cartesian line for constrained.
+pub fn classical_for(task: Task) -> PlannerChoice {
+    match task {
+        Task::Unconstrained => PlannerChoice::RrtConnect,
+        Task::Constrained => PlannerChoice::Cartesian,
+    }
+}
+
+pub fn planner_name(c: PlannerChoice) -> &'static str {
+    match c {
+        PlannerChoice::Auto => "auto",
+        PlannerChoice::Deft => "deft",
+        PlannerChoice::RrtConnect => "rrt_connect",
+        PlannerChoice::Cartesian => "cartesian",
+    }
+}

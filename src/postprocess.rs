@@ -1,0 +1,198 @@
+//! Post-processing of one sampled path into an executable trajectory (DESIGN.md §3.4, §6):
+//! endpoints exact and positions inside ξ (by construction), one-sided joints made monotone,
+//! constrained waypoints optionally refined onto the task geometry, then time-optimal retiming within
+//! `max_duration` with some slack kept when there is time to spare.
+
+use crate::problem::{Problem, Task};
+use crate::refine::{RefineOptions, refine_constrained};
+use crate::robot::{Joints, Robot};
+use crate::trajectory::Trajectory;
+use crate::trajectory::timing::{self, TimingError};
+
+/// Post-processing choices.
+#[derive(Debug, Clone, Copy)]
+pub struct PostOptions {
+    /// Project constrained waypoints onto the plane, the line and the start orientation.
+    pub refine: bool,
+    /// Slow a time-optimal trajectory down by up to this factor when `max_duration` leaves room, so
+    /// that a real controller is not driven at its limits (1.0: stay time-optimal).
+    pub slack: f64,
+    /// Waypoints of the output (default: as many as the input).
+    pub n_points: Option<usize>,
+}
+
+impl Default for PostOptions {
+    fn default() -> Self {
+        PostOptions {
+            refine: true,
+            slack: 1.25,
+            n_points: None,
+        }
+    }
+}
+
+/// Make `positions` an executable trajectory for `problem`.
+pub fn postprocess(
+    robot: &Robot,
+    problem: &Problem,
+    positions: &[Joints],
+    opts: &PostOptions,
+) -> Result<Trajectory, TimingError> {
+    let e = &problem.embodiment;
+    let mut path: Vec<Joints> = positions.iter().map(|q| e.clamp(q)).collect();
+    if let Some(first) = path.first_mut() {
+        *first = problem.start;
+    }
+    if let Some(last) = path.last_mut() {
+        *last = problem.goal;
+    }
+    timing::project_one_sided(&mut path, e);
+    if opts.refine && problem.task == Task::Constrained {
+        refine_constrained(robot, &mut path, e, &RefineOptions::default());
+        timing::project_one_sided(&mut path, e);
+    }
+    let n = opts.n_points.unwrap_or(path.len());
+    let fast = timing::retime_time_optimal(
+        &path,
+        &e.qd_min,
+        &e.qd_max,
+        &robot.limits.qdd_max,
+        Some(problem.max_duration),
+        Some(n),
+    )?;
+    let room = problem.max_duration / fast.duration().max(1e-9);
+    let factor = room.min(opts.slack).max(1.0);
+    if factor > 1.0 + 1e-9 {
+        timing::try_scale_uniform(&fast, factor * (1.0 - 1e-9))
+    } else {
+        Ok(fast)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::embodiment::{Embodiment, JointFailure};
+    use crate::validate::Validator;
+
+    fn line(a: &Joints, b: &Joints, n: usize) -> Vec<Joints> {
+        (0..n)
+            .map(|k| crate::robot::lerp(a, b, k as f64 / (n - 1) as f64))
+            .collect()
+    }
+
+    #[test]
+    fn a_noisy_path_under_a_slowed_joint_becomes_valid() {
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::from_failures(
+            &[
+                JointFailure::VelocityScale {
+                    joint: 0,
+                    factor: 0.2,
+                },
+                JointFailure::VelocityRange {
+                    joint: 3,
+                    min: 0.0,
+                    max: 1.0,
+                },
+                JointFailure::PositionRange {
+                    joint: 2,
+                    min: -0.1,
+                    max: 0.25,
+                },
+            ],
+            &r.limits,
+        )
+        .unwrap();
+        let start = [-0.5, -0.3, 0.0, -2.2, 0.0, 1.8, 0.3];
+        let goal = [0.6, 0.1, 0.2, -1.6, 0.1, 2.0, 0.6];
+        let p = Problem::new(start, goal, e, Task::Unconstrained, 10.0).unwrap();
+        let mut path = line(&start, &goal, 64);
+        // Sampled paths are noisy, also against the one-sided joint 3, and a little outside ξ.
+        for (k, q) in path.iter_mut().enumerate().skip(1).take(62) {
+            q[3] += 0.01 * ((k as f64) * 1.3).sin();
+            q[1] += 0.005 * ((k as f64) * 0.7).cos();
+        }
+        for q in path.iter_mut().skip(20).take(5) {
+            q[2] = e.q_max[2] + 0.02;
+        }
+        let t = postprocess(&r, &p, &path, &PostOptions::default()).unwrap();
+        let report = Validator::new(&r).validate(&p, &t);
+        assert!(report.valid, "{}", report.summary());
+        assert_eq!(t.positions[0], start);
+        assert_eq!(*t.positions.last().unwrap(), goal);
+        assert!(
+            t.positions.windows(2).all(|w| w[1][3] >= w[0][3] - 1e-12),
+            "joint 3 must be monotone"
+        );
+        // Slack: slower than time-optimal by the slack factor when there is room.
+        let fast = postprocess(
+            &r,
+            &p,
+            &path,
+            &PostOptions {
+                slack: 1.0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!((t.duration() / fast.duration() - 1.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_path_that_needs_more_time_than_allowed_is_refused() {
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::from_failures(
+            &[JointFailure::VelocityScale {
+                joint: 0,
+                factor: 0.05,
+            }],
+            &r.limits,
+        )
+        .unwrap();
+        let start = [-1.0, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0];
+        let goal = [1.0, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0];
+        let p = Problem::new(start, goal, e, Task::Unconstrained, 5.0).unwrap();
+        let err =
+            postprocess(&r, &p, &line(&start, &goal, 64), &PostOptions::default()).unwrap_err();
+        assert!(
+            matches!(err, TimingError::ExceedsMaxDuration { .. }),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn refinement_puts_a_bowed_constrained_path_on_the_line() {
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::nominal(&r.limits);
+        let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+        // Turning joint 1 and joint 7 together keeps the gripper's yaw: the goal is a level pose at the
+        // same height, reached along an arc that refinement must straighten.
+        let mut goal = start;
+        goal[0] = 0.35;
+        goal[6] += 0.35;
+        let p = Problem::new(start, goal, e, Task::Constrained, 5.0).unwrap();
+        let mut path = line(&start, &goal, 64);
+        for (k, q) in path.iter_mut().enumerate().skip(1).take(62) {
+            q[1] += 0.04 * (std::f64::consts::PI * k as f64 / 63.0).sin();
+        }
+        let v = Validator::new(&r);
+        let raw = postprocess(
+            &r,
+            &p,
+            &path,
+            &PostOptions {
+                refine: false,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(
+            !v.validate(&p, &raw).valid,
+            "the bowed path should fail the plane check unrefined"
+        );
+        let refined = postprocess(&r, &p, &path, &PostOptions::default()).unwrap();
+        let report = v.validate(&p, &refined);
+        assert!(report.valid, "{}", report.summary());
+    }
+}
