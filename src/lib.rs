@@ -10,6 +10,7 @@
 //! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere.
 
 pub mod embodiment;
+pub mod plan;
 pub mod problem;
 pub mod robot;
 pub mod trajectory;
