@@ -13,6 +13,7 @@ pub mod embodiment;
 pub mod plan;
 pub mod problem;
 pub mod robot;
+pub mod sampling;
 pub mod trajectory;
 pub mod validate;
 

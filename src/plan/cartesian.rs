@@ -11,9 +11,9 @@
 //! jumps more than `max_joint_step` between waypoints (a branch switch), or when it collides.
 
 use super::ik::{self, IkConfig, IkTarget};
+use super::lerp;
 use super::{DEFAULT_RESOLUTION, PlanError, check_problem, check_resolution, path_collision};
 use crate::embodiment::Embodiment;
-use super::lerp;
 use crate::robot::{DOF, Joints, Robot, Transform};
 use nalgebra::Translation3;
 
@@ -148,15 +148,19 @@ pub fn plan_at(
         let target = IkTarget::Pose(Transform::from_parts(Translation3::from(p), t_s.rotation));
         let q_line = lerp(&start, &goal, s);
         let prev = path[k - 1];
-        let sol = ik::solve(robot, e, &target, &prev, Some(&q_line), &config.ik).map_err(|_| PlanError::IkFailed {
-            waypoint: k,
-            count: n,
-            position_error: f64::NAN,
-            orientation_error: f64::NAN,
-            iterations: 0,
+        let sol = ik::solve(robot, e, &target, &prev, Some(&q_line), &config.ik).map_err(|_| {
+            PlanError::IkFailed {
+                waypoint: k,
+                count: n,
+                position_error: f64::NAN,
+                orientation_error: f64::NAN,
+                iterations: 0,
+            }
         })?;
         iters += sol.iterations;
-        if sol.position_error > config.position_tolerance || sol.orientation_error > config.orientation_tolerance {
+        if sol.position_error > config.position_tolerance
+            || sol.orientation_error > config.orientation_tolerance
+        {
             return Err(PlanError::IkFailed {
                 waypoint: k,
                 count: n,
@@ -199,7 +203,13 @@ pub fn plan_at(
 }
 
 fn check_fractions(f: &[f64]) -> Result<(), PlanError> {
-    let bad = |value: f64, reason| Err(PlanError::BadOption { name: "fractions", value, reason });
+    let bad = |value: f64, reason| {
+        Err(PlanError::BadOption {
+            name: "fractions",
+            value,
+            reason,
+        })
+    };
     if f.len() < 2 {
         return bad(f.len() as f64, "a path needs at least 2 waypoints");
     }
@@ -222,15 +232,30 @@ mod tests {
     use crate::plan::ik::{solve_level, tilt_of, yaw_of};
     use std::f64::consts::PI;
 
-    const READY: Joints = [0.0, -PI / 4.0, 0.0, -3.0 * PI / 4.0, 0.0, PI / 2.0, PI / 4.0];
+    const READY: Joints = [
+        0.0,
+        -PI / 4.0,
+        0.0,
+        -3.0 * PI / 4.0,
+        0.0,
+        PI / 2.0,
+        PI / 4.0,
+    ];
 
     /// A goal on the start's plane and orientation, `dx`, `dy` away.
     fn goal_from(r: &Robot, e: &Embodiment, start: &Joints, dx: f64, dy: f64) -> Joints {
         let t = r.tcp(start);
         let p = t.translation.vector;
-        solve_level(r, e, [p.x + dx, p.y + dy, p.z], yaw_of(&t.rotation), start, &IkConfig::default())
-            .unwrap()
-            .q
+        solve_level(
+            r,
+            e,
+            [p.x + dx, p.y + dy, p.z],
+            yaw_of(&t.rotation),
+            start,
+            &IkConfig::default(),
+        )
+        .unwrap()
+        .q
     }
 
     /// Distance of the TCP from the segment, height error and orientation error of every waypoint.
@@ -267,7 +292,9 @@ mod tests {
             assert!(plane < 2e-3, "plane {plane}");
             assert!(ori < 0.02, "orientation {ori}");
             // The null-space pull keeps the path near the joint-space line: no big last step.
-            let last = (0..DOF).map(|j| (p.path[63][j] - p.path[62][j]).abs()).fold(0.0, f64::max);
+            let last = (0..DOF)
+                .map(|j| (p.path[63][j] - p.path[62][j]).abs())
+                .fold(0.0, f64::max);
             assert!(last < 0.1, "last step {last}");
         }
     }
@@ -275,7 +302,14 @@ mod tests {
     #[test]
     fn locked_joint_is_held() {
         let r = Robot::panda().unwrap();
-        let e = Embodiment::from_failures(&[JointFailure::Locked { joint: 2, angle: 0.0 }], &r.limits).unwrap();
+        let e = Embodiment::from_failures(
+            &[JointFailure::Locked {
+                joint: 2,
+                angle: 0.0,
+            }],
+            &r.limits,
+        )
+        .unwrap();
         let g = goal_from(&r, &e, &READY, 0.1, 0.15);
         let p = plan(&r, &e, &READY, &g, &CartesianConfig::default()).unwrap();
         assert!(p.path.iter().all(|q| q[2] == 0.0));
@@ -304,16 +338,49 @@ mod tests {
         let mut up = READY;
         up[3] += 0.3;
         let err = plan(&r, &e, &READY, &up, &CartesianConfig::default()).unwrap_err();
-        assert!(matches!(err, PlanError::GoalOffConstraint { dz, .. } if dz.abs() > 0.01), "{err}");
+        assert!(
+            matches!(err, PlanError::GoalOffConstraint { dz, .. } if dz.abs() > 0.01),
+            "{err}"
+        );
         assert!(matches!(
-            plan(&r, &e, &READY, &READY, &CartesianConfig { waypoints: 1, ..Default::default() }),
-            Err(PlanError::BadOption { name: "waypoints", .. })
+            plan(
+                &r,
+                &e,
+                &READY,
+                &READY,
+                &CartesianConfig {
+                    waypoints: 1,
+                    ..Default::default()
+                }
+            ),
+            Err(PlanError::BadOption {
+                name: "waypoints",
+                ..
+            })
         ));
         assert!(matches!(
-            plan_at(&r, &e, &READY, &READY, &[0.0, 0.7, 0.5, 1.0], &CartesianConfig::default()),
-            Err(PlanError::BadOption { name: "fractions", value: 0.5, .. })
+            plan_at(
+                &r,
+                &e,
+                &READY,
+                &READY,
+                &[0.0, 0.7, 0.5, 1.0],
+                &CartesianConfig::default()
+            ),
+            Err(PlanError::BadOption {
+                name: "fractions",
+                value: 0.5,
+                ..
+            })
         ));
-        let el = Embodiment::from_failures(&[JointFailure::Locked { joint: 6, angle: 0.785 }], &r.limits).unwrap();
+        let el = Embodiment::from_failures(
+            &[JointFailure::Locked {
+                joint: 6,
+                angle: 0.785,
+            }],
+            &r.limits,
+        )
+        .unwrap();
         let mut g = READY;
         g[6] = 1.0;
         assert!(matches!(
@@ -328,7 +395,11 @@ mod tests {
         assert!((g[1] - READY[1]).abs() > 0.01);
         assert!(matches!(
             plan(&r, &boxed, &READY, &g, &CartesianConfig::default()).unwrap_err(),
-            PlanError::OutsideRange { which: crate::plan::Endpoint::Goal, joint: 1, .. }
+            PlanError::OutsideRange {
+                which: crate::plan::Endpoint::Goal,
+                joint: 1,
+                ..
+            }
         ));
     }
 }

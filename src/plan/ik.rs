@@ -100,7 +100,10 @@ pub fn level_rotation(yaw: f64) -> Rotation3<f64> {
 
 /// A level TCP pose at `position` with heading `yaw`.
 pub fn level_pose(position: [f64; 3], yaw: f64) -> Transform {
-    Transform::from_parts(Translation3::new(position[0], position[1], position[2]), level_rotation(yaw))
+    Transform::from_parts(
+        Translation3::new(position[0], position[1], position[2]),
+        level_rotation(yaw),
+    )
 }
 
 /// Heading of a TCP rotation: the angle of its x-axis projected onto the horizontal plane.
@@ -193,7 +196,12 @@ pub fn solve(
         return Err(IkError::BadSeed { joint, value });
     }
     let finite = match target {
-        IkTarget::Pose(t) => t.translation.vector.iter().chain(t.rotation.matrix().iter()).all(|v| v.is_finite()),
+        IkTarget::Pose(t) => t
+            .translation
+            .vector
+            .iter()
+            .chain(t.rotation.matrix().iter())
+            .all(|v| v.is_finite()),
         IkTarget::Level { z } => z.is_finite(),
     };
     if !finite {
@@ -208,7 +216,8 @@ pub fn solve(
         let frames = robot.frames(&q);
         let tcp = robot.link_pose(&frames, tcp_link);
         let (mut err, mask, pos_err, ori_err) = task_error(target, &tcp);
-        let converged = pos_err <= config.position_tolerance && ori_err <= config.orientation_tolerance;
+        let converged =
+            pos_err <= config.position_tolerance && ori_err <= config.orientation_tolerance;
         if converged || iterations >= config.max_iterations {
             return Ok(IkSolution {
                 q,
@@ -227,7 +236,8 @@ pub fn solve(
             }
         }
         let lambda2 = config.damping * config.damping + 0.01 * err.norm_squared();
-        let null: Option<JVec> = q_null.map(|n| JVec::from_fn(|j, _| config.null_gain * (n[j] - q[j])));
+        let null: Option<JVec> =
+            q_null.map(|n| JVec::from_fn(|j, _| config.null_gain * (n[j] - q[j])));
         // Active set: joints that would leave ξ are clamped at the bound and the rest re-solved.
         let mut active: [bool; DOF] = std::array::from_fn(|j| !locked[j]);
         let mut fixed = JVec::zeros();
@@ -350,7 +360,15 @@ mod tests {
     use rand::{RngExt, SeedableRng};
     use std::f64::consts::PI;
 
-    const READY: Joints = [0.0, -PI / 4.0, 0.0, -3.0 * PI / 4.0, 0.0, PI / 2.0, PI / 4.0];
+    const READY: Joints = [
+        0.0,
+        -PI / 4.0,
+        0.0,
+        -3.0 * PI / 4.0,
+        0.0,
+        PI / 2.0,
+        PI / 4.0,
+    ];
 
     #[test]
     fn level_rotation_matches_the_ready_pose() {
@@ -375,7 +393,8 @@ mod tests {
         let n = 100;
         for _ in 0..n {
             // A reachable target: FK of a random configuration; seed: a perturbation of it.
-            let q: Joints = std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]));
+            let q: Joints =
+                std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]));
             let seed: Joints = std::array::from_fn(|j| q[j] + rng.random_range(-0.3..0.3));
             let target = IkTarget::Pose(r.tcp(&q));
             let s = solve(&r, &e, &target, &seed, None, &IkConfig::default()).unwrap();
@@ -392,11 +411,26 @@ mod tests {
     #[test]
     fn locked_joints_hold_and_level_targets_are_met() {
         let r = Robot::panda().unwrap();
-        let e = Embodiment::from_failures(&[JointFailure::Locked { joint: 0, angle: 0.3 }], &r.limits).unwrap();
+        let e = Embodiment::from_failures(
+            &[JointFailure::Locked {
+                joint: 0,
+                angle: 0.3,
+            }],
+            &r.limits,
+        )
+        .unwrap();
         let mut seed = READY;
         seed[0] = 0.3;
         let p = r.tcp(&seed).translation.vector;
-        let s = solve_level(&r, &e, [p.x + 0.05, p.y - 0.03, p.z - 0.02], 0.2, &seed, &IkConfig::default()).unwrap();
+        let s = solve_level(
+            &r,
+            &e,
+            [p.x + 0.05, p.y - 0.03, p.z - 0.02],
+            0.2,
+            &seed,
+            &IkConfig::default(),
+        )
+        .unwrap();
         assert_eq!(s.q[0], 0.3);
         let t = r.tcp(&s.q);
         assert!(tilt_of(&t.rotation) < 1e-3);
@@ -407,12 +441,23 @@ mod tests {
     #[test]
     fn projection_keeps_the_height_and_levels_the_gripper() {
         let r = Robot::panda().unwrap();
-        let e = Embodiment::from_failures(&[JointFailure::Locked { joint: 3, angle: -2.2 }], &r.limits).unwrap();
+        let e = Embodiment::from_failures(
+            &[JointFailure::Locked {
+                joint: 3,
+                angle: -2.2,
+            }],
+            &r.limits,
+        )
+        .unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
         let mut ok = 0;
         for _ in 0..50 {
             let q: Joints = std::array::from_fn(|j| {
-                if e.is_locked(j) { e.q_min[j] } else { rng.random_range(e.q_min[j]..e.q_max[j]) }
+                if e.is_locked(j) {
+                    e.q_min[j]
+                } else {
+                    rng.random_range(e.q_min[j]..e.q_max[j])
+                }
             });
             let z = r.tcp(&q).translation.z;
             if let Ok(p) = project_to_level(&r, &e, &q, &IkConfig::default()) {
@@ -433,12 +478,34 @@ mod tests {
         let e = Embodiment::nominal(&r.limits);
         let mut seed = READY;
         seed[4] = f64::NAN;
-        let err = solve(&r, &e, &IkTarget::Level { z: 0.3 }, &seed, None, &IkConfig::default()).unwrap_err();
-        assert!(matches!(err, IkError::BadSeed { joint: 4, value } if value.is_nan()), "{err}");
-        let err = solve(&r, &e, &IkTarget::Level { z: f64::INFINITY }, &READY, None, &IkConfig::default());
+        let err = solve(
+            &r,
+            &e,
+            &IkTarget::Level { z: 0.3 },
+            &seed,
+            None,
+            &IkConfig::default(),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(err, IkError::BadSeed { joint: 4, value } if value.is_nan()),
+            "{err}"
+        );
+        let err = solve(
+            &r,
+            &e,
+            &IkTarget::Level { z: f64::INFINITY },
+            &READY,
+            None,
+            &IkConfig::default(),
+        );
         assert_eq!(err, Err(IkError::BadTarget));
         // Unreachable: 2 m above the base.
-        let err = solve_level(&r, &e, [0.0, 0.0, 2.0], 0.0, &READY, &IkConfig::default()).unwrap_err();
-        assert!(matches!(err, IkError::NotConverged { position_error, .. } if position_error > 0.5), "{err}");
+        let err =
+            solve_level(&r, &e, [0.0, 0.0, 2.0], 0.0, &READY, &IkConfig::default()).unwrap_err();
+        assert!(
+            matches!(err, IkError::NotConverged { position_error, .. } if position_error > 0.5),
+            "{err}"
+        );
     }
 }

@@ -87,7 +87,9 @@ pub enum PlanError {
         link: String,
         depth: f64,
     },
-    #[error("joint {joint} may only move {direction} (one-sided velocity range), but goal − start = {delta}")]
+    #[error(
+        "joint {joint} may only move {direction} (one-sided velocity range), but goal − start = {delta}"
+    )]
     WrongDirection {
         joint: usize,
         direction: &'static str,
@@ -132,7 +134,9 @@ pub enum PlanError {
         orientation_error: f64,
         iterations: usize,
     },
-    #[error("joint {joint} jumps {step:.3} rad between waypoints {waypoint} and {next} (at most {max_step})")]
+    #[error(
+        "joint {joint} jumps {step:.3} rad between waypoints {waypoint} and {next} (at most {max_step})"
+    )]
     Discontinuity {
         waypoint: usize,
         next: usize,
@@ -177,7 +181,11 @@ pub fn check_problem(
     e.validate(&robot.limits)?;
     for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
         if let Some((joint, &value)) = q.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(PlanError::NotFinite { which, joint, value });
+            return Err(PlanError::NotFinite {
+                which,
+                joint,
+                value,
+            });
         }
     }
     for j in 0..DOF {
@@ -192,7 +200,13 @@ pub fn check_problem(
     }
     for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
         if let Some((joint, value, min, max)) = e.first_violation(q, RANGE_TOL) {
-            return Err(PlanError::OutsideRange { which, joint, value, min, max });
+            return Err(PlanError::OutsideRange {
+                which,
+                joint,
+                value,
+                min,
+                max,
+            });
         }
     }
     let dirs = directions(e);
@@ -202,10 +216,16 @@ pub fn check_problem(
             Direction::Free => None,
             Direction::Up => (delta < -RANGE_TOL).then_some("up (qd_min = 0)"),
             Direction::Down => (delta > RANGE_TOL).then_some("down (qd_max = 0)"),
-            Direction::Still => (delta.abs() > RANGE_TOL).then_some("not at all (qd_min = qd_max = 0)"),
+            Direction::Still => {
+                (delta.abs() > RANGE_TOL).then_some("not at all (qd_min = qd_max = 0)")
+            }
         };
         if let Some(direction) = wrong {
-            return Err(PlanError::WrongDirection { joint: j, direction, delta });
+            return Err(PlanError::WrongDirection {
+                joint: j,
+                direction,
+                delta,
+            });
         }
     }
     for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
@@ -289,7 +309,11 @@ pub(crate) fn check_resolution(resolution: f64) -> Result<(), PlanError> {
 /// Number of intervals so that consecutive configurations are at most `resolution` apart (max-norm),
 /// the same rule as the robot's own motion check.
 pub fn interpolation_steps(a: &Joints, b: &Joints, resolution: f64) -> usize {
-    let d = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let d = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
     ((d / resolution).ceil() as usize).max(1)
 }
 
@@ -302,7 +326,11 @@ pub fn lerp(a: &Joints, b: &Joints, t: f64) -> Joints {
 /// Euclidean distance in joint space.
 #[inline]
 pub fn distance(a: &Joints, b: &Joints) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// Joint-space arc length of a polyline.
@@ -316,7 +344,15 @@ mod tests {
     use crate::embodiment::JointFailure;
     use std::f64::consts::PI;
 
-    const READY: Joints = [0.0, -PI / 4.0, 0.0, -3.0 * PI / 4.0, 0.0, PI / 2.0, PI / 4.0];
+    const READY: Joints = [
+        0.0,
+        -PI / 4.0,
+        0.0,
+        -3.0 * PI / 4.0,
+        0.0,
+        PI / 2.0,
+        PI / 4.0,
+    ];
 
     #[test]
     fn segment_interior_visits_every_interior_point_once() {
@@ -343,8 +379,15 @@ mod tests {
         let r = Robot::panda().unwrap();
         let e = Embodiment::from_failures(
             &[
-                JointFailure::Locked { joint: 2, angle: 0.0 },
-                JointFailure::VelocityRange { joint: 0, min: 0.0, max: 1.0 },
+                JointFailure::Locked {
+                    joint: 2,
+                    angle: 0.0,
+                },
+                JointFailure::VelocityRange {
+                    joint: 0,
+                    min: 0.0,
+                    max: 1.0,
+                },
             ],
             &r.limits,
         )
@@ -356,34 +399,67 @@ mod tests {
         moved[2] = 0.3;
         assert_eq!(
             check_problem(&r, &e, &READY, &moved),
-            Err(PlanError::LockedJointMoves { joint: 2, angle: 0.0, start: 0.0, goal: 0.3 })
+            Err(PlanError::LockedJointMoves {
+                joint: 2,
+                angle: 0.0,
+                start: 0.0,
+                goal: 0.3
+            })
         );
         let mut out = g;
         out[5] = 3.9;
         assert!(matches!(
             check_problem(&r, &e, &READY, &out),
-            Err(PlanError::OutsideRange { which: Endpoint::Goal, joint: 5, value: 3.9, .. })
+            Err(PlanError::OutsideRange {
+                which: Endpoint::Goal,
+                joint: 5,
+                value: 3.9,
+                ..
+            })
         ));
         let err = check_problem(&r, &e, &g, &READY).unwrap_err();
-        assert!(matches!(err, PlanError::WrongDirection { joint: 0, delta: -0.5, .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                PlanError::WrongDirection {
+                    joint: 0,
+                    delta: -0.5,
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let folded = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];
         let err = check_problem(&r, &e, &folded, &folded).unwrap_err();
-        assert!(matches!(err, PlanError::SelfCollision { which: Endpoint::Start, depth, .. } if depth > 0.0), "{err}");
+        assert!(
+            matches!(err, PlanError::SelfCollision { which: Endpoint::Start, depth, .. } if depth > 0.0),
+            "{err}"
+        );
         let down = [0.0, 1.76, 0.0, -0.07, 0.0, 1.5, 0.0];
         assert!(matches!(
             check_problem(&r, &e, &READY, &down),
-            Err(PlanError::BelowFloor { which: Endpoint::Goal, .. })
+            Err(PlanError::BelowFloor {
+                which: Endpoint::Goal,
+                ..
+            })
         ));
         let mut nan = READY;
         nan[6] = f64::NAN;
         assert!(matches!(
             check_problem(&r, &e, &nan, &g),
-            Err(PlanError::NotFinite { which: Endpoint::Start, joint: 6, .. })
+            Err(PlanError::NotFinite {
+                which: Endpoint::Start,
+                joint: 6,
+                ..
+            })
         ));
         let mut bad = e;
         bad.q_min[1] = 1.0;
         bad.q_max[1] = 0.0;
-        assert!(matches!(check_problem(&r, &bad, &READY, &g), Err(PlanError::Embodiment(_))));
+        assert!(matches!(
+            check_problem(&r, &bad, &READY, &g),
+            Err(PlanError::Embodiment(_))
+        ));
     }
 
     #[test]
@@ -395,6 +471,14 @@ mod tests {
         e.qd_min[3] = 0.0;
         e.qd_max[3] = 0.0;
         let d = directions(&e);
-        assert_eq!(&d[..4], &[Direction::Free, Direction::Up, Direction::Down, Direction::Still]);
+        assert_eq!(
+            &d[..4],
+            &[
+                Direction::Free,
+                Direction::Up,
+                Direction::Down,
+                Direction::Still
+            ]
+        );
     }
 }

@@ -57,7 +57,7 @@ impl Default for RrtConfig {
             seed: 0,
             max_iterations: 20_000,
             max_time: Some(Duration::from_secs(2)),
-            range: 1.0,
+            range: 0.5,
             resolution: DEFAULT_RESOLUTION,
             goal_bias: 0.05,
             try_direct: true,
@@ -189,7 +189,11 @@ impl Search<'_> {
         }
         let d = d2.sqrt();
         if d < 1e-12 {
-            return if goal == *target { Extend::Reached(near_i) } else { Extend::Trapped };
+            return if goal == *target {
+                Extend::Reached(near_i)
+            } else {
+                Extend::Trapped
+            };
         }
         let reached = d <= self.config.range && goal == *target;
         let new = if d <= self.config.range {
@@ -210,7 +214,11 @@ impl Search<'_> {
         tree.nodes.push(new);
         tree.parents.push(near_i as u32);
         let i = tree.nodes.len() - 1;
-        if reached { Extend::Reached(i) } else { Extend::Advanced(i) }
+        if reached {
+            Extend::Reached(i)
+        } else {
+            Extend::Advanced(i)
+        }
     }
 
     /// Extend `tree` toward `target` until it reaches it or gets stuck.
@@ -340,7 +348,13 @@ pub fn plan(
     raw.extend(back.into_iter().skip(1));
     stats.raw_waypoints = raw.len();
     let mut smooth_rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5348_4f52_5443_5554);
-    let path = shortcut(robot, &raw, config.resolution, &config.shortcut, &mut smooth_rng);
+    let path = shortcut(
+        robot,
+        &raw,
+        config.resolution,
+        &config.shortcut,
+        &mut smooth_rng,
+    );
     stats.waypoints = path.len();
     stats.elapsed = t0.elapsed();
     Ok(RrtPlan { path, stats })
@@ -382,10 +396,14 @@ mod tests {
     /// Random collision-free pairs inside ξ whose straight segment collides.
     fn hard_pairs(r: &Robot, e: &Embodiment, n: usize, seed: u64) -> Vec<(Joints, Joints)> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut draw = |rng: &mut ChaCha8Rng| -> Joints {
+        let draw = |rng: &mut ChaCha8Rng| -> Joints {
             loop {
                 let q: Joints = std::array::from_fn(|j| {
-                    if e.is_locked(j) { e.q_min[j] } else { rng.random_range(e.q_min[j]..e.q_max[j]) }
+                    if e.is_locked(j) {
+                        e.q_min[j]
+                    } else {
+                        rng.random_range(e.q_min[j]..e.q_max[j])
+                    }
                 });
                 if r.is_collision_free(&q) {
                     return q;
@@ -406,13 +424,29 @@ mod tests {
     fn solves_hard_problems_with_collision_free_paths() {
         let r = Robot::panda().unwrap();
         let e = Embodiment::nominal(&r.limits);
-        let cfg = RrtConfig { max_time: None, ..RrtConfig::default() };
+        let cfg = RrtConfig {
+            max_time: None,
+            ..RrtConfig::default()
+        };
         for (i, (s, g)) in hard_pairs(&r, &e, 12, 11).into_iter().enumerate() {
-            let p = plan(&r, &e, &s, &g, &RrtConfig { seed: i as u64, ..cfg }).unwrap();
+            let p = plan(
+                &r,
+                &e,
+                &s,
+                &g,
+                &RrtConfig {
+                    seed: i as u64,
+                    ..cfg
+                },
+            )
+            .unwrap();
             assert!(!p.stats.direct);
             assert_eq!(p.path.first(), Some(&s));
             assert_eq!(p.path.last(), Some(&g));
-            assert!(p.path.len() >= 3, "a colliding straight segment cannot be the answer");
+            assert!(
+                p.path.len() >= 3,
+                "a colliding straight segment cannot be the answer"
+            );
             // Collision free at 0.05 rad, checked with the robot's own motion check.
             for w in p.path.windows(2) {
                 assert!(r.motion_is_collision_free(&w[0], &w[1], 0.05));
@@ -427,7 +461,11 @@ mod tests {
         let r = Robot::panda().unwrap();
         let e = Embodiment::nominal(&r.limits);
         let (s, g) = hard_pairs(&r, &e, 1, 5)[0];
-        let cfg = RrtConfig { seed: 9, max_time: None, ..RrtConfig::default() };
+        let cfg = RrtConfig {
+            seed: 9,
+            max_time: None,
+            ..RrtConfig::default()
+        };
         let a = plan(&r, &e, &s, &g, &cfg).unwrap();
         let b = plan(&r, &e, &s, &g, &cfg).unwrap();
         assert_eq!(a.path, b.path);
@@ -439,9 +477,20 @@ mod tests {
         let r = Robot::panda().unwrap();
         let e = Embodiment::from_failures(
             &[
-                JointFailure::Locked { joint: 2, angle: 0.4 },
-                JointFailure::VelocityRange { joint: 0, min: 0.0, max: 1.0 },
-                JointFailure::VelocityRange { joint: 5, min: -1.0, max: 0.0 },
+                JointFailure::Locked {
+                    joint: 2,
+                    angle: 0.4,
+                },
+                JointFailure::VelocityRange {
+                    joint: 0,
+                    min: 0.0,
+                    max: 1.0,
+                },
+                JointFailure::VelocityRange {
+                    joint: 5,
+                    min: -1.0,
+                    max: 0.0,
+                },
             ],
             &r.limits,
         )
@@ -455,17 +504,37 @@ mod tests {
             if g[5] > s[5] {
                 std::mem::swap(&mut s[5], &mut g[5]);
             }
-            if !r.is_collision_free(&s) || !r.is_collision_free(&g) || r.motion_is_collision_free(&s, &g, 0.05) {
+            if !r.is_collision_free(&s)
+                || !r.is_collision_free(&g)
+                || r.motion_is_collision_free(&s, &g, 0.05)
+            {
                 continue;
             }
-            let cfg = RrtConfig { seed: i as u64, max_time: None, max_iterations: 5000, ..RrtConfig::default() };
-            let Ok(p) = plan(&r, &e, &s, &g, &cfg) else { continue };
+            let cfg = RrtConfig {
+                seed: i as u64,
+                max_time: None,
+                max_iterations: 5000,
+                ..RrtConfig::default()
+            };
+            let Ok(p) = plan(&r, &e, &s, &g, &cfg) else {
+                continue;
+            };
             solved += 1;
             for w in p.path.windows(2) {
                 assert_eq!(w[0][2], 0.4);
                 assert_eq!(w[1][2], 0.4);
-                assert!(w[1][0] >= w[0][0], "joint 0 moved down: {} -> {}", w[0][0], w[1][0]);
-                assert!(w[1][5] <= w[0][5], "joint 5 moved up: {} -> {}", w[0][5], w[1][5]);
+                assert!(
+                    w[1][0] >= w[0][0],
+                    "joint 0 moved down: {} -> {}",
+                    w[0][0],
+                    w[1][0]
+                );
+                assert!(
+                    w[1][5] <= w[0][5],
+                    "joint 5 moved up: {} -> {}",
+                    w[0][5],
+                    w[1][5]
+                );
                 assert!(r.motion_is_collision_free(&w[0], &w[1], 0.05));
             }
         }
@@ -475,21 +544,49 @@ mod tests {
     #[test]
     fn refuses_invalid_input_and_options() {
         let r = Robot::panda().unwrap();
-        let e = Embodiment::from_failures(&[JointFailure::Locked { joint: 3, angle: -2.0 }], &r.limits).unwrap();
+        let e = Embodiment::from_failures(
+            &[JointFailure::Locked {
+                joint: 3,
+                angle: -2.0,
+            }],
+            &r.limits,
+        )
+        .unwrap();
         let s = [0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.0];
         let mut g = s;
         g[3] = -1.5;
         assert_eq!(
             plan(&r, &e, &s, &g, &RrtConfig::default()).unwrap_err(),
-            PlanError::LockedJointMoves { joint: 3, angle: -2.0, start: -2.0, goal: -1.5 }
+            PlanError::LockedJointMoves {
+                joint: 3,
+                angle: -2.0,
+                start: -2.0,
+                goal: -1.5
+            }
         );
-        let bad = RrtConfig { resolution: 0.1, ..RrtConfig::default() };
+        let bad = RrtConfig {
+            resolution: 0.1,
+            ..RrtConfig::default()
+        };
         assert!(matches!(
             plan(&r, &e, &s, &s, &bad).unwrap_err(),
-            PlanError::BadOption { name: "resolution", value: 0.1, .. }
+            PlanError::BadOption {
+                name: "resolution",
+                value: 0.1,
+                ..
+            }
         ));
-        let bad = RrtConfig { goal_bias: 1.5, ..RrtConfig::default() };
-        assert!(matches!(plan(&r, &e, &s, &s, &bad).unwrap_err(), PlanError::BadOption { name: "goal_bias", .. }));
+        let bad = RrtConfig {
+            goal_bias: 1.5,
+            ..RrtConfig::default()
+        };
+        assert!(matches!(
+            plan(&r, &e, &s, &s, &bad).unwrap_err(),
+            PlanError::BadOption {
+                name: "goal_bias",
+                ..
+            }
+        ));
     }
 
     #[test]
@@ -497,9 +594,20 @@ mod tests {
         let r = Robot::panda().unwrap();
         let e = Embodiment::nominal(&r.limits);
         let (s, g) = hard_pairs(&r, &e, 1, 21)[0];
-        let cfg = RrtConfig { max_iterations: 1, max_time: None, goal_bias: 0.0, ..RrtConfig::default() };
+        let cfg = RrtConfig {
+            max_iterations: 1,
+            max_time: None,
+            goal_bias: 0.0,
+            ..RrtConfig::default()
+        };
         match plan(&r, &e, &s, &g, &cfg) {
-            Err(PlanError::Exhausted { iterations: 1, max_iterations: 1, start_tree, goal_tree, .. }) => {
+            Err(PlanError::Exhausted {
+                iterations: 1,
+                max_iterations: 1,
+                start_tree,
+                goal_tree,
+                ..
+            }) => {
                 assert!(start_tree + goal_tree >= 2);
             }
             // One iteration can get lucky; then the path must still be valid.

@@ -19,15 +19,21 @@ use rand::{Rng, RngExt};
 pub struct ShortcutConfig {
     /// Run the greedy pass first.
     pub greedy: bool,
-    /// Random shortcut attempts after the greedy pass.
+    /// Most random shortcut attempts after the greedy pass ...
     pub iterations: usize,
+    /// ... stopping after this many attempts in a row that cut nothing.
+    pub patience: usize,
 }
+
+/// A random cut must shorten the path by at least this share of its length to be checked.
+const MIN_GAIN: f64 = 1e-3;
 
 impl Default for ShortcutConfig {
     fn default() -> Self {
         ShortcutConfig {
             greedy: true,
             iterations: 48,
+            patience: 8,
         }
     }
 }
@@ -48,11 +54,16 @@ pub fn shortcut<R: Rng + ?Sized>(
     if config.greedy {
         path = greedy(robot, &path, resolution);
     }
+    let mut misses = 0;
     for _ in 0..config.iterations {
-        if path.len() <= 2 {
+        if path.len() <= 2 || misses >= config.patience {
             break;
         }
-        random_shortcut(robot, &mut path, resolution, rng);
+        if random_shortcut(robot, &mut path, resolution, rng) {
+            misses = 0;
+        } else {
+            misses += 1;
+        }
     }
     dedup(&path)
 }
@@ -82,7 +93,7 @@ fn random_shortcut<R: Rng + ?Sized>(
     path: &mut Vec<Joints>,
     resolution: f64,
     rng: &mut R,
-) {
+) -> bool {
     let cumulative: Vec<f64> = std::iter::once(0.0)
         .chain(path.windows(2).scan(0.0, |acc, w| {
             *acc += distance(&w[0], &w[1]);
@@ -91,7 +102,7 @@ fn random_shortcut<R: Rng + ?Sized>(
         .collect();
     let total = cumulative[cumulative.len() - 1];
     if total <= 0.0 {
-        return;
+        return false;
     }
     let (mut u, mut v) = (rng.random_range(0.0..total), rng.random_range(0.0..total));
     if u > v {
@@ -106,17 +117,25 @@ fn random_shortcut<R: Rng + ?Sized>(
     if ib <= ia + 1 {
         // Same or adjacent segments: nothing (or only a corner) to cut.
         if ib == ia {
-            return;
+            return false;
         }
     }
     let point = |s: f64, i: usize| -> Joints {
         let len = cumulative[i + 1] - cumulative[i];
-        let t = if len > 0.0 { ((s - cumulative[i]) / len).clamp(0.0, 1.0) } else { 0.0 };
+        let t = if len > 0.0 {
+            ((s - cumulative[i]) / len).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         lerp(&path[i], &path[i + 1], t)
     };
     let (a, b) = (point(u, ia), point(v, ib));
+    // Skip cuts that would save almost nothing before paying for their collision checks.
+    if (v - u) - distance(&a, &b) < MIN_GAIN * total {
+        return false;
+    }
     if !robot.is_collision_free(&a) || !robot.is_collision_free(&b) {
-        return;
+        return false;
     }
     // The pieces kept of the cut segments are checked again: at their own discretization the
     // interpolated points differ from the ones checked on the whole segment.
@@ -124,7 +143,7 @@ fn random_shortcut<R: Rng + ?Sized>(
         || !segment_interior_free(robot, &path[ia], &a, resolution)
         || !segment_interior_free(robot, &b, &path[ib + 1], resolution)
     {
-        return;
+        return false;
     }
     let mut out = Vec::with_capacity(path.len() + 2);
     out.extend_from_slice(&path[..=ia]);
@@ -132,6 +151,7 @@ fn random_shortcut<R: Rng + ?Sized>(
     out.push(b);
     out.extend_from_slice(&path[ib + 1..]);
     *path = out;
+    true
 }
 
 /// Drop consecutive duplicates and interior points that lie on the segment between their neighbours.
@@ -204,7 +224,11 @@ mod tests {
             [0.0, -0.8, 0.0, -0.5, 0.0, 1.5, 0.0],
         ];
         assert!(path_collision(&r, &path, 0.05).is_none());
-        let cfg = ShortcutConfig { greedy: false, iterations: 64 };
+        let cfg = ShortcutConfig {
+            greedy: false,
+            iterations: 64,
+            patience: 64,
+        };
         let run = |seed| {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             shortcut(&r, &path, 0.05, &cfg, &mut rng)
