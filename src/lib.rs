@@ -9,6 +9,7 @@
 //! - [`trajectory`]: the trajectory type, derivatives, timing;
 //! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere.
 
+pub mod data;
 pub mod embodiment;
 pub mod plan;
 pub mod problem;

@@ -16,12 +16,15 @@ struct Cli {
 enum Command {
     /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
     Fk(cli::fk::Args),
+    /// Generate a training dataset (safetensors shards + manifest.json) with the classical planners.
+    GenData(cli::gen_data::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => cli::fk::run(args),
+        Command::GenData(args) => cli::gen_data::run(args),
     };
     match result {
         Ok(code) => code,

@@ -222,7 +222,7 @@ pub fn sample_failure<R: Rng + ?Sized>(
 }
 
 /// Options of the start–goal draws.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PairConfig {
     /// Most configuration draws for one collision-free configuration.
     pub max_configuration_tries: usize,
@@ -239,7 +239,6 @@ pub struct PairConfig {
     pub length: (f64, f64),
     /// Constrained: random IK seeds tried for the start pose.
     pub ik_restarts: usize,
-    #[serde(skip)]
     pub ik: IkConfig,
 }
 

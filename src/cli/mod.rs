@@ -1,6 +1,7 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
 pub mod fk;
+pub mod gen_data;
 
 
 /// Exit status for bad input (a message on stderr names the field and the reason).

@@ -18,7 +18,7 @@ use crate::robot::{DOF, Joints, Robot, Transform};
 use nalgebra::Translation3;
 
 /// Options of the planner.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct CartesianConfig {
     /// Waypoints of the path, start and goal included.
     pub waypoints: usize,

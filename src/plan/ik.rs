@@ -21,7 +21,7 @@ use nalgebra::{Matrix6, OMatrix, Rotation3, SMatrix, Translation3, U6, U7, Vecto
 type JVec = SMatrix<f64, DOF, 1>;
 
 /// Options of the solver.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct IkConfig {
     pub max_iterations: usize,
     /// Converged when the TCP is this close to the target position (m) ...

@@ -15,7 +15,7 @@ use crate::robot::{Joints, Robot};
 use rand::{Rng, RngExt};
 
 /// Options of the smoother.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct ShortcutConfig {
     /// Run the greedy pass first.
     pub greedy: bool,

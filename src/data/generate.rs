@@ -1,0 +1,365 @@
+//! One training sample from its seed (paper §III-C, Algorithm 2, with the training variant of the
+//! failure): draw a failure condition, plan under it (or under the nominal limits with its locks),
+//! time the path with minimum jerk onto the horizon, filter for validity, tighten the failed joints'
+//! limits to what the trajectory used, and check the result with the validator against its own ξ.
+//!
+//! Everything is a function of `(config, task, seed)`: [`generate_sample`] regenerates any stored sample
+//! alone.
+
+use crate::embodiment::Embodiment;
+use crate::plan::{self, CartesianConfig, PlanError, RrtConfig, cartesian, rrt_connect};
+use crate::problem::{Problem, Task};
+use crate::robot::{DOF, Joints, Robot};
+use crate::sampling::{
+    self, FailureCondition, FailureDistribution, PairConfig, PairError,
+    TighteningConfig,
+};
+use crate::trajectory::Trajectory;
+use crate::trajectory::timing::{self, TimingError};
+use crate::validate::Validator;
+use rand::RngExt;
+use serde::Serialize;
+
+/// The paper's validity filter (§III-C, "Task Validity Filtering"), applied before the validator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FilterConfig {
+    /// Unconstrained: smallest TCP manipulability sqrt(det(J Jᵀ)) allowed at any waypoint. 0.001 cuts
+    /// the ~2 % most singular uniform configurations (the median is 0.031).
+    pub min_manipulability_unconstrained: f64,
+    /// Constrained: the same, higher (pushing and wiping need dexterity); level poses have a median of
+    /// 0.075 and a 1st percentile of 0.021.
+    pub min_manipulability_constrained: f64,
+    /// Unconstrained: the last waypoint must be the goal within this distance (max-norm, rad).
+    pub goal_tolerance: f64,
+    /// Constrained: largest change of TCP orientation from the start, ‖R_t − R_s‖_F.
+    pub max_orientation_change: f64,
+    /// Constrained: smallest path efficiency, TCP chord / TCP arc length.
+    pub min_path_efficiency: f64,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig {
+            min_manipulability_unconstrained: 0.001,
+            min_manipulability_constrained: 0.01,
+            goal_tolerance: 1e-3,
+            max_orientation_change: 0.1,
+            min_path_efficiency: 0.95,
+        }
+    }
+}
+
+/// Everything one sample depends on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SampleConfig {
+    /// Waypoints per trajectory (T).
+    pub horizon: usize,
+    /// Seconds from the first to the last waypoint.
+    pub duration: f64,
+    /// Share of unconstrained problems drawn with an invalid straight joint-space segment.
+    pub hard_share: f64,
+    /// Probability of planning under the drawn failure (its reduced ranges and one-sided velocity
+    /// directions) rather than under the nominal limits with only its locks. Tightening follows either.
+    pub plan_under_drawn: f64,
+    /// Largest corner blend of the minimum-jerk timing of an RRT path, rad (a cut corner leaves the
+    /// collision-checked polyline by at most half of it).
+    pub max_blend: f64,
+    pub failure: FailureDistribution,
+    pub tightening: TighteningConfig,
+    pub pairs: PairConfig,
+    pub filter: FilterConfig,
+    pub rrt: RrtConfig,
+    pub cartesian: CartesianConfig,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        SampleConfig {
+            horizon: 64,
+            duration: 5.0,
+            hard_share: DEFAULT_HARD_SHARE,
+            plan_under_drawn: 0.5,
+            max_blend: 0.2,
+            failure: FailureDistribution::default(),
+            tightening: TighteningConfig::default(),
+            pairs: PairConfig::default(),
+            filter: FilterConfig::default(),
+            // Iterations only: a wall-time budget would make the output depend on the machine's load.
+            rrt: RrtConfig {
+                max_time: None,
+                max_iterations: 5_000,
+                ..RrtConfig::default()
+            },
+            cartesian: CartesianConfig::default(),
+        }
+    }
+}
+
+/// Default share of unconstrained problems whose straight segment is invalid (see the README).
+pub const DEFAULT_HARD_SHARE: f64 = 0.5;
+
+/// A kept sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    pub task: Task,
+    pub seed: u64,
+    pub trajectory: Trajectory,
+    /// The ξ stored with the trajectory (after tightening).
+    pub embodiment: Embodiment,
+    /// The ξ the trajectory was planned under.
+    pub planned: Embodiment,
+    pub condition: FailureCondition,
+    /// Drawn as a hard problem (unconstrained only).
+    pub hard: bool,
+    /// Whether the straight joint-space segment from start to goal is invalid.
+    pub straight_invalid: bool,
+    pub start: Joints,
+    pub goal: Joints,
+}
+
+/// Why a slot produced no sample.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    #[error("no start–goal pair: {0}")]
+    Pair(#[from] PairError),
+    #[error("planner: {0}")]
+    Plan(#[from] PlanError),
+    #[error("timing: {0}")]
+    Timing(#[from] TimingError),
+    #[error("filter: {what} = {value:.4} (limit {limit})")]
+    Filter {
+        what: &'static str,
+        value: f64,
+        limit: f64,
+    },
+    #[error("validator: {0}")]
+    Invalid(String),
+}
+
+impl Rejection {
+    /// A short key for the manifest's rejection histogram.
+    pub fn key(&self) -> String {
+        match self {
+            Rejection::Pair(PairError::NoFreeConfiguration { .. }) => "pair:no_free_configuration".into(),
+            Rejection::Pair(PairError::NoHardPair { .. }) => "pair:no_hard_pair".into(),
+            Rejection::Pair(PairError::ConstrainedInfeasible { .. }) => "pair:constrained_infeasible".into(),
+            Rejection::Plan(e) => format!(
+                "plan:{}",
+                match e {
+                    PlanError::Exhausted { .. } => "exhausted",
+                    PlanError::IkFailed { .. } => "ik_failed",
+                    PlanError::Discontinuity { .. } => "discontinuity",
+                    PlanError::PathCollision { .. } => "collision",
+                    PlanError::GoalOffConstraint { .. } => "goal_off_constraint",
+                    _ => "invalid_input",
+                }
+            ),
+            Rejection::Timing(_) => "timing".into(),
+            Rejection::Filter { what, .. } => format!("filter:{what}"),
+            Rejection::Invalid(check) => format!("validator:{check}"),
+        }
+    }
+}
+
+/// The nominal limits with only the locks of `e`.
+fn nominal_with_locks(robot: &Robot, e: &Embodiment) -> Embodiment {
+    let mut n = Embodiment::nominal(&robot.limits);
+    for j in 0..DOF {
+        if e.is_locked(j) {
+            n.q_min[j] = e.q_min[j];
+            n.q_max[j] = e.q_max[j];
+        }
+    }
+    n
+}
+
+/// Generate the sample of slot `seed` for `task`; the same arguments always give the same result.
+/// A returned sample has passed the validity filter and the validator against its own ξ.
+pub fn generate_sample(
+    robot: &Robot,
+    config: &SampleConfig,
+    task: Task,
+    seed: u64,
+) -> Result<Sample, Rejection> {
+    let sample = draft_sample(robot, config, task, seed)?.quantized()?;
+    let problem = sample.problem(config.duration)?;
+    validate(robot, &problem, &sample.trajectory)?;
+    Ok(sample)
+}
+
+fn f32_round(q: &Joints) -> Joints {
+    q.map(|v| v as f32 as f64)
+}
+
+impl Sample {
+    /// The sample as the shards store it: positions, velocities and ξ rounded to f32 (start and goal
+    /// are the first and last waypoints). The validator runs on this form, so that what is read back
+    /// from a shard passes it.
+    pub fn quantized(mut self) -> Result<Sample, Rejection> {
+        let t = &self.trajectory;
+        let positions: Vec<Joints> = t.positions.iter().map(f32_round).collect();
+        let velocities = t
+            .velocities
+            .as_ref()
+            .map(|v| v.iter().map(f32_round).collect::<Vec<_>>());
+        self.trajectory = Trajectory::new(t.times.clone(), positions, velocities, None)
+            .map_err(|e| Rejection::Invalid(format!("trajectory: {e}")))?;
+        let e = &self.embodiment;
+        self.embodiment = Embodiment {
+            q_min: f32_round(&e.q_min),
+            q_max: f32_round(&e.q_max),
+            qd_min: f32_round(&e.qd_min),
+            qd_max: f32_round(&e.qd_max),
+        };
+        self.start = self.trajectory.positions[0];
+        self.goal = self.trajectory.positions[self.trajectory.len() - 1];
+        Ok(self)
+    }
+
+    /// The problem the sample solves, with its own ξ.
+    pub fn problem(&self, duration: f64) -> Result<Problem, Rejection> {
+        Problem::new(self.start, self.goal, self.embodiment, self.task, duration)
+            .map_err(|e| Rejection::Invalid(format!("problem: {e}")))
+    }
+}
+
+/// [`generate_sample`] without the final validator run: draw, plan, time, filter, tighten.
+pub fn draft_sample(
+    robot: &Robot,
+    config: &SampleConfig,
+    task: Task,
+    seed: u64,
+) -> Result<Sample, Rejection> {
+    let mut rng = sampling::rng(seed);
+    let condition = sampling::sample_failure(&robot.limits, &config.failure, &mut rng);
+    let planned = if rng.random_bool(config.plan_under_drawn) {
+        condition.embodiment
+    } else {
+        nominal_with_locks(robot, &condition.embodiment)
+    };
+    let hard = task == Task::Unconstrained && rng.random_bool(config.hard_share);
+    let planner_seed: u64 = rng.random();
+    let (start, goal, trajectory) = match task {
+        Task::Unconstrained => {
+            let pair = if hard {
+                sampling::draw_hard_unconstrained_pair(robot, &planned, &mut rng, &config.pairs)?
+            } else {
+                sampling::draw_unconstrained_pair(robot, &planned, &mut rng, &config.pairs)?
+            };
+            let rrt = RrtConfig {
+                seed: planner_seed,
+                ..config.rrt
+            };
+            let p = rrt_connect::plan(robot, &planned, &pair.start, &pair.goal, &rrt)?;
+            let t = timing::min_jerk_path_with(&p.path, config.duration, config.horizon, config.max_blend)?;
+            (pair.start, pair.goal, t)
+        }
+        Task::Constrained => {
+            let pair = sampling::draw_constrained_pair(robot, &planned, &mut rng, &config.pairs)?;
+            let p = cartesian::plan(robot, &planned, &pair.start, &pair.goal, &config.cartesian)?;
+            let t = timing::min_jerk_path_with(&p.path, config.duration, config.horizon, config.max_blend)?;
+            (pair.start, pair.goal, t)
+        }
+    };
+    filter(robot, &config.filter, task, &goal, &trajectory)?;
+    let embodiment = sampling::tighten_to_trajectory(
+        &robot.limits,
+        &planned,
+        &condition,
+        &trajectory,
+        &config.tightening,
+        &mut rng,
+    );
+    let straight_invalid = !(robot.is_collision_free(&start)
+        && robot.is_collision_free(&goal)
+        && plan::segment_interior_free(robot, &start, &goal, plan::DEFAULT_RESOLUTION));
+    Ok(Sample {
+        task,
+        seed,
+        trajectory,
+        embodiment,
+        planned,
+        condition,
+        hard,
+        straight_invalid,
+        start,
+        goal,
+    })
+}
+
+/// The validator against the sample's own ξ; the first failing check names the rejection.
+fn validate(robot: &Robot, problem: &Problem, trajectory: &Trajectory) -> Result<(), Rejection> {
+    match Validator::new(robot).first_failure(problem, trajectory) {
+        None => Ok(()),
+        Some(check) => Err(Rejection::Invalid(check.name.name().to_string())),
+    }
+}
+
+/// The paper's task validity filter.
+pub fn filter(
+    robot: &Robot,
+    f: &FilterConfig,
+    task: Task,
+    goal: &Joints,
+    t: &Trajectory,
+) -> Result<(), Rejection> {
+    let tcp = robot.tcp_link();
+    let min_m = t
+        .positions
+        .iter()
+        .map(|q| robot.manipulability(q, tcp))
+        .fold(f64::INFINITY, f64::min);
+    let limit = match task {
+        Task::Unconstrained => f.min_manipulability_unconstrained,
+        Task::Constrained => f.min_manipulability_constrained,
+    };
+    if min_m < limit {
+        return Err(Rejection::Filter {
+            what: "manipulability",
+            value: min_m,
+            limit,
+        });
+    }
+    match task {
+        Task::Unconstrained => {
+            let last = t.positions[t.len() - 1];
+            let miss = (0..DOF).map(|j| (last[j] - goal[j]).abs()).fold(0.0, f64::max);
+            if miss > f.goal_tolerance {
+                return Err(Rejection::Filter {
+                    what: "goal_reached",
+                    value: miss,
+                    limit: f.goal_tolerance,
+                });
+            }
+        }
+        Task::Constrained => {
+            let poses: Vec<_> = t.positions.iter().map(|q| robot.tcp(q)).collect();
+            let r0 = *poses[0].rotation.matrix();
+            let turn = poses
+                .iter()
+                .map(|p| (p.rotation.matrix() - r0).norm())
+                .fold(0.0, f64::max);
+            if turn > f.max_orientation_change {
+                return Err(Rejection::Filter {
+                    what: "orientation_change",
+                    value: turn,
+                    limit: f.max_orientation_change,
+                });
+            }
+            let arc: f64 = poses
+                .windows(2)
+                .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
+                .sum();
+            let chord = (poses[poses.len() - 1].translation.vector - poses[0].translation.vector).norm();
+            let efficiency = if arc > 0.0 { chord / arc } else { 1.0 };
+            if efficiency < f.min_path_efficiency {
+                return Err(Rejection::Filter {
+                    what: "path_efficiency",
+                    value: efficiency,
+                    limit: f.min_path_efficiency,
+                });
+            }
+        }
+    }
+    Ok(())
+}
