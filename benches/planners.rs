@@ -7,6 +7,7 @@
 //! per-problem medians. `cargo bench --bench planners`.
 
 use criterion::{Criterion, criterion_group};
+use deft::data::{self, GenConfig, TaskSelection};
 use deft::plan::{CartesianConfig, RrtConfig, cartesian, distance, path_length, rrt_connect};
 use deft::sampling::{self, PairConfig};
 use deft::{Embodiment, Joints, Robot};
@@ -196,6 +197,36 @@ fn rrt_summary() {
     );
 }
 
+/// `deft gen-data` throughput per task on all cores (the library call the command makes).
+fn generation_summary() {
+    let robot = Robot::panda().expect("robot");
+    let threads = rayon::current_num_threads();
+    for (name, task, count) in [
+        ("unconstrained", TaskSelection::Unconstrained, 1000),
+        ("constrained", TaskSelection::Constrained, 1000),
+        ("both", TaskSelection::Both, 1000),
+    ] {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let config = GenConfig {
+            count,
+            task,
+            seed: 1,
+            ..GenConfig::default()
+        };
+        let t = Instant::now();
+        let m = data::generate(&robot, &config, dir.path(), &|_| {}).expect("generate");
+        let wall = t.elapsed().as_secs_f64();
+        println!(
+            "gen-data/{name}: {} trajectories in {wall:.2} s on {threads} threads: {:.0} trajectories/s, \
+             acceptance {:.3} ({} attempts)",
+            m.count,
+            m.count as f64 / wall,
+            m.stats.acceptance_rate,
+            m.stats.attempts
+        );
+    }
+}
+
 fn benches(c: &mut Criterion) {
     let robot = Robot::panda().expect("robot");
     let e = Embodiment::nominal(&robot.limits);
@@ -253,6 +284,7 @@ criterion_group! {
 
 fn main() {
     rrt_summary();
+    generation_summary();
     if std::env::args().any(|a| a == "--summary-only") {
         return;
     }

@@ -484,8 +484,8 @@ impl Default for TighteningConfig {
 /// - angle failures: the position range becomes [min − m₁, max + m₂] of the joint's observed positions,
 ///   inside the planning range; a locked joint stays locked;
 /// - velocity failures: the velocity bounds become the observed extremes (of the given velocities and
-///   of the finite differences, so that the validator's velocity checks hold by construction) × (1 + m)
-///   + a, inside the nominal range; a joint that moved monotonically gets a one-sided range with
+///   of the finite differences, so that the validator's velocity checks hold by construction) times
+///   (1 + m) plus a, inside the nominal range; a joint that moved monotonically gets a one-sided range with
 ///   probability `one_sided_share`, otherwise a symmetric one.
 pub fn tighten_to_trajectory<R: Rng + ?Sized>(
     limits: &NominalLimits,

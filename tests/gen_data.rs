@@ -18,8 +18,12 @@ fn config(count: usize, seed: u64) -> GenConfig {
 }
 
 fn run(robot: &Robot, config: &GenConfig, out: &Path, threads: usize) -> data::Manifest {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    pool.install(|| data::generate(robot, config, out, &|_| {})).unwrap()
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| data::generate(robot, config, out, &|_| {}))
+        .unwrap()
 }
 
 #[test]
@@ -42,19 +46,28 @@ fn every_stored_trajectory_passes_the_validator_with_its_own_xi() {
         for s in &shard.samples {
             let xi = Embodiment::from_xi(&s.embodiment, &robot.limits).unwrap();
             let times = (0..shard.horizon).map(|k| k as f64 * shard.dt).collect();
-            let t = Trajectory::new(times, s.positions.clone(), Some(s.velocities.clone()), None).unwrap();
+            let t = Trajectory::new(times, s.positions.clone(), Some(s.velocities.clone()), None)
+                .unwrap();
             let task = Task::from_index(s.task as usize).unwrap();
             let (start, goal) = (s.positions[0], s.positions[shard.horizon - 1]);
             let problem = Problem::new(start, goal, xi, task, 5.0).unwrap();
             let report = validator.validate(&problem, &t);
             assert!(report.valid, "sample seed {}: {}", s.seed, report.summary());
             // Rest to rest.
-            assert!(s.velocities[0].iter().chain(&s.velocities[shard.horizon - 1]).all(|v| v.abs() < 1e-6));
+            assert!(
+                s.velocities[0]
+                    .iter()
+                    .chain(&s.velocities[shard.horizon - 1])
+                    .all(|v| v.abs() < 1e-6)
+            );
             // A locked joint never moves.
             for j in 0..DOF {
                 if xi.is_locked(j) {
                     locked_seen += 1;
-                    assert!(s.positions.iter().all(|q| q[j] == start[j]), "joint {j} moved");
+                    assert!(
+                        s.positions.iter().all(|q| q[j] == start[j]),
+                        "joint {j} moved"
+                    );
                     assert!(s.velocities.iter().all(|v| v[j].abs() < 1e-9));
                 }
             }
@@ -65,13 +78,20 @@ fn every_stored_trajectory_passes_the_validator_with_its_own_xi() {
         }
     }
     assert_eq!(tasks, [24, 24]);
-    assert!(locked_seen > 0, "no locked joint in 48 samples: the check above never ran");
+    assert!(
+        locked_seen > 0,
+        "no locked joint in 48 samples: the check above never ran"
+    );
 }
 
 #[test]
 fn same_seed_same_bytes_with_one_and_two_threads() {
     let robot = Robot::panda().unwrap();
-    let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
     let cfg = config(40, 5);
     let m1 = run(&robot, &cfg, a.path(), 1);
     let m2 = run(&robot, &cfg, b.path(), 2);
@@ -79,7 +99,10 @@ fn same_seed_same_bytes_with_one_and_two_threads() {
     let mut files: Vec<String> = m1.shards.iter().map(|s| s.file.clone()).collect();
     files.push("manifest.json".into());
     for f in &files {
-        let (x, y) = (std::fs::read(a.path().join(f)).unwrap(), std::fs::read(b.path().join(f)).unwrap());
+        let (x, y) = (
+            std::fs::read(a.path().join(f)).unwrap(),
+            std::fs::read(b.path().join(f)).unwrap(),
+        );
         assert!(x == y, "{f} differs between 1 and 2 threads");
     }
     // Another seed gives other data.
@@ -129,7 +152,10 @@ fn manifest_follows_the_dataset_format() {
     assert_eq!(m["horizon"], 64);
     assert!((m["dt"].as_f64().unwrap() - 0.07936507936507936).abs() < 1e-15);
     assert_eq!(m["joint_names"].as_array().unwrap().len(), 7);
-    assert_eq!(m["task_order"], serde_json::json!(["unconstrained", "constrained"]));
+    assert_eq!(
+        m["task_order"],
+        serde_json::json!(["unconstrained", "constrained"])
+    );
     assert_eq!(m["shards"][0]["file"], "shard-00000.safetensors");
     assert_eq!(m["params"]["seed"], 8);
     assert_eq!(m["params"]["task"], "unconstrained");
@@ -143,11 +169,25 @@ fn manifest_follows_the_dataset_format() {
     // Every kept sample was drawn hard, so none of them is solved by the straight segment.
     assert_eq!(u["hard"], 10);
     assert_eq!(u["straight_segment_invalid"], 10);
-    let k_total: u64 = stats["k_histogram"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
-    let t_total: u64 =
-        stats["failure_type_histogram"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    let k_total: u64 = stats["k_histogram"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    let t_total: u64 = stats["failure_type_histogram"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
     assert_eq!((k_total, t_total), (10, 10));
-    let rejected: u64 = u["rejections"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    let rejected: u64 = u["rejections"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
     assert_eq!(rejected + 10, attempts);
 }
 
@@ -158,7 +198,19 @@ fn bad_options_are_refused() {
     let mut cfg = config(4, 1);
     cfg.sample.hard_share = 1.5;
     let err = data::generate(&robot, &cfg, dir.path(), &|_| {}).unwrap_err();
-    assert!(matches!(err, data::DataError::BadOption { name: "hard_share", .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            data::DataError::BadOption {
+                name: "hard_share",
+                ..
+            }
+        ),
+        "{err}"
+    );
     let err = data::generate(&robot, &config(0, 1), dir.path(), &|_| {}).unwrap_err();
-    assert!(matches!(err, data::DataError::BadOption { name: "count", .. }), "{err}");
+    assert!(
+        matches!(err, data::DataError::BadOption { name: "count", .. }),
+        "{err}"
+    );
 }

@@ -11,8 +11,7 @@ use crate::plan::{self, CartesianConfig, PlanError, RrtConfig, cartesian, rrt_co
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};
 use crate::sampling::{
-    self, FailureCondition, FailureDistribution, PairConfig, PairError,
-    TighteningConfig,
+    self, FailureCondition, FailureDistribution, PairConfig, PairError, TighteningConfig,
 };
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::{self, TimingError};
@@ -140,9 +139,13 @@ impl Rejection {
     /// A short key for the manifest's rejection histogram.
     pub fn key(&self) -> String {
         match self {
-            Rejection::Pair(PairError::NoFreeConfiguration { .. }) => "pair:no_free_configuration".into(),
+            Rejection::Pair(PairError::NoFreeConfiguration { .. }) => {
+                "pair:no_free_configuration".into()
+            }
             Rejection::Pair(PairError::NoHardPair { .. }) => "pair:no_hard_pair".into(),
-            Rejection::Pair(PairError::ConstrainedInfeasible { .. }) => "pair:constrained_infeasible".into(),
+            Rejection::Pair(PairError::ConstrainedInfeasible { .. }) => {
+                "pair:constrained_infeasible".into()
+            }
             Rejection::Plan(e) => format!(
                 "plan:{}",
                 match e {
@@ -251,13 +254,23 @@ pub fn draft_sample(
                 ..config.rrt
             };
             let p = rrt_connect::plan(robot, &planned, &pair.start, &pair.goal, &rrt)?;
-            let t = timing::min_jerk_path_with(&p.path, config.duration, config.horizon, config.max_blend)?;
+            let t = timing::min_jerk_path_with(
+                &p.path,
+                config.duration,
+                config.horizon,
+                config.max_blend,
+            )?;
             (pair.start, pair.goal, t)
         }
         Task::Constrained => {
             let pair = sampling::draw_constrained_pair(robot, &planned, &mut rng, &config.pairs)?;
             let p = cartesian::plan(robot, &planned, &pair.start, &pair.goal, &config.cartesian)?;
-            let t = timing::min_jerk_path_with(&p.path, config.duration, config.horizon, config.max_blend)?;
+            let t = timing::min_jerk_path_with(
+                &p.path,
+                config.duration,
+                config.horizon,
+                config.max_blend,
+            )?;
             (pair.start, pair.goal, t)
         }
     };
@@ -323,7 +336,9 @@ pub fn filter(
     match task {
         Task::Unconstrained => {
             let last = t.positions[t.len() - 1];
-            let miss = (0..DOF).map(|j| (last[j] - goal[j]).abs()).fold(0.0, f64::max);
+            let miss = (0..DOF)
+                .map(|j| (last[j] - goal[j]).abs())
+                .fold(0.0, f64::max);
             if miss > f.goal_tolerance {
                 return Err(Rejection::Filter {
                     what: "goal_reached",
@@ -350,7 +365,8 @@ pub fn filter(
                 .windows(2)
                 .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
                 .sum();
-            let chord = (poses[poses.len() - 1].translation.vector - poses[0].translation.vector).norm();
+            let chord =
+                (poses[poses.len() - 1].translation.vector - poses[0].translation.vector).norm();
             let efficiency = if arc > 0.0 { chord / arc } else { 1.0 };
             if efficiency < f.min_path_efficiency {
                 return Err(Rejection::Filter {

@@ -50,7 +50,9 @@ impl std::str::FromStr for TaskSelection {
             "unconstrained" => Ok(TaskSelection::Unconstrained),
             "constrained" => Ok(TaskSelection::Constrained),
             "both" => Ok(TaskSelection::Both),
-            other => Err(format!("unknown task `{other}`: expected unconstrained, constrained or both")),
+            other => Err(format!(
+                "unknown task `{other}`: expected unconstrained, constrained or both"
+            )),
         }
     }
 }
@@ -91,14 +93,19 @@ pub enum DataError {
     #[error(transparent)]
     Shard(#[from] ShardError),
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("option {name} = {value}: {reason}")]
     BadOption {
         name: &'static str,
         value: String,
         reason: &'static str,
     },
-    #[error("{task}: only {accepted} samples accepted in {attempts} attempts (max_attempts): acceptance too low")]
+    #[error(
+        "{task}: only {accepted} samples accepted in {attempts} attempts (max_attempts): acceptance too low"
+    )]
     TooManyAttempts {
         task: &'static str,
         accepted: usize,
@@ -137,8 +144,14 @@ impl TaskStats {
                 self.accepted += 1;
                 self.hard += s.hard as usize;
                 self.straight_segment_invalid += s.straight_invalid as usize;
-                *self.failure_type_histogram.entry(s.condition.kind.name().into()).or_default() += 1;
-                *self.k_histogram.entry(s.condition.k().to_string()).or_default() += 1;
+                *self
+                    .failure_type_histogram
+                    .entry(s.condition.kind.name().into())
+                    .or_default() += 1;
+                *self
+                    .k_histogram
+                    .entry(s.condition.k().to_string())
+                    .or_default() += 1;
                 self.with_locked_joint += (0..DOF).any(|j| s.embodiment.is_locked(j)) as usize;
                 self.with_one_sided_velocity += (0..DOF)
                     .any(|j| s.embodiment.qd_min[j] >= 0.0 || s.embodiment.qd_max[j] <= 0.0)
@@ -165,7 +178,11 @@ impl Stats {
     fn update_totals(&mut self) {
         self.attempts = self.by_task.values().map(|t| t.attempts).sum();
         self.accepted = self.by_task.values().map(|t| t.accepted).sum();
-        self.acceptance_rate = if self.attempts > 0 { self.accepted as f64 / self.attempts as f64 } else { 0.0 };
+        self.acceptance_rate = if self.attempts > 0 {
+            self.accepted as f64 / self.attempts as f64
+        } else {
+            0.0
+        };
         self.failure_type_histogram.clear();
         self.k_histogram.clear();
         for t in self.by_task.values() {
@@ -271,7 +288,13 @@ impl Stream {
 }
 
 fn check_config(c: &GenConfig) -> Result<(), DataError> {
-    let bad = |name, value: String, reason| Err(DataError::BadOption { name, value, reason });
+    let bad = |name, value: String, reason| {
+        Err(DataError::BadOption {
+            name,
+            value,
+            reason,
+        })
+    };
     if c.count == 0 {
         return bad("count", "0".into(), "must be at least 1");
     }
@@ -279,13 +302,25 @@ fn check_config(c: &GenConfig) -> Result<(), DataError> {
         return bad("shard_size", "0".into(), "must be at least 1");
     }
     if !(0.0..=1.0).contains(&c.sample.hard_share) {
-        return bad("hard_share", c.sample.hard_share.to_string(), "is a share: use [0, 1]");
+        return bad(
+            "hard_share",
+            c.sample.hard_share.to_string(),
+            "is a share: use [0, 1]",
+        );
     }
     if c.sample.horizon < 2 {
-        return bad("horizon", c.sample.horizon.to_string(), "must be at least 2");
+        return bad(
+            "horizon",
+            c.sample.horizon.to_string(),
+            "must be at least 2",
+        );
     }
     if !(c.sample.duration.is_finite() && c.sample.duration > 0.0) {
-        return bad("duration", c.sample.duration.to_string(), "must be a positive number of seconds");
+        return bad(
+            "duration",
+            c.sample.duration.to_string(),
+            "must be a positive number of seconds",
+        );
     }
     Ok(())
 }
@@ -344,7 +379,10 @@ pub fn generate(
         let needed = quota[s] - written_per_task[s];
         let sample = streams[s].next_sample(robot, config, needed)?;
         let t = &sample.trajectory;
-        let velocities = t.velocities.clone().unwrap_or_else(|| t.central_velocities());
+        let velocities = t
+            .velocities
+            .clone()
+            .unwrap_or_else(|| t.central_velocities());
         buffer.push(ShardSample {
             positions: t.positions.clone(),
             velocities,
@@ -357,7 +395,10 @@ pub fn generate(
         if buffer.len() == config.shard_size || written == config.count {
             let file = shard_name(shards.len());
             write_shard(&out.join(&file), &buffer, horizon, dt, &robot.joint_names)?;
-            shards.push(ShardEntry { file, count: buffer.len() });
+            shards.push(ShardEntry {
+                file,
+                count: buffer.len(),
+            });
             buffer.clear();
         }
         progress(Progress {
@@ -368,7 +409,9 @@ pub fn generate(
     }
     let mut stats = Stats::default();
     for st in &streams {
-        stats.by_task.insert(st.task.name().into(), st.stats.clone());
+        stats
+            .by_task
+            .insert(st.task.name().into(), st.stats.clone());
     }
     stats.update_totals();
     let manifest = Manifest {

@@ -7,8 +7,8 @@
 //! every key is written in sorted order. The files are read back with the `safetensors` crate
 //! ([`read_shard`]), which is what the tests check them with.
 
-use crate::robot::{DOF, Joints};
 use crate::embodiment::XI_LEN;
+use crate::robot::{DOF, Joints};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -75,7 +75,11 @@ pub fn write_shard(
     for (index, s) in samples.iter().enumerate() {
         for found in [s.positions.len(), s.velocities.len()] {
             if found != horizon {
-                return Err(ShardError::Horizon { index, found, horizon });
+                return Err(ShardError::Horizon {
+                    index,
+                    found,
+                    horizon,
+                });
             }
         }
     }
@@ -134,7 +138,8 @@ pub fn write_shard(
     {
         let file = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
         let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
-        w.write_all(&(header_bytes.len() as u64).to_le_bytes()).map_err(io_err(&tmp))?;
+        w.write_all(&(header_bytes.len() as u64).to_le_bytes())
+            .map_err(io_err(&tmp))?;
         w.write_all(&header_bytes).map_err(io_err(&tmp))?;
         for (_, _, _, data) in &tensors {
             w.write_all(data).map_err(io_err(&tmp))?;
@@ -157,7 +162,10 @@ pub fn read_shard(path: &Path) -> Result<Shard, ShardError> {
     let st = SafeTensors::deserialize(&bytes).map_err(|e| fmt(e.to_string()))?;
     let md = meta.metadata().clone().unwrap_or_default();
     if md.get("schema").map(String::as_str) != Some(SHARD_SCHEMA) {
-        return Err(fmt(format!("schema {:?}, expected {SHARD_SCHEMA}", md.get("schema"))));
+        return Err(fmt(format!(
+            "schema {:?}, expected {SHARD_SCHEMA}",
+            md.get("schema")
+        )));
     }
     let horizon: usize = md
         .get("horizon")
@@ -174,9 +182,18 @@ pub fn read_shard(path: &Path) -> Result<Shard, ShardError> {
     let tensor = |name: &str, dtype: Dtype, width: usize| {
         let t = st.tensor(name).map_err(|e| fmt(format!("{name}: {e}")))?;
         if t.dtype() != dtype {
-            return Err(fmt(format!("{name}: dtype {:?}, expected {dtype:?}", t.dtype())));
+            return Err(fmt(format!(
+                "{name}: dtype {:?}, expected {dtype:?}",
+                t.dtype()
+            )));
         }
-        Ok((t.shape().to_vec(), t.data().chunks_exact(width).map(<[u8]>::to_vec).collect::<Vec<_>>()))
+        Ok((
+            t.shape().to_vec(),
+            t.data()
+                .chunks_exact(width)
+                .map(<[u8]>::to_vec)
+                .collect::<Vec<_>>(),
+        ))
     };
     let (seed_shape, seeds) = tensor("seed", Dtype::U64, 8)?;
     let m = seed_shape.first().copied().unwrap_or(0);
@@ -244,6 +261,16 @@ mod tests {
         assert_eq!(u64::from_le_bytes(first[..8].try_into().unwrap()) % 8, 0);
         // A wrong horizon is refused.
         let err = write_shard(&path, &samples, 5, 0.25, &names).unwrap_err();
-        assert!(matches!(err, ShardError::Horizon { index: 0, found: 4, horizon: 5 }), "{err}");
+        assert!(
+            matches!(
+                err,
+                ShardError::Horizon {
+                    index: 0,
+                    found: 4,
+                    horizon: 5
+                }
+            ),
+            "{err}"
+        );
     }
 }

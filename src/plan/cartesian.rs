@@ -175,8 +175,8 @@ pub fn plan_at(
     }
     path.push(goal);
     for (k, w) in path.windows(2).enumerate() {
-        for j in 0..DOF {
-            let step = (w[1][j] - w[0][j]).abs();
+        for (j, (a, b)) in w[0].iter().zip(&w[1]).enumerate() {
+            let step = (b - a).abs();
             if step > config.max_joint_step {
                 return Err(PlanError::Discontinuity {
                     waypoint: k,
@@ -219,6 +219,8 @@ fn check_fractions(f: &[f64]) -> Result<(), PlanError> {
     if f[f.len() - 1] != 1.0 {
         return bad(f[f.len() - 1], "the last fraction must be 1");
     }
+    // Written negated so that NaN fails too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if let Some(w) = f.windows(2).find(|w| !(w[1] >= w[0])) {
         return bad(w[1], "fractions must not decrease");
     }
@@ -229,7 +231,7 @@ fn check_fractions(f: &[f64]) -> Result<(), PlanError> {
 mod tests {
     use super::*;
     use crate::embodiment::JointFailure;
-    use crate::plan::ik::{solve_level, tilt_of, yaw_of};
+    use crate::plan::ik::{solve_level, yaw_of};
     use std::f64::consts::PI;
 
     const READY: Joints = [
