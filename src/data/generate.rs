@@ -7,14 +7,14 @@
 //! alone.
 
 use crate::embodiment::Embodiment;
-use crate::plan::{self, CartesianConfig, PlanError, RrtConfig, cartesian, rrt_connect};
+use crate::plan::{self, BaselineConfig, BaselineError, CartesianConfig, PlanError, RrtConfig};
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};
 use crate::sampling::{
     self, FailureCondition, FailureDistribution, PairConfig, PairError, TighteningConfig,
 };
 use crate::trajectory::Trajectory;
-use crate::trajectory::timing::{self, TimingError};
+use crate::trajectory::timing::TimingError;
 use crate::validate::Validator;
 use rand::RngExt;
 use serde::Serialize;
@@ -242,37 +242,36 @@ pub fn draft_sample(
     };
     let hard = task == Task::Unconstrained && rng.random_bool(config.hard_share);
     let planner_seed: u64 = rng.random();
-    let (start, goal, trajectory) = match task {
+    let (start, goal) = match task {
         Task::Unconstrained => {
             let pair = if hard {
                 sampling::draw_hard_unconstrained_pair(robot, &planned, &mut rng, &config.pairs)?
             } else {
                 sampling::draw_unconstrained_pair(robot, &planned, &mut rng, &config.pairs)?
             };
-            let rrt = RrtConfig {
-                seed: planner_seed,
-                ..config.rrt
-            };
-            let p = rrt_connect::plan(robot, &planned, &pair.start, &pair.goal, &rrt)?;
-            let t = timing::min_jerk_path_with(
-                &p.path,
-                config.duration,
-                config.horizon,
-                config.max_blend,
-            )?;
-            (pair.start, pair.goal, t)
+            (pair.start, pair.goal)
         }
         Task::Constrained => {
             let pair = sampling::draw_constrained_pair(robot, &planned, &mut rng, &config.pairs)?;
-            let p = cartesian::plan(robot, &planned, &pair.start, &pair.goal, &config.cartesian)?;
-            let t = timing::min_jerk_path_with(
-                &p.path,
-                config.duration,
-                config.horizon,
-                config.max_blend,
-            )?;
-            (pair.start, pair.goal, t)
+            (pair.start, pair.goal)
         }
+    };
+    // The data comes from exactly the evaluation baseline, run under the planning ξ.
+    let problem = Problem::new(start, goal, planned, task, config.duration)
+        .map_err(|e| Rejection::Invalid(format!("problem: {e}")))?;
+    let baseline = BaselineConfig {
+        rrt: RrtConfig {
+            seed: planner_seed,
+            ..config.rrt
+        },
+        cartesian: config.cartesian,
+        waypoints: config.horizon,
+        max_blend: config.max_blend,
+    };
+    let trajectory = match plan::plan_baseline(robot, &problem, &baseline) {
+        Ok(b) => b.trajectory,
+        Err(BaselineError::Plan(e)) => return Err(e.into()),
+        Err(BaselineError::Timing(e)) => return Err(e.into()),
     };
     filter(robot, &config.filter, task, &goal, &trajectory)?;
     let embodiment = sampling::tighten_to_trajectory(

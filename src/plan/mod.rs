@@ -24,7 +24,105 @@ pub use rrt_connect::{RrtConfig, RrtPlan, RrtStats};
 pub use shortcut::ShortcutConfig;
 
 use crate::embodiment::{Embodiment, EmbodimentError};
+use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};
+use crate::trajectory::Trajectory;
+use crate::trajectory::timing::{self, TimingError};
+
+/// Which classical planner produced a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Planner {
+    RrtConnect,
+    Cartesian,
+}
+
+impl Planner {
+    pub fn name(self) -> &'static str {
+        match self {
+            Planner::RrtConnect => "rrt_connect",
+            Planner::Cartesian => "cartesian",
+        }
+    }
+}
+
+/// Options of [`plan_baseline`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct BaselineConfig {
+    pub rrt: RrtConfig,
+    pub cartesian: CartesianConfig,
+    /// Waypoints of the timed trajectory.
+    pub waypoints: usize,
+    /// Largest corner blend of the minimum-jerk timing, rad.
+    pub max_blend: f64,
+}
+
+impl Default for BaselineConfig {
+    fn default() -> Self {
+        BaselineConfig {
+            rrt: RrtConfig::default(),
+            cartesian: CartesianConfig::default(),
+            waypoints: 64,
+            max_blend: 0.2,
+        }
+    }
+}
+
+/// A baseline plan: the geometric path and its minimum-jerk timing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BaselinePlan {
+    pub planner: Planner,
+    pub path: Vec<Joints>,
+    pub trajectory: Trajectory,
+}
+
+/// Why the baseline produced no trajectory.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BaselineError {
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    #[error("timing: {0}")]
+    Timing(#[from] TimingError),
+}
+
+/// The classical baseline of EVALUATION.md §6: RRT-Connect for unconstrained problems, the
+/// straight-line Cartesian planner for constrained ones, both under ξ, timed with minimum jerk over the
+/// problem's `max_duration` (rest to rest, `waypoints` samples). The trajectory is not validated here:
+/// the caller runs the validator (a cut corner of the timing may leave the checked path).
+pub fn plan_baseline(
+    robot: &Robot,
+    problem: &Problem,
+    config: &BaselineConfig,
+) -> Result<BaselinePlan, BaselineError> {
+    let e = &problem.embodiment;
+    let (planner, path) = match problem.task {
+        Task::Unconstrained => (
+            Planner::RrtConnect,
+            rrt_connect::plan(robot, e, &problem.start, &problem.goal, &config.rrt)?.path,
+        ),
+        Task::Constrained => {
+            let c = CartesianConfig {
+                waypoints: config.waypoints.max(2),
+                ..config.cartesian
+            };
+            (
+                Planner::Cartesian,
+                cartesian::plan(robot, e, &problem.start, &problem.goal, &c)?.path,
+            )
+        }
+    };
+    let trajectory = timing::min_jerk_path_with(
+        &path,
+        problem.max_duration,
+        config.waypoints,
+        config.max_blend,
+    )?;
+    Ok(BaselinePlan {
+        planner,
+        path,
+        trajectory,
+    })
+}
 
 /// Tolerance on start/goal lying inside ξ (the validator's position tolerance).
 pub const RANGE_TOL: f64 = 1e-6;
@@ -460,6 +558,49 @@ mod tests {
             check_problem(&r, &bad, &READY, &g),
             Err(PlanError::Embodiment(_))
         ));
+    }
+
+    #[test]
+    fn baseline_plans_pass_the_validator_on_easy_problems() {
+        use crate::validate::Validator;
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::nominal(&r.limits);
+        let v = Validator::new(&r);
+        // Unconstrained: a detour is needed (the straight segment collides).
+        let pair = crate::sampling::draw_hard_unconstrained_pair(
+            &r,
+            &e,
+            &mut crate::sampling::rng(4),
+            &Default::default(),
+        )
+        .unwrap();
+        let (s, g) = (pair.start, pair.goal);
+        let p = Problem::new(s, g, e, Task::Unconstrained, 5.0).unwrap();
+        assert!(!r.motion_is_collision_free(&s, &g, 0.05));
+        let b = plan_baseline(&r, &p, &BaselineConfig::default()).unwrap();
+        assert_eq!(b.planner, Planner::RrtConnect);
+        assert!(b.path.len() > 2);
+        assert_eq!(b.trajectory.len(), 64);
+        let report = v.validate(&p, &b.trajectory);
+        assert!(report.valid, "{}", report.summary());
+        // Constrained: 20 cm along y at the ready pose's height.
+        let t = r.tcp(&READY);
+        let q = t.translation.vector;
+        let goal = ik::solve_level(
+            &r,
+            &e,
+            [q.x, q.y + 0.2, q.z],
+            0.0,
+            &READY,
+            &IkConfig::default(),
+        )
+        .unwrap()
+        .q;
+        let p = Problem::new(READY, goal, e, Task::Constrained, 5.0).unwrap();
+        let b = plan_baseline(&r, &p, &BaselineConfig::default()).unwrap();
+        assert_eq!(b.planner, Planner::Cartesian);
+        let report = v.validate(&p, &b.trajectory);
+        assert!(report.valid, "{}", report.summary());
     }
 
     #[test]
