@@ -10,9 +10,11 @@
 //! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere.
 
 pub mod data;
+pub mod diffusion;
 pub mod embodiment;
 pub mod plan;
 pub mod problem;
+pub mod refine;
 pub mod robot;
 pub mod sampling;
 pub mod trajectory;

@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "deft", version, about = "DEFT: failure-aware trajectory planning for the Franka Panda")]
+#[command(
+    name = "deft",
+    version,
+    about = "DEFT: failure-aware trajectory planning for the Franka Panda"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -18,6 +22,8 @@ enum Command {
     Fk(cli::fk::Args),
     /// Generate a training dataset (safetensors shards + manifest.json) with the classical planners.
     GenData(cli::gen_data::Args),
+    /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
+    BenchEngine(cli::bench_engine::Args),
 }
 
 fn main() -> ExitCode {
@@ -25,6 +31,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Fk(args) => cli::fk::run(args),
         Command::GenData(args) => cli::gen_data::run(args),
+        Command::BenchEngine(args) => cli::bench_engine::run(args),
     };
     match result {
         Ok(code) => code,

@@ -22,7 +22,6 @@ import platform
 import subprocess
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +46,16 @@ def git_commit() -> str:
         return out.stdout.strip() + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def lr_lambda(warmup: int, total: int):
@@ -122,6 +131,8 @@ def parse_args(argv=None):
     p.add_argument("--limit", type=int, default=None, help="use only the first N samples of the dataset")
     p.add_argument("--val-fraction", type=float, default=0.02, help="held-out share of the dataset")
     p.add_argument("--max-steps", type=int, default=20000)
+    p.add_argument("--stop-at", type=int, default=None,
+                   help="stop after this step as if interrupted (schedule still spans --max-steps); continue with --resume")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and finish cleanly) after this wall time")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -250,7 +261,7 @@ def train(args) -> dict:
         ema.update_parameters(model)
         step += 1
         seen += args.batch_size
-        lv = float(loss)
+        lv = loss.detach().item()
         window_loss += lv
         window_n += 1
         bar.update(1)
@@ -263,13 +274,19 @@ def train(args) -> dict:
                  "elapsed_s": elapsed_prev + now - t0})
             window_loss, window_n, window_t = 0.0, 0, time.time()
         if vt is not None and (step % args.val_every == 0 or step == args.max_steps):
+            tv = time.time()
             val_loss = evaluate(ema.module, trainer, vt, args.seed + 7, args.batch_size)
             model.train()
             log({"event": "val", "step": step, "val_loss_ema": val_loss})
             bar.set_postfix(loss=f"{last_loss:.4f}", val=f"{val_loss:.4f}")
-            window_t = time.time()  # do not count validation in samples/s
+            window_t += time.time() - tv  # validation time does not count in samples/s
         if step % args.ckpt_every == 0:
+            tc = time.time()
             save_checkpoint()
+            window_t += time.time() - tc
+        if args.stop_at is not None and step >= args.stop_at:
+            log({"event": "stopped", "step": step, "reason": f"--stop-at {args.stop_at}"})
+            break
         if deadline and time.time() > deadline:
             log({"event": "stopped", "step": step, "reason": f"--max-minutes {args.max_minutes}"})
             break
@@ -286,14 +303,16 @@ def train(args) -> dict:
     provenance = {
         "dataset": {"dir": str(Path(args.data).resolve()), "count": len(data), "train": len(train_data),
                     "heldout": len(val_data), "horizon": data.horizon, "dt": data.dt,
-                    "generator_params": manifest.params, "split_seed": args.seed},
+                    "seed": manifest.params.get("seed"), "tasks": manifest.params.get("task"),
+                    "bytes": sum((Path(args.data) / sh["file"]).stat().st_size for sh in manifest.shards),
+                    "generator_params": manifest.params, "generator_stats": manifest.stats, "split_seed": args.seed},
         "training": {"steps": step, "batch_size": args.batch_size, "samples_seen": seen_prev + seen, "lr": args.lr,
                      "weight_decay": args.weight_decay, "warmup_steps": args.warmup_steps, "lr_schedule": "warmup+cosine",
                      "ema_decay": args.ema_decay, "grad_clip": args.grad_clip, "seed": args.seed,
                      "final_train_loss": last_loss, "final_val_loss_ema": val_loss,
                      "samples_per_s_median": float(np.median(sps_all)) if sps_all else None,
                      "wall_time_s": wall, "device": str(device),
-                     "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or platform.machine(),
+                     "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name(),
                      "threads": threads, "no_conditioning": args.no_conditioning},
         "git_commit": git_commit(),
         "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
