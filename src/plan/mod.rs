@@ -26,6 +26,7 @@ pub use shortcut::ShortcutConfig;
 use crate::embodiment::{Embodiment, EmbodimentError};
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};
+pub use crate::robot::{interpolation_steps, lerp};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::{self, TimingError};
 
@@ -402,23 +403,6 @@ pub(crate) fn check_resolution(resolution: f64) -> Result<(), PlanError> {
         });
     }
     Ok(())
-}
-
-/// Number of intervals so that consecutive configurations are at most `resolution` apart (max-norm),
-/// the same rule as the robot's own motion check.
-pub fn interpolation_steps(a: &Joints, b: &Joints, resolution: f64) -> usize {
-    let d = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
-    ((d / resolution).ceil() as usize).max(1)
-}
-
-/// Linear interpolation between configurations.
-#[inline]
-pub fn lerp(a: &Joints, b: &Joints, t: f64) -> Joints {
-    std::array::from_fn(|j| a[j] + (b[j] - a[j]) * t)
 }
 
 /// Euclidean distance in joint space.
