@@ -24,6 +24,9 @@ enum Command {
     GenData(cli::gen_data::Args),
     /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
     BenchEngine(cli::bench_engine::Args),
+    /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
+    /// status 0 valid, 1 invalid, 2 bad input.
+    Validate(cli::validate::Args),
 }
 
 fn main() -> ExitCode {
@@ -32,6 +35,7 @@ fn main() -> ExitCode {
         Command::Fk(args) => cli::fk::run(args),
         Command::GenData(args) => cli::gen_data::run(args),
         Command::BenchEngine(args) => cli::bench_engine::run(args),
+        Command::Validate(args) => cli::validate::run(args),
     };
     match result {
         Ok(code) => code,
