@@ -3,6 +3,9 @@
 //! none is valid and the request allows it, the classical planner runs under ξ.
 
 use crate::diffusion::sampler::SampleRequest;
+use crate::plan::cartesian::{self, CartesianConfig};
+use crate::plan::rrt_connect::{self, RrtConfig};
+use crate::trajectory::timing;
 use crate::diffusion::{Engine, EngineError, EngineRequest};
 use crate::postprocess::{PostOptions, postprocess};
 use crate::problem::{Problem, Task};
@@ -90,6 +93,8 @@ pub struct PlanOutcome {
     pub valid_samples: usize,
     pub seed: u64,
     pub timings: Timings,
+    /// Why nothing valid was found, when the planner can say (e.g. its budget ran out).
+    pub message: Option<String>,
 }
 
 /// Transport-neutral planning errors (mapped to gRPC status in `service::error`).
@@ -270,6 +275,7 @@ impl Planner {
                 postprocess,
                 ..Default::default()
             },
+            message: None,
         })
     }
 
@@ -317,18 +323,80 @@ impl Planner {
             .map_err(|e| PlanError::Internal(format!("classical planner task failed: {e}")))?
     }
 
-    /// The classical planner under ξ, validated. Wired in with the planners (src/plan/).
-    fn classical_blocking(
-        &self,
-        problem: &Problem,
-        choice: PlannerChoice,
-        opts: &PlanOptions,
-    ) -> Result<PlanOutcome, PlanError> {
-        let _ = (problem, opts);
-        Err(PlanError::Unavailable(format!(
-            "the {} planner is not available in this build yet",
-            planner_name(choice)
-        )))
+    /// The classical planner under ξ: its path timed both time-optimally (as DEFT samples are) and
+    /// with minimum jerk over `max_duration` (the paper's baseline), each validated; the better wins.
+    fn classical_blocking(&self, problem: &Problem, choice: PlannerChoice, opts: &PlanOptions) -> Result<PlanOutcome, PlanError> {
+        let robot = &*self.robot;
+        let e = &problem.embodiment;
+        let path = match choice {
+            PlannerChoice::RrtConnect => {
+                // A wall-time budget bounded by the request's deadline (the data generator plans by
+                // iterations only, for reproducibility; a service request must answer in time).
+                let budget = opts.deadline.map_or(Duration::from_secs(2), |d| d.saturating_duration_since(Instant::now()).min(Duration::from_secs(2)));
+                let cfg = RrtConfig { seed: opts.seed, max_time: Some(budget), max_iterations: 20_000, ..RrtConfig::default() };
+                rrt_connect::plan(robot, e, &problem.start, &problem.goal, &cfg).map(|p| p.path)
+            }
+            PlannerChoice::Cartesian => cartesian::plan(robot, e, &problem.start, &problem.goal, &CartesianConfig::default()).map(|p| p.path),
+            other => return Err(PlanError::Internal(format!("{} is not a classical planner", planner_name(other)))),
+        };
+        let name = planner_name(choice);
+        let path = match path {
+            Ok(p) => p,
+            Err(err) => {
+                if let Some((field, reason)) = input_error(&err) {
+                    return Err(PlanError::Invalid { field, reason });
+                }
+                // The planner gave up (budget, IK failure, …): a result without a trajectory.
+                return Ok(PlanOutcome {
+                    found: false,
+                    trajectory: None,
+                    report: None,
+                    planner: name,
+                    samples_tried: 0,
+                    valid_samples: 0,
+                    seed: opts.seed,
+                    timings: Timings::default(),
+                    message: Some(err.to_string()),
+                });
+            }
+        };
+        let validator = Validator::with_tolerances(robot, self.tolerances.clone()).map_err(|e| PlanError::Internal(e.to_string()))?;
+        let post = PostOptions { refine: opts.refine, n_points: Some(64), ..self.post };
+        let timed = [postprocess(robot, problem, &path, &post).ok(), timing::min_jerk_path_with(&path, problem.max_duration, 64, 0.2).ok()];
+        let mut best: Option<Candidate> = None;
+        let mut valid = 0;
+        for trajectory in timed.into_iter().flatten() {
+            let report = validator.validate(problem, &trajectory);
+            valid += report.valid as usize;
+            let c = Candidate { trajectory, report };
+            if best.as_ref().is_none_or(|b| better(&c, b)) {
+                best = Some(c);
+            }
+        }
+        Ok(PlanOutcome {
+            found: best.as_ref().is_some_and(|c| c.report.valid),
+            report: best.as_ref().map(|c| c.report.clone()),
+            trajectory: best.map(|c| c.trajectory),
+            planner: name,
+            samples_tried: 0,
+            valid_samples: valid.min(1),
+            seed: opts.seed,
+            timings: Timings::default(),
+            message: None,
+        })
+    }
+}
+
+/// The planners' input errors (a start in collision, say) are the caller's: (field, reason).
+fn input_error(err: &crate::plan::PlanError) -> Option<(String, String)> {
+    use crate::plan::PlanError as E;
+    let endpoint = |w: &crate::plan::Endpoint| format!("{w}");
+    match err {
+        E::SelfCollision { which, .. } | E::BelowFloor { which, .. } => Some((endpoint(which), err.to_string())),
+        E::OutsideRange { which, joint, .. } | E::NotFinite { which, joint, .. } => Some((format!("{}[{joint}]", endpoint(which)), err.to_string())),
+        E::LockedJointMoves { joint, .. } | E::WrongDirection { joint, .. } => Some((format!("goal[{joint}]"), err.to_string())),
+        E::Embodiment(e) => Some((e.field(), err.to_string())),
+        _ => None,
     }
 }
 

@@ -34,9 +34,7 @@ impl Default for RefineOptions {
 
 /// Rotation error as a vector: the axis-angle of `target · currentᵀ` (world frame).
 pub fn rotation_error(target: &Matrix3<f64>, current: &Matrix3<f64>) -> Vector3<f64> {
-    let r = target * current.transpose();
-    let rot = nalgebra::Rotation3::from_matrix_unchecked(r);
-    rot.scaled_axis()
+    crate::robot::rotation_vector(&(target * current.transpose()))
 }
 
 /// The constrained target for a TCP position: the closest point of the start–goal segment (in the

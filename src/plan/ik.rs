@@ -123,7 +123,7 @@ fn task_error(target: &IkTarget, tcp: &Transform) -> (Vector6<f64>, [bool; 6], f
     match target {
         IkTarget::Pose(t) => {
             let dp = t.translation.vector - tcp.translation.vector;
-            let w = (t.rotation * tcp.rotation.inverse()).scaled_axis();
+            let w = crate::robot::rotation_vector((t.rotation * tcp.rotation.inverse()).matrix());
             let e = Vector6::new(dp.x, dp.y, dp.z, w.x, w.y, w.z);
             (e, [true; 6], dp.norm(), w.norm())
         }

@@ -39,6 +39,26 @@ fn rot_z(q: f64) -> Rotation3<f64> {
     Rotation3::from_matrix_unchecked(Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0))
 }
 
+/// The rotation vector (axis × angle, angle in [0, π]) of a rotation matrix, robust to the rounding of
+/// products of rotations: nalgebra's `Rotation3::angle` takes `acos((tr − 1)/2)` unclamped, which is NaN
+/// when rounding pushes the trace past 3; here the angle is `atan2(sin, cos)` from the skew part and the
+/// trace, with a quaternion fallback near π where the skew part vanishes.
+pub fn rotation_vector(r: &Matrix3<f64>) -> Vector3<f64> {
+    let v = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let sin = 0.5 * v.norm();
+    let cos = 0.5 * (r.trace() - 1.0);
+    if sin < 1e-6 {
+        if cos > 0.0 {
+            // θ ≈ sin θ: first order.
+            return 0.5 * v;
+        }
+        let q = nalgebra::UnitQuaternion::from_matrix(r);
+        return q.scaled_axis();
+    }
+    let theta = sin.atan2(cos);
+    v * (theta / (2.0 * sin))
+}
+
 impl Robot {
     /// World frames of every moving link at configuration `q`.
     pub fn frames(&self, q: &Joints) -> Frames {
@@ -198,6 +218,18 @@ mod tests {
         assert!((r.manipulability(&q, tcp) - 0.0802).abs() < 1e-3);
         assert!((r.translational_manipulability(&q, flange) - 0.0764).abs() < 1e-3);
         assert!((r.translational_manipulability(&q, tcp) - 0.0803).abs() < 1e-3);
+    }
+
+    #[test]
+    fn rotation_vector_is_finite_and_exact() {
+        for (axis, angle) in [(Vector3::z(), 0.3), (Vector3::new(1.0, 2.0, -0.5).normalize(), 2.9), (Vector3::x(), 1e-9), (Vector3::y(), PI - 1e-9)] {
+            let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle);
+            let v = rotation_vector(r.matrix());
+            assert!((v - axis * angle).norm() < 1e-6 || (angle > 3.0 && (v + axis * angle).norm() < 1e-6), "{axis} {angle}: {v}");
+        }
+        // A rounded identity whose trace exceeds 3: nalgebra's angle() is NaN here, ours is ~0.
+        let m = Matrix3::new(1.0 + 1e-15, 1e-17, 0.0, -1e-17, 1.0 + 1e-15, 0.0, 0.0, 0.0, 1.0 + 1e-15);
+        assert!(rotation_vector(&m).norm() < 1e-12);
     }
 
     #[test]

@@ -9,7 +9,7 @@ mod collision;
 mod kinematics;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
-pub use kinematics::{Frames, Pose};
+pub use kinematics::{Frames, Pose, rotation_vector};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
 use serde::Deserialize;
