@@ -20,6 +20,9 @@ struct Cli {
 enum Command {
     /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
     Fk(cli::fk::Args),
+    /// Plan one problem (DEFT with the shipped model, or a classical planner): trajectory, report and
+    /// timings as JSON; exit status 0 found, 1 no valid trajectory, 2 bad input.
+    Plan(cli::plan::Args),
     /// Generate a training dataset (safetensors shards + manifest.json) with the classical planners.
     GenData(cli::gen_data::Args),
     /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
@@ -33,6 +36,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => cli::fk::run(args),
+        Command::Plan(args) => cli::plan::run(args),
         Command::GenData(args) => cli::gen_data::run(args),
         Command::BenchEngine(args) => cli::bench_engine::run(args),
         Command::Validate(args) => cli::validate::run(args),

@@ -3,14 +3,14 @@
 //! none is valid and the request allows it, the classical planner runs under ξ.
 
 use crate::diffusion::sampler::SampleRequest;
+use crate::diffusion::{Engine, EngineError, EngineRequest};
 use crate::plan::cartesian::{self, CartesianConfig};
 use crate::plan::rrt_connect::{self, RrtConfig};
-use crate::trajectory::timing;
-use crate::diffusion::{Engine, EngineError, EngineRequest};
 use crate::postprocess::{PostOptions, postprocess};
 use crate::problem::{Problem, Task};
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
+use crate::trajectory::timing;
 use crate::validate::{Report, Tolerances, Validator};
 use serde::Serialize;
 use std::sync::Arc;
@@ -325,19 +325,44 @@ impl Planner {
 
     /// The classical planner under ξ: its path timed both time-optimally (as DEFT samples are) and
     /// with minimum jerk over `max_duration` (the paper's baseline), each validated; the better wins.
-    fn classical_blocking(&self, problem: &Problem, choice: PlannerChoice, opts: &PlanOptions) -> Result<PlanOutcome, PlanError> {
+    fn classical_blocking(
+        &self,
+        problem: &Problem,
+        choice: PlannerChoice,
+        opts: &PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
         let robot = &*self.robot;
         let e = &problem.embodiment;
         let path = match choice {
             PlannerChoice::RrtConnect => {
                 // A wall-time budget bounded by the request's deadline (the data generator plans by
                 // iterations only, for reproducibility; a service request must answer in time).
-                let budget = opts.deadline.map_or(Duration::from_secs(2), |d| d.saturating_duration_since(Instant::now()).min(Duration::from_secs(2)));
-                let cfg = RrtConfig { seed: opts.seed, max_time: Some(budget), max_iterations: 20_000, ..RrtConfig::default() };
+                let budget = opts.deadline.map_or(Duration::from_secs(2), |d| {
+                    d.saturating_duration_since(Instant::now())
+                        .min(Duration::from_secs(2))
+                });
+                let cfg = RrtConfig {
+                    seed: opts.seed,
+                    max_time: Some(budget),
+                    max_iterations: 20_000,
+                    ..RrtConfig::default()
+                };
                 rrt_connect::plan(robot, e, &problem.start, &problem.goal, &cfg).map(|p| p.path)
             }
-            PlannerChoice::Cartesian => cartesian::plan(robot, e, &problem.start, &problem.goal, &CartesianConfig::default()).map(|p| p.path),
-            other => return Err(PlanError::Internal(format!("{} is not a classical planner", planner_name(other)))),
+            PlannerChoice::Cartesian => cartesian::plan(
+                robot,
+                e,
+                &problem.start,
+                &problem.goal,
+                &CartesianConfig::default(),
+            )
+            .map(|p| p.path),
+            other => {
+                return Err(PlanError::Internal(format!(
+                    "{} is not a classical planner",
+                    planner_name(other)
+                )));
+            }
         };
         let name = planner_name(choice);
         let path = match path {
@@ -360,9 +385,17 @@ impl Planner {
                 });
             }
         };
-        let validator = Validator::with_tolerances(robot, self.tolerances.clone()).map_err(|e| PlanError::Internal(e.to_string()))?;
-        let post = PostOptions { refine: opts.refine, n_points: Some(64), ..self.post };
-        let timed = [postprocess(robot, problem, &path, &post).ok(), timing::min_jerk_path_with(&path, problem.max_duration, 64, 0.2).ok()];
+        let validator = Validator::with_tolerances(robot, self.tolerances.clone())
+            .map_err(|e| PlanError::Internal(e.to_string()))?;
+        let post = PostOptions {
+            refine: opts.refine,
+            n_points: Some(64),
+            ..self.post
+        };
+        let timed = [
+            postprocess(robot, problem, &path, &post).ok(),
+            timing::min_jerk_path_with(&path, problem.max_duration, 64, 0.2).ok(),
+        ];
         let mut best: Option<Candidate> = None;
         let mut valid = 0;
         for trajectory in timed.into_iter().flatten() {
@@ -392,9 +425,15 @@ fn input_error(err: &crate::plan::PlanError) -> Option<(String, String)> {
     use crate::plan::PlanError as E;
     let endpoint = |w: &crate::plan::Endpoint| format!("{w}");
     match err {
-        E::SelfCollision { which, .. } | E::BelowFloor { which, .. } => Some((endpoint(which), err.to_string())),
-        E::OutsideRange { which, joint, .. } | E::NotFinite { which, joint, .. } => Some((format!("{}[{joint}]", endpoint(which)), err.to_string())),
-        E::LockedJointMoves { joint, .. } | E::WrongDirection { joint, .. } => Some((format!("goal[{joint}]"), err.to_string())),
+        E::SelfCollision { which, .. } | E::BelowFloor { which, .. } => {
+            Some((endpoint(which), err.to_string()))
+        }
+        E::OutsideRange { which, joint, .. } | E::NotFinite { which, joint, .. } => {
+            Some((format!("{}[{joint}]", endpoint(which)), err.to_string()))
+        }
+        E::LockedJointMoves { joint, .. } | E::WrongDirection { joint, .. } => {
+            Some((format!("goal[{joint}]"), err.to_string()))
+        }
         E::Embodiment(e) => Some((e.field(), err.to_string())),
         _ => None,
     }

@@ -3,6 +3,7 @@
 pub mod bench_engine;
 pub mod fk;
 pub mod gen_data;
+pub mod plan;
 pub mod validate;
 
 /// Exit status for bad input (a message on stderr names the field and the reason).

@@ -39,12 +39,22 @@ pub struct Args {
     /// "accelerations"?, "time_from_start"}]}).
     #[arg(long)]
     pub trajectory: PathBuf,
-    /// Problem JSON: start, goal, xi or failures, task, max_duration (see README).
-    #[arg(long)]
-    pub problem: Option<PathBuf>,
+    #[command(flatten)]
+    pub problem: ProblemArgs,
     /// Tolerances JSON (any subset of the fields; the others keep EVALUATION.md's defaults).
     #[arg(long)]
     pub tolerances: Option<PathBuf>,
+    /// Print the report on one line.
+    #[arg(long)]
+    pub compact: bool,
+}
+
+/// The problem, from a file and/or flags (shared by `deft validate` and `deft plan`).
+#[derive(clap::Args)]
+pub struct ProblemArgs {
+    /// Problem JSON: start, goal, xi or failures, task, max_duration (see README).
+    #[arg(long)]
+    pub problem: Option<PathBuf>,
     /// Start configuration, 7 values (overrides the problem file).
     #[arg(long, allow_hyphen_values = true)]
     pub start: Option<String>,
@@ -67,9 +77,6 @@ pub struct Args {
     /// Robot URDF (default: the embedded models/panda.urdf); its extras are read from <name>.robot.json.
     #[arg(long)]
     pub urdf: Option<PathBuf>,
-    /// Print the report on one line.
-    #[arg(long)]
-    pub compact: bool,
 }
 
 /// The problem file.
@@ -115,7 +122,7 @@ fn joints(field: &str, v: &[f64]) -> anyhow::Result<deft::Joints> {
 }
 
 /// Build the checked problem from the file and the flags.
-pub fn problem_from(args: &Args, robot: &deft::Robot) -> anyhow::Result<Problem> {
+pub fn problem_from(args: &ProblemArgs, robot: &deft::Robot) -> anyhow::Result<Problem> {
     let mut file = match &args.problem {
         Some(p) => {
             let text = read(p, "--problem")?;
@@ -202,8 +209,8 @@ pub fn tolerances_from(path: Option<&Path>) -> anyhow::Result<Tolerances> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let robot = super::load_robot(args.urdf.as_deref())?;
-    let problem = problem_from(&args, &robot)?;
+    let robot = super::load_robot(args.problem.urdf.as_deref())?;
+    let problem = problem_from(&args.problem, &robot)?;
     let traj = trajectory_from(&args.trajectory)?;
     let tol = tolerances_from(args.tolerances.as_deref())?;
     let validator = Validator::with_tolerances(&robot, tol)?;

@@ -44,7 +44,11 @@ fn rot_z(q: f64) -> Rotation3<f64> {
 /// when rounding pushes the trace past 3; here the angle is `atan2(sin, cos)` from the skew part and the
 /// trace, with a quaternion fallback near π where the skew part vanishes.
 pub fn rotation_vector(r: &Matrix3<f64>) -> Vector3<f64> {
-    let v = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let v = Vector3::new(
+        r[(2, 1)] - r[(1, 2)],
+        r[(0, 2)] - r[(2, 0)],
+        r[(1, 0)] - r[(0, 1)],
+    );
     let sin = 0.5 * v.norm();
     let cos = 0.5 * (r.trace() - 1.0);
     if sin < 1e-6 {
@@ -222,13 +226,32 @@ mod tests {
 
     #[test]
     fn rotation_vector_is_finite_and_exact() {
-        for (axis, angle) in [(Vector3::z(), 0.3), (Vector3::new(1.0, 2.0, -0.5).normalize(), 2.9), (Vector3::x(), 1e-9), (Vector3::y(), PI - 1e-9)] {
+        for (axis, angle) in [
+            (Vector3::z(), 0.3),
+            (Vector3::new(1.0, 2.0, -0.5).normalize(), 2.9),
+            (Vector3::x(), 1e-9),
+            (Vector3::y(), PI - 1e-9),
+        ] {
             let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle);
             let v = rotation_vector(r.matrix());
-            assert!((v - axis * angle).norm() < 1e-6 || (angle > 3.0 && (v + axis * angle).norm() < 1e-6), "{axis} {angle}: {v}");
+            assert!(
+                (v - axis * angle).norm() < 1e-6
+                    || (angle > 3.0 && (v + axis * angle).norm() < 1e-6),
+                "{axis} {angle}: {v}"
+            );
         }
         // A rounded identity whose trace exceeds 3: nalgebra's angle() is NaN here, ours is ~0.
-        let m = Matrix3::new(1.0 + 1e-15, 1e-17, 0.0, -1e-17, 1.0 + 1e-15, 0.0, 0.0, 0.0, 1.0 + 1e-15);
+        let m = Matrix3::new(
+            1.0 + 1e-15,
+            1e-17,
+            0.0,
+            -1e-17,
+            1.0 + 1e-15,
+            0.0,
+            0.0,
+            0.0,
+            1.0 + 1e-15,
+        );
         assert!(rotation_vector(&m).norm() < 1e-12);
     }
 
