@@ -13,6 +13,7 @@ pub mod diffusion;
 pub mod embodiment;
 pub mod problem;
 pub mod robot;
+pub mod service;
 pub mod trajectory;
 pub mod validate;
 

@@ -1,0 +1,12 @@
+//! The gRPC service (`deft.v1.Planner`): handlers, proto ↔ domain conversions, the one error → status
+//! mapping, health, metrics, configuration and the server itself.
+
+/// The generated code of `proto/deft/v1/planner.proto` (messages, client and server).
+#[allow(clippy::all, missing_docs)]
+pub mod pb {
+    tonic::include_proto!("deft.v1");
+
+    /// The encoded file descriptor set of `deft.v1` (and its imports), for the reflection service.
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/deft_v1_descriptor.bin"));
+}
