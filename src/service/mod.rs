@@ -10,3 +10,15 @@ pub mod pb {
     pub const FILE_DESCRIPTOR_SET: &[u8] =
         include_bytes!(concat!(env!("OUT_DIR"), "/deft_v1_descriptor.bin"));
 }
+
+pub mod backend;
+pub mod config;
+pub mod convert;
+pub mod error;
+pub mod health;
+pub mod metrics;
+pub mod server;
+
+pub use config::ServeConfig;
+pub use error::{ServiceError, Violation};
+pub use server::{Loaded, Loader, RunningServer, ServeError, model_loader, start};

@@ -1,0 +1,581 @@
+//! Proto ↔ domain conversions ("parse, don't validate", DESIGN.md §3).
+//!
+//! Every conversion from a proto message destructures the message completely (`let pb::X { a, b, .. }`
+//! is never used), so adding a field to the proto breaks the build here until the field is handled.
+//! Errors are lists of [`Violation`]s whose `field` is the path of the bad field **relative to the
+//! converted message**; the caller prefixes its own path with [`nest`], so the client finally sees
+//! `problem.failure.joints.failures[1].velocity_range.min`.
+
+use super::backend::{PlanOptions, PlannerChoice, Report};
+use super::error::Violation;
+use super::pb;
+use crate::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
+use crate::problem::{Problem, Task};
+use crate::robot::{DOF, Joints, NominalLimits};
+use crate::trajectory::{PointJson, Trajectory, TrajectoryJson};
+
+/// Most points accepted in a trajectory (a 4 MiB message holds about 20 000 points with velocities and
+/// accelerations; 10 000 at 1 kHz is ten seconds).
+pub const MAX_POINTS: usize = 10_000;
+/// Most per-joint failure entries in one request.
+pub const MAX_FAILURES: usize = 64;
+/// Longest `max_duration` accepted, in seconds.
+pub const MAX_DURATION_LIMIT: f64 = 3600.0;
+/// Samples drawn when a request does not say.
+pub const DEFAULT_SAMPLES: usize = 8;
+
+/// Conversion errors: every bad field found (at least one).
+pub type Violations = Vec<Violation>;
+
+/// Prefix the fields of `violations` with `parent` (`nest("problem", ..)`: `start[2]` becomes
+/// `problem.start[2]`).
+pub fn nest(parent: &str) -> impl Fn(Violations) -> Violations + '_ {
+    move |vs| {
+        vs.into_iter()
+            .map(|v| Violation {
+                field: if v.field.is_empty() {
+                    parent.to_string()
+                } else if v.field.starts_with('[') {
+                    format!("{parent}{}", v.field)
+                } else {
+                    format!("{parent}.{}", v.field)
+                },
+                reason: v.reason,
+            })
+            .collect()
+    }
+}
+
+fn one(field: impl Into<String>, reason: impl Into<String>) -> Violations {
+    vec![Violation::new(field, reason)]
+}
+
+fn finite(field: &str, x: f64, out: &mut Violations) -> f64 {
+    if !x.is_finite() {
+        out.push(Violation::new(
+            field,
+            format!("is {x}, not a finite number"),
+        ));
+    }
+    x
+}
+
+/// A joint vector: exactly 7 finite values.
+pub fn joints(field: &str, v: &[f64]) -> Result<Joints, Violations> {
+    let q: Joints = v.try_into().map_err(|_| {
+        one(
+            field,
+            format!("has {} values, expected {DOF} (one per joint)", v.len()),
+        )
+    })?;
+    let bad: Violations = q
+        .iter()
+        .enumerate()
+        .filter(|(_, x)| !x.is_finite())
+        .map(|(j, x)| {
+            Violation::new(
+                format!("{field}[{j}]"),
+                format!("is {x}, not a finite number"),
+            )
+        })
+        .collect();
+    if bad.is_empty() { Ok(q) } else { Err(bad) }
+}
+
+/// The task enum (unknown values and `TASK_UNSPECIFIED` are refused).
+pub fn task(value: i32) -> Result<Task, Violations> {
+    match pb::Task::try_from(value) {
+        Ok(pb::Task::Unconstrained) => Ok(Task::Unconstrained),
+        Ok(pb::Task::Constrained) => Ok(Task::Constrained),
+        Ok(pb::Task::Unspecified) => Err(one(
+            "",
+            "is TASK_UNSPECIFIED: set TASK_UNCONSTRAINED or TASK_CONSTRAINED",
+        )),
+        Err(_) => Err(one(
+            "",
+            format!(
+                "unknown value {value}: expected TASK_UNCONSTRAINED (1) or TASK_CONSTRAINED (2)"
+            ),
+        )),
+    }
+}
+
+fn range(field: &str, r: Option<pb::Range>) -> Result<(f64, f64), Violations> {
+    let Some(pb::Range { min, max }) = r else {
+        return Err(one(field, "is not set"));
+    };
+    let mut v = Vec::new();
+    finite(&format!("{field}.min"), min, &mut v);
+    finite(&format!("{field}.max"), max, &mut v);
+    if v.is_empty() && min > max {
+        v.push(Violation::new(
+            format!("{field}.min"),
+            format!("min {min} is above max {max}"),
+        ));
+    }
+    if v.is_empty() { Ok((min, max)) } else { Err(v) }
+}
+
+impl TryFrom<pb::JointFailure> for JointFailure {
+    type Error = Violations;
+
+    fn try_from(f: pb::JointFailure) -> Result<Self, Violations> {
+        use pb::joint_failure::Kind;
+        let pb::JointFailure { joint, kind } = f;
+        let joint = joint as usize;
+        if joint >= DOF {
+            return Err(one(
+                "joint",
+                format!("is {joint}, but the robot has joints 0..{DOF}"),
+            ));
+        }
+        let mut v = Vec::new();
+        let failure = match kind {
+            None => {
+                return Err(one(
+                    "kind",
+                    "is not set: give locked_angle, position_range, velocity_range or velocity_scale",
+                ));
+            }
+            Some(Kind::LockedAngle(angle)) => JointFailure::Locked {
+                joint,
+                angle: finite("locked_angle", angle, &mut v),
+            },
+            Some(Kind::PositionRange(r)) => {
+                let (min, max) = range("position_range", Some(r))?;
+                JointFailure::PositionRange { joint, min, max }
+            }
+            Some(Kind::VelocityRange(r)) => {
+                let (min, max) = range("velocity_range", Some(r))?;
+                JointFailure::VelocityRange { joint, min, max }
+            }
+            Some(Kind::VelocityScale(factor)) => {
+                finite("velocity_scale", factor, &mut v);
+                if v.is_empty() && !(0.0..=1.0).contains(&factor) {
+                    v.push(Violation::new(
+                        "velocity_scale",
+                        format!("is {factor}, must be in [0, 1]"),
+                    ));
+                }
+                JointFailure::VelocityScale { joint, factor }
+            }
+        };
+        if v.is_empty() { Ok(failure) } else { Err(v) }
+    }
+}
+
+fn xi_index(field: XiField, joint: usize) -> usize {
+    let k = match field {
+        XiField::QMin => 0,
+        XiField::QMax => 1,
+        XiField::QdMin => 2,
+        XiField::QdMax => 3,
+    };
+    k * DOF + joint
+}
+
+/// The field of a raw-ξ error, as `xi.values[k]`.
+fn xi_violation(e: &EmbodimentError) -> Violation {
+    let field = match *e {
+        EmbodimentError::WrongLength { .. } => "xi.values".to_string(),
+        EmbodimentError::NotFinite { field, joint, .. }
+        | EmbodimentError::OutsideNominal { field, joint, .. } => {
+            format!("xi.values[{}]", xi_index(field, joint))
+        }
+        EmbodimentError::MinAboveMax {
+            joint, min_field, ..
+        } => format!("xi.values[{}]", xi_index(min_field, joint)),
+        EmbodimentError::ZeroNotInVelocityRange { joint, .. } => {
+            format!("xi.values[{}]", xi_index(XiField::QdMin, joint))
+        }
+        EmbodimentError::UnknownJoint { .. } | EmbodimentError::BadScale { .. } => "xi".to_string(),
+    };
+    Violation::new(field, e.to_string())
+}
+
+/// The per-joint entry responsible for a value of ξ: the last entry on that joint that sets it.
+fn entry_field(list: &[JointFailure], joint: usize, field: XiField) -> String {
+    let found = list.iter().enumerate().rev().find_map(|(i, f)| {
+        let sub = match (*f, field) {
+            (JointFailure::Locked { joint: j, .. }, XiField::QMin | XiField::QMax)
+                if j == joint =>
+            {
+                "locked_angle"
+            }
+            (JointFailure::PositionRange { joint: j, .. }, XiField::QMin) if j == joint => {
+                "position_range.min"
+            }
+            (JointFailure::PositionRange { joint: j, .. }, XiField::QMax) if j == joint => {
+                "position_range.max"
+            }
+            (JointFailure::VelocityRange { joint: j, .. }, XiField::QdMin) if j == joint => {
+                "velocity_range.min"
+            }
+            (JointFailure::VelocityRange { joint: j, .. }, XiField::QdMax) if j == joint => {
+                "velocity_range.max"
+            }
+            (JointFailure::VelocityScale { joint: j, .. }, XiField::QdMin | XiField::QdMax)
+                if j == joint =>
+            {
+                "velocity_scale"
+            }
+            _ => return None,
+        };
+        Some(format!("joints.failures[{i}].{sub}"))
+    });
+    found.unwrap_or_else(|| "joints.failures".to_string())
+}
+
+fn joints_violation(e: &EmbodimentError, list: &[JointFailure]) -> Violation {
+    let field = match *e {
+        EmbodimentError::NotFinite { field, joint, .. }
+        | EmbodimentError::OutsideNominal { field, joint, .. } => entry_field(list, joint, field),
+        EmbodimentError::MinAboveMax {
+            joint, min_field, ..
+        } => entry_field(list, joint, min_field),
+        EmbodimentError::ZeroNotInVelocityRange { joint, .. } => {
+            entry_field(list, joint, XiField::QdMin)
+        }
+        EmbodimentError::UnknownJoint { joint } | EmbodimentError::BadScale { joint, .. } => list
+            .iter()
+            .position(|f| f.joint() == joint)
+            .map(|i| format!("joints.failures[{i}]"))
+            .unwrap_or_else(|| "joints.failures".into()),
+        EmbodimentError::WrongLength { .. } => "joints".into(),
+    };
+    Violation::new(field, e.to_string())
+}
+
+impl TryFrom<(pb::Failure, &NominalLimits)> for Embodiment {
+    type Error = Violations;
+
+    fn try_from((f, limits): (pb::Failure, &NominalLimits)) -> Result<Self, Violations> {
+        use pb::failure::Spec;
+        let pb::Failure { spec } = f;
+        match spec {
+            None => Err(one(
+                "",
+                "sets neither xi nor joints (leave failure unset for the healthy robot)",
+            )),
+            Some(Spec::Xi(pb::Xi { values })) => {
+                if values.len() != XI_LEN {
+                    return Err(one(
+                        "xi.values",
+                        format!(
+                            "has {} values, expected {XI_LEN} (q_min, q_max, qd_min, qd_max for {DOF} joints)",
+                            values.len()
+                        ),
+                    ));
+                }
+                Embodiment::from_xi(&values, limits).map_err(|e| vec![xi_violation(&e)])
+            }
+            Some(Spec::Joints(pb::JointFailures { failures })) => {
+                if failures.len() > MAX_FAILURES {
+                    return Err(one(
+                        "joints.failures",
+                        format!("has {} entries, at most {MAX_FAILURES}", failures.len()),
+                    ));
+                }
+                let mut list = Vec::with_capacity(failures.len());
+                let mut v = Vec::new();
+                for (i, f) in failures.into_iter().enumerate() {
+                    match JointFailure::try_from(f) {
+                        Ok(f) => list.push(f),
+                        Err(e) => v.extend(nest(&format!("joints.failures[{i}]"))(e)),
+                    }
+                }
+                if !v.is_empty() {
+                    return Err(v);
+                }
+                Embodiment::from_failures(&list, limits)
+                    .map_err(|e| vec![joints_violation(&e, &list)])
+            }
+        }
+    }
+}
+
+/// What a [`Problem`] conversion needs besides the message.
+#[derive(Debug, Clone, Copy)]
+pub struct ProblemContext<'a> {
+    pub limits: &'a NominalLimits,
+    /// `max_duration` when the request leaves it unset (the model's horizon).
+    pub default_max_duration: f64,
+}
+
+impl TryFrom<(pb::Problem, ProblemContext<'_>)> for Problem {
+    type Error = Violations;
+
+    fn try_from((p, ctx): (pb::Problem, ProblemContext<'_>)) -> Result<Self, Violations> {
+        let pb::Problem {
+            start,
+            goal,
+            failure,
+            task: task_value,
+            max_duration,
+        } = p;
+        let mut v = Vec::new();
+        let start = joints("start", &start).map_err(|e| v.extend(e)).ok();
+        let goal = joints("goal", &goal).map_err(|e| v.extend(e)).ok();
+        let embodiment = match failure {
+            None => Some(Embodiment::nominal(ctx.limits)),
+            Some(f) => Embodiment::try_from((f, ctx.limits))
+                .map_err(|e| v.extend(nest("failure")(e)))
+                .ok(),
+        };
+        let task = task(task_value).map_err(|e| v.extend(nest("task")(e))).ok();
+        let max_duration = max_duration.unwrap_or(ctx.default_max_duration);
+        if !(max_duration.is_finite() && max_duration > 0.0 && max_duration <= MAX_DURATION_LIMIT) {
+            v.push(Violation::new(
+                "max_duration",
+                format!(
+                    "is {max_duration}, must be a number of seconds in (0, {MAX_DURATION_LIMIT}]"
+                ),
+            ));
+        }
+        match (start, goal, embodiment, task) {
+            (Some(s), Some(g), Some(e), Some(t)) if v.is_empty() => {
+                Problem::new(s, g, e, t, max_duration).map_err(|e| one(e.field(), e.to_string()))
+            }
+            _ => Err(v),
+        }
+    }
+}
+
+impl TryFrom<(pb::JointTrajectory, &[String])> for Trajectory {
+    type Error = Violations;
+
+    /// With the robot's joint names: `joint_names` must be empty or exactly them, in order.
+    fn try_from((t, names): (pb::JointTrajectory, &[String])) -> Result<Self, Violations> {
+        let pb::JointTrajectory {
+            joint_names,
+            points,
+        } = t;
+        if !joint_names.is_empty() && joint_names != names {
+            return Err(one(
+                "joint_names",
+                format!("is {joint_names:?}: give none or exactly {names:?}, in that order"),
+            ));
+        }
+        if points.len() > MAX_POINTS {
+            return Err(one(
+                "points",
+                format!("has {} points, at most {MAX_POINTS}", points.len()),
+            ));
+        }
+        let raw = TrajectoryJson {
+            joint_names: Vec::new(),
+            points: points
+                .into_iter()
+                .map(|p| {
+                    let pb::JointTrajectoryPoint {
+                        positions,
+                        velocities,
+                        accelerations,
+                        time_from_start,
+                    } = p;
+                    PointJson {
+                        positions,
+                        velocities: (!velocities.is_empty()).then_some(velocities),
+                        accelerations: (!accelerations.is_empty()).then_some(accelerations),
+                        time_from_start,
+                    }
+                })
+                .collect(),
+        };
+        Trajectory::try_from(&raw).map_err(|e| one(e.field(), e.to_string()))
+    }
+}
+
+/// Bounds for [`PlanOptions`] conversion.
+#[derive(Debug, Clone, Copy)]
+pub struct OptionsContext {
+    /// Most samples per request (the engine's limit).
+    pub max_samples: usize,
+    /// Most denoising steps (the model's training steps).
+    pub max_steps: usize,
+    /// Samples when the request does not say.
+    pub default_samples: usize,
+}
+
+impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
+    type Error = Violations;
+
+    /// Unset options take their defaults; an unset seed is drawn here (and returned to the client).
+    fn try_from((o, ctx): (Option<pb::PlanOptions>, OptionsContext)) -> Result<Self, Violations> {
+        let pb::PlanOptions {
+            samples,
+            seed,
+            steps,
+            refine,
+            fallback,
+            planner,
+        } = o.unwrap_or_default();
+        let mut v = Vec::new();
+        let samples = samples.map_or(ctx.default_samples, |s| s as usize);
+        if samples == 0 || samples > ctx.max_samples {
+            v.push(Violation::new(
+                "samples",
+                format!("is {samples}, must be in 1..={}", ctx.max_samples),
+            ));
+        }
+        let steps = steps.map(|s| s as usize);
+        if let Some(s) = steps
+            && (s == 0 || s > ctx.max_steps)
+        {
+            v.push(Violation::new(
+                "steps",
+                format!(
+                    "is {s}, must be in 1..={} (the model's training steps)",
+                    ctx.max_steps
+                ),
+            ));
+        }
+        let planner = match pb::PlannerChoice::try_from(planner) {
+            Ok(pb::PlannerChoice::PlannerAuto) => Some(PlannerChoice::Auto),
+            Ok(pb::PlannerChoice::PlannerDeft) => Some(PlannerChoice::Deft),
+            Ok(pb::PlannerChoice::PlannerRrtConnect) => Some(PlannerChoice::RrtConnect),
+            Ok(pb::PlannerChoice::PlannerCartesian) => Some(PlannerChoice::Cartesian),
+            Err(_) => {
+                v.push(Violation::new(
+                    "planner",
+                    format!("unknown value {planner}: expected PLANNER_AUTO (0), PLANNER_DEFT (1), PLANNER_RRT_CONNECT (2) or PLANNER_CARTESIAN (3)"),
+                ));
+                None
+            }
+        };
+        match planner {
+            Some(planner) if v.is_empty() => Ok(PlanOptions {
+                samples,
+                seed: seed.unwrap_or_else(rand::random),
+                steps,
+                refine,
+                fallback,
+                planner,
+                deadline: None,
+            }),
+            _ => Err(v),
+        }
+    }
+}
+
+/// A domain trajectory as the proto message, with the robot's joint names.
+pub fn trajectory_to_pb(t: &Trajectory, names: &[String]) -> pb::JointTrajectory {
+    pb::JointTrajectory {
+        joint_names: names.to_vec(),
+        points: (0..t.len())
+            .map(|i| pb::JointTrajectoryPoint {
+                positions: t.positions[i].to_vec(),
+                velocities: t
+                    .velocities
+                    .as_ref()
+                    .map(|v| v[i].to_vec())
+                    .unwrap_or_default(),
+                accelerations: t
+                    .accelerations
+                    .as_ref()
+                    .map(|a| a[i].to_vec())
+                    .unwrap_or_default(),
+                time_from_start: t.times[i],
+            })
+            .collect(),
+    }
+}
+
+/// The validator's report as the proto message.
+pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
+    match *r {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Robot;
+
+    fn ctx(robot: &Robot) -> ProblemContext<'_> {
+        ProblemContext {
+            limits: &robot.limits,
+            default_max_duration: 5.0,
+        }
+    }
+
+    fn problem() -> pb::Problem {
+        pb::Problem {
+            start: vec![0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.0],
+            goal: vec![0.3, 0.2, 0.3, -1.5, 0.2, 2.0, 0.4],
+            failure: None,
+            task: pb::Task::Unconstrained as i32,
+            max_duration: None,
+        }
+    }
+
+    fn fields(e: Violations) -> Vec<String> {
+        e.into_iter().map(|v| v.field).collect()
+    }
+
+    #[test]
+    fn a_good_problem_converts_and_defaults_apply() {
+        let r = Robot::panda().unwrap();
+        let p = Problem::try_from((problem(), ctx(&r))).unwrap();
+        assert_eq!(p.max_duration, 5.0);
+        assert_eq!(p.task, Task::Unconstrained);
+        assert_eq!(p.embodiment, Embodiment::nominal(&r.limits));
+    }
+
+    #[test]
+    fn independent_errors_are_all_reported() {
+        let r = Robot::panda().unwrap();
+        let mut p = problem();
+        p.start[2] = f64::NAN;
+        p.goal.pop();
+        p.task = 0;
+        p.max_duration = Some(-1.0);
+        let f = fields(Problem::try_from((p, ctx(&r))).unwrap_err());
+        assert_eq!(f, ["start[2]", "goal", "task", "max_duration"]);
+    }
+
+    #[test]
+    fn per_joint_failures_name_the_entry() {
+        use pb::joint_failure::Kind;
+        let r = Robot::panda().unwrap();
+        let mut p = problem();
+        p.failure = Some(pb::Failure {
+            spec: Some(pb::failure::Spec::Joints(pb::JointFailures {
+                failures: vec![
+                    pb::JointFailure {
+                        joint: 3,
+                        kind: Some(Kind::LockedAngle(-2.0)),
+                    },
+                    pb::JointFailure {
+                        joint: 5,
+                        kind: Some(Kind::VelocityRange(pb::Range { min: 0.2, max: 1.0 })),
+                    },
+                ],
+            })),
+        });
+        let f = fields(Problem::try_from((p, ctx(&r))).unwrap_err());
+        assert_eq!(f, ["failure.joints.failures[1].velocity_range.min"]);
+    }
+
+    #[test]
+    fn raw_xi_errors_name_the_index() {
+        let r = Robot::panda().unwrap();
+        let mut xi = Embodiment::nominal(&r.limits).to_xi().to_vec();
+        xi[7 + 2] = xi[2] - 0.1; // q_max[2] below q_min[2]
+        let f = pb::Failure {
+            spec: Some(pb::failure::Spec::Xi(pb::Xi { values: xi })),
+        };
+        let e = Embodiment::try_from((f, &r.limits)).unwrap_err();
+        assert_eq!(fields(e), ["xi.values[2]"]);
+    }
+
+    #[test]
+    fn trajectories_round_trip() {
+        let r = Robot::panda().unwrap();
+        let t = Trajectory::from_positions(vec![[0.1; DOF], [0.2; DOF], [0.3; DOF]], 0.5)
+            .unwrap()
+            .with_derived_derivatives();
+        let msg = trajectory_to_pb(&t, &r.joint_names);
+        let back = Trajectory::try_from((msg, r.joint_names.as_slice())).unwrap();
+        assert_eq!(back, t);
+    }
+}
