@@ -20,12 +20,21 @@ struct Cli {
 enum Command {
     /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
     Fk(cli::fk::Args),
+    /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
+    Serve(cli::serve::Args),
+    /// Ask a server's health service; exit 0 only when SERVING (for container health checks).
+    Healthcheck(cli::healthcheck::Args),
+    /// Load-test Plan or Validate; prints a summary and writes ghz-format JSON.
+    Loadgen(cli::loadgen::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => cli::fk::run(args),
+        Command::Serve(args) => cli::serve::run(args),
+        Command::Healthcheck(args) => cli::healthcheck::run(args),
+        Command::Loadgen(args) => cli::loadgen::run(args),
     };
     match result {
         Ok(code) => code,

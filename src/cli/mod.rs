@@ -1,6 +1,10 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
+pub mod client;
 pub mod fk;
+pub mod healthcheck;
+pub mod loadgen;
+pub mod serve;
 
 /// Exit status for bad input (a message on stderr names the field and the reason).
 pub const EXIT_BAD_INPUT: u8 = 2;

@@ -21,4 +21,4 @@ pub mod server;
 
 pub use config::ServeConfig;
 pub use error::{ServiceError, Violation};
-pub use server::{Loaded, Loader, RunningServer, ServeError, model_loader, start};
+pub use server::{Loaded, Loader, RunningServer, ServeError, ShutdownHandle, model_loader, start};

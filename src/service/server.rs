@@ -523,7 +523,23 @@ pub struct RunningServer {
     state: Arc<State>,
 }
 
+/// Starts the drain of a [`RunningServer`] from anywhere (a signal handler).
+#[derive(Clone)]
+pub struct ShutdownHandle(watch::Sender<bool>);
+
+impl ShutdownHandle {
+    /// Same as [`RunningServer::begin_shutdown`].
+    pub fn begin_shutdown(&self) {
+        let _ = self.0.send(true);
+    }
+}
+
 impl RunningServer {
+    /// A handle that can start the drain while another task waits for the server.
+    pub fn shutdown_handle(&self) -> ShutdownHandle {
+        ShutdownHandle(self.shutdown.clone())
+    }
+
     /// Start draining: health NOT_SERVING, new calls UNAVAILABLE, no new connections; the calls in
     /// flight finish within the grace period. [`RunningServer::wait`] returns when it is over.
     pub fn begin_shutdown(&self) {
