@@ -20,6 +20,8 @@ struct Cli {
 enum Command {
     /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
     Fk(cli::fk::Args),
+    /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
+    BenchEngine(cli::bench_engine::Args),
     /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
     Serve(cli::serve::Args),
     /// Ask a server's health service; exit 0 only when SERVING (for container health checks).
@@ -32,6 +34,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => cli::fk::run(args),
+        Command::BenchEngine(args) => cli::bench_engine::run(args),
         Command::Serve(args) => cli::serve::run(args),
         Command::Healthcheck(args) => cli::healthcheck::run(args),
         Command::Loadgen(args) => cli::loadgen::run(args),

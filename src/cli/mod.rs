@@ -1,5 +1,6 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
+pub mod bench_engine;
 pub mod client;
 pub mod fk;
 pub mod healthcheck;
