@@ -174,6 +174,15 @@ fn xi_index(field: XiField, joint: usize) -> usize {
     k * DOF + joint
 }
 
+/// The bound that excludes 0 from a velocity range: qd_min when it is above 0, else qd_max.
+fn zero_side(min: f64) -> XiField {
+    if min > 0.0 {
+        XiField::QdMin
+    } else {
+        XiField::QdMax
+    }
+}
+
 /// The field of a raw-ξ error, as `xi.values[k]`.
 fn xi_violation(e: &EmbodimentError) -> Violation {
     let field = match *e {
@@ -185,8 +194,8 @@ fn xi_violation(e: &EmbodimentError) -> Violation {
         EmbodimentError::MinAboveMax {
             joint, min_field, ..
         } => format!("xi.values[{}]", xi_index(min_field, joint)),
-        EmbodimentError::ZeroNotInVelocityRange { joint, .. } => {
-            format!("xi.values[{}]", xi_index(XiField::QdMin, joint))
+        EmbodimentError::ZeroNotInVelocityRange { joint, min, .. } => {
+            format!("xi.values[{}]", xi_index(zero_side(min), joint))
         }
         EmbodimentError::UnknownJoint { .. } | EmbodimentError::BadScale { .. } => "xi".to_string(),
     };
@@ -233,8 +242,8 @@ fn joints_violation(e: &EmbodimentError, list: &[JointFailure]) -> Violation {
         EmbodimentError::MinAboveMax {
             joint, min_field, ..
         } => entry_field(list, joint, min_field),
-        EmbodimentError::ZeroNotInVelocityRange { joint, .. } => {
-            entry_field(list, joint, XiField::QdMin)
+        EmbodimentError::ZeroNotInVelocityRange { joint, min, .. } => {
+            entry_field(list, joint, zero_side(min))
         }
         EmbodimentError::UnknownJoint { joint } | EmbodimentError::BadScale { joint, .. } => list
             .iter()
