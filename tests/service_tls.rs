@@ -1,0 +1,135 @@
+//! TLS and mutual TLS on the real server, with certificates made by the `openssl` command line for the
+//! test (a throw-away CA, a server certificate for localhost, a client certificate).
+
+mod service_support;
+
+use service_support::*;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_client::HealthClient;
+
+fn openssl(dir: &Path, args: &[&str]) {
+    let out = Command::new("openssl")
+        .current_dir(dir)
+        .args(args)
+        .output()
+        .expect("the openssl command line is needed for this test");
+    assert!(out.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+struct Certs {
+    _dir: tempfile::TempDir,
+    ca: PathBuf,
+    server: (PathBuf, PathBuf),
+    client: (PathBuf, PathBuf),
+}
+
+fn make_certs() -> Certs {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
+    let mut ca = vec!["req", "-x509"];
+    ca.extend(ec);
+    ca.extend(["-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=deft-test-ca"]);
+    openssl(d, &ca);
+    for (name, usage, san) in [
+        ("server", "serverAuth", "subjectAltName=DNS:localhost,IP:127.0.0.1\n"),
+        ("client", "clientAuth", ""),
+    ] {
+        let key = format!("{name}.key");
+        let csr = format!("{name}.csr");
+        let mut req = vec!["req"];
+        req.extend(ec);
+        req.extend(["-keyout", &key, "-out", &csr, "-subj", "/CN=localhost"]);
+        openssl(d, &req);
+        std::fs::write(
+            d.join(format!("{name}.ext")),
+            format!("{san}basicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage={usage}\n"),
+        )
+        .unwrap();
+        let pem = format!("{name}.pem");
+        let ext = format!("{name}.ext");
+        openssl(
+            d,
+            &["x509", "-req", "-in", &csr, "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", &pem, "-days", "2", "-extfile", &ext],
+        );
+    }
+    Certs {
+        ca: d.join("ca.pem"),
+        server: (d.join("server.pem"), d.join("server.key")),
+        client: (d.join("client.pem"), d.join("client.key")),
+        _dir: dir,
+    }
+}
+
+async fn health(addr: std::net::SocketAddr, tls: ClientTlsConfig) -> Result<i32, String> {
+    let ch = Endpoint::from_shared(format!("https://localhost:{}", addr.port()))
+        .unwrap()
+        .tls_config(tls)
+        .map_err(|e| e.to_string())?
+        .connect()
+        .await
+        .map_err(|e| format!("{e:?}"))?;
+    HealthClient::new(ch)
+        .check(HealthCheckRequest { service: String::new() })
+        .await
+        .map(|r| r.into_inner().status)
+        .map_err(|e| format!("{e:?}"))
+}
+
+#[tokio::test]
+async fn tls_and_mutual_tls() {
+    let certs = make_certs();
+    let read = |p: &Path| std::fs::read(p).unwrap();
+    let ca = || Certificate::from_pem(read(&certs.ca));
+    let robot = robot();
+
+    // TLS: a client that trusts the CA gets in.
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let mut cfg = config();
+    cfg.tls_cert = Some(certs.server.0.clone());
+    cfg.tls_key = Some(certs.server.1.clone());
+    let server = start(cfg, robot.clone(), loader).await;
+    wait_serving(&server).await;
+    let status = health(server.grpc_addr, ClientTlsConfig::new().ca_certificate(ca()).domain_name("localhost"))
+        .await
+        .unwrap();
+    assert_eq!(status, 1, "SERVING");
+    // Plain text is not spoken any more.
+    let plain = Endpoint::from_shared(format!("http://{}", server.grpc_addr)).unwrap().connect().await;
+    let plain_ok = match plain {
+        Err(_) => false,
+        Ok(ch) => HealthClient::new(ch).check(HealthCheckRequest { service: String::new() }).await.is_ok(),
+    };
+    assert!(!plain_ok, "the TLS server answered plain text");
+    // The healthcheck subcommand speaks TLS too.
+    let st = Command::new(env!("CARGO_BIN_EXE_deft"))
+        .args(["healthcheck", "--addr", &format!("localhost:{}", server.grpc_addr.port())])
+        .args(["--tls-ca", certs.ca.to_str().unwrap()])
+        .status()
+        .unwrap();
+    assert_eq!(st.code(), Some(0));
+    server.shutdown().await.unwrap();
+
+    // Mutual TLS: without a client certificate, refused; with one, in.
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let mut cfg = config();
+    cfg.tls_cert = Some(certs.server.0.clone());
+    cfg.tls_key = Some(certs.server.1.clone());
+    cfg.tls_client_ca = Some(certs.ca.clone());
+    let server = start(cfg, robot, loader).await;
+    wait_serving(&server).await;
+    let anonymous = health(server.grpc_addr, ClientTlsConfig::new().ca_certificate(ca()).domain_name("localhost")).await;
+    assert!(anonymous.is_err(), "mTLS server let a client without a certificate in: {anonymous:?}");
+    let id = Identity::from_pem(read(&certs.client.0), read(&certs.client.1));
+    let ok = health(
+        server.grpc_addr,
+        ClientTlsConfig::new().ca_certificate(ca()).domain_name("localhost").identity(id),
+    )
+    .await
+    .unwrap();
+    assert_eq!(ok, 1);
+    server.shutdown().await.unwrap();
+}
