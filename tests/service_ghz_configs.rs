@@ -25,10 +25,13 @@ async fn every_ghz_config_is_a_valid_request() {
         if path.extension().is_none_or(|e| e != "json") {
             continue;
         }
-        let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let cfg: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
         let call = cfg["call"].as_str().unwrap();
         let (service, method) = call.rsplit_once('.').unwrap();
-        let svc = pool.get_service_by_name(service).unwrap_or_else(|| panic!("{path:?}: no service {service}"));
+        let svc = pool
+            .get_service_by_name(service)
+            .unwrap_or_else(|| panic!("{path:?}: no service {service}"));
         let m = svc
             .methods()
             .find(|m| m.name() == method)
@@ -41,7 +44,10 @@ async fn every_ghz_config_is_a_valid_request() {
         match method {
             "Plan" => {
                 let req = pb::PlanRequest::decode(bytes.as_slice()).unwrap();
-                let r = c.plan(req).await.unwrap_or_else(|e| panic!("{path:?}: {e:?}"));
+                let r = c
+                    .plan(req)
+                    .await
+                    .unwrap_or_else(|e| panic!("{path:?}: {e:?}"));
                 assert!(r.into_inner().trajectory.is_some(), "{path:?}");
             }
             "Validate" => {

@@ -16,7 +16,11 @@ fn openssl(dir: &Path, args: &[&str]) {
         .args(args)
         .output()
         .expect("the openssl command line is needed for this test");
-    assert!(out.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "openssl {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 struct Certs {
@@ -29,13 +33,32 @@ struct Certs {
 fn make_certs() -> Certs {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
+    let ec = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+    ];
     let mut ca = vec!["req", "-x509"];
     ca.extend(ec);
-    ca.extend(["-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=deft-test-ca"]);
+    ca.extend([
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=deft-test-ca",
+    ]);
     openssl(d, &ca);
     for (name, usage, san) in [
-        ("server", "serverAuth", "subjectAltName=DNS:localhost,IP:127.0.0.1\n"),
+        (
+            "server",
+            "serverAuth",
+            "subjectAltName=DNS:localhost,IP:127.0.0.1\n",
+        ),
         ("client", "clientAuth", ""),
     ] {
         let key = format!("{name}.key");
@@ -53,7 +76,23 @@ fn make_certs() -> Certs {
         let ext = format!("{name}.ext");
         openssl(
             d,
-            &["x509", "-req", "-in", &csr, "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", &pem, "-days", "2", "-extfile", &ext],
+            &[
+                "x509",
+                "-req",
+                "-in",
+                &csr,
+                "-CA",
+                "ca.pem",
+                "-CAkey",
+                "ca.key",
+                "-CAcreateserial",
+                "-out",
+                &pem,
+                "-days",
+                "2",
+                "-extfile",
+                &ext,
+            ],
         );
     }
     Certs {
@@ -73,13 +112,16 @@ async fn health(addr: std::net::SocketAddr, tls: ClientTlsConfig) -> Result<i32,
         .await
         .map_err(|e| format!("{e:?}"))?;
     HealthClient::new(ch)
-        .check(HealthCheckRequest { service: String::new() })
+        .check(HealthCheckRequest {
+            service: String::new(),
+        })
         .await
         .map(|r| r.into_inner().status)
         .map_err(|e| format!("{e:?}"))
 }
 
-#[tokio::test]
+// Multi-threaded: the test blocks on the healthcheck subprocess while the server answers it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tls_and_mutual_tls() {
     let certs = make_certs();
     let read = |p: &Path| std::fs::read(p).unwrap();
@@ -93,20 +135,37 @@ async fn tls_and_mutual_tls() {
     cfg.tls_key = Some(certs.server.1.clone());
     let server = start(cfg, robot.clone(), loader).await;
     wait_serving(&server).await;
-    let status = health(server.grpc_addr, ClientTlsConfig::new().ca_certificate(ca()).domain_name("localhost"))
-        .await
-        .unwrap();
+    let status = health(
+        server.grpc_addr,
+        ClientTlsConfig::new()
+            .ca_certificate(ca())
+            .domain_name("localhost"),
+    )
+    .await
+    .unwrap();
     assert_eq!(status, 1, "SERVING");
     // Plain text is not spoken any more.
-    let plain = Endpoint::from_shared(format!("http://{}", server.grpc_addr)).unwrap().connect().await;
+    let plain = Endpoint::from_shared(format!("http://{}", server.grpc_addr))
+        .unwrap()
+        .connect()
+        .await;
     let plain_ok = match plain {
         Err(_) => false,
-        Ok(ch) => HealthClient::new(ch).check(HealthCheckRequest { service: String::new() }).await.is_ok(),
+        Ok(ch) => HealthClient::new(ch)
+            .check(HealthCheckRequest {
+                service: String::new(),
+            })
+            .await
+            .is_ok(),
     };
     assert!(!plain_ok, "the TLS server answered plain text");
     // The healthcheck subcommand speaks TLS too.
     let st = Command::new(env!("CARGO_BIN_EXE_deft"))
-        .args(["healthcheck", "--addr", &format!("localhost:{}", server.grpc_addr.port())])
+        .args([
+            "healthcheck",
+            "--addr",
+            &format!("localhost:{}", server.grpc_addr.port()),
+        ])
         .args(["--tls-ca", certs.ca.to_str().unwrap()])
         .status()
         .unwrap();
@@ -121,12 +180,24 @@ async fn tls_and_mutual_tls() {
     cfg.tls_client_ca = Some(certs.ca.clone());
     let server = start(cfg, robot, loader).await;
     wait_serving(&server).await;
-    let anonymous = health(server.grpc_addr, ClientTlsConfig::new().ca_certificate(ca()).domain_name("localhost")).await;
-    assert!(anonymous.is_err(), "mTLS server let a client without a certificate in: {anonymous:?}");
+    let anonymous = health(
+        server.grpc_addr,
+        ClientTlsConfig::new()
+            .ca_certificate(ca())
+            .domain_name("localhost"),
+    )
+    .await;
+    assert!(
+        anonymous.is_err(),
+        "mTLS server let a client without a certificate in: {anonymous:?}"
+    );
     let id = Identity::from_pem(read(&certs.client.0), read(&certs.client.1));
     let ok = health(
         server.grpc_addr,
-        ClientTlsConfig::new().ca_certificate(ca()).domain_name("localhost").identity(id),
+        ClientTlsConfig::new()
+            .ca_certificate(ca())
+            .domain_name("localhost")
+            .identity(id),
     )
     .await
     .unwrap();
