@@ -28,6 +28,9 @@ enum Command {
     Healthcheck(cli::healthcheck::Args),
     /// Load-test Plan or Validate; prints a summary and writes ghz-format JSON.
     Loadgen(cli::loadgen::Args),
+    /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
+    /// status 0 valid, 1 invalid, 2 bad input.
+    Validate(cli::validate::Args),
 }
 
 fn main() -> ExitCode {
@@ -38,6 +41,7 @@ fn main() -> ExitCode {
         Command::Serve(args) => cli::serve::run(args),
         Command::Healthcheck(args) => cli::healthcheck::run(args),
         Command::Loadgen(args) => cli::loadgen::run(args),
+        Command::Validate(args) => cli::validate::run(args),
     };
     match result {
         Ok(code) => code,

@@ -6,6 +6,7 @@ pub mod fk;
 pub mod healthcheck;
 pub mod loadgen;
 pub mod serve;
+pub mod validate;
 
 /// Exit status for bad input (a message on stderr names the field and the reason).
 pub const EXIT_BAD_INPUT: u8 = 2;
