@@ -8,7 +8,6 @@ use deft::service::pb;
 use prost::Message;
 use prost_reflect::{DescriptorPool, DynamicMessage};
 use service_support::*;
-use tonic::Code;
 
 #[tokio::test]
 async fn every_ghz_config_is_a_valid_request() {
@@ -53,10 +52,14 @@ async fn every_ghz_config_is_a_valid_request() {
             "Validate" => {
                 let req = pb::ValidateRequest::decode(bytes.as_slice()).unwrap();
                 assert_eq!(req.trajectory.as_ref().unwrap().points.len(), 50);
-                match c.validate(req).await {
-                    Ok(_) => {}
-                    Err(e) => assert_eq!(e.code(), Code::Unimplemented, "{path:?}: {e:?}"),
-                }
+                let r = c
+                    .validate(req)
+                    .await
+                    .unwrap_or_else(|e| panic!("{path:?}: {e:?}"));
+                assert!(
+                    r.into_inner().report.unwrap().passed,
+                    "{path:?}: the shipped trajectory is valid"
+                );
             }
             other => panic!("{path:?}: unexpected method {other}"),
         }

@@ -207,13 +207,28 @@ async fn plan_happy_paths_for_both_tasks() {
             .to_string();
         let r = resp.into_inner();
         assert_eq!(r.request_id, id);
-        assert_eq!(r.status, pb::PlanStatus::Found as i32, "{task:?}");
+        // The tiny fixture model is no planner: its samples may or may not be valid. The status must
+        // agree with the report the validator wrote on the returned trajectory.
+        let report = r.report.clone().expect("a validation report");
+        let found = r.status == pb::PlanStatus::Found as i32;
+        assert!(
+            found || r.status == pb::PlanStatus::NoValidTrajectory as i32,
+            "{task:?}"
+        );
+        assert_eq!(found, report.passed, "{report:#?}");
+        assert_eq!(found, r.valid_samples > 0);
+        assert!(
+            report_check(&report, "endpoints").passed,
+            "inpainting keeps the endpoints"
+        );
+        let geometry = report.checks.iter().any(|k| k.name == "plane");
+        assert_eq!(geometry, task == pb::Task::Constrained);
         assert_eq!(r.planner, "deft");
         assert_eq!(r.samples_tried, 3);
         assert_eq!(r.seed, 42);
         let t = r.trajectory.expect("a trajectory");
         assert_eq!(t.joint_names, robot.joint_names);
-        assert_eq!(t.points.len(), 16, "the fixture model's horizon");
+        assert!(t.points.len() >= 16, "at least the fixture model's horizon");
         let (first, last) = (&t.points[0], t.points.last().unwrap());
         for j in 0..7 {
             assert!((first.positions[j] - START[j]).abs() < 1e-4);
@@ -225,9 +240,23 @@ async fn plan_happy_paths_for_both_tasks() {
                 .iter()
                 .all(|p| p.velocities.len() == 7 && p.accelerations.len() == 7)
         );
+        // The Validate RPC agrees with the report that came with the plan.
+        let again = c
+            .validate(pb::ValidateRequest {
+                problem: Some(problem(task)),
+                trajectory: Some(t.clone()),
+                tolerances: None,
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .report
+            .unwrap();
+        assert_eq!(again.passed, report.passed);
         let tm = r.timings.unwrap();
         assert!(tm.total_seconds > 0.0 && tm.inference_seconds > 0.0);
         assert!(tm.total_seconds >= tm.inference_seconds);
+        assert!(tm.postprocess_seconds > 0.0);
     }
     // Same seed, same trajectory; the server draws (and returns) a seed when none is given.
     let a = c
@@ -291,25 +320,117 @@ async fn plan_happy_paths_for_both_tasks() {
     );
 }
 
+fn report_check<'a>(r: &'a pb::ValidationReport, name: &str) -> &'a pb::ValidationCheck {
+    r.checks
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no {name} check in {r:?}"))
+}
+
 #[tokio::test]
-async fn validate_parses_then_answers_unimplemented_until_the_validator_lands() {
-    // Interim contract (issue 6): the request is fully checked (see the bad-request table); a good one
-    // is answered UNIMPLEMENTED, never a made-up report.
+async fn validate_happy_paths_for_both_tasks() {
     let robot = robot();
     let (loader, _) = ort_loader(robot.clone(), 8, 16);
     let server = start(config(), robot, loader).await;
     wait_serving(&server).await;
     let mut c = planner(&server).await;
-    for task in [pb::Task::Unconstrained, pb::Task::Constrained] {
-        let e = c
-            .validate(pb::ValidateRequest {
-                problem: Some(problem(task)),
-                trajectory: Some(line(50, 8.0)),
-            })
-            .await
-            .unwrap_err();
-        assert_eq!(e.code(), Code::Unimplemented, "{e:?}");
+    let validate =
+        |task: pb::Task, t: pb::JointTrajectory, tol: Option<pb::Tolerances>| pb::ValidateRequest {
+            problem: Some(problem(task)),
+            trajectory: Some(t),
+            tolerances: tol,
+        };
+    // A slow minimum-jerk line between two free configurations: valid unconstrained.
+    let r = c
+        .validate(validate(pb::Task::Unconstrained, line(50, 8.0), None))
+        .await
+        .unwrap();
+    assert!(r.metadata().get("x-request-id").is_some());
+    let r = r.into_inner().report.unwrap();
+    assert!(r.passed, "{r:#?}");
+    assert_eq!(r.waypoints, 50);
+    assert!((r.duration - 8.0).abs() < 1e-9);
+    assert!(r.configurations_checked >= 50);
+    for name in [
+        "endpoints",
+        "positions",
+        "velocities",
+        "accelerations",
+        "self_collision",
+        "floor",
+        "duration",
+    ] {
+        let k = report_check(&r, name);
+        assert!(k.passed, "{k:?}");
+        assert_ne!(k.comparison, pb::Comparison::Unspecified as i32);
     }
+    assert!(
+        r.checks
+            .iter()
+            .all(|k| !["plane", "line", "orientation"].contains(&k.name.as_str()))
+    );
+    let tol = r.tolerances.unwrap();
+    assert_eq!(
+        tol.endpoint_position,
+        Some(1e-3),
+        "the defaults are reported"
+    );
+    // The same path is not a constrained motion: the report says which geometry check fails.
+    let r = c
+        .validate(validate(pb::Task::Constrained, line(50, 8.0), None))
+        .await
+        .unwrap()
+        .into_inner()
+        .report
+        .unwrap();
+    assert!(!r.passed);
+    let plane = report_check(&r, "plane");
+    assert!(
+        !plane.passed && plane.worst > plane.limit && plane.waypoint.is_some(),
+        "{plane:?}"
+    );
+    assert_eq!(plane.unit, "m");
+    // Too fast for the joints: accelerations fail, with the joint named.
+    let r = c
+        .validate(validate(pb::Task::Unconstrained, line(50, 0.3), None))
+        .await
+        .unwrap()
+        .into_inner()
+        .report
+        .unwrap();
+    assert!(!r.passed);
+    let acc = report_check(&r, "accelerations");
+    assert!(
+        !acc.passed && acc.joint.is_some() && !acc.joint_name.is_empty(),
+        "{acc:?}"
+    );
+    // A tolerance override is used and reported; a bad one is refused naming it.
+    let loose = pb::Tolerances {
+        duration: Some(5.0),
+        ..Default::default()
+    };
+    let r = c
+        .validate(validate(
+            pb::Task::Unconstrained,
+            line(50, 8.0),
+            Some(loose),
+        ))
+        .await
+        .unwrap()
+        .into_inner()
+        .report
+        .unwrap();
+    assert_eq!(r.tolerances.unwrap().duration, Some(5.0));
+    let bad = pb::Tolerances {
+        interpolation_resolution: Some(0.0),
+        ..Default::default()
+    };
+    let e = c
+        .validate(validate(pb::Task::Unconstrained, line(50, 8.0), Some(bad)))
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert_eq!(violated_fields(&e), ["tolerances.interpolation_resolution"]);
 }
 
 #[tokio::test]
@@ -385,6 +506,7 @@ fn validate_with(f: impl FnOnce(&mut pb::JointTrajectory)) -> Bad {
     Bad::Validate(pb::ValidateRequest {
         problem: Some(problem(pb::Task::Unconstrained)),
         trajectory: Some(t),
+        tolerances: None,
     })
 }
 
@@ -576,6 +698,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         (
             "Validate: no trajectory",
             Bad::Validate(pb::ValidateRequest {
+                tolerances: None,
                 problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: None,
             }),
@@ -584,6 +707,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         (
             "Validate: no problem",
             Bad::Validate(pb::ValidateRequest {
+                tolerances: None,
                 problem: None,
                 trajectory: Some(line(5, 1.0)),
             }),
@@ -647,6 +771,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         (
             "Validate: bad problem too",
             Bad::Validate(pb::ValidateRequest {
+                tolerances: None,
                 problem: Some(pb::Problem {
                     task: 0,
                     ..problem(pb::Task::Unconstrained)
@@ -741,6 +866,7 @@ async fn a_message_over_the_size_limit_is_refused_by_the_transport() {
         .validate(pb::ValidateRequest {
             problem: Some(problem(pb::Task::Unconstrained)),
             trajectory: Some(t),
+            tolerances: None,
         })
         .await
         .unwrap_err();

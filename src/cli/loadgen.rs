@@ -367,6 +367,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let validate_req = pb::ValidateRequest {
         problem: Some(problem_to_pb(&problem)),
         trajectory: Some(line_trajectory(&problem, &robot)?),
+        tolerances: None,
     };
     let total = match (args.total, args.duration) {
         (Some(n), _) => Some(n),

@@ -1,30 +1,21 @@
-//! The seam between the handlers and the planning stack.
-//!
-//! The handlers only see [`Backend::plan`], [`Backend::validate`] and the option/outcome types here,
-//! which have the shape of the request-level facade `crate::planner` (`PlannerChoice`, `PlanOptions`,
-//! `PlanOutcome`, `Timings`). Until that facade lands, `plan` calls the engine directly: it draws the
-//! samples and returns the first one, **unvalidated** (`report: None`), and the classical planners and
-//! the validator answer `UNIMPLEMENTED`. Switching to the facade replaces the body of this file.
+//! The seam between the handlers and the planning stack: the request-level facade
+//! [`crate::planner::Planner`] (DEFT best-of-N with post-processing and validation, fallback) and the
+//! validator, plus what the service adds around them (the `steps` option, warm-up).
 
-use super::error::ServiceError;
-use crate::diffusion::sampler::SampleRequest;
-use crate::diffusion::{Engine, EngineRequest, ModelCard};
+use super::error::{ServiceError, Violation};
+use crate::diffusion::{Engine, ModelCard};
+use crate::planner::{self, PlanError, Planner};
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
+use crate::validate::Tolerances;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Which planner a request asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PlannerChoice {
-    Auto,
-    Deft,
-    RrtConnect,
-    Cartesian,
-}
+pub use crate::planner::{PlanOutcome, PlannerChoice, Timings};
+pub use crate::validate::Report;
 
-/// Request-level options (the proto's `PlanOptions`, parsed, plus the deadline).
+/// A Plan request's options as the service parses them: the planner's options plus `steps`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanOptions {
     pub samples: usize,
@@ -36,36 +27,22 @@ pub struct PlanOptions {
     pub deadline: Option<Instant>,
 }
 
-/// Where a plan's time went.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Timings {
-    pub queue: Duration,
-    pub inference: Duration,
-    pub postprocess: Duration,
-    pub fallback: Duration,
-    pub total: Duration,
-}
-
-/// The validator's report. Uninhabited until the validator lands: no report can be produced, so none
-/// can be claimed.
-#[derive(Debug, Clone)]
-pub enum Report {}
-
-/// The outcome of a plan that did not fail.
-#[derive(Debug, Clone)]
-pub struct PlanOutcome {
-    pub found: bool,
-    pub trajectory: Option<Trajectory>,
-    pub report: Option<Report>,
-    pub planner: &'static str,
-    pub samples_tried: usize,
-    pub seed: u64,
-    pub timings: Timings,
+impl From<PlanError> for ServiceError {
+    fn from(e: PlanError) -> Self {
+        match e {
+            PlanError::Engine(e) => e.into(),
+            PlanError::Invalid { field, reason } => {
+                ServiceError::Invalid(vec![Violation::new(field, reason)])
+            }
+            PlanError::Unavailable(s) => ServiceError::Unavailable(s),
+            PlanError::Internal(s) => ServiceError::Internal(s),
+        }
+    }
 }
 
 /// What the handlers plan and validate with.
 pub struct Backend {
-    robot: Arc<Robot>,
+    planner: Planner,
     engine: Engine,
     card: Arc<ModelCard>,
 }
@@ -73,7 +50,7 @@ pub struct Backend {
 impl Backend {
     pub fn new(robot: Arc<Robot>, engine: Engine, card: Arc<ModelCard>) -> Self {
         Backend {
-            robot,
+            planner: Planner::new(robot, Some(engine.clone())),
             engine,
             card,
         }
@@ -88,7 +65,7 @@ impl Backend {
     }
 
     pub fn robot(&self) -> &Robot {
-        &self.robot
+        self.planner.robot()
     }
 
     /// Plan one problem.
@@ -97,84 +74,64 @@ impl Backend {
         problem: Problem,
         opts: PlanOptions,
     ) -> Result<PlanOutcome, ServiceError> {
-        let t0 = Instant::now();
-        match opts.planner {
-            PlannerChoice::Auto | PlannerChoice::Deft => {}
-            PlannerChoice::RrtConnect | PlannerChoice::Cartesian => {
-                return Err(ServiceError::Unimplemented(
-                    "the classical planners are not wired into this build yet".into(),
-                ));
-            }
-        }
-        let steps = self.engine.sampler().steps();
-        if let Some(s) = opts.steps
-            && s != steps
+        let PlanOptions {
+            samples,
+            seed,
+            steps,
+            refine,
+            fallback,
+            planner,
+            deadline,
+        } = opts;
+        let k = self.engine.sampler().steps();
+        if let Some(s) = steps
+            && s != k
         {
             return Err(ServiceError::invalid(
                 "options.steps",
                 format!(
-                    "this server runs {steps} denoising steps; leave steps unset or give {steps}"
+                    "is {s}: this server runs {k} denoising steps; leave steps unset or give {k}"
                 ),
             ));
         }
-        let out = self
-            .engine
-            .sample(EngineRequest {
-                request: SampleRequest {
-                    start: problem.start,
-                    goal: problem.goal,
-                    embodiment: problem.embodiment,
-                    task: problem.task,
+        Ok(self
+            .planner
+            .plan(
+                problem,
+                planner::PlanOptions {
+                    samples,
+                    seed,
+                    refine,
+                    fallback,
+                    planner,
+                    deadline,
                 },
-                samples: opts.samples,
-                seed: opts.seed,
-                deadline: opts.deadline,
-            })
-            .await?;
-        let post = Instant::now();
-        let samples_tried = out.trajectories.len();
-        let trajectory = out
-            .trajectories
-            .into_iter()
-            .next()
-            .map(Trajectory::with_derived_derivatives);
-        let postprocess = post.elapsed();
-        Ok(PlanOutcome {
-            found: trajectory.is_some(),
-            trajectory,
-            report: None,
-            planner: "deft",
-            samples_tried,
-            seed: opts.seed,
-            timings: Timings {
-                queue: out.queue_wait,
-                inference: out.inference,
-                postprocess,
-                fallback: Duration::ZERO,
-                total: t0.elapsed(),
-            },
-        })
+            )
+            .await?)
     }
 
-    /// Validate a trajectory against a problem.
-    pub fn validate(&self, _problem: &Problem, _traj: &Trajectory) -> Result<Report, ServiceError> {
-        Err(ServiceError::Unimplemented(
-            "the validator is not wired into this build yet".into(),
-        ))
+    /// Validate a trajectory against a problem (CPU work: call it off the async workers).
+    pub fn validate(
+        &self,
+        problem: &Problem,
+        traj: &Trajectory,
+        tolerances: Option<&Tolerances>,
+    ) -> Result<Report, ServiceError> {
+        Ok(self.planner.validate(problem, traj, tolerances)?)
     }
 
     /// One real engine call (the health check turns SERVING only after it succeeds).
     pub async fn warm_up(&self, timeout: Duration) -> Result<Duration, ServiceError> {
         let t0 = Instant::now();
-        let l = &self.robot.limits;
+        let l = &self.robot().limits;
         let mid: crate::Joints = std::array::from_fn(|j| 0.5 * (l.q_min[j] + l.q_max[j]));
         let goal: crate::Joints = std::array::from_fn(|j| mid[j] + 0.1 * (l.q_max[j] - l.q_min[j]));
         let problem = Problem::nominal(
-            &self.robot,
+            self.robot(),
             mid,
             goal,
             crate::Task::Unconstrained,
-            self.card.horizon_s,
+            self.card.horizon_s.max(1.0) * 2.0,
         )
         .map_err(|e| ServiceError::Internal(format!("warm-up problem: {e}")))?;
         let out = self
@@ -191,9 +148,9 @@ impl Backend {
                 },
             )
             .await?;
-        if out.samples_tried != 1 {
+        if out.samples_tried != 1 || out.trajectory.is_none() {
             return Err(ServiceError::Internal(format!(
-                "warm-up: expected 1 sample, got {}",
+                "warm-up: expected 1 sample with a trajectory, got {} samples",
                 out.samples_tried
             )));
         }

@@ -13,6 +13,7 @@ use crate::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiFie
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, NominalLimits};
 use crate::trajectory::{PointJson, Trajectory, TrajectoryJson};
+use crate::validate::{Check, Comparison, Location, Source, Tolerances};
 
 /// Most points accepted in a trajectory (a 4 MiB message holds about 20 000 points with velocities and
 /// accelerations; 10 000 at 1 kHz is ten seconds).
@@ -490,9 +491,154 @@ pub fn trajectory_to_pb(t: &Trajectory, names: &[String]) -> pb::JointTrajectory
     }
 }
 
+impl TryFrom<pb::Tolerances> for Tolerances {
+    type Error = Violations;
+
+    /// Unset fields keep the defaults (EVALUATION.md §2); every value finite and ≥ 0, the
+    /// interpolation resolution > 0.
+    fn try_from(t: pb::Tolerances) -> Result<Self, Violations> {
+        let pb::Tolerances {
+            endpoint_position,
+            endpoint_velocity,
+            position,
+            velocity_fraction,
+            velocity_consistency_abs,
+            velocity_consistency_rel,
+            acceleration_fraction,
+            interpolation_resolution,
+            duration,
+            plane,
+            line,
+            orientation,
+        } = t;
+        let d = Tolerances::default();
+        let tol = Tolerances {
+            endpoint_position: endpoint_position.unwrap_or(d.endpoint_position),
+            endpoint_velocity: endpoint_velocity.unwrap_or(d.endpoint_velocity),
+            position: position.unwrap_or(d.position),
+            velocity_fraction: velocity_fraction.unwrap_or(d.velocity_fraction),
+            velocity_consistency_abs: velocity_consistency_abs
+                .unwrap_or(d.velocity_consistency_abs),
+            velocity_consistency_rel: velocity_consistency_rel
+                .unwrap_or(d.velocity_consistency_rel),
+            acceleration_fraction: acceleration_fraction.unwrap_or(d.acceleration_fraction),
+            interpolation_resolution: interpolation_resolution
+                .unwrap_or(d.interpolation_resolution),
+            duration: duration.unwrap_or(d.duration),
+            plane: plane.unwrap_or(d.plane),
+            line: line.unwrap_or(d.line),
+            orientation: orientation.unwrap_or(d.orientation),
+        };
+        tol.check()
+            .map_err(|e| one(e.field, format!("is {}: {}", e.value, e.reason)))?;
+        Ok(tol)
+    }
+}
+
+/// Tolerances as the proto message (every field set).
+pub fn tolerances_to_pb(t: &Tolerances) -> pb::Tolerances {
+    let Tolerances {
+        endpoint_position,
+        endpoint_velocity,
+        position,
+        velocity_fraction,
+        velocity_consistency_abs,
+        velocity_consistency_rel,
+        acceleration_fraction,
+        interpolation_resolution,
+        duration,
+        plane,
+        line,
+        orientation,
+    } = *t;
+    pb::Tolerances {
+        endpoint_position: Some(endpoint_position),
+        endpoint_velocity: Some(endpoint_velocity),
+        position: Some(position),
+        velocity_fraction: Some(velocity_fraction),
+        velocity_consistency_abs: Some(velocity_consistency_abs),
+        velocity_consistency_rel: Some(velocity_consistency_rel),
+        acceleration_fraction: Some(acceleration_fraction),
+        interpolation_resolution: Some(interpolation_resolution),
+        duration: Some(duration),
+        plane: Some(plane),
+        line: Some(line),
+        orientation: Some(orientation),
+    }
+}
+
+fn check_to_pb(c: &Check) -> pb::ValidationCheck {
+    let Check {
+        name,
+        passed,
+        worst,
+        limit,
+        comparison,
+        unit,
+        at,
+        detail,
+    } = c;
+    let Location {
+        waypoint,
+        segment,
+        fraction,
+        joint,
+        joint_name,
+        links,
+        link,
+        source,
+    } = at.clone().unwrap_or_default();
+    let (link_a, link_b) = match (links, link) {
+        (Some([a, b]), _) => (a, b),
+        (None, Some(l)) => (l, String::new()),
+        (None, None) => (String::new(), String::new()),
+    };
+    pb::ValidationCheck {
+        name: name.name().to_string(),
+        passed: *passed,
+        worst: *worst,
+        limit: *limit,
+        comparison: match comparison {
+            Comparison::AtMost => pb::Comparison::AtMost,
+            Comparison::AtLeast => pb::Comparison::AtLeast,
+        } as i32,
+        unit: unit.clone(),
+        waypoint: waypoint.map(|w| w as u32),
+        segment: segment.map(|s| s as u32),
+        fraction,
+        joint: joint.map(|j| j as u32),
+        joint_name: joint_name.unwrap_or_default(),
+        link_a,
+        link_b,
+        source: match source {
+            None => String::new(),
+            Some(Source::FiniteDifference) => "finite_difference".into(),
+            Some(Source::Provided) => "provided".into(),
+            Some(Source::Estimated) => "estimated".into(),
+        },
+        detail: detail.clone().unwrap_or_default(),
+    }
+}
+
 /// The validator's report as the proto message.
 pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
-    match *r {}
+    let Report {
+        valid,
+        task: _,
+        waypoints,
+        duration,
+        configurations_checked,
+        checks,
+        tolerances,
+    } = r;
+    pb::ValidationReport {
+        passed: *valid,
+        checks: checks.iter().map(check_to_pb).collect(),
+        tolerances: Some(tolerances_to_pb(tolerances)),
+        waypoints: *waypoints as u32,
+        duration: *duration,
+        configurations_checked: *configurations_checked as u32,
+    }
 }
 
 #[cfg(test)]

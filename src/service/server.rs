@@ -343,6 +343,7 @@ fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> pb::
         report,
         planner,
         samples_tried,
+        valid_samples,
         seed,
         timings,
     } = out;
@@ -365,6 +366,7 @@ fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> pb::
             total_seconds: timings.total.as_secs_f64(),
         }),
         request_id,
+        valid_samples: valid_samples as u32,
     }
 }
 
@@ -421,6 +423,7 @@ async fn validate_body(
     let pb::ValidateRequest {
         problem,
         trajectory,
+        tolerances,
     } = req;
     let mut v = Vec::new();
     let problem = parse_problem(
@@ -437,13 +440,23 @@ async fn validate_body(
             .map_err(|e| v.extend(nest("trajectory")(e)))
             .ok(),
     };
-    let (Some(problem), Some(trajectory)) = (problem, trajectory) else {
+    let tolerances = match tolerances {
+        None => Some(None),
+        Some(t) => crate::validate::Tolerances::try_from(t)
+            .map(Some)
+            .map_err(|e| v.extend(nest("tolerances")(e)))
+            .ok(),
+    };
+    let (Some(problem), Some(trajectory), Some(tolerances)) = (problem, trajectory, tolerances)
+    else {
         return Err(ServiceError::Invalid(v));
     };
     // The validator is CPU work: keep it off the async workers.
-    let report = tokio::task::spawn_blocking(move || backend.validate(&problem, &trajectory))
-        .await
-        .map_err(|e| ServiceError::Internal(format!("validator task: {e}")))??;
+    let report = tokio::task::spawn_blocking(move || {
+        backend.validate(&problem, &trajectory, tolerances.as_ref())
+    })
+    .await
+    .map_err(|e| ServiceError::Internal(format!("validator task: {e}")))??;
     Ok(pb::ValidateResponse {
         report: Some(convert::report_to_pb(&report)),
         request_id: call.id,
