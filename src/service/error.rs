@@ -8,8 +8,7 @@
 //! | [`ServiceError::Invalid`] (malformed request) | `INVALID_ARGUMENT` | `google.rpc.BadRequest`, one field violation per bad field |
 //! | [`ServiceError::QueueFull`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
 //! | [`ServiceError::DeadlineExceeded`] | `DEADLINE_EXCEEDED` | |
-//! | [`ServiceError::Unavailable`] (starting, draining, engine stopped) | `UNAVAILABLE` | |
-//! | [`ServiceError::Unimplemented`] (a planner this build does not serve yet) | `UNIMPLEMENTED` | |
+//! | [`ServiceError::Unavailable`] (starting, draining, engine stopped, a planner not in this build) | `UNAVAILABLE` | |
 //! | [`ServiceError::Internal`] (backend failure) | `INTERNAL` | |
 
 use crate::diffusion::EngineError;
@@ -50,9 +49,6 @@ pub enum ServiceError {
     /// The server cannot take requests now (starting up, draining, engine stopped).
     #[error("unavailable: {0}")]
     Unavailable(String),
-    /// The request asks for something this server does not provide (yet).
-    #[error("not implemented: {0}")]
-    Unimplemented(String),
     /// A failure inside the server (backend error); never the client's fault.
     #[error("internal error: {0}")]
     Internal(String),
@@ -83,7 +79,6 @@ impl ServiceError {
             ServiceError::QueueFull { .. } => Code::ResourceExhausted,
             ServiceError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
             ServiceError::Unavailable(_) => Code::Unavailable,
-            ServiceError::Unimplemented(_) => Code::Unimplemented,
             ServiceError::Internal(_) => Code::Internal,
         }
     }
