@@ -7,15 +7,23 @@
 //! - [`embodiment`]: the failure ξ, its validation and normalization;
 //! - [`problem`]: a planning problem (start, goal, ξ, task, max duration);
 //! - [`trajectory`]: the trajectory type, derivatives, timing;
-//! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere.
+//! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere;
+//! - [`plan`]: the classical planners (RRT-Connect, straight-line Cartesian, IK);
+//! - [`sampling`]: failure and start–goal draws (evaluation and training distributions);
+//! - [`data`]: the training-data generator and its shards;
+//! - [`diffusion`]: the model card, sampler and continuous-batching engine;
+//! - [`planner`]: what a Plan request runs (DEFT best-of-N, post-processing, validation, fallback).
 
+pub mod data;
 pub mod diffusion;
 pub mod embodiment;
+pub mod plan;
 pub mod planner;
 pub mod postprocess;
 pub mod problem;
 pub mod refine;
 pub mod robot;
+pub mod sampling;
 pub mod service;
 pub mod trajectory;
 pub mod validate;
