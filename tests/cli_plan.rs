@@ -11,25 +11,74 @@ const GOAL: &str = "0.9,-0.4,0.3,-2.0,0.2,1.9,0.5";
 
 #[test]
 fn plans_with_the_model_and_with_a_classical_planner() {
-    let fixture = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/tiny-denoiser.json");
+    let fixture = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/tiny-denoiser.json"
+    );
     let dir = tempfile::tempdir().unwrap();
     let traj = dir.path().join("t.json");
     let out = deft()
-        .args(["plan", "--start", START, "--goal", GOAL, "--model", fixture, "--samples", "4", "--seed", "7", "--compact", "--out"])
+        .args([
+            "plan",
+            "--start",
+            START,
+            "--goal",
+            GOAL,
+            "--model",
+            fixture,
+            "--samples",
+            "4",
+            "--seed",
+            "7",
+            "--compact",
+            "--out",
+        ])
         .arg(&traj)
         .output()
         .unwrap();
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
-    assert_eq!(out.status.code(), Some(if v["found"].as_bool().unwrap() { 0 } else { 1 }));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    assert_eq!(
+        out.status.code(),
+        Some(if v["found"].as_bool().unwrap() { 0 } else { 1 })
+    );
     assert_eq!(v["samples_tried"], 4);
     assert!(v["timings_ms"]["total"].as_f64().unwrap() > 0.0);
     assert!(v["report"]["checks"].as_array().unwrap().len() >= 9);
     // The written trajectory validates with `deft validate` exactly as the report says.
-    let status = deft().args(["validate", "--start", START, "--goal", GOAL, "--trajectory"]).arg(&traj).output().unwrap();
-    assert_eq!(status.status.code(), Some(if v["report"]["valid"].as_bool().unwrap() { 0 } else { 1 }));
+    let status = deft()
+        .args(["validate", "--start", START, "--goal", GOAL, "--trajectory"])
+        .arg(&traj)
+        .output()
+        .unwrap();
+    assert_eq!(
+        status.status.code(),
+        Some(if v["report"]["valid"].as_bool().unwrap() {
+            0
+        } else {
+            1
+        })
+    );
 
-    let out = deft().args(["plan", "--start", START, "--goal", GOAL, "--planner", "rrt_connect", "--compact"]).output().unwrap();
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = deft()
+        .args([
+            "plan",
+            "--start",
+            START,
+            "--goal",
+            GOAL,
+            "--planner",
+            "rrt_connect",
+            "--compact",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["planner"], "rrt_connect");
     assert_eq!(v["found"], true);
@@ -39,14 +88,42 @@ fn plans_with_the_model_and_with_a_classical_planner() {
 fn bad_input_exits_2_naming_the_field() {
     let cases: [(&[&str], &str); 4] = [
         (&["--start", "0,0,0", "--goal", GOAL], "start"),
-        (&["--start", START, "--goal", GOAL, "--failures", r#"[{"type":"locked","joint":3,"angle":-2.0}]"#], "start[3]"),
-        (&["--start", START, "--goal", GOAL, "--samples", "0"], "samples"),
-        (&["--start", START, "--goal", GOAL, "--planner", "deft", "--model", "/nonexistent.json"], "model"),
+        (
+            &[
+                "--start",
+                START,
+                "--goal",
+                GOAL,
+                "--failures",
+                r#"[{"type":"locked","joint":3,"angle":-2.0}]"#,
+            ],
+            "start[3]",
+        ),
+        (
+            &["--start", START, "--goal", GOAL, "--samples", "0"],
+            "samples",
+        ),
+        (
+            &[
+                "--start",
+                START,
+                "--goal",
+                GOAL,
+                "--planner",
+                "deft",
+                "--model",
+                "/nonexistent.json",
+            ],
+            "model",
+        ),
     ];
     for (args, field) in cases {
         let out = deft().arg("plan").args(args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(field), "{args:?}: `{err}` does not name {field}");
+        assert!(
+            err.contains(field),
+            "{args:?}: `{err}` does not name {field}"
+        );
     }
 }

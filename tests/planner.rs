@@ -11,9 +11,18 @@ use std::sync::Arc;
 fn planner(with_model: bool) -> Planner {
     let robot = Arc::new(Robot::panda().unwrap());
     let engine = with_model.then(|| {
-        let card = ModelCard::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-denoiser.json"), &robot).unwrap();
+        let card = ModelCard::load(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-denoiser.json"),
+            &robot,
+        )
+        .unwrap();
         let d = OrtDenoiser::load(&card, &OrtOptions::default()).unwrap();
-        Engine::start(Box::new(d), Sampler::from_card(&card, Some(5), None).unwrap(), EngineConfig::default()).unwrap()
+        Engine::start(
+            Box::new(d),
+            Sampler::from_card(&card, Some(5), None).unwrap(),
+            EngineConfig::default(),
+        )
+        .unwrap()
     });
     Planner::new(robot, engine)
 }
@@ -21,22 +30,46 @@ fn planner(with_model: bool) -> Planner {
 const START: [f64; 7] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
 
 fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
 }
 
 #[test]
 fn deft_samples_are_validated_and_the_fallback_answers_when_none_is_valid() {
     let p = planner(true);
     let robot = Robot::panda().unwrap();
-    let e = Embodiment::from_failures(&[JointFailure::VelocityScale { joint: 0, factor: 0.3 }], &robot.limits).unwrap();
+    let e = Embodiment::from_failures(
+        &[JointFailure::VelocityScale {
+            joint: 0,
+            factor: 0.3,
+        }],
+        &robot.limits,
+    )
+    .unwrap();
     let goal = [0.9, -0.4, 0.3, -2.0, 0.2, 1.9, 0.5];
     let problem = Problem::new(START, goal, e, Task::Unconstrained, 5.0).unwrap();
     let rt = rt();
     // Without fallback: the untrained tiny model's samples, each post-processed and validated.
-    let o = rt.block_on(p.plan(problem, PlanOptions { samples: 4, seed: 3, fallback: false, ..Default::default() })).unwrap();
+    let o = rt
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 4,
+                seed: 3,
+                fallback: false,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
     assert_eq!(o.planner, "deft");
     assert_eq!(o.samples_tried, 4);
-    let t = o.trajectory.as_ref().expect("the best attempt is returned even when invalid");
+    let t = o
+        .trajectory
+        .as_ref()
+        .expect("the best attempt is returned even when invalid");
     let report = o.report.as_ref().unwrap();
     assert_eq!(report.valid, o.found);
     // Whatever the model produced, endpoints and ξ hold by construction.
@@ -45,7 +78,17 @@ fn deft_samples_are_validated_and_the_fallback_answers_when_none_is_valid() {
     assert!(t.positions.iter().all(|q| e.contains(q, 1e-9)));
     assert!(o.timings.inference > std::time::Duration::ZERO);
     // With fallback, a result is found (RRT-Connect solves this easy problem) and it is valid.
-    let o = rt.block_on(p.plan(problem, PlanOptions { samples: 4, seed: 3, fallback: true, ..Default::default() })).unwrap();
+    let o = rt
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 4,
+                seed: 3,
+                fallback: true,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
     assert!(o.found, "{:?}", o.report.map(|r| r.summary()));
     let report = Validator::new(&robot).validate(&problem, o.trajectory.as_ref().unwrap());
     assert!(report.valid, "{}", report.summary());
@@ -63,7 +106,9 @@ fn classical_planners_work_without_a_model() {
     let e = Embodiment::nominal(&robot.limits);
     let goal = [1.2, -0.2, -0.4, -1.8, 0.3, 2.2, 0.1];
     let problem = Problem::new(START, goal, e, Task::Unconstrained, 5.0).unwrap();
-    let o = rt.block_on(p.plan(problem, PlanOptions::default())).unwrap();
+    let o = rt
+        .block_on(p.plan(problem, PlanOptions::default()))
+        .unwrap();
     assert_eq!(o.planner, "rrt_connect");
     assert!(o.found);
     // Constrained: a level pose moved along the table (joints 1 and 7 together keep the yaw).
@@ -71,11 +116,32 @@ fn classical_planners_work_without_a_model() {
     goal[0] = 0.3;
     goal[6] += 0.3;
     let problem = Problem::new(START, goal, e, Task::Constrained, 5.0).unwrap();
-    let o = rt.block_on(p.plan(problem, PlanOptions { planner: PlannerChoice::Cartesian, ..Default::default() })).unwrap();
+    let o = rt
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                planner: PlannerChoice::Cartesian,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
     assert_eq!(o.planner, "cartesian");
-    assert!(o.found, "{:?} {:?}", o.message, o.report.map(|r| r.summary()));
+    assert!(
+        o.found,
+        "{:?} {:?}",
+        o.message,
+        o.report.map(|r| r.summary())
+    );
     // DEFT asked for without a model: unavailable, not a panic.
-    let err = rt.block_on(p.plan(problem, PlanOptions { planner: PlannerChoice::Deft, ..Default::default() })).unwrap_err();
+    let err = rt
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                planner: PlannerChoice::Deft,
+                ..Default::default()
+            },
+        ))
+        .unwrap_err();
     assert!(matches!(err, PlanError::Unavailable(_)), "{err}");
 }
 
@@ -85,8 +151,17 @@ fn a_start_in_self_collision_is_the_callers_error() {
     let robot = Robot::panda().unwrap();
     let start = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];
     assert!(robot.in_self_collision(&start));
-    let problem = Problem::new(start, START, Embodiment::nominal(&robot.limits), Task::Unconstrained, 5.0).unwrap();
-    let err = rt().block_on(p.plan(problem, PlanOptions::default())).unwrap_err();
+    let problem = Problem::new(
+        start,
+        START,
+        Embodiment::nominal(&robot.limits),
+        Task::Unconstrained,
+        5.0,
+    )
+    .unwrap();
+    let err = rt()
+        .block_on(p.plan(problem, PlanOptions::default()))
+        .unwrap_err();
     match err {
         PlanError::Invalid { field, reason } => {
             assert_eq!(field, "start");

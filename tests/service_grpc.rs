@@ -879,3 +879,60 @@ async fn a_message_over_the_size_limit_is_refused_by_the_transport() {
             .is_ok()
     );
 }
+
+#[tokio::test]
+async fn classical_planners_and_fallback_answer_with_results() {
+    let robot = robot();
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let server = start(config(), robot, loader).await;
+    wait_serving(&server).await;
+    let mut c = planner(&server).await;
+    let with = |task: pb::Task, planner: pb::PlannerChoice, fallback: bool| {
+        let mut r = plan_request(task, 2, 3);
+        let o = r.options.as_mut().unwrap();
+        o.planner = planner as i32;
+        o.fallback = fallback;
+        r
+    };
+    // RRT-Connect between two free configurations of the healthy robot: found and valid.
+    let r = c
+        .plan(with(
+            pb::Task::Unconstrained,
+            pb::PlannerChoice::PlannerRrtConnect,
+            false,
+        ))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.planner, "rrt_connect");
+    assert_eq!(r.status, pb::PlanStatus::Found as i32, "{}", r.message);
+    assert!(r.report.unwrap().passed);
+    assert!(r.timings.unwrap().fallback_seconds > 0.0);
+    // The Cartesian planner on a pair that is not level at one height: a result either way, never an
+    // RPC error, and the status agrees with the report.
+    let r = c
+        .plan(with(
+            pb::Task::Constrained,
+            pb::PlannerChoice::PlannerCartesian,
+            false,
+        ))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.planner, "cartesian");
+    if let Some(rep) = &r.report {
+        assert_eq!(rep.passed, r.status == pb::PlanStatus::Found as i32);
+    } else {
+        assert_eq!(r.status, pb::PlanStatus::NoValidTrajectory as i32);
+    }
+    // DEFT with fallback: answered (the fallback runs only when no sample is valid).
+    for task in [pb::Task::Unconstrained, pb::Task::Constrained] {
+        let r = c
+            .plan(with(task, pb::PlannerChoice::PlannerAuto, true))
+            .await
+            .unwrap_or_else(|e| panic!("{task:?}: {e:?}"))
+            .into_inner();
+        assert!(["deft", "rrt_connect", "cartesian"].contains(&r.planner.as_str()));
+        assert_eq!(r.samples_tried, 2);
+    }
+}

@@ -4,9 +4,9 @@ pub mod bench_engine;
 pub mod client;
 pub mod fk;
 pub mod gen_data;
-pub mod plan;
 pub mod healthcheck;
 pub mod loadgen;
+pub mod plan;
 pub mod serve;
 pub mod validate;
 

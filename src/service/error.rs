@@ -8,7 +8,7 @@
 //! | [`ServiceError::Invalid`] (malformed request) | `INVALID_ARGUMENT` | `google.rpc.BadRequest`, one field violation per bad field |
 //! | [`ServiceError::QueueFull`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
 //! | [`ServiceError::DeadlineExceeded`] | `DEADLINE_EXCEEDED` | |
-//! | [`ServiceError::Unavailable`] (starting, draining, engine stopped, a planner not in this build) | `UNAVAILABLE` | |
+//! | [`ServiceError::Unavailable`] (starting, draining, engine stopped, a planner not available) | `UNAVAILABLE` | |
 //! | [`ServiceError::Internal`] (backend failure) | `INTERNAL` | |
 
 use crate::diffusion::EngineError;

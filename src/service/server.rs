@@ -346,6 +346,7 @@ fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> pb::
         valid_samples,
         seed,
         timings,
+        message,
     } = out;
     pb::PlanResponse {
         status: if found {
@@ -367,6 +368,7 @@ fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> pb::
         }),
         request_id,
         valid_samples: valid_samples as u32,
+        message: message.unwrap_or_default(),
     }
 }
 
