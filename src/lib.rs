@@ -24,6 +24,7 @@ pub mod problem;
 pub mod refine;
 pub mod robot;
 pub mod sampling;
+pub mod service;
 pub mod trajectory;
 pub mod validate;
 

@@ -27,6 +27,12 @@ enum Command {
     GenData(cli::gen_data::Args),
     /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
     BenchEngine(cli::bench_engine::Args),
+    /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
+    Serve(cli::serve::Args),
+    /// Ask a server's health service; exit 0 only when SERVING (for container health checks).
+    Healthcheck(cli::healthcheck::Args),
+    /// Load-test Plan or Validate; prints a summary and writes ghz-format JSON.
+    Loadgen(cli::loadgen::Args),
     /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
     /// status 0 valid, 1 invalid, 2 bad input.
     Validate(cli::validate::Args),
@@ -39,6 +45,9 @@ fn main() -> ExitCode {
         Command::Plan(args) => cli::plan::run(args),
         Command::GenData(args) => cli::gen_data::run(args),
         Command::BenchEngine(args) => cli::bench_engine::run(args),
+        Command::Serve(args) => cli::serve::run(args),
+        Command::Healthcheck(args) => cli::healthcheck::run(args),
+        Command::Loadgen(args) => cli::loadgen::run(args),
         Command::Validate(args) => cli::validate::run(args),
     };
     match result {

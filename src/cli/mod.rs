@@ -1,9 +1,13 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
 pub mod bench_engine;
+pub mod client;
 pub mod fk;
 pub mod gen_data;
+pub mod healthcheck;
+pub mod loadgen;
 pub mod plan;
+pub mod serve;
 pub mod validate;
 
 /// Exit status for bad input (a message on stderr names the field and the reason).

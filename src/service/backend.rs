@@ -1,0 +1,159 @@
+//! The seam between the handlers and the planning stack: the request-level facade
+//! [`crate::planner::Planner`] (DEFT best-of-N with post-processing and validation, fallback) and the
+//! validator, plus what the service adds around them (the `steps` option, warm-up).
+
+use super::error::{ServiceError, Violation};
+use crate::diffusion::{Engine, ModelCard};
+use crate::planner::{self, PlanError, Planner};
+use crate::problem::Problem;
+use crate::robot::Robot;
+use crate::trajectory::Trajectory;
+use crate::validate::Tolerances;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+pub use crate::planner::{PlanOutcome, PlannerChoice, Timings};
+pub use crate::validate::Report;
+
+/// A Plan request's options as the service parses them: the planner's options plus `steps`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanOptions {
+    pub samples: usize,
+    pub seed: u64,
+    pub steps: Option<usize>,
+    pub refine: bool,
+    pub fallback: bool,
+    pub planner: PlannerChoice,
+    pub deadline: Option<Instant>,
+}
+
+impl From<PlanError> for ServiceError {
+    fn from(e: PlanError) -> Self {
+        match e {
+            PlanError::Engine(e) => e.into(),
+            PlanError::Invalid { field, reason } => {
+                ServiceError::Invalid(vec![Violation::new(field, reason)])
+            }
+            PlanError::Unavailable(s) => ServiceError::Unavailable(s),
+            PlanError::Internal(s) => ServiceError::Internal(s),
+        }
+    }
+}
+
+/// What the handlers plan and validate with.
+pub struct Backend {
+    planner: Planner,
+    engine: Engine,
+    card: Arc<ModelCard>,
+}
+
+impl Backend {
+    pub fn new(robot: Arc<Robot>, engine: Engine, card: Arc<ModelCard>) -> Self {
+        Backend {
+            planner: Planner::new(robot, Some(engine.clone())),
+            engine,
+            card,
+        }
+    }
+
+    pub fn card(&self) -> &ModelCard {
+        &self.card
+    }
+
+    pub fn engine(&self) -> &Engine {
+        &self.engine
+    }
+
+    pub fn robot(&self) -> &Robot {
+        self.planner.robot()
+    }
+
+    /// Plan one problem.
+    pub async fn plan(
+        &self,
+        problem: Problem,
+        opts: PlanOptions,
+    ) -> Result<PlanOutcome, ServiceError> {
+        let PlanOptions {
+            samples,
+            seed,
+            steps,
+            refine,
+            fallback,
+            planner,
+            deadline,
+        } = opts;
+        let k = self.engine.sampler().steps();
+        if let Some(s) = steps
+            && s != k
+        {
+            return Err(ServiceError::invalid(
+                "options.steps",
+                format!(
+                    "is {s}: this server runs {k} denoising steps; leave steps unset or give {k}"
+                ),
+            ));
+        }
+        Ok(self
+            .planner
+            .plan(
+                problem,
+                planner::PlanOptions {
+                    samples,
+                    seed,
+                    refine,
+                    fallback,
+                    planner,
+                    deadline,
+                },
+            )
+            .await?)
+    }
+
+    /// Validate a trajectory against a problem (CPU work: call it off the async workers).
+    pub fn validate(
+        &self,
+        problem: &Problem,
+        traj: &Trajectory,
+        tolerances: Option<&Tolerances>,
+    ) -> Result<Report, ServiceError> {
+        Ok(self.planner.validate(problem, traj, tolerances)?)
+    }
+
+    /// One real engine call (the health check turns SERVING only after it succeeds).
+    pub async fn warm_up(&self, timeout: Duration) -> Result<Duration, ServiceError> {
+        let t0 = Instant::now();
+        let l = &self.robot().limits;
+        let mid: crate::Joints = std::array::from_fn(|j| 0.5 * (l.q_min[j] + l.q_max[j]));
+        let goal: crate::Joints = std::array::from_fn(|j| mid[j] + 0.1 * (l.q_max[j] - l.q_min[j]));
+        let problem = Problem::nominal(
+            self.robot(),
+            mid,
+            goal,
+            crate::Task::Unconstrained,
+            self.card.horizon_s.max(1.0) * 2.0,
+        )
+        .map_err(|e| ServiceError::Internal(format!("warm-up problem: {e}")))?;
+        let out = self
+            .plan(
+                problem,
+                PlanOptions {
+                    samples: 1,
+                    seed: 0,
+                    steps: None,
+                    refine: false,
+                    fallback: false,
+                    planner: PlannerChoice::Deft,
+                    deadline: Some(Instant::now() + timeout),
+                },
+            )
+            .await?;
+        if out.samples_tried != 1 || out.trajectory.is_none() {
+            return Err(ServiceError::Internal(format!(
+                "warm-up: expected 1 sample with a trajectory, got {} samples",
+                out.samples_tried
+            )));
+        }
+        Ok(t0.elapsed())
+    }
+}
