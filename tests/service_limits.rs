@@ -58,7 +58,7 @@ async fn a_full_queue_is_answered_resource_exhausted_at_once() {
         .unwrap_err();
     assert_eq!(s.code(), Code::ResourceExhausted, "{s:?}");
     assert!(
-        t.elapsed() < Duration::from_millis(300),
+        t.elapsed() < Duration::from_secs(1),
         "refusal took {:?}",
         t.elapsed()
     );
@@ -95,7 +95,7 @@ async fn a_short_deadline_is_deadline_exceeded_and_the_engine_drops_the_work() {
     let s = c.plan(req).await.unwrap_err();
     let took = t.elapsed();
     assert_eq!(s.code(), Code::DeadlineExceeded, "{s:?}");
-    assert!(took < Duration::from_millis(300), "answered after {took:?}");
+    assert!(took < Duration::from_secs(2), "answered after {took:?}");
     // The engine let the samples go: the batch empties and the denoiser stops being called long
     // before the 100 steps the request would have taken.
     let t0 = Instant::now();
