@@ -17,6 +17,7 @@
 pub mod data;
 pub mod diffusion;
 pub mod embodiment;
+pub mod eval;
 pub mod plan;
 pub mod planner;
 pub mod postprocess;

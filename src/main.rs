@@ -27,6 +27,9 @@ enum Command {
     GenData(cli::gen_data::Args),
     /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
     BenchEngine(cli::bench_engine::Args),
+    /// Evaluate the planners (EVALUATION.md): drawn or preset failure conditions, start–goal pairs of
+    /// both tasks, every planner validated at 5 s and 10 s, ID/OOD; one JSONL line per trial.
+    Eval(cli::eval::Args),
     /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
     /// status 0 valid, 1 invalid, 2 bad input.
     Validate(cli::validate::Args),
@@ -40,6 +43,7 @@ fn main() -> ExitCode {
         Command::GenData(args) => cli::gen_data::run(args),
         Command::BenchEngine(args) => cli::bench_engine::run(args),
         Command::Validate(args) => cli::validate::run(args),
+        Command::Eval(args) => cli::eval::run(args),
     };
     match result {
         Ok(code) => code,

@@ -77,6 +77,9 @@ pub struct Timings {
     pub postprocess: Duration,
     pub fallback: Duration,
     pub total: Duration,
+    /// Mean batch size of the denoiser calls the request's samples took part in (0: no model ran).
+    /// `inference × samples / mean_batch` is the request's share of the batched denoiser time.
+    pub mean_batch: f64,
 }
 
 /// What a plan request produced. "No valid trajectory" is a result, not an error.
@@ -157,6 +160,12 @@ impl Planner {
 
     pub fn with_tolerances(mut self, tolerances: Tolerances) -> Self {
         self.tolerances = tolerances;
+        self
+    }
+
+    /// Post-processing options (refinement is set per request by `PlanOptions::refine`).
+    pub fn with_post_options(mut self, post: PostOptions) -> Self {
+        self.post = post;
         self
     }
 
@@ -273,6 +282,7 @@ impl Planner {
                 queue: out.queue_wait,
                 inference: out.inference,
                 postprocess,
+                mean_batch: out.mean_batch,
                 ..Default::default()
             },
             message: None,

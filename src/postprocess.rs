@@ -19,6 +19,10 @@ pub struct PostOptions {
     pub slack: f64,
     /// Waypoints of the output (default: as many as the input).
     pub n_points: Option<usize>,
+    /// Prefer to finish by this time (s): the slack never stretches a trajectory that ends by it past
+    /// it. The evaluation plans at the scaled limit (10 s) with a target of 5 s, so that one trajectory
+    /// is fair to both duration regimes (EVALUATION.md §2); `None` (the service): no target.
+    pub target_duration: Option<f64>,
 }
 
 impl Default for PostOptions {
@@ -27,6 +31,7 @@ impl Default for PostOptions {
             refine: true,
             slack: 1.25,
             n_points: None,
+            target_duration: None,
         }
     }
 }
@@ -61,7 +66,12 @@ pub fn postprocess(
         Some(n),
     )?;
     let room = problem.max_duration / fast.duration().max(1e-9);
-    let factor = room.min(opts.slack).max(1.0);
+    let mut factor = room.min(opts.slack).max(1.0);
+    if let Some(target) = opts.target_duration
+        && fast.duration() <= target
+    {
+        factor = factor.min(target / fast.duration().max(1e-9)).max(1.0);
+    }
     if factor > 1.0 + 1e-9 {
         timing::try_scale_uniform(&fast, factor * (1.0 - 1e-9))
     } else {
@@ -137,6 +147,40 @@ mod tests {
         )
         .unwrap();
         assert!((t.duration() / fast.duration() - 1.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_target_duration_caps_the_slack_but_never_forces_a_violation() {
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::from_failures(
+            &[JointFailure::VelocityScale {
+                joint: 0,
+                factor: 0.3,
+            }],
+            &r.limits,
+        )
+        .unwrap();
+        let start = [-1.0, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0];
+        let goal = [1.0, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0];
+        let p = Problem::new(start, goal, e, Task::Unconstrained, 10.0).unwrap();
+        let path = line(&start, &goal, 64);
+        let opts = |slack, target| PostOptions {
+            slack,
+            target_duration: target,
+            ..Default::default()
+        };
+        let fast = postprocess(&r, &p, &path, &opts(1.0, None)).unwrap();
+        let t_opt = fast.duration();
+        assert!(t_opt > 3.0 && t_opt < 5.0, "{t_opt}");
+        // Without a target the slack stretches past 5 s; with a target of 5 s it stops at 5 s.
+        let free = postprocess(&r, &p, &path, &opts(1.6, None)).unwrap();
+        assert!((free.duration() / t_opt - 1.6).abs() < 1e-6);
+        let capped = postprocess(&r, &p, &path, &opts(1.6, Some(5.0))).unwrap();
+        assert!(capped.duration() <= 5.0 && capped.duration() > 5.0 - 1e-6);
+        // A target below the time-optimal duration is ignored (the slack still applies up to 10 s).
+        let above = postprocess(&r, &p, &path, &opts(1.6, Some(0.5 * t_opt))).unwrap();
+        assert!((above.duration() / t_opt - 1.6).abs() < 1e-6);
+        assert!(Validator::new(&r).validate(&p, &capped).valid);
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
 pub mod bench_engine;
+pub mod eval;
 pub mod fk;
 pub mod gen_data;
 pub mod plan;

@@ -20,7 +20,7 @@ pub mod generate;
 pub mod shard;
 
 pub use generate::{FilterConfig, Rejection, Sample, SampleConfig, draft_sample, generate_sample};
-pub use shard::{Shard, ShardError, ShardSample, read_shard, write_shard};
+pub use shard::{Shard, ShardError, ShardSample, read_shard, read_shard_embodiments, write_shard};
 
 use crate::problem::Task;
 use crate::robot::{DOF, Robot};

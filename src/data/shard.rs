@@ -232,6 +232,72 @@ pub fn read_shard(path: &Path) -> Result<Shard, ShardError> {
     })
 }
 
+/// Read only the ξ of a shard (`embodiment`, raw units, f32 widened to f64): the safetensors header,
+/// then that tensor's bytes, without loading the
+/// trajectories (a 4096-sample shard is 15 MB, its ξ 0.46 MB). Used by the evaluation's ID/OOD
+/// classification (EVALUATION.md §5).
+pub fn read_shard_embodiments(path: &Path) -> Result<Vec<[f64; XI_LEN]>, ShardError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let fmt = |reason: String| ShardError::Format {
+        path: path.display().to_string(),
+        reason,
+    };
+    let mut file = std::fs::File::open(path).map_err(io_err(path))?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).map_err(io_err(path))?;
+    let n = u64::from_le_bytes(len);
+    if n > 100_000_000 {
+        return Err(fmt(format!("header of {n} bytes")));
+    }
+    let mut header = vec![0u8; n as usize];
+    file.read_exact(&mut header).map_err(io_err(path))?;
+    let header: Value = serde_json::from_slice(&header).map_err(|e| fmt(format!("header: {e}")))?;
+    let md = &header["__metadata__"];
+    if md["schema"].as_str() != Some(SHARD_SCHEMA) {
+        return Err(fmt(format!(
+            "schema {:?}, expected {SHARD_SCHEMA}",
+            md["schema"]
+        )));
+    }
+    let t = &header["embodiment"];
+    if t["dtype"].as_str() != Some("F32") {
+        return Err(fmt(format!(
+            "embodiment: dtype {}, expected F32",
+            t["dtype"]
+        )));
+    }
+    let shape: Vec<u64> = t["shape"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_u64).collect())
+        .unwrap_or_default();
+    let offsets: Vec<u64> = t["data_offsets"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_u64).collect())
+        .unwrap_or_default();
+    let (m, begin, end) = match (shape.as_slice(), offsets.as_slice()) {
+        ([m, w], [b, e]) if *w == XI_LEN as u64 && e >= b && e - b == m * XI_LEN as u64 * 4 => {
+            (*m as usize, *b, *e)
+        }
+        _ => {
+            return Err(fmt(format!(
+                "embodiment: shape {shape:?}, data_offsets {offsets:?} (expected [M, {XI_LEN}] F32)"
+            )));
+        }
+    };
+    file.seek(SeekFrom::Start(8 + n + begin))
+        .map_err(io_err(path))?;
+    let mut bytes = vec![0u8; (end - begin) as usize];
+    file.read_exact(&mut bytes).map_err(io_err(path))?;
+    let mut out = Vec::with_capacity(m);
+    for row in bytes.chunks_exact(XI_LEN * 4) {
+        out.push(std::array::from_fn(|x| {
+            let b = &row[4 * x..4 * x + 4];
+            f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64
+        }));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -254,6 +320,8 @@ mod tests {
         assert_eq!(back.samples, samples);
         assert_eq!((back.horizon, back.dt), (4, 0.25));
         assert_eq!(back.joint_names, names);
+        let xi = read_shard_embodiments(&path).unwrap();
+        assert_eq!(xi, samples.iter().map(|s| s.embodiment).collect::<Vec<_>>());
         // Same input, same bytes.
         let first = std::fs::read(&path).unwrap();
         write_shard(&path, &samples, 4, 0.25, &names).unwrap();

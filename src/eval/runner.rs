@@ -1,0 +1,697 @@
+//! The evaluation loop: conditions in chunks; per chunk the pairs are drawn (rayon), the classical
+//! planners and the oracle run on the rayon pool while the DEFT variants go through one shared engine
+//! (many requests in flight, so that the engine batches them), every answer is validated in both
+//! duration regimes, and the chunk's trials are handed to the sink in (condition, pair, planner)
+//! order — the output does not depend on the thread count or on completion order.
+//!
+//! ## Duration regimes: one trajectory per trial, judged at 5 s and at 10 s
+//!
+//! The results format has one trajectory per trial, validated against both limits (only the
+//! duration check can differ). Each planner therefore plans once, under a policy that is fair to both:
+//!
+//! - **DEFT variants** plan with `max_duration` = 10 s and the post-processing's target of 5 s: the
+//!   time-optimal retiming's slack (×1.25) never stretches a trajectory that ends by 5 s past 5 s; a path
+//!   that needs more than 5 s is timed within 10 s. So a trajectory fails the fixed regime on duration
+//!   exactly when its time-optimal timing needs more than 5 s.
+//! - **baseline and straight_line** time their path with minimum jerk over 5 s, the paper's fixed
+//!   horizon. When that trajectory fails only timing checks (velocities, velocity consistency,
+//!   accelerations, end velocity), the same path is timed with minimum jerk over 10 s (the scaled
+//!   regime's `max_duration`) and that trajectory is the trial's: it fails the fixed regime on
+//!   duration and passes the scaled one when 10 s are slow enough. Minimum jerk visits the same path
+//!   points at any duration, so stretching changes no geometric check.
+//!
+//! ## Certified constrained pairs
+//!
+//! The oracle is the Cartesian planner with a generous budget: five configurations (the baseline's,
+//! 200 IK iterations, 128 waypoints, null-space gains 0.1 and 0.6), each path timed three ways
+//! (minimum jerk over 5 s and over 10 s, time-optimal retiming with refinement within 10 s). The pair
+//! is certified when one of them is valid at 10 s. The baseline's own trajectories are among them, so
+//! every pair the baseline solves is certified.
+
+use super::draw::{self, Condition, ConditionPairs, Pair, Shard, Skipped};
+use super::ood::{OodClassifier, OodScore, normalize_xi};
+use super::presets::Preset;
+use super::trial::{EvalPlanner, FIXED_S, NO_TRAJECTORY, SCALED_S, Trial};
+use crate::embodiment::Embodiment;
+use crate::plan::cartesian::{self, CartesianConfig};
+use crate::plan::{self, BaselineConfig, RrtConfig};
+use crate::planner::{PlanError as ServiceError, PlanOptions, Planner, PlannerChoice};
+use crate::postprocess::{PostOptions, postprocess};
+use crate::problem::{Problem, ProblemError, Task};
+use crate::robot::Robot;
+use crate::sampling::{FailureDistribution, PairConfig, derive_seed};
+use crate::trajectory::Trajectory;
+use crate::trajectory::timing;
+use crate::validate::{CheckKind, Validator};
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Why a run stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("planner {0} needs a model, and none is loaded")]
+    NoModel(EvalPlanner),
+    #[error("{0}")]
+    Config(String),
+    #[error("condition {condition}, pair {pair}: {source}")]
+    Problem {
+        condition: usize,
+        pair: usize,
+        source: ProblemError,
+    },
+    #[error("condition {condition}, pair {pair}, {planner}: {source}")]
+    Planner {
+        condition: usize,
+        pair: usize,
+        planner: EvalPlanner,
+        source: ServiceError,
+    },
+    #[error("preset: {0}")]
+    Preset(#[from] super::presets::PresetError),
+    #[error("runtime: {0}")]
+    Runtime(String),
+    #[error("writing results: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Where the conditions come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Source {
+    /// `count` conditions drawn from the distribution (EVALUATION.md §3).
+    Drawn {
+        count: usize,
+        distribution: FailureDistribution,
+    },
+    /// Named conditions, one each, in order.
+    Presets(Vec<Preset>),
+}
+
+/// Options of a run.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    pub seed: u64,
+    pub source: Source,
+    /// Pairs per condition (even indices unconstrained, odd constrained).
+    pub pairs: usize,
+    pub shard: Shard,
+    pub planners: Vec<EvalPlanner>,
+    /// Samples of `deft_best_of_n` and `deft_refine`.
+    pub best_of: usize,
+    pub pair_config: PairConfig,
+    /// Conditions per chunk (drawn, planned and written together).
+    pub chunk: usize,
+    /// DEFT requests in flight at once (the engine's queue must hold them).
+    pub max_in_flight: usize,
+    /// RRT-Connect iteration budget of the baseline (no wall-time budget, so results reproduce).
+    pub rrt_iterations: usize,
+    /// Write `planning_time_s` = 0 so that runs are byte-identical (tests, reproducibility checks).
+    pub zero_times: bool,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            seed: 1,
+            source: Source::Drawn {
+                count: 300,
+                distribution: FailureDistribution::default(),
+            },
+            pairs: 10,
+            shard: Shard::default(),
+            planners: EvalPlanner::ALL.to_vec(),
+            best_of: 8,
+            pair_config: PairConfig::default(),
+            chunk: 16,
+            max_in_flight: 128,
+            rrt_iterations: 20_000,
+            zero_times: false,
+        }
+    }
+}
+
+impl EvalConfig {
+    /// Total conditions of the run (all shards).
+    pub fn total_conditions(&self) -> usize {
+        match &self.source {
+            Source::Drawn { count, .. } => *count,
+            Source::Presets(p) => p.len(),
+        }
+    }
+
+    /// This shard's conditions (global indices).
+    pub fn condition_range(&self) -> std::ops::Range<usize> {
+        draw::shard_range(self.total_conditions(), self.shard.index, self.shard.count)
+    }
+
+    /// Condition `index` (global).
+    pub fn condition(&self, robot: &Robot, index: usize) -> Result<Condition, EvalError> {
+        match &self.source {
+            Source::Drawn { distribution, .. } => Ok(draw::draw_condition(
+                &robot.limits,
+                distribution,
+                self.seed,
+                index,
+            )),
+            Source::Presets(list) => {
+                let p = list.get(index).ok_or_else(|| {
+                    EvalError::Config(format!("condition {index}: no such preset"))
+                })?;
+                Ok(Condition {
+                    index,
+                    seed: draw::preset_seed(self.seed, p.name),
+                    failure: p.condition(&robot.limits)?,
+                    preset: Some(p.name),
+                })
+            }
+        }
+    }
+
+    fn samples_of(&self, p: EvalPlanner) -> usize {
+        match p {
+            EvalPlanner::DeftBestOfN | EvalPlanner::DeftRefine => self.best_of,
+            _ => 1,
+        }
+    }
+}
+
+/// The DEFT planners (each wraps the shared engine of its model).
+#[derive(Clone, Default)]
+pub struct Models {
+    /// The shipped model: `deft`, `deft_best_of_n`, `deft_refine`.
+    pub deft: Option<Planner>,
+    /// The ablation model: `deft_nocond`.
+    pub nocond: Option<Planner>,
+}
+
+/// Progress reporting (the CLI's bar).
+pub trait Progress: Send + Sync {
+    /// The number of trials expected (updated as pairs are drawn).
+    fn set_total(&self, total: u64);
+    /// `n` more trials done.
+    fn inc(&self, n: u64);
+}
+
+/// No progress reporting.
+pub struct NoProgress;
+
+impl Progress for NoProgress {
+    fn set_total(&self, _: u64) {}
+    fn inc(&self, _: u64) {}
+}
+
+/// What a run did (for the meta file).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Summary {
+    pub conditions: Vec<usize>,
+    pub trials: usize,
+    pub trials_by_planner: std::collections::BTreeMap<String, usize>,
+    pub pairs_drawn: usize,
+    /// Conditions infeasible for constrained motion (no first constrained pair found).
+    pub infeasible_constrained: Vec<usize>,
+    /// Pairs not drawn (the infeasible conditions' first constrained pair included).
+    pub skipped: Vec<Skipped>,
+    pub certified_pairs: usize,
+    pub constrained_pairs: usize,
+    pub ood_conditions: usize,
+    pub wall_time_s: f64,
+}
+
+/// One trajectory judged in both regimes.
+#[derive(Debug, Clone, PartialEq)]
+struct Judged {
+    success_fixed: bool,
+    success_scaled: bool,
+    failed_fixed: Vec<String>,
+    failed_scaled: Vec<String>,
+    duration: Option<f64>,
+}
+
+fn failed_names(r: &crate::validate::Report) -> Vec<String> {
+    r.failures().map(|c| c.name.name().to_string()).collect()
+}
+
+fn judge(v: &Validator, p5: &Problem, p10: &Problem, t: Option<&Trajectory>) -> Judged {
+    match t {
+        None => Judged {
+            success_fixed: false,
+            success_scaled: false,
+            failed_fixed: vec![NO_TRAJECTORY.into()],
+            failed_scaled: vec![NO_TRAJECTORY.into()],
+            duration: None,
+        },
+        Some(t) => {
+            let r5 = v.validate(p5, t);
+            let r10 = v.validate(p10, t);
+            Judged {
+                success_fixed: r5.valid,
+                success_scaled: r10.valid,
+                failed_fixed: failed_names(&r5),
+                failed_scaled: failed_names(&r10),
+                duration: Some(t.duration()),
+            }
+        }
+    }
+}
+
+/// The checks a slower timing of the same path can fix.
+fn timing_only(r: &crate::validate::Report) -> bool {
+    r.failures().all(|c| {
+        matches!(
+            c.name,
+            CheckKind::Velocities
+                | CheckKind::VelocityConsistency
+                | CheckKind::Accelerations
+                | CheckKind::EndVelocity
+        )
+    })
+}
+
+/// The two problems of a pair: max_duration 5 s and 10 s.
+fn problems(pair: &Pair, e: &Embodiment) -> Result<(Problem, Problem), EvalError> {
+    let mk = |d| {
+        Problem::new(pair.start, pair.goal, *e, pair.task, d).map_err(|source| EvalError::Problem {
+            condition: pair.condition,
+            pair: pair.index,
+            source,
+        })
+    };
+    Ok((mk(FIXED_S)?, mk(SCALED_S)?))
+}
+
+const WAYPOINTS: usize = 64;
+const MAX_BLEND: f64 = 0.2;
+
+/// A classical planner's trajectory for a pair (see the module documentation for the timing rule)
+/// and the wall time of planning + timing.
+fn classical(
+    robot: &Robot,
+    v: &Validator,
+    planner: EvalPlanner,
+    pair: &Pair,
+    p5: &Problem,
+    rrt_iterations: usize,
+) -> (Option<Trajectory>, f64) {
+    let t0 = Instant::now();
+    let path: Option<Vec<crate::Joints>> = match (planner, pair.task) {
+        (EvalPlanner::Baseline, _) => {
+            let cfg = BaselineConfig {
+                rrt: RrtConfig {
+                    seed: derive_seed(pair.seed, draw::STREAM_RRT, 0),
+                    max_iterations: rrt_iterations,
+                    max_time: None,
+                    ..RrtConfig::default()
+                },
+                ..BaselineConfig::default()
+            };
+            plan::plan_baseline(robot, p5, &cfg).ok().map(|p| p.path)
+        }
+        (_, Task::Unconstrained) => Some(vec![pair.start, pair.goal]),
+        (_, Task::Constrained) => cartesian::plan(
+            robot,
+            &p5.embodiment,
+            &pair.start,
+            &pair.goal,
+            &CartesianConfig::default(),
+        )
+        .ok()
+        .map(|p| p.path),
+    };
+    let time_it = |path: &[crate::Joints], d: f64| {
+        if path.len() == 2 {
+            timing::min_jerk_rest_to_rest(&path[0], &path[1], d, WAYPOINTS).ok()
+        } else {
+            timing::min_jerk_path_with(path, d, WAYPOINTS, MAX_BLEND).ok()
+        }
+    };
+    let Some(path) = path else {
+        return (None, t0.elapsed().as_secs_f64());
+    };
+    let Some(t5) = time_it(&path, FIXED_S) else {
+        return (None, t0.elapsed().as_secs_f64());
+    };
+    let mut elapsed = t0.elapsed().as_secs_f64();
+    let r5 = v.validate(p5, &t5);
+    if r5.valid || !timing_only(&r5) {
+        return (Some(t5), elapsed);
+    }
+    let t1 = Instant::now();
+    let t10 = time_it(&path, SCALED_S);
+    elapsed += t1.elapsed().as_secs_f64();
+    (t10.or(Some(t5)), elapsed)
+}
+
+/// The Cartesian configurations the oracle tries, the baseline's first.
+fn oracle_configs() -> Vec<CartesianConfig> {
+    let base = CartesianConfig::default();
+    let ik200 = |null_gain: f64| CartesianConfig {
+        ik: crate::plan::IkConfig {
+            max_iterations: 200,
+            null_gain,
+            ..base.ik
+        },
+        ..base
+    };
+    vec![
+        base,
+        ik200(base.ik.null_gain),
+        CartesianConfig {
+            waypoints: 128,
+            ..ik200(base.ik.null_gain)
+        },
+        ik200(0.1),
+        ik200(0.6),
+    ]
+}
+
+/// Whether the oracle finds a trajectory valid at 10 s for a constrained pair.
+fn certify(robot: &Robot, v: &Validator, pair: &Pair, p10: &Problem) -> bool {
+    let post = PostOptions {
+        refine: true,
+        n_points: Some(WAYPOINTS),
+        target_duration: Some(FIXED_S),
+        ..PostOptions::default()
+    };
+    for cfg in oracle_configs() {
+        let Ok(plan) = cartesian::plan(robot, &p10.embodiment, &pair.start, &pair.goal, &cfg)
+        else {
+            continue;
+        };
+        let candidates = [
+            timing::min_jerk_path_with(&plan.path, FIXED_S, WAYPOINTS, MAX_BLEND).ok(),
+            timing::min_jerk_path_with(&plan.path, SCALED_S, WAYPOINTS, MAX_BLEND).ok(),
+            postprocess(robot, p10, &plan.path, &post).ok(),
+        ];
+        if candidates.iter().flatten().any(|t| v.is_valid(p10, t)) {
+            return true;
+        }
+    }
+    false
+}
+
+/// A DEFT answer before judging.
+struct DeftAnswer {
+    pair: usize,
+    planner: EvalPlanner,
+    trajectory: Option<Trajectory>,
+    time_s: f64,
+}
+
+/// Every DEFT variant on every pair of the chunk, through the shared engine.
+fn run_deft(
+    rt: &tokio::runtime::Runtime,
+    config: &EvalConfig,
+    models: &Models,
+    pairs: &[(Pair, Embodiment)],
+    progress: &Arc<dyn Progress>,
+) -> Result<Vec<DeftAnswer>, EvalError> {
+    let mut jobs: Vec<(usize, EvalPlanner, Planner)> = Vec::new();
+    let copy_refine = config.planners.contains(&EvalPlanner::DeftBestOfN);
+    for (i, (pair, _)) in pairs.iter().enumerate() {
+        for &p in config.planners.iter().filter(|p| p.is_deft()) {
+            if p == EvalPlanner::DeftRefine && pair.task == Task::Unconstrained && copy_refine {
+                continue; // refinement is a no-op on unconstrained pairs: copied from best-of-N
+            }
+            let planner = match p {
+                EvalPlanner::DeftNocond => models.nocond.clone(),
+                _ => models.deft.clone(),
+            }
+            .ok_or(EvalError::NoModel(p))?;
+            jobs.push((i, p, planner));
+        }
+    }
+    if jobs.is_empty() {
+        return Ok(Vec::new());
+    }
+    let sem = Arc::new(tokio::sync::Semaphore::new(config.max_in_flight.max(1)));
+    let results = rt.block_on(async {
+        let mut set = tokio::task::JoinSet::new();
+        for (i, p, planner) in jobs {
+            let (pair, e) = pairs[i];
+            let samples = config.samples_of(p);
+            let sem = sem.clone();
+            let progress = progress.clone();
+            set.spawn(async move {
+                let _permit = sem.acquire_owned().await;
+                let problem = Problem::new(pair.start, pair.goal, e, pair.task, SCALED_S).map_err(
+                    |source| EvalError::Problem {
+                        condition: pair.condition,
+                        pair: pair.index,
+                        source,
+                    },
+                )?;
+                let opts = PlanOptions {
+                    samples,
+                    seed: pair.seed,
+                    refine: p == EvalPlanner::DeftRefine,
+                    fallback: false,
+                    planner: PlannerChoice::Deft,
+                    deadline: None,
+                };
+                let out =
+                    planner
+                        .plan(problem, opts)
+                        .await
+                        .map_err(|source| EvalError::Planner {
+                            condition: pair.condition,
+                            pair: pair.index,
+                            planner: p,
+                            source,
+                        })?;
+                let t = out.timings;
+                // The request's share of the batched denoiser time, plus its post-processing and
+                // validation of every sample (module documentation of `deft eval`).
+                let share = if t.mean_batch > 0.0 {
+                    t.inference.as_secs_f64() * samples as f64 / t.mean_batch.max(samples as f64)
+                } else {
+                    t.inference.as_secs_f64()
+                };
+                progress.inc(1);
+                Ok::<_, EvalError>(DeftAnswer {
+                    pair: i,
+                    planner: p,
+                    trajectory: out.trajectory,
+                    time_s: share + t.postprocess.as_secs_f64(),
+                })
+            });
+        }
+        let mut out = Vec::new();
+        while let Some(r) = set.join_next().await {
+            match r {
+                Ok(Ok(a)) => out.push(a),
+                Ok(Err(e)) => return Err(e),
+                Err(e) => return Err(EvalError::Runtime(e.to_string())),
+            }
+        }
+        Ok(out)
+    })?;
+    Ok(results)
+}
+
+/// Run the evaluation of this shard's conditions; the sink gets each chunk's trials in order.
+pub fn run(
+    robot: &Arc<Robot>,
+    config: &EvalConfig,
+    ood: &OodClassifier,
+    models: &Models,
+    progress: Arc<dyn Progress>,
+    sink: &mut dyn FnMut(&[Trial]) -> Result<(), EvalError>,
+) -> Result<Summary, EvalError> {
+    let started = Instant::now();
+    if config.pairs == 0 || config.pairs > draw::MAX_PAIRS {
+        return Err(EvalError::Config(format!(
+            "pairs: {} is not in 1..={}",
+            config.pairs,
+            draw::MAX_PAIRS
+        )));
+    }
+    if config.planners.is_empty() {
+        return Err(EvalError::Config("no planner to run".into()));
+    }
+    for &p in &config.planners {
+        let loaded = match p {
+            EvalPlanner::DeftNocond => models.nocond.is_some(),
+            p if p.is_deft() => models.deft.is_some(),
+            _ => true,
+        };
+        if !loaded {
+            return Err(EvalError::NoModel(p));
+        }
+    }
+    let post = PostOptions {
+        target_duration: Some(FIXED_S),
+        ..PostOptions::default()
+    };
+    let models = Models {
+        deft: models.deft.clone().map(|p| p.with_post_options(post)),
+        nocond: models.nocond.clone().map(|p| p.with_post_options(post)),
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .max_blocking_threads(rayon::current_num_threads().max(1))
+        .enable_all()
+        .build()
+        .map_err(|e| EvalError::Runtime(e.to_string()))?;
+    let range = config.condition_range();
+    let n_planners = config.planners.len() as u64;
+    let mut total = (range.len() * config.pairs) as u64 * n_planners;
+    progress.set_total(total);
+    let mut summary = Summary {
+        conditions: range.clone().collect(),
+        ..Summary::default()
+    };
+    let indices: Vec<usize> = range.collect();
+    for chunk in indices.chunks(config.chunk.max(1)) {
+        let conditions: Vec<Condition> = chunk
+            .iter()
+            .map(|&i| config.condition(robot, i))
+            .collect::<Result<_, _>>()?;
+        let scores: Vec<OodScore> = conditions
+            .iter()
+            .map(|c| ood.classify(&normalize_xi(c.embodiment(), &robot.limits)))
+            .collect();
+        let drawn: Vec<ConditionPairs> = conditions
+            .par_iter()
+            .map(|c| draw::draw_pairs(robot, c, config.pairs, &config.pair_config))
+            .collect();
+        let mut pairs: Vec<(Pair, Embodiment)> = Vec::new();
+        let mut cond_of: HashMap<usize, usize> = HashMap::new();
+        for (ci, (c, d)) in conditions.iter().zip(&drawn).enumerate() {
+            cond_of.insert(c.index, ci);
+            if d.constrained_infeasible {
+                summary.infeasible_constrained.push(c.index);
+            }
+            summary.skipped.extend(d.skipped.iter().cloned());
+            let missing = (config.pairs - d.pairs.len()) as u64 * n_planners;
+            total -= missing;
+            pairs.extend(d.pairs.iter().map(|p| (*p, *c.embodiment())));
+        }
+        progress.set_total(total);
+        summary.pairs_drawn += pairs.len();
+        summary.ood_conditions += scores.iter().filter(|s| s.ood).count();
+
+        let classical_planners: Vec<EvalPlanner> = config
+            .planners
+            .iter()
+            .copied()
+            .filter(|p| !p.is_deft())
+            .collect();
+        // Classical planners and the oracle on the rayon pool, DEFT through the engine, concurrently.
+        let (classical_out, deft_out) = std::thread::scope(|s| {
+            let deft = s.spawn(|| run_deft(&rt, config, &models, &pairs, &progress));
+            let classical: Result<Vec<_>, EvalError> = pairs
+                .par_iter()
+                .enumerate()
+                .map(|(i, (pair, e))| {
+                    let v = Validator::new(robot);
+                    let (p5, p10) = problems(pair, e)?;
+                    let certified =
+                        (pair.task == Task::Constrained).then(|| certify(robot, &v, pair, &p10));
+                    let mut out = Vec::new();
+                    for &p in &classical_planners {
+                        let (t, time) = classical(robot, &v, p, pair, &p5, config.rrt_iterations);
+                        out.push((p, judge(&v, &p5, &p10, t.as_ref()), time));
+                        progress.inc(1);
+                    }
+                    Ok((i, certified, out))
+                })
+                .collect();
+            let deft = deft
+                .join()
+                .map_err(|_| EvalError::Runtime("the DEFT thread panicked".into()));
+            (classical, deft)
+        });
+        let classical_out = classical_out?;
+        let deft_out = deft_out??;
+        // Judge the DEFT answers.
+        let deft_judged: Vec<(usize, EvalPlanner, Judged, f64)> = deft_out
+            .into_par_iter()
+            .map(|a| {
+                let (pair, e) = &pairs[a.pair];
+                let v = Validator::new(robot);
+                let (p5, p10) = problems(pair, e)?;
+                Ok((
+                    a.pair,
+                    a.planner,
+                    judge(&v, &p5, &p10, a.trajectory.as_ref()),
+                    a.time_s,
+                ))
+            })
+            .collect::<Result<_, EvalError>>()?;
+        // Assemble the chunk's trials.
+        let mut certified: Vec<Option<bool>> = vec![None; pairs.len()];
+        let mut trials: Vec<Trial> = Vec::new();
+        let make = |i: usize, planner: EvalPlanner, j: &Judged, time: f64, cert: Option<bool>| {
+            let (pair, _) = &pairs[i];
+            let ci = cond_of[&pair.condition];
+            let c = &conditions[ci];
+            let s = scores[ci];
+            Trial {
+                condition: c.index,
+                pair: pair.index,
+                seed: pair.seed,
+                planner,
+                task: pair.task,
+                failure_type: c.failure.kind,
+                k_failed: c.k_failed(),
+                locked: c.locked(),
+                ood: s.ood,
+                mahalanobis: s.mahalanobis,
+                knn: s.knn,
+                certified: cert,
+                success_fixed: j.success_fixed,
+                success_scaled: j.success_scaled,
+                failed_checks_fixed: j.failed_fixed.clone(),
+                failed_checks_scaled: j.failed_scaled.clone(),
+                planning_time_s: if config.zero_times { 0.0 } else { time },
+                duration_s: j.duration,
+                samples: config.samples_of(planner),
+            }
+        };
+        for (i, cert, out) in &classical_out {
+            certified[*i] = *cert;
+            for (p, j, time) in out {
+                trials.push(make(*i, *p, j, *time, *cert));
+            }
+        }
+        let constrained = pairs
+            .iter()
+            .filter(|(p, _)| p.task == Task::Constrained)
+            .count();
+        let mut by_pair_planner: HashMap<(usize, EvalPlanner), (Judged, f64)> = HashMap::new();
+        for (i, p, j, time) in deft_judged {
+            by_pair_planner.insert((i, p), (j, time));
+        }
+        for (i, (pair, _)) in pairs.iter().enumerate() {
+            for &p in config.planners.iter().filter(|p| p.is_deft()) {
+                let key = if p == EvalPlanner::DeftRefine
+                    && pair.task == Task::Unconstrained
+                    && !by_pair_planner.contains_key(&(i, p))
+                {
+                    progress.inc(1);
+                    (i, EvalPlanner::DeftBestOfN)
+                } else {
+                    (i, p)
+                };
+                let (j, time) = by_pair_planner
+                    .get(&key)
+                    .ok_or_else(|| EvalError::Runtime(format!("no answer of {p} on pair {i}")))?;
+                trials.push(make(i, p, j, *time, certified[i]));
+            }
+        }
+        summary.constrained_pairs += constrained;
+        summary.certified_pairs += certified.iter().filter(|c| **c == Some(true)).count();
+        trials.sort_by_key(|t| (t.condition, t.pair, t.planner));
+        for t in &trials {
+            *summary
+                .trials_by_planner
+                .entry(t.planner.name().to_string())
+                .or_default() += 1;
+        }
+        summary.trials += trials.len();
+        sink(&trials)?;
+    }
+    summary.wall_time_s = started.elapsed().as_secs_f64();
+    Ok(summary)
+}
