@@ -1,0 +1,297 @@
+//! `deft eval` end to end: the binary with the tiny fixture model and a small training dataset;
+//! byte-identical classical results for a fixed seed, every line in the format (Rust rules and the
+//! report's own loader), shards that concatenate into the whole run, presets, input errors.
+
+mod eval_support;
+
+use deft::eval::Trial;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn deft() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_deft"))
+}
+
+struct Setup {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    data: PathBuf,
+}
+
+fn setup() -> Setup {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().to_path_buf();
+    let data = root.join("data");
+    eval_support::training_dataset(&data, 256, 2);
+    Setup {
+        _dir: dir,
+        root,
+        data,
+    }
+}
+
+fn eval(s: &Setup, out: &Path, extra: &[&str]) -> Output {
+    let o = deft()
+        .args(["eval", "--quiet", "--train-data"])
+        .arg(&s.data)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "deft eval {extra:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn trials(path: &Path) -> Vec<Trial> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Trial>(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect()
+}
+
+const CLASSICAL: &[&str] = &[
+    "--planners",
+    "baseline,straight_line",
+    "--conditions",
+    "6",
+    "--pairs",
+    "4",
+    "--seed",
+    "3",
+    "--zero-times",
+];
+
+#[test]
+fn the_same_seed_gives_byte_identical_classical_results_whatever_the_threads() {
+    let s = setup();
+    let (a, b, c) = (
+        s.root.join("a.jsonl"),
+        s.root.join("b.jsonl"),
+        s.root.join("c.jsonl"),
+    );
+    eval(&s, &a, &[CLASSICAL, &["--threads", "1"]].concat());
+    eval(
+        &s,
+        &b,
+        &[CLASSICAL, &["--threads", "2", "--chunk", "2"]].concat(),
+    );
+    let (ba, bb) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert!(!ba.is_empty());
+    assert_eq!(
+        ba, bb,
+        "same options, other threads and chunking: the same bytes"
+    );
+    // Another seed: other problems.
+    let mut other = CLASSICAL.to_vec();
+    other[7] = "4";
+    eval(&s, &c, &other);
+    let (ta, tc) = (trials(&a), trials(&c));
+    assert_ne!(
+        ta.iter().map(|t| t.seed).collect::<Vec<_>>(),
+        tc.iter().map(|t| t.seed).collect::<Vec<_>>()
+    );
+    // Every pair has both planners, both tasks occur, the baseline solves some pairs.
+    assert_eq!(ta.len() % 2, 0);
+    assert!(ta.iter().any(|t| t.task == deft::Task::Constrained));
+    assert!(
+        ta.iter()
+            .any(|t| t.planner.name() == "baseline" && t.success_scaled)
+    );
+}
+
+#[test]
+fn every_line_passes_the_format_and_the_report_loader() {
+    let s = setup();
+    let out = s.root.join("all.jsonl");
+    let o = eval(
+        &s,
+        &out,
+        &[
+            "--model",
+            eval_support::TINY_MODEL,
+            "--conditions",
+            "5",
+            "--pairs",
+            "4",
+            "--best-of",
+            "3",
+            "--planners",
+            "deft,deft_best_of_n,deft_refine,baseline,straight_line",
+        ],
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let ts = trials(&out);
+    assert_eq!(ts.len() as u64, summary["trials"].as_u64().unwrap());
+    for t in &ts {
+        t.check().unwrap_or_else(|e| panic!("{e}: {t:?}"));
+        let want = match t.planner.name() {
+            "deft_best_of_n" | "deft_refine" => 3,
+            _ => 1,
+        };
+        assert_eq!(t.samples, want);
+    }
+    let planners: std::collections::BTreeSet<&str> = ts.iter().map(|t| t.planner.name()).collect();
+    assert_eq!(planners.len(), 5);
+    // The report's loader accepts the file (and its meta sidecar), and counts what we wrote.
+    let report = eval_support::report(&[&out], &s.root.join("report"));
+    assert_eq!(
+        report["counts"]["trials"].as_u64(),
+        Some(ts.len() as u64),
+        "{}",
+        report["counts"]
+    );
+    let warnings = report["warnings"].as_array().unwrap();
+    assert!(warnings.is_empty(), "{warnings:?}");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(s.root.join("all.jsonl.meta.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["schema"], "deft-eval/1");
+    assert_eq!(meta["conditions"], 5);
+    assert!(meta["thresholds"]["mahalanobis"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn shards_concatenate_into_the_whole_run() {
+    let s = setup();
+    let whole = s.root.join("whole.jsonl");
+    eval(&s, &whole, CLASSICAL);
+    let mut joined = Vec::new();
+    let mut parts = Vec::new();
+    for i in 0..3 {
+        let p = s.root.join(format!("shard-{i}.jsonl"));
+        eval(
+            &s,
+            &p,
+            &[CLASSICAL, &["--shard", &format!("{i}/3")]].concat(),
+        );
+        joined.extend(std::fs::read(&p).unwrap());
+        parts.push(p);
+    }
+    assert_eq!(joined, std::fs::read(&whole).unwrap());
+    let conditions: std::collections::BTreeSet<usize> =
+        trials(&parts[1]).iter().map(|t| t.condition).collect();
+    assert_eq!(conditions, [2, 3].into_iter().collect());
+    // The report merges the shards (each with its own meta sidecar).
+    let refs: Vec<&Path> = parts.iter().map(PathBuf::as_path).collect();
+    let report = eval_support::report(&refs, &s.root.join("report"));
+    assert_eq!(
+        report["counts"]["trials"].as_u64(),
+        Some(trials(&whole).len() as u64)
+    );
+}
+
+#[test]
+fn presets_run_alone() {
+    let s = setup();
+    let out = s.root.join("presets.jsonl");
+    eval(
+        &s,
+        &out,
+        &[
+            "--preset",
+            "drawer,erasing",
+            "--pairs",
+            "4",
+            "--planners",
+            "baseline,straight_line",
+        ],
+    );
+    let ts = trials(&out);
+    let drawer: Vec<&Trial> = ts.iter().filter(|t| t.condition == 0).collect();
+    let erasing: Vec<&Trial> = ts.iter().filter(|t| t.condition == 1).collect();
+    assert!(!drawer.is_empty() && !erasing.is_empty());
+    assert!(drawer.iter().all(|t| t.k_failed == 7 && t.locked == 0));
+    assert!(erasing.iter().all(|t| t.k_failed == 4 && t.locked == 1));
+    assert!(
+        ts.iter()
+            .all(|t| t.failure_type == deft::sampling::FailureType::Angle)
+    );
+    eval_support::report(&[&out], &s.root.join("report"));
+    let list = deft().args(["eval", "--list-presets"]).output().unwrap();
+    let text = String::from_utf8_lossy(&list.stdout);
+    assert!(
+        text.contains("drawer") && text.contains("wrist_one_sided"),
+        "{text}"
+    );
+}
+
+#[test]
+fn bad_input_exits_2_naming_the_field() {
+    let s = setup();
+    let out = s.root.join("x.jsonl");
+    let data = s.data.display().to_string();
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &[
+                "--planners",
+                "deft",
+                "--model",
+                "/nonexistent.json",
+                "--train-data",
+                &data,
+            ],
+            "model",
+        ),
+        (
+            &["--planners", "baseline,rrt", "--train-data", &data],
+            "planners",
+        ),
+        (
+            &["--planners", "baseline", "--model", "/nonexistent.json"],
+            "train-data",
+        ),
+        (
+            &["--planners", "baseline", "--train-data", "/nonexistent"],
+            "train-data",
+        ),
+        (
+            &[
+                "--planners",
+                "baseline",
+                "--train-data",
+                &data,
+                "--preset",
+                "sofa",
+            ],
+            "preset",
+        ),
+        (
+            &[
+                "--planners",
+                "baseline",
+                "--train-data",
+                &data,
+                "--pairs",
+                "0",
+            ],
+            "pairs",
+        ),
+    ];
+    for (args, field) in cases {
+        let o = deft()
+            .args(["eval", "--quiet", "--out"])
+            .arg(&out)
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(field),
+            "{args:?}: `{err}` does not name {field}"
+        );
+    }
+    let o = deft()
+        .args(["eval", "--shard", "3/3", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("shard"));
+}
