@@ -72,6 +72,7 @@ impl Default for PlanOptions {
 /// Where the time went, per request.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Timings {
+    /// Waiting: in the engine's queue, and for a free post-processing thread.
     pub queue: Duration,
     pub inference: Duration,
     pub postprocess: Duration,
@@ -264,12 +265,17 @@ impl Planner {
         let me = self.clone();
         let problem = *problem;
         let refine = opts.refine;
-        // CPU work (retiming, refinement, validation) off the async runtime.
-        let (best, valid) =
-            tokio::task::spawn_blocking(move || me.select(&problem, &out.trajectories, refine))
-                .await
-                .map_err(|e| PlanError::Internal(format!("post-processing task failed: {e}")))??;
-        let postprocess = started.elapsed();
+        // CPU work (retiming, refinement, validation) off the async runtime. `postprocess` is the
+        // work itself; waiting for a free blocking thread counts as queueing.
+        let (selected, postprocess) = tokio::task::spawn_blocking(move || {
+            let t = Instant::now();
+            let r = me.select(&problem, &out.trajectories, refine);
+            (r, t.elapsed())
+        })
+        .await
+        .map_err(|e| PlanError::Internal(format!("post-processing task failed: {e}")))?;
+        let (best, valid) = selected?;
+        let pool_wait = started.elapsed().saturating_sub(postprocess);
         Ok(PlanOutcome {
             found: best.as_ref().is_some_and(|c| c.report.valid),
             report: best.as_ref().map(|c| c.report.clone()),
@@ -279,7 +285,7 @@ impl Planner {
             valid_samples: valid,
             seed: opts.seed,
             timings: Timings {
-                queue: out.queue_wait,
+                queue: out.queue_wait + pool_wait,
                 inference: out.inference,
                 postprocess,
                 mean_batch: out.mean_batch,

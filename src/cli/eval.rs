@@ -20,7 +20,7 @@ use std::sync::Arc;
 /// model's architecture (README, "Evaluation").
 pub const QUICK_CONDITIONS: usize = 200;
 pub const QUICK_PAIRS: usize = 10;
-pub const QUICK_BEST_OF: usize = 4;
+pub const QUICK_BEST_OF: usize = 8;
 
 const DEFAULT_CONDITIONS: usize = 300;
 const DEFAULT_PAIRS: usize = 10;
@@ -59,10 +59,10 @@ pub struct Args {
     /// that the shards' results concatenate into the whole run.
     #[arg(long, default_value = "0/1")]
     pub shard: Shard,
-    /// The quick preset: 200 conditions × 10 pairs, best of 4 (about 15 minutes on 2 cores).
+    /// The quick preset: 200 conditions × 10 pairs, best of 8 (about 15 minutes on 2 cores).
     #[arg(long)]
     pub quick: bool,
-    /// Samples of deft_best_of_n and deft_refine [default: 8; --quick: 4].
+    /// Samples of deft_best_of_n and deft_refine [default: 8].
     #[arg(long)]
     pub best_of: Option<usize>,
     /// Named failure conditions instead of drawn ones: comma separated, or `all` (see
