@@ -12,7 +12,8 @@
 //! - [`sampling`]: failure and start–goal draws (evaluation and training distributions);
 //! - [`data`]: the training-data generator and its shards;
 //! - [`diffusion`]: the model card, sampler and continuous-batching engine;
-//! - [`planner`]: what a Plan request runs (DEFT best-of-N, post-processing, validation, fallback).
+//! - [`planner`]: what a Plan request runs (DEFT best-of-N, post-processing, validation, fallback);
+//! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
 
 pub mod data;
 pub mod diffusion;

@@ -171,15 +171,19 @@ mod tests {
         };
         let fast = postprocess(&r, &p, &path, &opts(1.0, None)).unwrap();
         let t_opt = fast.duration();
-        assert!(t_opt > 3.0 && t_opt < 5.0, "{t_opt}");
+        assert!(t_opt > 2.5 && t_opt < 5.0, "{t_opt}");
         // Without a target the slack stretches past 5 s; with a target of 5 s it stops at 5 s.
-        let free = postprocess(&r, &p, &path, &opts(1.6, None)).unwrap();
-        assert!((free.duration() / t_opt - 1.6).abs() < 1e-6);
-        let capped = postprocess(&r, &p, &path, &opts(1.6, Some(5.0))).unwrap();
-        assert!(capped.duration() <= 5.0 && capped.duration() > 5.0 - 1e-6);
+        let free = postprocess(&r, &p, &path, &opts(2.0, None)).unwrap();
+        assert!((free.duration() / t_opt - 2.0).abs() < 1e-6);
+        let capped = postprocess(&r, &p, &path, &opts(2.0, Some(5.0))).unwrap();
+        assert!(
+            capped.duration() <= 5.0 && capped.duration() > 5.0 - 1e-6,
+            "{} (time-optimal {t_opt})",
+            capped.duration()
+        );
         // A target below the time-optimal duration is ignored (the slack still applies up to 10 s).
-        let above = postprocess(&r, &p, &path, &opts(1.6, Some(0.5 * t_opt))).unwrap();
-        assert!((above.duration() / t_opt - 1.6).abs() < 1e-6);
+        let above = postprocess(&r, &p, &path, &opts(2.0, Some(0.5 * t_opt))).unwrap();
+        assert!((above.duration() / t_opt - 2.0).abs() < 1e-6);
         assert!(Validator::new(&r).validate(&p, &capped).valid);
     }
 

@@ -358,7 +358,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         )
     })?;
     bar.finish_and_clear();
-    drop(sink);
     w.flush()?;
 
     let thresholds = classifier.thresholds();

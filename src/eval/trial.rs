@@ -292,7 +292,8 @@ mod tests {
     #[test]
     fn the_loader_rules_reject_what_the_loader_rejects() {
         ok().check().unwrap();
-        let cases: Vec<(&str, Box<dyn Fn(&mut Trial)>)> = vec![
+        type Mutation = Box<dyn Fn(&mut Trial)>;
+        let cases: Vec<(&str, Mutation)> = vec![
             ("certified", Box::new(|t| t.certified = None)),
             (
                 "certified",
