@@ -213,6 +213,30 @@ fn presets_run_alone() {
             .all(|t| t.failure_type == deft::sampling::FailureType::Angle)
     );
     eval_support::report(&[&out], &s.root.join("report"));
+    // Without --out: runs/preset-<names>-s<seed>.jsonl under the working directory.
+    let o = deft()
+        .current_dir(&s.root)
+        .args([
+            "eval",
+            "--quiet",
+            "--preset",
+            "elbow_locked",
+            "--pairs",
+            "2",
+            "--planners",
+            "baseline",
+        ])
+        .arg("--train-data")
+        .arg(&s.data)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let default = s.root.join("runs/preset-elbow_locked-s1.jsonl");
+    assert!(
+        trials(&default)
+            .iter()
+            .all(|t| t.locked == 1 && t.k_failed == 1)
+    );
     let list = deft().args(["eval", "--list-presets"]).output().unwrap();
     let text = String::from_utf8_lossy(&list.stdout);
     assert!(

@@ -38,8 +38,9 @@ pub struct Args {
     /// Global seed: every condition and pair is a function of it and its index.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Results file (JSONL); the run's parameters go to <out>.meta.json.
-    #[arg(long, required_unless_present = "list_presets")]
+    /// Results file (JSONL); the run's parameters go to <out>.meta.json
+    /// [default: runs/eval-s<seed>.jsonl, runs/preset-<names>-s<seed>.jsonl; -shard-<i>-of-<n> added].
+    #[arg(long)]
     pub out: Option<PathBuf>,
     /// Model card of DEFT (the ONNX file beside it).
     #[arg(long, env = "DEFT_MODEL", default_value = "models/deft-panda.json")]
@@ -163,6 +164,19 @@ fn meta_path(out: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
+fn default_out(args: &Args) -> PathBuf {
+    let what = match &args.preset {
+        Some(p) => format!("preset-{}", p.replace(',', "+").replace(' ', "")),
+        None => "eval".into(),
+    };
+    let shard = if args.shard.count > 1 {
+        format!("-shard-{}-of-{}", args.shard.index, args.shard.count)
+    } else {
+        String::new()
+    };
+    PathBuf::from(format!("runs/{what}-s{}{shard}.jsonl", args.seed))
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.list_presets {
         for p in presets::all() {
@@ -170,9 +184,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let Some(out) = args.out.clone() else {
-        bail!("out: required");
-    };
+    let out = args.out.clone().unwrap_or_else(|| default_out(&args));
     let robot = Arc::new(super::load_robot(None)?);
     let pairs = args.pairs.unwrap_or(if args.quick {
         QUICK_PAIRS
