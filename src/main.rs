@@ -33,6 +33,9 @@ enum Command {
     Healthcheck(cli::healthcheck::Args),
     /// Load-test Plan or Validate; prints a summary and writes ghz-format JSON.
     Loadgen(cli::loadgen::Args),
+    /// Evaluate the planners (EVALUATION.md): drawn or preset failure conditions, start–goal pairs of
+    /// both tasks, every planner validated at 5 s and 10 s, ID/OOD; one JSONL line per trial.
+    Eval(cli::eval::Args),
     /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
     /// status 0 valid, 1 invalid, 2 bad input.
     Validate(cli::validate::Args),
@@ -49,6 +52,7 @@ fn main() -> ExitCode {
         Command::Healthcheck(args) => cli::healthcheck::run(args),
         Command::Loadgen(args) => cli::loadgen::run(args),
         Command::Validate(args) => cli::validate::run(args),
+        Command::Eval(args) => cli::eval::run(args),
     };
     match result {
         Ok(code) => code,

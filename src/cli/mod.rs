@@ -2,6 +2,7 @@
 
 pub mod bench_engine;
 pub mod client;
+pub mod eval;
 pub mod fk;
 pub mod gen_data;
 pub mod healthcheck;
