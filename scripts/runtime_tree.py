@@ -16,10 +16,10 @@ the image's environment is kept as is, with that root rewritten to the folder. `
 ENTRYPOINT + CMD with exactly that environment (like `env -i`), in the WORKDIR, as the image's USER when
 started as root (setpriv), so that nothing outside the tree and the base system is used.
 
-  scripts/runtime-tree.py build target/runtime-tree --model tests/fixtures/tiny-denoiser.json
-  scripts/runtime-tree.py run target/runtime-tree -e DEFT_LISTEN=127.0.0.1:50051
-  scripts/runtime-tree.py run target/runtime-tree -- healthcheck      # the image's HEALTHCHECK
-  scripts/runtime-tree.py spec                                        # the parsed runtime stage, JSON
+  scripts/runtime_tree.py build target/runtime-tree --model tests/fixtures/tiny-denoiser.json
+  scripts/runtime_tree.py run target/runtime-tree -e DEFT_LISTEN=127.0.0.1:50051
+  scripts/runtime_tree.py run target/runtime-tree -- healthcheck      # the image's HEALTHCHECK
+  scripts/runtime_tree.py spec                                        # the parsed runtime stage, JSON
 
 Standard library only. `build` writes <tree>/.image.json (the stage as interpreted), which `run` reads.
 """
@@ -32,7 +32,10 @@ import os
 import re
 import shlex
 import shutil
+import signal
+import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -414,6 +417,12 @@ def command(spec: dict, args: list[str] | None = None, overrides=None, as_user: 
         uid, _, gid = spec["user"].partition(":")
         if not (uid.isdigit() and (not gid or gid.isdigit())):
             raise TreeError(f"USER {spec['user']}: use numeric uid:gid (Kubernetes runAsNonRoot needs it)")
+        for d in [tree, *tree.parents]:
+            if not d.stat().st_mode & 0o001:
+                raise TreeError(
+                    f"{d} is not searchable by others, so the image's user ({spec['user']}) cannot reach "
+                    f"the tree: build it under a folder with o+x, or run with --no-user"
+                )
         setpriv = shutil.which("setpriv") or "/usr/bin/setpriv"
         argv = [setpriv, f"--reuid={uid}", f"--regid={gid or uid}", "--clear-groups", "--", *argv]
     return argv, env, cwd
@@ -428,6 +437,90 @@ def healthcheck_command(spec: dict, overrides=None, as_user=None):
     argv = [rewrite(a, spec["root"], tree) for a in test]
     spec2 = dict(spec, entrypoint=[], cmd=argv)
     return command(spec2, None, overrides, as_user)
+
+
+class Server:
+    """`deft serve` started from a tree with the image's environment, on loopback ephemeral ports
+    (for tests): `with Server(tree, extra_args=[...]) as s: s.grpc_addr, s.metrics_addr`."""
+
+    LISTENING = re.compile(r"deft serve: listening grpc=(\S+) metrics=(\S+)")
+
+    def __init__(self, tree: str | Path, *, env: dict[str, str] | None = None, args: list[str] | None = None,
+                 start_timeout: float = 60.0, as_user: bool | None = None):
+        self.spec = load_spec(tree)
+        overrides = {"DEFT_LISTEN": "127.0.0.1:0", "DEFT_METRICS_LISTEN": "127.0.0.1:0", **(env or {})}
+        cmd = None
+        if args is not None:
+            cmd = [rewrite(a, self.spec["root"], Path(self.spec["tree"])) for a in self.spec["cmd"]] + args
+        self.argv, self.env, self.cwd = command(self.spec, cmd, overrides, as_user)
+        self.start_timeout = start_timeout
+        self.proc: subprocess.Popen | None = None
+        self.grpc_addr = self.metrics_addr = None
+        self.stderr_path = None
+
+    def start(self) -> "Server":
+        import tempfile  # noqa: PLC0415
+
+        fd, self.stderr_path = tempfile.mkstemp(prefix="deft-serve.", suffix=".log")
+        self._stderr = os.fdopen(fd, "w+")
+        self.proc = subprocess.Popen(self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
+                                     stdout=subprocess.PIPE, stderr=self._stderr, text=True)
+        line = self.proc.stdout.readline()  # the one stable stdout line, once both listeners are bound
+        m = self.LISTENING.search(line or "")
+        if not m:
+            self.proc.kill()
+            self.proc.wait()
+            raise TreeError(f"deft serve did not start (exit {self.proc.returncode}): {line!r}\n{self.log()}")
+        self.grpc_addr, self.metrics_addr = m.group(1), m.group(2)
+        return self
+
+    def log(self) -> str:
+        if not self.stderr_path:
+            return ""
+        return Path(self.stderr_path).read_text(errors="replace")
+
+    def healthcheck(self, timeout: float = 10.0) -> subprocess.CompletedProcess:
+        """The image's HEALTHCHECK command, from the tree, against this server."""
+        argv, env, cwd = healthcheck_command(self.spec, {"DEFT_ADDR": self.grpc_addr})
+        return subprocess.run(argv, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+    def wait_healthy(self, timeout: float | None = None) -> None:
+        end = time.monotonic() + (timeout or self.start_timeout)
+        while True:
+            r = self.healthcheck()
+            if r.returncode == 0:
+                return
+            if self.proc.poll() is not None or time.monotonic() > end:
+                raise TreeError(f"never healthy: {r.stdout.strip()} (exit {self.proc.poll()})\n{self.log()}")
+            time.sleep(0.1)
+
+    def metrics(self) -> str:
+        import urllib.request  # noqa: PLC0415
+
+        with urllib.request.urlopen(f"http://{self.metrics_addr}/metrics", timeout=5) as r:
+            return r.read().decode()
+
+    def stop(self, timeout: float = 30.0) -> int:
+        if self.proc is None:
+            return 0
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.proc.stdout.close()
+        self._stderr.close()
+        return self.proc.returncode
+
+    def __enter__(self) -> "Server":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        if self.stderr_path:
+            os.unlink(self.stderr_path)
 
 
 def main(argv: list[str] | None = None) -> int:

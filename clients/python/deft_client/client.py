@@ -1,0 +1,294 @@
+"""A client of the DEFT planning service for a robot cell controller.
+
+- **Deadlines.** Every call has a time budget (`timeout`, seconds): the whole call, retries included,
+  ends within it. Each attempt is sent with the time that is left as its gRPC deadline (the server
+  drops the work when it passes), and no backoff sleep runs past it.
+- **Back-pressure.** A server with a full queue answers RESOURCE_EXHAUSTED at once (with a
+  `google.rpc.RetryInfo` hint). Such calls, and UNAVAILABLE ones (a pod starting or draining; with
+  several pods the next attempt may reach another), are retried with exponential backoff and full
+  jitter: attempt n waits uniform(0, min(max_backoff, initial · multiplier^(n−1))), at least the server's
+  hint, never past the deadline. Nothing else is retried (INVALID_ARGUMENT names the bad fields, see
+  `DeftError.field_violations`; DEADLINE_EXCEEDED means the budget is spent).
+- **Load balancing.** `round_robin=True` with a `dns:///` target (a headless Service) spreads calls over
+  every pod's address; see deploy/README.md.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import grpc
+from google.protobuf import json_format
+from google.rpc import error_details_pb2
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_status import rpc_status
+
+from . import stubs
+
+pb, pb_grpc = stubs.load()
+
+PLANNER_SERVICE = "deft.v1.Planner"
+RETRYABLE = frozenset({grpc.StatusCode.RESOURCE_EXHAUSTED, grpc.StatusCode.UNAVAILABLE})
+
+
+@dataclass
+class RetryPolicy:
+    """Exponential backoff with full jitter (see the module's doc)."""
+
+    max_attempts: int = 6
+    initial_backoff: float = 0.05
+    max_backoff: float = 2.0
+    multiplier: float = 2.0
+    retry_codes: frozenset = RETRYABLE
+    honor_retry_info: bool = True
+    rng: random.Random = field(default_factory=random.Random)
+    sleep: Callable[[float], None] = time.sleep
+
+    def backoff(self, attempt: int, hint: float | None = None) -> float:
+        """The wait before attempt `attempt + 1` (attempt counts from 1)."""
+        ceiling = min(self.max_backoff, self.initial_backoff * self.multiplier ** (attempt - 1))
+        wait = self.rng.uniform(0.0, ceiling)
+        if hint is not None and self.honor_retry_info:
+            wait = max(wait, hint)
+        return wait
+
+
+NO_RETRY = RetryPolicy(max_attempts=1)
+
+
+class DeftError(Exception):
+    """A call that failed: the gRPC code, the server's message, and the rich details it sent."""
+
+    def __init__(self, code: grpc.StatusCode, details: str, *, attempts: int, elapsed: float,
+                 method: str, request_id: str, cause: grpc.RpcError | None = None):
+        self.code = code
+        self.details = details
+        self.attempts = attempts
+        self.elapsed = elapsed
+        self.method = method
+        self.request_id = request_id
+        self.field_violations: list[tuple[str, str]] = []
+        self.retry_delay: float | None = None
+        if cause is not None:
+            self.field_violations, self.retry_delay = error_details(cause)
+        super().__init__(
+            f"{method}: {code.name}: {details} (after {attempts} attempt(s), {elapsed:.3f} s, "
+            f"request id {request_id})"
+        )
+
+
+def error_details(err: grpc.RpcError) -> tuple[list[tuple[str, str]], float | None]:
+    """The google.rpc.BadRequest field violations and the RetryInfo delay of a failed call."""
+    violations: list[tuple[str, str]] = []
+    delay = None
+    try:
+        status = rpc_status.from_call(err)
+    except (ValueError, AttributeError):
+        status = None
+    for detail in status.details if status is not None else []:
+        if detail.Is(error_details_pb2.BadRequest.DESCRIPTOR):
+            br = error_details_pb2.BadRequest()
+            detail.Unpack(br)
+            violations += [(v.field, v.description) for v in br.field_violations]
+        elif detail.Is(error_details_pb2.RetryInfo.DESCRIPTOR):
+            ri = error_details_pb2.RetryInfo()
+            detail.Unpack(ri)
+            delay = ri.retry_delay.seconds + ri.retry_delay.nanos / 1e9
+    return violations, delay
+
+
+# --- problems as the `deft validate --problem` file describes them ----------------------------------
+
+TASKS = {"unconstrained": pb.TASK_UNCONSTRAINED, "constrained": pb.TASK_CONSTRAINED}
+PLANNERS = {
+    "auto": pb.PLANNER_AUTO,
+    "deft": pb.PLANNER_DEFT,
+    "rrt_connect": pb.PLANNER_RRT_CONNECT,
+    "cartesian": pb.PLANNER_CARTESIAN,
+}
+
+
+def joint_failure(f: dict[str, Any]) -> Any:
+    """One failure of the problem file (`{"type": "locked", "joint": 3, "angle": -2.0}`, ...)."""
+    kind = f.get("type")
+    j = int(f["joint"])
+    if kind == "locked":
+        return pb.JointFailure(joint=j, locked_angle=float(f["angle"]))
+    if kind == "position_range":
+        return pb.JointFailure(joint=j, position_range=pb.Range(min=f["min"], max=f["max"]))
+    if kind == "velocity_range":
+        return pb.JointFailure(joint=j, velocity_range=pb.Range(min=f["min"], max=f["max"]))
+    if kind == "velocity_scale":
+        return pb.JointFailure(joint=j, velocity_scale=float(f["factor"]))
+    raise ValueError(f"failure type {kind!r}: expected locked, position_range, velocity_range or velocity_scale")
+
+
+def problem(start: Iterable[float], goal: Iterable[float], *, failures: Iterable[dict] | None = None,
+            xi: Iterable[float] | None = None, task: str = "unconstrained",
+            max_duration: float | None = None) -> Any:
+    """A `deft.v1.Problem` from the fields of the problem file."""
+    if failures is not None and xi is not None:
+        raise ValueError("give the failure as `failures` or as `xi`, not both")
+    if task not in TASKS:
+        raise ValueError(f"task {task!r}: expected one of {sorted(TASKS)}")
+    p = pb.Problem(start=list(start), goal=list(goal), task=TASKS[task])
+    if failures is not None:
+        p.failure.joints.failures.extend(joint_failure(f) for f in failures)
+    elif xi is not None:
+        p.failure.xi.values.extend(xi)
+    if max_duration is not None:
+        p.max_duration = max_duration
+    return p
+
+
+def problem_from_file(d: dict[str, Any]) -> Any:
+    return problem(d["start"], d["goal"], failures=d.get("failures"), xi=d.get("xi"),
+                   task=d.get("task", "unconstrained"), max_duration=d.get("max_duration"))
+
+
+def trajectory_to_json(t: Any) -> dict[str, Any]:
+    """The trajectory JSON file format (ROS JointTrajectory-shaped, times in seconds)."""
+    points = []
+    for p in t.points:
+        point = {"positions": list(p.positions), "time_from_start": p.time_from_start}
+        if p.velocities:
+            point["velocities"] = list(p.velocities)
+        if p.accelerations:
+            point["accelerations"] = list(p.accelerations)
+        points.append(point)
+    return {"joint_names": list(t.joint_names), "points": points}
+
+
+def trajectory_from_json(d: dict[str, Any]) -> Any:
+    t = pb.JointTrajectory(joint_names=d.get("joint_names", []))
+    for p in d["points"]:
+        t.points.add(positions=p["positions"], velocities=p.get("velocities", []),
+                     accelerations=p.get("accelerations", []), time_from_start=p["time_from_start"])
+    return t
+
+
+def to_dict(msg: Any) -> dict[str, Any]:
+    return json_format.MessageToDict(msg, preserving_proto_field_name=True)
+
+
+# --- the client ----------------------------------------------------------------------------------
+
+
+class PlannerClient:
+    """deft.v1.Planner and grpc.health.v1.Health over one channel.
+
+    target: `host:port`, or `dns:///deft-headless.ns.svc.cluster.local:50051` with `round_robin=True`
+    for client-side balancing over every pod. `timeout` is the default budget of a call (seconds).
+    """
+
+    def __init__(self, target: str, *, timeout: float = 10.0, retry: RetryPolicy | None = None,
+                 round_robin: bool = False, credentials: grpc.ChannelCredentials | None = None,
+                 options: list[tuple[str, Any]] | None = None):
+        import json  # noqa: PLC0415
+
+        opts = list(options or [])
+        # Keepalive so that a dead pod's connection is noticed; the server's limits are the defaults.
+        opts += [("grpc.keepalive_time_ms", 30_000), ("grpc.keepalive_timeout_ms", 10_000),
+                 ("grpc.max_receive_message_length", 16 * 1024 * 1024)]
+        if round_robin:
+            opts.append(("grpc.service_config",
+                         json.dumps({"loadBalancingConfig": [{"round_robin": {}}]})))
+        # Retries are this client's own (with the deadline budget), not the channel's.
+        opts.append(("grpc.enable_retries", 0))
+        self.target = target
+        self.timeout = timeout
+        self.retry = retry or RetryPolicy()
+        if credentials is not None:
+            self.channel = grpc.secure_channel(target, credentials, options=opts)
+        else:
+            self.channel = grpc.insecure_channel(target, options=opts)
+        self.planner = pb_grpc.PlannerStub(self.channel)
+        self.health_stub = health_pb2_grpc.HealthStub(self.channel)
+        self.last_attempts = 0
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def __enter__(self) -> "PlannerClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _call(self, method: str, rpc: Callable, request: Any, timeout: float | None,
+              retry: RetryPolicy | None, request_id: str | None = None) -> Any:
+        policy = retry or self.retry
+        budget = self.timeout if timeout is None else timeout
+        rid = request_id or uuid.uuid4().hex
+        t0 = time.monotonic()
+        deadline = t0 + budget
+        attempt = 0
+        while True:
+            attempt += 1
+            self.last_attempts = attempt
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DeftError(grpc.StatusCode.DEADLINE_EXCEEDED, "time budget spent before the call",
+                                attempts=attempt - 1, elapsed=time.monotonic() - t0, method=method,
+                                request_id=rid)
+            try:
+                return rpc(request, timeout=left, metadata=(("x-request-id", rid),))
+            except grpc.RpcError as e:
+                code = e.code()
+                elapsed = time.monotonic() - t0
+                err = DeftError(code, e.details() or "", attempts=attempt, elapsed=elapsed,
+                                method=method, request_id=rid, cause=e)
+                if code not in policy.retry_codes or attempt >= policy.max_attempts:
+                    raise err from e
+                wait = policy.backoff(attempt, err.retry_delay)
+                if time.monotonic() + wait >= deadline:
+                    raise err from e  # waiting would spend the budget: report the real cause
+                policy.sleep(wait)
+
+    # --- the RPCs ---
+
+    def plan(self, problem: Any, *, samples: int | None = None, seed: int | None = None,
+             planner: str = "auto", fallback: bool = True, refine: bool = True,
+             timeout: float | None = None, retry: RetryPolicy | None = None,
+             request_id: str | None = None) -> Any:
+        opts = pb.PlanOptions(fallback=fallback, refine=refine, planner=PLANNERS[planner])
+        if samples is not None:
+            opts.samples = samples
+        if seed is not None:
+            opts.seed = seed
+        req = pb.PlanRequest(problem=problem, options=opts)
+        return self._call("Plan", self.planner.Plan, req, timeout, retry, request_id)
+
+    def validate(self, problem: Any, trajectory: Any, *, tolerances: dict[str, float] | None = None,
+                 timeout: float | None = None, retry: RetryPolicy | None = None) -> Any:
+        req = pb.ValidateRequest(problem=problem, trajectory=trajectory,
+                                 tolerances=pb.Tolerances(**(tolerances or {})))
+        return self._call("Validate", self.planner.Validate, req, timeout, retry)
+
+    def model_info(self, *, timeout: float | None = None) -> Any:
+        return self._call("GetModelInfo", self.planner.GetModelInfo, pb.GetModelInfoRequest(),
+                          timeout, None)
+
+    def health(self, service: str = PLANNER_SERVICE, *, timeout: float = 3.0) -> str:
+        """SERVING, NOT_SERVING, ... as the server reports it (no retries)."""
+        r = self._call("Health.Check", self.health_stub.Check,
+                       health_pb2.HealthCheckRequest(service=service), timeout, NO_RETRY)
+        return health_pb2.HealthCheckResponse.ServingStatus.Name(r.status)
+
+    def wait_until_serving(self, timeout: float = 60.0, service: str = PLANNER_SERVICE) -> None:
+        """Block until the service reports SERVING (the model is loaded and warm)."""
+        end = time.monotonic() + timeout
+        last = "no answer"
+        while time.monotonic() < end:
+            try:
+                last = self.health(service, timeout=min(2.0, max(0.05, end - time.monotonic())))
+                if last == "SERVING":
+                    return
+            except DeftError as e:
+                last = e.code.name
+            time.sleep(0.1)
+        raise TimeoutError(f"{self.target}: not SERVING after {timeout} s (last: {last})")
