@@ -8,7 +8,7 @@
 # Until the trained model lands in models/, build with the tiny test model (not a planner):
 #   docker build --build-arg MODEL_SRC=tests/fixtures --build-arg MODEL_NAME=tiny-denoiser -t deft:tiny .
 #
-# The runtime stage (the last one) is also interpreted by scripts/runtime-tree.py, which assembles the
+# The runtime stage (the last one) is also interpreted by scripts/runtime_tree.py, which assembles the
 # same file tree from the local release build and starts the binary from it with only the image's
 # environment: its COPY, ENV, USER, WORKDIR, EXPOSE, HEALTHCHECK and CMD lines are the one list of what
 # the image holds (tested by deploy/tests/test_runtime_tree.py). Keep to plain COPY lines there.
