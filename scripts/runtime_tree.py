@@ -131,17 +131,18 @@ def substitute(s: str, vars: dict[str, str]) -> str:
     return _VAR.sub(rep, s)
 
 
-def parse_env(raw: str, vars: dict[str, str]) -> list[tuple[str, str]]:
-    """`ENV a=1 b="two words"` or the legacy `ENV a 1`."""
+def parse_env(raw: str, vars: dict[str, str] | None) -> list[tuple[str, str]]:
+    """`ENV a=1 b="two words"` or the legacy `ENV a 1`; variables substituted unless `vars` is None."""
+    sub = (lambda v: v) if vars is None else (lambda v: substitute(v, vars))
     toks = shlex.split(raw, posix=True)
     if toks and "=" not in toks[0]:
-        return [(toks[0], substitute(raw.split(None, 1)[1], vars))]
+        return [(toks[0], sub(raw.split(None, 1)[1]))]
     pairs = []
     for t in toks:
         k, eq, v = t.partition("=")
         if not eq:
             raise ValueError(f"ENV token {t!r} is not NAME=value")
-        pairs.append((k, substitute(v, vars)))
+        pairs.append((k, sub(v)))
     return pairs
 
 
