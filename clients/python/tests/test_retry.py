@@ -74,7 +74,7 @@ def test_refusals_are_retried_with_the_servers_hint_as_the_floor(fake):
     assert 0.01 <= sleeps[2] <= 0.016
     # Every attempt carries the same request id and a deadline within the budget.
     assert {m["x-request-id"] for m, _ in planner.calls} == {"cell-7-move-3"}
-    assert all(0 < left <= 5 for _, left in planner.calls)
+    assert all(0 < left <= 5 + 0.01 for _, left in planner.calls)  # grpc-timeout rounds up
 
 
 def test_gives_up_after_max_attempts_with_the_last_error(fake):
@@ -128,8 +128,8 @@ def test_the_budget_covers_every_attempt(fake):
         took = time.monotonic() - t0
     assert took < 0.4 + 0.15, took
     lefts = [left for _, left in planner.calls]
-    assert len(lefts) >= 3 and lefts[0] <= 0.4 and lefts[-1] < lefts[0] - 0.2
-    assert all(b <= a + 0.005 for a, b in zip(lefts, lefts[1:])), "a later attempt got more time"
+    assert len(lefts) >= 3 and lefts[0] <= 0.4 + 0.01 and lefts[-1] < lefts[0] - 0.2
+    assert all(b <= a + 0.01 for a, b in zip(lefts, lefts[1:])), "a later attempt got more time"
 
 
 def test_backoff_grows_exponentially_up_to_the_cap():

@@ -1,0 +1,44 @@
+# Container tree, Python client and deployment checks. Included by the Makefile (`include deploy/ship.mk`,
+# after PY, VENV and STAMP are defined).
+#
+#   make runtime-tree   the container image's file tree in target/runtime-tree (one release build)
+#   make serve-tree     start the service from it with only the image's environment (tiny model)
+#   make test-ship      manifests, runtime tree, observability files, Python client against the tree
+#   make ci-tools       Debian's prometheus package (promtool + a real Prometheus for the tests; optional)
+
+SHIP_REQ   := clients/python/requirements.txt deploy/requirements.txt
+SHIP_STAMP := $(VENV)/.ship-installed
+TREE       ?= target/runtime-tree
+TREE_MODEL ?= tests/fixtures/tiny-denoiser.json
+
+.PHONY: ship-venv release runtime-tree serve-tree test-ship validate-deploy ci-tools
+
+$(SHIP_STAMP): $(STAMP) $(SHIP_REQ)
+	$(PY) -m pip install --quiet $(addprefix -r ,$(SHIP_REQ))
+	touch $@
+
+ship-venv: $(SHIP_STAMP)
+
+release:
+	cargo build --release --locked
+
+runtime-tree: release ship-venv
+	$(PY) scripts/runtime_tree.py build $(TREE) --model $(TREE_MODEL)
+
+serve-tree: runtime-tree
+	$(PY) scripts/runtime_tree.py run $(TREE) -e DEFT_LISTEN=127.0.0.1:50051 -e DEFT_METRICS_LISTEN=127.0.0.1:9090
+
+validate-deploy: ship-venv
+	$(PY) deploy/validate.py
+
+test-ship: runtime-tree validate-deploy
+	cd deploy && DEFT_RUNTIME_TREE=$(abspath $(TREE)) $(abspath $(PY)) -m pytest -q tests
+	cd clients/python && DEFT_RUNTIME_TREE=$(abspath $(TREE)) $(abspath $(PY)) -m pytest -q tests
+
+# promtool and prometheus from Debian (the tests skip those checks without them). policy-rc.d keeps the
+# package from starting its daemon.
+ci-tools:
+	@if command -v prometheus >/dev/null && command -v promtool >/dev/null; then echo "prometheus: $$(command -v prometheus)"; else \
+	  created=; if [ ! -e /usr/sbin/policy-rc.d ]; then printf '#!/bin/sh\nexit 101\n' > /usr/sbin/policy-rc.d; chmod +x /usr/sbin/policy-rc.d; created=1; fi; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus; rc=$$?; \
+	  [ -n "$$created" ] && rm -f /usr/sbin/policy-rc.d; exit $$rc; fi
