@@ -97,37 +97,62 @@ def _wait_for(server, pred, what, timeout=10.0):
         time.sleep(0.005)
 
 
+class Busy:
+    """A (`samples` samples, one per denoiser call: seconds of engine time) running and B (one sample)
+    waiting in the queue of capacity 1, so that the next Plan is refused RESOURCE_EXHAUSTED until A is
+    done. Both are awaited on exit, so that the next test finds an idle engine."""
+
+    def __init__(self, server, samples):
+        self.s, self.samples = server, samples
+
+    def __enter__(self):
+        p = problem(START, GOAL, max_duration=10.0)
+        self.c = PlannerClient(self.s.grpc_addr, timeout=60)
+        # deft_queue_wait_seconds counts requests the engine took off its queue (not a gauge that
+        # may lag an answer already sent).
+        taken = metric(self.s.metrics(), "deft_queue_wait_seconds_count")
+        self.a = _in_thread(lambda: self.c.plan(p, samples=self.samples, seed=1, retry=NO_RETRY))
+        _wait_for(self.s, lambda m: metric(m, "deft_queue_wait_seconds_count") == taken + 1, "A taken by the engine")
+        self.b = _in_thread(lambda: self.c.plan(p, samples=1, seed=2, retry=NO_RETRY))
+        _wait_for(self.s, lambda m: metric(m, "deft_queue_depth") == 1 or "error" in self.b[1], "B in the queue")
+        assert "error" not in self.b[1], f"B was not queued: {self.b[1]['error']}"
+        assert metric(self.s.metrics(), "deft_queue_wait_seconds_count") == taken + 1, "A finished already"
+        return self
+
+    def __exit__(self, *exc):
+        for t, _ in (self.a, self.b):
+            t.join(60)
+        self.c.close()
+
+    def finished_ok(self):
+        return all("error" not in box and box["result"].status == pb.PLAN_STATUS_FOUND for _, box in (self.a, self.b))
+
+
 def test_a_full_queue_is_retried_with_backoff_until_it_succeeds(slow_server):
     s = slow_server
     p = problem(START, GOAL, max_duration=10.0)
     c = PlannerClient(s.grpc_addr, timeout=60)
-    # A: 64 samples, one per denoiser call: about a second of engine time. B waits in the queue.
-    a, box_a = _in_thread(lambda: c.plan(p, samples=64, seed=1, retry=NO_RETRY))
-    _wait_for(s, lambda m: metric(m, "deft_engine_active_samples") > 0, "A in the engine")
-    b, box_b = _in_thread(lambda: c.plan(p, samples=64, seed=2, retry=NO_RETRY))
-    _wait_for(s, lambda m: metric(m, "deft_queue_depth") == 1, "B in the queue")
-    # C without retries: refused at once, with the server's RetryInfo hint.
-    t0 = time.monotonic()
-    with pytest.raises(DeftError) as e:
-        c.plan(p, samples=1, seed=3, retry=NO_RETRY)
-    assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
-    assert time.monotonic() - t0 < 1.0
-    assert e.value.retry_delay is not None and e.value.retry_delay > 0
-    # C with retries: backs off (growing, jittered waits) until A and B are done, then succeeds.
     sleeps = []
 
     def sleep(d):
         sleeps.append(d)
         time.sleep(d)
 
-    policy = RetryPolicy(max_attempts=200, initial_backoff=0.02, max_backoff=0.25, sleep=sleep)
-    r = c.plan(p, samples=1, seed=3, retry=policy)
+    with Busy(s, samples=128) as busy:  # about 2 s of engine time
+        # C without retries: refused at once, with the server's RetryInfo hint.
+        t0 = time.monotonic()
+        with pytest.raises(DeftError) as e:
+            c.plan(p, samples=1, seed=3, retry=NO_RETRY)
+        assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
+        assert time.monotonic() - t0 < 1.0
+        assert e.value.retry_delay is not None and e.value.retry_delay > 0
+        # C with retries: backs off (growing, jittered waits) until A is done and B left the queue.
+        policy = RetryPolicy(max_attempts=400, initial_backoff=0.02, max_backoff=0.25, sleep=sleep)
+        r = c.plan(p, samples=1, seed=3, retry=policy)
     assert r.status == pb.PLAN_STATUS_FOUND
     assert c.last_attempts >= 2 and len(sleeps) == c.last_attempts - 1
     assert all(0 <= d <= max(0.25, e.value.retry_delay) for d in sleeps), sleeps
-    for t, box in ((a, box_a), (b, box_b)):
-        t.join(30)
-        assert "error" not in box and box["result"].status == pb.PLAN_STATUS_FOUND
+    assert busy.finished_ok()
     refused = re.search(r'deft_requests_total\{method="Plan",code="RESOURCE_EXHAUSTED"\} (\d+)', s.metrics())
     assert refused and int(refused.group(1)) >= c.last_attempts  # the no-retry one + every retried one
     c.close()
@@ -137,22 +162,17 @@ def test_retries_stop_at_the_deadline(slow_server):
     s = slow_server
     p = problem(START, GOAL, max_duration=10.0)
     c = PlannerClient(s.grpc_addr, timeout=60)
-    a, box_a = _in_thread(lambda: c.plan(p, samples=64, seed=4, retry=NO_RETRY))
-    _wait_for(s, lambda m: metric(m, "deft_engine_active_samples") > 0, "A in the engine")
-    b, box_b = _in_thread(lambda: c.plan(p, samples=64, seed=5, retry=NO_RETRY))
-    _wait_for(s, lambda m: metric(m, "deft_queue_depth") == 1, "B in the queue")
     policy = RetryPolicy(max_attempts=1000, initial_backoff=0.01, max_backoff=0.05)
-    t0 = time.monotonic()
-    with pytest.raises(DeftError) as e:
-        c.plan(p, samples=1, timeout=0.3, retry=policy)
-    took = time.monotonic() - t0
+    with Busy(s, samples=192) as busy:  # about 3 s of engine time, far beyond the 0.3 s budget
+        t0 = time.monotonic()
+        with pytest.raises(DeftError) as e:
+            c.plan(p, samples=1, timeout=0.3, retry=policy)
+        took = time.monotonic() - t0
     # The real cause (the queue stayed full), within the budget, after several tries.
-    assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED, e.value
     assert e.value.attempts >= 2
     assert took < 0.3 + 0.2, took
-    for t in (a, b):
-        t.join(30)
-    assert "error" not in box_a and "error" not in box_b
+    assert busy.finished_ok()
     c.close()
 
 
