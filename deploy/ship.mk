@@ -35,10 +35,11 @@ test-ship: runtime-tree validate-deploy
 	cd deploy && DEFT_RUNTIME_TREE=$(abspath $(TREE)) $(abspath $(PY)) -m pytest -q tests
 	cd clients/python && DEFT_RUNTIME_TREE=$(abspath $(TREE)) $(abspath $(PY)) -m pytest -q tests
 
-# promtool and prometheus from Debian (the tests skip those checks without them). policy-rc.d keeps the
-# package from starting its daemon.
+# promtool and prometheus from Debian (the tests skip those checks without them; an install that fails
+# is reported, not fatal). policy-rc.d keeps the package from starting its daemon.
 ci-tools:
 	@if command -v prometheus >/dev/null && command -v promtool >/dev/null; then echo "prometheus: $$(command -v prometheus)"; else \
 	  created=; if [ ! -e /usr/sbin/policy-rc.d ]; then printf '#!/bin/sh\nexit 101\n' > /usr/sbin/policy-rc.d; chmod +x /usr/sbin/policy-rc.d; created=1; fi; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus; rc=$$?; \
-	  [ -n "$$created" ] && rm -f /usr/sbin/policy-rc.d; exit $$rc; fi
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus) \
+	    || echo "WARNING: could not install Debian's prometheus: the promtool and Prometheus checks will be skipped"; \
+	  if [ -n "$$created" ]; then rm -f /usr/sbin/policy-rc.d; fi; fi
