@@ -25,6 +25,9 @@ venv: $(STAMP)
 # ONNX Runtime from the wheel in the venv.
 ORT_LIB = $(shell $(PY) -c "import onnxruntime, glob, os; print(sorted(glob.glob(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi', 'libonnxruntime.so*')))[-1])" 2>/dev/null)
 
+# Container tree, Python client, deployment manifests (make runtime-tree / serve-tree / test-ship).
+include deploy/ship.mk
+
 test: venv
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
 	cd models/train && ../../$(PY) -m pytest -q tests
