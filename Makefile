@@ -30,15 +30,15 @@ include deploy/ship.mk
 
 test: venv
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
-	cd models/train && ../../$(PY) -m pytest -q tests
-	cd eval && ../$(PY) -m pytest -q tests
+	cd models/train && ../../$(PY) -m pytest tests
+	cd eval && ../$(PY) -m pytest tests
 
 test-rust:
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
 
 test-python: venv
-	cd models/train && ../../$(PY) -m pytest -q tests
-	cd eval && ../$(PY) -m pytest -q tests
+	cd models/train && ../../$(PY) -m pytest tests
+	cd eval && ../$(PY) -m pytest tests
 
 # The evaluation report from `deft eval` results: make report RESULTS=runs/quick.jsonl OUT=out/report
 report: venv
