@@ -23,6 +23,10 @@ pub struct PostOptions {
     /// it. The evaluation plans at the scaled limit (10 s) with a target of 5 s, so that one trajectory
     /// is fair to both duration regimes (EVALUATION.md §2); `None` (the service): no target.
     pub target_duration: Option<f64>,
+    /// Unconstrained tasks: replace stretches of the sampled path by collision-checked straight
+    /// segments (the classical planners' deterministic shortcut smoother) before retiming. Sampled
+    /// paths wiggle from waypoint to waypoint, and a time-optimal timing of a wiggly path is slow.
+    pub shortcut: bool,
 }
 
 impl Default for PostOptions {
@@ -32,6 +36,7 @@ impl Default for PostOptions {
             slack: 1.25,
             n_points: None,
             target_duration: None,
+            shortcut: true,
         }
     }
 }
@@ -52,6 +57,19 @@ pub fn postprocess(
         *last = problem.goal;
     }
     timing::project_one_sided(&mut path, e);
+    if opts.shortcut && problem.task == Task::Unconstrained {
+        use rand::SeedableRng;
+        // Seeded and deterministic: the same sample gives the same trajectory.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        path = crate::plan::shortcut::shortcut(
+            robot,
+            &path,
+            crate::plan::DEFAULT_RESOLUTION,
+            &crate::plan::shortcut::ShortcutConfig::default(),
+            &mut rng,
+        );
+        timing::project_one_sided(&mut path, e);
+    }
     if opts.refine && problem.task == Task::Constrained {
         refine_constrained(robot, &mut path, e, &RefineOptions::default());
         timing::project_one_sided(&mut path, e);
