@@ -49,6 +49,8 @@ pub fn postprocess(
     opts: &PostOptions,
 ) -> Result<Trajectory, TimingError> {
     let e = &problem.embodiment;
+    // Output waypoints: as many as the input (before the shortcut thins the path).
+    let n = opts.n_points.unwrap_or(positions.len());
     let mut path: Vec<Joints> = positions.iter().map(|q| e.clamp(q)).collect();
     if let Some(first) = path.first_mut() {
         *first = problem.start;
@@ -74,7 +76,6 @@ pub fn postprocess(
         refine_constrained(robot, &mut path, e, &RefineOptions::default());
         timing::project_one_sided(&mut path, e);
     }
-    let n = opts.n_points.unwrap_or(path.len());
     let fast = timing::retime_time_optimal(
         &path,
         &e.qd_min,
