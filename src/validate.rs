@@ -29,7 +29,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::problem::{Problem, Task};
-use crate::robot::{DOF, Frames, Joints, Robot, Transform};
+use crate::robot::{DOF, Frames, Joints, Robot, Transform, interpolation_steps};
 use crate::trajectory::Trajectory;
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
@@ -961,17 +961,6 @@ impl<'r> Validator<'r> {
         }
         report
     }
-}
-
-/// Number of intervals so that consecutive configurations are at most `resolution` apart (max-norm).
-#[inline]
-fn interpolation_steps(a: &Joints, b: &Joints, resolution: f64) -> usize {
-    let d = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
-    ((d / resolution).ceil() as usize).max(1)
 }
 
 /// Velocities at the first and last waypoint estimated from the positions: the derivative of the
