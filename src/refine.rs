@@ -6,8 +6,9 @@
 //! we already have, runs per waypoint in microseconds, and must honour ξ's box exactly.
 
 use crate::embodiment::Embodiment;
+use crate::plan::ik;
 use crate::robot::{DOF, Joints, Robot};
-use nalgebra::{Matrix3, Matrix6, OMatrix, U6, U7, Vector3, Vector6};
+use nalgebra::{Matrix3, OMatrix, U6, U7, Vector3, Vector6};
 
 /// Refinement settings.
 #[derive(Debug, Clone, Copy)]
@@ -80,17 +81,12 @@ pub fn project_pose(
         if pos_err < opts.pos_tol && rot_err < opts.rot_tol {
             break;
         }
-        let mut jac: OMatrix<f64, U6, U7> = robot.jacobian_from_frames(&frames, tcp);
-        for j in 0..DOF {
-            if !free[j] {
-                jac.column_mut(j).fill(0.0);
-            }
-        }
+        let jac: OMatrix<f64, U6, U7> = robot.jacobian_from_frames(&frames, tcp);
         let err = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
-        let jjt: Matrix6<f64> =
-            jac * jac.transpose() + Matrix6::identity() * opts.damping * opts.damping;
-        let Some(inv) = jjt.try_inverse() else { break };
-        let dq = jac.transpose() * (inv * err);
+        // The one damped-least-squares step of the IK solver (locked columns removed there).
+        let Some(dq) = ik::dls_step(&jac, &err, &free, opts.damping * opts.damping, None) else {
+            break;
+        };
         for j in 0..DOF {
             if free[j] {
                 q[j] = (q[j] + dq[j]).clamp(e.q_min[j], e.q_max[j]);

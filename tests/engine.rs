@@ -179,6 +179,39 @@ fn slow_engine(
 }
 
 #[test]
+fn the_active_samples_gauge_is_zero_once_the_reply_arrives() {
+    // The gauge is published before the replies go out: a scrape right after a reply never counts
+    // the samples of the finished request.
+    let robot = Robot::panda().unwrap();
+    let (engine, _, _) = slow_engine(
+        &robot,
+        1,
+        5,
+        EngineConfig {
+            max_batch: 64,
+            queue_capacity: 8,
+        },
+    );
+    for round in 0..20 {
+        let rx = engine
+            .submit(EngineRequest {
+                request: problem(&robot, 0.2),
+                samples: 3,
+                seed: round,
+                deadline: None,
+            })
+            .unwrap();
+        let got = rx.blocking_recv().unwrap().unwrap();
+        assert_eq!(got.trajectories.len(), 3);
+        assert_eq!(
+            engine.stats().active_samples.load(Ordering::SeqCst),
+            0,
+            "round {round}: the finished samples are still counted after the reply"
+        );
+    }
+}
+
+#[test]
 fn a_caller_who_leaves_is_dropped_from_the_running_batch() {
     let robot = Robot::panda().unwrap();
     let (engine, calls, _) = slow_engine(

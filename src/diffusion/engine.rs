@@ -338,6 +338,9 @@ impl Worker {
         self.stats.dropped.fetch_add(gone.len(), Ordering::Relaxed);
         self.active.retain(|s| !ids.contains(&s.job));
         self.partial.retain(|(id, _)| !ids.contains(id));
+        self.stats
+            .active_samples
+            .store(self.active.len(), Ordering::Relaxed);
         for j in gone {
             // A caller who left has dropped the receiver: the send fails harmlessly.
             let _ = j
@@ -345,9 +348,6 @@ impl Worker {
                 .reply
                 .send(Err(EngineError::DeadlineExceeded { stage: "sampling" }));
         }
-        self.stats
-            .active_samples
-            .store(self.active.len(), Ordering::Relaxed);
     }
 
     fn step(&mut self) {
@@ -366,6 +366,7 @@ impl Worker {
             // A backend failure fails every request in the batch; the engine keeps serving.
             let ids: Vec<u64> = self.active.iter().map(|s| s.job).collect();
             self.active.clear();
+            self.stats.active_samples.store(0, Ordering::Relaxed);
             let err = EngineError::Backend(e);
             let (failed, kept): (Vec<_>, Vec<_>) = std::mem::take(&mut self.jobs)
                 .into_iter()
@@ -399,6 +400,11 @@ impl Worker {
         }
         // Keep the batch order stable (oldest first) so that results do not depend on timing.
         self.active.sort_by_key(|s| (s.job, s.index));
+        // Published before the replies go out, so that a scrape after a reply never counts the
+        // finished samples.
+        self.stats
+            .active_samples
+            .store(self.active.len(), Ordering::Relaxed);
         let (finished, running): (Vec<_>, Vec<_>) = std::mem::take(&mut self.jobs)
             .into_iter()
             .partition(|j| j.remaining == 0);
@@ -413,8 +419,5 @@ impl Worker {
             };
             let _ = j.job.reply.send(Ok(out));
         }
-        self.stats
-            .active_samples
-            .store(self.active.len(), Ordering::Relaxed);
     }
 }

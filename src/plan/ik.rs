@@ -148,14 +148,16 @@ fn task_error(target: &IkTarget, tcp: &Transform) -> (Vector6<f64>, [bool; 6], f
     }
 }
 
-/// Damped least-squares step for the columns in `active`: returns `dq` (zero on inactive columns).
-fn dls_step(
+/// Damped least-squares step for the columns in `active`: returns `dq` (zero on inactive columns), or
+/// `None` when `J Jᵀ + λ² I` is not positive definite (λ = 0 at a singularity). Shared by the IK
+/// solver, the Cartesian planner (through it) and the refinement of constrained samples.
+pub(crate) fn dls_step(
     jac: &OMatrix<f64, U6, U7>,
     e: &Vector6<f64>,
     active: &[bool; DOF],
     lambda2: f64,
     null: Option<&JVec>,
-) -> JVec {
+) -> Option<JVec> {
     let mut j = *jac;
     for (c, &on) in active.iter().enumerate() {
         if !on {
@@ -163,9 +165,7 @@ fn dls_step(
         }
     }
     let a: Matrix6<f64> = j * j.transpose() + Matrix6::identity() * lambda2;
-    let Some(chol) = a.cholesky() else {
-        return JVec::zeros();
-    };
+    let chol = a.cholesky()?;
     let mut dq: JVec = j.transpose() * chol.solve(e);
     if let Some(z) = null {
         // (I − J⁺ J) z with J⁺ = Jᵀ (J Jᵀ + λ² I)⁻¹, restricted to the active columns.
@@ -178,7 +178,7 @@ fn dls_step(
         let jz: Vector6<f64> = j * z;
         dq += z - j.transpose() * chol.solve(&jz);
     }
-    dq
+    Some(dq)
 }
 
 /// Solve IK from `seed` (clamped into ξ). Always returns the last iterate, inside ξ, with its errors;
@@ -244,7 +244,8 @@ pub fn solve(
         let mut dq = JVec::zeros();
         for _ in 0..DOF {
             let residual = err - jac * fixed;
-            dq = dls_step(&jac, &residual, &active, lambda2, null.as_ref());
+            // λ² > 0 (damping plus the error term) keeps J Jᵀ + λ² I positive definite.
+            dq = dls_step(&jac, &residual, &active, lambda2, null.as_ref()).unwrap_or_default();
             let mut changed = false;
             for j in 0..DOF {
                 if !active[j] {
