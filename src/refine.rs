@@ -20,6 +20,10 @@ pub struct RefineOptions {
     /// Stop when the position error is below this (m) and the orientation error below `rot_tol` (rad).
     pub pos_tol: f64,
     pub rot_tol: f64,
+    /// Passes of the binomial low-pass (¼, ½, ¼) over the interior waypoints before the projection.
+    /// A sample wiggles from waypoint to waypoint, in the null space of the task too, which the
+    /// projection cannot remove; a time-optimal timing of a wiggly path is slow (0 = off).
+    pub smooth_passes: usize,
 }
 
 impl Default for RefineOptions {
@@ -29,6 +33,7 @@ impl Default for RefineOptions {
             max_iterations: 20,
             pos_tol: 1e-4,
             rot_tol: 1e-3,
+            smooth_passes: 8,
         }
     }
 }
@@ -45,15 +50,7 @@ pub fn line_target(
     p_start: &Vector3<f64>,
     p_goal: &Vector3<f64>,
 ) -> Vector3<f64> {
-    let a = p_start.xy();
-    let d = p_goal.xy() - a;
-    let len2 = d.norm_squared();
-    let s = if len2 < 1e-12 {
-        0.0
-    } else {
-        ((p.xy() - a).dot(&d) / len2).clamp(0.0, 1.0)
-    };
-    let c = a + d * s;
+    let c = p_start.xy() + (p_goal.xy() - p_start.xy()) * line_fraction(p, p_start, p_goal);
     Vector3::new(c.x, c.y, p_start.z)
 }
 
@@ -96,8 +93,41 @@ pub fn project_pose(
     (q, pos_err, rot_err)
 }
 
-/// Refine the interior waypoints of a constrained path in place (the endpoints are kept). Returns the
-/// largest remaining position error over the waypoints (m).
+/// Low-pass the interior waypoints in place: `passes` rounds of q_k ← ¼ q_{k−1} + ½ q_k + ¼ q_{k+1}
+/// (the endpoints are kept). Each round is a convex combination, so a path inside ξ's box stays inside.
+pub fn smooth_interior(positions: &mut [Joints], passes: usize) {
+    let n = positions.len();
+    if n < 3 {
+        return;
+    }
+    let mut prev = positions.to_vec();
+    for _ in 0..passes {
+        prev.copy_from_slice(positions);
+        for k in 1..n - 1 {
+            positions[k] = std::array::from_fn(|j| {
+                0.25 * prev[k - 1][j] + 0.5 * prev[k][j] + 0.25 * prev[k + 1][j]
+            });
+        }
+    }
+}
+
+/// Where a TCP position lies along the start–goal segment in the horizontal plane, as a fraction
+/// clamped to [0, 1] (0 when start and goal coincide in the plane).
+fn line_fraction(p: &Vector3<f64>, p_start: &Vector3<f64>, p_goal: &Vector3<f64>) -> f64 {
+    let d = p_goal.xy() - p_start.xy();
+    let len2 = d.norm_squared();
+    if len2 < 1e-12 {
+        0.0
+    } else {
+        ((p.xy() - p_start.xy()).dot(&d) / len2).clamp(0.0, 1.0)
+    }
+}
+
+/// Refine the interior waypoints of a constrained path in place (the endpoints are kept): low-pass
+/// the path (`smooth_passes`), take each waypoint's progress along the start–goal segment, made
+/// monotone (a push or a wipe never goes back), and project the waypoint onto that point of the
+/// segment at the start's height with the start's orientation. Returns the largest remaining
+/// position error over the waypoints (m).
 pub fn refine_constrained(
     robot: &Robot,
     positions: &mut [Joints],
@@ -108,14 +138,24 @@ pub fn refine_constrained(
     if n < 3 {
         return 0.0;
     }
+    smooth_interior(positions, opts.smooth_passes);
     let start = robot.tcp(&positions[0]);
     let goal = robot.tcp(&positions[n - 1]);
     let (ps, pg) = (start.translation.vector, goal.translation.vector);
     let rs = *start.rotation.matrix();
+    let mut progress: Vec<f64> = positions
+        .iter()
+        .map(|q| line_fraction(&robot.tcp(q).translation.vector, &ps, &pg))
+        .collect();
+    progress[0] = 0.0;
+    progress[n - 1] = 1.0;
+    for k in 1..n {
+        progress[k] = progress[k].max(progress[k - 1]);
+    }
     let mut worst: f64 = 0.0;
     for k in 1..n - 1 {
-        let p = robot.tcp(&positions[k]).translation.vector;
-        let target = line_target(&p, &ps, &pg);
+        let c = ps.xy() + (pg.xy() - ps.xy()) * progress[k];
+        let target = Vector3::new(c.x, c.y, ps.z); // the point of line_target at this progress
         let (q, pos_err, _) = project_pose(robot, &positions[k], &target, &rs, e, opts);
         positions[k] = q;
         worst = worst.max(pos_err);
@@ -222,5 +262,56 @@ mod tests {
             assert!((p.z - ps.z).abs() < 1e-3);
             assert!((line_target(&p, &ps, &pg) - p).norm() < 1e-3);
         }
+    }
+
+    #[test]
+    fn smoothing_keeps_the_endpoints_and_damps_the_wiggle() {
+        let a = READY;
+        let mut b = READY;
+        b[0] = 0.5;
+        let mut path: Vec<Joints> = (0..32)
+            .map(|k| crate::robot::lerp(&a, &b, k as f64 / 31.0))
+            .collect();
+        let clean = path.clone();
+        for (k, q) in path.iter_mut().enumerate().take(31).skip(1) {
+            q[3] += if k % 2 == 0 { 0.02 } else { -0.02 };
+        }
+        smooth_interior(&mut path, 8);
+        assert_eq!(path[0], clean[0]);
+        assert_eq!(path[31], clean[31]);
+        // A straight line is a fixed point of the kernel; the alternating wiggle is damped.
+        let worst = path
+            .iter()
+            .zip(&clean)
+            .map(|(p, c)| (p[3] - c[3]).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 0.004, "{worst}");
+        assert!((path[10][0] - clean[10][0]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn progress_along_the_line_never_goes_back() {
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::nominal(&r.limits);
+        let start = READY;
+        let mut goal = READY;
+        goal[0] = 0.4;
+        let mut path: Vec<Joints> = (0..24)
+            .map(|k| crate::robot::lerp(&start, &goal, k as f64 / 23.0))
+            .collect();
+        // Waypoints 8..12 go back toward the start.
+        for k in 8..12 {
+            path[k] = path[k - 6];
+        }
+        refine_constrained(&r, &mut path, &e, &RefineOptions::default());
+        let (ps, pg) = (
+            r.tcp(&start).translation.vector,
+            r.tcp(&goal).translation.vector,
+        );
+        let s: Vec<f64> = path
+            .iter()
+            .map(|q| line_fraction(&r.tcp(q).translation.vector, &ps, &pg))
+            .collect();
+        assert!(s.windows(2).all(|w| w[1] >= w[0] - 1e-3), "{s:?}");
     }
 }
