@@ -12,6 +12,8 @@ is what is validated, against the sample's own ξ and the card's horizon as the 
 With `--positions-only` the velocities are left out, so the validator differentiates the positions.
 With `--time-scale S` the same samples are stretched uniformly in time (waypoint k at k·dt·S, velocities
 divided by S, maximum duration horizon·S): S = 2 is the evaluation's scaled regime (10 s).
+With `--control` the dataset's own trajectories of the same problems are validated instead (the
+generator kept only valid ones, so this must give 100 %: a check of the problems and of the checker).
 Noise is drawn from one seeded generator; the same arguments give the same report.
 """
 
@@ -62,7 +64,8 @@ def heldout_problems(run_dir: Path, per_task: int, robot) -> dict[str, list[dict
                 out[task].append({"index": int(base + i), "seed": int(shard.seed[i]),
                                   "start": shard.positions[i, 0].astype(np.float64).tolist(),
                                   "goal": shard.positions[i, -1].astype(np.float64).tolist(),
-                                  "xi": shard.embodiment[i].astype(np.float64).tolist(), "task": task})
+                                  "xi": shard.embodiment[i].astype(np.float64).tolist(), "task": task,
+                                  "data_positions": shard.positions[i], "data_velocities": shard.velocities[i]})
         base += m
         if all(len(v) >= per_task for v in out.values()):
             break
@@ -95,7 +98,7 @@ def evaluate(args) -> dict:
     den = OnnxDenoiser(args.onnx, intra_op_threads=args.threads)
     rng = np.random.default_rng(args.seed)
     report: dict = {"onnx": str(args.onnx), "run": str(args.run), "per_task": args.per_task, "steps": steps,
-                    "scheduler": args.scheduler, "seed": args.seed, "positions_only": args.positions_only, "time_scale": args.time_scale,
+                    "scheduler": args.scheduler, "seed": args.seed, "positions_only": args.positions_only, "control": args.control, "time_scale": args.time_scale,
                     "max_duration": card["horizon_s"] * args.time_scale, "tasks": {}}
     t_sample = 0.0
     with tempfile.TemporaryDirectory() as tmp:
@@ -110,9 +113,15 @@ def evaluate(args) -> dict:
                 noise0 = rng.standard_normal((b, horizon, 2 * n)).astype(np.float32)
                 step_noise = rng.standard_normal((steps, b, horizon, 2 * n)).astype(np.float32)
                 t0 = time.perf_counter()
-                pos, vel, _ = sample_raw(den, norm, np.array([p["start"] for p in chunk]), np.array([p["goal"] for p in chunk]),
-                                         np.array([p["xi"] for p in chunk]), np.array([TASKS.index(task)] * b), noise0, schedule,
-                                         steps=steps, scheduler=args.scheduler, step_noise=step_noise)
+                if args.control:
+                    pos = np.stack([p["data_positions"] for p in chunk])
+                    vel = np.stack([p["data_velocities"] for p in chunk])
+                    if pos.shape[1] != horizon:
+                        raise HeldoutError(f"--control: the dataset's horizon is {pos.shape[1]}, the card's {horizon}")
+                else:
+                    pos, vel, _ = sample_raw(den, norm, np.array([p["start"] for p in chunk]), np.array([p["goal"] for p in chunk]),
+                                           np.array([p["xi"] for p in chunk]), np.array([TASKS.index(task)] * b), noise0, schedule,
+                                           steps=steps, scheduler=args.scheduler, step_noise=step_noise)
                 t_sample += time.perf_counter() - t0
                 for j, p in enumerate(chunk):
                     points = []
@@ -183,6 +192,7 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=1, help="ONNX Runtime intra-op threads")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--positions-only", action="store_true", help="validate positions only (velocities by finite differences)")
+    p.add_argument("--control", action="store_true", help="validate the dataset's own trajectories of the same problems")
     p.add_argument("--time-scale", type=float, default=1.0, help="stretch the samples uniformly in time (2 = the 10 s regime)")
     p.add_argument("--out", default=None, help="write the JSON report here")
     args = p.parse_args(argv)

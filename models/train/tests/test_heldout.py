@@ -82,3 +82,17 @@ def test_every_sample_is_validated_with_a_report_per_check(run_dir):
     assert "| **valid (all checks)** |" in table(rep)
     again = evaluate(args)  # seeded: the same report twice
     assert [r["valid"] for r in again["tasks"]["constrained"]["results"]] == [r["valid"] for r in rep["tasks"]["constrained"]["results"]]
+
+
+@pytest.mark.skipif(deft_binary() is None, reason="no deft binary built (run cargo build first)")
+def test_control_validates_the_datasets_own_trajectories(run_dir):
+    run, _ = run_dir
+    args = parse_args(["--run", str(run), "--onnx", str(FIXTURE), "--deft", deft_binary(), "--per-task", "3", "--control"])
+    rep = evaluate(args)
+    assert rep["control"] is True
+    for task in TASKS:
+        t = rep["tasks"][task]
+        assert t["problems"] == 3
+        assert t["checks"]["endpoints"]["rate"] == 1.0
+        # the synthetic trajectories are minimum-jerk: velocities agree with the positions
+        assert t["checks"]["velocity_consistency"]["rate"] == 1.0
