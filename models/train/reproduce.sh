@@ -1,24 +1,27 @@
 #!/usr/bin/env bash
 # One command: regenerate the training data, train DEFT, export the shipped model and its card.
 #
-#   models/train/reproduce.sh                      # 100k trajectories (both tasks), seed 1, CPU
+#   models/train/reproduce.sh                      # the shipped model: 120k trajectories (both tasks), seed 1,
+#                                                  # 11,000 steps on 1 CPU thread (about 95 min here)
 #   COUNT=20000 STEPS=2000 models/train/reproduce.sh   # a quick run
 #   DEVICE=cuda BATCH=1024 models/train/reproduce.sh
 #   NAME=deft-panda-nocond models/train/reproduce.sh --no-conditioning   # the ablation model
 #
-# Variables (defaults): COUNT (100000) SEED (1) DATA (data/panda-COUNT-sSEED) OUT (runs/NAME) NAME (deft-panda)
-# STEPS (20000) BATCH (256) DEVICE (cpu) MAX_MINUTES (0 = no time limit) RESUME (empty; 1 = --resume)
+# Variables (defaults): COUNT (120000) SEED (1) DATA (data/panda-COUNT-sSEED) OUT (runs/NAME) NAME (deft-panda)
+# STEPS (11000) BATCH (256) DEVICE (cpu) THREADS (1: torch CPU threads; on a 2-core machine one thread is
+# faster than two that contend with anything else) MAX_MINUTES (0 = no time limit) RESUME (empty; 1 = --resume)
 # PY (.venv/bin/python) MODELS_DIR (models). Extra arguments go to `python -m deft_train.train`.
 # Existing data (DATA/manifest.json) is reused, not regenerated.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
-COUNT="${COUNT:-100000}"
+COUNT="${COUNT:-120000}"
 SEED="${SEED:-1}"
 NAME="${NAME:-deft-panda}"
 DATA="${DATA:-$ROOT/data/panda-$COUNT-s$SEED}"
 OUT="${OUT:-$ROOT/runs/$NAME}"
-STEPS="${STEPS:-20000}"
+STEPS="${STEPS:-11000}"
+THREADS="${THREADS:-1}"
 BATCH="${BATCH:-256}"
 DEVICE="${DEVICE:-cpu}"
 MAX_MINUTES="${MAX_MINUTES:-0}"
@@ -46,6 +49,6 @@ extra=()
 cd "$ROOT/models/train"
 echo "== train: $STEPS steps, batch $BATCH, $DEVICE -> $OUT"
 "$PY" -m deft_train.train --data "$DATA" --out "$OUT" --max-steps "$STEPS" --batch-size "$BATCH" \
-  --device "$DEVICE" --seed "$SEED" "${extra[@]}" "$@"
+  --device "$DEVICE" --threads "$THREADS" --seed "$SEED" "${extra[@]}" "$@"
 echo "== export: $MODELS_DIR/$NAME.onnx + .json"
 "$PY" -m deft_train.export --checkpoint "$OUT/final.pt" --onnx "$MODELS_DIR/$NAME.onnx" --name "$NAME"
