@@ -50,7 +50,12 @@ pub fn line_target(
     p_start: &Vector3<f64>,
     p_goal: &Vector3<f64>,
 ) -> Vector3<f64> {
-    let c = p_start.xy() + (p_goal.xy() - p_start.xy()) * line_fraction(p, p_start, p_goal);
+    line_point(p_start, p_goal, line_fraction(p, p_start, p_goal))
+}
+
+/// The point at fraction `s` of the start–goal segment in the horizontal plane, at the start's height.
+fn line_point(p_start: &Vector3<f64>, p_goal: &Vector3<f64>, s: f64) -> Vector3<f64> {
+    let c = p_start.xy() + (p_goal.xy() - p_start.xy()) * s;
     Vector3::new(c.x, c.y, p_start.z)
 }
 
@@ -154,8 +159,7 @@ pub fn refine_constrained(
     }
     let mut worst: f64 = 0.0;
     for k in 1..n - 1 {
-        let c = ps.xy() + (pg.xy() - ps.xy()) * progress[k];
-        let target = Vector3::new(c.x, c.y, ps.z); // the point of line_target at this progress
+        let target = line_point(&ps, &pg, progress[k]);
         let (q, pos_err, _) = project_pose(robot, &positions[k], &target, &rs, e, opts);
         positions[k] = q;
         worst = worst.max(pos_err);
