@@ -10,15 +10,24 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 REQ    := models/train/requirements.txt
+LOCK   := models/train/requirements.lock
 STAMP  := $(VENV)/.installed
+# No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
+PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
-.PHONY: test test-rust test-python serve venv bench fmt report
+.PHONY: test test-rust test-python serve venv bench fmt report lock
 
-$(STAMP): $(REQ)
+# The pinned closure of requirements.txt (requirements.lock), without resolving again: --no-deps lets
+# it leave out triton, which torch pulls in on Linux but only torch.compile on a GPU uses.
+$(STAMP): $(LOCK)
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -r $(REQ)
+	$(PIP) --no-deps -r $(LOCK)
 	touch $(STAMP)
+
+# Regenerate requirements.lock after editing requirements.txt (asks PyPI's resolver; installs nothing).
+lock: venv
+	$(PY) -m pip install --quiet --dry-run --ignore-installed --report $(VENV)/lock.json -r $(REQ)
+	$(PY) scripts/write_lock.py $(VENV)/lock.json $(LOCK) --drop triton
 
 venv: $(STAMP)
 

@@ -14,7 +14,7 @@ TREE_MODEL ?= tests/fixtures/tiny-denoiser.json
 .PHONY: ship-venv release runtime-tree serve-tree test-ship validate-deploy ci-tools
 
 $(SHIP_STAMP): $(STAMP) $(SHIP_REQ)
-	$(PY) -m pip install --quiet $(addprefix -r ,$(SHIP_REQ))
+	$(PIP) $(addprefix -r ,$(SHIP_REQ))
 	touch $@
 
 ship-venv: $(SHIP_STAMP)
