@@ -122,7 +122,7 @@ fn every_line_passes_the_format_and_the_report_loader() {
             "--best-of",
             "3",
             "--planners",
-            "deft,deft_best_of_n,deft_refine,baseline,straight_line",
+            "deft,deft_best_of_n,deft_refine,deft_service,baseline,straight_line",
         ],
     );
     let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -131,13 +131,41 @@ fn every_line_passes_the_format_and_the_report_loader() {
     for t in &ts {
         t.check().unwrap_or_else(|e| panic!("{e}: {t:?}"));
         let want = match t.planner.name() {
-            "deft_best_of_n" | "deft_refine" => 3,
+            "deft_best_of_n" | "deft_refine" | "deft_service" => 3,
             _ => 1,
         };
         assert_eq!(t.samples, want);
     }
     let planners: std::collections::BTreeSet<&str> = ts.iter().map(|t| t.planner.name()).collect();
-    assert_eq!(planners.len(), 5);
+    assert_eq!(planners.len(), 6);
+    // deft_service is deft_refine where that one is valid at 10 s, and the classical fallback's
+    // answer elsewhere: never worse, and better with the untrained tiny model.
+    let of = |name: &str| -> std::collections::BTreeMap<(usize, usize), &deft::eval::Trial> {
+        ts.iter()
+            .filter(|t| t.planner.name() == name)
+            .map(|t| ((t.condition, t.pair), t))
+            .collect()
+    };
+    let (refine, service) = (of("deft_refine"), of("deft_service"));
+    assert_eq!(refine.len(), service.len());
+    let (mut refine_ok, mut service_ok) = (0, 0);
+    for (k, r) in &refine {
+        let sv = service[k];
+        if r.success_scaled {
+            assert!(sv.success_scaled, "{k:?}: the service lost a valid sample");
+            assert_eq!(
+                sv.duration_s, r.duration_s,
+                "{k:?}: not deft_refine's answer"
+            );
+        }
+        refine_ok += usize::from(r.success_scaled);
+        service_ok += usize::from(sv.success_scaled);
+    }
+    assert!(
+        service_ok > refine_ok,
+        "the fallback solved nothing: service {service_ok}, refine {refine_ok} of {}",
+        refine.len()
+    );
     // The report's loader accepts the file (and its meta sidecar), and counts what we wrote.
     let report = eval_support::report(&[&out], &s.root.join("report"));
     assert_eq!(

@@ -891,7 +891,7 @@ async fn classical_planners_and_fallback_answer_with_results() {
         let mut r = plan_request(task, 2, 3);
         let o = r.options.as_mut().unwrap();
         o.planner = planner as i32;
-        o.fallback = fallback;
+        o.fallback = Some(fallback);
         r
     };
     // RRT-Connect between two free configurations of the healthy robot: found and valid.

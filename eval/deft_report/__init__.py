@@ -8,8 +8,8 @@ render (report.md), plots (PNG), ood (reference ID/OOD classifier of EVALUATION.
 
 __version__ = "0.1.0"
 
-PLANNERS = ("deft", "deft_best_of_n", "deft_refine", "deft_nocond", "baseline", "straight_line")
-DEFT_VARIANTS = ("deft", "deft_best_of_n", "deft_refine", "deft_nocond")
+PLANNERS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_nocond", "baseline", "straight_line")
+DEFT_VARIANTS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_nocond")
 TASKS = ("unconstrained", "constrained")
 FAILURE_TYPES = ("angle", "velocity", "both")
 REGIMES = ("fixed", "scaled")  # max_duration 5.0 s and 10.0 s (EVALUATION.md §2)

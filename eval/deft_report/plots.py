@@ -13,7 +13,8 @@ import numpy as np  # noqa: E402
 from . import PLANNERS, REGIME_SECONDS, REGIMES  # noqa: E402
 from .loader import Trials  # noqa: E402
 
-COLORS = {"deft": "#1f77b4", "deft_best_of_n": "#17becf", "deft_refine": "#9467bd", "deft_nocond": "#8c564b",
+COLORS = {"deft": "#1f77b4", "deft_best_of_n": "#17becf", "deft_refine": "#9467bd", "deft_service": "#2ca02c",
+          "deft_nocond": "#8c564b",
           "baseline": "#d62728", "straight_line": "#7f7f7f"}
 
 

@@ -23,6 +23,16 @@ def test_valid_records_load(tmp_path):
     assert not [w for w in t.warnings if "meta" in w]
 
 
+def test_every_deft_variant_may_draw_several_samples_and_keeps_report_order(tmp_path):
+    planners = ["baseline", "deft_service", "deft", "deft_refine"]
+    recs = [base_record(planner=p, samples=1 if p in ("deft", "baseline") else 8) for p in planners]
+    t = load_trials([write_lines(tmp_path / "r.jsonl", recs)])
+    assert t.planners_present() == ["deft", "deft_refine", "deft_service", "baseline"]
+    bad = write_lines(tmp_path / "b.jsonl", [base_record(planner="straight_line", samples=8)])
+    with pytest.raises(ResultsError, match="expected 1 for planner straight_line"):
+        load_trials([bad])
+
+
 CONSTRAINED = dict(task="constrained", certified=True)
 FAILED = dict(success_fixed=False, success_scaled=False, failed_checks_fixed=["positions"],
               failed_checks_scaled=["positions"])

@@ -29,7 +29,7 @@ PY="${PY:-$ROOT/.venv/bin/python}"
 MODELS_DIR="${MODELS_DIR:-$ROOT/models}"
 
 if [[ ! -x "$PY" ]]; then
-  echo "reproduce.sh: no Python at $PY; create it with: python3 -m venv .venv && .venv/bin/pip install -r models/train/requirements.txt" >&2
+  echo "reproduce.sh: no Python at $PY; create it with: make venv" >&2
   exit 2
 fi
 

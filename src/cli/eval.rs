@@ -49,7 +49,7 @@ pub struct Args {
     #[arg(long, default_value = "models/deft-panda-nocond.json")]
     pub nocond_model: PathBuf,
     /// Planners, comma separated, or `all` [default: all whose model exists]:
-    /// deft, deft_best_of_n, deft_refine, deft_nocond, baseline, straight_line.
+    /// deft, deft_best_of_n, deft_refine, deft_service, deft_nocond, baseline, straight_line.
     #[arg(long)]
     pub planners: Option<String>,
     /// Training dataset (a `deft gen-data` folder) whose ξ define in-distribution (EVALUATION.md §5)
@@ -63,7 +63,7 @@ pub struct Args {
     /// The quick preset: 200 conditions × 10 pairs, best of 8 (about 15 minutes on 2 cores).
     #[arg(long)]
     pub quick: bool,
-    /// Samples of deft_best_of_n and deft_refine [default: 8].
+    /// Samples of deft_best_of_n, deft_refine and deft_service [default: 8].
     #[arg(long)]
     pub best_of: Option<usize>,
     /// Named failure conditions instead of drawn ones: comma separated, or `all` (see
@@ -258,7 +258,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             card = Some(c);
         } else if explicit {
             bail!(
-                "model: {} not found (planners deft, deft_best_of_n, deft_refine need it)",
+                "model: {} not found (planners deft, deft_best_of_n, deft_refine, deft_service need it)",
                 args.model.display()
             );
         } else {

@@ -97,7 +97,7 @@ pub struct EvalConfig {
     pub pairs: usize,
     pub shard: Shard,
     pub planners: Vec<EvalPlanner>,
-    /// Samples of `deft_best_of_n` and `deft_refine`.
+    /// Samples of `deft_best_of_n`, `deft_refine` and `deft_service`.
     pub best_of: usize,
     pub pair_config: PairConfig,
     /// Conditions per chunk (drawn, planned and written together).
@@ -170,7 +170,9 @@ impl EvalConfig {
 
     fn samples_of(&self, p: EvalPlanner) -> usize {
         match p {
-            EvalPlanner::DeftBestOfN | EvalPlanner::DeftRefine => self.best_of,
+            EvalPlanner::DeftBestOfN | EvalPlanner::DeftRefine | EvalPlanner::DeftService => {
+                self.best_of
+            }
             _ => 1,
         }
     }
@@ -398,28 +400,81 @@ struct DeftAnswer {
     time_s: f64,
 }
 
-/// Every DEFT variant on every pair of the chunk, through the shared engine.
+/// The DEFT trials of the chunk that must run (pair index, planner); the others are copies.
+///
+/// - `deft_refine` on an unconstrained pair is `deft_best_of_n`'s answer (refinement does nothing
+///   there; same seed, same samples).
+/// - `deft_service` is `deft_refine`'s answer wherever that one is valid at 10 s: the service falls
+///   back only when no sample is valid under the request's max_duration (10 s here), so it runs in a
+///   second pass, on the other pairs only ([`service_jobs`]).
+fn deft_jobs(config: &EvalConfig, pairs: &[(Pair, Embodiment)]) -> Vec<(usize, EvalPlanner)> {
+    let copy_refine = config.planners.contains(&EvalPlanner::DeftBestOfN);
+    let has_refine = config.planners.contains(&EvalPlanner::DeftRefine);
+    let mut jobs = Vec::new();
+    for (i, (pair, _)) in pairs.iter().enumerate() {
+        for &p in config.planners.iter().filter(|p| p.is_deft()) {
+            if p == EvalPlanner::DeftRefine && pair.task == Task::Unconstrained && copy_refine {
+                continue;
+            }
+            if p == EvalPlanner::DeftService && has_refine {
+                continue;
+            }
+            jobs.push((i, p));
+        }
+    }
+    jobs
+}
+
+/// The answer `deft_refine` gave on pair `i` (its own, or the copy of `deft_best_of_n`'s).
+fn refine_key(
+    answers: &HashMap<(usize, EvalPlanner), (Judged, f64)>,
+    i: usize,
+) -> (usize, EvalPlanner) {
+    if answers.contains_key(&(i, EvalPlanner::DeftRefine)) {
+        (i, EvalPlanner::DeftRefine)
+    } else {
+        (i, EvalPlanner::DeftBestOfN)
+    }
+}
+
+/// Second pass of `deft_service`: the pairs where `deft_refine` found nothing valid at 10 s.
+fn service_jobs(
+    config: &EvalConfig,
+    pairs: &[(Pair, Embodiment)],
+    answers: &HashMap<(usize, EvalPlanner), (Judged, f64)>,
+) -> Vec<(usize, EvalPlanner)> {
+    if !config.planners.contains(&EvalPlanner::DeftService)
+        || !config.planners.contains(&EvalPlanner::DeftRefine)
+    {
+        return Vec::new();
+    }
+    (0..pairs.len())
+        .filter(|&i| {
+            answers
+                .get(&refine_key(answers, i))
+                .is_none_or(|(j, _)| !j.success_scaled)
+        })
+        .map(|i| (i, EvalPlanner::DeftService))
+        .collect()
+}
+
+/// The given DEFT trials, through the shared engine.
 fn run_deft(
     rt: &tokio::runtime::Runtime,
     config: &EvalConfig,
     models: &Models,
     pairs: &[(Pair, Embodiment)],
+    todo: Vec<(usize, EvalPlanner)>,
     progress: &Arc<dyn Progress>,
 ) -> Result<Vec<DeftAnswer>, EvalError> {
     let mut jobs: Vec<(usize, EvalPlanner, Planner)> = Vec::new();
-    let copy_refine = config.planners.contains(&EvalPlanner::DeftBestOfN);
-    for (i, (pair, _)) in pairs.iter().enumerate() {
-        for &p in config.planners.iter().filter(|p| p.is_deft()) {
-            if p == EvalPlanner::DeftRefine && pair.task == Task::Unconstrained && copy_refine {
-                continue; // refinement is a no-op on unconstrained pairs: copied from best-of-N
-            }
-            let planner = match p {
-                EvalPlanner::DeftNocond => models.nocond.clone(),
-                _ => models.deft.clone(),
-            }
-            .ok_or(EvalError::NoModel(p))?;
-            jobs.push((i, p, planner));
+    for (i, p) in todo {
+        let planner = match p {
+            EvalPlanner::DeftNocond => models.nocond.clone(),
+            _ => models.deft.clone(),
         }
+        .ok_or(EvalError::NoModel(p))?;
+        jobs.push((i, p, planner));
     }
     if jobs.is_empty() {
         return Ok(Vec::new());
@@ -444,8 +499,8 @@ fn run_deft(
                 let opts = PlanOptions {
                     samples,
                     seed: pair.seed,
-                    refine: p == EvalPlanner::DeftRefine,
-                    fallback: false,
+                    refine: matches!(p, EvalPlanner::DeftRefine | EvalPlanner::DeftService),
+                    fallback: p == EvalPlanner::DeftService,
                     planner: PlannerChoice::Deft,
                     deadline: None,
                 };
@@ -472,7 +527,7 @@ fn run_deft(
                     pair: i,
                     planner: p,
                     trajectory: out.trajectory,
-                    time_s: share + t.postprocess.as_secs_f64(),
+                    time_s: share + t.postprocess.as_secs_f64() + t.fallback.as_secs_f64(),
                 })
             });
         }
@@ -579,7 +634,8 @@ pub fn run(
             .collect();
         // Classical planners and the oracle on the rayon pool, DEFT through the engine, concurrently.
         let (classical_out, deft_out) = std::thread::scope(|s| {
-            let deft = s.spawn(|| run_deft(&rt, config, &models, &pairs, &progress));
+            let first = deft_jobs(config, &pairs);
+            let deft = s.spawn(|| run_deft(&rt, config, &models, &pairs, first, &progress));
             let classical: Result<Vec<_>, EvalError> = pairs
                 .par_iter()
                 .enumerate()
@@ -604,21 +660,34 @@ pub fn run(
         });
         let classical_out = classical_out?;
         let deft_out = deft_out??;
-        // Judge the DEFT answers.
-        let deft_judged: Vec<(usize, EvalPlanner, Judged, f64)> = deft_out
-            .into_par_iter()
-            .map(|a| {
-                let (pair, e) = &pairs[a.pair];
-                let v = Validator::new(robot);
-                let (p5, p10) = problems(pair, e)?;
-                Ok((
-                    a.pair,
-                    a.planner,
-                    judge(&v, &p5, &p10, a.trajectory.as_ref()),
-                    a.time_s,
-                ))
-            })
-            .collect::<Result<_, EvalError>>()?;
+        // Judge the DEFT answers; then the service's fallback pass, where deft_refine failed.
+        let judge_all = |answers: Vec<DeftAnswer>| {
+            answers
+                .into_par_iter()
+                .map(|a| {
+                    let (pair, e) = &pairs[a.pair];
+                    let v = Validator::new(robot);
+                    let (p5, p10) = problems(pair, e)?;
+                    Ok((
+                        a.pair,
+                        a.planner,
+                        judge(&v, &p5, &p10, a.trajectory.as_ref()),
+                        a.time_s,
+                    ))
+                })
+                .collect::<Result<Vec<(usize, EvalPlanner, Judged, f64)>, EvalError>>()
+        };
+        let mut by_pair_planner: HashMap<(usize, EvalPlanner), (Judged, f64)> = HashMap::new();
+        for (i, p, j, time) in judge_all(deft_out)? {
+            by_pair_planner.insert((i, p), (j, time));
+        }
+        let second = service_jobs(config, &pairs, &by_pair_planner);
+        if !second.is_empty() {
+            let answers = run_deft(&rt, config, &models, &pairs, second, &progress)?;
+            for (i, p, j, time) in judge_all(answers)? {
+                by_pair_planner.insert((i, p), (j, time));
+            }
+        }
         // Assemble the chunk's trials.
         let mut certified: Vec<Option<bool>> = vec![None; pairs.len()];
         let mut trials: Vec<Trial> = Vec::new();
@@ -659,18 +728,16 @@ pub fn run(
             .iter()
             .filter(|(p, _)| p.task == Task::Constrained)
             .count();
-        let mut by_pair_planner: HashMap<(usize, EvalPlanner), (Judged, f64)> = HashMap::new();
-        for (i, p, j, time) in deft_judged {
-            by_pair_planner.insert((i, p), (j, time));
-        }
         for (i, (pair, _)) in pairs.iter().enumerate() {
             for &p in config.planners.iter().filter(|p| p.is_deft()) {
-                let key = if p == EvalPlanner::DeftRefine
-                    && pair.task == Task::Unconstrained
-                    && !by_pair_planner.contains_key(&(i, p))
-                {
+                let key = if by_pair_planner.contains_key(&(i, p)) {
+                    (i, p)
+                } else if p == EvalPlanner::DeftRefine && pair.task == Task::Unconstrained {
                     progress.inc(1);
                     (i, EvalPlanner::DeftBestOfN)
+                } else if p == EvalPlanner::DeftService {
+                    progress.inc(1);
+                    refine_key(&by_pair_planner, i)
                 } else {
                     (i, p)
                 };

@@ -16,6 +16,9 @@ pub enum EvalPlanner {
     DeftBestOfN,
     /// Best of N samples with refinement of constrained samples, no fallback.
     DeftRefine,
+    /// What the service answers by default (`planner: AUTO`): `deft_refine`, then the classical
+    /// fallback (RRT-Connect / Cartesian, time-optimal or minimum-jerk timing) when no sample is valid.
+    DeftService,
     /// The ablation model (ξ and τ zeroed in training) as `deft`: one sample, no refinement.
     DeftNocond,
     /// The paper's baseline: RRT-Connect / Cartesian line under ξ, minimum-jerk timing.
@@ -26,10 +29,11 @@ pub enum EvalPlanner {
 }
 
 impl EvalPlanner {
-    pub const ALL: [EvalPlanner; 6] = [
+    pub const ALL: [EvalPlanner; 7] = [
         EvalPlanner::Deft,
         EvalPlanner::DeftBestOfN,
         EvalPlanner::DeftRefine,
+        EvalPlanner::DeftService,
         EvalPlanner::DeftNocond,
         EvalPlanner::Baseline,
         EvalPlanner::StraightLine,
@@ -40,6 +44,7 @@ impl EvalPlanner {
             EvalPlanner::Deft => "deft",
             EvalPlanner::DeftBestOfN => "deft_best_of_n",
             EvalPlanner::DeftRefine => "deft_refine",
+            EvalPlanner::DeftService => "deft_service",
             EvalPlanner::DeftNocond => "deft_nocond",
             EvalPlanner::Baseline => "baseline",
             EvalPlanner::StraightLine => "straight_line",
@@ -53,6 +58,7 @@ impl EvalPlanner {
             EvalPlanner::Deft
                 | EvalPlanner::DeftBestOfN
                 | EvalPlanner::DeftRefine
+                | EvalPlanner::DeftService
                 | EvalPlanner::DeftNocond
         )
     }
@@ -348,7 +354,7 @@ mod tests {
                 EvalPlanner::StraightLine
             ]
         );
-        assert_eq!(parse_planners("all").unwrap().len(), 6);
+        assert_eq!(parse_planners("all").unwrap().len(), 7);
         assert!(parse_planners("deft,rrt").unwrap_err().contains("rrt"));
     }
 }

@@ -458,8 +458,8 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
                 samples,
                 seed: seed.unwrap_or_else(rand::random),
                 steps,
-                refine,
-                fallback,
+                refine: refine.unwrap_or(true),
+                fallback: fallback.unwrap_or(true),
                 planner,
                 deadline: None,
             }),
@@ -674,6 +674,31 @@ mod tests {
         assert_eq!(p.max_duration, 5.0);
         assert_eq!(p.task, Task::Unconstrained);
         assert_eq!(p.embodiment, Embodiment::nominal(&r.limits));
+    }
+
+    #[test]
+    fn unset_options_refine_and_fall_back_and_explicit_false_is_kept() {
+        let octx = || OptionsContext {
+            max_steps: 100,
+            default_samples: 8,
+            max_samples: 64,
+        };
+        // No options at all, and options without refine/fallback: the service's full planner.
+        for o in [None, Some(pb::PlanOptions::default())] {
+            let p = PlanOptions::try_from((o, octx())).unwrap();
+            assert!(
+                p.refine && p.fallback,
+                "unset refine/fallback must default to true"
+            );
+            assert_eq!(p.samples, 8);
+        }
+        let o = pb::PlanOptions {
+            refine: Some(false),
+            fallback: Some(false),
+            ..Default::default()
+        };
+        let p = PlanOptions::try_from((Some(o), octx())).unwrap();
+        assert!(!p.refine && !p.fallback);
     }
 
     #[test]
