@@ -7,7 +7,19 @@ use crate::problem::{Problem, Task};
 use crate::refine::{RefineOptions, refine_constrained};
 use crate::robot::{Joints, Robot};
 use crate::trajectory::Trajectory;
-use crate::trajectory::timing::{self, TimingError};
+use crate::trajectory::timing::{self, RetimeOptions, TimingError};
+
+/// Blend caps (rad) tried in turn when the time-optimal timing's corner blends collide.
+const TIGHTER_BLENDS: [f64; 3] = [0.1, 0.03, 0.0];
+
+/// Whether every waypoint and the straight motion between consecutive waypoints (checked as the
+/// validator does, at most [`crate::plan::DEFAULT_RESOLUTION`] rad apart) are free of self-collision
+/// and the floor.
+fn trajectory_is_collision_free(robot: &Robot, t: &Trajectory) -> bool {
+    t.positions
+        .windows(2)
+        .all(|w| robot.motion_is_collision_free(&w[0], &w[1], crate::plan::DEFAULT_RESOLUTION))
+}
 
 /// Post-processing choices.
 #[derive(Debug, Clone, Copy)]
@@ -76,14 +88,33 @@ pub fn postprocess(
         refine_constrained(robot, &mut path, e, &RefineOptions::default());
         timing::project_one_sided(&mut path, e);
     }
-    let fast = timing::retime_time_optimal(
-        &path,
-        &e.qd_min,
-        &e.qd_max,
-        &robot.limits.qdd_max,
-        Some(problem.max_duration),
-        Some(n),
-    )?;
+    let retime = |max_blend: f64| {
+        timing::retime_time_optimal_with(
+            &path,
+            &e.qd_min,
+            &e.qd_max,
+            &robot.limits.qdd_max,
+            Some(problem.max_duration),
+            Some(n),
+            &RetimeOptions {
+                max_blend,
+                ..RetimeOptions::default()
+            },
+        )
+    };
+    let mut fast = retime(f64::INFINITY)?;
+    // Corner blends leave the polyline: a path that clears the floor or the arm itself at a corner
+    // can hit it on the blend. Tighter blends follow the polyline more closely (slower, never less
+    // safe); the first timing that is collision free is kept, else the tightest one.
+    for max_blend in TIGHTER_BLENDS {
+        if trajectory_is_collision_free(robot, &fast) {
+            break;
+        }
+        match retime(max_blend) {
+            Ok(t) => fast = t,
+            Err(_) => break,
+        }
+    }
     let room = problem.max_duration / fast.duration().max(1e-9);
     let mut factor = room.min(opts.slack).max(1.0);
     if let Some(target) = opts.target_duration

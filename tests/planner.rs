@@ -170,3 +170,45 @@ fn a_start_in_self_collision_is_the_callers_error() {
         other => panic!("{other}"),
     }
 }
+
+/// Evaluation pair (seed 1, condition 39, pair 8, unconstrained): the time-optimal timing of the RRT
+/// path cut a corner through the floor on its blends, so the fallback answered with the 10 s
+/// minimum-jerk stretch, which fails a 5 s deadline. Post-processing now tightens the blends until the
+/// timing is collision free.
+#[test]
+fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
+    use deft::eval::draw::{draw_condition, draw_pairs};
+    use deft::postprocess::PostOptions;
+    use deft::sampling::{FailureDistribution, PairConfig};
+    let robot = Robot::panda().unwrap();
+    let c = draw_condition(&robot.limits, &FailureDistribution::default(), 1, 39);
+    let drawn = draw_pairs(&robot, &c, 10, &PairConfig::default());
+    let pair = drawn.pairs.iter().find(|p| p.index == 8).unwrap();
+    assert_eq!(pair.task, Task::Unconstrained);
+    let problem = Problem::new(pair.start, pair.goal, *c.embodiment(), pair.task, 10.0).unwrap();
+    let p = planner(false).with_post_options(PostOptions {
+        target_duration: Some(5.0),
+        ..PostOptions::default()
+    });
+    let out = rt()
+        .block_on(p.plan(
+            problem.clone(),
+            PlanOptions {
+                samples: 1,
+                seed: pair.seed,
+                planner: PlannerChoice::RrtConnect,
+                ..PlanOptions::default()
+            },
+        ))
+        .unwrap();
+    assert!(out.found, "{:?}", out.message);
+    let t = out.trajectory.unwrap();
+    assert!(
+        t.duration() <= 5.0,
+        "answered with a {:.2} s trajectory",
+        t.duration()
+    );
+    let mut p5 = problem;
+    p5.max_duration = 5.0;
+    assert!(Validator::new(&robot).validate(&p5, &t).valid);
+}
