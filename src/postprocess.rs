@@ -104,15 +104,16 @@ pub fn postprocess(
     };
     let mut fast = retime(f64::INFINITY)?;
     // Corner blends leave the polyline: a path that clears the floor or the arm itself at a corner
-    // can hit it on the blend. Tighter blends follow the polyline more closely (slower, never less
-    // safe); the first timing that is collision free is kept, else the tightest one.
-    for max_blend in TIGHTER_BLENDS {
-        if trajectory_is_collision_free(robot, &fast) {
-            break;
-        }
-        match retime(max_blend) {
-            Ok(t) => fast = t,
-            Err(_) => break,
+    // can hit it on the blend. Tighter blends follow the polyline more closely (slower); the first
+    // tighter timing that is collision free replaces the default one. When none is (the path itself
+    // collides), the default one stays: a tight blend would only add acceleration spikes.
+    if !trajectory_is_collision_free(robot, &fast) {
+        if let Some(t) = TIGHTER_BLENDS
+            .iter()
+            .filter_map(|&b| retime(b).ok())
+            .find(|t| trajectory_is_collision_free(robot, t))
+        {
+            fast = t;
         }
     }
     let room = problem.max_duration / fast.duration().max(1e-9);
