@@ -11,6 +11,7 @@ ood, distances) on every trial of a condition — across shards too, since condi
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
@@ -222,11 +223,31 @@ class Trials:
 
 
 def meta_candidates(path: Path) -> list[Path]:
-    """`<results>.meta.json` read both as R.jsonl.meta.json and (for R.jsonl) R.meta.json."""
+    """`<results>.meta.json` read both as R.jsonl.meta.json and (for R.jsonl) R.meta.json; for a
+    gzipped R.jsonl.gz, as R.jsonl.meta.json too."""
+    if path.suffix == ".gz":
+        path = path.with_suffix("")
     cands = [Path(str(path) + ".meta.json")]
     if path.suffix == ".jsonl":
         cands.append(path.with_suffix(".meta.json"))
     return cands
+
+
+def _lines(path: Path):
+    """(line number, text) of a results file; a file that cannot be read (a truncated gzip, bad
+    UTF-8) is a ResultsError naming it."""
+    try:
+        with _open_text(path) as fh:
+            yield from enumerate(fh, start=1)
+    except (OSError, EOFError, UnicodeDecodeError) as e:
+        raise ResultsError(f"{path}: cannot read: {e}") from e
+
+
+def _open_text(path: Path):
+    """A results file, plain or gzipped (`.gz`: committed runs are stored compressed)."""
+    if path.suffix == ".gz":
+        return gzip.open(path, "rt", encoding="utf-8")
+    return open(path, encoding="utf-8")
 
 
 def _check_meta(meta, where: str) -> list[str]:
@@ -307,43 +328,42 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
         warnings += meta_warn
         if meta is not None:
             metas.append({"path": str(meta_path), "meta": meta})
-        with open(path, encoding="utf-8") as fh:
-            for ln, text in enumerate(fh, start=1):
-                if not text.strip():
-                    continue
-                try:
-                    rec = json.loads(text, parse_constant=_reject_constant)
-                except ValueError as e:
-                    n_errors += 1
-                    if len(errors) < max_errors:
-                        errors.append(f"{path}:{ln}: not valid JSON: {e}")
-                    continue
-                try:
-                    vals = parse_record(rec)
-                except _FieldError as e:
-                    n_errors += 1
-                    if len(errors) < max_errors:
-                        errors.append(f"{path}:{ln}: field '{e.name}': {e.message}")
-                    continue
-                if len(rec) != len(FIELDS):
-                    for key in rec.keys() - set(FIELDS):
-                        cnt, first = unknown.get(key, (0, f"{path}:{ln}"))
-                        unknown[key] = (cnt + 1, first)
-                if n_errors:
-                    continue  # the load fails anyway; only keep looking for errors
-                for col, j in zip(cols, pos):
-                    col.append(vals[j])
-                prov[0].append(fi)
-                prov[1].append(ln)
-                for regime, lst in (("fixed", vals[i_cf]), ("scaled", vals[i_cs])):
-                    if lst:
-                        key = (PLANNERS[vals[i_planner]], regime)
-                        counter = checks.get(key)
-                        if counter is None:
-                            counter = checks[key] = Counter()
-                        counter.update(lst)
-                if len(prov[1]) >= _CHUNK:
-                    flush()
+        for ln, text in _lines(path):
+            if not text.strip():
+                continue
+            try:
+                rec = json.loads(text, parse_constant=_reject_constant)
+            except ValueError as e:
+                n_errors += 1
+                if len(errors) < max_errors:
+                    errors.append(f"{path}:{ln}: not valid JSON: {e}")
+                continue
+            try:
+                vals = parse_record(rec)
+            except _FieldError as e:
+                n_errors += 1
+                if len(errors) < max_errors:
+                    errors.append(f"{path}:{ln}: field '{e.name}': {e.message}")
+                continue
+            if len(rec) != len(FIELDS):
+                for key in rec.keys() - set(FIELDS):
+                    cnt, first = unknown.get(key, (0, f"{path}:{ln}"))
+                    unknown[key] = (cnt + 1, first)
+            if n_errors:
+                continue  # the load fails anyway; only keep looking for errors
+            for col, j in zip(cols, pos):
+                col.append(vals[j])
+            prov[0].append(fi)
+            prov[1].append(ln)
+            for regime, lst in (("fixed", vals[i_cf]), ("scaled", vals[i_cs])):
+                if lst:
+                    key = (PLANNERS[vals[i_planner]], regime)
+                    counter = checks.get(key)
+                    if counter is None:
+                        counter = checks[key] = Counter()
+                    counter.update(lst)
+            if len(prov[1]) >= _CHUNK:
+                flush()
     if n_errors:
         more = f"\n  … and {n_errors - len(errors)} more" if n_errors > len(errors) else ""
         raise ResultsError(f"{n_errors} invalid trial line(s) (docs/results-format.md):\n  " + "\n  ".join(errors) + more)

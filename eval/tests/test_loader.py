@@ -33,6 +33,25 @@ def test_every_deft_variant_may_draw_several_samples_and_keeps_report_order(tmp_
         load_trials([bad])
 
 
+def test_a_gzipped_results_file_loads_with_its_meta(tmp_path):
+    import gzip
+    import shutil
+    recs = synthetic_trials(6, 4, seed=2)
+    path = write_jsonl(recs, tmp_path / "r.jsonl", synthetic_meta(recs))
+    gz = tmp_path / "r.jsonl.gz"
+    with open(path, "rb") as src, gzip.open(gz, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    path.unlink()
+    t = load_trials([gz])
+    assert len(t) == len(recs)
+    assert t.metas and t.metas[0]["path"].endswith("r.jsonl.meta.json")
+    assert int(t.success_fixed.sum()) == sum(r["success_fixed"] for r in recs)
+    cut = tmp_path / "cut.jsonl.gz"
+    cut.write_bytes(gz.read_bytes()[:-20])
+    with pytest.raises(ResultsError, match=r"cut.jsonl.gz: cannot read"):
+        load_trials([cut])
+
+
 CONSTRAINED = dict(task="constrained", certified=True)
 FAILED = dict(success_fixed=False, success_scaled=False, failed_checks_fixed=["positions"],
               failed_checks_scaled=["positions"])
