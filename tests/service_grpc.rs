@@ -936,3 +936,38 @@ async fn classical_planners_and_fallback_answer_with_results() {
         assert_eq!(r.samples_tried, 2);
     }
 }
+
+/// A request that leaves `refine` and `fallback` unset gets the full planner. On the support's
+/// constrained problem (not level at one height, so nothing is valid) the tiny model's samples all
+/// fail: with both explicitly off the answer stops there, while a bare request also runs the
+/// Cartesian fallback, exactly as one with both explicitly on.
+#[tokio::test]
+async fn unset_refine_and_fallback_mean_the_full_planner() {
+    let robot = robot();
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let server = start(config(), robot, loader).await;
+    wait_serving(&server).await;
+    let mut c = planner(&server).await;
+    let request = |flags: Option<bool>| {
+        let mut r = plan_request(pb::Task::Constrained, 4, 7);
+        let o = r.options.as_mut().unwrap();
+        o.refine = flags;
+        o.fallback = flags;
+        r
+    };
+    let off = c.plan(request(Some(false))).await.unwrap().into_inner();
+    assert_eq!(off.status, pb::PlanStatus::NoValidTrajectory as i32);
+    assert_eq!(off.planner, "deft");
+    assert_eq!(off.timings.unwrap().fallback_seconds, 0.0);
+    let bare_request = request(None);
+    let o = bare_request.options.as_ref().unwrap();
+    assert!(o.refine.is_none() && o.fallback.is_none());
+    let bare = c.plan(bare_request).await.unwrap().into_inner();
+    assert!(
+        bare.timings.unwrap().fallback_seconds > 0.0,
+        "a bare request did not fall back"
+    );
+    let on = c.plan(request(Some(true))).await.unwrap().into_inner();
+    assert_eq!((bare.status, &bare.planner), (on.status, &on.planner));
+    assert_eq!(bare.report.map(|r| r.passed), on.report.map(|r| r.passed));
+}
