@@ -12,13 +12,10 @@ use crate::trajectory::timing::{self, RetimeOptions, TimingError};
 /// Blend caps (rad) tried in turn when the time-optimal timing's corner blends collide.
 const TIGHTER_BLENDS: [f64; 3] = [0.1, 0.03, 0.0];
 
-/// Whether every waypoint and the straight motion between consecutive waypoints (checked as the
-/// validator does, at most [`crate::plan::DEFAULT_RESOLUTION`] rad apart) are free of self-collision
-/// and the floor.
+/// Whether the trajectory's waypoints and the motions between them are free of self-collision and
+/// the floor, checked as the validator does (at most 0.05 rad apart).
 fn trajectory_is_collision_free(robot: &Robot, t: &Trajectory) -> bool {
-    t.positions
-        .windows(2)
-        .all(|w| robot.motion_is_collision_free(&w[0], &w[1], crate::plan::DEFAULT_RESOLUTION))
+    crate::plan::path_collision(robot, &t.positions, crate::plan::DEFAULT_RESOLUTION).is_none()
 }
 
 /// Post-processing choices.
