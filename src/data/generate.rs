@@ -6,13 +6,12 @@
 //! Everything is a function of `(config, task, seed)`: [`generate_sample`] regenerates any stored sample
 //! alone.
 
+use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 use crate::embodiment::Embodiment;
 use crate::plan::{self, BaselineConfig, BaselineError, CartesianConfig, PlanError, RrtConfig};
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};
-use crate::sampling::{
-    self, FailureCondition, FailureDistribution, PairConfig, PairError, TighteningConfig,
-};
+use crate::sampling::{self, FailureCondition, FailureDistribution, PairConfig, PairError};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::TimingError;
 use crate::validate::Validator;
@@ -274,7 +273,7 @@ pub fn draft_sample(
         Err(BaselineError::Timing(e)) => return Err(e.into()),
     };
     filter(robot, &config.filter, task, &goal, &trajectory)?;
-    let embodiment = sampling::tighten_to_trajectory(
+    let embodiment = tighten_to_trajectory(
         &robot.limits,
         &planned,
         &condition,

@@ -18,9 +18,11 @@
 
 pub mod generate;
 pub mod shard;
+pub mod tighten;
 
 pub use generate::{FilterConfig, Rejection, Sample, SampleConfig, draft_sample, generate_sample};
 pub use shard::{Shard, ShardError, ShardSample, read_shard, read_shard_embodiments, write_shard};
+pub use tighten::{TighteningConfig, tighten_to_trajectory};
 
 use crate::problem::Task;
 use crate::robot::{DOF, Robot};
