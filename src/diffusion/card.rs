@@ -276,7 +276,7 @@ impl ModelCard {
             s.num_train_timesteps,
             self.inference.default_steps,
         )
-        .map_err(|e| field("inference.default_steps", e))?;
+        .map_err(|e| field("inference.default_steps", e.to_string()))?;
         if want != self.inference.timesteps {
             return Err(field(
                 "inference.timesteps",
@@ -289,7 +289,7 @@ impl ModelCard {
         self.inference
             .default_scheduler
             .parse::<super::Scheduler>()
-            .map_err(|e| field("inference.default_scheduler", e))?;
+            .map_err(|e| field("inference.default_scheduler", e.to_string()))?;
         Ok(())
     }
 

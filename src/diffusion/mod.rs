@@ -12,4 +12,4 @@ pub use card::{CardError, ModelCard};
 pub use denoiser::{Denoiser, DenoiserBatch, DenoiserError, OrtDenoiser, OrtOptions};
 pub use engine::{Engine, EngineConfig, EngineError, EngineOutput, EngineRequest};
 pub use sampler::{NoiseSource, SampleRequest, SampleState, Sampler, SeededNoise};
-pub use schedule::{Schedule, Scheduler};
+pub use schedule::{Schedule, ScheduleError, Scheduler};

@@ -16,7 +16,7 @@
 
 use super::card::ModelCard;
 use super::denoiser::{Denoiser, DenoiserBatch, DenoiserError};
-use super::schedule::{Schedule, Scheduler, inference_stride, inference_timesteps};
+use super::schedule::{Schedule, ScheduleError, Scheduler, inference_stride, inference_timesteps};
 use crate::embodiment::{Embodiment, Normalization, XI_LEN};
 use crate::problem::Task;
 use crate::robot::{DOF, Joints};
@@ -90,7 +90,7 @@ impl Sampler {
         card: &ModelCard,
         steps: Option<usize>,
         scheduler: Option<Scheduler>,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, ScheduleError> {
         let k = steps.unwrap_or(card.inference.default_steps);
         let n = card.schedule.num_train_timesteps;
         let scheduler = match scheduler {

@@ -7,6 +7,15 @@
 
 use super::card::ModelCard;
 
+/// Why a step count or a scheduler name is refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ScheduleError {
+    #[error("inference steps must be in [1, {train_steps}], got {steps}")]
+    StepsOutOfRange { steps: usize, train_steps: usize },
+    #[error("unknown scheduler `{name}`: expected ddpm or ddim")]
+    UnknownScheduler { name: String },
+}
+
 /// Which update rule moves a sample from t to t − stride.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Scheduler {
@@ -17,14 +26,14 @@ pub enum Scheduler {
 }
 
 impl std::str::FromStr for Scheduler {
-    type Err = String;
+    type Err = ScheduleError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "ddpm" => Ok(Scheduler::Ddpm),
             "ddim" => Ok(Scheduler::Ddim { eta: 0.0 }),
-            other => Err(format!(
-                "unknown scheduler `{other}`: expected ddpm or ddim"
-            )),
+            other => Err(ScheduleError::UnknownScheduler {
+                name: other.to_string(),
+            }),
         }
     }
 }
@@ -47,17 +56,21 @@ impl Scheduler {
 }
 
 /// Descending "leading" timesteps: `(K − 1 − i) · (N / K)` for i = 0..K.
-pub fn inference_timesteps(num_train_timesteps: usize, k: usize) -> Result<Vec<i64>, String> {
+pub fn inference_timesteps(
+    num_train_timesteps: usize,
+    k: usize,
+) -> Result<Vec<i64>, ScheduleError> {
     let stride = inference_stride(num_train_timesteps, k)?;
     Ok((0..k).map(|i| ((k - 1 - i) * stride) as i64).collect())
 }
 
 /// `N / K` (integer division); K must be in 1..=N.
-pub fn inference_stride(num_train_timesteps: usize, k: usize) -> Result<usize, String> {
+pub fn inference_stride(num_train_timesteps: usize, k: usize) -> Result<usize, ScheduleError> {
     if k == 0 || k > num_train_timesteps {
-        return Err(format!(
-            "inference steps must be in [1, {num_train_timesteps}], got {k}"
-        ));
+        return Err(ScheduleError::StepsOutOfRange {
+            steps: k,
+            train_steps: num_train_timesteps,
+        });
     }
     Ok(num_train_timesteps / k)
 }
@@ -175,8 +188,24 @@ mod tests {
         );
         assert_eq!(inference_timesteps(100, 25).unwrap().len(), 25);
         assert_eq!(inference_timesteps(100, 100).unwrap()[0], 99);
-        assert!(inference_timesteps(100, 0).is_err());
-        assert!(inference_timesteps(100, 101).is_err());
+        assert_eq!(
+            inference_timesteps(100, 0),
+            Err(ScheduleError::StepsOutOfRange {
+                steps: 0,
+                train_steps: 100
+            })
+        );
+        let e = inference_timesteps(100, 101).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "inference steps must be in [1, 100], got 101"
+        );
+        assert_eq!(
+            "euler".parse::<Scheduler>(),
+            Err(ScheduleError::UnknownScheduler {
+                name: "euler".into()
+            })
+        );
     }
 
     #[test]
