@@ -9,10 +9,11 @@
 //! - [`trajectory`]: the trajectory type, derivatives, timing;
 //! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere;
 //! - [`plan`]: the classical planners (RRT-Connect, straight-line Cartesian, IK);
-//! - [`sampling`]: failure and start–goal draws (evaluation and training distributions);
-//! - [`data`]: the training-data generator and its shards;
+//! - [`sampling`]: seeds, failure and start–goal draws (the evaluation distributions);
+//! - [`data`]: the training-data generator (with the paper's tightening of ξ) and its shards;
 //! - [`diffusion`]: the model card, sampler and continuous-batching engine;
 //! - [`planner`]: what a Plan request runs (DEFT best-of-N, post-processing, validation, fallback);
+//! - [`telemetry`]: every metric name (engine and service);
 //! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
 
 pub mod data;
@@ -27,6 +28,7 @@ pub mod refine;
 pub mod robot;
 pub mod sampling;
 pub mod service;
+pub mod telemetry;
 pub mod trajectory;
 pub mod validate;
 

@@ -1,0 +1,77 @@
+//! Every metric name the crate records, in one place (the engine in `diffusion`, the handlers in
+//! `service`). The dashboards and alert rules in `deploy/` and the tests read these names: change
+//! one only together with them.
+//!
+//! Naming: durations are histograms `deft_<subject>_duration_seconds` (older ones `…_seconds`), with a
+//! counter `deft_<subject>s_total` beside them labelled with the result; gauges name what they count.
+//! The Prometheus recorder, the descriptions and the `/metrics` endpoint are in `service::metrics`.
+
+/// Histogram, label `method`: time to answer a gRPC request.
+pub const REQUEST_DURATION_SECONDS: &str = "deft_request_duration_seconds";
+/// Counter, labels `method`, `code`: gRPC requests answered.
+pub const REQUESTS_TOTAL: &str = "deft_requests_total";
+/// Gauge: gRPC requests being answered now.
+pub const REQUESTS_IN_FLIGHT: &str = "deft_requests_in_flight";
+/// Histogram, label `stage` (`queue`, `inference`, `postprocess`, `fallback`, `total`): the stages of
+/// one Plan request.
+pub const PLAN_DURATION_SECONDS: &str = "deft_plan_duration_seconds";
+/// Counter, labels `planner`, `result` (`found`, `no_valid_trajectory`): Plan results.
+pub const PLANS_TOTAL: &str = "deft_plans_total";
+/// Gauge: requests waiting for the engine.
+pub const QUEUE_DEPTH: &str = "deft_queue_depth";
+/// Histogram: time from submission until a request's first sample joined a batch.
+pub const QUEUE_WAIT_SECONDS: &str = "deft_queue_wait_seconds";
+/// Histogram: samples in one denoiser call.
+pub const BATCH_SIZE: &str = "deft_batch_size";
+/// Histogram: time of one denoising step over the batch (one denoiser call).
+pub const DENOISER_RUN_SECONDS: &str = "deft_denoiser_run_seconds";
+/// Gauge: samples in the engine's running batch.
+pub const ENGINE_ACTIVE_SAMPLES: &str = "deft_engine_active_samples";
+/// Gauge (the engine's counter, read at scrape): requests dropped because their caller left or their
+/// deadline passed.
+pub const ENGINE_DROPPED_REQUESTS: &str = "deft_engine_dropped_requests";
+/// Gauge (the engine's counter, read at scrape): denoiser calls made.
+pub const ENGINE_BATCHES: &str = "deft_engine_batches";
+/// Gauge: 1 while the service is SERVING, 0 otherwise.
+pub const READY: &str = "deft_ready";
+
+/// Every name above (for the tests that check the exposition).
+pub const ALL: &[&str] = &[
+    REQUEST_DURATION_SECONDS,
+    REQUESTS_TOTAL,
+    REQUESTS_IN_FLIGHT,
+    PLAN_DURATION_SECONDS,
+    PLANS_TOTAL,
+    QUEUE_DEPTH,
+    QUEUE_WAIT_SECONDS,
+    BATCH_SIZE,
+    DENOISER_RUN_SECONDS,
+    ENGINE_ACTIVE_SAMPLES,
+    ENGINE_DROPPED_REQUESTS,
+    ENGINE_BATCHES,
+    READY,
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_prefixed_distinct_and_follow_the_units_rule() {
+        let mut seen = std::collections::BTreeSet::new();
+        for n in ALL {
+            assert!(n.starts_with("deft_"), "{n}");
+            assert!(
+                n.bytes().all(|b| b.is_ascii_lowercase() || b == b'_'),
+                "{n}"
+            );
+            assert!(seen.insert(*n), "{n} twice");
+        }
+        for n in [REQUEST_DURATION_SECONDS, PLAN_DURATION_SECONDS] {
+            assert!(n.ends_with("_duration_seconds"), "{n}");
+        }
+        for n in [REQUESTS_TOTAL, PLANS_TOTAL] {
+            assert!(n.ends_with("s_total"), "{n}");
+        }
+    }
+}
