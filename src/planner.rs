@@ -259,6 +259,7 @@ impl Planner {
             samples: opts.samples,
             seed: opts.seed,
             deadline: opts.deadline,
+            span: tracing::Span::current(),
         };
         let out = engine.sample(req).await?;
         let started = Instant::now();

@@ -66,6 +66,7 @@ fn same_answer_alone_and_among_fifteen_others() {
         samples: 3,
         seed: 99,
         deadline: None,
+        span: tracing::Span::none(),
     };
     let alone = engine.sample_blocking(target.clone()).unwrap();
     assert_eq!(alone.trajectories.len(), 3);
@@ -77,6 +78,7 @@ fn same_answer_alone_and_among_fifteen_others() {
             samples: 1 + i % 4,
             seed: i as u64,
             deadline: None,
+            span: tracing::Span::none(),
         };
         pending.push(engine.submit(r).unwrap());
         if i % 5 == 4 {
@@ -114,6 +116,7 @@ fn same_seed_same_trajectory_other_seed_other_trajectory() {
         samples: 2,
         seed,
         deadline: None,
+        span: tracing::Span::none(),
     };
     let a = engine.sample_blocking(r(5)).unwrap();
     let b = engine.sample_blocking(r(5)).unwrap();
@@ -199,6 +202,7 @@ fn the_active_samples_gauge_is_zero_once_the_reply_arrives() {
                 samples: 3,
                 seed: round,
                 deadline: None,
+                span: tracing::Span::none(),
             })
             .unwrap();
         let got = rx.blocking_recv().unwrap().unwrap();
@@ -229,6 +233,7 @@ fn a_caller_who_leaves_is_dropped_from_the_running_batch() {
             samples: 16,
             seed: 1,
             deadline: None,
+            span: tracing::Span::none(),
         })
         .unwrap();
     let t0 = Instant::now();
@@ -280,6 +285,7 @@ fn deadline_answers_deadline_exceeded_and_frees_the_batch() {
             samples: 4,
             seed: 1,
             deadline: Some(deadline),
+            span: tracing::Span::none(),
         })
         .unwrap();
     let got = rx.blocking_recv().unwrap();
@@ -312,6 +318,7 @@ fn a_full_queue_is_refused_at_once() {
             samples: 1,
             seed: i,
             deadline: None,
+            span: tracing::Span::none(),
         }) {
             Ok(rx) => ok.push(rx),
             Err(EngineError::QueueFull { capacity: 2 }) => full += 1,
@@ -355,6 +362,7 @@ fn stress_every_request_is_answered_exactly_once() {
                     samples: 1 + (i as usize % 5),
                     seed: t * 100 + i,
                     deadline,
+                    span: tracing::Span::none(),
                 }) {
                     Ok(rx) => {
                         if i % 11 == 5 {

@@ -115,6 +115,7 @@ pub fn run(
             samples: 1,
             seed: i,
             deadline: None,
+            span: tracing::Span::none(),
         })?;
         if i > 0 {
             lone.push(t0.elapsed());
@@ -135,6 +136,7 @@ pub fn run(
                 samples: 1,
                 seed: 1000 + i as u64,
                 deadline: None,
+                span: tracing::Span::none(),
             })
         })
         .collect::<Result<_, _>>()?;

@@ -11,6 +11,7 @@
 
 use super::denoiser::{Denoiser, DenoiserError};
 use super::sampler::{BatchBuffers, SampleRequest, SampleState, Sampler, SeededNoise, sample_seed};
+use crate::telemetry;
 use crate::trajectory::Trajectory;
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -44,6 +45,10 @@ pub struct EngineRequest {
     /// Sample i uses noise seeded `sample_seed(seed, i)`: alone or in any batch, the same result.
     pub seed: u64,
     pub deadline: Option<Instant>,
+    /// The caller's span (usually `tracing::Span::current()`, the gRPC request's): the engine thread
+    /// records the request's events in it — `queued` (taken off the queue), `batched` (its first
+    /// sample joined a batch), `finished`, or `dropped` / `failed`.
+    pub span: tracing::Span,
 }
 
 /// The engine's answer: the raw sampled trajectories (denormalized, times k·dt) and timings.
@@ -168,7 +173,7 @@ impl Engine {
         self.stats.queued.fetch_add(1, Ordering::Relaxed);
         match self.tx.try_send(job) {
             Ok(()) => {
-                metrics::gauge!("deft_queue_depth")
+                metrics::gauge!(telemetry::QUEUE_DEPTH)
                     .set(self.stats.queued.load(Ordering::Relaxed) as f64);
                 Ok(rx)
             }
@@ -257,20 +262,30 @@ impl Worker {
     /// Take a job off the channel into the admitted set (or answer it at once if it is stale).
     fn accept(&mut self, job: Job) {
         self.stats.queued.fetch_sub(1, Ordering::Relaxed);
-        metrics::gauge!("deft_queue_depth").set(self.stats.queued.load(Ordering::Relaxed) as f64);
+        metrics::gauge!(telemetry::QUEUE_DEPTH)
+            .set(self.stats.queued.load(Ordering::Relaxed) as f64);
+        let span = &job.req.span;
         if job.reply.is_closed() {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!(parent: span, reason = "caller left", "dropped");
             return;
         }
         if job.req.deadline.is_some_and(|d| Instant::now() >= d) {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!(parent: span, reason = "deadline passed in the queue", "dropped");
             let _ = job
                 .reply
                 .send(Err(EngineError::DeadlineExceeded { stage: "queued" }));
             return;
         }
-        metrics::histogram!("deft_queue_wait_seconds")
-            .record(job.submitted.elapsed().as_secs_f64());
+        let waited = job.submitted.elapsed();
+        tracing::debug!(
+            parent: span,
+            samples = job.req.samples,
+            queued_ms = waited.as_secs_f64() * 1e3,
+            "queued"
+        );
+        metrics::histogram!(telemetry::QUEUE_WAIT_SECONDS).record(waited.as_secs_f64());
         let id = self.next_id;
         self.next_id += 1;
         let n = job.req.samples;
@@ -296,7 +311,14 @@ impl Worker {
                 let Some(job) = self.jobs.iter_mut().find(|j| j.id == id) else {
                     continue;
                 };
-                job.admitted.get_or_insert_with(Instant::now);
+                if job.admitted.is_none() {
+                    job.admitted = Some(Instant::now());
+                    tracing::debug!(
+                        parent: &job.job.req.span,
+                        batch = self.active.len() + 1,
+                        "batched"
+                    );
+                }
                 let noise = Box::new(SeededNoise::new(sample_seed(
                     job.job.req.seed,
                     index as u64,
@@ -342,6 +364,7 @@ impl Worker {
             .active_samples
             .store(self.active.len(), Ordering::Relaxed);
         for j in gone {
+            tracing::debug!(parent: &j.job.req.span, reason = "caller left or deadline passed", "dropped");
             // A caller who left has dropped the receiver: the send fails harmlessly.
             let _ = j
                 .job
@@ -359,8 +382,9 @@ impl Worker {
             self.sampler
                 .step_batch(self.denoiser.as_mut(), &mut refs, &mut self.buf)
         };
-        metrics::histogram!("deft_denoiser_run_seconds").record(started.elapsed().as_secs_f64());
-        metrics::histogram!("deft_batch_size").record(batch as f64);
+        metrics::histogram!(telemetry::DENOISER_RUN_SECONDS)
+            .record(started.elapsed().as_secs_f64());
+        metrics::histogram!(telemetry::BATCH_SIZE).record(batch as f64);
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
         if let Err(e) = result {
             // A backend failure fails every request in the batch; the engine keeps serving.
@@ -374,6 +398,7 @@ impl Worker {
             self.jobs = kept;
             self.partial.retain(|(id, _)| !ids.contains(id));
             for j in failed {
+                tracing::debug!(parent: &j.job.req.span, error = %err, "failed");
                 let _ = j.job.reply.send(Err(err.clone()));
             }
             return;
@@ -410,14 +435,29 @@ impl Worker {
             .partition(|j| j.remaining == 0);
         self.jobs = running;
         for j in finished {
-            let admitted = j.admitted.unwrap_or(j.job.submitted);
+            let ActiveJob {
+                job,
+                done,
+                admitted,
+                batch_sum,
+                calls,
+                ..
+            } = j;
+            let admitted = admitted.unwrap_or(job.submitted);
             let out = EngineOutput {
-                trajectories: j.done.into_iter().flatten().collect(),
-                queue_wait: admitted.duration_since(j.job.submitted),
+                trajectories: done.into_iter().flatten().collect(),
+                queue_wait: admitted.duration_since(job.submitted),
                 inference: admitted.elapsed(),
-                mean_batch: j.batch_sum as f64 / j.calls.max(1) as f64,
+                mean_batch: batch_sum as f64 / calls.max(1) as f64,
             };
-            let _ = j.job.reply.send(Ok(out));
+            tracing::debug!(
+                parent: &job.req.span,
+                inference_ms = out.inference.as_secs_f64() * 1e3,
+                denoiser_calls = calls,
+                mean_batch = out.mean_batch,
+                "finished"
+            );
+            let _ = job.reply.send(Ok(out));
         }
     }
 }
