@@ -38,7 +38,8 @@ async fn health_is_not_serving_until_warmed_up_and_again_while_draining() {
     let (inner, engine) = ort_loader(robot.clone(), 8, 16);
     let (release, gate) = std::sync::mpsc::channel::<()>();
     let loader: deft::service::Loader = Box::new(move || {
-        gate.recv().map_err(|e| e.to_string())?;
+        gate.recv()
+            .map_err(|e| deft::service::LoadError::Other(Box::new(e)))?;
         inner()
     });
     let server = start(config(), robot, loader).await;

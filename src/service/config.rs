@@ -58,17 +58,66 @@ pub struct ServeConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct MetricsListen(pub Option<SocketAddr>);
 
+/// A `--metrics-listen` value that is neither an address nor `off`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{text}` is not an address (host:port) or `off`: {source}")]
+pub struct MetricsListenError {
+    pub text: String,
+    pub source: std::net::AddrParseError,
+}
+
 impl std::str::FromStr for MetricsListen {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = MetricsListenError;
+    fn from_str(s: &str) -> Result<Self, MetricsListenError> {
         match s {
             "off" | "none" | "" => Ok(MetricsListen(None)),
             a => a
                 .parse()
                 .map(|a| MetricsListen(Some(a)))
-                .map_err(|e| format!("`{a}` is not an address (host:port) or `off`: {e}")),
+                .map_err(|source| MetricsListenError {
+                    text: a.to_string(),
+                    source,
+                }),
         }
     }
+}
+
+/// A flag value clap cannot check (ranges).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("--max-batch must be at least 1")]
+    MaxBatchZero,
+    #[error("--queue-capacity must be at least 1")]
+    QueueCapacityZero,
+    #[error("--default-samples must be in 1..={max}")]
+    DefaultSamplesOutOfRange { samples: usize, max: usize },
+    #[error("--steps must be at least 1")]
+    StepsZero,
+    #[error("--drain-seconds must be a non-negative number")]
+    DrainSeconds { seconds: f64 },
+    #[error("--max-message-bytes must be at least {min}")]
+    MaxMessageBytes { bytes: usize, min: usize },
+}
+
+/// Why the TLS settings cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum TlsError {
+    #[error("--tls-cert and --tls-key go together (and --tls-client-ca needs both)")]
+    Unpaired,
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+fn read_pem(path: &std::path::Path) -> Result<Vec<u8>, TlsError> {
+    std::fs::read(path).map_err(|source| TlsError::Read {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 impl ServeConfig {
@@ -94,30 +143,103 @@ impl ServeConfig {
     }
 
     /// Check values clap cannot (ranges).
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), ConfigError> {
+        const MIN_MESSAGE_BYTES: usize = 1024;
+        let max = crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST;
         if self.max_batch == 0 {
-            return Err("--max-batch must be at least 1".into());
+            return Err(ConfigError::MaxBatchZero);
         }
         if self.queue_capacity == 0 {
-            return Err("--queue-capacity must be at least 1".into());
+            return Err(ConfigError::QueueCapacityZero);
         }
-        if self.default_samples == 0
-            || self.default_samples > crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST
-        {
-            return Err(format!(
-                "--default-samples must be in 1..={}",
-                crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST
-            ));
+        if self.default_samples == 0 || self.default_samples > max {
+            return Err(ConfigError::DefaultSamplesOutOfRange {
+                samples: self.default_samples,
+                max,
+            });
         }
         if self.steps == Some(0) {
-            return Err("--steps must be at least 1".into());
+            return Err(ConfigError::StepsZero);
         }
         if !(self.drain_seconds.is_finite() && self.drain_seconds >= 0.0) {
-            return Err("--drain-seconds must be a non-negative number".into());
+            return Err(ConfigError::DrainSeconds {
+                seconds: self.drain_seconds,
+            });
         }
-        if self.max_message_bytes < 1024 {
-            return Err("--max-message-bytes must be at least 1024".into());
+        if self.max_message_bytes < MIN_MESSAGE_BYTES {
+            return Err(ConfigError::MaxMessageBytes {
+                bytes: self.max_message_bytes,
+                min: MIN_MESSAGE_BYTES,
+            });
         }
         Ok(())
+    }
+
+    /// The TLS configuration of `--tls-cert`, `--tls-key` and `--tls-client-ca` (none: plaintext).
+    pub fn tls(&self) -> Result<Option<tonic::transport::ServerTlsConfig>, TlsError> {
+        use tonic::transport::{Certificate, Identity, ServerTlsConfig};
+        let (Some(cert), Some(key)) = (&self.tls_cert, &self.tls_key) else {
+            if self.tls_cert.is_some() || self.tls_key.is_some() || self.tls_client_ca.is_some() {
+                return Err(TlsError::Unpaired);
+            }
+            return Ok(None);
+        };
+        let identity = Identity::from_pem(read_pem(cert)?, read_pem(key)?);
+        let mut tls = ServerTlsConfig::new().identity(identity);
+        if let Some(ca) = &self.tls_client_ca {
+            tls = tls.client_ca_root(Certificate::from_pem(read_pem(ca)?));
+        }
+        Ok(Some(tls))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checks_carry_the_numbers_and_keep_the_wording() {
+        let mut cfg = ServeConfig::local(PathBuf::from("m.json"));
+        assert_eq!(cfg.check(), Ok(()));
+        cfg.default_samples = 300;
+        let e = cfg.check().unwrap_err();
+        assert_eq!(
+            e,
+            ConfigError::DefaultSamplesOutOfRange {
+                samples: 300,
+                max: crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST
+            }
+        );
+        assert_eq!(e.to_string(), "--default-samples must be in 1..=256");
+        cfg.default_samples = 8;
+        cfg.max_message_bytes = 10;
+        assert_eq!(
+            cfg.check().unwrap_err().to_string(),
+            "--max-message-bytes must be at least 1024"
+        );
+    }
+
+    #[test]
+    fn metrics_listen_parses_an_address_or_off() {
+        assert_eq!("off".parse::<MetricsListen>(), Ok(MetricsListen(None)));
+        assert_eq!(
+            "127.0.0.1:9".parse::<MetricsListen>(),
+            Ok(MetricsListen(Some(SocketAddr::from(([127, 0, 0, 1], 9)))))
+        );
+        let e = "nine".parse::<MetricsListen>().unwrap_err();
+        assert_eq!(e.text, "nine");
+        assert!(e.to_string().starts_with("`nine` is not an address"), "{e}");
+    }
+
+    #[test]
+    fn tls_needs_cert_and_key_together() {
+        let mut cfg = ServeConfig::local(PathBuf::from("m.json"));
+        assert!(cfg.tls().unwrap().is_none());
+        cfg.tls_cert = Some(PathBuf::from("/nonexistent/cert.pem"));
+        assert!(matches!(cfg.tls(), Err(TlsError::Unpaired)));
+        cfg.tls_key = Some(PathBuf::from("/nonexistent/key.pem"));
+        let e = cfg.tls().unwrap_err();
+        assert!(matches!(e, TlsError::Read { .. }), "{e}");
+        assert!(e.to_string().contains("/nonexistent/cert.pem"), "{e}");
     }
 }

@@ -6,7 +6,7 @@
 //! converted message**; the caller prefixes its own path with [`nest`], so the client finally sees
 //! `problem.failure.joints.failures[1].velocity_range.min`.
 
-use super::backend::{PlanOptions, PlannerChoice, Report};
+use super::backend::{PlanOptions, PlanOutcome, PlannerChoice, Report};
 use super::error::Violation;
 use super::pb;
 use crate::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
@@ -641,6 +641,77 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
     }
 }
 
+/// A request's required sub-message `field`, converted; "is required" when absent, its violations
+/// nested under `field` otherwise.
+pub fn required<M, T>(
+    field: &str,
+    message: Option<M>,
+    convert: impl FnOnce(M) -> Result<T, Violations>,
+    v: &mut Violations,
+) -> Option<T> {
+    match message {
+        None => {
+            v.push(Violation::new(field, "is required"));
+            None
+        }
+        Some(m) => convert(m).map_err(|e| v.extend(nest(field)(e))).ok(),
+    }
+}
+
+/// A request's optional sub-message `field`: `Some(None)` when absent, `None` when it is bad (its
+/// violations nested under `field`).
+pub fn optional<M, T>(
+    field: &str,
+    message: Option<M>,
+    convert: impl FnOnce(M) -> Result<T, Violations>,
+    v: &mut Violations,
+) -> Option<Option<T>> {
+    match message {
+        None => Some(None),
+        Some(m) => convert(m)
+            .map(Some)
+            .map_err(|e| v.extend(nest(field)(e)))
+            .ok(),
+    }
+}
+
+/// A Plan request's outcome as the response message.
+pub fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> pb::PlanResponse {
+    let PlanOutcome {
+        found,
+        trajectory,
+        report,
+        planner,
+        samples_tried,
+        valid_samples,
+        seed,
+        timings,
+        message,
+    } = out;
+    pb::PlanResponse {
+        status: if found {
+            pb::PlanStatus::Found
+        } else {
+            pb::PlanStatus::NoValidTrajectory
+        } as i32,
+        trajectory: trajectory.as_ref().map(|t| trajectory_to_pb(t, names)),
+        report: report.as_ref().map(report_to_pb),
+        planner: planner.to_string(),
+        samples_tried: samples_tried as u32,
+        seed,
+        timings: Some(pb::Timings {
+            queue_seconds: timings.queue.as_secs_f64(),
+            inference_seconds: timings.inference.as_secs_f64(),
+            postprocess_seconds: timings.postprocess.as_secs_f64(),
+            fallback_seconds: timings.fallback.as_secs_f64(),
+            total_seconds: timings.total.as_secs_f64(),
+        }),
+        request_id,
+        valid_samples: valid_samples as u32,
+        message: message.unwrap_or_default(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -757,5 +828,28 @@ mod tests {
         let msg = trajectory_to_pb(&t, &r.joint_names);
         let back = Trajectory::try_from((msg, r.joint_names.as_slice())).unwrap();
         assert_eq!(back, t);
+    }
+
+    #[test]
+    fn required_and_optional_messages_nest_their_violations() {
+        let r = Robot::panda().unwrap();
+        let conv = |p| Problem::try_from((p, ctx(&r)));
+        let mut v = Vec::new();
+        assert!(required("problem", None::<pb::Problem>, conv, &mut v).is_none());
+        assert_eq!(fields(v), ["problem"]);
+        let mut v = Vec::new();
+        let bad = pb::Problem {
+            start: vec![0.0; 3],
+            ..problem()
+        };
+        assert!(required("problem", Some(bad), conv, &mut v).is_none());
+        assert_eq!(fields(v), ["problem.start"]);
+        let mut v = Vec::new();
+        assert!(required("problem", Some(problem()), conv, &mut v).is_some());
+        assert_eq!(
+            optional("problem", None::<pb::Problem>, conv, &mut v),
+            Some(None)
+        );
+        assert!(v.is_empty());
     }
 }

@@ -1,10 +1,15 @@
-//! Readiness: the `grpc.health.v1.Health` statuses and the server's lifecycle.
+//! The server's lifecycle and its readiness: the phase (starting / serving / draining), the
+//! `grpc.health.v1.Health` statuses and the `deft_ready` gauge, changed together by [`Lifecycle`].
 //!
 //! NOT_SERVING from the start until the model is loaded **and** warmed up (one real engine call);
 //! SERVING after; NOT_SERVING again from the moment draining starts. The overall status (`""`) and
-//! `deft.v1.Planner` always agree.
+//! `deft.v1.Planner` always agree. A phase only moves forward: starting → serving → draining, or
+//! starting → draining.
 
+use super::metrics;
+use std::sync::atomic::{AtomicU8, Ordering};
 use tonic_health::ServingStatus;
+use tonic_health::pb::health_server::{Health, HealthServer};
 use tonic_health::server::HealthReporter;
 
 /// The name the planner is registered under in the health service.
@@ -21,32 +26,110 @@ pub enum Phase {
     Draining,
 }
 
-/// The health reporter with the service names set together.
-#[derive(Clone)]
-pub struct Health {
+impl Phase {
+    fn from_u8(v: u8) -> Phase {
+        match v {
+            1 => Phase::Serving,
+            2 => Phase::Draining,
+            _ => Phase::Starting,
+        }
+    }
+
+    fn to_u8(self) -> u8 {
+        match self {
+            Phase::Starting => 0,
+            Phase::Serving => 1,
+            Phase::Draining => 2,
+        }
+    }
+
+    fn status(self) -> ServingStatus {
+        match self {
+            Phase::Serving => ServingStatus::Serving,
+            Phase::Starting | Phase::Draining => ServingStatus::NotServing,
+        }
+    }
+}
+
+/// The phase, the health reporter and the readiness gauge of one server.
+pub struct Lifecycle {
+    phase: AtomicU8,
     reporter: HealthReporter,
 }
 
-impl Health {
-    /// A health service (to add to the server) and its reporter, both NOT_SERVING.
-    pub async fn new() -> (
-        Health,
-        tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health>,
-    ) {
+impl Lifecycle {
+    /// A lifecycle in [`Phase::Starting`] and the health service (to add to the server), NOT_SERVING.
+    pub async fn new() -> (Lifecycle, HealthServer<impl Health>) {
         let (reporter, server) = tonic_health::server::health_reporter();
-        let h = Health { reporter };
-        h.set(Phase::Starting).await;
-        (h, server)
+        let l = Lifecycle {
+            phase: AtomicU8::new(Phase::Starting.to_u8()),
+            reporter,
+        };
+        l.publish(Phase::Starting).await;
+        (l, server)
     }
 
-    /// Publish the status for a phase.
-    pub async fn set(&self, phase: Phase) {
-        let status = match phase {
-            Phase::Serving => ServingStatus::Serving,
-            Phase::Starting | Phase::Draining => ServingStatus::NotServing,
-        };
-        for name in ["", PLANNER_SERVICE] {
-            self.reporter.set_service_status(name, status).await;
+    /// The phase now.
+    pub fn phase(&self) -> Phase {
+        Phase::from_u8(self.phase.load(Ordering::SeqCst))
+    }
+
+    /// Starting → serving (the model is loaded and warmed up). False, and nothing changes, when a
+    /// shutdown began meanwhile: a draining server never turns SERVING again.
+    pub async fn serve(&self) -> bool {
+        let moved = self
+            .phase
+            .compare_exchange(
+                Phase::Starting.to_u8(),
+                Phase::Serving.to_u8(),
+                Ordering::SeqCst,
+                Ordering::SeqCst,
+            )
+            .is_ok();
+        if moved {
+            self.publish(Phase::Serving).await;
         }
+        moved
+    }
+
+    /// Any phase → draining.
+    pub async fn drain(&self) {
+        self.phase.store(Phase::Draining.to_u8(), Ordering::SeqCst);
+        self.publish(Phase::Draining).await;
+    }
+
+    async fn publish(&self, phase: Phase) {
+        metrics::set_ready(phase == Phase::Serving);
+        for name in ["", PLANNER_SERVICE] {
+            self.reporter.set_service_status(name, phase.status()).await;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn phases_move_forward_only() {
+        let (l, _server) = Lifecycle::new().await;
+        assert_eq!(l.phase(), Phase::Starting);
+        assert!(l.serve().await);
+        assert_eq!(l.phase(), Phase::Serving);
+        assert!(!l.serve().await, "already serving");
+        l.drain().await;
+        assert_eq!(l.phase(), Phase::Draining);
+        assert!(!l.serve().await, "a draining server stays draining");
+        assert_eq!(l.phase(), Phase::Draining);
+    }
+
+    #[test]
+    fn only_serving_is_serving() {
+        for p in [Phase::Starting, Phase::Serving, Phase::Draining] {
+            assert_eq!(Phase::from_u8(p.to_u8()), p);
+        }
+        assert_eq!(Phase::Serving.status(), ServingStatus::Serving);
+        assert_eq!(Phase::Draining.status(), ServingStatus::NotServing);
+        assert_eq!(Phase::Starting.status(), ServingStatus::NotServing);
     }
 }

@@ -1,11 +1,13 @@
 //! Prometheus metrics: the recorder behind the `metrics` facade (the engine records queue depth, queue
-//! wait, batch size and denoiser run time through it) and the `/metrics` HTTP endpoint.
+//! wait, batch size and denoiser run time through it), what the handlers record, the engine gauges
+//! read at scrape time, and the `/metrics` HTTP endpoint. The names are [`crate::telemetry`]'s.
 //!
 //! | name | type | labels |
 //! |---|---|---|
 //! | `deft_request_duration_seconds` | histogram | `method` |
 //! | `deft_requests_total` | counter | `method`, `code` |
 //! | `deft_requests_in_flight` | gauge | |
+//! | `deft_plan_duration_seconds` | histogram | `stage` (`queue`, `inference`, `postprocess`, `fallback`, `total`) |
 //! | `deft_plans_total` | counter | `planner`, `result` (`found`, `no_valid_trajectory`) |
 //! | `deft_queue_depth` | gauge | |
 //! | `deft_queue_wait_seconds` | histogram | |
@@ -16,9 +18,18 @@
 //! | `deft_engine_batches` | gauge (engine counter, read at scrape) | |
 //! | `deft_ready` | gauge (1 when SERVING) | |
 
-use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
-use std::sync::OnceLock;
+use super::backend::Timings;
+use crate::diffusion::Engine;
+use crate::diffusion::engine::EngineStats;
+use crate::telemetry as name;
+use metrics_exporter_prometheus::{BuildError, Matcher, PrometheusBuilder, PrometheusHandle};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use tracing::Span;
+use tracing::field::Empty;
 
 /// Latency buckets (seconds) for the duration histograms.
 pub const LATENCY_BUCKETS: &[f64] = &[
@@ -27,19 +38,25 @@ pub const LATENCY_BUCKETS: &[f64] = &[
 /// Buckets of `deft_batch_size`.
 pub const BATCH_BUCKETS: &[f64] = &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 512.0];
 
-static HANDLE: OnceLock<Result<PrometheusHandle, String>> = OnceLock::new();
+/// Why the Prometheus recorder could not be installed (another recorder is installed, bad buckets).
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{0}")]
+pub struct MetricsError(Arc<BuildError>);
+
+static HANDLE: OnceLock<Result<PrometheusHandle, MetricsError>> = OnceLock::new();
 
 /// Install the process-wide Prometheus recorder (once; later calls return the same handle).
-pub fn install() -> Result<PrometheusHandle, String> {
+pub fn install() -> Result<PrometheusHandle, MetricsError> {
     HANDLE
         .get_or_init(|| {
+            let err = |e| MetricsError(Arc::new(e));
             let builder = PrometheusBuilder::new()
                 .set_buckets(LATENCY_BUCKETS)
                 .and_then(|b| {
-                    b.set_buckets_for_metric(Matcher::Full("deft_batch_size".into()), BATCH_BUCKETS)
+                    b.set_buckets_for_metric(Matcher::Full(name::BATCH_SIZE.into()), BATCH_BUCKETS)
                 })
-                .map_err(|e| e.to_string())?;
-            let handle = builder.install_recorder().map_err(|e| e.to_string())?;
+                .map_err(err)?;
+            let handle = builder.install_recorder().map_err(err)?;
             describe();
             Ok(handle)
         })
@@ -49,62 +66,170 @@ pub fn install() -> Result<PrometheusHandle, String> {
 fn describe() {
     use metrics::{Unit, describe_counter, describe_gauge, describe_histogram};
     describe_histogram!(
-        "deft_request_duration_seconds",
+        name::REQUEST_DURATION_SECONDS,
         Unit::Seconds,
         "Time to answer a gRPC request, by method"
     );
     describe_counter!(
-        "deft_requests_total",
+        name::REQUESTS_TOTAL,
         "gRPC requests answered, by method and status code"
     );
-    describe_gauge!("deft_requests_in_flight", "gRPC requests being answered");
+    describe_gauge!(name::REQUESTS_IN_FLIGHT, "gRPC requests being answered");
+    describe_histogram!(
+        name::PLAN_DURATION_SECONDS,
+        Unit::Seconds,
+        "Time of the stages of a Plan request (queue, inference, postprocess, fallback, total)"
+    );
     describe_counter!(
-        "deft_plans_total",
+        name::PLANS_TOTAL,
         "Plan results, by the planner that produced them and the result"
     );
-    describe_gauge!("deft_queue_depth", "Requests waiting for the engine");
+    describe_gauge!(name::QUEUE_DEPTH, "Requests waiting for the engine");
     describe_histogram!(
-        "deft_queue_wait_seconds",
+        name::QUEUE_WAIT_SECONDS,
         Unit::Seconds,
         "Time from submission until a request's first sample joined a batch"
     );
     describe_histogram!(
-        "deft_batch_size",
+        name::BATCH_SIZE,
         "Samples in one denoiser call (continuous batching)"
     );
     describe_histogram!(
-        "deft_denoiser_run_seconds",
+        name::DENOISER_RUN_SECONDS,
         Unit::Seconds,
         "Time of one denoising step over the batch (one ONNX call)"
     );
     describe_gauge!(
-        "deft_engine_active_samples",
+        name::ENGINE_ACTIVE_SAMPLES,
         "Samples in the engine's running batch"
     );
     describe_gauge!(
-        "deft_engine_dropped_requests",
+        name::ENGINE_DROPPED_REQUESTS,
         "Requests the engine dropped because their caller left or their deadline passed (since start)"
     );
     describe_gauge!(
-        "deft_engine_batches",
+        name::ENGINE_BATCHES,
         "Denoiser calls the engine made (since start)"
     );
-    describe_gauge!("deft_ready", "1 while the service is SERVING, 0 otherwise");
+    describe_gauge!(name::READY, "1 while the service is SERVING, 0 otherwise");
+}
+
+/// The span of one gRPC request. It declares the fields [`record_plan`] fills in.
+pub fn request_span(method: &'static str, request_id: &str) -> Span {
+    tracing::info_span!(
+        "request",
+        method,
+        request_id = %request_id,
+        planner = Empty,
+        result = Empty,
+        queue_s = Empty,
+        inference_s = Empty,
+        postprocess_s = Empty,
+        fallback_s = Empty,
+        total_s = Empty,
+    )
 }
 
 /// Record one answered request.
 pub fn record_request(method: &'static str, code: &'static str, elapsed: Duration) {
-    metrics::histogram!("deft_request_duration_seconds", "method" => method)
+    metrics::histogram!(name::REQUEST_DURATION_SECONDS, "method" => method)
         .record(elapsed.as_secs_f64());
-    metrics::counter!("deft_requests_total", "method" => method, "code" => code).increment(1);
+    metrics::counter!(name::REQUESTS_TOTAL, "method" => method, "code" => code).increment(1);
 }
 
-/// Record one plan result.
-pub fn record_plan(planner: &'static str, found: bool) {
+/// Record one Plan request's result and per-stage timings — the one place they are recorded, called
+/// once per answered Plan request: in the request's span (fields `planner`, `result`, `queue_s`,
+/// `inference_s`, `postprocess_s`, `fallback_s`, `total_s`), in `deft_plan_duration_seconds{stage}`
+/// and in `deft_plans_total{planner, result}`.
+pub fn record_plan(span: &Span, planner: &'static str, found: bool, timings: &Timings) {
     let result = if found {
         "found"
     } else {
         "no_valid_trajectory"
     };
-    metrics::counter!("deft_plans_total", "planner" => planner, "result" => result).increment(1);
+    span.record("planner", planner);
+    span.record("result", result);
+    let stages = [
+        ("queue", "queue_s", timings.queue),
+        ("inference", "inference_s", timings.inference),
+        ("postprocess", "postprocess_s", timings.postprocess),
+        ("fallback", "fallback_s", timings.fallback),
+        ("total", "total_s", timings.total),
+    ];
+    for (stage, field, d) in stages {
+        span.record(field, d.as_secs_f64());
+        metrics::histogram!(name::PLAN_DURATION_SECONDS, "stage" => stage).record(d.as_secs_f64());
+    }
+    metrics::counter!(name::PLANS_TOTAL, "planner" => planner, "result" => result).increment(1);
+}
+
+/// `deft_ready`: 1 while serving.
+pub fn set_ready(ready: bool) {
+    metrics::gauge!(name::READY).set(if ready { 1.0 } else { 0.0 });
+}
+
+/// Counts a call as in flight (and publishes `deft_requests_in_flight`) while it lives.
+pub struct InFlight<'a>(&'a AtomicUsize);
+
+impl<'a> InFlight<'a> {
+    pub fn new(count: &'a AtomicUsize) -> Self {
+        let n = count.fetch_add(1, Ordering::SeqCst) + 1;
+        metrics::gauge!(name::REQUESTS_IN_FLIGHT).set(n as f64);
+        InFlight(count)
+    }
+}
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        let n = self.0.fetch_sub(1, Ordering::SeqCst).saturating_sub(1);
+        metrics::gauge!(name::REQUESTS_IN_FLIGHT).set(n as f64);
+    }
+}
+
+/// The engine's counters as gauges (published at scrape time).
+fn publish_engine_gauges(s: &EngineStats) {
+    metrics::gauge!(name::ENGINE_ACTIVE_SAMPLES)
+        .set(s.active_samples.load(Ordering::Relaxed) as f64);
+    metrics::gauge!(name::ENGINE_DROPPED_REQUESTS).set(s.dropped.load(Ordering::Relaxed) as f64);
+    metrics::gauge!(name::ENGINE_BATCHES).set(s.batches.load(Ordering::Relaxed) as f64);
+}
+
+/// Serve `GET /metrics` on `listener` until `shutdown` turns true. `engine` gives the engine once it
+/// is loaded; its counters are read at each scrape.
+pub fn spawn_endpoint<F>(
+    listener: tokio::net::TcpListener,
+    handle: PrometheusHandle,
+    engine: F,
+    mut shutdown: watch::Receiver<bool>,
+) -> JoinHandle<std::io::Result<()>>
+where
+    F: Fn() -> Option<Engine> + Clone + Send + Sync + 'static,
+{
+    let app = axum::Router::new().route(
+        "/metrics",
+        axum::routing::get(move || {
+            let handle = handle.clone();
+            let engine = engine.clone();
+            async move {
+                if let Some(e) = engine() {
+                    publish_engine_gauges(e.stats());
+                }
+                handle.run_upkeep();
+                (
+                    [(
+                        axum::http::header::CONTENT_TYPE,
+                        "text/plain; version=0.0.4; charset=utf-8",
+                    )],
+                    handle.render(),
+                )
+            }
+        }),
+    );
+    tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async move {
+                let _ = shutdown.wait_for(|v| *v).await;
+            })
+            .await
+    })
 }

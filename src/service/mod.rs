@@ -1,5 +1,5 @@
 //! The gRPC service (`deft.v1.Planner`): handlers, proto ↔ domain conversions, the one error → status
-//! mapping, health, metrics, configuration and the server itself.
+//! mapping, the lifecycle and health, metrics, configuration, model loading and the server itself.
 
 /// The generated code of `proto/deft/v1/planner.proto` (messages, client and server).
 #[allow(clippy::all, missing_docs)]
@@ -16,9 +16,11 @@ pub mod config;
 pub mod convert;
 pub mod error;
 pub mod health;
+pub mod loader;
 pub mod metrics;
 pub mod server;
 
-pub use config::ServeConfig;
+pub use config::{ConfigError, ServeConfig, TlsError};
 pub use error::{ServiceError, Violation};
-pub use server::{Loaded, Loader, RunningServer, ServeError, ShutdownHandle, model_loader, start};
+pub use loader::{LoadError, Loaded, Loader, model_loader};
+pub use server::{RunningServer, ServeError, ShutdownHandle, start};

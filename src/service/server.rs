@@ -1,33 +1,36 @@
 //! The server: the `deft.v1.Planner` handlers, health, reflection, the metrics endpoint, the model
 //! loading and warm-up, and graceful shutdown.
 //!
-//! Lifecycle ([`start`]): bind both listeners, serve at once with health NOT_SERVING (Planner RPCs
-//! answer UNAVAILABLE), load the model on a blocking thread, run one real engine call, then SERVING.
-//! [`RunningServer::begin_shutdown`] (SIGTERM/SIGINT in `deft serve`) turns health NOT_SERVING,
-//! refuses new Planner calls with UNAVAILABLE, stops accepting connections and lets the calls in
-//! flight finish within the grace period.
+//! Lifecycle ([`start`], [`Lifecycle`]): bind both listeners, serve at once with health NOT_SERVING
+//! (Planner RPCs answer UNAVAILABLE), load the model on a blocking thread, run one real engine call,
+//! then SERVING. [`RunningServer::begin_shutdown`] (SIGTERM/SIGINT in `deft serve`) turns health
+//! NOT_SERVING, refuses new Planner calls with UNAVAILABLE, stops accepting connections and lets the
+//! calls in flight finish within the grace period.
 
-use super::backend::{Backend, PlanOutcome};
-use super::config::ServeConfig;
-use super::convert::{self, OptionsContext, ProblemContext, nest, trajectory_to_pb};
-use super::error::{ServiceError, Violation, code_label};
-use super::health::{Health, Phase};
-use super::metrics;
+use super::backend::{Backend, PlanOptions};
+use super::config::{ConfigError, ServeConfig, TlsError};
+use super::convert::{self, OptionsContext, ProblemContext, optional, required};
+use super::error::{ServiceError, code_label};
+use super::health::{Lifecycle, Phase};
+use super::loader::{LoadError, Loaded, Loader};
+use super::metrics::{self, InFlight, MetricsError};
 use super::pb;
+use crate::diffusion::ModelCard;
 use crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST;
-use crate::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
+use crate::validate::Tolerances;
 use std::future::Future;
 use std::net::SocketAddr;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU8, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
+use tokio::net::TcpListener;
 use tokio::sync::watch;
-use tokio::task::JoinHandle;
+use tokio::task::{JoinError, JoinHandle};
 use tonic::metadata::MetadataMap;
 use tonic::{Request, Response, Status};
 use tracing::Instrument;
@@ -36,104 +39,51 @@ use tracing::Instrument;
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
     #[error("invalid configuration: {0}")]
-    Config(String),
+    Config(#[from] ConfigError),
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: SocketAddr,
         source: std::io::Error,
     },
     #[error("TLS: {0}")]
-    Tls(String),
+    Tls(#[from] TlsError),
     #[error("metrics: {0}")]
-    Metrics(String),
+    Metrics(#[from] MetricsError),
     #[error("loading the model: {0}")]
-    Load(String),
+    Load(#[from] LoadError),
+    #[error("loading the model: loader task: {0}")]
+    LoaderTask(JoinError),
     #[error("warming up the model: {0}")]
-    WarmUp(String),
+    WarmUp(ServiceError),
+    #[error("gRPC server: reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
     #[error("gRPC server: {0}")]
-    Transport(String),
-}
-
-/// What a loader produces: the running engine and the card it was built from.
-pub struct Loaded {
-    pub engine: Engine,
-    pub card: ModelCard,
-}
-
-/// Builds the engine (on a blocking thread, while the server already answers health checks).
-pub type Loader = Box<dyn FnOnce() -> Result<Loaded, String> + Send + 'static>;
-
-/// The loader `deft serve` uses: the model card, ONNX Runtime, the sampler and the engine, as
-/// configured.
-pub fn model_loader(cfg: &ServeConfig, robot: Arc<Robot>) -> Loader {
-    let model = cfg.model.clone();
-    let steps = cfg.steps;
-    let intra_threads = if cfg.intra_threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        cfg.intra_threads
-    };
-    let cuda = cfg.cuda;
-    let engine_cfg = EngineConfig {
-        max_batch: cfg.max_batch,
-        queue_capacity: cfg.queue_capacity,
-    };
-    Box::new(move || {
-        let card = ModelCard::load(&model, &robot)
-            .map_err(|e| format!("model card {}: {e}", model.display()))?;
-        let denoiser = OrtDenoiser::load(
-            &card,
-            &OrtOptions {
-                intra_threads,
-                cuda,
-            },
-        )
-        .map_err(|e| e.to_string())?;
-        let sampler = Sampler::from_card(&card, steps, None)?;
-        let engine = Engine::start(Box::new(denoiser), sampler, engine_cfg)
-            .map_err(|e| format!("starting the engine thread: {e}"))?;
-        Ok(Loaded { engine, card })
-    })
+    Transport(#[from] tonic::transport::Error),
+    #[error("gRPC server: server task: {0}")]
+    Task(JoinError),
 }
 
 /// State shared by the handlers.
 struct State {
     robot: Arc<Robot>,
     backend: OnceLock<Arc<Backend>>,
-    phase: AtomicU8,
+    lifecycle: Lifecycle,
     in_flight: AtomicUsize,
     next_id: AtomicU64,
     id_prefix: u32,
     default_samples: usize,
 }
 
-const PHASE_STARTING: u8 = 0;
-const PHASE_SERVING: u8 = 1;
-const PHASE_DRAINING: u8 = 2;
-
 impl State {
-    fn phase(&self) -> Phase {
-        match self.phase.load(Ordering::SeqCst) {
-            PHASE_SERVING => Phase::Serving,
-            PHASE_DRAINING => Phase::Draining,
-            _ => Phase::Starting,
-        }
-    }
-
     /// The backend, or UNAVAILABLE while starting or draining.
     fn ready(&self) -> Result<Arc<Backend>, ServiceError> {
-        match self.phase() {
+        let starting = || ServiceError::Unavailable("starting: the model is loading".into());
+        match self.lifecycle.phase() {
             Phase::Draining => Err(ServiceError::Unavailable(
                 "draining: the server is shutting down".into(),
             )),
-            Phase::Starting => Err(ServiceError::Unavailable(
-                "starting: the model is loading".into(),
-            )),
-            Phase::Serving => {
-                self.backend.get().cloned().ok_or_else(|| {
-                    ServiceError::Unavailable("starting: the model is loading".into())
-                })
-            }
+            Phase::Starting => Err(starting()),
+            Phase::Serving => self.backend.get().cloned().ok_or_else(starting),
         }
     }
 
@@ -150,6 +100,21 @@ impl State {
                     self.next_id.fetch_add(1, Ordering::Relaxed)
                 )
             })
+    }
+
+    fn problem_context(&self, card: &ModelCard) -> ProblemContext<'_> {
+        ProblemContext {
+            limits: &self.robot.limits,
+            default_max_duration: card.horizon_s,
+        }
+    }
+
+    fn options_context(&self, card: &ModelCard) -> OptionsContext {
+        OptionsContext {
+            max_samples: MAX_SAMPLES_PER_REQUEST,
+            max_steps: card.schedule.num_train_timesteps,
+            default_samples: self.default_samples,
+        }
     }
 }
 
@@ -202,23 +167,6 @@ impl<T> Future for AbortOnDrop<T> {
     }
 }
 
-struct InFlight<'a>(&'a AtomicUsize);
-
-impl<'a> InFlight<'a> {
-    fn new(c: &'a AtomicUsize) -> Self {
-        let n = c.fetch_add(1, Ordering::SeqCst) + 1;
-        ::metrics::gauge!("deft_requests_in_flight").set(n as f64);
-        InFlight(c)
-    }
-}
-
-impl Drop for InFlight<'_> {
-    fn drop(&mut self) {
-        let n = self.0.fetch_sub(1, Ordering::SeqCst).saturating_sub(1);
-        ::metrics::gauge!("deft_requests_in_flight").set(n as f64);
-    }
-}
-
 /// The `deft.v1.Planner` implementation.
 struct PlannerService {
     state: Arc<State>,
@@ -229,6 +177,8 @@ struct PlannerService {
 struct Call {
     id: String,
     deadline: Option<Instant>,
+    /// The request's span (the body runs in it; the engine records the request's events in it).
+    span: tracing::Span,
 }
 
 impl PlannerService {
@@ -248,12 +198,13 @@ impl PlannerService {
         let received = Instant::now();
         let state = &self.state;
         let _in_flight = InFlight::new(&state.in_flight);
+        let id = state.request_id(metadata);
+        let span = metrics::request_span(method, &id);
         let call = Call {
-            id: state.request_id(metadata),
+            id: id.clone(),
             deadline: deadline(received, metadata),
+            span: span.clone(),
         };
-        let span = tracing::info_span!("request", method, request_id = %call.id);
-        let id = call.id.clone();
         let dl = call.deadline;
         let task = AbortOnDrop(tokio::spawn(
             body(state.clone(), call).instrument(span.clone()),
@@ -312,66 +263,6 @@ impl PlannerService {
     }
 }
 
-fn problem_context<'a>(robot: &'a Robot, card: &ModelCard) -> ProblemContext<'a> {
-    ProblemContext {
-        limits: &robot.limits,
-        default_max_duration: card.horizon_s,
-    }
-}
-
-/// `problem` of a request: required, converted, violations under `problem.`.
-fn parse_problem(
-    p: Option<pb::Problem>,
-    ctx: ProblemContext<'_>,
-    v: &mut Vec<Violation>,
-) -> Option<Problem> {
-    match p {
-        None => {
-            v.push(Violation::new("problem", "is required"));
-            None
-        }
-        Some(p) => Problem::try_from((p, ctx))
-            .map_err(|e| v.extend(nest("problem")(e)))
-            .ok(),
-    }
-}
-
-fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> pb::PlanResponse {
-    let PlanOutcome {
-        found,
-        trajectory,
-        report,
-        planner,
-        samples_tried,
-        valid_samples,
-        seed,
-        timings,
-        message,
-    } = out;
-    pb::PlanResponse {
-        status: if found {
-            pb::PlanStatus::Found
-        } else {
-            pb::PlanStatus::NoValidTrajectory
-        } as i32,
-        trajectory: trajectory.as_ref().map(|t| trajectory_to_pb(t, names)),
-        report: report.as_ref().map(convert::report_to_pb),
-        planner: planner.to_string(),
-        samples_tried: samples_tried as u32,
-        seed,
-        timings: Some(pb::Timings {
-            queue_seconds: timings.queue.as_secs_f64(),
-            inference_seconds: timings.inference.as_secs_f64(),
-            postprocess_seconds: timings.postprocess.as_secs_f64(),
-            fallback_seconds: timings.fallback.as_secs_f64(),
-            total_seconds: timings.total.as_secs_f64(),
-        }),
-        request_id,
-        valid_samples: valid_samples as u32,
-        message: message.unwrap_or_default(),
-    }
-}
-
 async fn plan_body(
     state: Arc<State>,
     call: Call,
@@ -381,8 +272,16 @@ async fn plan_body(
     let card = backend.card();
     let pb::PlanRequest { problem, options } = req;
     let mut v = Vec::new();
-    let problem = parse_problem(problem, problem_context(&state.robot, card), &mut v);
-    let options = convert_options(options, &state, card, &mut v);
+    let problem = required(
+        "problem",
+        problem,
+        |p| Problem::try_from((p, state.problem_context(card))),
+        &mut v,
+    );
+    // Options are optional as a whole: their conversion applies the defaults to an absent message.
+    let options = PlanOptions::try_from((options, state.options_context(card)))
+        .map_err(|e| v.extend(convert::nest("options")(e)))
+        .ok();
     let (Some(problem), Some(mut options)) = (problem, options) else {
         return Err(ServiceError::Invalid(v));
     };
@@ -394,26 +293,12 @@ async fn plan_body(
         "plan"
     );
     let out = backend.plan(problem, options).await?;
-    metrics::record_plan(out.planner, out.found);
-    Ok(outcome_to_pb(out, &state.robot.joint_names, call.id))
-}
-
-fn convert_options(
-    o: Option<pb::PlanOptions>,
-    state: &State,
-    card: &ModelCard,
-    v: &mut Vec<Violation>,
-) -> Option<super::backend::PlanOptions> {
-    super::backend::PlanOptions::try_from((
-        o,
-        OptionsContext {
-            max_samples: MAX_SAMPLES_PER_REQUEST,
-            max_steps: card.schedule.num_train_timesteps,
-            default_samples: state.default_samples,
-        },
+    metrics::record_plan(&call.span, out.planner, out.found, &out.timings);
+    Ok(convert::outcome_to_pb(
+        out,
+        &state.robot.joint_names,
+        call.id,
     ))
-    .map_err(|e| v.extend(nest("options")(e)))
-    .ok()
 }
 
 async fn validate_body(
@@ -428,27 +313,20 @@ async fn validate_body(
         tolerances,
     } = req;
     let mut v = Vec::new();
-    let problem = parse_problem(
+    let problem = required(
+        "problem",
         problem,
-        problem_context(&state.robot, backend.card()),
+        |p| Problem::try_from((p, state.problem_context(backend.card()))),
         &mut v,
     );
-    let trajectory = match trajectory {
-        None => {
-            v.push(Violation::new("trajectory", "is required"));
-            None
-        }
-        Some(t) => Trajectory::try_from((t, state.robot.joint_names.as_slice()))
-            .map_err(|e| v.extend(nest("trajectory")(e)))
-            .ok(),
-    };
-    let tolerances = match tolerances {
-        None => Some(None),
-        Some(t) => crate::validate::Tolerances::try_from(t)
-            .map(Some)
-            .map_err(|e| v.extend(nest("tolerances")(e)))
-            .ok(),
-    };
+    let names = state.robot.joint_names.as_slice();
+    let trajectory = required(
+        "trajectory",
+        trajectory,
+        |t| Trajectory::try_from((t, names)),
+        &mut v,
+    );
+    let tolerances = optional("tolerances", tolerances, Tolerances::try_from, &mut v);
     let (Some(problem), Some(trajectory), Some(tolerances)) = (problem, trajectory, tolerances)
     else {
         return Err(ServiceError::Invalid(v));
@@ -563,10 +441,7 @@ impl RunningServer {
 
     /// Wait until the server has stopped (after a shutdown, or a failure to load the model).
     pub async fn wait(self) -> Result<(), ServeError> {
-        match self.task.await {
-            Ok(r) => r,
-            Err(e) => Err(ServeError::Transport(format!("server task: {e}"))),
-        }
+        self.task.await.unwrap_or_else(|e| Err(ServeError::Task(e)))
     }
 
     /// Shut down and wait.
@@ -577,7 +452,7 @@ impl RunningServer {
 
     /// Whether the model is loaded and warmed up and the server not draining.
     pub fn is_serving(&self) -> bool {
-        self.state.phase() == Phase::Serving
+        self.state.lifecycle.phase() == Phase::Serving
     }
 
     /// Calls being answered now.
@@ -586,25 +461,11 @@ impl RunningServer {
     }
 }
 
-fn read(path: &std::path::Path) -> Result<Vec<u8>, ServeError> {
-    std::fs::read(path).map_err(|e| ServeError::Tls(format!("cannot read {}: {e}", path.display())))
-}
-
-fn tls_config(cfg: &ServeConfig) -> Result<Option<tonic::transport::ServerTlsConfig>, ServeError> {
-    use tonic::transport::{Certificate, Identity, ServerTlsConfig};
-    let (Some(cert), Some(key)) = (&cfg.tls_cert, &cfg.tls_key) else {
-        if cfg.tls_cert.is_some() || cfg.tls_key.is_some() || cfg.tls_client_ca.is_some() {
-            return Err(ServeError::Tls(
-                "--tls-cert and --tls-key go together (and --tls-client-ca needs both)".into(),
-            ));
-        }
-        return Ok(None);
-    };
-    let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?));
-    if let Some(ca) = &cfg.tls_client_ca {
-        tls = tls.client_ca_root(Certificate::from_pem(read(ca)?));
-    }
-    Ok(Some(tls))
+async fn bind(addr: SocketAddr) -> Result<(TcpListener, SocketAddr), ServeError> {
+    let bind_err = |source| ServeError::Bind { addr, source };
+    let listener = TcpListener::bind(addr).await.map_err(bind_err)?;
+    let local = listener.local_addr().map_err(bind_err)?;
+    Ok((listener, local))
 }
 
 /// Start serving: bind, answer health checks at once, load and warm up the model in the background.
@@ -613,237 +474,45 @@ pub async fn start(
     robot: Arc<Robot>,
     loader: Loader,
 ) -> Result<RunningServer, ServeError> {
-    cfg.check().map_err(ServeError::Config)?;
-    let tls = tls_config(&cfg)?;
-    let prometheus = match cfg.metrics_listen.0 {
-        Some(_) => Some(metrics::install().map_err(ServeError::Metrics)?),
-        None => None,
-    };
-    let listener = tokio::net::TcpListener::bind(cfg.listen)
-        .await
-        .map_err(|source| ServeError::Bind {
-            addr: cfg.listen,
-            source,
-        })?;
-    let grpc_addr = listener.local_addr().map_err(|source| ServeError::Bind {
-        addr: cfg.listen,
-        source,
-    })?;
+    cfg.check()?;
+    let tls = cfg.tls()?;
+    let prometheus = cfg
+        .metrics_listen
+        .0
+        .map(|_| metrics::install())
+        .transpose()?;
+    let (listener, grpc_addr) = bind(cfg.listen).await?;
     let metrics_listener = match cfg.metrics_listen.0 {
-        Some(addr) => Some(
-            tokio::net::TcpListener::bind(addr)
-                .await
-                .map_err(|source| ServeError::Bind { addr, source })?,
-        ),
+        Some(addr) => Some(bind(addr).await?),
         None => None,
     };
-    let metrics_addr = match &metrics_listener {
-        Some(l) => Some(l.local_addr().map_err(|source| ServeError::Bind {
-            addr: grpc_addr,
-            source,
-        })?),
-        None => None,
-    };
-
-    let (health, health_service) = Health::new().await;
+    let metrics_addr = metrics_listener.as_ref().map(|(_, a)| *a);
+    let (lifecycle, health) = Lifecycle::new().await;
     let state = Arc::new(State {
-        robot: robot.clone(),
+        robot,
         backend: OnceLock::new(),
-        phase: AtomicU8::new(PHASE_STARTING),
+        lifecycle,
         in_flight: AtomicUsize::new(0),
         next_id: AtomicU64::new(0),
         id_prefix: rand::random(),
         default_samples: cfg.default_samples,
     });
-    ::metrics::gauge!("deft_ready").set(0.0);
-
-    let reflection_v1 = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| ServeError::Transport(format!("reflection: {e}")))?;
-    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1alpha()
-        .map_err(|e| ServeError::Transport(format!("reflection: {e}")))?;
-    let planner = pb::planner_server::PlannerServer::new(PlannerService {
-        state: state.clone(),
-    })
-    .max_decoding_message_size(cfg.max_message_bytes)
-    .max_encoding_message_size(cfg.max_message_bytes);
-
-    let mut builder = tonic::transport::Server::builder().tcp_nodelay(true);
-    if let Some(tls) = tls {
-        builder = builder
-            .tls_config(tls)
-            .map_err(|e| ServeError::Tls(e.to_string()))?;
-    }
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
 
-    // The gRPC server stops accepting once the shutdown future resolves; it first flips health and
-    // the phase, so that health watchers see NOT_SERVING and late calls get UNAVAILABLE.
-    let drain_signal = {
-        let mut rx = shutdown_rx.clone();
-        let state = state.clone();
-        let health = health.clone();
-        async move {
-            let _ = rx.wait_for(|v| *v).await;
-            state.phase.store(PHASE_DRAINING, Ordering::SeqCst);
-            ::metrics::gauge!("deft_ready").set(0.0);
-            health.set(Phase::Draining).await;
-            tracing::info!(
-                in_flight = state.in_flight.load(Ordering::SeqCst),
-                "draining: refusing new calls, finishing the ones in flight"
-            );
-        }
-    };
-    let grpc = builder
-        .add_service(health_service)
-        .add_service(reflection_v1)
-        .add_service(reflection_v1alpha)
-        .add_service(planner)
-        .serve_with_incoming_shutdown(
+    let grpc = tokio::spawn(
+        grpc_router(&cfg, tls, health, state.clone())?.serve_with_incoming_shutdown(
             tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
-            drain_signal,
-        );
-    let mut grpc = tokio::spawn(grpc);
-
-    // Metrics endpoint.
-    let metrics_task = match (metrics_listener, prometheus) {
-        (Some(l), Some(handle)) => {
-            let state = state.clone();
-            let app = axum::Router::new().route(
-                "/metrics",
-                axum::routing::get(move || {
-                    let handle = handle.clone();
-                    let state = state.clone();
-                    async move {
-                        if let Some(b) = state.backend.get() {
-                            let s = b.engine().stats();
-                            ::metrics::gauge!("deft_engine_active_samples")
-                                .set(s.active_samples.load(Ordering::Relaxed) as f64);
-                            ::metrics::gauge!("deft_engine_dropped_requests")
-                                .set(s.dropped.load(Ordering::Relaxed) as f64);
-                            ::metrics::gauge!("deft_engine_batches")
-                                .set(s.batches.load(Ordering::Relaxed) as f64);
-                        }
-                        handle.run_upkeep();
-                        (
-                            [(
-                                axum::http::header::CONTENT_TYPE,
-                                "text/plain; version=0.0.4; charset=utf-8",
-                            )],
-                            handle.render(),
-                        )
-                    }
-                }),
-            );
-            let mut rx = shutdown_rx.clone();
-            Some(tokio::spawn(async move {
-                axum::serve(l, app)
-                    .with_graceful_shutdown(async move {
-                        let _ = rx.wait_for(|v| *v).await;
-                    })
-                    .await
-            }))
-        }
-        _ => None,
-    };
-
-    // Load and warm up; SERVING after.
-    let loading = {
-        let state = state.clone();
-        let health = health.clone();
-        let shutdown_tx = shutdown_tx.clone();
-        tokio::spawn(async move {
-            let t0 = Instant::now();
-            let loaded = tokio::task::spawn_blocking(loader)
-                .await
-                .map_err(|e| ServeError::Load(format!("loader task: {e}")))?
-                .map_err(ServeError::Load);
-            let loaded = match loaded {
-                Ok(l) => l,
-                Err(e) => {
-                    tracing::error!(error = %e, "cannot load the model; stopping");
-                    let _ = shutdown_tx.send(true);
-                    return Err(e);
-                }
-            };
-            let Loaded { engine, card } = loaded;
-            tracing::info!(model = %card.name, horizon = card.horizon, steps = engine.sampler().steps(), max_batch = engine.config().max_batch, load_ms = t0.elapsed().as_secs_f64() * 1e3, "model loaded");
-            let backend = Arc::new(Backend::new(robot, engine, Arc::new(card)));
-            match backend.warm_up(Duration::from_secs(120)).await {
-                Ok(d) => tracing::info!(warmup_ms = d.as_secs_f64() * 1e3, "warm-up done"),
-                Err(e) => {
-                    tracing::error!(error = %e, "warm-up failed; stopping");
-                    let _ = shutdown_tx.send(true);
-                    return Err(ServeError::WarmUp(e.to_string()));
-                }
-            }
-            let _ = state.backend.set(backend);
-            // Do not flip back to SERVING if a shutdown began meanwhile.
-            if state
-                .phase
-                .compare_exchange(
-                    PHASE_STARTING,
-                    PHASE_SERVING,
-                    Ordering::SeqCst,
-                    Ordering::SeqCst,
-                )
-                .is_ok()
-            {
-                health.set(Phase::Serving).await;
-                ::metrics::gauge!("deft_ready").set(1.0);
-                tracing::info!("SERVING");
-            }
-            Ok(())
-        })
-    };
-
+            drain_signal(state.clone(), shutdown_rx.clone()),
+        ),
+    );
+    let metrics_task = metrics_listener.zip(prometheus).map(|((l, _), handle)| {
+        let s = state.clone();
+        let engine = move || s.backend.get().map(|b| b.engine().clone());
+        metrics::spawn_endpoint(l, handle, engine, shutdown_rx.clone())
+    });
+    let loading = tokio::spawn(load_and_warm_up(state.clone(), loader, shutdown_tx.clone()));
     let drain = Duration::from_secs_f64(cfg.drain_seconds);
-    let task = {
-        let mut rx = shutdown_rx;
-        tokio::spawn(async move {
-            let served = tokio::select! {
-                r = &mut grpc => Some(r),
-                _ = rx.wait_for(|v| *v) => None,
-            };
-            let served = match served {
-                Some(r) => r,
-                None => match tokio::time::timeout(drain, &mut grpc).await {
-                    Ok(r) => r,
-                    Err(_) => {
-                        tracing::warn!(
-                            grace_s = drain.as_secs_f64(),
-                            "grace period over; closing the calls still in flight"
-                        );
-                        grpc.abort();
-                        Ok(Ok(()))
-                    }
-                },
-            };
-            if let Some(m) = metrics_task {
-                m.abort();
-            }
-            // A loading failure is the reason for the stop: report it.
-            if loading.is_finished() {
-                if let Ok(Err(e)) = loading.await {
-                    return Err(e);
-                }
-            } else {
-                loading.abort();
-            }
-            match served {
-                Ok(Ok(())) => {
-                    tracing::info!("stopped");
-                    Ok(())
-                }
-                Ok(Err(e)) => Err(ServeError::Transport(e.to_string())),
-                Err(e) => Err(ServeError::Transport(format!("server task: {e}"))),
-            }
-        })
-    };
+    let task = tokio::spawn(supervise(grpc, metrics_task, loading, shutdown_rx, drain));
     Ok(RunningServer {
         grpc_addr,
         metrics_addr,
@@ -851,6 +520,130 @@ pub async fn start(
         task,
         state,
     })
+}
+
+/// The gRPC services: health, reflection (v1 and v1alpha) and the planner, with the message size
+/// limits and TLS.
+fn grpc_router<H: tonic_health::pb::health_server::Health>(
+    cfg: &ServeConfig,
+    tls: Option<tonic::transport::ServerTlsConfig>,
+    health: tonic_health::pb::health_server::HealthServer<H>,
+    state: Arc<State>,
+) -> Result<tonic::transport::server::Router, ServeError> {
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let planner = pb::planner_server::PlannerServer::new(PlannerService { state })
+        .max_decoding_message_size(cfg.max_message_bytes)
+        .max_encoding_message_size(cfg.max_message_bytes);
+    let mut builder = tonic::transport::Server::builder().tcp_nodelay(true);
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls).map_err(TlsError::from)?;
+    }
+    Ok(builder
+        .add_service(health)
+        .add_service(reflection().build_v1()?)
+        .add_service(reflection().build_v1alpha()?)
+        .add_service(planner))
+}
+
+/// Resolves when a shutdown begins, after turning the lifecycle to draining (health NOT_SERVING, late
+/// calls UNAVAILABLE); the gRPC server then stops accepting connections.
+async fn drain_signal(state: Arc<State>, mut shutdown: watch::Receiver<bool>) {
+    let _ = shutdown.wait_for(|v| *v).await;
+    state.lifecycle.drain().await;
+    tracing::info!(
+        in_flight = state.in_flight.load(Ordering::SeqCst),
+        "draining: refusing new calls, finishing the ones in flight"
+    );
+}
+
+/// Load the model (on a blocking thread), warm it up, then SERVING. A failure stops the server and is
+/// its reason.
+async fn load_and_warm_up(
+    state: Arc<State>,
+    loader: Loader,
+    shutdown: watch::Sender<bool>,
+) -> Result<(), ServeError> {
+    let stop = |e: ServeError, what: &str| {
+        tracing::error!(error = %e, "{what}; stopping");
+        let _ = shutdown.send(true);
+        Err(e)
+    };
+    let t0 = Instant::now();
+    let Loaded { engine, card } = match tokio::task::spawn_blocking(loader).await {
+        Ok(Ok(l)) => l,
+        Ok(Err(e)) => return stop(e.into(), "cannot load the model"),
+        Err(e) => return stop(ServeError::LoaderTask(e), "cannot load the model"),
+    };
+    tracing::info!(
+        model = %card.name,
+        horizon = card.horizon,
+        steps = engine.sampler().steps(),
+        max_batch = engine.config().max_batch,
+        load_ms = t0.elapsed().as_secs_f64() * 1e3,
+        "model loaded"
+    );
+    let backend = Arc::new(Backend::new(state.robot.clone(), engine, Arc::new(card)));
+    match backend.warm_up(Duration::from_secs(120)).await {
+        Ok(d) => tracing::info!(warmup_ms = d.as_secs_f64() * 1e3, "warm-up done"),
+        Err(e) => return stop(ServeError::WarmUp(e), "warm-up failed"),
+    }
+    let _ = state.backend.set(backend);
+    // Not SERVING if a shutdown began meanwhile.
+    if state.lifecycle.serve().await {
+        tracing::info!("SERVING");
+    }
+    Ok(())
+}
+
+/// Wait for the gRPC server to end (or, after a shutdown began, at most the grace period), then
+/// stop the metrics endpoint and report why the server stopped: a loading failure first.
+async fn supervise(
+    mut grpc: JoinHandle<Result<(), tonic::transport::Error>>,
+    metrics_task: Option<JoinHandle<std::io::Result<()>>>,
+    loading: JoinHandle<Result<(), ServeError>>,
+    mut shutdown: watch::Receiver<bool>,
+    drain: Duration,
+) -> Result<(), ServeError> {
+    let served = tokio::select! {
+        r = &mut grpc => Some(r),
+        _ = shutdown.wait_for(|v| *v) => None,
+    };
+    let served = match served {
+        Some(r) => r,
+        None => match tokio::time::timeout(drain, &mut grpc).await {
+            Ok(r) => r,
+            Err(_) => {
+                tracing::warn!(
+                    grace_s = drain.as_secs_f64(),
+                    "grace period over; closing the calls still in flight"
+                );
+                grpc.abort();
+                Ok(Ok(()))
+            }
+        },
+    };
+    if let Some(m) = metrics_task {
+        m.abort();
+    }
+    if loading.is_finished() {
+        if let Ok(Err(e)) = loading.await {
+            return Err(e);
+        }
+    } else {
+        loading.abort();
+    }
+    match served {
+        Ok(Ok(())) => {
+            tracing::info!("stopped");
+            Ok(())
+        }
+        Ok(Err(e)) => Err(ServeError::Transport(e)),
+        Err(e) => Err(ServeError::Task(e)),
+    }
 }
 
 #[cfg(test)]

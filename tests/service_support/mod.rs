@@ -9,7 +9,7 @@ use deft::diffusion::{
 };
 use deft::service::pb;
 use deft::service::pb::planner_client::PlannerClient;
-use deft::service::{Loaded, Loader, RunningServer, ServeConfig};
+use deft::service::{LoadError, Loaded, Loader, RunningServer, ServeConfig};
 use deft::{Embodiment, Robot};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -39,8 +39,11 @@ pub fn ort_loader(
     let slot = Arc::new(std::sync::Mutex::new(None));
     let s = slot.clone();
     let loader: Loader = Box::new(move || {
-        let card = ModelCard::load(&card_path(), &robot).map_err(|e| e.to_string())?;
-        let d = OrtDenoiser::load(&card, &OrtOptions::default()).map_err(|e| e.to_string())?;
+        let card = ModelCard::load(&card_path(), &robot).map_err(|source| LoadError::Card {
+            path: card_path(),
+            source,
+        })?;
+        let d = OrtDenoiser::load(&card, &OrtOptions::default())?;
         let sampler = Sampler::from_card(&card, None, None)?;
         let engine = Engine::start(
             Box::new(d),
@@ -49,8 +52,7 @@ pub fn ort_loader(
                 max_batch,
                 queue_capacity: queue,
             },
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         *s.lock().unwrap() = Some(engine.clone());
         Ok(Loaded { engine, card })
     });
@@ -93,14 +95,17 @@ pub fn slow_loader(
     let calls = Arc::new(AtomicUsize::new(0));
     let (s, c) = (slot.clone(), calls.clone());
     let loader: Loader = Box::new(move || {
-        let card = ModelCard::load(&card_path(), &robot).map_err(|e| e.to_string())?;
+        let card = ModelCard::load(&card_path(), &robot).map_err(|source| LoadError::Card {
+            path: card_path(),
+            source,
+        })?;
         let sampler = Sampler::from_card(&card, Some(steps), None)?;
         let d = Slow {
             delay,
             horizon: card.horizon,
             calls: c,
         };
-        let engine = Engine::start(Box::new(d), sampler, config).map_err(|e| e.to_string())?;
+        let engine = Engine::start(Box::new(d), sampler, config)?;
         *s.lock().unwrap() = Some(engine.clone());
         Ok(Loaded { engine, card })
     });
