@@ -93,6 +93,16 @@ async fn metrics_parse_and_move_with_traffic() {
     );
     assert!(get(&after, "deft_batch_size_count", &[]) > batches_before);
     assert_eq!(prom_value(&after, "deft_ready", &[]), Some(1.0));
+    // Each answered Plan's stage timings, recorded once per request.
+    for stage in ["queue", "inference", "postprocess", "fallback", "total"] {
+        let count =
+            |m: &[PromSample]| get(m, "deft_plan_duration_seconds_count", &[("stage", stage)]);
+        assert_eq!(count(&after) - count(&before), 3.0, "{stage}");
+    }
+    // Every name the crate records is exported (the literals in this test pin their spelling).
+    for name in deft::telemetry::ALL {
+        assert!(text.contains(&format!("# TYPE {name} ")), "{name} missing");
+    }
     // Every documented family is there, histograms with buckets.
     for h in [
         "deft_request_duration_seconds",

@@ -95,6 +95,68 @@ pub struct EngineStats {
 
 /// A handle to the engine thread. Cheap to clone; the thread ends when every handle is dropped and
 /// the work in flight is answered.
+///
+/// # Examples
+///
+/// One request of three samples through an engine whose denoiser predicts its input back (a
+/// stand-in for the ONNX model, so that the example runs in milliseconds): every sample is answered,
+/// with the request's endpoints, and the same seed gives the same samples.
+///
+/// ```
+/// use deft::diffusion::sampler::SampleRequest;
+/// use deft::diffusion::{
+///     Denoiser, DenoiserBatch, DenoiserError, Engine, EngineConfig, EngineRequest, ModelCard,
+///     Sampler,
+/// };
+/// use deft::{Embodiment, Robot, Task};
+///
+/// struct Echo(usize);
+///
+/// impl Denoiser for Echo {
+///     fn denoise(&mut self, b: &DenoiserBatch<'_>) -> Result<Vec<f32>, DenoiserError> {
+///         Ok(b.sample.to_vec())
+///     }
+///     fn horizon(&self) -> usize {
+///         self.0
+///     }
+///     fn channels(&self) -> usize {
+///         14
+///     }
+/// }
+///
+/// let robot = Robot::panda()?;
+/// let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+///     .join("tests/fixtures/tiny-denoiser.json");
+/// let card = ModelCard::load(&fixture, &robot)?;
+/// let sampler = Sampler::from_card(&card, Some(5), None)?;
+/// let engine = Engine::start(Box::new(Echo(card.horizon)), sampler, EngineConfig::default())?;
+///
+/// let (start, goal) = ([0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.0], [0.3, 0.2, 0.3, -1.5, 0.2, 2.0, 0.4]);
+/// let request = |seed| EngineRequest {
+///     request: SampleRequest {
+///         start,
+///         goal,
+///         embodiment: Embodiment::nominal(&robot.limits),
+///         task: Task::Unconstrained,
+///     },
+///     samples: 3,
+///     seed,
+///     deadline: None,
+///     span: tracing::Span::none(),
+/// };
+/// let out = engine.sample_blocking(request(7))?;
+/// assert_eq!(out.trajectories.len(), 3);
+/// for t in &out.trajectories {
+///     assert_eq!(t.positions.len(), card.horizon);
+///     let (first, last) = (t.positions[0], t.positions[card.horizon - 1]);
+///     for j in 0..7 {
+///         assert!((first[j] - start[j]).abs() < 1e-5 && (last[j] - goal[j]).abs() < 1e-5);
+///     }
+/// }
+/// let again = engine.sample_blocking(request(7))?;
+/// assert_eq!(again.trajectories[2].positions, out.trajectories[2].positions);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Clone)]
 pub struct Engine {
     tx: mpsc::Sender<Job>,
