@@ -233,3 +233,67 @@ where
             .await
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+    use tracing::field::{Field, Visit};
+    use tracing_subscriber::layer::{Context, Layer, SubscriberExt};
+    use tracing_subscriber::registry::LookupSpan;
+
+    /// The fields recorded into spans after their creation: (field, value).
+    #[derive(Clone, Default)]
+    struct Recorded(Arc<Mutex<Vec<(String, String)>>>);
+
+    impl Visit for Recorded {
+        fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
+            if let Ok(mut v) = self.0.lock() {
+                v.push((field.name().to_string(), format!("{value:?}")));
+            }
+        }
+    }
+
+    impl<S: tracing::Subscriber + for<'a> LookupSpan<'a>> Layer<S> for Recorded {
+        fn on_record(
+            &self,
+            _: &tracing::span::Id,
+            values: &tracing::span::Record<'_>,
+            _: Context<'_, S>,
+        ) {
+            values.record(&mut self.clone());
+        }
+    }
+
+    #[test]
+    fn record_plan_fills_the_request_spans_fields() {
+        let recorded = Recorded::default();
+        let subscriber = tracing_subscriber::registry().with(recorded.clone());
+        tracing::subscriber::with_default(subscriber, || {
+            let span = request_span("Plan", "abc");
+            let ms = Duration::from_millis;
+            let timings = Timings {
+                queue: ms(1),
+                inference: ms(20),
+                postprocess: ms(3),
+                fallback: ms(0),
+                total: ms(25),
+                mean_batch: 2.0,
+            };
+            record_plan(&span, "deft", false, &timings);
+        });
+        let got = recorded.0.lock().unwrap().clone();
+        let value = |f: &str| {
+            got.iter()
+                .find(|(k, _)| k == f)
+                .map(|(_, v)| v.clone())
+                .unwrap_or_else(|| panic!("{f} not recorded: {got:?}"))
+        };
+        assert_eq!(value("planner"), "\"deft\"");
+        assert_eq!(value("result"), "\"no_valid_trajectory\"");
+        assert_eq!(value("inference_s"), "0.02");
+        assert_eq!(value("total_s"), "0.025");
+        assert_eq!(value("fallback_s"), "0.0");
+        assert_eq!(got.len(), 7, "{got:?}");
+    }
+}
