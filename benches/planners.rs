@@ -7,8 +7,8 @@
 //! per-problem medians. `cargo bench --bench planners`.
 
 use criterion::{Criterion, criterion_group};
+use deft::classical::{CartesianConfig, RrtConfig, cartesian, distance, path_length, rrt_connect};
 use deft::data::{self, GenConfig, TaskSelection};
-use deft::plan::{CartesianConfig, RrtConfig, cartesian, distance, path_length, rrt_connect};
 use deft::sampling::{self, PairConfig};
 use deft::{Embodiment, Joints, Robot};
 use std::hint::black_box;
@@ -97,7 +97,7 @@ fn rrt_summary() {
     });
     // The search alone (no smoothing), and the path length against the straight distance.
     let raw = RrtConfig {
-        shortcut: deft::plan::ShortcutConfig {
+        shortcut: deft::classical::ShortcutConfig {
             greedy: false,
             iterations: 0,
             patience: 0,

@@ -15,15 +15,13 @@
 //! - [`planner`]: what a Plan request runs (DEFT best-of-N, post-processing, validation, fallback);
 //! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
 
+pub mod classical;
 pub mod data;
 pub mod diffusion;
 pub mod embodiment;
 pub mod eval;
-pub mod plan;
-pub mod planner;
-pub mod postprocess;
+pub mod planning;
 pub mod problem;
-pub mod refine;
 pub mod robot;
 pub mod sampling;
 pub mod service;

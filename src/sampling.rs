@@ -19,9 +19,9 @@
 //!   (default 5 %–95 %); with probability `one_sided_share` (default 0.25) the range is one-sided,
 //!   [0, f·v] or [−f·v, 0] with equal probability, otherwise [−f·v, f·v].
 
+use crate::classical::ik::{self, IkConfig};
+use crate::classical::{Direction, directions, segment_interior_free};
 use crate::embodiment::{Embodiment, JointFailure};
-use crate::plan::ik::{self, IkConfig};
-use crate::plan::{Direction, directions, segment_interior_free};
 use crate::robot::{DOF, Joints, NominalLimits, Robot};
 use crate::trajectory::Trajectory;
 use rand::{Rng, RngExt, SeedableRng};
@@ -247,7 +247,7 @@ impl Default for PairConfig {
         PairConfig {
             max_configuration_tries: 1000,
             max_pair_tries: 200,
-            resolution: crate::plan::DEFAULT_RESOLUTION,
+            resolution: crate::classical::DEFAULT_RESOLUTION,
             height: (0.1, 0.7),
             radius: (0.3, 0.75),
             length: (0.1, 0.5),
@@ -663,7 +663,7 @@ mod tests {
             assert!(e.contains(&p.start, 0.0) && e.contains(&p.goal, 0.0));
             assert!(robot.is_collision_free(&p.start) && robot.is_collision_free(&p.goal));
             assert!(direction_consistent(&e, &p.start, &p.goal));
-            crate::plan::check_problem(&robot, &e, &p.start, &p.goal).unwrap();
+            crate::classical::check_problem(&robot, &e, &p.start, &p.goal).unwrap();
         }
     }
 

@@ -1,10 +1,10 @@
 //! `deft eval`'s problems: the same seed gives the same conditions and pairs, a pair seed alone
 //! regenerates its condition and pair, shards partition the conditions, presets load and validate.
 
+use deft::classical::BaselineConfig;
 use deft::eval::draw::{self, shard_range, task_of_pair};
 use deft::eval::presets;
 use deft::eval::runner::{EvalConfig, Source};
-use deft::plan::BaselineConfig;
 use deft::sampling::{FailureDistribution, PairConfig};
 use deft::validate::Validator;
 use deft::{Problem, Robot, Task};
@@ -85,7 +85,7 @@ fn pairs_are_valid_problems_of_their_condition() {
         for p in &d.pairs {
             let e = c.embodiment();
             assert!(e.contains(&p.start, 1e-9) && e.contains(&p.goal, 1e-9));
-            deft::plan::check_problem(&robot, e, &p.start, &p.goal).unwrap();
+            deft::classical::check_problem(&robot, e, &p.start, &p.goal).unwrap();
             Problem::new(p.start, p.goal, *e, p.task, 5.0).unwrap();
             if p.task == Task::Constrained {
                 constrained += 1;
@@ -204,7 +204,7 @@ fn every_preset_gives_pairs_the_baseline_can_plan_and_the_validator_checks() {
                 assert!(p.goal[5] >= p.start[5], "J6 may only turn up");
             }
             if let Ok(plan) =
-                deft::plan::plan_baseline(&robot, &problem, &BaselineConfig::default())
+                deft::classical::plan_baseline(&robot, &problem, &BaselineConfig::default())
             {
                 solved += v.validate(&problem, &plan.trajectory).valid as usize;
             }

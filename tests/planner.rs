@@ -2,7 +2,7 @@
 //! and validated, falling back to the classical planner; classical planners alone; input errors.
 
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft::planner::{PlanError, PlanOptions, Planner, PlannerChoice};
+use deft::planning::{PlanError, PlanOptions, Planner, PlannerChoice};
 use deft::validate::Validator;
 use deft::{Embodiment, JointFailure, Problem, Robot, Task};
 use std::path::Path;
@@ -178,7 +178,7 @@ fn a_start_in_self_collision_is_the_callers_error() {
 #[test]
 fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
     use deft::eval::draw::{draw_condition, draw_pairs};
-    use deft::postprocess::PostOptions;
+    use deft::planning::postprocess::PostOptions;
     use deft::sampling::{FailureDistribution, PairConfig};
     let robot = Robot::panda().unwrap();
     let c = draw_condition(&robot.limits, &FailureDistribution::default(), 1, 39);

@@ -8,7 +8,7 @@ use deft::eval::draw::Shard;
 use deft::eval::runner::{self, EvalConfig, Models, Progress, Source};
 use deft::eval::trial::{self, EvalPlanner, FIXED_S, SCALED_S, Trial};
 use deft::eval::{describe_distribution, ood, presets};
-use deft::planner::Planner;
+use deft::planning::Planner;
 use deft::sampling::{FailureDistribution, PairConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::Write;

@@ -3,7 +3,7 @@
 
 use super::validate::{ProblemArgs, problem_from};
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft::planner::{PlanError, PlanOptions, Planner, PlannerChoice};
+use deft::planning::{PlanError, PlanOptions, Planner, PlannerChoice};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;

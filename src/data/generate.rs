@@ -6,8 +6,10 @@
 //! Everything is a function of `(config, task, seed)`: [`generate_sample`] regenerates any stored sample
 //! alone.
 
+use crate::classical::{
+    self, BaselineConfig, BaselineError, CartesianConfig, PlanError, RrtConfig,
+};
 use crate::embodiment::Embodiment;
-use crate::plan::{self, BaselineConfig, BaselineError, CartesianConfig, PlanError, RrtConfig};
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};
 use crate::sampling::{
@@ -268,7 +270,7 @@ pub fn draft_sample(
         waypoints: config.horizon,
         max_blend: config.max_blend,
     };
-    let trajectory = match plan::plan_baseline(robot, &problem, &baseline) {
+    let trajectory = match classical::plan_baseline(robot, &problem, &baseline) {
         Ok(b) => b.trajectory,
         Err(BaselineError::Plan(e)) => return Err(e.into()),
         Err(BaselineError::Timing(e)) => return Err(e.into()),
@@ -284,7 +286,7 @@ pub fn draft_sample(
     );
     let straight_invalid = !(robot.is_collision_free(&start)
         && robot.is_collision_free(&goal)
-        && plan::segment_interior_free(robot, &start, &goal, plan::DEFAULT_RESOLUTION));
+        && classical::segment_interior_free(robot, &start, &goal, classical::DEFAULT_RESOLUTION));
     Ok(Sample {
         task,
         seed,

@@ -32,11 +32,11 @@ use super::draw::{self, Condition, ConditionPairs, Pair, Shard, Skipped};
 use super::ood::{OodClassifier, OodScore, normalize_xi};
 use super::presets::Preset;
 use super::trial::{EvalPlanner, FIXED_S, NO_TRAJECTORY, SCALED_S, Trial};
+use crate::classical::cartesian::{self, CartesianConfig};
+use crate::classical::{self, BaselineConfig, RrtConfig};
 use crate::embodiment::Embodiment;
-use crate::plan::cartesian::{self, CartesianConfig};
-use crate::plan::{self, BaselineConfig, RrtConfig};
-use crate::planner::{PlanError as ServiceError, PlanOptions, Planner, PlannerChoice};
-use crate::postprocess::{PostOptions, postprocess};
+use crate::planning::postprocess::{PostOptions, postprocess};
+use crate::planning::{PlanError as ServiceError, PlanOptions, Planner, PlannerChoice};
 use crate::problem::{Problem, ProblemError, Task};
 use crate::robot::Robot;
 use crate::sampling::{FailureDistribution, PairConfig, derive_seed};
@@ -307,7 +307,9 @@ fn classical(
                 },
                 ..BaselineConfig::default()
             };
-            plan::plan_baseline(robot, p5, &cfg).ok().map(|p| p.path)
+            classical::plan_baseline(robot, p5, &cfg)
+                .ok()
+                .map(|p| p.path)
         }
         (_, Task::Unconstrained) => Some(vec![pair.start, pair.goal]),
         (_, Task::Constrained) => cartesian::plan(
@@ -348,7 +350,7 @@ fn classical(
 fn oracle_configs() -> Vec<CartesianConfig> {
     let base = CartesianConfig::default();
     let ik200 = |null_gain: f64| CartesianConfig {
-        ik: crate::plan::IkConfig {
+        ik: crate::classical::IkConfig {
             max_iterations: 200,
             null_gain,
             ..base.ik

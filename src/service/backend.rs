@@ -1,10 +1,10 @@
 //! The seam between the handlers and the planning stack: the request-level facade
-//! [`crate::planner::Planner`] (DEFT best-of-N with post-processing and validation, fallback) and the
+//! [`crate::planning::Planner`] (DEFT best-of-N with post-processing and validation, fallback) and the
 //! validator, plus what the service adds around them (the `steps` option, warm-up).
 
 use super::error::{ServiceError, Violation};
 use crate::diffusion::{Engine, ModelCard};
-use crate::planner::{self, PlanError, Planner};
+use crate::planning::{self, PlanError, Planner};
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
@@ -12,7 +12,7 @@ use crate::validate::Tolerances;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub use crate::planner::{PlanOutcome, PlannerChoice, Timings};
+pub use crate::planning::{PlanOutcome, PlannerChoice, Timings};
 pub use crate::validate::Report;
 
 /// A Plan request's options as the service parses them: the planner's options plus `steps`.
@@ -98,7 +98,7 @@ impl Backend {
             .planner
             .plan(
                 problem,
-                planner::PlanOptions {
+                planning::PlanOptions {
                     samples,
                     seed,
                     refine,

@@ -5,8 +5,8 @@
 //! Hand-written rather than calling an optimizer crate: it is a few lines of DLS over the 6×7 Jacobian
 //! we already have, runs per waypoint in microseconds, and must honour ξ's box exactly.
 
+use crate::classical::ik;
 use crate::embodiment::Embodiment;
-use crate::plan::ik;
 use crate::robot::{DOF, Joints, Robot};
 use nalgebra::{Matrix3, OMatrix, U6, U7, Vector3, Vector6};
 

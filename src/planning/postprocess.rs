@@ -3,8 +3,8 @@
 //! constrained waypoints optionally refined onto the task geometry, then time-optimal retiming within
 //! `max_duration` with some slack kept when there is time to spare.
 
+use crate::planning::refine::{RefineOptions, refine_constrained};
 use crate::problem::{Problem, Task};
-use crate::refine::{RefineOptions, refine_constrained};
 use crate::robot::{Joints, Robot};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::{self, RetimeOptions, TimingError};
@@ -15,7 +15,8 @@ const TIGHTER_BLENDS: [f64; 3] = [0.1, 0.03, 0.0];
 /// Whether the trajectory's waypoints and the motions between them are free of self-collision and
 /// the floor, checked as the validator does (at most 0.05 rad apart).
 fn trajectory_is_collision_free(robot: &Robot, t: &Trajectory) -> bool {
-    crate::plan::path_collision(robot, &t.positions, crate::plan::DEFAULT_RESOLUTION).is_none()
+    crate::classical::path_collision(robot, &t.positions, crate::classical::DEFAULT_RESOLUTION)
+        .is_none()
 }
 
 /// Post-processing choices.
@@ -72,11 +73,11 @@ pub fn postprocess(
         use rand::SeedableRng;
         // Seeded and deterministic: the same sample gives the same trajectory.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        path = crate::plan::shortcut::shortcut(
+        path = crate::classical::shortcut::shortcut(
             robot,
             &path,
-            crate::plan::DEFAULT_RESOLUTION,
-            &crate::plan::shortcut::ShortcutConfig::default(),
+            crate::classical::DEFAULT_RESOLUTION,
+            &crate::classical::shortcut::ShortcutConfig::default(),
             &mut rng,
         );
         timing::project_one_sided(&mut path, e);

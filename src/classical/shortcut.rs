@@ -177,7 +177,7 @@ fn dedup(path: &[Joints]) -> Vec<Joints> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::{path_collision, path_length};
+    use crate::classical::{path_collision, path_length};
     use rand::SeedableRng;
 
     #[test]

@@ -235,7 +235,7 @@ impl Search<'_> {
 /// Plan a collision-free joint-space path from `start` to `goal` inside ξ.
 ///
 /// ```
-/// use deft::{Embodiment, Robot, plan::{rrt_connect, RrtConfig}};
+/// use deft::{Embodiment, Robot, classical::{rrt_connect, RrtConfig}};
 /// let robot = Robot::panda().unwrap();
 /// let xi = Embodiment::nominal(&robot.limits);
 /// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
@@ -389,8 +389,8 @@ fn check_config(c: &RrtConfig) -> Result<(), PlanError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::classical::path_collision;
     use crate::embodiment::JointFailure;
-    use crate::plan::path_collision;
     use rand::RngExt;
 
     /// Random collision-free pairs inside ξ whose straight segment collides.

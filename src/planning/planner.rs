@@ -2,11 +2,11 @@
 //! engine, each post-processed and validated; the best valid one is returned with its report; when
 //! none is valid and the request allows it, the classical planner runs under ξ.
 
+use crate::classical::cartesian::{self, CartesianConfig};
+use crate::classical::rrt_connect::{self, RrtConfig};
 use crate::diffusion::sampler::SampleRequest;
 use crate::diffusion::{Engine, EngineError, EngineRequest};
-use crate::plan::cartesian::{self, CartesianConfig};
-use crate::plan::rrt_connect::{self, RrtConfig};
-use crate::postprocess::{PostOptions, postprocess};
+use crate::planning::postprocess::{PostOptions, postprocess};
 use crate::problem::{Problem, Task};
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
@@ -437,9 +437,9 @@ impl Planner {
 }
 
 /// The planners' input errors (a start in collision, say) are the caller's: (field, reason).
-fn input_error(err: &crate::plan::PlanError) -> Option<(String, String)> {
-    use crate::plan::PlanError as E;
-    let endpoint = |w: &crate::plan::Endpoint| format!("{w}");
+fn input_error(err: &crate::classical::PlanError) -> Option<(String, String)> {
+    use crate::classical::PlanError as E;
+    let endpoint = |w: &crate::classical::Endpoint| format!("{w}");
     match err {
         E::SelfCollision { which, .. } | E::BelowFloor { which, .. } => {
             Some((endpoint(which), err.to_string()))

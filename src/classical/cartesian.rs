@@ -73,7 +73,7 @@ pub struct CartesianPlan {
 /// Plan with `config.waypoints` waypoints evenly spaced along the segment.
 ///
 /// ```
-/// use deft::{Embodiment, Robot, plan::{cartesian, CartesianConfig, ik}};
+/// use deft::{Embodiment, Robot, classical::{cartesian, CartesianConfig, ik}};
 /// let robot = Robot::panda().unwrap();
 /// let xi = Embodiment::nominal(&robot.limits);
 /// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
@@ -230,8 +230,8 @@ fn check_fractions(f: &[f64]) -> Result<(), PlanError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::classical::ik::{solve_level, yaw_of};
     use crate::embodiment::JointFailure;
-    use crate::plan::ik::{solve_level, yaw_of};
     use std::f64::consts::PI;
 
     const READY: Joints = [
@@ -398,7 +398,7 @@ mod tests {
         assert!(matches!(
             plan(&r, &boxed, &READY, &g, &CartesianConfig::default()).unwrap_err(),
             PlanError::OutsideRange {
-                which: crate::plan::Endpoint::Goal,
+                which: crate::classical::Endpoint::Goal,
                 joint: 1,
                 ..
             }
