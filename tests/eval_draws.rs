@@ -4,7 +4,7 @@
 use deft::classical::BaselineConfig;
 use deft::eval::draw::{self, shard_range, task_of_pair};
 use deft::eval::presets;
-use deft::eval::runner::{EvalConfig, Source};
+use deft::eval::runner::{ConditionSource, EvalConfig};
 use deft::sampling::{FailureDistribution, PairConfig};
 use deft::validate::Validator;
 use deft::{Problem, Robot, Task};
@@ -12,7 +12,7 @@ use deft::{Problem, Robot, Task};
 fn drawn(seed: u64, count: usize) -> EvalConfig {
     EvalConfig {
         seed,
-        source: Source::Drawn {
+        source: ConditionSource::Drawn {
             count,
             distribution: FailureDistribution::default(),
         },
@@ -185,7 +185,7 @@ fn every_preset_gives_pairs_the_baseline_can_plan_and_the_validator_checks() {
     let robot = Robot::panda().unwrap();
     let cfg = PairConfig::default();
     let run = EvalConfig {
-        source: Source::Presets(presets::all()),
+        source: ConditionSource::Presets(presets::all()),
         ..EvalConfig::default()
     };
     let v = Validator::new(&robot);

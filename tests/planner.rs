@@ -2,7 +2,7 @@
 //! and validated, falling back to the classical planner; classical planners alone; input errors.
 
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft::planning::{PlanError, PlanOptions, Planner, PlannerChoice};
+use deft::planning::{PlanError, PlanOptions, PlannedBy, Planner, PlannerChoice};
 use deft::validate::Validator;
 use deft::{Embodiment, JointFailure, Problem, Robot, Task};
 use std::path::Path;
@@ -64,7 +64,7 @@ fn deft_samples_are_validated_and_the_fallback_answers_when_none_is_valid() {
             },
         ))
         .unwrap();
-    assert_eq!(o.planner, "deft");
+    assert_eq!(o.planner, PlannedBy::Deft);
     assert_eq!(o.samples_tried, 4);
     let t = o
         .trajectory
@@ -92,8 +92,8 @@ fn deft_samples_are_validated_and_the_fallback_answers_when_none_is_valid() {
     assert!(o.found, "{:?}", o.report.map(|r| r.summary()));
     let report = Validator::new(&robot).validate(&problem, o.trajectory.as_ref().unwrap());
     assert!(report.valid, "{}", report.summary());
-    if o.planner != "deft" {
-        assert_eq!(o.planner, "rrt_connect");
+    if o.planner != PlannedBy::Deft {
+        assert_eq!(o.planner, PlannedBy::RrtConnect);
         assert!(o.timings.fallback > std::time::Duration::ZERO);
     }
 }
@@ -109,7 +109,7 @@ fn classical_planners_work_without_a_model() {
     let o = rt
         .block_on(p.plan(problem, PlanOptions::default()))
         .unwrap();
-    assert_eq!(o.planner, "rrt_connect");
+    assert_eq!(o.planner, PlannedBy::RrtConnect);
     assert!(o.found);
     // Constrained: a level pose moved along the table (joints 1 and 7 together keep the yaw).
     let mut goal = START;
@@ -125,7 +125,7 @@ fn classical_planners_work_without_a_model() {
             },
         ))
         .unwrap();
-    assert_eq!(o.planner, "cartesian");
+    assert_eq!(o.planner, PlannedBy::Cartesian);
     assert!(
         o.found,
         "{:?} {:?}",

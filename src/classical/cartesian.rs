@@ -12,7 +12,7 @@
 
 use super::ik::{self, IkConfig, IkTarget};
 use super::lerp;
-use super::{DEFAULT_RESOLUTION, PlanError, check_problem, check_resolution, path_collision};
+use super::{ClassicalError, DEFAULT_RESOLUTION, check_problem, check_resolution, path_collision};
 use crate::embodiment::Embodiment;
 use crate::robot::{DOF, Joints, Robot, Transform};
 use nalgebra::Translation3;
@@ -89,9 +89,9 @@ pub fn plan(
     start: &Joints,
     goal: &Joints,
     config: &CartesianConfig,
-) -> Result<CartesianPlan, PlanError> {
+) -> Result<CartesianPlan, ClassicalError> {
     if config.waypoints < 2 {
-        return Err(PlanError::BadOption {
+        return Err(ClassicalError::BadOption {
             name: "waypoints",
             value: config.waypoints as f64,
             reason: "a path needs at least 2 waypoints",
@@ -111,7 +111,7 @@ pub fn plan_at(
     goal: &Joints,
     fractions: &[f64],
     config: &CartesianConfig,
-) -> Result<CartesianPlan, PlanError> {
+) -> Result<CartesianPlan, ClassicalError> {
     check_fractions(fractions)?;
     if let Some(res) = config.collision_resolution {
         check_resolution(res)?;
@@ -129,7 +129,7 @@ pub fn plan_at(
     let dz = t_g.translation.z - t_s.translation.z;
     let orientation = (t_g.rotation.matrix() - t_s.rotation.matrix()).norm();
     if dz.abs() > config.goal_plane_tolerance || orientation > config.goal_orientation_tolerance {
-        return Err(PlanError::GoalOffConstraint {
+        return Err(ClassicalError::GoalOffConstraint {
             dz,
             orientation,
             plane_tol: config.goal_plane_tolerance,
@@ -149,7 +149,7 @@ pub fn plan_at(
         let q_line = lerp(&start, &goal, s);
         let prev = path[k - 1];
         let sol = ik::solve(robot, e, &target, &prev, Some(&q_line), &config.ik).map_err(|_| {
-            PlanError::IkFailed {
+            ClassicalError::IkFailed {
                 waypoint: k,
                 count: n,
                 position_error: f64::NAN,
@@ -161,7 +161,7 @@ pub fn plan_at(
         if sol.position_error > config.position_tolerance
             || sol.orientation_error > config.orientation_tolerance
         {
-            return Err(PlanError::IkFailed {
+            return Err(ClassicalError::IkFailed {
                 waypoint: k,
                 count: n,
                 position_error: sol.position_error,
@@ -178,7 +178,7 @@ pub fn plan_at(
         for (j, (a, b)) in w[0].iter().zip(&w[1]).enumerate() {
             let step = (b - a).abs();
             if step > config.max_joint_step {
-                return Err(PlanError::Discontinuity {
+                return Err(ClassicalError::Discontinuity {
                     waypoint: k,
                     next: k + 1,
                     joint: j,
@@ -191,7 +191,7 @@ pub fn plan_at(
     if let Some(res) = config.collision_resolution
         && let Some((waypoint, next)) = path_collision(robot, &path, res)
     {
-        return Err(PlanError::PathCollision { waypoint, next });
+        return Err(ClassicalError::PathCollision { waypoint, next });
     }
     Ok(CartesianPlan {
         path,
@@ -202,9 +202,9 @@ pub fn plan_at(
     })
 }
 
-fn check_fractions(f: &[f64]) -> Result<(), PlanError> {
+fn check_fractions(f: &[f64]) -> Result<(), ClassicalError> {
     let bad = |value: f64, reason| {
-        Err(PlanError::BadOption {
+        Err(ClassicalError::BadOption {
             name: "fractions",
             value,
             reason,
@@ -341,7 +341,7 @@ mod tests {
         up[3] += 0.3;
         let err = plan(&r, &e, &READY, &up, &CartesianConfig::default()).unwrap_err();
         assert!(
-            matches!(err, PlanError::GoalOffConstraint { dz, .. } if dz.abs() > 0.01),
+            matches!(err, ClassicalError::GoalOffConstraint { dz, .. } if dz.abs() > 0.01),
             "{err}"
         );
         assert!(matches!(
@@ -355,7 +355,7 @@ mod tests {
                     ..Default::default()
                 }
             ),
-            Err(PlanError::BadOption {
+            Err(ClassicalError::BadOption {
                 name: "waypoints",
                 ..
             })
@@ -369,7 +369,7 @@ mod tests {
                 &[0.0, 0.7, 0.5, 1.0],
                 &CartesianConfig::default()
             ),
-            Err(PlanError::BadOption {
+            Err(ClassicalError::BadOption {
                 name: "fractions",
                 value: 0.5,
                 ..
@@ -387,7 +387,7 @@ mod tests {
         g[6] = 1.0;
         assert!(matches!(
             plan(&r, &el, &READY, &g, &CartesianConfig::default()),
-            Err(PlanError::LockedJointMoves { joint: 6, .. })
+            Err(ClassicalError::LockedJointMoves { joint: 6, .. })
         ));
         // A goal outside a boxed-in range.
         let mut boxed = e;
@@ -397,7 +397,7 @@ mod tests {
         assert!((g[1] - READY[1]).abs() > 0.01);
         assert!(matches!(
             plan(&r, &boxed, &READY, &g, &CartesianConfig::default()).unwrap_err(),
-            PlanError::OutsideRange {
+            ClassicalError::OutsideRange {
                 which: crate::classical::Endpoint::Goal,
                 joint: 1,
                 ..

@@ -22,7 +22,7 @@
 
 use super::shortcut::{ShortcutConfig, shortcut};
 use super::{
-    DEFAULT_RESOLUTION, Direction, PlanError, check_problem, check_resolution, directions,
+    ClassicalError, DEFAULT_RESOLUTION, Direction, check_problem, check_resolution, directions,
     segment_interior_free,
 };
 use crate::embodiment::Embodiment;
@@ -250,7 +250,7 @@ pub fn plan(
     start: &Joints,
     goal: &Joints,
     config: &RrtConfig,
-) -> Result<RrtPlan, PlanError> {
+) -> Result<RrtPlan, ClassicalError> {
     let t0 = Instant::now();
     check_config(config)?;
     check_problem(robot, embodiment, start, goal)?;
@@ -331,7 +331,7 @@ pub fn plan(
     stats.start_tree = start_tree.nodes.len();
     stats.goal_tree = goal_tree.nodes.len();
     let Some((ia, ib)) = found else {
-        return Err(PlanError::Exhausted {
+        return Err(ClassicalError::Exhausted {
             iterations,
             max_iterations: config.max_iterations,
             elapsed_s: t0.elapsed().as_secs_f64(),
@@ -360,24 +360,24 @@ pub fn plan(
     Ok(RrtPlan { path, stats })
 }
 
-fn check_config(c: &RrtConfig) -> Result<(), PlanError> {
+fn check_config(c: &RrtConfig) -> Result<(), ClassicalError> {
     check_resolution(c.resolution)?;
     if !(c.range.is_finite() && c.range > 0.0) {
-        return Err(PlanError::BadOption {
+        return Err(ClassicalError::BadOption {
             name: "range",
             value: c.range,
             reason: "must be a positive number of rad",
         });
     }
     if !(0.0..=1.0).contains(&c.goal_bias) {
-        return Err(PlanError::BadOption {
+        return Err(ClassicalError::BadOption {
             name: "goal_bias",
             value: c.goal_bias,
             reason: "is a probability: use [0, 1]",
         });
     }
     if c.max_iterations == 0 {
-        return Err(PlanError::BadOption {
+        return Err(ClassicalError::BadOption {
             name: "max_iterations",
             value: 0.0,
             reason: "must be at least 1",
@@ -557,7 +557,7 @@ mod tests {
         g[3] = -1.5;
         assert_eq!(
             plan(&r, &e, &s, &g, &RrtConfig::default()).unwrap_err(),
-            PlanError::LockedJointMoves {
+            ClassicalError::LockedJointMoves {
                 joint: 3,
                 angle: -2.0,
                 start: -2.0,
@@ -570,7 +570,7 @@ mod tests {
         };
         assert!(matches!(
             plan(&r, &e, &s, &s, &bad).unwrap_err(),
-            PlanError::BadOption {
+            ClassicalError::BadOption {
                 name: "resolution",
                 value: 0.1,
                 ..
@@ -582,7 +582,7 @@ mod tests {
         };
         assert!(matches!(
             plan(&r, &e, &s, &s, &bad).unwrap_err(),
-            PlanError::BadOption {
+            ClassicalError::BadOption {
                 name: "goal_bias",
                 ..
             }
@@ -601,7 +601,7 @@ mod tests {
             ..RrtConfig::default()
         };
         match plan(&r, &e, &s, &g, &cfg) {
-            Err(PlanError::Exhausted {
+            Err(ClassicalError::Exhausted {
                 iterations: 1,
                 max_iterations: 1,
                 start_tree,

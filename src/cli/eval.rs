@@ -5,7 +5,7 @@
 use anyhow::{Context, bail};
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
 use deft::eval::draw::Shard;
-use deft::eval::runner::{self, EvalConfig, Models, Progress, Source};
+use deft::eval::runner::{self, ConditionSource, EvalConfig, Models, Progress};
 use deft::eval::trial::{self, EvalPlanner, FIXED_S, SCALED_S, Trial};
 use deft::eval::{describe_distribution, ood, presets};
 use deft::planning::Planner;
@@ -220,7 +220,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     .condition(&robot.limits)
                     .map_err(|e| anyhow::anyhow!("preset: {e}"))?;
             }
-            Source::Presets(p)
+            ConditionSource::Presets(p)
         }
         None => {
             let count = args.conditions.unwrap_or(if args.quick {
@@ -231,7 +231,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             if count == 0 {
                 bail!("conditions: must be at least 1");
             }
-            Source::Drawn {
+            ConditionSource::Drawn {
                 count,
                 distribution,
             }
@@ -374,11 +374,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let thresholds = classifier.thresholds();
     let (model_name, presets_run) = match &config.source {
-        Source::Presets(p) => (
+        ConditionSource::Presets(p) => (
             args.model.display().to_string(),
             Some(p.iter().map(|p| p.name).collect::<Vec<_>>()),
         ),
-        Source::Drawn { .. } => (args.model.display().to_string(), None),
+        ConditionSource::Drawn { .. } => (args.model.display().to_string(), None),
     };
     let range = config.condition_range();
     let meta = serde_json::json!({

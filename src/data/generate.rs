@@ -7,7 +7,7 @@
 //! alone.
 
 use crate::classical::{
-    self, BaselineConfig, BaselineError, CartesianConfig, PlanError, RrtConfig,
+    self, BaselineConfig, BaselineError, CartesianConfig, ClassicalError, RrtConfig,
 };
 use crate::embodiment::Embodiment;
 use crate::problem::{Problem, Task};
@@ -124,7 +124,7 @@ pub enum Rejection {
     #[error("no start–goal pair: {0}")]
     Pair(#[from] PairError),
     #[error("planner: {0}")]
-    Plan(#[from] PlanError),
+    Plan(#[from] ClassicalError),
     #[error("timing: {0}")]
     Timing(#[from] TimingError),
     #[error("filter: {what} = {value:.4} (limit {limit})")]
@@ -151,11 +151,11 @@ impl Rejection {
             Rejection::Plan(e) => format!(
                 "plan:{}",
                 match e {
-                    PlanError::Exhausted { .. } => "exhausted",
-                    PlanError::IkFailed { .. } => "ik_failed",
-                    PlanError::Discontinuity { .. } => "discontinuity",
-                    PlanError::PathCollision { .. } => "collision",
-                    PlanError::GoalOffConstraint { .. } => "goal_off_constraint",
+                    ClassicalError::Exhausted { .. } => "exhausted",
+                    ClassicalError::IkFailed { .. } => "ik_failed",
+                    ClassicalError::Discontinuity { .. } => "discontinuity",
+                    ClassicalError::PathCollision { .. } => "collision",
+                    ClassicalError::GoalOffConstraint { .. } => "goal_off_constraint",
                     _ => "invalid_input",
                 }
             ),

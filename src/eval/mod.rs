@@ -18,7 +18,7 @@ pub mod trial;
 pub use draw::{Condition, Pair, Shard};
 pub use ood::{OodClassifier, OodScore, Thresholds};
 pub use presets::Preset;
-pub use runner::{EvalConfig, EvalError, Models, NoProgress, Progress, Source, Summary};
+pub use runner::{ConditionSource, EvalConfig, EvalError, Models, NoProgress, Progress, Summary};
 pub use trial::{EvalPlanner, Trial};
 
 /// How failures are drawn (EVALUATION.md §3), for the meta file and the report.

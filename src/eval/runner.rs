@@ -33,16 +33,16 @@ use super::ood::{OodClassifier, OodScore, normalize_xi};
 use super::presets::Preset;
 use super::trial::{EvalPlanner, FIXED_S, NO_TRAJECTORY, SCALED_S, Trial};
 use crate::classical::cartesian::{self, CartesianConfig};
-use crate::classical::{self, BaselineConfig, RrtConfig};
+use crate::classical::{self, BaselineConfig, IkConfig, RrtConfig};
 use crate::embodiment::Embodiment;
-use crate::planning::postprocess::{PostOptions, postprocess};
-use crate::planning::{PlanError as ServiceError, PlanOptions, Planner, PlannerChoice};
+use crate::planning::postprocess::PostOptions;
+use crate::planning::select::{self, Candidate};
+use crate::planning::{PlanError, PlanOptions, Planner, PlannerChoice};
 use crate::problem::{Problem, ProblemError, Task};
 use crate::robot::Robot;
 use crate::sampling::{FailureDistribution, PairConfig, derive_seed};
 use crate::trajectory::Trajectory;
-use crate::trajectory::timing;
-use crate::validate::{CheckKind, Validator};
+use crate::validate::Validator;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -66,7 +66,7 @@ pub enum EvalError {
         condition: usize,
         pair: usize,
         planner: EvalPlanner,
-        source: ServiceError,
+        source: PlanError,
     },
     #[error("preset: {0}")]
     Preset(#[from] super::presets::PresetError),
@@ -78,7 +78,7 @@ pub enum EvalError {
 
 /// Where the conditions come from.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Source {
+pub enum ConditionSource {
     /// `count` conditions drawn from the distribution (EVALUATION.md §3).
     Drawn {
         count: usize,
@@ -92,7 +92,7 @@ pub enum Source {
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
     pub seed: u64,
-    pub source: Source,
+    pub source: ConditionSource,
     /// Pairs per condition (even indices unconstrained, odd constrained).
     pub pairs: usize,
     pub shard: Shard,
@@ -114,7 +114,7 @@ impl Default for EvalConfig {
     fn default() -> Self {
         EvalConfig {
             seed: 1,
-            source: Source::Drawn {
+            source: ConditionSource::Drawn {
                 count: 300,
                 distribution: FailureDistribution::default(),
             },
@@ -135,8 +135,8 @@ impl EvalConfig {
     /// Total conditions of the run (all shards).
     pub fn total_conditions(&self) -> usize {
         match &self.source {
-            Source::Drawn { count, .. } => *count,
-            Source::Presets(p) => p.len(),
+            ConditionSource::Drawn { count, .. } => *count,
+            ConditionSource::Presets(p) => p.len(),
         }
     }
 
@@ -148,13 +148,13 @@ impl EvalConfig {
     /// Condition `index` (global).
     pub fn condition(&self, robot: &Robot, index: usize) -> Result<Condition, EvalError> {
         match &self.source {
-            Source::Drawn { distribution, .. } => Ok(draw::draw_condition(
+            ConditionSource::Drawn { distribution, .. } => Ok(draw::draw_condition(
                 &robot.limits,
                 distribution,
                 self.seed,
                 index,
             )),
-            Source::Presets(list) => {
+            ConditionSource::Presets(list) => {
                 let p = list.get(index).ok_or_else(|| {
                     EvalError::Config(format!("condition {index}: no such preset"))
                 })?;
@@ -257,19 +257,6 @@ fn judge(v: &Validator, p5: &Problem, p10: &Problem, t: Option<&Trajectory>) -> 
     }
 }
 
-/// The checks a slower timing of the same path can fix.
-fn timing_only(r: &crate::validate::Report) -> bool {
-    r.failures().all(|c| {
-        matches!(
-            c.name,
-            CheckKind::Velocities
-                | CheckKind::VelocityConsistency
-                | CheckKind::Accelerations
-                | CheckKind::EndVelocity
-        )
-    })
-}
-
 /// The two problems of a pair: max_duration 5 s and 10 s.
 fn problems(pair: &Pair, e: &Embodiment) -> Result<(Problem, Problem), EvalError> {
     let mk = |d| {
@@ -282,12 +269,9 @@ fn problems(pair: &Pair, e: &Embodiment) -> Result<(Problem, Problem), EvalError
     Ok((mk(FIXED_S)?, mk(SCALED_S)?))
 }
 
-const WAYPOINTS: usize = 64;
-const MAX_BLEND: f64 = 0.2;
-
-/// A classical planner's trajectory for a pair (see the module documentation for the timing rule)
-/// and the wall time of planning + timing.
-fn classical(
+/// A classical planner's trajectory for a pair (see the module documentation for the timing rule:
+/// [`select::first_or_slower`]) and the wall time of planning + timing.
+fn classical_trial(
     robot: &Robot,
     v: &Validator,
     planner: EvalPlanner,
@@ -322,35 +306,27 @@ fn classical(
         .ok()
         .map(|p| p.path),
     };
-    let time_it = |path: &[crate::Joints], d: f64| {
-        if path.len() == 2 {
-            timing::min_jerk_rest_to_rest(&path[0], &path[1], d, WAYPOINTS).ok()
-        } else {
-            timing::min_jerk_path_with(path, d, WAYPOINTS, MAX_BLEND).ok()
-        }
-    };
     let Some(path) = path else {
         return (None, t0.elapsed().as_secs_f64());
     };
-    let Some(t5) = time_it(&path, FIXED_S) else {
-        return (None, t0.elapsed().as_secs_f64());
-    };
-    let mut elapsed = t0.elapsed().as_secs_f64();
-    let r5 = v.validate(p5, &t5);
-    if r5.valid || !timing_only(&r5) {
-        return (Some(t5), elapsed);
+    let planned = t0.elapsed();
+    match select::first_or_slower(
+        v,
+        p5,
+        &path,
+        &Candidate::min_jerk_quintic(FIXED_S),
+        &Candidate::min_jerk_quintic(SCALED_S),
+    ) {
+        Some(r) => (Some(r.trajectory), (planned + r.timing).as_secs_f64()),
+        None => (None, t0.elapsed().as_secs_f64()),
     }
-    let t1 = Instant::now();
-    let t10 = time_it(&path, SCALED_S);
-    elapsed += t1.elapsed().as_secs_f64();
-    (t10.or(Some(t5)), elapsed)
 }
 
 /// The Cartesian configurations the oracle tries, the baseline's first.
 fn oracle_configs() -> Vec<CartesianConfig> {
     let base = CartesianConfig::default();
     let ik200 = |null_gain: f64| CartesianConfig {
-        ik: crate::classical::IkConfig {
+        ik: IkConfig {
             max_iterations: 200,
             null_gain,
             ..base.ik
@@ -371,27 +347,21 @@ fn oracle_configs() -> Vec<CartesianConfig> {
 
 /// Whether the oracle finds a trajectory valid at 10 s for a constrained pair.
 fn certify(robot: &Robot, v: &Validator, pair: &Pair, p10: &Problem) -> bool {
-    let post = PostOptions {
-        refine: true,
-        n_points: Some(WAYPOINTS),
-        target_duration: Some(FIXED_S),
-        ..PostOptions::default()
-    };
-    for cfg in oracle_configs() {
-        let Ok(plan) = cartesian::plan(robot, &p10.embodiment, &pair.start, &pair.goal, &cfg)
-        else {
-            continue;
-        };
-        let candidates = [
-            timing::min_jerk_path_with(&plan.path, FIXED_S, WAYPOINTS, MAX_BLEND).ok(),
-            timing::min_jerk_path_with(&plan.path, SCALED_S, WAYPOINTS, MAX_BLEND).ok(),
-            postprocess(robot, p10, &plan.path, &post).ok(),
-        ];
-        if candidates.iter().flatten().any(|t| v.is_valid(p10, t)) {
-            return true;
-        }
-    }
-    false
+    let candidates = [
+        Candidate::min_jerk(FIXED_S),
+        Candidate::min_jerk(SCALED_S),
+        Candidate::TimeOptimal(PostOptions {
+            refine: true,
+            n_points: Some(select::WAYPOINTS),
+            target_duration: Some(FIXED_S),
+            ..PostOptions::default()
+        }),
+    ];
+    oracle_configs().iter().any(|cfg| {
+        cartesian::plan(robot, &p10.embodiment, &pair.start, &pair.goal, cfg).is_ok_and(|plan| {
+            select::select_best(v, p10, &plan.path, &candidates).is_some_and(|s| s.report.valid)
+        })
+    })
 }
 
 /// A DEFT answer before judging.
@@ -648,7 +618,8 @@ pub fn run(
                         (pair.task == Task::Constrained).then(|| certify(robot, &v, pair, &p10));
                     let mut out = Vec::new();
                     for &p in &classical_planners {
-                        let (t, time) = classical(robot, &v, p, pair, &p5, config.rrt_iterations);
+                        let (t, time) =
+                            classical_trial(robot, &v, p, pair, &p5, config.rrt_iterations);
                         out.push((p, judge(&v, &p5, &p10, t.as_ref()), time));
                         progress.inc(1);
                     }

@@ -1,12 +1,21 @@
-//! What a `Plan` request runs, in one place (DESIGN.md §3): the facade [`Planner`] (DEFT best-of-N
-//! through the shared engine, classical fallback), the post-processing of a sampled path
-//! ([`postprocess`]), the refinement of constrained waypoints ([`refine`]).
+//! What a `Plan` request runs, in one place (DESIGN.md §3):
+//!
+//! - [`Planner`] (`planner.rs`): the facade — DEFT best-of-N through the shared engine, every sample
+//!   post-processed and validated, the best one returned, the classical planner as fallback (or alone,
+//!   without a model); [`PlanOutcome`] names the answering planner ([`PlannedBy`]); [`PlanError`] is
+//!   this layer's error (mapped to gRPC status in `service::error`).
+//! - [`postprocess`]: a sampled path made an executable trajectory (clamp into ξ, exact endpoints,
+//!   one-sided projection, shortcut or refinement, time-optimal retiming).
+//! - [`refine`]: constrained waypoints projected onto the task geometry.
+//! - [`select`]: THE timing-selection policy — a path timed several ways ([`select::Candidate`]), each
+//!   validated, the best kept ([`select::better`]); used by the facade, the evaluation and the
+//!   classical baseline.
 
 mod planner;
 pub mod postprocess;
 pub mod refine;
+pub mod select;
 
 pub use planner::{
-    PlanError, PlanOptions, PlanOutcome, Planner, PlannerChoice, Timings, classical_for,
-    planner_name,
+    PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerChoice, Timings,
 };

@@ -2,15 +2,16 @@
 //! engine, each post-processed and validated; the best valid one is returned with its report; when
 //! none is valid and the request allows it, the classical planner runs under ξ.
 
+use super::postprocess::PostOptions;
+use super::select::{self, Best, Candidate, Selected};
 use crate::classical::cartesian::{self, CartesianConfig};
 use crate::classical::rrt_connect::{self, RrtConfig};
+use crate::classical::{ClassicalError, ClassicalPlanner, Endpoint};
 use crate::diffusion::sampler::SampleRequest;
 use crate::diffusion::{Engine, EngineError, EngineRequest};
-use crate::planning::postprocess::{PostOptions, postprocess};
-use crate::problem::{Problem, Task};
+use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
-use crate::trajectory::timing;
 use crate::validate::{Report, Tolerances, Validator};
 use serde::Serialize;
 use std::sync::Arc;
@@ -39,6 +40,41 @@ impl std::str::FromStr for PlannerChoice {
                 "unknown planner `{other}`: expected auto, deft, rrt_connect or cartesian"
             )),
         }
+    }
+}
+
+/// Which planner answered a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannedBy {
+    Deft,
+    RrtConnect,
+    Cartesian,
+}
+
+impl PlannedBy {
+    /// `deft`, `rrt_connect`, `cartesian` (the serde names; the proto's and the metrics' label).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PlannedBy::Deft => "deft",
+            PlannedBy::RrtConnect => "rrt_connect",
+            PlannedBy::Cartesian => "cartesian",
+        }
+    }
+}
+
+impl From<ClassicalPlanner> for PlannedBy {
+    fn from(p: ClassicalPlanner) -> Self {
+        match p {
+            ClassicalPlanner::RrtConnect => PlannedBy::RrtConnect,
+            ClassicalPlanner::Cartesian => PlannedBy::Cartesian,
+        }
+    }
+}
+
+impl std::fmt::Display for PlannedBy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
     }
 }
 
@@ -91,8 +127,8 @@ pub struct PlanOutcome {
     pub trajectory: Option<Trajectory>,
     /// The validation report of `trajectory`.
     pub report: Option<Report>,
-    /// `deft`, `rrt_connect`, `cartesian`.
-    pub planner: &'static str,
+    /// The planner that answered (the fallback's when it answered).
+    pub planner: PlannedBy,
     pub samples_tried: usize,
     pub valid_samples: usize,
     pub seed: u64,
@@ -114,33 +150,37 @@ pub enum PlanError {
     Internal(String),
 }
 
-/// One candidate: a trajectory and its report.
-struct Candidate {
-    trajectory: Trajectory,
-    report: Report,
-}
+/// Wall-time budget of the RRT-Connect fallback (or less: the request's deadline).
+const RRT_BUDGET: Duration = Duration::from_secs(2);
 
-/// Order: valid first; then fewer failed checks; then shorter duration.
-fn better(a: &Candidate, b: &Candidate) -> bool {
-    let fa = a.report.failures().count();
-    let fb = b.report.failures().count();
-    (
-        a.report.valid,
-        std::cmp::Reverse(fa),
-        std::cmp::Reverse(ordered(a.trajectory.duration())),
-    ) > (
-        b.report.valid,
-        std::cmp::Reverse(fb),
-        std::cmp::Reverse(ordered(b.trajectory.duration())),
-    )
-}
-
-fn ordered(x: f64) -> u64 {
-    // Durations are positive and finite: their bit patterns order like the values.
-    x.max(0.0).to_bits()
-}
+/// Iteration budget of the RRT-Connect fallback.
+const RRT_ITERATIONS: usize = 20_000;
 
 /// The planner: the robot, the shared engine (when a model is loaded) and the validator's tolerances.
+///
+/// # Examples
+///
+/// Without a model, a request runs the classical planner for its task:
+///
+/// ```
+/// use deft::planning::{PlanOptions, PlannedBy, Planner};
+/// use deft::{Problem, Robot, Task};
+/// use std::sync::Arc;
+/// let robot = Arc::new(Robot::panda().unwrap());
+/// let planner = Planner::new(robot.clone(), None);
+/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let mut goal = start;
+/// goal[0] = 1.0;
+/// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();
+/// let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
+/// let out = rt.block_on(planner.plan(problem, PlanOptions::default())).unwrap();
+/// assert!(out.found);
+/// assert_eq!(out.planner, PlannedBy::RrtConnect);
+/// let trajectory = out.trajectory.unwrap();
+/// assert_eq!(trajectory.positions[0], start);
+/// assert!(trajectory.duration() <= 5.0);
+/// assert!(out.report.unwrap().valid);
+/// ```
 #[derive(Clone)]
 pub struct Planner {
     robot: Arc<Robot>,
@@ -200,24 +240,28 @@ impl Planner {
         opts: PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let t0 = Instant::now();
-        let choice = match opts.planner {
-            PlannerChoice::Auto if self.engine.is_some() => PlannerChoice::Deft,
-            PlannerChoice::Auto => classical_for(problem.task),
-            c => c,
+        // `None`: DEFT.
+        let classical = match opts.planner {
+            PlannerChoice::Auto if self.engine.is_none() => {
+                Some(ClassicalPlanner::for_task(problem.task))
+            }
+            PlannerChoice::Auto | PlannerChoice::Deft => None,
+            PlannerChoice::RrtConnect => Some(ClassicalPlanner::RrtConnect),
+            PlannerChoice::Cartesian => Some(ClassicalPlanner::Cartesian),
         };
-        let mut outcome = match choice {
-            PlannerChoice::Deft => self.plan_deft(&problem, &opts).await?,
-            c => {
+        let mut outcome = match classical {
+            None => self.plan_deft(&problem, &opts).await?,
+            Some(c) => {
                 let started = Instant::now();
                 let mut o = self.run_classical(problem, c, opts).await?;
                 o.timings.fallback = started.elapsed();
                 o
             }
         };
-        if !outcome.found && opts.fallback && choice == PlannerChoice::Deft {
+        if !outcome.found && opts.fallback && classical.is_none() {
             let started = Instant::now();
             let fb = self
-                .run_classical(problem, classical_for(problem.task), opts)
+                .run_classical(problem, ClassicalPlanner::for_task(problem.task), opts)
                 .await?;
             let fallback = started.elapsed();
             if fb.found {
@@ -280,7 +324,7 @@ impl Planner {
             found: best.as_ref().is_some_and(|c| c.report.valid),
             report: best.as_ref().map(|c| c.report.clone()),
             trajectory: best.map(|c| c.trajectory),
-            planner: "deft",
+            planner: PlannedBy::Deft,
             samples_tried: opts.samples,
             valid_samples: valid,
             seed: opts.seed,
@@ -295,77 +339,78 @@ impl Planner {
         })
     }
 
-    /// Post-process and validate every sample; the best one and the number of valid ones.
+    /// Post-process and validate every sample; the best one ([`select::better`]; ties keep the earlier
+    /// sample) and the number of valid ones.
     fn select(
         &self,
         problem: &Problem,
         samples: &[Trajectory],
         refine: bool,
-    ) -> Result<(Option<Candidate>, usize), PlanError> {
+    ) -> Result<(Option<Selected>, usize), PlanError> {
         let validator = Validator::with_tolerances(&self.robot, self.tolerances.clone())
             .map_err(|e| PlanError::Internal(e.to_string()))?;
-        let post = PostOptions {
+        let timing = Candidate::TimeOptimal(PostOptions {
             refine,
             ..self.post
-        };
-        let mut best: Option<Candidate> = None;
-        let mut valid = 0;
-        for s in samples {
-            let trajectory = match postprocess(&self.robot, problem, &s.positions, &post) {
+        });
+        let mut best = Best::default();
+        for (index, s) in samples.iter().enumerate() {
+            let trajectory = match timing.time(&self.robot, problem, &s.positions) {
                 Ok(t) => t,
                 // Retiming failed (e.g. the path needs longer than max_duration): judge the sample as
                 // sampled, so that the report says what is wrong with it.
                 Err(_) => s.clone().with_derived_derivatives(),
             };
             let report = validator.validate(problem, &trajectory);
-            valid += report.valid as usize;
-            let c = Candidate { trajectory, report };
-            if best.as_ref().is_none_or(|b| better(&c, b)) {
-                best = Some(c);
-            }
+            best.offer(Selected {
+                trajectory,
+                report,
+                index,
+            });
         }
-        Ok((best, valid))
+        let valid = best.valid();
+        Ok((best.into_best(), valid))
     }
 
     async fn run_classical(
         &self,
         problem: Problem,
-        choice: PlannerChoice,
+        planner: ClassicalPlanner,
         opts: PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let me = self.clone();
-        tokio::task::spawn_blocking(move || me.classical_blocking(&problem, choice, &opts))
+        tokio::task::spawn_blocking(move || me.classical_blocking(&problem, planner, &opts))
             .await
             .map_err(|e| PlanError::Internal(format!("classical planner task failed: {e}")))?
     }
 
     /// The classical planner under ξ: its path timed both time-optimally (as DEFT samples are) and
-    /// with minimum jerk over `max_duration` (the paper's baseline), each validated; the better wins.
+    /// with minimum jerk over `max_duration` (the paper's baseline), each validated; the better wins
+    /// ([`select::select_best`]).
     fn classical_blocking(
         &self,
         problem: &Problem,
-        choice: PlannerChoice,
+        planner: ClassicalPlanner,
         opts: &PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let robot = &*self.robot;
         let e = &problem.embodiment;
-        let path = match choice {
-            PlannerChoice::RrtConnect => {
+        let path = match planner {
+            ClassicalPlanner::RrtConnect => {
                 // A wall-time budget bounded by the request's deadline (the data generator plans by
                 // iterations only, for reproducibility; a service request must answer in time).
-                let budget = opts.deadline.map_or(Duration::from_secs(2), |d| {
-                    d.saturating_duration_since(Instant::now())
-                        .min(Duration::from_secs(2))
+                let budget = opts.deadline.map_or(RRT_BUDGET, |d| {
+                    d.saturating_duration_since(Instant::now()).min(RRT_BUDGET)
                 });
                 let cfg = RrtConfig {
                     seed: opts.seed,
                     max_time: Some(budget),
-                    max_iterations: 20_000,
+                    max_iterations: RRT_ITERATIONS,
                     ..RrtConfig::default()
                 };
                 rrt_connect::plan(robot, e, &problem.start, &problem.goal, &cfg).map(|p| p.path)
             }
-            PlannerChoice::Cartesian => cartesian::plan(
+            ClassicalPlanner::Cartesian => cartesian::plan(
                 robot,
                 e,
                 &problem.start,
@@ -373,14 +418,8 @@ impl Planner {
                 &CartesianConfig::default(),
             )
             .map(|p| p.path),
-            other => {
-                return Err(PlanError::Internal(format!(
-                    "{} is not a classical planner",
-                    planner_name(other)
-                )));
-            }
         };
-        let name = planner_name(choice);
+        let name = PlannedBy::from(planner);
         let path = match path {
             Ok(p) => p,
             Err(err) => {
@@ -403,32 +442,23 @@ impl Planner {
         };
         let validator = Validator::with_tolerances(robot, self.tolerances.clone())
             .map_err(|e| PlanError::Internal(e.to_string()))?;
-        let post = PostOptions {
-            refine: opts.refine,
-            n_points: Some(64),
-            ..self.post
-        };
-        let timed = [
-            postprocess(robot, problem, &path, &post).ok(),
-            timing::min_jerk_path_with(&path, problem.max_duration, 64, 0.2).ok(),
+        let candidates = [
+            Candidate::TimeOptimal(PostOptions {
+                refine: opts.refine,
+                n_points: Some(select::WAYPOINTS),
+                ..self.post
+            }),
+            Candidate::min_jerk(problem.max_duration),
         ];
-        let mut best: Option<Candidate> = None;
-        let mut valid = 0;
-        for trajectory in timed.into_iter().flatten() {
-            let report = validator.validate(problem, &trajectory);
-            valid += report.valid as usize;
-            let c = Candidate { trajectory, report };
-            if best.as_ref().is_none_or(|b| better(&c, b)) {
-                best = Some(c);
-            }
-        }
+        let best = select::select_best(&validator, problem, &path, &candidates);
+        let found = best.as_ref().is_some_and(|c| c.report.valid);
         Ok(PlanOutcome {
-            found: best.as_ref().is_some_and(|c| c.report.valid),
+            found,
             report: best.as_ref().map(|c| c.report.clone()),
             trajectory: best.map(|c| c.trajectory),
             planner: name,
             samples_tried: 0,
-            valid_samples: valid.min(1),
+            valid_samples: found as usize,
             seed: opts.seed,
             timings: Timings::default(),
             message: None,
@@ -437,9 +467,9 @@ impl Planner {
 }
 
 /// The planners' input errors (a start in collision, say) are the caller's: (field, reason).
-fn input_error(err: &crate::classical::PlanError) -> Option<(String, String)> {
-    use crate::classical::PlanError as E;
-    let endpoint = |w: &crate::classical::Endpoint| format!("{w}");
+fn input_error(err: &ClassicalError) -> Option<(String, String)> {
+    use ClassicalError as E;
+    let endpoint = |w: &Endpoint| format!("{w}");
     match err {
         E::SelfCollision { which, .. } | E::BelowFloor { which, .. } => {
             Some((endpoint(which), err.to_string()))
@@ -452,22 +482,5 @@ fn input_error(err: &crate::classical::PlanError) -> Option<(String, String)> {
         }
         E::Embodiment(e) => Some((e.field(), err.to_string())),
         _ => None,
-    }
-}
-
-/// The classical planner for a task: RRT-Connect for free motion, the Cartesian line for constrained.
-pub fn classical_for(task: Task) -> PlannerChoice {
-    match task {
-        Task::Unconstrained => PlannerChoice::RrtConnect,
-        Task::Constrained => PlannerChoice::Cartesian,
-    }
-}
-
-pub fn planner_name(c: PlannerChoice) -> &'static str {
-    match c {
-        PlannerChoice::Auto => "auto",
-        PlannerChoice::Deft => "deft",
-        PlannerChoice::RrtConnect => "rrt_connect",
-        PlannerChoice::Cartesian => "cartesian",
     }
 }

@@ -3,7 +3,7 @@
 //! constrained waypoints optionally refined onto the task geometry, then time-optimal retiming within
 //! `max_duration` with some slack kept when there is time to spare.
 
-use crate::planning::refine::{RefineOptions, refine_constrained};
+use super::refine::{RefineOptions, refine_constrained};
 use crate::problem::{Problem, Task};
 use crate::robot::{Joints, Robot};
 use crate::trajectory::Trajectory;
@@ -20,7 +20,7 @@ fn trajectory_is_collision_free(robot: &Robot, t: &Trajectory) -> bool {
 }
 
 /// Post-processing choices.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PostOptions {
     /// Project constrained waypoints onto the plane, the line and the start orientation.
     pub refine: bool,
@@ -51,7 +51,33 @@ impl Default for PostOptions {
     }
 }
 
-/// Make `positions` an executable trajectory for `problem`.
+/// Make `positions` an executable trajectory for `problem`. Fails when the path cannot be timed
+/// within `max_duration` (or is malformed).
+///
+/// # Examples
+///
+/// ```
+/// use deft::planning::postprocess::{PostOptions, postprocess};
+/// use deft::validate::Validator;
+/// use deft::{Problem, Robot, Task};
+/// let robot = Robot::panda().unwrap();
+/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let goal = [0.8, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5];
+/// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();
+/// // A sampled path: 32 waypoints, bowed a little off the straight line.
+/// let path: Vec<_> = (0..32)
+///     .map(|k| {
+///         let s = k as f64 / 31.0;
+///         let mut q = deft::robot::lerp(&start, &goal, s);
+///         q[1] += 0.02 * (std::f64::consts::PI * s).sin();
+///         q
+///     })
+///     .collect();
+/// let t = postprocess(&robot, &problem, &path, &PostOptions::default()).unwrap();
+/// assert_eq!((t.positions[0], t.positions[31]), (start, goal));
+/// assert!(t.duration() <= 5.0);
+/// assert!(Validator::new(&robot).validate(&problem, &t).valid);
+/// ```
 pub fn postprocess(
     robot: &Robot,
     problem: &Problem,

@@ -394,7 +394,7 @@ async fn plan_body(
         "plan"
     );
     let out = backend.plan(problem, options).await?;
-    metrics::record_plan(out.planner, out.found);
+    metrics::record_plan(out.planner.as_str(), out.found);
     Ok(outcome_to_pb(out, &state.robot.joint_names, call.id))
 }
 

@@ -1,0 +1,195 @@
+//! The classical baseline of EVALUATION.md §6 (also the training-data generator's planner): the
+//! planner for the task under ξ, its path timed with minimum jerk over the problem's `max_duration`.
+
+use super::cartesian::{self, CartesianConfig};
+use super::error::ClassicalError;
+use super::rrt_connect::{self, RrtConfig};
+use crate::planning::select::{self, Candidate};
+use crate::problem::{Problem, Task};
+use crate::robot::{Joints, Robot};
+use crate::trajectory::Trajectory;
+use crate::trajectory::timing::TimingError;
+
+/// Which classical planner produced a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClassicalPlanner {
+    RrtConnect,
+    Cartesian,
+}
+
+impl ClassicalPlanner {
+    /// The planner for a task: RRT-Connect for free motion, the Cartesian line for constrained motion.
+    pub fn for_task(task: Task) -> Self {
+        match task {
+            Task::Unconstrained => ClassicalPlanner::RrtConnect,
+            Task::Constrained => ClassicalPlanner::Cartesian,
+        }
+    }
+
+    /// `rrt_connect`, `cartesian` (the serde names).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ClassicalPlanner::RrtConnect => "rrt_connect",
+            ClassicalPlanner::Cartesian => "cartesian",
+        }
+    }
+}
+
+impl std::fmt::Display for ClassicalPlanner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Options of [`plan_baseline`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct BaselineConfig {
+    pub rrt: RrtConfig,
+    pub cartesian: CartesianConfig,
+    /// Waypoints of the timed trajectory.
+    pub waypoints: usize,
+    /// Largest corner blend of the minimum-jerk timing, rad.
+    pub max_blend: f64,
+}
+
+impl Default for BaselineConfig {
+    fn default() -> Self {
+        BaselineConfig {
+            rrt: RrtConfig::default(),
+            cartesian: CartesianConfig::default(),
+            waypoints: select::WAYPOINTS,
+            max_blend: select::MAX_BLEND,
+        }
+    }
+}
+
+/// A baseline plan: the geometric path and its minimum-jerk timing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BaselinePlan {
+    pub planner: ClassicalPlanner,
+    pub path: Vec<Joints>,
+    pub trajectory: Trajectory,
+}
+
+/// Why the baseline produced no trajectory.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BaselineError {
+    #[error(transparent)]
+    Plan(#[from] ClassicalError),
+    #[error("timing: {0}")]
+    Timing(#[from] TimingError),
+}
+
+/// The classical baseline of EVALUATION.md §6: RRT-Connect for unconstrained problems, the
+/// straight-line Cartesian planner for constrained ones, both under ξ, timed with minimum jerk over the
+/// problem's `max_duration` (rest to rest, `waypoints` samples). The trajectory is not validated here:
+/// the caller runs the validator (a cut corner of the timing may leave the checked path).
+///
+/// ```
+/// use deft::classical::{BaselineConfig, ClassicalPlanner, plan_baseline};
+/// use deft::{Embodiment, Problem, Robot, Task};
+/// let robot = Robot::panda().unwrap();
+/// let xi = Embodiment::nominal(&robot.limits);
+/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let mut goal = start;
+/// goal[0] = 1.0;
+/// let problem = Problem::new(start, goal, xi, Task::Unconstrained, 5.0).unwrap();
+/// let plan = plan_baseline(&robot, &problem, &BaselineConfig::default()).unwrap();
+/// assert_eq!(plan.planner, ClassicalPlanner::RrtConnect);
+/// assert_eq!(plan.path, vec![start, goal]); // the straight segment is free
+/// assert_eq!(plan.trajectory.len(), 64);
+/// assert_eq!(plan.trajectory.duration(), 5.0);
+/// ```
+pub fn plan_baseline(
+    robot: &Robot,
+    problem: &Problem,
+    config: &BaselineConfig,
+) -> Result<BaselinePlan, BaselineError> {
+    let e = &problem.embodiment;
+    let planner = ClassicalPlanner::for_task(problem.task);
+    let path = match planner {
+        ClassicalPlanner::RrtConnect => {
+            rrt_connect::plan(robot, e, &problem.start, &problem.goal, &config.rrt)?.path
+        }
+        ClassicalPlanner::Cartesian => {
+            let c = CartesianConfig {
+                waypoints: config.waypoints.max(2),
+                ..config.cartesian
+            };
+            cartesian::plan(robot, e, &problem.start, &problem.goal, &c)?.path
+        }
+    };
+    let trajectory = Candidate::MinJerk {
+        duration: problem.max_duration,
+        waypoints: config.waypoints,
+        max_blend: config.max_blend,
+    }
+    .time(robot, problem, &path)?;
+    Ok(BaselinePlan {
+        planner,
+        path,
+        trajectory,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::classical::{IkConfig, ik};
+    use crate::embodiment::Embodiment;
+    use std::f64::consts::PI;
+
+    const READY: Joints = [
+        0.0,
+        -PI / 4.0,
+        0.0,
+        -3.0 * PI / 4.0,
+        0.0,
+        PI / 2.0,
+        PI / 4.0,
+    ];
+
+    #[test]
+    fn baseline_plans_pass_the_validator_on_easy_problems() {
+        use crate::validate::Validator;
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::nominal(&r.limits);
+        let v = Validator::new(&r);
+        // Unconstrained: a detour is needed (the straight segment collides).
+        let pair = crate::sampling::draw_hard_unconstrained_pair(
+            &r,
+            &e,
+            &mut crate::sampling::rng(4),
+            &Default::default(),
+        )
+        .unwrap();
+        let (s, g) = (pair.start, pair.goal);
+        let p = Problem::new(s, g, e, Task::Unconstrained, 5.0).unwrap();
+        assert!(!r.motion_is_collision_free(&s, &g, 0.05));
+        let b = plan_baseline(&r, &p, &BaselineConfig::default()).unwrap();
+        assert_eq!(b.planner, ClassicalPlanner::RrtConnect);
+        assert!(b.path.len() > 2);
+        assert_eq!(b.trajectory.len(), 64);
+        let report = v.validate(&p, &b.trajectory);
+        assert!(report.valid, "{}", report.summary());
+        // Constrained: 20 cm along y at the ready pose's height.
+        let t = r.tcp(&READY);
+        let q = t.translation.vector;
+        let goal = ik::solve_level(
+            &r,
+            &e,
+            [q.x, q.y + 0.2, q.z],
+            0.0,
+            &READY,
+            &IkConfig::default(),
+        )
+        .unwrap()
+        .q;
+        let p = Problem::new(READY, goal, e, Task::Constrained, 5.0).unwrap();
+        let b = plan_baseline(&r, &p, &BaselineConfig::default()).unwrap();
+        assert_eq!(b.planner, ClassicalPlanner::Cartesian);
+        let report = v.validate(&p, &b.trajectory);
+        assert!(report.valid, "{}", report.summary());
+    }
+}
