@@ -8,11 +8,12 @@
 //! - [`problem`]: a planning problem (start, goal, ξ, task, max duration);
 //! - [`trajectory`]: the trajectory type, derivatives, timing;
 //! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere;
-//! - [`plan`]: the classical planners (RRT-Connect, straight-line Cartesian, IK);
+//! - [`classical`]: the classical planners (RRT-Connect, straight-line Cartesian, IK, the §6 baseline);
 //! - [`sampling`]: failure and start–goal draws (evaluation and training distributions);
 //! - [`data`]: the training-data generator and its shards;
 //! - [`diffusion`]: the model card, sampler and continuous-batching engine;
-//! - [`planner`]: what a Plan request runs (DEFT best-of-N, post-processing, validation, fallback);
+//! - [`planning`]: what a Plan request runs (the facade `Planner`: DEFT best-of-N, post-processing,
+//!   validation, fallback) and THE timing-selection policy (`planning::select`);
 //! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
 
 pub mod classical;
