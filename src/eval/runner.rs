@@ -18,7 +18,7 @@
 //!   accelerations, end velocity), the same path is timed with minimum jerk over 10 s (the scaled
 //!   regime's `max_duration`) and that trajectory is the trial's: it fails the fixed regime on
 //!   duration and passes the scaled one when 10 s are slow enough. Minimum jerk visits the same path
-//!   points at any duration, so stretching changes no geometric check.
+//!   points at any duration, so stretching changes no geometric check
 //!   ([`crate::planning::select::first_or_slower`]).
 //!
 //! ## Certified constrained pairs
@@ -26,8 +26,8 @@
 //! The oracle is the Cartesian planner with a generous budget: five configurations (the baseline's,
 //! 200 IK iterations, 128 waypoints, null-space gains 0.1 and 0.6), each path timed three ways
 //! (minimum jerk over 5 s and over 10 s, time-optimal retiming with refinement within 10 s). The pair
-//! is certified when one of them is valid at 10 s ([`crate::planning::select::select_best`]). The baseline's own trajectories are among them, so
-//! every pair the baseline solves is certified.
+//! is certified when one of them is valid at 10 s ([`crate::planning::select::select_best`]). The
+//! baseline's own trajectories are among them, so every pair the baseline solves is certified.
 
 use super::draw::{self, Condition, ConditionPairs, Pair, Shard, Skipped};
 use super::ood::{OodClassifier, OodScore, normalize_xi};
