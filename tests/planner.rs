@@ -192,7 +192,7 @@ fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
     });
     let out = rt()
         .block_on(p.plan(
-            problem.clone(),
+            problem,
             PlanOptions {
                 samples: 1,
                 seed: pair.seed,

@@ -225,7 +225,7 @@ impl Planner {
         traj: &Trajectory,
         tol: Option<&Tolerances>,
     ) -> Result<Report, PlanError> {
-        let tol = tol.cloned().unwrap_or_else(|| self.tolerances.clone());
+        let tol = tol.cloned().unwrap_or(self.tolerances);
         let v = Validator::with_tolerances(&self.robot, tol).map_err(|e| PlanError::Invalid {
             field: "tolerances".into(),
             reason: e.to_string(),
@@ -347,7 +347,7 @@ impl Planner {
         samples: &[Trajectory],
         refine: bool,
     ) -> Result<(Option<Selected>, usize), PlanError> {
-        let validator = Validator::with_tolerances(&self.robot, self.tolerances.clone())
+        let validator = Validator::with_tolerances(&self.robot, self.tolerances)
             .map_err(|e| PlanError::Internal(e.to_string()))?;
         let timing = Candidate::TimeOptimal(PostOptions {
             refine,
@@ -440,7 +440,7 @@ impl Planner {
                 });
             }
         };
-        let validator = Validator::with_tolerances(robot, self.tolerances.clone())
+        let validator = Validator::with_tolerances(robot, self.tolerances)
             .map_err(|e| PlanError::Internal(e.to_string()))?;
         let candidates = [
             Candidate::TimeOptimal(PostOptions {
