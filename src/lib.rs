@@ -8,23 +8,22 @@
 //! - [`problem`]: a planning problem (start, goal, ξ, task, max duration);
 //! - [`trajectory`]: the trajectory type, derivatives, timing;
 //! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere;
-//! - [`plan`]: the classical planners (RRT-Connect, straight-line Cartesian, IK);
+//! - [`classical`]: the classical planners (RRT-Connect, straight-line Cartesian, IK, the §6 baseline);
 //! - [`sampling`]: seeds, failure and start–goal draws (the evaluation distributions);
 //! - [`data`]: the training-data generator (with the paper's tightening of ξ) and its shards;
 //! - [`diffusion`]: the model card, sampler and continuous-batching engine;
-//! - [`planner`]: what a Plan request runs (DEFT best-of-N, post-processing, validation, fallback);
+//! - [`planning`]: what a Plan request runs (the facade `Planner`: DEFT best-of-N, post-processing,
+//!   validation, fallback) and THE timing-selection policy (`planning::select`);
 //! - [`telemetry`]: every metric name (engine and service);
 //! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
 
+pub mod classical;
 pub mod data;
 pub mod diffusion;
 pub mod embodiment;
 pub mod eval;
-pub mod plan;
-pub mod planner;
-pub mod postprocess;
+pub mod planning;
 pub mod problem;
-pub mod refine;
 pub mod robot;
 pub mod sampling;
 pub mod service;

@@ -7,8 +7,10 @@
 //! alone.
 
 use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
+use crate::classical::{
+    self, BaselineConfig, BaselineError, CartesianConfig, ClassicalError, RrtConfig,
+};
 use crate::embodiment::Embodiment;
-use crate::plan::{self, BaselineConfig, BaselineError, CartesianConfig, PlanError, RrtConfig};
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};
 use crate::sampling::{self, FailureCondition, FailureDistribution, PairConfig, PairError};
@@ -121,7 +123,7 @@ pub enum Rejection {
     #[error("no start–goal pair: {0}")]
     Pair(#[from] PairError),
     #[error("planner: {0}")]
-    Plan(#[from] PlanError),
+    Plan(#[from] ClassicalError),
     #[error("timing: {0}")]
     Timing(#[from] TimingError),
     #[error("filter: {what} = {value:.4} (limit {limit})")]
@@ -148,11 +150,11 @@ impl Rejection {
             Rejection::Plan(e) => format!(
                 "plan:{}",
                 match e {
-                    PlanError::Exhausted { .. } => "exhausted",
-                    PlanError::IkFailed { .. } => "ik_failed",
-                    PlanError::Discontinuity { .. } => "discontinuity",
-                    PlanError::PathCollision { .. } => "collision",
-                    PlanError::GoalOffConstraint { .. } => "goal_off_constraint",
+                    ClassicalError::Exhausted { .. } => "exhausted",
+                    ClassicalError::IkFailed { .. } => "ik_failed",
+                    ClassicalError::Discontinuity { .. } => "discontinuity",
+                    ClassicalError::PathCollision { .. } => "collision",
+                    ClassicalError::GoalOffConstraint { .. } => "goal_off_constraint",
                     _ => "invalid_input",
                 }
             ),
@@ -267,7 +269,7 @@ pub fn draft_sample(
         waypoints: config.horizon,
         max_blend: config.max_blend,
     };
-    let trajectory = match plan::plan_baseline(robot, &problem, &baseline) {
+    let trajectory = match classical::plan_baseline(robot, &problem, &baseline) {
         Ok(b) => b.trajectory,
         Err(BaselineError::Plan(e)) => return Err(e.into()),
         Err(BaselineError::Timing(e)) => return Err(e.into()),
@@ -283,7 +285,7 @@ pub fn draft_sample(
     );
     let straight_invalid = !(robot.is_collision_free(&start)
         && robot.is_collision_free(&goal)
-        && plan::segment_interior_free(robot, &start, &goal, plan::DEFAULT_RESOLUTION));
+        && classical::segment_interior_free(robot, &start, &goal, classical::DEFAULT_RESOLUTION));
     Ok(Sample {
         task,
         seed,

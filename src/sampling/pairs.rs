@@ -3,8 +3,8 @@
 
 use super::seeds::uniform;
 use crate::embodiment::Embodiment;
-use crate::plan::ik::{self, IkConfig};
-use crate::plan::{Direction, directions, segment_interior_free};
+use crate::classical::ik::{self, IkConfig};
+use crate::classical::{Direction, directions, segment_interior_free};
 use crate::robot::{DOF, Joints, Robot};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -36,7 +36,7 @@ impl Default for PairConfig {
         PairConfig {
             max_configuration_tries: 1000,
             max_pair_tries: 200,
-            resolution: crate::plan::DEFAULT_RESOLUTION,
+            resolution: crate::classical::DEFAULT_RESOLUTION,
             height: (0.1, 0.7),
             radius: (0.3, 0.75),
             length: (0.1, 0.5),
@@ -267,7 +267,7 @@ mod tests {
             assert!(e.contains(&p.start, 0.0) && e.contains(&p.goal, 0.0));
             assert!(robot.is_collision_free(&p.start) && robot.is_collision_free(&p.goal));
             assert!(direction_consistent(&e, &p.start, &p.goal));
-            crate::plan::check_problem(&robot, &e, &p.start, &p.goal).unwrap();
+            crate::classical::check_problem(&robot, &e, &p.start, &p.goal).unwrap();
         }
     }
 

@@ -293,7 +293,7 @@ async fn plan_body(
         "plan"
     );
     let out = backend.plan(problem, options).await?;
-    metrics::record_plan(&call.span, out.planner, out.found, &out.timings);
+    metrics::record_plan(&call.span, out.planner.as_str(), out.found, &out.timings);
     Ok(convert::outcome_to_pb(
         out,
         &state.robot.joint_names,

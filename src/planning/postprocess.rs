@@ -3,8 +3,8 @@
 //! constrained waypoints optionally refined onto the task geometry, then time-optimal retiming within
 //! `max_duration` with some slack kept when there is time to spare.
 
+use super::refine::{RefineOptions, refine_constrained};
 use crate::problem::{Problem, Task};
-use crate::refine::{RefineOptions, refine_constrained};
 use crate::robot::{Joints, Robot};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::{self, RetimeOptions, TimingError};
@@ -15,11 +15,12 @@ const TIGHTER_BLENDS: [f64; 3] = [0.1, 0.03, 0.0];
 /// Whether the trajectory's waypoints and the motions between them are free of self-collision and
 /// the floor, checked as the validator does (at most 0.05 rad apart).
 fn trajectory_is_collision_free(robot: &Robot, t: &Trajectory) -> bool {
-    crate::plan::path_collision(robot, &t.positions, crate::plan::DEFAULT_RESOLUTION).is_none()
+    crate::classical::path_collision(robot, &t.positions, crate::classical::DEFAULT_RESOLUTION)
+        .is_none()
 }
 
 /// Post-processing choices.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PostOptions {
     /// Project constrained waypoints onto the plane, the line and the start orientation.
     pub refine: bool,
@@ -50,7 +51,33 @@ impl Default for PostOptions {
     }
 }
 
-/// Make `positions` an executable trajectory for `problem`.
+/// Make `positions` an executable trajectory for `problem`. Fails when the path cannot be timed
+/// within `max_duration` (or is malformed).
+///
+/// # Examples
+///
+/// ```
+/// use deft::planning::postprocess::{PostOptions, postprocess};
+/// use deft::validate::Validator;
+/// use deft::{Problem, Robot, Task};
+/// let robot = Robot::panda().unwrap();
+/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let goal = [0.8, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5];
+/// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();
+/// // A sampled path: 32 waypoints, bowed a little off the straight line.
+/// let path: Vec<_> = (0..32)
+///     .map(|k| {
+///         let s = k as f64 / 31.0;
+///         let mut q = deft::robot::lerp(&start, &goal, s);
+///         q[1] += 0.02 * (std::f64::consts::PI * s).sin();
+///         q
+///     })
+///     .collect();
+/// let t = postprocess(&robot, &problem, &path, &PostOptions::default()).unwrap();
+/// assert_eq!((t.positions[0], t.positions[31]), (start, goal));
+/// assert!(t.duration() <= 5.0);
+/// assert!(Validator::new(&robot).validate(&problem, &t).valid);
+/// ```
 pub fn postprocess(
     robot: &Robot,
     problem: &Problem,
@@ -72,11 +99,11 @@ pub fn postprocess(
         use rand::SeedableRng;
         // Seeded and deterministic: the same sample gives the same trajectory.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        path = crate::plan::shortcut::shortcut(
+        path = crate::classical::shortcut::shortcut(
             robot,
             &path,
-            crate::plan::DEFAULT_RESOLUTION,
-            &crate::plan::shortcut::ShortcutConfig::default(),
+            crate::classical::DEFAULT_RESOLUTION,
+            &crate::classical::shortcut::ShortcutConfig::default(),
             &mut rng,
         );
         timing::project_one_sided(&mut path, e);
