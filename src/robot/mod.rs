@@ -7,9 +7,11 @@
 
 mod collision;
 mod kinematics;
+mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, Pose, rotation_vector};
+pub use world::{Clearance, CollisionWorld, WorldProbe};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
 use serde::Deserialize;

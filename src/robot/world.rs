@@ -1,0 +1,402 @@
+//! The collision world: everything a configuration can collide with, behind one type. Today that is the
+//! arm itself (the checked sphere pairs) and the floor; scene objects join it later as more fields of
+//! [`CollisionWorld`] and one more query of [`WorldProbe`], so that a caller holding a world (a planner,
+//! the post-processing, the validator) needs no new parameter when the world grows.
+//!
+//! The checks are the robot model's ([`Robot::in_self_collision`], [`Robot::closest_self_contact`],
+//! [`Robot::floor_clearance`], [`Robot::motion_is_collision_free`]) with the same numbers; a
+//! [`WorldProbe`] additionally keeps its scratch between configurations (link poses and sphere centres
+//! computed lazily, generation stamps instead of clearing, no allocation) and prunes against a running
+//! bound, which is what the validator's sweep over a whole trajectory needs.
+
+use super::collision::{MAX_LINKS, MAX_SPHERES};
+use super::{Contact, FloorContact, Frames, Joints, Robot, Transform, interpolation_steps, lerp};
+use nalgebra::Point3;
+
+/// What a configuration is checked against: the robot's own links and the floor.
+#[derive(Debug, Clone, Copy)]
+pub struct CollisionWorld<'r> {
+    robot: &'r Robot,
+}
+
+/// The worst distances of one configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clearance {
+    /// The closest checked link pair (negative distance: overlap); `None` when no pair has spheres.
+    pub self_contact: Option<Contact>,
+    /// The lowest sphere surface of the floor-checked links (`clearance` infinite when there are
+    /// none).
+    pub floor: FloorContact,
+}
+
+impl Clearance {
+    /// Whether nothing overlaps: every checked pair at distance ≥ 0 and every floor link at height ≥ 0.
+    pub fn is_free(&self) -> bool {
+        self.floor.clearance >= 0.0 && self.self_contact.is_none_or(|c| c.distance >= 0.0)
+    }
+}
+
+impl<'r> CollisionWorld<'r> {
+    /// The robot alone: self-collision and the floor of its description.
+    pub fn new(robot: &'r Robot) -> Self {
+        CollisionWorld { robot }
+    }
+
+    pub fn robot(&self) -> &'r Robot {
+        self.robot
+    }
+
+    /// Scratch for checking many configurations in turn (see [`WorldProbe`]).
+    pub fn probe(&self) -> WorldProbe<'r> {
+        WorldProbe::new(self.robot)
+    }
+
+    /// Whether `q` is free: no checked pair overlaps and every floor link is above the floor.
+    pub fn is_free(&self, q: &Joints) -> bool {
+        let mut p = self.probe();
+        p.set(q);
+        p.is_free()
+    }
+
+    /// The closest checked link pair at `q` (negative distance: overlap).
+    pub fn closest_self_contact(&self, q: &Joints) -> Option<Contact> {
+        let mut p = self.probe();
+        p.set(q);
+        p.closest_self_below(f64::INFINITY, false)
+    }
+
+    /// The lowest sphere surface of the floor-checked links at `q`.
+    pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
+        let mut p = self.probe();
+        p.set(q);
+        p.floor_contact()
+    }
+
+    /// Both worst distances at `q`, from one FK.
+    pub fn clearance(&self, q: &Joints) -> Clearance {
+        let mut p = self.probe();
+        p.set(q);
+        Clearance {
+            self_contact: p.closest_self_below(f64::INFINITY, false),
+            floor: p.floor_contact(),
+        }
+    }
+
+    /// Whether the straight joint-space motion from `a` to `b` is free, checked at configurations at
+    /// most `resolution` rad apart (max-norm), both ends included; the middle is visited first
+    /// (coarse to fine), so that a collision is usually found after few checks. Allocation free.
+    pub fn segment_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
+        let mut p = self.probe();
+        let mut free = |q: &Joints| {
+            p.set(q);
+            p.is_free()
+        };
+        free(a) && free(b) && self.interior_is_free_with(&mut free, a, b, resolution)
+    }
+
+    /// [`CollisionWorld::segment_is_free`] with the end points excluded (the caller knows them to be
+    /// free).
+    pub fn segment_interior_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
+        let mut p = self.probe();
+        let mut free = |q: &Joints| {
+            p.set(q);
+            p.is_free()
+        };
+        self.interior_is_free_with(&mut free, a, b, resolution)
+    }
+
+    fn interior_is_free_with(
+        &self,
+        free: &mut impl FnMut(&Joints) -> bool,
+        a: &Joints,
+        b: &Joints,
+        resolution: f64,
+    ) -> bool {
+        let steps = interpolation_steps(a, b, resolution);
+        if steps < 2 {
+            return true;
+        }
+        // k = (2m + 1) · 2^tz for decreasing tz covers 1..steps exactly once.
+        let mut tz = usize::BITS - 1 - (steps - 1).leading_zeros();
+        loop {
+            let stride = 1usize << tz;
+            let mut k = stride;
+            while k < steps {
+                if !free(&lerp(a, b, k as f64 / steps as f64)) {
+                    return false;
+                }
+                k += 2 * stride;
+            }
+            if tz == 0 {
+                return true;
+            }
+            tz -= 1;
+        }
+    }
+
+    /// The first waypoint or edge of the polyline `path` that is not free at `resolution`, as the
+    /// waypoint indices of that edge (`(i − 1, i)` for a colliding waypoint `i`, `(0, 0)` for the
+    /// first), or `None` when the whole path is free.
+    pub fn path_collision(&self, path: &[Joints], resolution: f64) -> Option<(usize, usize)> {
+        let mut p = self.probe();
+        let mut free = |q: &Joints| {
+            p.set(q);
+            p.is_free()
+        };
+        if let Some(i) = path.iter().position(|q| !free(q)) {
+            return Some((i.saturating_sub(1), i));
+        }
+        path.windows(2)
+            .position(|w| !self.interior_is_free_with(&mut free, &w[0], &w[1], resolution))
+            .map(|i| (i, i + 1))
+    }
+}
+
+/// Per-call scratch of a [`CollisionWorld`] for one configuration at a time: [`WorldProbe::set`] runs
+/// the FK; link poses and sphere centres are computed on first use (generation stamps instead of
+/// clearing, fixed-size buffers, no allocation).
+pub struct WorldProbe<'r> {
+    robot: &'r Robot,
+    frames: Frames,
+    stamp: u32,
+    poses: [Transform; MAX_LINKS],
+    pose_stamp: [u32; MAX_LINKS],
+    centers: [Point3<f64>; MAX_SPHERES],
+    center_stamp: [u32; MAX_LINKS],
+}
+
+impl<'r> WorldProbe<'r> {
+    fn new(robot: &'r Robot) -> Self {
+        WorldProbe {
+            robot,
+            frames: Frames {
+                world_from_moving: [Transform::identity(); super::DOF + 1],
+            },
+            stamp: 0,
+            poses: [Transform::identity(); MAX_LINKS],
+            pose_stamp: [0; MAX_LINKS],
+            centers: [Point3::origin(); MAX_SPHERES],
+            center_stamp: [0; MAX_LINKS],
+        }
+    }
+
+    /// Move to configuration `q` (one FK; everything else is computed on demand).
+    #[inline]
+    pub fn set(&mut self, q: &Joints) {
+        self.frames = self.robot.frames(q);
+        self.stamp = self.stamp.wrapping_add(1);
+        if self.stamp == 0 {
+            // Wrapped: forget everything.
+            self.pose_stamp.iter_mut().for_each(|s| *s = u32::MAX);
+            self.center_stamp.iter_mut().for_each(|s| *s = u32::MAX);
+            self.stamp = 1;
+        }
+    }
+
+    /// `world_from_link` of `link` at the current configuration.
+    #[inline]
+    pub fn link_pose(&mut self, link: usize) -> Transform {
+        if self.pose_stamp[link] != self.stamp {
+            self.poses[link] = self.robot.link_pose(&self.frames, link);
+            self.pose_stamp[link] = self.stamp;
+        }
+        self.poses[link]
+    }
+
+    #[inline]
+    fn ensure_centers(&mut self, link: usize) {
+        if self.center_stamp[link] != self.stamp {
+            let pose = self.link_pose(link);
+            let off = self.robot.sphere_offsets[link];
+            for (k, s) in self.robot.links[link].spheres.iter().enumerate() {
+                self.centers[off + k] = pose * s.center;
+            }
+            self.center_stamp[link] = self.stamp;
+        }
+    }
+
+    /// The closest checked pair whose signed distance is below `below` (bounding spheres prune the
+    /// rest), or `None`. With `stop_on_overlap`, returns at the first overlap found.
+    pub fn closest_self_below(&mut self, below: f64, stop_on_overlap: bool) -> Option<Contact> {
+        let robot = self.robot;
+        let mut best = below;
+        let mut found = None;
+        for &(a, b) in &robot.collision_pairs {
+            let (la, lb) = (&robot.links[a], &robot.links[b]);
+            if la.spheres.is_empty() || lb.spheres.is_empty() {
+                continue;
+            }
+            let pa = self.link_pose(a) * la.bounding.center;
+            let pb = self.link_pose(b) * lb.bounding.center;
+            let bound = (pa - pb).norm() - la.bounding.radius - lb.bounding.radius;
+            if bound >= best {
+                continue;
+            }
+            self.ensure_centers(a);
+            self.ensure_centers(b);
+            let (oa, ob) = (robot.sphere_offsets[a], robot.sphere_offsets[b]);
+            let ca = &self.centers[oa..oa + la.spheres.len()];
+            let cb = &self.centers[ob..ob + lb.spheres.len()];
+            let mut d_min = f64::INFINITY;
+            for (c1, s1) in ca.iter().zip(&la.spheres) {
+                for (c2, s2) in cb.iter().zip(&lb.spheres) {
+                    let d = (c1 - c2).norm() - s1.radius - s2.radius;
+                    d_min = d_min.min(d);
+                }
+            }
+            if d_min < best {
+                best = d_min;
+                found = Some(Contact {
+                    link_a: a,
+                    link_b: b,
+                    distance: d_min,
+                });
+                if stop_on_overlap && d_min < 0.0 {
+                    return found;
+                }
+            }
+        }
+        found
+    }
+
+    /// The lowest sphere surface (height above the floor) of the floor links if below `below`, or
+    /// `None`.
+    pub fn lowest_floor_below(&mut self, below: f64) -> Option<FloorContact> {
+        let robot = self.robot;
+        let mut best = below;
+        let mut found = None;
+        for &l in &robot.floor_links {
+            let link = &robot.links[l];
+            if link.spheres.is_empty() {
+                continue;
+            }
+            let pose = self.link_pose(l);
+            let zb = (pose * link.bounding.center).z - link.bounding.radius - robot.floor_z;
+            if zb >= best {
+                continue;
+            }
+            for s in &link.spheres {
+                let z = (pose * s.center).z - s.radius - robot.floor_z;
+                if z < best {
+                    best = z;
+                    found = Some(FloorContact {
+                        link: l,
+                        clearance: z,
+                    });
+                }
+            }
+        }
+        found
+    }
+
+    /// The lowest sphere surface of the floor links (link 0 at infinite clearance when none has
+    /// spheres).
+    pub fn floor_contact(&mut self) -> FloorContact {
+        self.lowest_floor_below(f64::INFINITY)
+            .unwrap_or(FloorContact {
+                link: 0,
+                clearance: f64::INFINITY,
+            })
+    }
+
+    /// Whether the current configuration is free (floor first: it is the cheaper check).
+    pub fn is_free(&mut self) -> bool {
+        self.lowest_floor_below(0.0).is_none() && self.closest_self_below(0.0, true).is_none()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    fn random_configurations(r: &Robot, n: usize, seed: u64) -> Vec<Joints> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn agrees_with_the_robot_checks_on_random_configurations() {
+        let r = Robot::panda().unwrap();
+        let w = CollisionWorld::new(&r);
+        let (mut free, mut self_hits, mut floor_hits) = (0, 0, 0);
+        for q in random_configurations(&r, 3000, 3) {
+            assert_eq!(w.is_free(&q), r.is_collision_free(&q), "{q:?}");
+            let c = w.closest_self_contact(&q);
+            assert_eq!(c, r.closest_self_contact(&q), "{q:?}");
+            let f = w.floor_clearance(&q);
+            assert_eq!(f, r.floor_clearance(&q), "{q:?}");
+            let both = w.clearance(&q);
+            assert_eq!((both.self_contact, both.floor), (c, f));
+            assert_eq!(both.is_free(), r.is_collision_free(&q));
+            free += w.is_free(&q) as usize;
+            self_hits += r.in_self_collision(&q) as usize;
+            floor_hits += (f.clearance < 0.0) as usize;
+        }
+        // Every outcome occurs, so the agreement means something.
+        assert!(
+            free > 0 && self_hits > 0 && floor_hits > 0,
+            "{free} {self_hits} {floor_hits}"
+        );
+    }
+
+    #[test]
+    fn a_reused_probe_agrees_with_fresh_checks() {
+        let r = Robot::panda().unwrap();
+        let w = CollisionWorld::new(&r);
+        let mut p = w.probe();
+        for q in random_configurations(&r, 500, 5) {
+            p.set(&q);
+            let tcp = p.link_pose(r.tcp_link());
+            assert!((tcp.translation.vector - r.tcp(&q).translation.vector).norm() < 1e-12);
+            assert_eq!(p.is_free(), r.is_collision_free(&q));
+            assert_eq!(
+                p.closest_self_below(f64::INFINITY, false),
+                r.closest_self_contact(&q)
+            );
+            // A bound prunes: nothing is reported at or above it.
+            let c = r.closest_self_contact(&q).unwrap();
+            assert_eq!(p.closest_self_below(c.distance, false), None);
+            assert_eq!(p.floor_contact(), r.floor_clearance(&q));
+        }
+    }
+
+    #[test]
+    fn segments_and_paths_agree_with_the_robot_checks() {
+        let r = Robot::panda().unwrap();
+        let w = CollisionWorld::new(&r);
+        let qs = random_configurations(&r, 200, 9);
+        let mut blocked = 0;
+        for ab in qs.chunks(2) {
+            let (a, b) = (&ab[0], &ab[1]);
+            let free = w.segment_is_free(a, b, 0.05);
+            assert_eq!(free, r.motion_is_collision_free(a, b, 0.05));
+            let interior = (1..interpolation_steps(a, b, 0.05)).all(|k| {
+                let s = k as f64 / interpolation_steps(a, b, 0.05) as f64;
+                r.is_collision_free(&lerp(a, b, s))
+            });
+            assert_eq!(w.segment_interior_is_free(a, b, 0.05), interior);
+            blocked += !free as usize;
+        }
+        assert!(blocked > 0 && blocked < 100, "{blocked}");
+        // Paths: the first colliding waypoint or edge, as the planners' check reports it.
+        let mut hits = 0;
+        for path in qs.chunks(4) {
+            let got = w.path_collision(path, 0.05);
+            assert_eq!(got, crate::plan::path_collision(&r, path, 0.05), "{path:?}");
+            hits += got.is_some() as usize;
+        }
+        assert!(hits > 0 && hits < 50, "{hits}");
+        let ready = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+        let mut up = ready;
+        up[0] += 0.5;
+        let folded = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];
+        assert_eq!(w.path_collision(&[ready, up], 0.05), None);
+        assert_eq!(w.path_collision(&[ready, up, folded], 0.05), Some((1, 2)));
+        assert_eq!(w.path_collision(&[folded, ready], 0.05), Some((0, 0)));
+    }
+}
