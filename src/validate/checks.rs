@@ -1,0 +1,302 @@
+//! The array checks: one function per check, each returning its running worst over the waypoints
+//! (segments, joints). They read only the trajectory's arrays and the limits, no kinematics; the
+//! configuration checks are in `sweep.rs`. The input guard that every check relies on is here too.
+
+// Joint-indexed loops over several parallel arrays read clearer with an index.
+#![allow(clippy::needless_range_loop)]
+
+use super::Tolerances;
+use super::report::{Comparison, Loc, Source, Worst};
+use crate::problem::Problem;
+use crate::robot::{DOF, Joints, NominalLimits, Robot};
+use crate::trajectory::Trajectory;
+
+/// What the array checks read: the problem, the trajectory (checked by [`check_input`]), the
+/// tolerances and the robot's nominal limits.
+pub(super) struct Input<'a> {
+    pub problem: &'a Problem,
+    pub traj: &'a Trajectory,
+    pub tol: &'a Tolerances,
+    pub nominal: &'a NominalLimits,
+}
+
+/// An array check: its running worst, or `None` when it does not apply to the input.
+pub(super) type ArrayCheck = fn(&Input) -> Option<Worst>;
+
+impl Input<'_> {
+    #[inline]
+    fn arrays(&self) -> (&[Joints], &[f64], usize) {
+        let q = &self.traj.positions;
+        (q, &self.traj.times, q.len())
+    }
+}
+
+/// `endpoints`: the first and last waypoint against start and goal, per joint.
+pub(super) fn endpoints(i: &Input) -> Worst {
+    let (q, _, n) = i.arrays();
+    let (problem, tol) = (i.problem, i.tol);
+    let mut w = Worst::new(tol.endpoint_position, Comparison::AtMost);
+    for j in 0..DOF {
+        let loc = |k| Loc {
+            waypoint: Some(k),
+            joint: Some(j),
+            ..Loc::default()
+        };
+        w.at_most(
+            (q[0][j] - problem.start[j]).abs(),
+            tol.endpoint_position,
+            loc(0),
+        );
+        w.at_most(
+            (q[n - 1][j] - problem.goal[j]).abs(),
+            tol.endpoint_position,
+            loc(n - 1),
+        );
+    }
+    w
+}
+
+/// `end_velocity`: provided, or estimated from the positions.
+pub(super) fn end_velocity(i: &Input) -> Worst {
+    let (q, t, n) = i.arrays();
+    let tol = i.tol;
+    let mut w = Worst::new(tol.endpoint_velocity, Comparison::AtMost);
+    let (v0, v1, source) = match &i.traj.velocities {
+        Some(v) => (v[0], v[n - 1], Source::Provided),
+        None => {
+            let (a, b) = end_velocity_estimates(t, q);
+            (a, b, Source::Estimated)
+        }
+    };
+    for j in 0..DOF {
+        for (k, v) in [(0, v0[j]), (n - 1, v1[j])] {
+            let loc = Loc {
+                waypoint: Some(k),
+                joint: Some(j),
+                source: Some(source),
+                ..Loc::default()
+            };
+            w.at_most(v.abs(), tol.endpoint_velocity, loc);
+        }
+    }
+    w
+}
+
+/// `positions`: every waypoint inside ξ's position range.
+pub(super) fn positions(i: &Input) -> Worst {
+    let (q, _, _) = i.arrays();
+    let (xi, tol) = (&i.problem.embodiment, i.tol);
+    let mut w = Worst::new(tol.position, Comparison::AtMost);
+    for (k, qk) in q.iter().enumerate() {
+        for j in 0..DOF {
+            let loc = Loc {
+                waypoint: Some(k),
+                joint: Some(j),
+                ..Loc::default()
+            };
+            w.at_most(qk[j], xi.q_max[j] + tol.position, loc);
+            w.at_least(qk[j], xi.q_min[j] - tol.position, loc);
+        }
+    }
+    w
+}
+
+/// `velocities`: segment and provided velocities inside ξ's velocity range.
+pub(super) fn velocities(i: &Input) -> Worst {
+    let (q, t, n) = i.arrays();
+    let (xi, tol, nominal) = (&i.problem.embodiment, i.tol, i.nominal);
+    let vhi: Joints = std::array::from_fn(|j| {
+        let b = xi.qd_max[j];
+        let scale = if b > 0.0 { b } else { nominal.qd_max[j] };
+        b + tol.velocity_fraction * scale
+    });
+    let vlo: Joints = std::array::from_fn(|j| {
+        let b = xi.qd_min[j];
+        let scale = if b < 0.0 { -b } else { nominal.qd_max[j] };
+        b - tol.velocity_fraction * scale
+    });
+    let mut w = Worst::new(vhi[0], Comparison::AtMost);
+    for k in 0..n - 1 {
+        let dt = t[k + 1] - t[k];
+        for j in 0..DOF {
+            let v = (q[k + 1][j] - q[k][j]) / dt;
+            let loc = Loc {
+                segment: Some(k),
+                joint: Some(j),
+                source: Some(Source::FiniteDifference),
+                ..Loc::default()
+            };
+            w.at_most(v, vhi[j], loc);
+            w.at_least(v, vlo[j], loc);
+        }
+    }
+    if let Some(vs) = &i.traj.velocities {
+        for (k, vk) in vs.iter().enumerate() {
+            for j in 0..DOF {
+                let loc = Loc {
+                    waypoint: Some(k),
+                    joint: Some(j),
+                    source: Some(Source::Provided),
+                    ..Loc::default()
+                };
+                w.at_most(vk[j], vhi[j], loc);
+                w.at_least(vk[j], vlo[j], loc);
+            }
+        }
+    }
+    w
+}
+
+/// `velocity_consistency`: provided velocities against central differences of the positions; `None`
+/// (the check does not run) without provided velocities.
+pub(super) fn velocity_consistency(i: &Input) -> Option<Worst> {
+    let (q, t, n) = i.arrays();
+    let tol = i.tol;
+    let vs = i.traj.velocities.as_ref()?;
+    let mut w = Worst::new(tol.velocity_consistency_abs, Comparison::AtMost);
+    for k in 1..n - 1 {
+        let (h0, h1) = (t[k] - t[k - 1], t[k + 1] - t[k]);
+        for j in 0..DOF {
+            let (q0, q1, q2) = (q[k - 1][j], q[k][j], q[k + 1][j]);
+            let c = (h0 * h0 * (q2 - q1) + h1 * h1 * (q1 - q0)) / (h0 * h1 * (h0 + h1));
+            let err = (vs[k][j] - c).abs();
+            let lim = tol.velocity_consistency_abs + tol.velocity_consistency_rel * c.abs();
+            let loc = Loc {
+                waypoint: Some(k),
+                joint: Some(j),
+                source: Some(Source::Provided),
+                ..Loc::default()
+            };
+            w.at_most(err, lim, loc);
+        }
+    }
+    Some(w)
+}
+
+/// `accelerations`: finite-difference accelerations at interior waypoints within the nominal limits.
+pub(super) fn accelerations(i: &Input) -> Worst {
+    let (q, t, n) = i.arrays();
+    let (tol, nominal) = (i.tol, i.nominal);
+    let ahi: Joints =
+        std::array::from_fn(|j| nominal.qdd_max[j] * (1.0 + tol.acceleration_fraction));
+    let mut w = Worst::new(ahi[0], Comparison::AtMost);
+    for k in 1..n - 1 {
+        let (h0, h1) = (t[k] - t[k - 1], t[k + 1] - t[k]);
+        let h = 0.5 * (t[k + 1] - t[k - 1]);
+        for j in 0..DOF {
+            let v0 = (q[k][j] - q[k - 1][j]) / h0;
+            let v1 = (q[k + 1][j] - q[k][j]) / h1;
+            let a = (v1 - v0) / h;
+            let loc = Loc {
+                waypoint: Some(k),
+                joint: Some(j),
+                ..Loc::default()
+            };
+            w.at_most(a.abs(), ahi[j], loc);
+        }
+    }
+    w
+}
+
+/// `duration`: the time of the last waypoint against `max_duration`.
+pub(super) fn duration(i: &Input) -> Worst {
+    let (_, t, n) = i.arrays();
+    let (problem, tol) = (i.problem, i.tol);
+    let mut w = Worst::new(problem.max_duration, Comparison::AtMost);
+    w.at_most(
+        t[n - 1],
+        problem.max_duration + tol.duration,
+        Loc {
+            waypoint: Some(n - 1),
+            ..Loc::default()
+        },
+    );
+    w
+}
+
+/// Velocities at the first and last waypoint estimated from the positions: the derivative of the
+/// quadratic through the first (last) three waypoints (exact for motion at constant acceleration, so a
+/// rest-to-rest start reads 0), or the segment velocity for a two-point trajectory.
+fn end_velocity_estimates(t: &[f64], q: &[Joints]) -> (Joints, Joints) {
+    let n = q.len();
+    if n < 3 {
+        let v: Joints = std::array::from_fn(|j| (q[1][j] - q[0][j]) / (t[1] - t[0]));
+        return (v, v);
+    }
+    let (h0, h1) = (t[1] - t[0], t[2] - t[1]);
+    let start = std::array::from_fn(|j| {
+        -(2.0 * h0 + h1) / (h0 * (h0 + h1)) * q[0][j] + (h0 + h1) / (h0 * h1) * q[1][j]
+            - h0 / (h1 * (h0 + h1)) * q[2][j]
+    });
+    let (h0, h1) = (t[n - 2] - t[n - 3], t[n - 1] - t[n - 2]);
+    let end = std::array::from_fn(|j| {
+        h1 / (h0 * (h0 + h1)) * q[n - 3][j] - (h0 + h1) / (h0 * h1) * q[n - 2][j]
+            + (2.0 * h1 + h0) / (h1 * (h0 + h1)) * q[n - 1][j]
+    });
+    (start, end)
+}
+
+/// Guard against a hand-built (unchecked) trajectory or problem: the checks index and divide freely.
+pub(super) fn check_input(
+    robot: &Robot,
+    problem: &Problem,
+    traj: &Trajectory,
+) -> Result<(), String> {
+    let n = traj.positions.len();
+    if n < 2 {
+        return Err(format!("trajectory has {n} points, at least 2 are needed"));
+    }
+    if traj.times.len() != n {
+        return Err(format!(
+            "trajectory has {} times for {n} points",
+            traj.times.len()
+        ));
+    }
+    for (name, arr) in [
+        ("velocities", &traj.velocities),
+        ("accelerations", &traj.accelerations),
+    ] {
+        if let Some(a) = arr
+            && a.len() != n
+        {
+            return Err(format!("trajectory has {} {name} for {n} points", a.len()));
+        }
+    }
+    for (k, &tk) in traj.times.iter().enumerate() {
+        if !tk.is_finite() {
+            return Err(format!("points[{k}].time_from_start is {tk}"));
+        }
+        if k > 0 && tk <= traj.times[k - 1] {
+            return Err(format!(
+                "points[{k}].time_from_start = {tk} does not increase from {}",
+                traj.times[k - 1]
+            ));
+        }
+    }
+    for (name, arr) in [
+        ("positions", Some(&traj.positions)),
+        ("velocities", traj.velocities.as_ref()),
+    ] {
+        for (k, p) in arr.into_iter().flatten().enumerate() {
+            if let Some((j, x)) = p.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+                return Err(format!("points[{k}].{name}[{j}] is {x}"));
+            }
+        }
+    }
+    problem
+        .embodiment
+        .validate(&robot.limits)
+        .map_err(|e| format!("problem: {e}"))?;
+    for (name, q) in [("start", &problem.start), ("goal", &problem.goal)] {
+        if let Some((j, x)) = q.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+            return Err(format!("problem: {name}[{j}] is {x}"));
+        }
+    }
+    if !(problem.max_duration.is_finite() && problem.max_duration > 0.0) {
+        return Err(format!(
+            "problem: max_duration {} is not a positive number",
+            problem.max_duration
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,186 @@
+//! THE validator: every check of `EVALUATION.md` §2, with the tolerances as parameters. The planners,
+//! the data generator's filter, the service and the evaluation all call [`Validator::validate`] (or its
+//! early-exit form [`Validator::is_valid`]), so that "valid" means one thing everywhere.
+//!
+//! | check | rule (default tolerance) |
+//! |---|---|
+//! | `endpoints` | `max_j |q_0 − q_s|, |q_last − q_g| ≤ 1e-3` rad |
+//! | `end_velocity` | `|qd|` at the first and last waypoint ≤ 0.05 rad/s (the provided velocities; without them, the one-sided second-order difference of the positions, exact for a start at constant acceleration) |
+//! | `positions` | every waypoint inside ξ's position range ± 1e-6 rad |
+//! | `velocities` | segment velocities `(q_{k+1} − q_k)/(t_{k+1} − t_k)` and provided velocities inside ξ's velocity range widened by 1 % of each bound's magnitude; a bound of 0 (one-sided range) is widened by 1 % of the nominal limit, so that numeric noise passes |
+//! | `velocity_consistency` | (only with provided velocities) at interior waypoints `|qd_k − c_k| ≤ 0.1 rad/s + 10 %·|c_k|`, `c_k` the central difference of the positions (exact for quadratics on uneven grids) |
+//! | `accelerations` | finite-difference accelerations at interior waypoints (change of segment velocity over the distance between segment midpoints) within the nominal limits + 1 % |
+//! | `self_collision` | smallest signed distance of the checked sphere pairs ≥ 0 at every waypoint and at interpolated configurations at most 0.05 rad apart (max-norm) |
+//! | `floor` | lowest sphere surface of the floor-checked links (link 2 onward, hand and fingers) ≥ z = 0, at the same configurations |
+//! | `duration` | time of the last waypoint ≤ max_duration (+ 0 s) |
+//! | `plane` | (constrained) `|z_tcp − z_tcp(q_s)| ≤ 0.01` m at every waypoint |
+//! | `line` | (constrained) xy distance of the TCP from the segment TCP(q_s)–TCP(q_g) ≤ 0.02 m at every waypoint |
+//! | `orientation` | (constrained) `‖R_tcp − R_tcp(q_s)‖_F ≤ 0.1` at every waypoint |
+//!
+//! Each [`Check`] reports `worst` (the value closest to, or furthest past, its limit), `limit` (the
+//! bound it is compared with, tolerance included), the comparison, and where: the waypoint, the segment
+//! (and fraction along it for interpolated configurations), the joint, the link pair or link.
+//!
+//! Cost: one FK per checked configuration, shared by the collision, floor and constrained checks;
+//!
+//! The parts: [`Tolerances`] (`tolerances.rs`), the [`Report`] and its [`Check`]s (`report.rs`), the
+//! array checks, one function each (`checks.rs`), and the configuration sweep through a
+//! [`CollisionWorld`] (`sweep.rs`); [`Validator`] runs them in report order.
+
+mod checks;
+mod report;
+mod sweep;
+#[cfg(test)]
+pub(crate) mod tests;
+mod tolerances;
+
+pub use report::{Check, CheckKind, Comparison, Location, Report, Source};
+pub use tolerances::{ToleranceError, Tolerances};
+
+use crate::problem::Problem;
+use crate::robot::{CollisionWorld, DOF, Robot};
+use crate::trajectory::Trajectory;
+use checks::Input;
+
+/// The validator: a robot (its [`CollisionWorld`]) and the tolerances.
+///
+/// # Examples
+///
+/// ```
+/// use deft::robot::Robot;
+/// use deft::trajectory::timing::min_jerk_rest_to_rest;
+/// use deft::validate::{CheckKind, Validator};
+/// use deft::{Problem, Task};
+///
+/// let robot = Robot::panda().unwrap();
+/// let validator = Validator::new(&robot);
+/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let mut goal = start;
+/// goal[0] += 0.5;
+/// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();
+/// let trajectory = min_jerk_rest_to_rest(&start, &goal, 3.0, 64).unwrap();
+///
+/// let report = validator.validate(&problem, &trajectory);
+/// assert!(report.valid, "{}", report.summary());
+/// assert!(validator.is_valid(&problem, &trajectory));
+///
+/// // Too slow for a 2 s limit: only the duration check fails, and the fast form agrees.
+/// let hurried = Problem { max_duration: 2.0, ..problem };
+/// let report = validator.validate(&hurried, &trajectory);
+/// assert_eq!(report.failures().map(|c| c.name).collect::<Vec<_>>(), [CheckKind::Duration]);
+/// assert_eq!(report.check(CheckKind::Duration).unwrap().worst, 3.0);
+/// assert_eq!(validator.first_failure(&hurried, &trajectory).unwrap().name, CheckKind::Duration);
+/// ```
+#[derive(Debug, Clone)]
+pub struct Validator<'r> {
+    world: CollisionWorld<'r>,
+    tol: Tolerances,
+    /// Most interpolation steps a segment can need inside the nominal ranges; a segment jumping
+    /// further (its waypoints are outside the ranges, which the positions check reports) is checked
+    /// at this many configurations, so that absurd input cannot stall the validator.
+    max_steps: usize,
+}
+
+/// The array checks in report order; `None`: the check does not apply.
+const ARRAY_CHECKS: [(CheckKind, checks::ArrayCheck); 7] = [
+    (CheckKind::Endpoints, |i| Some(checks::endpoints(i))),
+    (CheckKind::EndVelocity, |i| Some(checks::end_velocity(i))),
+    (CheckKind::Positions, |i| Some(checks::positions(i))),
+    (CheckKind::Velocities, |i| Some(checks::velocities(i))),
+    (CheckKind::VelocityConsistency, checks::velocity_consistency),
+    (CheckKind::Accelerations, |i| Some(checks::accelerations(i))),
+    (CheckKind::Duration, |i| Some(checks::duration(i))),
+];
+
+impl<'r> Validator<'r> {
+    /// With the default tolerances (`EVALUATION.md` §2).
+    pub fn new(robot: &'r Robot) -> Self {
+        let mut v = Validator {
+            world: CollisionWorld::new(robot),
+            tol: Tolerances::default(),
+            max_steps: 1,
+        };
+        v.max_steps = v.steps_cap();
+        v
+    }
+
+    fn steps_cap(&self) -> usize {
+        let l = &self.robot().limits;
+        let span = (0..DOF)
+            .map(|j| l.q_max[j] - l.q_min[j])
+            .fold(0.0, f64::max);
+        ((span / self.tol.interpolation_resolution).ceil() as usize).max(1)
+    }
+
+    /// With the given tolerances, checked.
+    pub fn with_tolerances(robot: &'r Robot, tol: Tolerances) -> Result<Self, ToleranceError> {
+        tol.check()?;
+        let mut v = Validator::new(robot);
+        v.tol = tol;
+        v.max_steps = v.steps_cap();
+        Ok(v)
+    }
+
+    pub fn tolerances(&self) -> &Tolerances {
+        &self.tol
+    }
+
+    pub fn robot(&self) -> &'r Robot {
+        self.world.robot()
+    }
+
+    /// What the configurations are checked against.
+    pub fn world(&self) -> &CollisionWorld<'r> {
+        &self.world
+    }
+
+    /// Run every check and report each one.
+    pub fn validate(&self, problem: &Problem, traj: &Trajectory) -> Report {
+        self.run(problem, traj, false)
+    }
+
+    /// Whether the trajectory passes every check, stopping at the first failure (the cheap checks
+    /// first, then the configurations, each stopping at its first overlap): for filters.
+    pub fn is_valid(&self, problem: &Problem, traj: &Trajectory) -> bool {
+        self.run(problem, traj, true).valid
+    }
+
+    /// The first failing check in the early-exit order of [`Validator::is_valid`] (its worst value is
+    /// the first violation found, not necessarily the largest), or `None` when valid.
+    pub fn first_failure(&self, problem: &Problem, traj: &Trajectory) -> Option<Check> {
+        let r = self.run(problem, traj, true);
+        r.checks.into_iter().find(|c| !c.passed)
+    }
+
+    /// The checks in report order: the array checks, then the configuration sweep. With `fast`, stop
+    /// at the first failed check.
+    fn run(&self, problem: &Problem, traj: &Trajectory, fast: bool) -> Report {
+        let robot = self.robot();
+        if let Err(why) = checks::check_input(robot, problem, traj) {
+            return Report::input_failure(problem, traj, &self.tol, why);
+        }
+        let mut report = Report::start(problem, traj, &self.tol);
+        let input = Input {
+            problem,
+            traj,
+            tol: &self.tol,
+            nominal: &robot.limits,
+        };
+        for (kind, check) in ARRAY_CHECKS {
+            if let Some(w) = check(&input)
+                && report.push(w.check(kind, robot))
+                && fast
+            {
+                return report;
+            }
+        }
+        let swept = sweep::sweep(&self.world, problem, traj, &self.tol, self.max_steps, fast);
+        report.configurations_checked = swept.configurations;
+        for (kind, w) in &swept.checks {
+            if report.push(w.check(*kind, robot)) && fast {
+                return report;
+            }
+        }
+        report
+    }
+}

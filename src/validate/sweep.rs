@@ -1,0 +1,161 @@
+//! The configuration sweep: one pass over every waypoint and the interpolated configurations between
+//! them (at most `interpolation_resolution` apart, max-norm), one FK each through a [`WorldProbe`] of
+//! the [`CollisionWorld`], shared by the self-collision and floor checks (at every configuration) and,
+//! for constrained tasks, the plane, line and orientation checks (at the waypoints).
+//!
+//! The collision queries prune against the smallest distance found so far over the whole trajectory,
+//! so the reported worst distance is exact at little cost; in fast mode they look only for overlaps
+//! and the sweep stops at the first failing configuration.
+
+use super::Tolerances;
+use super::report::{CheckKind, Comparison, Loc, Worst};
+use crate::problem::{Problem, Task};
+use crate::robot::{CollisionWorld, interpolation_steps};
+use crate::trajectory::Trajectory;
+
+/// The TCP references of a constrained problem.
+struct Reference {
+    z: f64,
+    a: [f64; 2],
+    b: [f64; 2],
+    rot: nalgebra::Matrix3<f64>,
+}
+
+impl Reference {
+    fn new(world: &CollisionWorld, problem: &Problem) -> Self {
+        let robot = world.robot();
+        let s = robot.tcp(&problem.start);
+        let g = robot.tcp(&problem.goal);
+        Reference {
+            z: s.translation.z,
+            a: [s.translation.x, s.translation.y],
+            b: [g.translation.x, g.translation.y],
+            rot: *s.rotation.matrix(),
+        }
+    }
+
+    #[inline]
+    fn line_distance(&self, p: [f64; 2]) -> f64 {
+        let d = [self.b[0] - self.a[0], self.b[1] - self.a[1]];
+        let e = [p[0] - self.a[0], p[1] - self.a[1]];
+        let l2 = d[0] * d[0] + d[1] * d[1];
+        let s = if l2 > 0.0 {
+            ((e[0] * d[0] + e[1] * d[1]) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        ((e[0] - s * d[0]).powi(2) + (e[1] - s * d[1]).powi(2)).sqrt()
+    }
+}
+
+/// What the sweep found: the configurations it checked and the worst of each configuration check, in
+/// report order (self-collision, floor, then plane, line, orientation for constrained tasks).
+pub(super) struct Sweep {
+    pub configurations: usize,
+    pub checks: Vec<(CheckKind, Worst)>,
+}
+
+/// Sweep `traj` (checked input) for `problem`. A segment is checked at no more than `max_steps`
+/// configurations, so that absurd input cannot stall the validator. With `fast`, stop at the first
+/// failure.
+pub(super) fn sweep(
+    world: &CollisionWorld,
+    problem: &Problem,
+    traj: &Trajectory,
+    tol: &Tolerances,
+    max_steps: usize,
+    fast: bool,
+) -> Sweep {
+    let q = &traj.positions;
+    let n = q.len();
+    let constrained = problem.task == Task::Constrained;
+    let reference = constrained.then(|| Reference::new(world, problem));
+    let tcp_link = world.robot().tcp_link();
+    let mut probe = world.probe();
+    let mut wc = Worst::new(0.0, Comparison::AtLeast);
+    let mut wf = Worst::new(0.0, Comparison::AtLeast);
+    let mut wp = Worst::new(tol.plane, Comparison::AtMost);
+    let mut wl = Worst::new(tol.line, Comparison::AtMost);
+    let mut wo = Worst::new(tol.orientation, Comparison::AtMost);
+    let mut configs = 0usize;
+    'outer: for k in 0..n {
+        let steps = if k + 1 < n {
+            interpolation_steps(&q[k], &q[k + 1], tol.interpolation_resolution).min(max_steps)
+        } else {
+            1
+        };
+        for i in 0..steps {
+            let (cfg, loc) = if i == 0 {
+                (
+                    q[k],
+                    Loc {
+                        waypoint: Some(k),
+                        ..Loc::default()
+                    },
+                )
+            } else {
+                let s = i as f64 / steps as f64;
+                (
+                    std::array::from_fn(|j| q[k][j] + (q[k + 1][j] - q[k][j]) * s),
+                    Loc {
+                        segment: Some(k),
+                        fraction: Some(s),
+                        ..Loc::default()
+                    },
+                )
+            };
+            probe.set(&cfg);
+            configs += 1;
+            // In fast mode look only for overlaps (distance < 0).
+            let below = if fast { 0.0 } else { wc.margin };
+            if let Some(c) = probe.closest_self_below(below, fast) {
+                wc.at_least(
+                    c.distance,
+                    0.0,
+                    Loc {
+                        links: Some((c.link_a, c.link_b)),
+                        ..loc
+                    },
+                );
+            }
+            let below = if fast { 0.0 } else { wf.margin };
+            if let Some(f) = probe.lowest_floor_below(below) {
+                wf.at_least(
+                    f.clearance,
+                    0.0,
+                    Loc {
+                        link: Some(f.link),
+                        ..loc
+                    },
+                );
+            }
+            if i == 0
+                && let Some(r) = &reference
+            {
+                let p = probe.link_pose(tcp_link);
+                wp.at_most((p.translation.z - r.z).abs(), tol.plane, loc);
+                wl.at_most(
+                    r.line_distance([p.translation.x, p.translation.y]),
+                    tol.line,
+                    loc,
+                );
+                wo.at_most((p.rotation.matrix() - r.rot).norm(), tol.orientation, loc);
+            }
+            if fast && !(wc.passed() && wf.passed() && wp.passed() && wl.passed() && wo.passed()) {
+                break 'outer;
+            }
+        }
+    }
+    let mut checks = vec![(CheckKind::SelfCollision, wc), (CheckKind::Floor, wf)];
+    if constrained {
+        checks.extend([
+            (CheckKind::Plane, wp),
+            (CheckKind::Line, wl),
+            (CheckKind::Orientation, wo),
+        ]);
+    }
+    Sweep {
+        configurations: configs,
+        checks,
+    }
+}
