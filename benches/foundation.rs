@@ -6,8 +6,8 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use deft::embodiment::{Embodiment, JointFailure};
 use deft::trajectory::timing::{
-    Derivatives, RetimeOptions, min_jerk_path, min_jerk_rest_to_rest, retime_time_optimal,
-    retime_time_optimal_with,
+    Derivatives, JointLimits, RetimeOptions, min_jerk_path, min_jerk_rest_to_rest,
+    retime_time_optimal,
 };
 use deft::validate::Validator;
 use deft::{DOF, Joints, Problem, Robot, Task, Trajectory};
@@ -103,18 +103,14 @@ fn bench(c: &mut Criterion) {
 
     // Retiming: the 64 waypoints of the constrained push, nominal limits and a slowed joint.
     let e = Embodiment::nominal(&r.limits);
-    let qdd = r.limits.qdd_max;
+    let nominal = JointLimits::for_embodiment(&e, &r.limits);
     c.bench_function("timing/retime_time_optimal 64 points", |b| {
-        b.iter(|| {
-            retime_time_optimal(
-                black_box(&push.positions),
-                &e.qd_min,
-                &e.qd_max,
-                &qdd,
-                Some(10.0),
-                Some(64),
-            )
-        })
+        let opts = RetimeOptions {
+            max_duration: Some(10.0),
+            n_points: Some(64),
+            ..RetimeOptions::default()
+        };
+        b.iter(|| retime_time_optimal(black_box(&push.positions), &nominal, &opts))
     });
     let slowed = Embodiment::from_failures(
         &[JointFailure::VelocityScale {
@@ -127,21 +123,13 @@ fn bench(c: &mut Criterion) {
     c.bench_function(
         "timing/retime_time_optimal 64 points, slowed joint, analytic",
         |b| {
+            let limits = JointLimits::for_embodiment(&slowed, &r.limits);
             let opts = RetimeOptions {
+                n_points: Some(64),
                 derivatives: Derivatives::Analytic,
                 ..RetimeOptions::default()
             };
-            b.iter(|| {
-                retime_time_optimal_with(
-                    black_box(&push.positions),
-                    &slowed.qd_min,
-                    &slowed.qd_max,
-                    &qdd,
-                    None,
-                    Some(64),
-                    &opts,
-                )
-            })
+            b.iter(|| retime_time_optimal(black_box(&push.positions), &limits, &opts))
         },
     );
     c.bench_function("timing/min_jerk_path 64 points", |b| {

@@ -7,7 +7,7 @@ use crate::problem::{Problem, Task};
 use crate::refine::{RefineOptions, refine_constrained};
 use crate::robot::{Joints, Robot};
 use crate::trajectory::Trajectory;
-use crate::trajectory::timing::{self, RetimeOptions, TimingError};
+use crate::trajectory::timing::{self, JointLimits, RetimeOptions, TimingError};
 
 /// Blend caps (rad) tried in turn when the time-optimal timing's corner blends collide.
 const TIGHTER_BLENDS: [f64; 3] = [0.1, 0.03, 0.0];
@@ -86,14 +86,12 @@ pub fn postprocess(
         timing::project_one_sided(&mut path, e);
     }
     let retime = |max_blend: f64| {
-        timing::retime_time_optimal_with(
+        timing::retime_time_optimal(
             &path,
-            &e.qd_min,
-            &e.qd_max,
-            &robot.limits.qdd_max,
-            Some(problem.max_duration),
-            Some(n),
+            &JointLimits::for_embodiment(e, &robot.limits),
             &RetimeOptions {
+                max_duration: Some(problem.max_duration),
+                n_points: Some(n),
                 max_blend,
                 ..RetimeOptions::default()
             },

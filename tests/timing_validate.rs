@@ -4,13 +4,22 @@
 
 use deft::embodiment::{Embodiment, JointFailure};
 use deft::trajectory::timing::{
-    Derivatives, RetimeOptions, TimingError, min_jerk_min_duration, min_jerk_path,
-    min_jerk_rest_to_rest, project_one_sided, retime_time_optimal, retime_time_optimal_with,
+    Derivatives, JointLimits, RetimeOptions, TimingError, min_jerk_min_duration, min_jerk_path,
+    min_jerk_rest_to_rest, project_one_sided, retime_time_optimal,
 };
 use deft::validate::{CheckKind, Validator};
 use deft::{Joints, Problem, Robot, Task};
 
 const READY: Joints = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+
+/// Retiming within `max_duration` s at `n_points` samples.
+fn within(max_duration: f64, n_points: usize) -> RetimeOptions {
+    RetimeOptions {
+        max_duration: Some(max_duration),
+        n_points: Some(n_points),
+        ..RetimeOptions::default()
+    }
+}
 
 fn goal() -> Joints {
     let mut g = READY;
@@ -33,7 +42,7 @@ fn a_slowed_joint_fits_5_s_time_optimally_but_not_with_minimum_jerk() {
     )
     .unwrap();
     let p = Problem::new(READY, goal(), e, Task::Unconstrained, 5.0).unwrap();
-    let qdd = r.limits.qdd_max;
+    let limits = JointLimits::for_embodiment(&e, &r.limits);
     // Minimum jerk peaks at 1.875× the mean: at 5 s joint 1 would need 0.3 rad/s of its 0.2175.
     let mj = min_jerk_rest_to_rest(&READY, &goal(), 5.0, 64).unwrap();
     let report = v.validate(&p, &mj);
@@ -42,24 +51,17 @@ fn a_slowed_joint_fits_5_s_time_optimally_but_not_with_minimum_jerk() {
         "{}",
         report.summary()
     );
-    let needed = min_jerk_min_duration(&[READY, goal()], &e.qd_min, &e.qd_max, &qdd).unwrap();
+    let needed = min_jerk_min_duration(&[READY, goal()], &limits).unwrap();
     assert!(needed > 6.8, "{needed}");
     // Time-optimal: about 0.8 / 0.2175 = 3.7 s, and valid.
     for derivatives in [Derivatives::FromSamples, Derivatives::Analytic] {
         let opts = RetimeOptions {
+            max_duration: Some(p.max_duration),
+            n_points: Some(64),
             derivatives,
             ..RetimeOptions::default()
         };
-        let t = retime_time_optimal_with(
-            &[READY, goal()],
-            &e.qd_min,
-            &e.qd_max,
-            &qdd,
-            Some(p.max_duration),
-            Some(64),
-            &opts,
-        )
-        .unwrap();
+        let t = retime_time_optimal(&[READY, goal()], &limits, &opts).unwrap();
         assert!(t.duration() < 3.9, "{}", t.duration());
         let report = v.validate(&p, &t);
         assert!(report.valid, "{derivatives:?}: {}", report.summary());
@@ -91,13 +93,13 @@ fn a_one_sided_joint_moves_monotonically_after_projection() {
             q
         })
         .collect();
-    let qdd = r.limits.qdd_max;
+    let limits = JointLimits::for_embodiment(&e, &r.limits);
     assert!(matches!(
-        retime_time_optimal(&path, &e.qd_min, &e.qd_max, &qdd, Some(5.0), Some(64)),
+        retime_time_optimal(&path, &limits, &within(5.0, 64)),
         Err(TimingError::WrongDirection { joint: 0, .. })
     ));
     project_one_sided(&mut path, &e);
-    let t = retime_time_optimal(&path, &e.qd_min, &e.qd_max, &qdd, Some(5.0), Some(64)).unwrap();
+    let t = retime_time_optimal(&path, &limits, &within(5.0, 64)).unwrap();
     let report = v.validate(&p, &t);
     assert!(report.valid, "{}", report.summary());
     assert!(t.positions.windows(2).all(|w| w[1][0] >= w[0][0]));
@@ -116,7 +118,8 @@ fn a_multi_waypoint_path_timed_at_its_minimum_jerk_duration_is_valid() {
     b[1] -= 0.2;
     let path = [READY, a, b, goal()];
     let e = Embodiment::nominal(&r.limits);
-    let d = min_jerk_min_duration(&path, &e.qd_min, &e.qd_max, &r.limits.qdd_max).unwrap();
+    let limits = JointLimits::for_embodiment(&e, &r.limits);
+    let d = min_jerk_min_duration(&path, &limits).unwrap();
     let p = Problem::new(READY, goal(), e, Task::Unconstrained, 5.0).unwrap();
     let t = min_jerk_path(&path, d, 64)
         .unwrap()
@@ -127,15 +130,7 @@ fn a_multi_waypoint_path_timed_at_its_minimum_jerk_duration_is_valid() {
     let t = min_jerk_path(&path, 0.9 * d, 256).unwrap();
     assert!(!v.validate(&p, &t).valid);
     // Time-optimal is faster still, and valid.
-    let t = retime_time_optimal(
-        &path,
-        &e.qd_min,
-        &e.qd_max,
-        &r.limits.qdd_max,
-        Some(5.0),
-        Some(64),
-    )
-    .unwrap();
+    let t = retime_time_optimal(&path, &limits, &within(5.0, 64)).unwrap();
     assert!(t.duration() < 0.8 * d, "{} vs {d}", t.duration());
     let report = v.validate(&p, &t);
     assert!(report.valid, "{}", report.summary());
@@ -152,15 +147,8 @@ fn too_short_a_max_duration_is_an_error_with_the_numbers() {
         &r.limits,
     )
     .unwrap();
-    let err = retime_time_optimal(
-        &[READY, goal()],
-        &e.qd_min,
-        &e.qd_max,
-        &r.limits.qdd_max,
-        Some(2.0),
-        Some(64),
-    )
-    .unwrap_err();
+    let limits = JointLimits::for_embodiment(&e, &r.limits);
+    let err = retime_time_optimal(&[READY, goal()], &limits, &within(2.0, 64)).unwrap_err();
     let TimingError::ExceedsMaxDuration {
         required,
         max_duration,
