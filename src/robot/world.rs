@@ -14,7 +14,7 @@ use super::{Contact, FloorContact, Frames, Joints, Robot, Transform, interpolati
 use nalgebra::Point3;
 
 /// What a configuration is checked against: the robot's own links and the floor.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct CollisionWorld<'r> {
     robot: &'r Robot,
 }
@@ -47,8 +47,8 @@ impl<'r> CollisionWorld<'r> {
     }
 
     /// Scratch for checking many configurations in turn (see [`WorldProbe`]).
-    pub fn probe(&self) -> WorldProbe<'r> {
-        WorldProbe::new(self.robot)
+    pub fn probe(&self) -> WorldProbe<'_> {
+        WorldProbe::new(self)
     }
 
     /// Whether `q` is free: no checked pair overlaps and every floor link is above the floor.
@@ -83,15 +83,16 @@ impl<'r> CollisionWorld<'r> {
     }
 
     /// Whether the straight joint-space motion from `a` to `b` is free, checked at configurations at
-    /// most `resolution` rad apart (max-norm), both ends included; the middle is visited first
-    /// (coarse to fine), so that a collision is usually found after few checks. Allocation free.
+    /// most `resolution` rad apart (max-norm), both ends included: the ends first, then the interior
+    /// coarse to fine (midpoint first), so that a collision is usually found after few checks.
+    /// Allocation free.
     pub fn segment_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
         let mut p = self.probe();
         let mut free = |q: &Joints| {
             p.set(q);
             p.is_free()
         };
-        free(a) && free(b) && self.interior_is_free_with(&mut free, a, b, resolution)
+        free(a) && free(b) && interior_is_free(&mut free, a, b, resolution)
     }
 
     /// [`CollisionWorld::segment_is_free`] with the end points excluded (the caller knows them to be
@@ -102,36 +103,7 @@ impl<'r> CollisionWorld<'r> {
             p.set(q);
             p.is_free()
         };
-        self.interior_is_free_with(&mut free, a, b, resolution)
-    }
-
-    fn interior_is_free_with(
-        &self,
-        free: &mut impl FnMut(&Joints) -> bool,
-        a: &Joints,
-        b: &Joints,
-        resolution: f64,
-    ) -> bool {
-        let steps = interpolation_steps(a, b, resolution);
-        if steps < 2 {
-            return true;
-        }
-        // k = (2m + 1) · 2^tz for decreasing tz covers 1..steps exactly once.
-        let mut tz = usize::BITS - 1 - (steps - 1).leading_zeros();
-        loop {
-            let stride = 1usize << tz;
-            let mut k = stride;
-            while k < steps {
-                if !free(&lerp(a, b, k as f64 / steps as f64)) {
-                    return false;
-                }
-                k += 2 * stride;
-            }
-            if tz == 0 {
-                return true;
-            }
-            tz -= 1;
-        }
+        interior_is_free(&mut free, a, b, resolution)
     }
 
     /// The first waypoint or edge of the polyline `path` that is not free at `resolution`, as the
@@ -147,16 +119,46 @@ impl<'r> CollisionWorld<'r> {
             return Some((i.saturating_sub(1), i));
         }
         path.windows(2)
-            .position(|w| !self.interior_is_free_with(&mut free, &w[0], &w[1], resolution))
+            .position(|w| !interior_is_free(&mut free, &w[0], &w[1], resolution))
             .map(|i| (i, i + 1))
+    }
+}
+
+/// Whether `free` holds at the interior configurations of a → b at most `resolution` apart, visited
+/// coarse to fine (midpoint first).
+fn interior_is_free(
+    free: &mut impl FnMut(&Joints) -> bool,
+    a: &Joints,
+    b: &Joints,
+    resolution: f64,
+) -> bool {
+    let steps = interpolation_steps(a, b, resolution);
+    if steps < 2 {
+        return true;
+    }
+    // k = (2m + 1) · 2^tz for decreasing tz covers 1..steps exactly once.
+    let mut tz = usize::BITS - 1 - (steps - 1).leading_zeros();
+    loop {
+        let stride = 1usize << tz;
+        let mut k = stride;
+        while k < steps {
+            if !free(&lerp(a, b, k as f64 / steps as f64)) {
+                return false;
+            }
+            k += 2 * stride;
+        }
+        if tz == 0 {
+            return true;
+        }
+        tz -= 1;
     }
 }
 
 /// Per-call scratch of a [`CollisionWorld`] for one configuration at a time: [`WorldProbe::set`] runs
 /// the FK; link poses and sphere centres are computed on first use (generation stamps instead of
 /// clearing, fixed-size buffers, no allocation).
-pub struct WorldProbe<'r> {
-    robot: &'r Robot,
+pub struct WorldProbe<'w> {
+    world: &'w CollisionWorld<'w>,
     frames: Frames,
     stamp: u32,
     poses: [Transform; MAX_LINKS],
@@ -165,10 +167,10 @@ pub struct WorldProbe<'r> {
     center_stamp: [u32; MAX_LINKS],
 }
 
-impl<'r> WorldProbe<'r> {
-    fn new(robot: &'r Robot) -> Self {
+impl<'w> WorldProbe<'w> {
+    fn new(world: &'w CollisionWorld<'w>) -> Self {
         WorldProbe {
-            robot,
+            world,
             frames: Frames {
                 world_from_moving: [Transform::identity(); super::DOF + 1],
             },
@@ -183,7 +185,7 @@ impl<'r> WorldProbe<'r> {
     /// Move to configuration `q` (one FK; everything else is computed on demand).
     #[inline]
     pub fn set(&mut self, q: &Joints) {
-        self.frames = self.robot.frames(q);
+        self.frames = self.world.robot.frames(q);
         self.stamp = self.stamp.wrapping_add(1);
         if self.stamp == 0 {
             // Wrapped: forget everything.
@@ -197,7 +199,7 @@ impl<'r> WorldProbe<'r> {
     #[inline]
     pub fn link_pose(&mut self, link: usize) -> Transform {
         if self.pose_stamp[link] != self.stamp {
-            self.poses[link] = self.robot.link_pose(&self.frames, link);
+            self.poses[link] = self.world.robot.link_pose(&self.frames, link);
             self.pose_stamp[link] = self.stamp;
         }
         self.poses[link]
@@ -207,8 +209,9 @@ impl<'r> WorldProbe<'r> {
     fn ensure_centers(&mut self, link: usize) {
         if self.center_stamp[link] != self.stamp {
             let pose = self.link_pose(link);
-            let off = self.robot.sphere_offsets[link];
-            for (k, s) in self.robot.links[link].spheres.iter().enumerate() {
+            let robot = self.world.robot;
+            let off = robot.sphere_offsets[link];
+            for (k, s) in robot.links[link].spheres.iter().enumerate() {
                 self.centers[off + k] = pose * s.center;
             }
             self.center_stamp[link] = self.stamp;
@@ -218,7 +221,7 @@ impl<'r> WorldProbe<'r> {
     /// The closest checked pair whose signed distance is below `below` (bounding spheres prune the
     /// rest), or `None`. With `stop_on_overlap`, returns at the first overlap found.
     pub fn closest_self_below(&mut self, below: f64, stop_on_overlap: bool) -> Option<Contact> {
-        let robot = self.robot;
+        let robot = self.world.robot;
         let mut best = below;
         let mut found = None;
         for &(a, b) in &robot.collision_pairs {
@@ -262,7 +265,7 @@ impl<'r> WorldProbe<'r> {
     /// The lowest sphere surface (height above the floor) of the floor links if below `below`, or
     /// `None`.
     pub fn lowest_floor_below(&mut self, below: f64) -> Option<FloorContact> {
-        let robot = self.robot;
+        let robot = self.world.robot;
         let mut best = below;
         let mut found = None;
         for &l in &robot.floor_links {
