@@ -22,6 +22,8 @@
 //! (and fraction along it for interpolated configurations), the joint, the link pair or link.
 //!
 //! Cost: one FK per checked configuration, shared by the collision, floor and constrained checks;
+//! link poses and sphere centres computed lazily; bounding spheres prune pairs against the smallest
+//! distance found so far over the whole trajectory; no allocation per configuration.
 //!
 //! The parts: [`Tolerances`] (`tolerances.rs`), the [`Report`] and its [`Check`]s (`report.rs`), the
 //! array checks, one function each (`checks.rs`), and the configuration sweep through a
@@ -114,9 +116,17 @@ impl<'r> Validator<'r> {
 
     /// With the given tolerances, checked.
     pub fn with_tolerances(robot: &'r Robot, tol: Tolerances) -> Result<Self, ToleranceError> {
+        Validator::with_world(CollisionWorld::new(robot), tol)
+    }
+
+    /// Checking configurations against `world`, with the given tolerances, checked.
+    pub fn with_world(world: CollisionWorld<'r>, tol: Tolerances) -> Result<Self, ToleranceError> {
         tol.check()?;
-        let mut v = Validator::new(robot);
-        v.tol = tol;
+        let mut v = Validator {
+            world,
+            tol,
+            max_steps: 1,
+        };
         v.max_steps = v.steps_cap();
         Ok(v)
     }

@@ -642,6 +642,32 @@ fn fast_path_agrees_with_the_full_report() {
 }
 
 #[test]
+fn a_validator_of_the_robots_world_reports_as_the_robots() {
+    let r = robot();
+    let v = Validator::new(&r);
+    let w = Validator::with_world(CollisionWorld::new(&r), Tolerances::default()).unwrap();
+    for (p, t) in [clean_unconstrained(&r), clean_constrained(&r)] {
+        let hurried = Problem {
+            max_duration: 1.0,
+            ..p
+        };
+        assert_eq!(w.validate(&p, &t), v.validate(&p, &t));
+        assert_eq!(w.validate(&hurried, &t), v.validate(&hurried, &t));
+        assert!(!w.validate(&hurried, &t).valid);
+    }
+    let bad = Tolerances {
+        line: f64::NAN,
+        ..Tolerances::default()
+    };
+    assert_eq!(
+        Validator::with_world(CollisionWorld::new(&r), bad)
+            .unwrap_err()
+            .field,
+        "line"
+    );
+}
+
+#[test]
 fn collision_worst_matches_the_robot_checker() {
     // The validator's own pruned search finds the same closest pair as Robot::closest_self_contact.
     let r = robot();
