@@ -10,11 +10,11 @@ use deft::trajectory::timing::{
     retime_time_optimal,
 };
 use deft::validate::Validator;
-use deft::{DOF, Joints, Problem, Robot, Task, Trajectory};
+use deft::{DOF, Problem, Robot, Task, Trajectory};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use std::hint::black_box;
 
-const READY: Joints = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+use deft::robot::READY;
 
 /// A level, straight push from READY (TCP +0.15 m x, +0.1 m y, orientation kept) by damped least
 /// squares at the min-jerk profile: 64 waypoints over 4 s, the kind of trajectory the service

@@ -27,7 +27,7 @@ fn planner(with_model: bool) -> Planner {
     Planner::new(robot, engine)
 }
 
-const START: [f64; 7] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+const START: [f64; 7] = deft::robot::READY;
 
 fn rt() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()

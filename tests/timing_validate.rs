@@ -10,7 +10,7 @@ use deft::trajectory::timing::{
 use deft::validate::{CheckKind, Validator};
 use deft::{Joints, Problem, Robot, Task};
 
-const READY: Joints = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+use deft::robot::READY;
 
 /// Retiming within `max_duration` s at `n_points` samples.
 fn within(max_duration: f64, n_points: usize) -> RetimeOptions {

@@ -91,7 +91,7 @@ pub enum BaselineError {
 /// use deft::{Embodiment, Problem, Robot, Task};
 /// let robot = Robot::panda().unwrap();
 /// let xi = Embodiment::nominal(&robot.limits);
-/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let start = deft::robot::READY;
 /// let mut goal = start;
 /// goal[0] = 1.0;
 /// let problem = Problem::new(start, goal, xi, Task::Unconstrained, 5.0).unwrap();
@@ -138,17 +138,8 @@ mod tests {
     use super::*;
     use crate::classical::{IkConfig, ik};
     use crate::embodiment::Embodiment;
-    use std::f64::consts::PI;
 
-    const READY: Joints = [
-        0.0,
-        -PI / 4.0,
-        0.0,
-        -3.0 * PI / 4.0,
-        0.0,
-        PI / 2.0,
-        PI / 4.0,
-    ];
+    use crate::robot::READY;
 
     #[test]
     fn baseline_plans_pass_the_validator_on_easy_problems() {

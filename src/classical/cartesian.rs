@@ -76,7 +76,7 @@ pub struct CartesianPlan {
 /// use deft::{Embodiment, Robot, classical::{cartesian, CartesianConfig, ik}};
 /// let robot = Robot::panda().unwrap();
 /// let xi = Embodiment::nominal(&robot.limits);
-/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let start = deft::robot::READY;
 /// let p = robot.tcp(&start).translation.vector;
 /// let goal = ik::solve_level(&robot, &xi, [p.x, p.y + 0.2, p.z], 0.0, &start, &Default::default()).unwrap().q;
 /// let plan = cartesian::plan(&robot, &xi, &start, &goal, &CartesianConfig::default()).unwrap();
@@ -232,17 +232,8 @@ mod tests {
     use super::*;
     use crate::classical::ik::{solve_level, yaw_of};
     use crate::embodiment::JointFailure;
-    use std::f64::consts::PI;
 
-    const READY: Joints = [
-        0.0,
-        -PI / 4.0,
-        0.0,
-        -3.0 * PI / 4.0,
-        0.0,
-        PI / 2.0,
-        PI / 4.0,
-    ];
+    use crate::robot::READY;
 
     /// A goal on the start's plane and orientation, `dx`, `dy` away.
     fn goal_from(r: &Robot, e: &Embodiment, start: &Joints, dx: f64, dy: f64) -> Joints {

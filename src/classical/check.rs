@@ -177,17 +177,8 @@ pub(crate) fn check_resolution(resolution: f64) -> Result<(), ClassicalError> {
 mod tests {
     use super::*;
     use crate::embodiment::JointFailure;
-    use std::f64::consts::PI;
 
-    const READY: Joints = [
-        0.0,
-        -PI / 4.0,
-        0.0,
-        -3.0 * PI / 4.0,
-        0.0,
-        PI / 2.0,
-        PI / 4.0,
-    ];
+    use crate::robot::READY;
 
     #[test]
     fn segment_interior_visits_every_interior_point_once() {

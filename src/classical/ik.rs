@@ -359,17 +359,8 @@ mod tests {
     use super::*;
     use crate::embodiment::JointFailure;
     use rand::{RngExt, SeedableRng};
-    use std::f64::consts::PI;
 
-    const READY: Joints = [
-        0.0,
-        -PI / 4.0,
-        0.0,
-        -3.0 * PI / 4.0,
-        0.0,
-        PI / 2.0,
-        PI / 4.0,
-    ];
+    use crate::robot::READY;
 
     #[test]
     fn level_rotation_matches_the_ready_pose() {

@@ -238,7 +238,7 @@ impl Search<'_> {
 /// use deft::{Embodiment, Robot, classical::{rrt_connect, RrtConfig}};
 /// let robot = Robot::panda().unwrap();
 /// let xi = Embodiment::nominal(&robot.limits);
-/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let start = deft::robot::READY;
 /// let mut goal = start;
 /// goal[0] = 1.0;
 /// let plan = rrt_connect::plan(&robot, &xi, &start, &goal, &RrtConfig::default()).unwrap();

@@ -48,7 +48,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         })
         .collect::<Result<_, _>>()?;
     let request = SampleRequest {
-        start: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
+        start: deft::robot::READY,
         goal: [0.8, -0.3, 0.4, -1.9, 0.3, 1.9, 0.2],
         embodiment: Embodiment::nominal(&robot.limits),
         task: Task::Unconstrained,

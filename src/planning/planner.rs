@@ -168,7 +168,7 @@ const RRT_ITERATIONS: usize = 20_000;
 /// use std::sync::Arc;
 /// let robot = Arc::new(Robot::panda().unwrap());
 /// let planner = Planner::new(robot.clone(), None);
-/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let start = deft::robot::READY;
 /// let mut goal = start;
 /// goal[0] = 1.0;
 /// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();

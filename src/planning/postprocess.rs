@@ -61,7 +61,7 @@ impl Default for PostOptions {
 /// use deft::validate::Validator;
 /// use deft::{Problem, Robot, Task};
 /// let robot = Robot::panda().unwrap();
-/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let start = deft::robot::READY;
 /// let goal = [0.8, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5];
 /// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();
 /// // A sampled path: 32 waypoints, bowed a little off the straight line.
@@ -286,7 +286,7 @@ mod tests {
     fn refinement_puts_a_bowed_constrained_path_on_the_line() {
         let r = Robot::panda().unwrap();
         let e = Embodiment::nominal(&r.limits);
-        let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+        let start = crate::robot::READY;
         // Turning joint 1 and joint 7 together keeps the gripper's yaw: the goal is a level pose at the
         // same height, reached along an arc that refinement must straighten.
         let mut goal = start;

@@ -171,17 +171,8 @@ pub fn refine_constrained(
 mod tests {
     use super::*;
     use crate::embodiment::JointFailure;
-    use std::f64::consts::PI;
 
-    const READY: Joints = [
-        0.0,
-        -PI / 4.0,
-        0.0,
-        -3.0 * PI / 4.0,
-        0.0,
-        PI / 2.0,
-        PI / 4.0,
-    ];
+    use crate::robot::READY;
 
     #[test]
     fn projects_a_perturbed_pose_back_onto_the_target() {

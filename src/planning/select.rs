@@ -245,7 +245,7 @@ mod tests {
     use crate::embodiment::Embodiment;
     use crate::problem::Task;
 
-    const START: Joints = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+    const START: Joints = crate::robot::READY;
     const GOAL: Joints = [0.6, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5];
 
     fn problem(robot: &Robot, max_duration: f64) -> Problem {

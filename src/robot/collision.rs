@@ -189,17 +189,8 @@ fn bit_reverse_key(k: usize, n: usize) -> (u32, usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::f64::consts::PI;
 
-    const READY: Joints = [
-        0.0,
-        -PI / 4.0,
-        0.0,
-        -3.0 * PI / 4.0,
-        0.0,
-        PI / 2.0,
-        PI / 4.0,
-    ];
+    use crate::robot::READY;
 
     #[test]
     fn ready_pose_is_free() {

@@ -22,6 +22,19 @@ use std::path::Path;
 /// URDF so that fixed-size arrays can be used on the hot paths (FK, collision, validation).
 pub const DOF: usize = 7;
 
+/// The Panda's ready pose `[0, −π/4, 0, −3π/4, 0, π/2, π/4]` (PANDA.md's reference configuration: TCP
+/// at (0.30689, 0, 0.48688) m pointing down, collision free, inside the nominal limits). Examples,
+/// tests and benchmarks start from it; it is defined here once.
+pub const READY: Joints = [
+    0.0,
+    -std::f64::consts::FRAC_PI_4,
+    0.0,
+    -3.0 * std::f64::consts::FRAC_PI_4,
+    0.0,
+    std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_4,
+];
+
 /// One value per actuated joint.
 pub type Joints = [f64; DOF];
 

@@ -390,11 +390,15 @@ mod tests {
         let mut hits = 0;
         for path in qs.chunks(4) {
             let got = w.path_collision(path, 0.05);
-            assert_eq!(got, crate::classical::path_collision(&r, path, 0.05), "{path:?}");
+            assert_eq!(
+                got,
+                crate::classical::path_collision(&r, path, 0.05),
+                "{path:?}"
+            );
             hits += got.is_some() as usize;
         }
         assert!(hits > 0 && hits < 50, "{hits}");
-        let ready = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+        let ready = crate::robot::READY;
         let mut up = ready;
         up[0] += 0.5;
         let folded = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];

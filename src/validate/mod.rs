@@ -56,7 +56,7 @@ use checks::Input;
 ///
 /// let robot = Robot::panda().unwrap();
 /// let validator = Validator::new(&robot);
-/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let start = deft::robot::READY;
 /// let mut goal = start;
 /// goal[0] += 0.5;
 /// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();

@@ -11,7 +11,7 @@ use crate::robot::{Joints, interpolation_steps};
 use crate::trajectory::timing::{min_jerk_path_with, min_jerk_rest_to_rest};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
-pub const READY: Joints = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+pub use crate::robot::READY;
 
 pub fn robot() -> Robot {
     Robot::panda().unwrap()

@@ -175,7 +175,7 @@ impl IntervalBounds {
 /// let mut limits = JointLimits::nominal(&robot.limits);
 /// // Joint 1 slowed to 0.2 rad/s, and allowed to move forward only.
 /// (limits.qd_min[0], limits.qd_max[0]) = (0.0, 0.2);
-/// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// let start = deft::robot::READY;
 /// let mut goal = start;
 /// goal[0] += 0.5;
 /// goal[3] += 0.3;

@@ -8,7 +8,7 @@ use super::*;
 use crate::embodiment::Embodiment;
 use crate::robot::Robot;
 
-const READY: Joints = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+use crate::robot::READY;
 
 /// Retiming within `max_duration` at `n_points` samples, the other options at their defaults.
 fn within(max_duration: Option<f64>, n_points: Option<usize>) -> RetimeOptions {
