@@ -1,10 +1,11 @@
 //! ID/OOD (EVALUATION.md §5): the runner's classifier agrees with the reference
 //! `eval/deft_report/ood.py` on synthetic data (distances, thresholds, flags, normalization), and
-//! reads a dataset's ξ as written.
+//! reads a dataset's ξ as written; the training-ξ file shipped beside a card gives the same classifier.
 
 mod eval_support;
 
 use deft::eval::ood::{self, OodClassifier, Points, normalize_raw_xi};
+use deft::eval::train_xi::{self, TrainXiRef};
 use deft::sampling::{FailureDistribution, derive_seed, rng, sample_failure};
 use rand::RngExt;
 use serde_json::{Value, json};
@@ -205,4 +206,82 @@ fn reads_a_datasets_xi_and_splits_off_a_heldout_part() {
         .unwrap_err()
         .to_string();
     assert!(err.contains(&empty.path().display().to_string()), "{err}");
+}
+
+/// The Python card writer (`deft_train.card.write_train_xi`): its entry as JSON.
+const PY_WRITE_TRAIN_XI: &str = r#"
+import json, sys
+sys.path.insert(0, "models/train")
+from deft_train.card import write_train_xi
+print(json.dumps(write_train_xi(sys.argv[1], sys.argv[2])))
+"#;
+
+#[test]
+fn the_shipped_training_xi_give_the_classifier_of_the_shards() {
+    let robot = deft::Robot::panda().unwrap();
+    let limits = &robot.limits;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    eval_support::training_dataset(&data, 300, 5);
+    let raw = ood::read_dataset_xi(&data).unwrap();
+    assert_eq!(raw.len(), 300);
+    let file = dir.path().join("m.train-xi.safetensors");
+    let digest = train_xi::write(&file, &raw).unwrap();
+    let shipped = TrainXiRef {
+        path: file.clone(),
+        sha256: digest.sha256.clone(),
+        count: 300,
+    };
+    let from_shards = ood::fit_dataset(&data, limits).unwrap();
+    let from_file = ood::fit_train_xi(&shipped, limits).unwrap();
+    assert_eq!(from_shards.thresholds(), from_file.thresholds());
+    // Fresh draws from the evaluation distribution and far-off vectors: the same distances and labels,
+    // bit for bit, and both labels occur.
+    let mut labels = [0usize; 2];
+    for i in 0..200u64 {
+        let c = sample_failure(
+            limits,
+            &FailureDistribution::default(),
+            &mut rng(derive_seed(77, 3, i)),
+        );
+        let x = ood::normalize_xi(&c.embodiment, limits);
+        let (a, b) = (from_shards.classify(&x), from_file.classify(&x));
+        assert_eq!(a, b, "condition {i}");
+        labels[a.ood as usize] += 1;
+    }
+    let far = [3.0; 28];
+    assert!(from_file.classify(&far).ood && from_shards.classify(&far) == from_file.classify(&far));
+    assert!(labels[0] > 0 && labels[1] > 0, "{labels:?}");
+    // A changed byte: refused by its hash.
+    let mut bytes = std::fs::read(&file).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    let bad = dir.path().join("bad.train-xi.safetensors");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = ood::fit_train_xi(
+        &TrainXiRef {
+            path: bad,
+            ..shipped.clone()
+        },
+        limits,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("sha256"), "{e}");
+    // The Python card writer writes the same bytes.
+    let py_file = dir.path().join("py.train-xi.safetensors");
+    let o = Command::new(eval_support::python())
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["-c", PY_WRITE_TRAIN_XI])
+        .arg(&data)
+        .arg(&py_file)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let entry: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        std::fs::read(&py_file).unwrap(),
+        std::fs::read(&file).unwrap()
+    );
+    assert_eq!(entry["sha256"], json!(digest.sha256));
+    assert_eq!(entry["count"], json!(300));
 }

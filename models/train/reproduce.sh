@@ -10,7 +10,9 @@
 # Variables (defaults): COUNT (120000) SEED (1) DATA (data/panda-COUNT-sSEED) OUT (runs/NAME) NAME (deft-panda)
 # STEPS (11000) BATCH (256) DEVICE (cpu) THREADS (1: torch CPU threads; on a 2-core machine one thread is
 # faster than two that contend with anything else) MAX_MINUTES (0 = no time limit) RESUME (empty; 1 = --resume)
-# PY (.venv/bin/python) MODELS_DIR (models). Extra arguments go to `python -m deft_train.train`.
+# PY (.venv/bin/python) MODELS_DIR (models) TRAIN_XI (MODELS_DIR/deft-panda.train-xi.safetensors: the training
+# ξ that deft eval's ID/OOD reads, written beside the card; the shipped models share one). Extra arguments go
+# to `python -m deft_train.train`.
 # Existing data (DATA/manifest.json) is reused, not regenerated.
 set -euo pipefail
 
@@ -51,4 +53,6 @@ echo "== train: $STEPS steps, batch $BATCH, $DEVICE -> $OUT"
 "$PY" -m deft_train.train --data "$DATA" --out "$OUT" --max-steps "$STEPS" --batch-size "$BATCH" \
   --device "$DEVICE" --threads "$THREADS" --seed "$SEED" "${extra[@]}" "$@"
 echo "== export: $MODELS_DIR/$NAME.onnx + .json"
-"$PY" -m deft_train.export --checkpoint "$OUT/final.pt" --onnx "$MODELS_DIR/$NAME.onnx" --name "$NAME"
+# The training ξ (ID/OOD of deft eval) beside the card; every model trained on this data shares one file.
+"$PY" -m deft_train.export --checkpoint "$OUT/final.pt" --onnx "$MODELS_DIR/$NAME.onnx" --name "$NAME" \
+  --train-data "$DATA" --train-xi "${TRAIN_XI:-$MODELS_DIR/deft-panda.train-xi.safetensors}"

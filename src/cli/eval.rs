@@ -6,6 +6,7 @@ use anyhow::{Context, bail};
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
 use deft::eval::draw::Shard;
 use deft::eval::runner::{self, EvalConfig, Models, Progress, Source};
+use deft::eval::train_xi::TrainXiRef;
 use deft::eval::trial::{self, EvalPlanner, FIXED_S, SCALED_S, Trial};
 use deft::eval::{describe_distribution, ood, presets};
 use deft::planner::Planner;
@@ -53,7 +54,7 @@ pub struct Args {
     #[arg(long)]
     pub planners: Option<String>,
     /// Training dataset (a `deft gen-data` folder) whose ξ define in-distribution (EVALUATION.md §5)
-    /// [default: the dataset named in the model card's provenance].
+    /// [default: the training ξ shipped beside the model card, provenance.dataset.train_xi].
     #[arg(long)]
     pub train_data: Option<PathBuf>,
     /// Run shard i of n (0-based): a contiguous block of the conditions, global indices kept, so
@@ -97,6 +98,23 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// Where the training ξ of ID/OOD come from.
+enum TrainSource {
+    /// `--train-data DIR`: a `deft gen-data` folder.
+    Dir(PathBuf),
+    /// The file the model card ships (`provenance.dataset.train_xi`).
+    Shipped(TrainXiRef),
+}
+
+impl TrainSource {
+    fn describe(&self) -> String {
+        match self {
+            TrainSource::Dir(d) => d.display().to_string(),
+            TrainSource::Shipped(r) => r.path.display().to_string(),
+        }
+    }
 }
 
 struct Bar(ProgressBar);
@@ -249,13 +267,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .any(|p| p.is_deft() && *p != EvalPlanner::DeftNocond);
     let wants_nocond = planners.contains(&EvalPlanner::DeftNocond);
     let mut models = Models::default();
-    let mut card = None;
     if wants_deft {
         if args.model.exists() {
-            let (p, c) = load_planner(&robot, &args.model, &args)
+            let (p, _) = load_planner(&robot, &args.model, &args)
                 .with_context(|| format!("model {}", args.model.display()))?;
             models.deft = Some(p);
-            card = Some(c);
         } else if explicit {
             bail!(
                 "model: {} not found (planners deft, deft_best_of_n, deft_refine, deft_service need it)",
@@ -291,20 +307,27 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         bail!("planners: nothing to run");
     }
 
-    // ID/OOD against the training ξ.
-    let train_dir = match (&args.train_data, &card) {
-        (Some(d), _) => d.clone(),
-        (None, Some(c)) => match c.raw["provenance"]["dataset"]["dir"].as_str() {
-            Some(d) => PathBuf::from(d),
-            None => bail!(
-                "train-data: the model card names no training dataset (provenance.dataset.dir); \
-                 pass --train-data DIR (a deft gen-data folder)"
-            ),
-        },
-        (None, None) => bail!(
-            "train-data: ID/OOD (EVALUATION.md §5) needs the training ξ: pass --train-data DIR \
-             (a deft gen-data folder)"
-        ),
+    // ID/OOD against the training ξ: a dataset folder, or by default the file the model card ships.
+    let train = match &args.train_data {
+        Some(d) => TrainSource::Dir(d.clone()),
+        None => {
+            if !args.model.exists() {
+                bail!(
+                    "train-data: ID/OOD (EVALUATION.md §5) needs the training ξ: the model card {} is                      not there to name them; pass --train-data DIR (a deft gen-data folder)",
+                    args.model.display()
+                );
+            }
+            match TrainXiRef::from_card_file(&args.model)
+                .map_err(|e| anyhow::anyhow!("train-data: {e}"))?
+            {
+                Some(r) => TrainSource::Shipped(r),
+                None => bail!(
+                    "train-data: the model card {} ships no training ξ (provenance.dataset.train_xi); \
+                     pass --train-data DIR (a deft gen-data folder)",
+                    args.model.display()
+                ),
+            }
+        }
     };
     let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(n) = args.threads {
@@ -313,7 +336,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let pool = pool.build().context("cannot start the worker threads")?;
     let classifier = pool
-        .install(|| ood::fit_dataset(&train_dir, &robot.limits))
+        .install(|| match &train {
+            TrainSource::Dir(d) => ood::fit_dataset(d, &robot.limits),
+            TrainSource::Shipped(r) => ood::fit_train_xi(r, &robot.limits),
+        })
         .map_err(|e| anyhow::anyhow!("train-data: {e}"))?;
 
     let config = EvalConfig {
@@ -398,7 +424,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "presets": presets_run,
         "quick": args.quick,
         "best_of": best_of,
-        "train_data": train_dir.display().to_string(),
+        "train_data": train.describe(),
+        "train_xi_sha256": match &train {
+            TrainSource::Shipped(r) => Some(r.sha256.clone()),
+            TrainSource::Dir(_) => None,
+        },
         "regimes": { "fixed": FIXED_S, "scaled": SCALED_S },
         "tasks": "even pairs unconstrained, odd pairs constrained",
         "timing_policy": "DEFT: planned with max_duration 10 s, post-processing slack capped at 5 s when the \

@@ -11,9 +11,15 @@ pub struct Args {
     pub config: ServeConfig,
 }
 
+/// The log filter when `RUST_LOG` is unset: the service's own lines from info up, ONNX Runtime's (which
+/// `ort` forwards from every level, arena reservations and session initialisation included) from warn
+/// up. `RUST_LOG` replaces it whole (`RUST_LOG=info` shows ONNX Runtime's info lines again).
+pub const DEFAULT_LOG_FILTER: &str = "info,ort=warn";
+
 fn init_tracing(json: bool) {
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(DEFAULT_LOG_FILTER));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

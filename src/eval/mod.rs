@@ -6,6 +6,7 @@
 //! - [`draw`]: conditions, pairs, seeds, shards;
 //! - [`presets`]: named failure conditions (the paper's Table II and more);
 //! - [`ood`]: the ID/OOD classifier (the same computation as `eval/deft_report/ood.py`);
+//! - [`train_xi`]: the training ξ shipped beside the model card, which ID/OOD is fitted on;
 //! - [`trial`]: the results line and the loader's rules;
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
@@ -13,6 +14,7 @@ pub mod draw;
 pub mod ood;
 pub mod presets;
 pub mod runner;
+pub mod train_xi;
 pub mod trial;
 
 pub use draw::{Condition, Pair, Shard};

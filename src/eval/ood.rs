@@ -11,9 +11,12 @@
 //!   held-out training ξ, which are not part of the fit;
 //! - a condition beyond either threshold is OOD.
 //!
-//! The training ξ come from the dataset's shards ([`load_training_xi`]); the held-out part is a seeded
-//! random subset ([`split_heldout`]: 10 %, at most 2000 vectors, at least 2).
+//! The training ξ come from the dataset's shards ([`fit_dataset`]) or from the file of them shipped
+//! beside the model card ([`fit_train_xi`], `super::train_xi`): the same rows in the same order, so
+//! the same classifier. The held-out part is a seeded random subset ([`split_heldout`]: 10 %, at most
+//! 2000 vectors, at least 2).
 
+use super::train_xi::{TrainXiError, TrainXiRef};
 use crate::data::{ShardError, read_shard_embodiments};
 use crate::embodiment::{Embodiment, XI_LEN};
 use crate::robot::{DOF, NominalLimits};
@@ -46,6 +49,8 @@ pub enum OodError {
     Data { dir: String, reason: String },
     #[error(transparent)]
     Shard(#[from] ShardError),
+    #[error(transparent)]
+    TrainXi(#[from] TrainXiError),
 }
 
 /// A set of vectors of one dimension, row-major.
@@ -401,27 +406,46 @@ pub fn dataset_shards(dir: &Path) -> Result<Vec<PathBuf>, OodError> {
     Ok(files)
 }
 
-/// Every training ξ of a dataset folder, normalized.
-pub fn load_training_xi(dir: &Path, limits: &NominalLimits) -> Result<Points, OodError> {
+/// Every raw training ξ of a dataset folder as stored (f32 values), in dataset order: the shards as
+/// [`dataset_shards`] lists them, the samples in shard order.
+pub fn read_dataset_xi(dir: &Path) -> Result<Vec<[f64; XI_LEN]>, OodError> {
     let shards = dataset_shards(dir)?;
     let per_shard: Vec<Vec<[f64; XI_LEN]>> = shards
         .par_iter()
         .map(|p| read_shard_embodiments(p))
         .collect::<Result<_, _>>()?;
-    let rows: Vec<[f64; XI_LEN]> = per_shard
-        .into_iter()
-        .flatten()
-        .map(|xi| normalize_raw_xi(&xi, limits))
-        .collect();
-    Ok(Points::from_rows(&rows))
+    Ok(per_shard.into_iter().flatten().collect())
 }
 
-/// Fit the classifier on a dataset folder: every ξ, a seeded held-out part for the thresholds.
-pub fn fit_dataset(dir: &Path, limits: &NominalLimits) -> Result<OodClassifier, OodError> {
-    let all = load_training_xi(dir, limits)?;
+fn normalized(raw: &[[f64; XI_LEN]], limits: &NominalLimits) -> Points {
+    let rows: Vec<[f64; XI_LEN]> = raw.iter().map(|xi| normalize_raw_xi(xi, limits)).collect();
+    Points::from_rows(&rows)
+}
+
+/// Every training ξ of a dataset folder, normalized.
+pub fn load_training_xi(dir: &Path, limits: &NominalLimits) -> Result<Points, OodError> {
+    Ok(normalized(&read_dataset_xi(dir)?, limits))
+}
+
+/// Fit the classifier on raw training ξ in dataset order: every ξ normalized, a seeded held-out part
+/// ([`SPLIT_SEED`]) for the thresholds. The same rows in the same order give the same classifier, bit
+/// for bit, whether they come from the shards or from a training-ξ file.
+pub fn fit_raw(raw: &[[f64; XI_LEN]], limits: &NominalLimits) -> Result<OodClassifier, OodError> {
+    let all = normalized(raw, limits);
     let n = all.len();
     let (fit, heldout) = split_heldout(n, heldout_size(n), SPLIT_SEED);
     OodClassifier::fit(all.select(&fit), &all.select(&heldout))
+}
+
+/// Fit the classifier on a dataset folder ([`read_dataset_xi`], then [`fit_raw`]).
+pub fn fit_dataset(dir: &Path, limits: &NominalLimits) -> Result<OodClassifier, OodError> {
+    fit_raw(&read_dataset_xi(dir)?, limits)
+}
+
+/// Fit the classifier on the training ξ a model card ships ([`TrainXiRef::load`]: hash and count
+/// checked), the same classifier as [`fit_dataset`] on the dataset they were taken from.
+pub fn fit_train_xi(r: &TrainXiRef, limits: &NominalLimits) -> Result<OodClassifier, OodError> {
+    fit_raw(&r.load()?, limits)
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ pub const TINY_MODEL: &str = concat!(
 );
 
 /// A dataset folder of `n` samples whose ξ are drawn from the evaluation distribution (trajectories
-/// are placeholders: only ξ is read by the ID/OOD classifier), in shards of 64.
+/// are placeholders: only ξ is read by the ID/OOD classifier), in shards of 64, with a manifest.
 pub fn training_dataset(dir: &Path, n: usize, seed: u64) {
     let robot = deft::Robot::panda().unwrap();
     let names: Vec<String> = (1..=7).map(|j| format!("panda_joint{j}")).collect();
@@ -33,16 +33,22 @@ pub fn training_dataset(dir: &Path, n: usize, seed: u64) {
         })
         .collect();
     std::fs::create_dir_all(dir).unwrap();
+    let mut shards = Vec::new();
     for (k, chunk) in samples.chunks(64).enumerate() {
-        write_shard(
-            &dir.join(format!("shard-{k:05}.safetensors")),
-            chunk,
-            4,
-            0.25,
-            &names,
-        )
-        .unwrap();
+        let file = format!("shard-{k:05}.safetensors");
+        write_shard(&dir.join(&file), chunk, 4, 0.25, &names).unwrap();
+        shards.push(serde_json::json!({"file": file, "count": chunk.len()}));
     }
+    // The manifest's fields that the readers (Rust and models/train) need.
+    let manifest = serde_json::json!({
+        "schema": deft::data::DATASET_SCHEMA, "count": n, "horizon": 4, "dt": 0.25,
+        "joint_names": names, "shards": shards, "params": {"count": n, "seed": seed},
+    });
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
 }
 
 /// The Python of the repository's virtual environment (`make venv`), or `DEFT_PYTHON`.

@@ -1,11 +1,14 @@
 """Export the EMA denoiser to ONNX per DESIGN.md §4 and write its model card.
 
-    python -m deft_train.export --checkpoint runs/deft/final.pt --onnx ../deft-panda.onnx [--card ../deft-panda.json]
+    python -m deft_train.export --checkpoint runs/deft/final.pt --onnx ../deft-panda.onnx [--card ../deft-panda.json] \
+        [--train-data ../../data/panda-120000-s1 [--train-xi ../deft-panda.train-xi.safetensors]]
 
 Inputs `sample` f32[B,T,2N], `timestep` i64[B], `embodiment` f32[B,4N], `task` f32[B,K]; output `x0`
 f32[B,T,2N]; opset 17 (TorchScript exporter; --opset 18 uses the torch.export-based exporter); one file,
 no external data; dynamic batch axis "batch". The exported graph is checked with onnx.checker and run
 with onnxruntime against PyTorch on random inputs at several batch sizes (max abs error <= --tolerance).
+With --train-data (the folder the model was trained on) the training ξ are written beside the card for
+`deft eval`'s ID/OOD and the dataset's hashes go into the card (`card.dataset_provenance`).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 import torch
 
 from . import REPO_ROOT, set_threads
-from .card import build_card, io_spec, load_card, write_card
+from .card import build_card, io_spec, load_card, write_card, write_train_xi
 from .model import ModelConfig, TemporalUnet
 
 INPUT_NAMES = ["sample", "timestep", "embodiment", "task"]
@@ -131,7 +134,8 @@ def load_bundle(path: str | Path) -> tuple[dict, TemporalUnet]:
 
 def export_bundle(bundle: dict, model: TemporalUnet, onnx_path: str | Path, card_path: str | Path, name: str,
                   opset: int = 17, default_steps: int = 25, default_scheduler: str = "ddpm",
-                  tolerance: float = 1e-4) -> dict:
+                  tolerance: float = 1e-4, data_dir: str | Path | None = None,
+                  train_xi_path: str | Path | None = None) -> dict:
     import onnx
     import onnxruntime
 
@@ -142,7 +146,14 @@ def export_bundle(bundle: dict, model: TemporalUnet, onnx_path: str | Path, card
             "parity_max_abs_err": err, "parity_batches": [1, 5, 16], "parity_tolerance": tolerance,
             "versions": {"torch": torch.__version__, "onnx": onnx.__version__, "onnxruntime": onnxruntime.__version__},
             "export_s": round(time.time() - t0, 2), "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    card = build_card(bundle, onnx_path, opset, name, default_steps, default_scheduler, info)
+    train_xi = None
+    if data_dir is not None:
+        card_path = Path(card_path)
+        xi_path = Path(train_xi_path) if train_xi_path else card_path.with_name(card_path.stem + ".train-xi.safetensors")
+        if xi_path.resolve().parent != card_path.resolve().parent:
+            raise ExportError(f"{xi_path}: the training ξ must lie beside the card ({card_path.parent})")
+        train_xi = write_train_xi(data_dir, xi_path)
+    card = build_card(bundle, onnx_path, opset, name, default_steps, default_scheduler, info, data_dir, train_xi)
     write_card(card, card_path)
     load_card(card_path)  # round-trip check
     return card
@@ -160,13 +171,16 @@ def main(argv=None):
     p.add_argument("--default-scheduler", default="ddpm", choices=["ddpm", "ddim"])
     p.add_argument("--tolerance", type=float, default=1e-4)
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--train-data", default=None, help="the deft gen-data folder the model was trained on: its ξ go "
+                   "beside the card (ID/OOD of deft eval), its hashes into the card")
+    p.add_argument("--train-xi", default=None, help="the training ξ file (default: <card stem>.train-xi.safetensors)")
     a = p.parse_args(argv)
     set_threads(a.threads)
     onnx_path = Path(a.onnx)
     card_path = Path(a.card) if a.card else onnx_path.with_suffix(".json")
     bundle, model = load_bundle(a.checkpoint)
     card = export_bundle(bundle, model, onnx_path, card_path, a.name or onnx_path.stem, a.opset, a.default_steps,
-                         a.default_scheduler, a.tolerance)
+                         a.default_scheduler, a.tolerance, a.train_data, a.train_xi)
     print(json.dumps({"onnx": str(onnx_path), "card": str(card_path), "bytes": card["onnx"]["bytes"],
                       "params": card["architecture"]["params"],
                       "parity_max_abs_err": card["provenance"]["export"]["parity_max_abs_err"]}))
