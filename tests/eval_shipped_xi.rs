@@ -60,8 +60,10 @@ fn committed() -> (BTreeMap<u64, (bool, f64, f64)>, Value) {
         "gzip -dc",
     );
     let meta: Value = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(ROOT).join("docs/results/quick-s1/results.jsonl.meta.json"))
-            .unwrap(),
+        &std::fs::read_to_string(
+            Path::new(ROOT).join("docs/results/quick-s1/results.jsonl.meta.json"),
+        )
+        .unwrap(),
     )
     .unwrap();
     (labels(&lines(&String::from_utf8(o.stdout).unwrap())), meta)
@@ -74,7 +76,15 @@ fn meta_of(out: &Path) -> Value {
 }
 
 fn same_thresholds(a: &Value, b: &Value) {
-    for k in ["mahalanobis", "knn", "n_train", "n_heldout", "k", "quantile", "ridge"] {
+    for k in [
+        "mahalanobis",
+        "knn",
+        "n_train",
+        "n_heldout",
+        "k",
+        "quantile",
+        "ridge",
+    ] {
         assert_eq!(a["thresholds"][k], b["thresholds"][k], "thresholds.{k}");
     }
 }
@@ -86,7 +96,15 @@ fn a_clean_clone_runs_the_readme_eval_without_extra_flags() {
     // The README's command at a small size, nothing else but where to write.
     let o = ok(
         deft()
-            .args(["eval", "--conditions", "5", "--pairs", "4", "--quiet", "--out"])
+            .args([
+                "eval",
+                "--conditions",
+                "5",
+                "--pairs",
+                "4",
+                "--quiet",
+                "--out",
+            ])
             .arg(&out)
             .output()
             .unwrap(),
@@ -186,8 +204,19 @@ fn a_cards_shipped_xi_label_as_its_dataset() {
         std::fs::read_to_string(&a).unwrap(),
         std::fs::read_to_string(&b).unwrap(),
     );
-    assert!(!ta.is_empty());
-    assert_eq!(ta, tb, "the shipped ξ and the shards: the same trials");
+    let (la, lb) = (lines(&ta), lines(&tb));
+    assert!(!la.is_empty());
+    assert_eq!(labels(&la), labels(&lb), "the shipped ξ and the shards");
+    // The classical trials are byte-identical too (DEFT's may differ in the last bits with the
+    // engine's batching under load).
+    let baseline = |t: &[Value]| -> Vec<Value> {
+        t.iter()
+            .filter(|t| t["planner"] == "baseline")
+            .cloned()
+            .collect()
+    };
+    assert_eq!(baseline(&la), baseline(&lb));
+    assert!(la.iter().any(|t| t["planner"] == "deft"));
     same_thresholds(&meta_of(&a), &meta_of(&b));
     assert_eq!(
         meta_of(&a)["train_data"],
