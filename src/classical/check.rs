@@ -3,7 +3,7 @@
 
 use super::error::{ClassicalError, Endpoint};
 use crate::embodiment::Embodiment;
-use crate::robot::{DOF, Joints, Robot, interpolation_steps, lerp};
+use crate::robot::{CollisionWorld, DOF, Joints, Robot};
 
 /// Tolerance on start/goal lying inside ξ (the validator's position tolerance).
 pub const RANGE_TOL: f64 = 1e-6;
@@ -97,69 +97,46 @@ pub fn check_problem(
     Ok(())
 }
 
-/// Self-collision and floor check of one endpoint, with the contact in the error.
+/// Self-collision and floor check of one endpoint, with the contact in the error (checked through
+/// the robot's [`CollisionWorld`]).
 pub fn check_configuration(
     robot: &Robot,
     which: Endpoint,
     q: &Joints,
 ) -> Result<(), ClassicalError> {
-    let floor = robot.floor_clearance(q);
-    if floor.clearance < 0.0 {
+    let c = CollisionWorld::new(robot).clearance(q);
+    if c.floor.clearance < 0.0 {
         return Err(ClassicalError::BelowFloor {
             which,
-            link: robot.links[floor.link].name.clone(),
-            depth: -floor.clearance,
+            link: robot.links[c.floor.link].name.clone(),
+            depth: -c.floor.clearance,
         });
     }
-    if robot.in_self_collision(q)
-        && let Some(c) = robot.closest_self_contact(q)
+    if let Some(contact) = c.self_contact
+        && contact.distance < 0.0
     {
         return Err(ClassicalError::SelfCollision {
             which,
-            link_a: robot.links[c.link_a].name.clone(),
-            link_b: robot.links[c.link_b].name.clone(),
-            depth: -c.distance,
+            link_a: robot.links[contact.link_a].name.clone(),
+            link_b: robot.links[contact.link_b].name.clone(),
+            depth: -contact.distance,
         });
     }
     Ok(())
 }
 
 /// Whether the straight motion a → b is collision free at configurations at most `resolution` apart
-/// (max-norm), the end points excluded (the caller knows them to be free). Interior points are visited
-/// coarse to fine (midpoint first), so that a collision is usually found after few checks. Allocation
-/// free; each point is checked with [`Robot::is_collision_free`].
+/// (max-norm), the end points excluded (the caller knows them to be free): the robot's
+/// [`CollisionWorld::segment_interior_is_free`] (midpoint first, allocation free).
 pub fn segment_interior_free(robot: &Robot, a: &Joints, b: &Joints, resolution: f64) -> bool {
-    let steps = interpolation_steps(a, b, resolution);
-    if steps < 2 {
-        return true;
-    }
-    // k = (2m + 1) · 2^tz for decreasing tz covers 1..steps exactly once.
-    let mut tz = usize::BITS - 1 - (steps - 1).leading_zeros();
-    loop {
-        let stride = 1usize << tz;
-        let mut k = stride;
-        while k < steps {
-            if !robot.is_collision_free(&lerp(a, b, k as f64 / steps as f64)) {
-                return false;
-            }
-            k += 2 * stride;
-        }
-        if tz == 0 {
-            return true;
-        }
-        tz -= 1;
-    }
+    CollisionWorld::new(robot).segment_interior_is_free(a, b, resolution)
 }
 
 /// Whether the whole polyline is collision free at `resolution` (every waypoint and every edge).
-/// Returns the first colliding edge (waypoint indices) on failure.
+/// Returns the first colliding edge (waypoint indices) on failure: the robot's
+/// [`CollisionWorld::path_collision`].
 pub fn path_collision(robot: &Robot, path: &[Joints], resolution: f64) -> Option<(usize, usize)> {
-    if let Some(i) = path.iter().position(|q| !robot.is_collision_free(q)) {
-        return Some((i.saturating_sub(1), i));
-    }
-    path.windows(2)
-        .position(|w| !segment_interior_free(robot, &w[0], &w[1], resolution))
-        .map(|i| (i, i + 1))
+    CollisionWorld::new(robot).path_collision(path, resolution)
 }
 
 pub(crate) fn check_resolution(resolution: f64) -> Result<(), ClassicalError> {
@@ -177,8 +154,7 @@ pub(crate) fn check_resolution(resolution: f64) -> Result<(), ClassicalError> {
 mod tests {
     use super::*;
     use crate::embodiment::JointFailure;
-
-    use crate::robot::READY;
+    use crate::robot::{READY, interpolation_steps};
 
     #[test]
     fn segment_interior_visits_every_interior_point_once() {

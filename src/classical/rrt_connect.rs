@@ -26,7 +26,7 @@ use super::{
     segment_interior_free,
 };
 use crate::embodiment::Embodiment;
-use crate::robot::{DOF, Joints, Robot};
+use crate::robot::{CollisionWorld, DOF, Joints, Robot};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::{Duration, Instant};
@@ -143,7 +143,7 @@ enum Extend {
 
 /// The search state shared by both trees.
 struct Search<'a> {
-    robot: &'a Robot,
+    world: CollisionWorld<'a>,
     config: &'a RrtConfig,
     free: Vec<usize>,
     dirs: [Direction; DOF],
@@ -206,8 +206,10 @@ impl Search<'_> {
             }
             q
         };
-        if !self.robot.is_collision_free(&new)
-            || !segment_interior_free(self.robot, &near, &new, self.config.resolution)
+        if !self.world.is_free(&new)
+            || !self
+                .world
+                .segment_interior_is_free(&near, &new, self.config.resolution)
         {
             return Extend::Trapped;
         }
@@ -286,7 +288,7 @@ pub fn plan(
         }
     }
     let search = Search {
-        robot,
+        world: CollisionWorld::new(robot),
         config,
         free,
         dirs,

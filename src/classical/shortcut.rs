@@ -11,7 +11,7 @@
 //! (one-sided velocity range) moves monotonically on a chord between two of its points, too.
 
 use super::{distance, lerp, segment_interior_free};
-use crate::robot::{Joints, Robot};
+use crate::robot::{CollisionWorld, Joints, Robot};
 use rand::{Rng, RngExt};
 
 /// Options of the smoother.
@@ -134,7 +134,8 @@ fn random_shortcut<R: Rng + ?Sized>(
     if (v - u) - distance(&a, &b) < MIN_GAIN * total {
         return false;
     }
-    if !robot.is_collision_free(&a) || !robot.is_collision_free(&b) {
+    let world = CollisionWorld::new(robot);
+    if !world.is_free(&a) || !world.is_free(&b) {
         return false;
     }
     // The pieces kept of the cut segments are checked again: at their own discretization the

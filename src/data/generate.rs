@@ -12,7 +12,7 @@ use crate::classical::{
 use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 use crate::embodiment::Embodiment;
 use crate::problem::{Problem, Task};
-use crate::robot::{DOF, Joints, Robot};
+use crate::robot::{CollisionWorld, DOF, Joints, Robot};
 use crate::sampling::{self, FailureCondition, FailureDistribution, PairConfig, PairError};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::TimingError;
@@ -283,9 +283,10 @@ pub fn draft_sample(
         &config.tightening,
         &mut rng,
     );
-    let straight_invalid = !(robot.is_collision_free(&start)
-        && robot.is_collision_free(&goal)
-        && classical::segment_interior_free(robot, &start, &goal, classical::DEFAULT_RESOLUTION));
+    let world = CollisionWorld::new(robot);
+    let straight_invalid = !(world.is_free(&start)
+        && world.is_free(&goal)
+        && world.segment_interior_is_free(&start, &goal, classical::DEFAULT_RESOLUTION));
     Ok(Sample {
         task,
         seed,

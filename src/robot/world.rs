@@ -390,11 +390,16 @@ mod tests {
         let mut hits = 0;
         for path in qs.chunks(4) {
             let got = w.path_collision(path, 0.05);
-            assert_eq!(
-                got,
-                crate::classical::path_collision(&r, path, 0.05),
-                "{path:?}"
-            );
+            // Brute force with the robot's own checks: the first colliding waypoint, else the first
+            // edge whose motion collides.
+            let expected = match path.iter().position(|q| !r.is_collision_free(q)) {
+                Some(i) => Some((i.saturating_sub(1), i)),
+                None => path
+                    .windows(2)
+                    .position(|e| !r.motion_is_collision_free(&e[0], &e[1], 0.05))
+                    .map(|i| (i, i + 1)),
+            };
+            assert_eq!(got, expected, "{path:?}");
             hits += got.is_some() as usize;
         }
         assert!(hits > 0 && hits < 50, "{hits}");

@@ -5,7 +5,7 @@ use super::seeds::uniform;
 use crate::classical::ik::{self, IkConfig};
 use crate::classical::{Direction, directions, segment_interior_free};
 use crate::embodiment::Embodiment;
-use crate::robot::{DOF, Joints, Robot};
+use crate::robot::{CollisionWorld, DOF, Joints, Robot};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -92,7 +92,7 @@ pub fn draw_configuration<R: Rng + ?Sized>(
 ) -> Result<Joints, PairError> {
     for _ in 0..max_tries {
         let q = uniform_configuration(e, rng);
-        if robot.is_collision_free(&q) {
+        if CollisionWorld::new(robot).is_free(&q) {
             return Ok(q);
         }
     }
@@ -140,7 +140,7 @@ pub fn draw_unconstrained_pair<R: Rng + ?Sized>(
         let mut s = uniform_configuration(e, rng);
         let mut g = uniform_configuration(e, rng);
         orient_pair(e, &mut s, &mut g);
-        if robot.is_collision_free(&s) && robot.is_collision_free(&g) {
+        if CollisionWorld::new(robot).is_free(&s) && CollisionWorld::new(robot).is_free(&g) {
             return Ok(StartGoal {
                 start: s,
                 goal: g,
@@ -213,7 +213,7 @@ pub fn draw_constrained_pair<R: Rng + ?Sized>(
         let Some((q_s, p_s, yaw)) = start else {
             continue;
         };
-        if !robot.is_collision_free(&q_s) {
+        if !CollisionWorld::new(robot).is_free(&q_s) {
             continue;
         }
         let theta = uniform(rng, -PI, PI);
@@ -226,7 +226,7 @@ pub fn draw_constrained_pair<R: Rng + ?Sized>(
         let Ok(g) = ik::solve_level(robot, e, p_g, yaw, &q_s, &config.ik) else {
             continue;
         };
-        if !robot.is_collision_free(&g.q) || !direction_consistent(e, &q_s, &g.q) {
+        if !CollisionWorld::new(robot).is_free(&g.q) || !direction_consistent(e, &q_s, &g.q) {
             continue;
         }
         return Ok(ConstrainedPair {
