@@ -1,10 +1,10 @@
 //! `deft eval`'s problems: the same seed gives the same conditions and pairs, a pair seed alone
 //! regenerates its condition and pair, shards partition the conditions, presets load and validate.
 
-use deft::classical::BaselineConfig;
 use deft::eval::draw::{self, shard_range, task_of_pair};
 use deft::eval::presets;
 use deft::eval::runner::{ConditionSource, EvalConfig};
+use deft::planning::BaselineConfig;
 use deft::sampling::{FailureDistribution, PairConfig};
 use deft::validate::Validator;
 use deft::{Problem, Robot, Task};
@@ -204,7 +204,7 @@ fn every_preset_gives_pairs_the_baseline_can_plan_and_the_validator_checks() {
                 assert!(p.goal[5] >= p.start[5], "J6 may only turn up");
             }
             if let Ok(plan) =
-                deft::classical::plan_baseline(&robot, &problem, &BaselineConfig::default())
+                deft::planning::plan_baseline(&robot, &problem, &BaselineConfig::default())
             {
                 solved += v.validate(&problem, &plan.trajectory).valid as usize;
             }

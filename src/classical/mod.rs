@@ -10,24 +10,25 @@
 //! - [`ik`]: the damped-least-squares IK both of them and the start–goal draws use (level poses,
 //!   projection of a configuration onto a level pose at its height).
 //!
-//! - [`plan_baseline`]: the EVALUATION.md §6 baseline (the planner for the task, minimum-jerk timing).
+//! - [`ClassicalPlanner`] (`kind.rs`): which of the two, and the one a task gets.
+//!
+//! The EVALUATION.md §6 baseline (planner + minimum-jerk timing) is `crate::planning::baseline`: it
+//! times and selects, which is the planning layer's job, so this module depends on nothing above it.
 //!
 //! Planners return geometric paths (`Vec<Joints>`); timing (minimum jerk, time-optimal retiming) is the
 //! trajectory module's job, chosen in [`crate::planning::select`]. Every planner refuses invalid input
 //! with a [`ClassicalError`] carrying the numbers. The shared checks (a problem's endpoints, segment
-//! and path collisions) are in `check.rs`, path geometry in `path.rs`, the error in `error.rs`, the
-//! baseline in `baseline.rs`.
+//! and path collisions) are in `check.rs`, path geometry in `path.rs`, the error in `error.rs`.
 
-mod baseline;
 pub mod cartesian;
 mod check;
 mod error;
 pub mod ik;
+mod kind;
 mod path;
 pub mod rrt_connect;
 pub mod shortcut;
 
-pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, ClassicalPlanner, plan_baseline};
 pub use cartesian::{CartesianConfig, CartesianPlan};
 pub(crate) use check::check_resolution;
 pub use check::{
@@ -36,6 +37,7 @@ pub use check::{
 };
 pub use error::{ClassicalError, Endpoint};
 pub use ik::{IkConfig, IkError, IkSolution};
+pub use kind::ClassicalPlanner;
 pub use path::{distance, path_length};
 pub use rrt_connect::{RrtConfig, RrtPlan, RrtStats};
 pub use shortcut::ShortcutConfig;

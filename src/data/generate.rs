@@ -6,11 +6,10 @@
 //! Everything is a function of `(config, task, seed)`: [`generate_sample`] regenerates any stored sample
 //! alone.
 
-use crate::classical::{
-    self, BaselineConfig, BaselineError, CartesianConfig, ClassicalError, RrtConfig,
-};
+use crate::classical::{self, CartesianConfig, ClassicalError, RrtConfig};
 use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 use crate::embodiment::Embodiment;
+use crate::planning::{BaselineConfig, BaselineError};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, DOF, Joints, Robot};
 use crate::sampling::{self, FailureCondition, FailureDistribution, PairConfig, PairError};
@@ -269,7 +268,7 @@ pub fn draft_sample(
         waypoints: config.horizon,
         max_blend: config.max_blend,
     };
-    let trajectory = match classical::plan_baseline(robot, &problem, &baseline) {
+    let trajectory = match crate::planning::plan_baseline(robot, &problem, &baseline) {
         Ok(b) => b.trajectory,
         Err(BaselineError::Plan(e)) => return Err(e.into()),
         Err(BaselineError::Timing(e)) => return Err(e.into()),

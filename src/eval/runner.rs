@@ -34,8 +34,9 @@ use super::ood::{OodClassifier, OodScore, normalize_xi};
 use super::presets::Preset;
 use super::trial::{EvalPlanner, FIXED_S, NO_TRAJECTORY, SCALED_S, Trial};
 use crate::classical::cartesian::{self, CartesianConfig};
-use crate::classical::{self, BaselineConfig, IkConfig, RrtConfig};
+use crate::classical::{IkConfig, RrtConfig};
 use crate::embodiment::Embodiment;
+use crate::planning::BaselineConfig;
 use crate::planning::postprocess::PostOptions;
 use crate::planning::select::{self, Candidate};
 use crate::planning::{PlanError, PlanOptions, Planner, PlannerChoice};
@@ -292,7 +293,7 @@ fn classical_trial(
                 },
                 ..BaselineConfig::default()
             };
-            classical::plan_baseline(robot, p5, &cfg)
+            crate::planning::plan_baseline(robot, p5, &cfg)
                 .ok()
                 .map(|p| p.path)
         }

@@ -10,12 +10,16 @@
 //! - [`select`]: THE timing-selection policy — a path timed several ways ([`select::Candidate`]), each
 //!   validated, the best kept ([`select::better`]); used by the facade, the evaluation and the
 //!   classical baseline.
+//! - [`baseline`]: the EVALUATION.md §6 baseline (the classical planner for the task, minimum-jerk
+//!   timing), also the training-data generator's planner.
 
+pub mod baseline;
 mod planner;
 pub mod postprocess;
 pub mod refine;
 pub mod select;
 
+pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
 pub use planner::{
     PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerChoice, Timings,
 };

@@ -4,13 +4,12 @@
 //! index; [`rng`] turns it into a ChaCha8 generator), so that any one sample can be regenerated alone.
 //!
 //! The parts: [`seeds`] (per-sample seeds), [`failures`] (§3), [`pairs`] (§4). The training tightening
-//! of ξ to a trajectory lives in [`crate::data::tighten`] (re-exported here).
+//! of ξ to a trajectory is the data generator's (`crate::data::tighten`): sampling sits below `data`.
 
 pub mod failures;
 pub mod pairs;
 pub mod seeds;
 
-pub use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 pub use failures::{
     FailureCondition, FailureDistribution, FailureType, k_probabilities, sample_failure, sample_k,
 };

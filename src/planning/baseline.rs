@@ -1,46 +1,16 @@
 //! The classical baseline of EVALUATION.md §6 (also the training-data generator's planner): the
-//! planner for the task under ξ, its path timed with minimum jerk over the problem's `max_duration`.
+//! classical planner for the task under ξ, its path timed with minimum jerk over the problem's
+//! `max_duration` through the one timing policy ([`super::select`]). It lives here, above
+//! `classical`, because it times and selects: `classical` only plans paths.
 
-use super::cartesian::{self, CartesianConfig};
-use super::error::ClassicalError;
-use super::rrt_connect::{self, RrtConfig};
-use crate::planning::select::{self, Candidate};
-use crate::problem::{Problem, Task};
+use super::select::{self, Candidate};
+use crate::classical::cartesian::{self, CartesianConfig};
+use crate::classical::rrt_connect::{self, RrtConfig};
+use crate::classical::{ClassicalError, ClassicalPlanner};
+use crate::problem::Problem;
 use crate::robot::{Joints, Robot};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::TimingError;
-
-/// Which classical planner produced a plan.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ClassicalPlanner {
-    RrtConnect,
-    Cartesian,
-}
-
-impl ClassicalPlanner {
-    /// The planner for a task: RRT-Connect for free motion, the Cartesian line for constrained motion.
-    pub fn for_task(task: Task) -> Self {
-        match task {
-            Task::Unconstrained => ClassicalPlanner::RrtConnect,
-            Task::Constrained => ClassicalPlanner::Cartesian,
-        }
-    }
-
-    /// `rrt_connect`, `cartesian` (the serde names).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ClassicalPlanner::RrtConnect => "rrt_connect",
-            ClassicalPlanner::Cartesian => "cartesian",
-        }
-    }
-}
-
-impl std::fmt::Display for ClassicalPlanner {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
 
 /// Options of [`plan_baseline`].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -87,7 +57,8 @@ pub enum BaselineError {
 /// the caller runs the validator (a cut corner of the timing may leave the checked path).
 ///
 /// ```
-/// use deft::classical::{BaselineConfig, ClassicalPlanner, plan_baseline};
+/// use deft::classical::ClassicalPlanner;
+/// use deft::planning::{BaselineConfig, plan_baseline};
 /// use deft::{Embodiment, Problem, Robot, Task};
 /// let robot = Robot::panda().unwrap();
 /// let xi = Embodiment::nominal(&robot.limits);
@@ -138,6 +109,7 @@ mod tests {
     use super::*;
     use crate::classical::{IkConfig, ik};
     use crate::embodiment::Embodiment;
+    use crate::problem::Task;
 
     use crate::robot::READY;
 
