@@ -1,6 +1,8 @@
 //! The model card (`models/deft-panda.json`): what the Rust side needs to drive the exported denoiser.
 //! Written by `models/train/deft_train/card.py`; the loader refuses a card that disagrees with the
-//! robot model (joint names, normalization limits) or with the ONNX graph's inputs and outputs.
+//! robot model (robot name, joint names, normalization limits), with the contract (`dt`, the
+//! embodiment size, the tensor shapes it describes), with its ONNX file (`onnx.sha256`) or with the
+//! ONNX graph's inputs and outputs.
 
 use crate::problem::Task;
 use crate::robot::{DOF, Robot};
@@ -17,6 +19,46 @@ pub enum CardError {
     Read { path: String, reason: String },
     #[error("model card field `{field}`: {reason}")]
     Field { field: String, reason: String },
+    #[error("model card field `onnx.sha256`: the card says {card}, but {path} has sha256 {file}")]
+    OnnxHash {
+        path: String,
+        card: String,
+        file: String,
+    },
+    #[error(
+        "model card field `dt`: is {card}, but horizon_s / (horizon - 1) = {horizon_s} / {} = {expected}",
+        horizon - 1
+    )]
+    Dt {
+        card: f64,
+        expected: f64,
+        horizon_s: f64,
+        horizon: usize,
+    },
+    #[error("model card field `robot`: is {card:?}, but the URDF's robot is {urdf:?}")]
+    Robot { card: String, urdf: String },
+    #[error(
+        "model card field `embodiment_layout.count`: is {card}, but the embodiment has {expected} values (4 per joint)"
+    )]
+    EmbodimentSize { card: i64, expected: usize },
+    #[error(
+        "model card field `{tensor}`: shape {card}, expected {expected:?} (-1 = the batch axis)"
+    )]
+    TensorShape {
+        tensor: String,
+        card: String,
+        expected: Vec<i64>,
+    },
+}
+
+/// The sha256 of a file, lower-case hex.
+pub fn file_sha256(path: &Path) -> Result<String, CardError> {
+    let bytes = std::fs::read(path).map_err(|e| CardError::Read {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let digest = ring::digest::digest(&ring::digest::SHA256, &bytes);
+    Ok(digest.as_ref().iter().map(|b| format!("{b:02x}")).collect())
 }
 
 fn field(field: &str, reason: impl Into<String>) -> CardError {
@@ -116,6 +158,9 @@ pub struct ModelCard {
     /// Where the card was read from (the ONNX file is resolved relative to it).
     #[serde(skip)]
     pub dir: PathBuf,
+    /// The sha256 of the ONNX file as read (hex).
+    #[serde(skip)]
+    pub onnx_file_sha256: String,
 }
 
 impl ModelCard {
@@ -138,7 +183,105 @@ impl ModelCard {
         card.raw = raw;
         card.dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         card.check(robot)?;
+        card.onnx_file_sha256 = card.check_onnx_hash()?;
         Ok(card)
+    }
+
+    /// The ONNX file's sha256, refused unless it is the card's `onnx.sha256` (a different model
+    /// under the card's file name must not be served).
+    fn check_onnx_hash(&self) -> Result<String, CardError> {
+        let path = self.onnx_path();
+        let file = file_sha256(&path)?;
+        let Some(card) = &self.onnx.sha256 else {
+            return Err(field(
+                "onnx.sha256",
+                format!("is not set; {} has sha256 {file}", path.display()),
+            ));
+        };
+        if !card.eq_ignore_ascii_case(&file) {
+            return Err(CardError::OnnxHash {
+                path: path.display().to_string(),
+                card: card.clone(),
+                file,
+            });
+        }
+        Ok(file)
+    }
+
+    /// The contract's graph (DESIGN.md §4): inputs and the output as (name, element type, shape), -1
+    /// the batch axis.
+    fn contract(
+        &self,
+    ) -> (
+        [(&'static str, &'static str, Vec<i64>); 4],
+        [(&'static str, &'static str, Vec<i64>); 1],
+    ) {
+        let (h, c) = (self.horizon as i64, self.channels() as i64);
+        (
+            [
+                ("sample", "float32", vec![-1, h, c]),
+                ("timestep", "int64", vec![-1]),
+                ("embodiment", "float32", vec![-1, 4 * self.n_joints as i64]),
+                ("task", "float32", vec![-1, self.n_tasks() as i64]),
+            ],
+            [("x0", "float32", vec![-1, h, c])],
+        )
+    }
+
+    /// The card's own description of the graph, the embodiment size, `dt` and the robot name against
+    /// the contract and the URDF.
+    fn check_consistency(&self, robot: &Robot) -> Result<(), CardError> {
+        if self.robot != robot.name {
+            return Err(CardError::Robot {
+                card: self.robot.clone(),
+                urdf: robot.name.clone(),
+            });
+        }
+        let expected = self.horizon_s / (self.horizon - 1) as f64;
+        if !(self.horizon_s > 0.0 && (self.dt - expected).abs() <= 1e-9 * expected) {
+            return Err(CardError::Dt {
+                card: self.dt,
+                expected,
+                horizon_s: self.horizon_s,
+                horizon: self.horizon,
+            });
+        }
+        if let Some(count) = self.raw.pointer("/embodiment_layout/count") {
+            let expected = 4 * self.n_joints;
+            if count.as_i64() != Some(expected as i64) {
+                return Err(CardError::EmbodimentSize {
+                    card: count.as_i64().unwrap_or(-1),
+                    expected,
+                });
+            }
+        }
+        let (inputs, outputs) = self.contract();
+        for (kind, specs, want) in [
+            ("inputs", &self.onnx.inputs, &inputs[..]),
+            ("outputs", &self.onnx.outputs, &outputs[..]),
+        ] {
+            for spec in specs.iter() {
+                let Some((_, _, shape)) = want.iter().find(|(n, _, _)| *n == spec.name) else {
+                    continue; // an unknown name is refused with the graph (`check_io`)
+                };
+                let ok = spec.shape.len() == shape.len()
+                    && spec.shape.iter().zip(shape).enumerate().all(|(i, (g, w))| {
+                        if i == 0 {
+                            g.is_string() || g.as_i64() == Some(-1)
+                        } else {
+                            g.as_i64() == Some(*w)
+                        }
+                    });
+                if !ok {
+                    return Err(CardError::TensorShape {
+                        tensor: format!("onnx.{kind}.{}", spec.name),
+                        card: serde_json::Value::from(spec.shape.clone()).to_string(),
+                        expected: shape.clone(),
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Path of the ONNX file the card describes.
@@ -290,7 +433,7 @@ impl ModelCard {
             .default_scheduler
             .parse::<super::Scheduler>()
             .map_err(|e| field("inference.default_scheduler", e.to_string()))?;
-        Ok(())
+        self.check_consistency(robot)
     }
 
     /// Check the ONNX graph's inputs and outputs against the card and the contract (DESIGN.md §4):
@@ -300,21 +443,7 @@ impl ModelCard {
         inputs: &[(String, String, Vec<i64>)],
         outputs: &[(String, String, Vec<i64>)],
     ) -> Result<(), CardError> {
-        let expect_in: [(&str, &str, Vec<i64>); 4] = [
-            (
-                "sample",
-                "float32",
-                vec![-1, self.horizon as i64, self.channels() as i64],
-            ),
-            ("timestep", "int64", vec![-1]),
-            ("embodiment", "float32", vec![-1, 4 * self.n_joints as i64]),
-            ("task", "float32", vec![-1, self.n_tasks() as i64]),
-        ];
-        let expect_out = [(
-            "x0",
-            "float32",
-            vec![-1, self.horizon as i64, self.channels() as i64],
-        )];
+        let (expect_in, expect_out) = self.contract();
         fn compare(
             kind: &str,
             got: &[(String, String, Vec<i64>)],
@@ -475,5 +604,109 @@ mod tests {
                 .to_string()
                 .contains("no inputs `task`")
         );
+    }
+}
+
+#[cfg(test)]
+mod consistency_tests {
+    use super::*;
+
+    fn fixture_value() -> serde_json::Value {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-denoiser.json");
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    }
+
+    /// Write `v` as a card next to a copy of the fixture's ONNX file (or `onnx` bytes) and load it.
+    fn load_with(v: &serde_json::Value, onnx: Option<&[u8]>) -> Result<ModelCard, CardError> {
+        let dir = tempfile::tempdir().unwrap();
+        let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+        let bytes = match onnx {
+            Some(b) => b.to_vec(),
+            None => std::fs::read(fixture.join("tiny-denoiser.onnx")).unwrap(),
+        };
+        std::fs::write(dir.path().join("tiny-denoiser.onnx"), bytes).unwrap();
+        let p = dir.path().join("card.json");
+        std::fs::write(&p, v.to_string()).unwrap();
+        ModelCard::load(&p, &Robot::panda().unwrap())
+    }
+
+    #[test]
+    fn the_fixture_card_carries_its_files_hash() {
+        let c = load_with(&fixture_value(), None).unwrap();
+        assert_eq!(c.onnx_file_sha256.len(), 64);
+        assert_eq!(Some(&c.onnx_file_sha256), c.onnx.sha256.as_ref());
+    }
+
+    #[test]
+    fn a_different_onnx_file_is_refused_naming_both_hashes() {
+        let v = fixture_value();
+        let card_hash = v["onnx"]["sha256"].as_str().unwrap().to_string();
+        let e = load_with(&v, Some(b"not the model")).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("onnx.sha256"), "{msg}");
+        assert!(msg.contains(&card_hash), "{msg}");
+        let CardError::OnnxHash { card, file, .. } = &e else {
+            panic!("{e:?}")
+        };
+        assert_eq!(card, &card_hash);
+        assert_ne!(file, &card_hash);
+        assert!(msg.contains(file.as_str()), "{msg}");
+        // A card without a hash is refused too (the file could be anything).
+        let mut v = fixture_value();
+        v["onnx"]["sha256"] = serde_json::Value::Null;
+        let msg = load_with(&v, None).unwrap_err().to_string();
+        assert!(msg.contains("onnx.sha256"), "{msg}");
+    }
+
+    #[test]
+    fn each_unchecked_field_changed_alone_is_refused_with_both_values() {
+        let cases: [(&str, fn(&mut serde_json::Value), &str, &str, &str); 5] = [
+            (
+                "dt",
+                |v| v["dt"] = serde_json::json!(0.25),
+                "dt",
+                "0.25",
+                "0.3333",
+            ),
+            (
+                "embodiment size",
+                |v| v["embodiment_layout"]["count"] = serde_json::json!(21),
+                "embodiment_layout.count",
+                "21",
+                "28",
+            ),
+            (
+                "embodiment input shape",
+                |v| v["onnx"]["inputs"][2]["shape"][1] = serde_json::json!(21),
+                "onnx.inputs.embodiment",
+                "21",
+                "28",
+            ),
+            (
+                "output shape",
+                |v| v["onnx"]["outputs"][0]["shape"][1] = serde_json::json!(32),
+                "onnx.outputs.x0",
+                "32",
+                "16",
+            ),
+            (
+                "robot name",
+                |v| v["robot"] = serde_json::json!("fr3"),
+                "robot",
+                "fr3",
+                "panda",
+            ),
+        ];
+        for (what, change, field, card, expected) in cases {
+            let mut v = fixture_value();
+            change(&mut v);
+            let msg = match load_with(&v, None) {
+                Ok(_) => panic!("{what}: a card with a changed {field} was accepted"),
+                Err(e) => e.to_string(),
+            };
+            for part in [field, card, expected] {
+                assert!(msg.contains(part), "{what}: {part:?} not in {msg:?}");
+            }
+        }
     }
 }

@@ -17,7 +17,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::{mpsc, oneshot, watch};
 
 /// Engine sizing.
 #[derive(Debug, Clone)]
@@ -160,6 +160,8 @@ pub struct EngineStats {
 #[derive(Clone)]
 pub struct Engine {
     tx: mpsc::Sender<Job>,
+    /// Consecutive failed denoiser calls (0 after a success), published by the engine thread.
+    failures: watch::Receiver<usize>,
     stats: Arc<EngineStats>,
     sampler: Arc<Sampler>,
     config: EngineConfig,
@@ -176,6 +178,7 @@ impl Engine {
         config: EngineConfig,
     ) -> std::io::Result<Engine> {
         let (tx, rx) = mpsc::channel(config.queue_capacity.max(1));
+        let (failures_tx, failures) = watch::channel(0);
         let stats = Arc::new(EngineStats::default());
         let sampler = Arc::new(sampler);
         let worker = Worker {
@@ -183,6 +186,7 @@ impl Engine {
             sampler: sampler.clone(),
             max_batch: config.max_batch.max(1),
             rx,
+            failures: failures_tx,
             stats: stats.clone(),
             active: Vec::new(),
             jobs: Vec::new(),
@@ -195,6 +199,7 @@ impl Engine {
             .spawn(move || worker.run())?;
         Ok(Engine {
             tx,
+            failures,
             stats,
             sampler,
             config,
@@ -212,6 +217,12 @@ impl Engine {
 
     pub fn stats(&self) -> &EngineStats {
         &self.stats
+    }
+
+    /// The number of consecutive failed denoiser calls (0 after any success), changed by the engine
+    /// thread before it answers the requests of the call: what the server's health follows.
+    pub fn consecutive_failures(&self) -> watch::Receiver<usize> {
+        self.failures.clone()
     }
 
     /// Queue a request; fails at once when the queue is full. The receiver yields the one answer;
@@ -293,6 +304,7 @@ struct Worker {
     sampler: Arc<Sampler>,
     max_batch: usize,
     rx: mpsc::Receiver<Job>,
+    failures: watch::Sender<usize>,
     stats: Arc<EngineStats>,
     active: Vec<ActiveSample>,
     jobs: Vec<ActiveJob>,
@@ -448,6 +460,11 @@ impl Worker {
             .record(started.elapsed().as_secs_f64());
         metrics::histogram!(telemetry::BATCH_SIZE).record(batch as f64);
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
+        if result.is_ok() {
+            self.failures.send_if_modified(|n| std::mem::take(n) != 0);
+        } else {
+            self.failures.send_modify(|n| *n += 1);
+        }
         if let Err(e) = result {
             // A backend failure fails every request in the batch; the engine keeps serving.
             let ids: Vec<u64> = self.active.iter().map(|s| s.job).collect();

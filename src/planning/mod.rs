@@ -18,4 +18,5 @@ pub mod select;
 
 pub use planner::{
     PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerChoice, Timings,
+    check_endpoints,
 };

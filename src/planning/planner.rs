@@ -233,13 +233,14 @@ impl Planner {
         Ok(v.validate(problem, traj))
     }
 
-    /// Plan one problem.
+    /// Plan one problem: start and goal first ([`check_endpoints`]), then the planners.
     pub async fn plan(
         &self,
         problem: Problem,
         opts: PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let t0 = Instant::now();
+        check_endpoints(&self.robot, &problem)?;
         // `None`: DEFT.
         let classical = match opts.planner {
             PlannerChoice::Auto if self.engine.is_none() => {
@@ -465,6 +466,18 @@ impl Planner {
             message: None,
         })
     }
+}
+
+/// Start and goal checked once, before any planner and whatever the options: inside ξ (locked joints
+/// at their angle, one-sided joints moving their way) and collision free (self and floor). A bad
+/// endpoint is the caller's error, its field `start` / `goal` (or `start[j]` / `goal[j]` for one
+/// joint), relative to the problem.
+pub fn check_endpoints(robot: &Robot, problem: &Problem) -> Result<(), PlanError> {
+    crate::classical::check_problem(robot, &problem.embodiment, &problem.start, &problem.goal)
+        .map_err(|err| match input_error(&err) {
+            Some((field, reason)) => PlanError::Invalid { field, reason },
+            None => PlanError::Internal(format!("checking the problem: {err}")),
+        })
 }
 
 /// The planners' input errors (a start in collision, say) are the caller's: (field, reason).

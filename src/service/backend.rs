@@ -94,8 +94,7 @@ impl Backend {
                 ),
             ));
         }
-        Ok(self
-            .planner
+        self.planner
             .plan(
                 problem,
                 planning::PlanOptions {
@@ -107,7 +106,15 @@ impl Backend {
                     deadline,
                 },
             )
-            .await?)
+            .await
+            .map_err(|e| match e {
+                // The planner's fields are the problem's (`goal`): the request's path is
+                // `problem.goal`.
+                PlanError::Invalid { field, reason } => ServiceError::Invalid(
+                    super::convert::nest("problem")(vec![Violation::new(field, reason)]),
+                ),
+                other => other.into(),
+            })
     }
 
     /// Validate a trajectory against a problem (CPU work: call it off the async workers).

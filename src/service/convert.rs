@@ -7,7 +7,7 @@
 //! `problem.failure.joints.failures[1].velocity_range.min`.
 
 use super::backend::{PlanOptions, PlanOutcome, PlannerChoice, Report};
-use super::error::Violation;
+use super::error::{Violation, echo};
 use super::pb;
 use crate::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
 use crate::problem::{Problem, Task};
@@ -363,7 +363,10 @@ impl TryFrom<(pb::JointTrajectory, &[String])> for Trajectory {
         if !joint_names.is_empty() && joint_names != names {
             return Err(one(
                 "joint_names",
-                format!("is {joint_names:?}: give none or exactly {names:?}, in that order"),
+                format!(
+                    "is {}: give none or exactly {names:?}, in that order",
+                    echo(&format!("{joint_names:?}"))
+                ),
             ));
         }
         if points.len() > MAX_POINTS {
@@ -459,7 +462,8 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
                 seed: seed.unwrap_or_else(rand::random),
                 steps,
                 refine: refine.unwrap_or(true),
-                fallback: fallback.unwrap_or(true),
+                // PLANNER_DEFT is the model only: it falls back only when asked to.
+                fallback: fallback.unwrap_or(planner != PlannerChoice::Deft),
                 planner,
                 deadline: None,
             }),

@@ -34,6 +34,36 @@ impl Violation {
     }
 }
 
+/// Longest echo of a client's value in an error (bytes, before the length note).
+pub const MAX_ECHO: usize = 120;
+/// Longest field path or reason of one violation in a status (bytes).
+const MAX_VIOLATION_TEXT: usize = 400;
+/// Most bytes of field violations in a `google.rpc.BadRequest` detail (the violations after that are
+/// counted in the message, not listed).
+const MAX_DETAILS: usize = 2000;
+/// Longest status message (bytes). With the details, the trailer stays well under the 8 KiB that
+/// clients accept for metadata, whatever the request held (grpc-message is percent-encoded, the
+/// details base64: at most 3 × 1000 + 4/3 × 2000 + a little framing).
+const MAX_MESSAGE: usize = 1000;
+
+/// `s` as it may appear in an error: at most `max` bytes (cut at a character boundary) and, when cut,
+/// how long it was.
+pub fn truncate(s: &str, max: usize) -> std::borrow::Cow<'_, str> {
+    if s.len() <= max {
+        return s.into();
+    }
+    let mut end = max;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… ({} characters)", &s[..end], s.chars().count()).into()
+}
+
+/// A client's value echoed in an error message: a prefix of [`MAX_ECHO`] bytes and its length.
+pub fn echo(s: &str) -> std::borrow::Cow<'_, str> {
+    truncate(s, MAX_ECHO)
+}
+
 /// Transport-neutral service errors.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum ServiceError {
@@ -84,14 +114,32 @@ impl ServiceError {
     }
 
     /// The one mapping to a gRPC status (with rich error details where they help the client).
+    ///
+    /// The message and the details are bounded ([`truncate`]) so that the trailer always fits the
+    /// clients' metadata limit: a long reason is cut, and violations beyond the details' budget are
+    /// counted in the message instead of listed (the first one always is).
     pub fn to_status(&self) -> tonic::Status {
-        let message = self.to_string();
+        let mut message = truncate(&self.to_string(), MAX_MESSAGE).into_owned();
         match self {
             ServiceError::Invalid(violations) => {
-                let fv: Vec<FieldViolation> = violations
-                    .iter()
-                    .map(|v| FieldViolation::new(v.field.clone(), v.reason.clone()))
-                    .collect();
+                let mut fv: Vec<FieldViolation> = Vec::new();
+                let mut used = 0;
+                for v in violations {
+                    let field = truncate(&v.field, MAX_VIOLATION_TEXT);
+                    let reason = truncate(&v.reason, MAX_VIOLATION_TEXT);
+                    used += field.len() + reason.len();
+                    if !fv.is_empty() && used > MAX_DETAILS {
+                        break;
+                    }
+                    fv.push(FieldViolation::new(field, reason));
+                }
+                if fv.len() < violations.len() {
+                    message.push_str(&format!(
+                        " ({} field violations, the first {} in the details)",
+                        violations.len(),
+                        fv.len()
+                    ));
+                }
                 tonic::Status::with_error_details(
                     Code::InvalidArgument,
                     message,

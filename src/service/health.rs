@@ -2,18 +2,23 @@
 //! `grpc.health.v1.Health` statuses and the `deft_ready` gauge, changed together by [`Lifecycle`].
 //!
 //! NOT_SERVING from the start until the model is loaded **and** warmed up (one real engine call);
-//! SERVING after; NOT_SERVING again from the moment draining starts. The overall status (`""`) and
+//! SERVING after; NOT_SERVING again from the moment draining starts, and while the engine fails
+//! ([`UNHEALTHY_AFTER_FAILURES`] consecutive failed denoiser calls; SERVING again after a success,
+//! as text-embeddings-inference's health watcher does). The overall status (`""`) and
 //! `deft.v1.Planner` always agree. A phase only moves forward: starting → serving → draining, or
 //! starting → draining.
 
 use super::metrics;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use tonic_health::ServingStatus;
 use tonic_health::pb::health_server::{Health, HealthServer};
 use tonic_health::server::HealthReporter;
 
 /// The name the planner is registered under in the health service.
 pub const PLANNER_SERVICE: &str = "deft.v1.Planner";
+
+/// Consecutive failed engine (denoiser) calls after which health reports NOT_SERVING.
+pub const UNHEALTHY_AFTER_FAILURES: usize = 3;
 
 /// Where the server is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,10 +56,15 @@ impl Phase {
     }
 }
 
-/// The phase, the health reporter and the readiness gauge of one server.
+/// The phase, the engine's health, the health reporter and the readiness gauge of one server.
 pub struct Lifecycle {
     phase: AtomicU8,
+    /// False after [`UNHEALTHY_AFTER_FAILURES`] consecutive failed engine calls, true again after a
+    /// success.
+    engine_ok: AtomicBool,
     reporter: HealthReporter,
+    /// Serializes publishing, so that the last status published is the current one.
+    publishing: tokio::sync::Mutex<()>,
 }
 
 impl Lifecycle {
@@ -63,9 +73,11 @@ impl Lifecycle {
         let (reporter, server) = tonic_health::server::health_reporter();
         let l = Lifecycle {
             phase: AtomicU8::new(Phase::Starting.to_u8()),
+            engine_ok: AtomicBool::new(true),
             reporter,
+            publishing: tokio::sync::Mutex::new(()),
         };
-        l.publish(Phase::Starting).await;
+        l.publish().await;
         (l, server)
     }
 
@@ -87,7 +99,7 @@ impl Lifecycle {
             )
             .is_ok();
         if moved {
-            self.publish(Phase::Serving).await;
+            self.publish().await;
         }
         moved
     }
@@ -95,13 +107,37 @@ impl Lifecycle {
     /// Any phase → draining.
     pub async fn drain(&self) {
         self.phase.store(Phase::Draining.to_u8(), Ordering::SeqCst);
-        self.publish(Phase::Draining).await;
+        self.publish().await;
     }
 
-    async fn publish(&self, phase: Phase) {
-        metrics::set_ready(phase == Phase::Serving);
+    /// Whether the engine answers (see [`Lifecycle::set_engine_healthy`]).
+    pub fn engine_healthy(&self) -> bool {
+        self.engine_ok.load(Ordering::SeqCst)
+    }
+
+    /// The engine's health: a serving server whose engine fails reports NOT_SERVING (it still takes
+    /// calls, so that one can succeed) and SERVING again once the engine recovers. The phase is not
+    /// changed.
+    pub async fn set_engine_healthy(&self, ok: bool) {
+        if self.engine_ok.swap(ok, Ordering::SeqCst) != ok {
+            self.publish().await;
+        }
+    }
+
+    /// The status of now: SERVING only while serving with a healthy engine.
+    fn status(&self) -> ServingStatus {
+        match self.phase().status() {
+            ServingStatus::Serving if !self.engine_healthy() => ServingStatus::NotServing,
+            s => s,
+        }
+    }
+
+    async fn publish(&self) {
+        let _one_at_a_time = self.publishing.lock().await;
+        let status = self.status();
+        metrics::set_ready(status == ServingStatus::Serving);
         for name in ["", PLANNER_SERVICE] {
-            self.reporter.set_service_status(name, phase.status()).await;
+            self.reporter.set_service_status(name, status).await;
         }
     }
 }
@@ -121,6 +157,20 @@ mod tests {
         assert_eq!(l.phase(), Phase::Draining);
         assert!(!l.serve().await, "a draining server stays draining");
         assert_eq!(l.phase(), Phase::Draining);
+    }
+
+    #[tokio::test]
+    async fn a_failing_engine_is_not_serving_until_it_recovers() {
+        let (l, _server) = Lifecycle::new().await;
+        assert!(l.serve().await);
+        assert_eq!(l.status(), ServingStatus::Serving);
+        l.set_engine_healthy(false).await;
+        assert_eq!(l.status(), ServingStatus::NotServing);
+        assert_eq!(l.phase(), Phase::Serving, "still taking calls");
+        l.set_engine_healthy(true).await;
+        assert_eq!(l.status(), ServingStatus::Serving);
+        l.drain().await;
+        assert_eq!(l.status(), ServingStatus::NotServing);
     }
 
     #[test]

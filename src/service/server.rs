@@ -367,7 +367,7 @@ async fn model_info_body(
         steps: sampler.steps() as u32,
         train_steps: card.schedule.num_train_timesteps as u32,
         scheduler: sampler.scheduler.name().to_string(),
-        onnx_sha256: card.onnx.sha256.clone().unwrap_or_default(),
+        onnx_sha256: card.onnx_file_sha256.clone(),
         max_samples: MAX_SAMPLES_PER_REQUEST as u32,
         max_batch: engine.config().max_batch as u32,
     })
@@ -591,12 +591,57 @@ async fn load_and_warm_up(
         Ok(d) => tracing::info!(warmup_ms = d.as_secs_f64() * 1e3, "warm-up done"),
         Err(e) => return stop(ServeError::WarmUp(e), "warm-up failed"),
     }
+    let failures = backend.engine().consecutive_failures();
     let _ = state.backend.set(backend);
     // Not SERVING if a shutdown began meanwhile.
     if state.lifecycle.serve().await {
         tracing::info!("SERVING");
+        tokio::spawn(follow_engine(state, failures, shutdown.subscribe()));
     }
     Ok(())
+}
+
+/// How often an unhealthy engine is probed with one warm-up call (a server that health checks
+/// route around may get no request that could succeed).
+const PROBE_INTERVAL: Duration = Duration::from_secs(5);
+
+/// Health follows the engine until the drain: NOT_SERVING after
+/// [`super::health::UNHEALTHY_AFTER_FAILURES`] consecutive failed denoiser calls, SERVING again after
+/// a successful one (a request's or the probe's).
+async fn follow_engine(
+    state: Arc<State>,
+    mut failures: watch::Receiver<usize>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    loop {
+        let n = *failures.borrow_and_update();
+        let ok = n < super::health::UNHEALTHY_AFTER_FAILURES;
+        if ok != state.lifecycle.engine_healthy() {
+            if ok {
+                tracing::info!("the engine answers again; SERVING");
+            } else {
+                tracing::error!(
+                    consecutive_failures = n,
+                    "the engine keeps failing; NOT_SERVING"
+                );
+            }
+        }
+        state.lifecycle.set_engine_healthy(ok).await;
+        let probe = async {
+            if ok {
+                std::future::pending::<()>().await;
+            }
+            tokio::time::sleep(PROBE_INTERVAL).await;
+            if let Some(b) = state.backend.get() {
+                let _ = b.warm_up(PROBE_INTERVAL).await;
+            }
+        };
+        tokio::select! {
+            changed = failures.changed() => if changed.is_err() { return },
+            _ = shutdown.wait_for(|v| *v) => return,
+            () = probe => {}
+        }
+    }
 }
 
 /// Wait for the gRPC server to end (or, after a shutdown began, at most the grace period), then
@@ -629,12 +674,13 @@ async fn supervise(
     if let Some(m) = metrics_task {
         m.abort();
     }
-    if loading.is_finished() {
-        if let Ok(Err(e)) = loading.await {
-            return Err(e);
-        }
-    } else {
-        loading.abort();
+    // A loader still waiting for its blocking thread or the warm-up is cancelled at that await. One
+    // that has already signalled the stop but whose task has not completed yet (its thread was
+    // preempted in between; `is_finished` would say false) is running, not waiting: the abort does not
+    // touch it and its failure is awaited here. A failed load is never reported as a clean stop.
+    loading.abort();
+    if let Ok(Err(e)) = loading.await {
+        return Err(e);
     }
     match served {
         Ok(Ok(())) => {
@@ -660,5 +706,32 @@ mod tests {
         assert_eq!(parse_grpc_timeout("m"), None);
         assert_eq!(parse_grpc_timeout("1x"), None);
         assert_eq!(parse_grpc_timeout("-1S"), None);
+    }
+
+    /// The loader signals the stop, then its thread is preempted before its task completes (what a
+    /// loaded machine does): the supervisor must still report the load failure, never a clean stop.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_load_failure_is_reported_even_when_the_loader_is_slow_to_finish() {
+        for _ in 0..5 {
+            let (tx, rx) = watch::channel(false);
+            // The gRPC server notices the drain on the other worker (woken by its timer, not by
+            // the loader's thread) and ends at once.
+            let grpc_rx = rx.clone();
+            let grpc = tokio::spawn(async move {
+                while !*grpc_rx.borrow() {
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+                Ok(())
+            });
+            let loading = tokio::spawn(async move {
+                let _ = tx.send(true);
+                // Preempted between the signal and the end of the task.
+                std::thread::sleep(Duration::from_millis(200));
+                Err(ServeError::Load(LoadError::from("corrupt model")))
+            });
+            let r = supervise(grpc, None, loading, rx, Duration::from_secs(5)).await;
+            let e = r.expect_err("a failed load was reported as a clean stop");
+            assert!(e.to_string().contains("corrupt model"), "{e}");
+        }
     }
 }
