@@ -51,6 +51,9 @@ pub enum CardError {
     },
 }
 
+/// One tensor of the contract: name, element type, shape (-1: the batch axis).
+type TensorContract = (&'static str, &'static str, Vec<i64>);
+
 /// The sha256 of a file, lower-case hex.
 pub fn file_sha256(path: &Path) -> Result<String, CardError> {
     let bytes = std::fs::read(path).map_err(|e| CardError::Read {
@@ -210,12 +213,7 @@ impl ModelCard {
 
     /// The contract's graph (DESIGN.md §4): inputs and the output as (name, element type, shape), -1
     /// the batch axis.
-    fn contract(
-        &self,
-    ) -> (
-        [(&'static str, &'static str, Vec<i64>); 4],
-        [(&'static str, &'static str, Vec<i64>); 1],
-    ) {
+    fn contract(&self) -> ([TensorContract; 4], [TensorContract; 1]) {
         let (h, c) = (self.horizon as i64, self.channels() as i64);
         (
             [
@@ -660,7 +658,14 @@ mod consistency_tests {
 
     #[test]
     fn each_unchecked_field_changed_alone_is_refused_with_both_values() {
-        let cases: [(&str, fn(&mut serde_json::Value), &str, &str, &str); 5] = [
+        type Case = (
+            &'static str,
+            fn(&mut serde_json::Value),
+            &'static str,
+            &'static str,
+            &'static str,
+        );
+        let cases: [Case; 5] = [
             (
                 "dt",
                 |v| v["dt"] = serde_json::json!(0.25),

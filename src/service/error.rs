@@ -37,14 +37,14 @@ impl Violation {
 /// Longest echo of a client's value in an error (bytes, before the length note).
 pub const MAX_ECHO: usize = 120;
 /// Longest field path or reason of one violation in a status (bytes).
-const MAX_VIOLATION_TEXT: usize = 400;
+const MAX_VIOLATION_TEXT: usize = 300;
 /// Most bytes of field violations in a `google.rpc.BadRequest` detail (the violations after that are
 /// counted in the message, not listed).
-const MAX_DETAILS: usize = 2000;
+const MAX_DETAILS: usize = 1500;
 /// Longest status message (bytes). With the details, the trailer stays well under the 8 KiB that
 /// clients accept for metadata, whatever the request held (grpc-message is percent-encoded, the
-/// details base64: at most 3 × 1000 + 4/3 × 2000 + a little framing).
-const MAX_MESSAGE: usize = 1000;
+/// details, which repeat the message, base64: under 3 × 600 + 4/3 × (600 + 1500 + 650) bytes).
+const MAX_MESSAGE: usize = 600;
 
 /// `s` as it may appear in an error: at most `max` bytes (cut at a character boundary) and, when cut,
 /// how long it was.
@@ -220,6 +220,37 @@ mod tests {
             .collect();
         assert_eq!(fields, ["problem.start[2]", "options.samples"]);
         assert!(s.message().contains("problem.start[2]"));
+    }
+
+    #[test]
+    fn statuses_stay_small_whatever_the_violations_hold() {
+        // A 100,000-character value echoed, and many long violations.
+        let long = "é".repeat(100_000);
+        let cut = echo(&long);
+        assert!(cut.len() < MAX_ECHO + 40, "{}", cut.len());
+        assert!(cut.ends_with("(100000 characters)"), "{cut}");
+        let e = ServiceError::Invalid(
+            (0..64)
+                .map(|i| Violation::new(format!("f{i}{long}"), long.clone()))
+                .collect(),
+        );
+        let s = e.to_status();
+        assert!(s.message().len() < 700, "{}", s.message().len());
+        assert!(s.details().len() < 2800, "{}", s.details().len());
+        let br = s.get_details_bad_request().unwrap();
+        assert!(!br.field_violations.is_empty());
+        assert!(br.field_violations[0].field.starts_with("f0"));
+        assert!(
+            s.message().contains("64 field violations"),
+            "{}",
+            s.message()
+        );
+        // Short violations are untouched.
+        let s = ServiceError::invalid("problem.goal", "is in self-collision").to_status();
+        assert_eq!(
+            s.message(),
+            "invalid request: problem.goal: is in self-collision"
+        );
     }
 
     #[test]
