@@ -14,6 +14,7 @@
 //! `count`); [`TrainXiRef::from_card`] reads that entry and [`TrainXiRef::load`] checks the hash and
 //! the count before the ξ are used.
 
+pub use crate::diffusion::card::sha256_hex;
 use crate::embodiment::XI_LEN;
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
@@ -60,15 +61,6 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> TrainXiError + '_ {
         path: path.display().to_string(),
         source,
     }
-}
-
-/// Lower-case hex sha256 of `bytes`.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    ring::digest::digest(&ring::digest::SHA256, bytes)
-        .as_ref()
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
 }
 
 /// What a written file is, for the card's `provenance.dataset.train_xi`.

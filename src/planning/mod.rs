@@ -22,4 +22,5 @@ pub mod select;
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
 pub use planner::{
     PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerChoice, Timings,
+    check_endpoints,
 };
