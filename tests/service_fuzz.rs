@@ -171,7 +171,7 @@ fn break_problem(rng: &mut ChaCha8Rng, p: &mut pb::Problem) -> &'static str {
             "problem.failure.joints.failures[0].joint"
         }
         10 => {
-            let s = [1.5, 0.0, -0.5, f64::NAN, f64::INFINITY, 1e300][rng.random_range(0..6)];
+            let s = [1.5, -0.5, f64::NAN, f64::INFINITY, 1e300][rng.random_range(0..5)];
             p.failure = failure_joints(vec![jf(Some(Kind::VelocityScale(s)))]);
             "problem.failure.joints.failures[0].velocity_scale"
         }

@@ -52,6 +52,14 @@ pub struct ServeConfig {
     /// CA bundle (PEM) for client certificates: set it for mutual TLS (clients must present one).
     #[arg(long, env = "DEFT_TLS_CLIENT_CA", requires = "tls_cert")]
     pub tls_client_ca: Option<PathBuf>,
+    /// Bearer tokens, one per line (`#` comments): Planner calls without `authorization: Bearer
+    /// <one of them>` are answered UNAUTHENTICATED. Health and reflection stay open.
+    #[arg(long, env = "DEFT_AUTH_TOKEN_FILE")]
+    pub auth_token_file: Option<PathBuf>,
+    /// Require one of the --auth-token-file tokens on GET /metrics too (401 without). Otherwise keep
+    /// the metrics port private, e.g. `--metrics-listen 127.0.0.1:9090` (localhost only).
+    #[arg(long, env = "DEFT_METRICS_REQUIRE_TOKEN", requires = "auth_token_file")]
+    pub metrics_require_token: bool,
 }
 
 /// The metrics listener: an address, or off.
@@ -97,6 +105,8 @@ pub enum ConfigError {
     DrainSeconds { seconds: f64 },
     #[error("--max-message-bytes must be at least {min}")]
     MaxMessageBytes { bytes: usize, min: usize },
+    #[error("--metrics-require-token needs --auth-token-file")]
+    MetricsTokenWithoutTokens,
 }
 
 /// Why the TLS settings cannot be used.
@@ -139,6 +149,8 @@ impl ServeConfig {
             tls_cert: None,
             tls_key: None,
             tls_client_ca: None,
+            auth_token_file: None,
+            metrics_require_token: false,
         }
     }
 
@@ -172,7 +184,18 @@ impl ServeConfig {
                 min: MIN_MESSAGE_BYTES,
             });
         }
+        if self.metrics_require_token && self.auth_token_file.is_none() {
+            return Err(ConfigError::MetricsTokenWithoutTokens);
+        }
         Ok(())
+    }
+
+    /// The bearer tokens of `--auth-token-file` (none: every call is let in).
+    pub fn tokens(&self) -> Result<Option<super::auth::Tokens>, super::auth::AuthError> {
+        self.auth_token_file
+            .as_deref()
+            .map(super::auth::Tokens::load)
+            .transpose()
     }
 
     /// The TLS configuration of `--tls-cert`, `--tls-key` and `--tls-client-ca` (none: plaintext).

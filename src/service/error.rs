@@ -10,6 +10,11 @@
 //! | [`ServiceError::DeadlineExceeded`] | `DEADLINE_EXCEEDED` | |
 //! | [`ServiceError::Unavailable`] (starting, draining, engine stopped, a planner not available) | `UNAVAILABLE` | |
 //! | [`ServiceError::Internal`] (backend failure) | `INTERNAL` | |
+//! | [`ServiceError::Unauthenticated`] (no valid bearer token) | `UNAUTHENTICATED` | |
+//!
+//! A body that cannot be decoded never reaches a handler: the frame around the planner service
+//! ([`super::guard`]) turns tonic's INTERNAL for it into [`ServiceError::Invalid`], through this
+//! mapping too.
 
 use crate::diffusion::EngineError;
 use std::time::Duration;
@@ -52,6 +57,9 @@ pub enum ServiceError {
     /// A failure inside the server (backend error); never the client's fault.
     #[error("internal error: {0}")]
     Internal(String),
+    /// The request has no valid bearer token (the server was started with `--auth-token-file`).
+    #[error("unauthenticated: {0}")]
+    Unauthenticated(String),
 }
 
 fn summary(v: &[Violation]) -> String {
@@ -80,6 +88,7 @@ impl ServiceError {
             ServiceError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
             ServiceError::Unavailable(_) => Code::Unavailable,
             ServiceError::Internal(_) => Code::Internal,
+            ServiceError::Unauthenticated(_) => Code::Unauthenticated,
         }
     }
 

@@ -18,6 +18,7 @@
 //! | `deft_engine_batches` | gauge (engine counter, read at scrape) | |
 //! | `deft_ready` | gauge (1 when SERVING) | |
 
+use super::auth::Tokens;
 use super::backend::Timings;
 use crate::diffusion::Engine;
 use crate::diffusion::engine::EngineStats;
@@ -195,33 +196,50 @@ fn publish_engine_gauges(s: &EngineStats) {
 }
 
 /// Serve `GET /metrics` on `listener` until `shutdown` turns true. `engine` gives the engine once it
-/// is loaded; its counters are read at each scrape.
+/// is loaded; its counters are read at each scrape. With `tokens`, a scrape needs
+/// `authorization: Bearer <one of them>` (401 without).
 pub fn spawn_endpoint<F>(
     listener: tokio::net::TcpListener,
     handle: PrometheusHandle,
     engine: F,
+    tokens: Option<Arc<Tokens>>,
     mut shutdown: watch::Receiver<bool>,
 ) -> JoinHandle<std::io::Result<()>>
 where
     F: Fn() -> Option<Engine> + Clone + Send + Sync + 'static,
 {
+    use axum::http::{StatusCode, header};
+    use axum::response::IntoResponse;
     let app = axum::Router::new().route(
         "/metrics",
-        axum::routing::get(move || {
+        axum::routing::get(move |headers: axum::http::HeaderMap| {
             let handle = handle.clone();
             let engine = engine.clone();
+            let tokens = tokens.clone();
             async move {
+                if let Some(t) = &tokens {
+                    let given = headers.get(header::AUTHORIZATION).map(|v| v.as_bytes());
+                    if let Err(why) = t.check_header(given) {
+                        return (
+                            StatusCode::UNAUTHORIZED,
+                            [(header::WWW_AUTHENTICATE, "Bearer")],
+                            format!("{why}\n"),
+                        )
+                            .into_response();
+                    }
+                }
                 if let Some(e) = engine() {
                     publish_engine_gauges(e.stats());
                 }
                 handle.run_upkeep();
                 (
                     [(
-                        axum::http::header::CONTENT_TYPE,
+                        header::CONTENT_TYPE,
                         "text/plain; version=0.0.4; charset=utf-8",
                     )],
                     handle.render(),
                 )
+                    .into_response()
             }
         }),
     );

@@ -11,15 +11,18 @@ pub mod pb {
         include_bytes!(concat!(env!("OUT_DIR"), "/deft_v1_descriptor.bin"));
 }
 
+pub mod auth;
 pub mod backend;
 pub mod config;
 pub mod convert;
 pub mod error;
+pub mod guard;
 pub mod health;
 pub mod loader;
 pub mod metrics;
 pub mod server;
 
+pub use auth::{AuthError, Tokens};
 pub use config::{ConfigError, ServeConfig, TlsError};
 pub use error::{ServiceError, Violation};
 pub use loader::{LoadError, Loaded, Loader, model_loader};

@@ -7,10 +7,12 @@
 //! NOT_SERVING, refuses new Planner calls with UNAVAILABLE, stops accepting connections and lets the
 //! calls in flight finish within the grace period.
 
+use super::auth::{AuthError, Tokens};
 use super::backend::{Backend, PlanOptions};
 use super::config::{ConfigError, ServeConfig, TlsError};
 use super::convert::{self, OptionsContext, ProblemContext, optional, required};
 use super::error::{ServiceError, code_label};
+use super::guard::{Guarded, Reached};
 use super::health::{Lifecycle, Phase};
 use super::loader::{LoadError, Loaded, Loader};
 use super::metrics::{self, InFlight, MetricsError};
@@ -47,6 +49,8 @@ pub enum ServeError {
     },
     #[error("TLS: {0}")]
     Tls(#[from] TlsError),
+    #[error("--auth-token-file: {0}")]
+    Auth(#[from] AuthError),
     #[error("metrics: {0}")]
     Metrics(#[from] MetricsError),
     #[error("loading the model: {0}")]
@@ -183,11 +187,13 @@ struct Call {
 
 impl PlannerService {
     /// The frame every handler runs in: request id and span, deadline, in-flight count, panic and
-    /// cancellation safety, metrics, the one error mapping, the `x-request-id` response header.
+    /// cancellation safety, the one error mapping, the `x-request-id` response header. (The answer
+    /// is counted in the metrics by [`Guarded`], which also sees the answers given before a handler.)
     async fn call<T, F, Fut>(
         &self,
         method: &'static str,
         metadata: &MetadataMap,
+        extensions: &tonic::Extensions,
         body: F,
     ) -> Result<Response<T>, Status>
     where
@@ -196,6 +202,9 @@ impl PlannerService {
         Fut: Future<Output = Result<T, ServiceError>> + Send + 'static,
     {
         let received = Instant::now();
+        if let Some(r) = extensions.get::<Reached>() {
+            r.mark();
+        }
         let state = &self.state;
         let _in_flight = InFlight::new(&state.in_flight);
         let id = state.request_id(metadata);
@@ -228,7 +237,7 @@ impl PlannerService {
         let code = result
             .as_ref()
             .map_or_else(|e| e.code(), |_| tonic::Code::Ok);
-        metrics::record_request(method, code_label(code), elapsed);
+        // Counted by the frame around the service (`guard`), with the code the client receives.
         let _enter = span.enter();
         let header = tonic::metadata::MetadataValue::try_from(id.as_str()).ok();
         match result {
@@ -379,8 +388,8 @@ impl pb::planner_server::Planner for PlannerService {
         &self,
         request: Request<pb::PlanRequest>,
     ) -> Result<Response<pb::PlanResponse>, Status> {
-        let (metadata, _, msg) = request.into_parts();
-        self.call("Plan", &metadata, move |s, c| plan_body(s, c, msg))
+        let (metadata, ext, msg) = request.into_parts();
+        self.call("Plan", &metadata, &ext, move |s, c| plan_body(s, c, msg))
             .await
     }
 
@@ -388,17 +397,19 @@ impl pb::planner_server::Planner for PlannerService {
         &self,
         request: Request<pb::ValidateRequest>,
     ) -> Result<Response<pb::ValidateResponse>, Status> {
-        let (metadata, _, msg) = request.into_parts();
-        self.call("Validate", &metadata, move |s, c| validate_body(s, c, msg))
-            .await
+        let (metadata, ext, msg) = request.into_parts();
+        self.call("Validate", &metadata, &ext, move |s, c| {
+            validate_body(s, c, msg)
+        })
+        .await
     }
 
     async fn get_model_info(
         &self,
         request: Request<pb::GetModelInfoRequest>,
     ) -> Result<Response<pb::GetModelInfoResponse>, Status> {
-        let (metadata, _, msg) = request.into_parts();
-        self.call("GetModelInfo", &metadata, move |s, c| {
+        let (metadata, ext, msg) = request.into_parts();
+        self.call("GetModelInfo", &metadata, &ext, move |s, c| {
             model_info_body(s, c, msg)
         })
         .await
@@ -476,6 +487,7 @@ pub async fn start(
 ) -> Result<RunningServer, ServeError> {
     cfg.check()?;
     let tls = cfg.tls()?;
+    let tokens = cfg.tokens()?.map(Arc::new);
     let prometheus = cfg
         .metrics_listen
         .0
@@ -500,15 +512,23 @@ pub async fn start(
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
 
     let grpc = tokio::spawn(
-        grpc_router(&cfg, tls, health, state.clone())?.serve_with_incoming_shutdown(
-            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
-            drain_signal(state.clone(), shutdown_rx.clone()),
-        ),
+        grpc_router(&cfg, tls, tokens.clone(), health, state.clone())?
+            .serve_with_incoming_shutdown(
+                tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
+                drain_signal(state.clone(), shutdown_rx.clone()),
+            ),
     );
+    if let (Some(t), Some(addr)) = (&tokens, metrics_addr)
+        && !cfg.metrics_require_token
+        && !addr.ip().is_loopback()
+    {
+        tracing::warn!(%addr, tokens = t.len(), "Planner calls need a bearer token but /metrics is open on a non-loopback address: pass --metrics-require-token or --metrics-listen 127.0.0.1:PORT");
+    }
+    let metrics_tokens = tokens.clone().filter(|_| cfg.metrics_require_token);
     let metrics_task = metrics_listener.zip(prometheus).map(|((l, _), handle)| {
         let s = state.clone();
         let engine = move || s.backend.get().map(|b| b.engine().clone());
-        metrics::spawn_endpoint(l, handle, engine, shutdown_rx.clone())
+        metrics::spawn_endpoint(l, handle, engine, metrics_tokens, shutdown_rx.clone())
     });
     let loading = tokio::spawn(load_and_warm_up(state.clone(), loader, shutdown_tx.clone()));
     let drain = Duration::from_secs_f64(cfg.drain_seconds);
@@ -522,11 +542,13 @@ pub async fn start(
     })
 }
 
-/// The gRPC services: health, reflection (v1 and v1alpha) and the planner, with the message size
+/// The gRPC services: health, reflection (v1 and v1alpha) and the planner in its frame
+/// ([`Guarded`]: bearer tokens, undecodable bodies, one count per answer), with the message size
 /// limits and TLS.
 fn grpc_router<H: tonic_health::pb::health_server::Health>(
     cfg: &ServeConfig,
     tls: Option<tonic::transport::ServerTlsConfig>,
+    tokens: Option<Arc<Tokens>>,
     health: tonic_health::pb::health_server::HealthServer<H>,
     state: Arc<State>,
 ) -> Result<tonic::transport::server::Router, ServeError> {
@@ -538,6 +560,7 @@ fn grpc_router<H: tonic_health::pb::health_server::Health>(
     let planner = pb::planner_server::PlannerServer::new(PlannerService { state })
         .max_decoding_message_size(cfg.max_message_bytes)
         .max_encoding_message_size(cfg.max_message_bytes);
+    let planner = Guarded::new(planner, tokens);
     let mut builder = tonic::transport::Server::builder().tcp_nodelay(true);
     if let Some(tls) = tls {
         builder = builder.tls_config(tls).map_err(TlsError::from)?;
