@@ -204,3 +204,89 @@ async fn tls_and_mutual_tls() {
     assert_eq!(ok, 1);
     server.shutdown().await.unwrap();
 }
+
+/// The error of starting a server with these TLS files.
+async fn start_error(cert: &Path, key: &Path, client_ca: Option<&Path>) -> String {
+    let robot = robot();
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let mut cfg = config();
+    cfg.tls_cert = Some(cert.to_path_buf());
+    cfg.tls_key = Some(key.to_path_buf());
+    cfg.tls_client_ca = client_ca.map(Path::to_path_buf);
+    match deft::service::start(cfg, robot, loader).await {
+        Ok(s) => {
+            s.shutdown().await.unwrap();
+            panic!("started with cert {cert:?} key {key:?} ca {client_ca:?}")
+        }
+        Err(e) => e.to_string(),
+    }
+}
+
+#[tokio::test]
+async fn tls_errors_say_which_file_and_what_is_wrong() {
+    let certs = make_certs();
+    let dir = tempfile::tempdir().unwrap();
+    let garbage = dir.path().join("garbage.pem");
+    std::fs::write(&garbage, "hello, not a PEM file\n").unwrap();
+    let (cert, key) = (&certs.server.0, &certs.server.1);
+
+    // A key that is not the certificate's.
+    let e = start_error(cert, &certs.client.1, None).await;
+    assert!(e.contains("client.key") && e.contains("server.pem"), "{e}");
+    assert!(e.contains("does not match"), "{e}");
+    // A certificate file without a certificate.
+    let e = start_error(&garbage, key, None).await;
+    assert!(e.contains("garbage.pem") && e.contains("no PEM certificate"), "{e}");
+    // A key file without a key (a certificate in its place).
+    let e = start_error(cert, &certs.ca, None).await;
+    assert!(e.contains("ca.pem") && e.contains("no PEM private key"), "{e}");
+    // A client CA that is not PEM.
+    let e = start_error(cert, key, Some(&garbage)).await;
+    assert!(e.contains("garbage.pem") && e.contains("no PEM certificate"), "{e}");
+    // An unreadable file.
+    let e = start_error(cert, &dir.path().join("missing.key"), None).await;
+    assert!(e.contains("missing.key") && e.contains("cannot read"), "{e}");
+}
+
+// Multi-threaded: the test blocks on the healthcheck subprocess while the server answers it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn healthcheck_says_why_it_cannot_reach_a_tls_server() {
+    let certs = make_certs();
+    let robot = robot();
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let mut cfg = config();
+    cfg.tls_cert = Some(certs.server.0.clone());
+    cfg.tls_key = Some(certs.server.1.clone());
+    let server = start(cfg, robot, loader).await;
+    wait_serving(&server).await;
+    let addr = format!("localhost:{}", server.grpc_addr.port());
+    let run = |extra: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_deft"))
+            .args(["healthcheck", "--addr", &addr, "--timeout", "3s"])
+            .args(extra)
+            .output()
+            .unwrap();
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        (out.status.code(), text)
+    };
+    // Plain text against TLS: refused, saying why and what to pass.
+    let (code, text) = run(&[]);
+    assert_ne!(code, Some(0), "{text}");
+    assert!(text.contains("UNREACHABLE"), "{text}");
+    assert!(text.contains("--tls-ca"), "no hint at TLS: {text}");
+    // A CA file that is not PEM: named.
+    let dir = tempfile::tempdir().unwrap();
+    let garbage = dir.path().join("garbage-ca.pem");
+    std::fs::write(&garbage, "nope").unwrap();
+    let (code, text) = run(&["--tls-ca", garbage.to_str().unwrap()]);
+    assert_ne!(code, Some(0), "{text}");
+    assert!(text.contains("garbage-ca.pem") && text.contains("no PEM certificate"), "{text}");
+    // The right CA: SERVING.
+    let (code, text) = run(&["--tls-ca", certs.ca.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{text}");
+    server.shutdown().await.unwrap();
+}
