@@ -236,16 +236,28 @@ async fn tls_errors_say_which_file_and_what_is_wrong() {
     assert!(e.contains("does not match"), "{e}");
     // A certificate file without a certificate.
     let e = start_error(&garbage, key, None).await;
-    assert!(e.contains("garbage.pem") && e.contains("no PEM certificate"), "{e}");
+    assert!(
+        e.contains("garbage.pem") && e.contains("no PEM certificate"),
+        "{e}"
+    );
     // A key file without a key (a certificate in its place).
     let e = start_error(cert, &certs.ca, None).await;
-    assert!(e.contains("ca.pem") && e.contains("no PEM private key"), "{e}");
+    assert!(
+        e.contains("ca.pem") && e.contains("no PEM private key"),
+        "{e}"
+    );
     // A client CA that is not PEM.
     let e = start_error(cert, key, Some(&garbage)).await;
-    assert!(e.contains("garbage.pem") && e.contains("no PEM certificate"), "{e}");
+    assert!(
+        e.contains("garbage.pem") && e.contains("no PEM certificate"),
+        "{e}"
+    );
     // An unreadable file.
     let e = start_error(cert, &dir.path().join("missing.key"), None).await;
-    assert!(e.contains("missing.key") && e.contains("cannot read"), "{e}");
+    assert!(
+        e.contains("missing.key") && e.contains("cannot read"),
+        "{e}"
+    );
 }
 
 // Multi-threaded: the test blocks on the healthcheck subprocess while the server answers it.
@@ -284,7 +296,10 @@ async fn healthcheck_says_why_it_cannot_reach_a_tls_server() {
     std::fs::write(&garbage, "nope").unwrap();
     let (code, text) = run(&["--tls-ca", garbage.to_str().unwrap()]);
     assert_ne!(code, Some(0), "{text}");
-    assert!(text.contains("garbage-ca.pem") && text.contains("no PEM certificate"), "{text}");
+    assert!(
+        text.contains("garbage-ca.pem") && text.contains("no PEM certificate"),
+        "{text}"
+    );
     // The right CA: SERVING.
     let (code, text) = run(&["--tls-ca", certs.ca.to_str().unwrap()]);
     assert_eq!(code, Some(0), "{text}");

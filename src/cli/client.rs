@@ -1,7 +1,27 @@
-//! What the client subcommands (`healthcheck`, `loadgen`) share: the address and TLS flags.
+//! What the client subcommands (`healthcheck`, `loadgen`) share: the address, TLS and bearer-token
+//! flags.
 
+use deft::service::config::{read_certificates, read_identity};
 use std::time::Duration;
+use tonic::codegen::InterceptedService;
+use tonic::metadata::{Ascii, MetadataValue};
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
+
+/// Adds `authorization: Bearer <token>` to every call (nothing without a token).
+#[derive(Clone)]
+pub struct Bearer(Option<MetadataValue<Ascii>>);
+
+impl tonic::service::Interceptor for Bearer {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(v) = &self.0 {
+            req.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(req)
+    }
+}
+
+/// A connection that sends the bearer token, if any, on every call.
+pub type AuthChannel = InterceptedService<Channel, Bearer>;
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct ClientArgs {
@@ -20,11 +40,47 @@ pub struct ClientArgs {
     /// Server name to verify (default: the host of --addr).
     #[arg(long)]
     pub tls_domain: Option<String>,
+    /// File whose first token (one per line, `#` comments) is sent as `authorization: Bearer …`.
+    #[arg(long, env = "DEFT_AUTH_TOKEN_FILE", conflicts_with = "auth_token")]
+    pub auth_token_file: Option<std::path::PathBuf>,
+    /// Bearer token to send (prefer --auth-token-file: a command line is visible to other users).
+    #[arg(long, env = "DEFT_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
 }
 
 impl ClientArgs {
     fn tls(&self) -> bool {
         self.tls_ca.is_some() || self.addr.starts_with("https://")
+    }
+
+    /// The bearer token of --auth-token-file or --auth-token, if any.
+    pub fn token(&self) -> anyhow::Result<Option<String>> {
+        if let Some(t) = &self.auth_token {
+            return Ok(Some(t.trim().to_string()));
+        }
+        let Some(path) = &self.auth_token_file else {
+            return Ok(None);
+        };
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("--auth-token-file {}: {e}", path.display()))?;
+        let token = text
+            .lines()
+            .map(str::trim)
+            .find(|l| !l.is_empty() && !l.starts_with('#'))
+            .ok_or_else(|| {
+                anyhow::anyhow!("--auth-token-file {}: no token in it", path.display())
+            })?;
+        Ok(Some(token.to_string()))
+    }
+
+    /// A hint for a failed connection: plaintext against a TLS server fails with an HTTP/2 error
+    /// that does not say so.
+    pub fn hint(&self) -> &'static str {
+        if self.tls() {
+            ""
+        } else {
+            " (if the server speaks TLS, pass --tls-ca <CA PEM> or an https:// --addr)"
+        }
     }
 
     /// The endpoint, with the scheme and TLS settings applied.
@@ -43,34 +99,57 @@ impl ClientArgs {
         if self.tls() {
             let mut tls = ClientTlsConfig::new();
             if let Some(ca) = &self.tls_ca {
-                tls = tls.ca_certificate(Certificate::from_pem(
-                    std::fs::read(ca)
-                        .map_err(|e| anyhow::anyhow!("--tls-ca {}: {e}", ca.display()))?,
-                ));
+                let (pem, _) =
+                    read_certificates(ca).map_err(|e| anyhow::anyhow!("--tls-ca: {e}"))?;
+                tls = tls.ca_certificate(Certificate::from_pem(pem));
             }
             if let (Some(c), Some(k)) = (&self.tls_cert, &self.tls_key) {
-                let cert = std::fs::read(c)
-                    .map_err(|e| anyhow::anyhow!("--tls-cert {}: {e}", c.display()))?;
-                let key = std::fs::read(k)
-                    .map_err(|e| anyhow::anyhow!("--tls-key {}: {e}", k.display()))?;
+                let (cert, key) = read_identity(c, k)
+                    .map_err(|e| anyhow::anyhow!("--tls-cert/--tls-key: {e}"))?;
                 tls = tls.identity(Identity::from_pem(cert, key));
             }
             if let Some(d) = &self.tls_domain {
                 tls = tls.domain_name(d.clone());
             }
-            ep = ep.tls_config(tls)?;
+            ep = ep
+                .tls_config(tls)
+                .map_err(|e| anyhow::anyhow!("TLS settings: {}", error_chain(&e)))?;
         }
         Ok(ep)
     }
 
-    /// Connect one channel (one HTTP/2 connection).
-    pub async fn connect(&self) -> anyhow::Result<Channel> {
+    /// Connect one channel (one HTTP/2 connection) that sends the bearer token, if any.
+    pub async fn connect(&self) -> anyhow::Result<AuthChannel> {
+        let token = self
+            .token()?
+            .map(|t| {
+                MetadataValue::try_from(format!("Bearer {t}"))
+                    .map_err(|_| anyhow::anyhow!("the bearer token is not printable ASCII"))
+            })
+            .transpose()?;
         let ep = self.endpoint()?;
         let uri = ep.uri().clone();
-        ep.connect()
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot connect to {uri}: {e}"))
+        let channel = ep.connect().await.map_err(|e| {
+            anyhow::anyhow!(
+                "cannot connect to {uri}: {}{}",
+                error_chain(&e),
+                self.hint()
+            )
+        })?;
+        Ok(InterceptedService::new(channel, Bearer(token)))
     }
+}
+
+/// An error and its sources, `: `-separated (tonic's transport error says only "transport error").
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        source = s.source();
+    }
+    out
 }
 
 /// Parse a duration: a number with a unit `ns`, `us`, `ms`, `s`, `m` or `h` (`1.5s`, `500ms`, `2m`).

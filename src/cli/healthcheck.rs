@@ -45,11 +45,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 })
             }
             Ok(Err(e)) => {
-                println!("UNREACHABLE: {e:#}");
+                let why = format!("UNREACHABLE: {e:#}{}", args.client.hint());
+                println!("{why}");
+                eprintln!("deft healthcheck: {why}");
                 Ok(ExitCode::from(1))
             }
             Err(_) => {
-                println!("UNREACHABLE: no answer within {:?}", args.timeout);
+                let why = format!(
+                    "UNREACHABLE: no answer within {:?}{}",
+                    args.timeout,
+                    args.client.hint()
+                );
+                println!("{why}");
+                eprintln!("deft healthcheck: {why}");
                 Ok(ExitCode::from(1))
             }
         }

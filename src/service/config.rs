@@ -1,7 +1,9 @@
 //! `deft serve` configuration: command-line flags, each with a `DEFT_*` environment fallback.
 
+use rustls::pki_types::pem::PemObject;
+use rustls::pki_types::{CertificateDer, PrivateKeyDer};
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// How to run the planning service. Every flag can also be set through the environment variable
 /// named in its help (the flag wins).
@@ -109,7 +111,7 @@ pub enum ConfigError {
     MetricsTokenWithoutTokens,
 }
 
-/// Why the TLS settings cannot be used.
+/// Why the TLS settings cannot be used: each names the file and what is wrong with it.
 #[derive(Debug, thiserror::Error)]
 pub enum TlsError {
     #[error("--tls-cert and --tls-key go together (and --tls-client-ca needs both)")]
@@ -119,15 +121,94 @@ pub enum TlsError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{0}")]
+    #[error("{}: not valid PEM: {reason}", path.display())]
+    BadPem { path: PathBuf, reason: String },
+    #[error("{}: no PEM certificate (`-----BEGIN CERTIFICATE-----`) in it", path.display())]
+    NoCertificate { path: PathBuf },
+    #[error(
+        "{}: no PEM private key (`-----BEGIN PRIVATE KEY-----`, PKCS#8, PKCS#1 or SEC1) in it",
+        path.display()
+    )]
+    NoKey { path: PathBuf },
+    #[error("{}: the private key cannot be used: {reason}", path.display())]
+    BadKey { path: PathBuf, reason: String },
+    #[error(
+        "the private key {} does not match the certificate {} (its public key is another one)",
+        key.display(),
+        cert.display()
+    )]
+    KeyMismatch { cert: PathBuf, key: PathBuf },
+    #[error("{}", chain(.0))]
     Transport(#[from] tonic::transport::Error),
 }
 
-fn read_pem(path: &std::path::Path) -> Result<Vec<u8>, TlsError> {
+/// An error and its sources, `: `-separated (tonic's transport error says only "transport error").
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        source = s.source();
+    }
+    out
+}
+
+fn read_pem(path: &Path) -> Result<Vec<u8>, TlsError> {
     std::fs::read(path).map_err(|source| TlsError::Read {
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// Read a PEM file of certificates (a chain or a CA bundle); at least one.
+pub fn read_certificates(path: &Path) -> Result<(Vec<u8>, Vec<CertificateDer<'static>>), TlsError> {
+    let pem = read_pem(path)?;
+    let certs = CertificateDer::pem_slice_iter(&pem)
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| TlsError::BadPem {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    if certs.is_empty() {
+        return Err(TlsError::NoCertificate {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok((pem, certs))
+}
+
+/// Read a certificate chain and its private key, checking that the key is the certificate's.
+/// Returns both PEM texts.
+pub fn read_identity(cert: &Path, key: &Path) -> Result<(Vec<u8>, Vec<u8>), TlsError> {
+    use rustls::pki_types::pem::Error as PemError;
+    let (cert_pem, chain) = read_certificates(cert)?;
+    let key_pem = read_pem(key)?;
+    let der = PrivateKeyDer::from_pem_slice(&key_pem).map_err(|e| match e {
+        PemError::NoItemsFound => TlsError::NoKey {
+            path: key.to_path_buf(),
+        },
+        e => TlsError::BadPem {
+            path: key.to_path_buf(),
+            reason: e.to_string(),
+        },
+    })?;
+    let bad_key = |e: rustls::Error| TlsError::BadKey {
+        path: key.to_path_buf(),
+        reason: e.to_string(),
+    };
+    let signer = rustls::crypto::ring::sign::any_supported_type(&der).map_err(bad_key)?;
+    match rustls::sign::CertifiedKey::new(chain, signer).keys_match() {
+        // A key whose public half cannot be derived: the handshake will tell.
+        Ok(()) | Err(rustls::Error::InconsistentKeys(rustls::InconsistentKeys::Unknown)) => {
+            Ok((cert_pem, key_pem))
+        }
+        Err(rustls::Error::InconsistentKeys(_)) => Err(TlsError::KeyMismatch {
+            cert: cert.to_path_buf(),
+            key: key.to_path_buf(),
+        }),
+        Err(e) => Err(bad_key(e)),
+    }
 }
 
 impl ServeConfig {
@@ -198,7 +279,8 @@ impl ServeConfig {
             .transpose()
     }
 
-    /// The TLS configuration of `--tls-cert`, `--tls-key` and `--tls-client-ca` (none: plaintext).
+    /// The TLS configuration of `--tls-cert`, `--tls-key` and `--tls-client-ca` (none: plaintext),
+    /// each file checked first ([`read_identity`], [`read_certificates`]).
     pub fn tls(&self) -> Result<Option<tonic::transport::ServerTlsConfig>, TlsError> {
         use tonic::transport::{Certificate, Identity, ServerTlsConfig};
         let (Some(cert), Some(key)) = (&self.tls_cert, &self.tls_key) else {
@@ -207,10 +289,10 @@ impl ServeConfig {
             }
             return Ok(None);
         };
-        let identity = Identity::from_pem(read_pem(cert)?, read_pem(key)?);
-        let mut tls = ServerTlsConfig::new().identity(identity);
+        let (cert, key) = read_identity(cert, key)?;
+        let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(cert, key));
         if let Some(ca) = &self.tls_client_ca {
-            tls = tls.client_ca_root(Certificate::from_pem(read_pem(ca)?));
+            tls = tls.client_ca_root(Certificate::from_pem(read_certificates(ca)?.0));
         }
         Ok(Some(tls))
     }
