@@ -178,16 +178,29 @@ def to_dict(msg: Any) -> dict[str, Any]:
 # --- the client ----------------------------------------------------------------------------------
 
 
+def read_token_file(path: str) -> str:
+    """The first token of a token file (one per line; blank lines and `#` comments skipped)."""
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            t = line.strip()
+            if t and not t.startswith("#"):
+                return t
+    raise ValueError(f"{path}: no token in it")
+
+
 class PlannerClient:
     """deft.v1.Planner and grpc.health.v1.Health over one channel.
 
     target: `host:port`, or `dns:///deft-headless.ns.svc.cluster.local:50051` with `round_robin=True`
     for client-side balancing over every pod. `timeout` is the default budget of a call (seconds).
+    `token` (or the first token of `token_file`): sent as `authorization: Bearer <token>` on every
+    call, for a server started with `--auth-token-file`.
     """
 
     def __init__(self, target: str, *, timeout: float = 10.0, retry: RetryPolicy | None = None,
                  round_robin: bool = False, credentials: grpc.ChannelCredentials | None = None,
-                 options: list[tuple[str, Any]] | None = None):
+                 options: list[tuple[str, Any]] | None = None, token: str | None = None,
+                 token_file: str | None = None):
         import json  # noqa: PLC0415
 
         opts = list(options or [])
@@ -206,6 +219,9 @@ class PlannerClient:
             self.channel = grpc.secure_channel(target, credentials, options=opts)
         else:
             self.channel = grpc.insecure_channel(target, options=opts)
+        if token is None and token_file is not None:
+            token = read_token_file(token_file)
+        self.auth = (("authorization", f"Bearer {token.strip()}"),) if token else ()
         self.planner = pb_grpc.PlannerStub(self.channel)
         self.health_stub = health_pb2_grpc.HealthStub(self.channel)
         self.last_attempts = 0
@@ -236,7 +252,7 @@ class PlannerClient:
                                 attempts=attempt - 1, elapsed=time.monotonic() - t0, method=method,
                                 request_id=rid)
             try:
-                return rpc(request, timeout=left, metadata=(("x-request-id", rid),))
+                return rpc(request, timeout=left, metadata=(("x-request-id", rid),) + self.auth)
             except grpc.RpcError as e:
                 code = e.code()
                 elapsed = time.monotonic() - t0

@@ -143,3 +143,17 @@ def test_backoff_grows_exponentially_up_to_the_cap():
     jittered = RetryPolicy(initial_backoff=0.1, max_backoff=1.0, rng=random.Random(3))
     waits = [jittered.backoff(4) for _ in range(200)]
     assert 0 <= min(waits) and max(waits) <= 0.8 and len(set(waits)) > 150, "full jitter over [0, 0.8]"
+
+
+def test_a_token_is_sent_as_a_bearer_header_on_every_attempt(fake, tmp_path):
+    planner = FakePlanner(refusals=1, hint=0.001)
+    policy = RetryPolicy(max_attempts=3, initial_backoff=0.001, sleep=lambda _: None)
+    token_file = tmp_path / "tokens"
+    token_file.write_text("# cell 7\n\n  cell-7f3a9c2e41d8b6aa  \nsecond-token-ignored-here\n")
+    with PlannerClient(fake(planner), retry=policy, timeout=5, token_file=str(token_file)) as c:
+        c.plan(P, seed=1)
+    assert [m.get("authorization") for m, _ in planner.calls] == ["Bearer cell-7f3a9c2e41d8b6aa"] * 2
+    planner = FakePlanner(refusals=0)
+    with PlannerClient(fake(planner), timeout=5) as c:
+        c.plan(P, seed=1)
+    assert "authorization" not in planner.calls[0][0]
