@@ -6,10 +6,10 @@
 //! Everything is a function of `(config, task, seed)`: [`generate_sample`] regenerates any stored sample
 //! alone.
 
-use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 use crate::classical::{
     self, BaselineConfig, BaselineError, CartesianConfig, ClassicalError, RrtConfig,
 };
+use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 use crate::embodiment::Embodiment;
 use crate::problem::{Problem, Task};
 use crate::robot::{DOF, Joints, Robot};

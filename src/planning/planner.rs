@@ -225,12 +225,16 @@ impl Planner {
         traj: &Trajectory,
         tol: Option<&Tolerances>,
     ) -> Result<Report, PlanError> {
+        Ok(self.validator(tol)?.validate(problem, traj))
+    }
+
+    /// The validator of the planner's tolerances (or the given ones, checked).
+    pub fn validator(&self, tol: Option<&Tolerances>) -> Result<Validator<'_>, PlanError> {
         let tol = tol.cloned().unwrap_or(self.tolerances);
-        let v = Validator::with_tolerances(&self.robot, tol).map_err(|e| PlanError::Invalid {
-            field: "tolerances".into(),
-            reason: e.to_string(),
-        })?;
-        Ok(v.validate(problem, traj))
+        Validator::with_tolerances(&self.robot, tol).map_err(|e| PlanError::Invalid {
+            field: format!("tolerances.{}", e.field),
+            reason: format!("is {}: {}", e.value, e.reason()),
+        })
     }
 
     /// Plan one problem.

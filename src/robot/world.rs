@@ -390,7 +390,11 @@ mod tests {
         let mut hits = 0;
         for path in qs.chunks(4) {
             let got = w.path_collision(path, 0.05);
-            assert_eq!(got, crate::classical::path_collision(&r, path, 0.05), "{path:?}");
+            assert_eq!(
+                got,
+                crate::classical::path_collision(&r, path, 0.05),
+                "{path:?}"
+            );
             hits += got.is_some() as usize;
         }
         assert!(hits > 0 && hits < 50, "{hits}");

@@ -2,9 +2,9 @@
 //! straight segment), constrained (level-pose IK or projection).
 
 use super::seeds::uniform;
-use crate::embodiment::Embodiment;
 use crate::classical::ik::{self, IkConfig};
 use crate::classical::{Direction, directions, segment_interior_free};
+use crate::embodiment::Embodiment;
 use crate::robot::{DOF, Joints, Robot};
 use rand::Rng;
 use serde::{Deserialize, Serialize};

@@ -8,7 +8,7 @@ use crate::planning::{self, PlanError, Planner};
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
-use crate::validate::Tolerances;
+use crate::validate::{Stop, StopReason, Tolerances, ValidateError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -110,14 +110,35 @@ impl Backend {
             .await?)
     }
 
-    /// Validate a trajectory against a problem (CPU work: call it off the async workers).
+    /// Validate a trajectory against a problem (CPU work: call it off the async workers), sweeping at
+    /// most `max_configurations` configurations (refused before the sweep, naming
+    /// `trajectory.points` with the count) and stopping when `stop` says so (its deadline:
+    /// DEADLINE_EXCEEDED; cancelled: the caller left).
     pub fn validate(
         &self,
         problem: &Problem,
         traj: &Trajectory,
         tolerances: Option<&Tolerances>,
+        max_configurations: usize,
+        stop: &Stop,
     ) -> Result<Report, ServiceError> {
-        Ok(self.planner.validate(problem, traj, tolerances)?)
+        let v = self.planner.validator(tolerances)?;
+        v.validate_within(problem, traj, max_configurations, stop)
+            .map_err(|e| match e {
+                ValidateError::TooManyConfigurations { .. } => {
+                    ServiceError::invalid("trajectory.points", e.to_string())
+                }
+                ValidateError::Stopped {
+                    reason: StopReason::Deadline,
+                    ..
+                } => ServiceError::DeadlineExceeded {
+                    stage: "validating",
+                },
+                ValidateError::Stopped {
+                    reason: StopReason::Cancelled,
+                    ..
+                } => ServiceError::Unavailable(format!("validation cancelled: {e}")),
+            })
     }
 
     /// One real engine call (the health check turns SERVING only after it succeeds).

@@ -43,6 +43,14 @@ pub struct ServeConfig {
     /// Grace period on SIGTERM/SIGINT: in-flight requests get this long to finish.
     #[arg(long, env = "DEFT_DRAIN_SECONDS", default_value_t = 20.0)]
     pub drain_seconds: f64,
+    /// Most Validate calls sweeping at once (0: one per available core); beyond it Validate answers
+    /// RESOURCE_EXHAUSTED with RetryInfo at once.
+    #[arg(long, env = "DEFT_VALIDATE_CONCURRENCY", default_value_t = 0)]
+    pub validate_concurrency: usize,
+    /// Most configurations (waypoints and interpolated ones) one Validate call may sweep; a longer
+    /// one is refused with INVALID_ARGUMENT giving the count, before any work.
+    #[arg(long, env = "DEFT_VALIDATE_MAX_CONFIGURATIONS", default_value_t = crate::validate::MAX_CONFIGURATIONS)]
+    pub validate_max_configurations: usize,
     /// TLS certificate chain (PEM); with --tls-key, the server speaks TLS only.
     #[arg(long, env = "DEFT_TLS_CERT", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -136,6 +144,8 @@ impl ServeConfig {
             log_json: false,
             max_message_bytes: 4 * 1024 * 1024,
             drain_seconds: 5.0,
+            validate_concurrency: 0,
+            validate_max_configurations: crate::validate::MAX_CONFIGURATIONS,
             tls_cert: None,
             tls_key: None,
             tls_client_ca: None,
@@ -173,6 +183,14 @@ impl ServeConfig {
             });
         }
         Ok(())
+    }
+
+    /// Validate calls that may sweep at once: `--validate-concurrency`, or one per available core.
+    pub fn validate_permits(&self) -> usize {
+        match self.validate_concurrency {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
     }
 
     /// The TLS configuration of `--tls-cert`, `--tls-key` and `--tls-client-ca` (none: plaintext).

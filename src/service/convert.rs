@@ -494,8 +494,8 @@ pub fn trajectory_to_pb(t: &Trajectory, names: &[String]) -> pb::JointTrajectory
 impl TryFrom<pb::Tolerances> for Tolerances {
     type Error = Violations;
 
-    /// Unset fields keep the defaults (EVALUATION.md §2); every value finite and ≥ 0, the
-    /// interpolation resolution > 0.
+    /// Unset fields keep the defaults (EVALUATION.md §2); every value finite and inside its range
+    /// ([`crate::validate::TOLERANCE_RANGES`]).
     fn try_from(t: pb::Tolerances) -> Result<Self, Violations> {
         let pb::Tolerances {
             endpoint_position,
@@ -530,7 +530,7 @@ impl TryFrom<pb::Tolerances> for Tolerances {
             orientation: orientation.unwrap_or(d.orientation),
         };
         tol.check()
-            .map_err(|e| one(e.field, format!("is {}: {}", e.value, e.reason)))?;
+            .map_err(|e| one(e.field, format!("is {}: {}", e.value, e.reason())))?;
         Ok(tol)
     }
 }

@@ -7,6 +7,7 @@
 //! |---|---|---|
 //! | [`ServiceError::Invalid`] (malformed request) | `INVALID_ARGUMENT` | `google.rpc.BadRequest`, one field violation per bad field |
 //! | [`ServiceError::QueueFull`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
+//! | [`ServiceError::ValidatorBusy`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
 //! | [`ServiceError::DeadlineExceeded`] | `DEADLINE_EXCEEDED` | |
 //! | [`ServiceError::Unavailable`] (starting, draining, engine stopped, a planner not available) | `UNAVAILABLE` | |
 //! | [`ServiceError::Internal`] (backend failure) | `INTERNAL` | |
@@ -43,6 +44,9 @@ pub enum ServiceError {
     /// The engine's queue is full: retry later.
     #[error("the planner is at capacity ({capacity} requests queued); retry later")]
     QueueFull { capacity: usize },
+    /// Every Validate permit is taken (`--validate-concurrency`): retry later.
+    #[error("the validator is at capacity ({limit} at a time, all busy); retry later")]
+    ValidatorBusy { limit: usize },
     /// The request's deadline passed; its work was dropped.
     #[error("deadline exceeded while {stage}")]
     DeadlineExceeded { stage: &'static str },
@@ -76,7 +80,9 @@ impl ServiceError {
     pub fn code(&self) -> Code {
         match self {
             ServiceError::Invalid(_) => Code::InvalidArgument,
-            ServiceError::QueueFull { .. } => Code::ResourceExhausted,
+            ServiceError::QueueFull { .. } | ServiceError::ValidatorBusy { .. } => {
+                Code::ResourceExhausted
+            }
             ServiceError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
             ServiceError::Unavailable(_) => Code::Unavailable,
             ServiceError::Internal(_) => Code::Internal,
@@ -98,11 +104,13 @@ impl ServiceError {
                     ErrorDetails::with_bad_request(fv),
                 )
             }
-            ServiceError::QueueFull { .. } => tonic::Status::with_error_details(
-                Code::ResourceExhausted,
-                message,
-                ErrorDetails::with_retry_info(Some(Duration::from_millis(100))),
-            ),
+            ServiceError::QueueFull { .. } | ServiceError::ValidatorBusy { .. } => {
+                tonic::Status::with_error_details(
+                    Code::ResourceExhausted,
+                    message,
+                    ErrorDetails::with_retry_info(Some(Duration::from_millis(100))),
+                )
+            }
             other => tonic::Status::new(other.code(), message),
         }
     }

@@ -20,7 +20,7 @@ use crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST;
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
-use crate::validate::Tolerances;
+use crate::validate::{Stop, Tolerances};
 use std::future::Future;
 use std::net::SocketAddr;
 use std::pin::Pin;
@@ -72,6 +72,10 @@ struct State {
     next_id: AtomicU64,
     id_prefix: u32,
     default_samples: usize,
+    /// Validate calls sweeping now: one permit each, held by the blocking task until its sweep ends.
+    validate_permits: Arc<tokio::sync::Semaphore>,
+    validate_limit: usize,
+    validate_max_configurations: usize,
 }
 
 impl State {
@@ -331,9 +335,28 @@ async fn validate_body(
     else {
         return Err(ServiceError::Invalid(v));
     };
-    // The validator is CPU work: keep it off the async workers.
+    // The validator is CPU work: keep it off the async workers, at most `validate_limit` at once (the
+    // blocking task holds the permit until its sweep ends), stopped at the deadline or when this
+    // future is dropped (the caller left, the deadline passed, the grace period ended).
+    let permit = state
+        .validate_permits
+        .clone()
+        .try_acquire_owned()
+        .map_err(|_| ServiceError::ValidatorBusy {
+            limit: state.validate_limit,
+        })?;
+    let stop = Stop::new(call.deadline);
+    let _cancel = stop.cancel_on_drop();
+    let max_configurations = state.validate_max_configurations;
     let report = tokio::task::spawn_blocking(move || {
-        backend.validate(&problem, &trajectory, tolerances.as_ref())
+        let _permit = permit;
+        backend.validate(
+            &problem,
+            &trajectory,
+            tolerances.as_ref(),
+            max_configurations,
+            &stop,
+        )
     })
     .await
     .map_err(|e| ServiceError::Internal(format!("validator task: {e}")))??;
@@ -496,6 +519,9 @@ pub async fn start(
         next_id: AtomicU64::new(0),
         id_prefix: rand::random(),
         default_samples: cfg.default_samples,
+        validate_permits: Arc::new(tokio::sync::Semaphore::new(cfg.validate_permits())),
+        validate_limit: cfg.validate_permits(),
+        validate_max_configurations: cfg.validate_max_configurations,
     });
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
 

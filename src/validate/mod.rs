@@ -29,6 +29,7 @@
 //! array checks, one function each (`checks.rs`), and the configuration sweep through a
 //! [`CollisionWorld`] (`sweep.rs`); [`Validator`] runs them in report order.
 
+mod budget;
 mod checks;
 mod report;
 mod sweep;
@@ -36,8 +37,12 @@ mod sweep;
 pub(crate) mod tests;
 mod tolerances;
 
+pub use budget::{CHECK_EVERY, CancelOnDrop, MAX_CONFIGURATIONS, Stop, StopReason, ValidateError};
 pub use report::{Check, CheckKind, Comparison, Location, Report, Source};
-pub use tolerances::{ToleranceError, Tolerances};
+pub use tolerances::{
+    MAX_INTERPOLATION_RESOLUTION, MIN_INTERPOLATION_RESOLUTION, RANGES as TOLERANCE_RANGES,
+    ToleranceError, Tolerances,
+};
 
 use crate::problem::Problem;
 use crate::robot::{CollisionWorld, DOF, Robot};
@@ -146,28 +151,97 @@ impl<'r> Validator<'r> {
 
     /// Run every check and report each one.
     pub fn validate(&self, problem: &Problem, traj: &Trajectory) -> Report {
-        self.run(problem, traj, false)
+        self.run(problem, traj, false, None).0
+    }
+
+    /// How many configurations [`Validator::validate`] checks for `traj`: every waypoint and the
+    /// interpolated configurations between them. Cheap (no FK): count before validating input that
+    /// comes from outside.
+    pub fn configurations(&self, traj: &Trajectory) -> usize {
+        sweep::count(traj, &self.tol, self.max_steps)
+    }
+
+    /// [`Validator::validate`] with its work bounded: refused before any check when it would sweep
+    /// more than `max_configurations` configurations, stopped inside the sweep when `stop` says so
+    /// (its deadline passed, or it was cancelled: the caller left).
+    ///
+    /// ```
+    /// use deft::robot::Robot;
+    /// use deft::trajectory::timing::min_jerk_rest_to_rest;
+    /// use deft::validate::{Stop, StopReason, ValidateError, Validator};
+    /// use deft::{Problem, Task};
+    ///
+    /// let robot = Robot::panda().unwrap();
+    /// let v = Validator::new(&robot);
+    /// let start = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+    /// let mut goal = start;
+    /// goal[0] += 0.5;
+    /// let problem = Problem::nominal(&robot, start, goal, Task::Unconstrained, 5.0).unwrap();
+    /// let t = min_jerk_rest_to_rest(&start, &goal, 3.0, 64).unwrap();
+    /// let n = v.configurations(&t);
+    /// assert_eq!(n, 64); // 63 segments of one step (each under 0.05 rad) and the last waypoint
+    /// assert!(v.validate_within(&problem, &t, n, &Stop::new(None)).unwrap().valid);
+    /// assert_eq!(
+    ///     v.validate_within(&problem, &t, 10, &Stop::new(None)),
+    ///     Err(ValidateError::TooManyConfigurations { count: 64, max: 10 })
+    /// );
+    /// let stop = Stop::new(None);
+    /// stop.cancel();
+    /// assert!(matches!(
+    ///     v.validate_within(&problem, &t, n, &stop),
+    ///     Err(ValidateError::Stopped { reason: StopReason::Cancelled, .. })
+    /// ));
+    /// ```
+    pub fn validate_within(
+        &self,
+        problem: &Problem,
+        traj: &Trajectory,
+        max_configurations: usize,
+        stop: &Stop,
+    ) -> Result<Report, ValidateError> {
+        let count = self.configurations(traj);
+        if count > max_configurations {
+            return Err(ValidateError::TooManyConfigurations {
+                count,
+                max: max_configurations,
+            });
+        }
+        match self.run(problem, traj, false, Some(stop)) {
+            (report, None) => Ok(report),
+            (report, Some(reason)) => Err(ValidateError::Stopped {
+                reason,
+                checked: report.configurations_checked,
+                count,
+            }),
+        }
     }
 
     /// Whether the trajectory passes every check, stopping at the first failure (the cheap checks
     /// first, then the configurations, each stopping at its first overlap): for filters.
     pub fn is_valid(&self, problem: &Problem, traj: &Trajectory) -> bool {
-        self.run(problem, traj, true).valid
+        self.run(problem, traj, true, None).0.valid
     }
 
     /// The first failing check in the early-exit order of [`Validator::is_valid`] (its worst value is
     /// the first violation found, not necessarily the largest), or `None` when valid.
     pub fn first_failure(&self, problem: &Problem, traj: &Trajectory) -> Option<Check> {
-        let r = self.run(problem, traj, true);
+        let (r, _) = self.run(problem, traj, true, None);
         r.checks.into_iter().find(|c| !c.passed)
     }
 
     /// The checks in report order: the array checks, then the configuration sweep. With `fast`, stop
-    /// at the first failed check.
-    fn run(&self, problem: &Problem, traj: &Trajectory, fast: bool) -> Report {
+    /// at the first failed check; with a `stop`, also when it says so (then the reason comes back
+    /// with the incomplete report).
+    fn run(
+        &self,
+        problem: &Problem,
+        traj: &Trajectory,
+        fast: bool,
+        stop: Option<&Stop>,
+    ) -> (Report, Option<StopReason>) {
         let robot = self.robot();
         if let Err(why) = checks::check_input(robot, problem, traj) {
-            return Report::input_failure(problem, traj, &self.tol, why);
+            return (Report::input_failure(problem, traj, &self.tol, why), None);
         }
         let mut report = Report::start(problem, traj, &self.tol);
         let input = Input {
@@ -181,16 +255,24 @@ impl<'r> Validator<'r> {
                 && report.push(w.check(kind, robot))
                 && fast
             {
-                return report;
+                return (report, None);
             }
         }
-        let swept = sweep::sweep(&self.world, problem, traj, &self.tol, self.max_steps, fast);
+        let swept = sweep::sweep(
+            &self.world,
+            problem,
+            traj,
+            &self.tol,
+            self.max_steps,
+            fast,
+            stop,
+        );
         report.configurations_checked = swept.configurations;
         for (kind, w) in &swept.checks {
             if report.push(w.check(*kind, robot)) && fast {
-                return report;
+                return (report, swept.stopped);
             }
         }
-        report
+        (report, swept.stopped)
     }
 }

@@ -8,6 +8,7 @@
 //! and the sweep stops at the first failing configuration.
 
 use super::Tolerances;
+use super::budget::{CHECK_EVERY, Stop, StopReason};
 use super::report::{CheckKind, Comparison, Loc, Worst};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, interpolation_steps};
@@ -52,12 +53,26 @@ impl Reference {
 /// report order (self-collision, floor, then plane, line, orientation for constrained tasks).
 pub(super) struct Sweep {
     pub configurations: usize,
+    /// Set when the [`Stop`] ended the sweep early (the checks are then incomplete).
+    pub stopped: Option<StopReason>,
     pub checks: Vec<(CheckKind, Worst)>,
+}
+
+/// How many configurations [`sweep`] checks for `traj` (it stops early only in fast mode or when
+/// stopped): the waypoints and, per segment, `interpolation_steps − 1` interpolated ones (capped at
+/// `max_steps` per segment). O(points × joints), no FK.
+pub(super) fn count(traj: &Trajectory, tol: &Tolerances, max_steps: usize) -> usize {
+    let q = &traj.positions;
+    q.windows(2).fold(q.len().min(1), |acc, w| {
+        acc.saturating_add(
+            interpolation_steps(&w[0], &w[1], tol.interpolation_resolution).min(max_steps),
+        )
+    })
 }
 
 /// Sweep `traj` (checked input) for `problem`. A segment is checked at no more than `max_steps`
 /// configurations, so that absurd input cannot stall the validator. With `fast`, stop at the first
-/// failure.
+/// failure; with a `stop`, also when it says so (looked at every [`CHECK_EVERY`] configurations).
 pub(super) fn sweep(
     world: &CollisionWorld,
     problem: &Problem,
@@ -65,6 +80,7 @@ pub(super) fn sweep(
     tol: &Tolerances,
     max_steps: usize,
     fast: bool,
+    stop: Option<&Stop>,
 ) -> Sweep {
     let q = &traj.positions;
     let n = q.len();
@@ -78,6 +94,7 @@ pub(super) fn sweep(
     let mut wl = Worst::new(tol.line, Comparison::AtMost);
     let mut wo = Worst::new(tol.orientation, Comparison::AtMost);
     let mut configs = 0usize;
+    let mut stopped = None;
     'outer: for k in 0..n {
         let steps = if k + 1 < n {
             interpolation_steps(&q[k], &q[k + 1], tol.interpolation_resolution).min(max_steps)
@@ -104,6 +121,12 @@ pub(super) fn sweep(
                     },
                 )
             };
+            if configs % CHECK_EVERY == 0
+                && let Some(r) = stop.and_then(Stop::reason)
+            {
+                stopped = Some(r);
+                break 'outer;
+            }
             probe.set(&cfg);
             configs += 1;
             // In fast mode look only for overlaps (distance < 0).
@@ -156,6 +179,7 @@ pub(super) fn sweep(
     }
     Sweep {
         configurations: configs,
+        stopped,
         checks,
     }
 }

@@ -563,6 +563,50 @@ fn tolerances_are_parameters_and_reported() {
         ..Tolerances::default()
     };
     assert!(Validator::with_tolerances(&r, bad).is_err());
+    // Every tolerance has a closed range: its ends are accepted, beyond them refused with the range.
+    let e = Tolerances {
+        interpolation_resolution: 1e-300,
+        ..Tolerances::default()
+    }
+    .check()
+    .unwrap_err();
+    assert_eq!(
+        (e.field, e.min, e.max),
+        ("interpolation_resolution", 1e-3, 10.0)
+    );
+    assert_eq!(
+        e.to_string(),
+        "tolerance interpolation_resolution = 1e-300: must be a finite number in [0.001, 10] rad"
+    );
+    for (i, (field, min, max, _)) in crate::validate::TOLERANCE_RANGES.into_iter().enumerate() {
+        let with = |x: f64| {
+            let mut t = Tolerances::default();
+            let slot = match field {
+                "endpoint_position" => &mut t.endpoint_position,
+                "endpoint_velocity" => &mut t.endpoint_velocity,
+                "position" => &mut t.position,
+                "velocity_fraction" => &mut t.velocity_fraction,
+                "velocity_consistency_abs" => &mut t.velocity_consistency_abs,
+                "velocity_consistency_rel" => &mut t.velocity_consistency_rel,
+                "acceleration_fraction" => &mut t.acceleration_fraction,
+                "interpolation_resolution" => &mut t.interpolation_resolution,
+                "duration" => &mut t.duration,
+                "plane" => &mut t.plane,
+                "line" => &mut t.line,
+                "orientation" => &mut t.orientation,
+                other => panic!("no tolerance {other}"),
+            };
+            *slot = x;
+            t
+        };
+        assert_eq!(with(min).check(), Ok(()), "{field}");
+        assert_eq!(with(max).check(), Ok(()), "{field}");
+        for bad in [min - 1e-6, max * 1.01 + 1e-6, f64::NAN, f64::INFINITY] {
+            let e = with(bad).check().unwrap_err();
+            assert_eq!(e.field, field, "{i}");
+            assert_eq!((e.min, e.max), (min, max));
+        }
+    }
     // Partial JSON takes the defaults; unknown fields are refused.
     let t: Tolerances = serde_json::from_str(r#"{"line": 0.05}"#).unwrap();
     assert_eq!(
