@@ -56,7 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .enable_all()
         .thread_name("deft-serve")
         .build()?;
-    rt.block_on(async move {
+    let result = rt.block_on(async move {
         let robot = Arc::new(deft::Robot::panda()?);
         if !cfg.model.exists() {
             anyhow::bail!(
@@ -89,5 +89,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         signals.abort();
         result?;
         Ok(ExitCode::SUCCESS)
-    })
+    });
+    // The server has stopped (after at most --drain-seconds of draining): do not wait for blocking
+    // work that is still running (a validation or a model load nobody waits for any more), or the
+    // process would outlive its drain time.
+    rt.shutdown_timeout(RUNTIME_SHUTDOWN);
+    result
 }
+
+/// How long the runtime waits for its blocking threads after the server stopped.
+const RUNTIME_SHUTDOWN: std::time::Duration = std::time::Duration::from_millis(250);
