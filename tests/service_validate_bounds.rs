@@ -200,7 +200,13 @@ async fn the_sweep_stops_at_the_deadline() {
     r.set_timeout(Duration::from_millis(300));
     let t0 = Instant::now();
     let e = c.validate(r).await.unwrap_err();
-    assert_eq!(e.code(), Code::DeadlineExceeded, "{e:?}");
+    // DEADLINE_EXCEEDED from the handler (its deadline is a little early); on a loaded machine
+    // tonic's own timer on the same header may answer first (CANCELLED, "Timeout expired").
+    assert!(
+        e.code() == Code::DeadlineExceeded
+            || (e.code() == Code::Cancelled && e.message() == "Timeout expired"),
+        "{e:?}"
+    );
     assert!(t0.elapsed() < Duration::from_secs(2));
     // The one permit comes back soon: the sweep stopped (it would run for minutes).
     let wait = short_call_ok_within(&mut c, Duration::from_secs(1)).await;
