@@ -214,3 +214,43 @@ fn bad_options_are_refused() {
         "{err}"
     );
 }
+
+/// Issue 15, item 4: no generated sample drives a joint against the one-sided velocity range it was
+/// planned under (beyond the validator's numeric slack). Before the fix 11 of 175 constrained samples
+/// of these 200 slots did (the Cartesian planner's IK and the minimum-jerk timing ignored directions).
+#[test]
+fn samples_respect_the_one_sided_ranges_they_were_planned_under() {
+    let robot = Robot::panda().unwrap();
+    let config = SampleConfig::default();
+    let mut one_sided = 0;
+    for slot in 0..200 {
+        let seed = deft::sampling::derive_seed(0, Task::Constrained.index() as u64, slot);
+        let Ok(s) = data::generate_sample(&robot, &config, Task::Constrained, seed) else {
+            continue;
+        };
+        let e = &s.planned;
+        let mut any = false;
+        for v in s.trajectory.fd_velocities() {
+            for j in 0..DOF {
+                if e.qd_min[j] >= 0.0 {
+                    any = true;
+                    assert!(
+                        v[j] >= -deft::validate::ZERO_BOUND_SLACK,
+                        "slot {slot} joint {j}: {}",
+                        v[j]
+                    );
+                }
+                if e.qd_max[j] <= 0.0 {
+                    any = true;
+                    assert!(
+                        v[j] <= deft::validate::ZERO_BOUND_SLACK,
+                        "slot {slot} joint {j}: {}",
+                        v[j]
+                    );
+                }
+            }
+        }
+        one_sided += any as usize;
+    }
+    assert!(one_sided >= 10, "{one_sided}");
+}

@@ -7,6 +7,9 @@
 //! to q_g at the same fraction: without it the elbow drifts along the self-motion manifold and the plan
 //! arrives far from q_g (most plans then fail at the last waypoint). The last waypoint is q_g itself.
 //!
+//! A joint with a one-sided velocity range (a bound of 0) is solved inside [previous waypoint, goal]
+//! (or the reverse), so that the path never moves it the forbidden way.
+//!
 //! The path is refused (with the numbers) when a waypoint's IK does not reach its target, when a joint
 //! jumps more than `max_joint_step` between waypoints (a branch switch), or when it collides.
 
@@ -15,6 +18,7 @@ use super::lerp;
 use super::{ClassicalError, DEFAULT_RESOLUTION, check_problem, check_resolution, path_collision};
 use crate::embodiment::Embodiment;
 use crate::robot::{DOF, Joints, Robot, Transform};
+use crate::trajectory::timing::monotone_window;
 use nalgebra::Translation3;
 
 /// Options of the planner.
@@ -148,15 +152,18 @@ pub fn plan_at(
         let target = IkTarget::Pose(Transform::from_parts(Translation3::from(p), t_s.rotation));
         let q_line = lerp(&start, &goal, s);
         let prev = path[k - 1];
-        let sol = ik::solve(robot, e, &target, &prev, Some(&q_line), &config.ik).map_err(|_| {
-            ClassicalError::IkFailed {
-                waypoint: k,
-                count: n,
-                position_error: f64::NAN,
-                orientation_error: f64::NAN,
-                iterations: 0,
-            }
-        })?;
+        // One-sided joints solved inside [prev, goal]: the path is monotone on them, exactly.
+        let ek = monotone_window(e, &prev, &goal);
+        let sol =
+            ik::solve(robot, &ek, &target, &prev, Some(&q_line), &config.ik).map_err(|_| {
+                ClassicalError::IkFailed {
+                    waypoint: k,
+                    count: n,
+                    position_error: f64::NAN,
+                    orientation_error: f64::NAN,
+                    iterations: 0,
+                }
+            })?;
         iters += sol.iterations;
         if sol.position_error > config.position_tolerance
             || sol.orientation_error > config.orientation_tolerance
@@ -299,6 +306,61 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(last < 0.1, "last step {last}");
         }
+    }
+
+    /// The joints whose path goes both ways although the net motion has a sign (net, dip).
+    fn non_monotone(path: &[Joints]) -> Vec<(usize, f64, f64)> {
+        let n = path.len();
+        (0..DOF)
+            .filter_map(|j| {
+                let net = path[n - 1][j] - path[0][j];
+                let against = path
+                    .windows(2)
+                    .map(|w| (w[1][j] - w[0][j]) * -net.signum())
+                    .fold(0.0, f64::max);
+                (net.abs() > 1e-3 && against > 1e-9).then_some((j, net, against))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn one_sided_joints_move_one_way_only() {
+        let r = Robot::panda().unwrap();
+        let nominal = Embodiment::nominal(&r.limits);
+        let mut checked = 0;
+        for (dx, dy) in [
+            (0.0, 0.2),
+            (0.15, 0.0),
+            (-0.1, 0.15),
+            (0.1, -0.2),
+            (0.2, 0.2),
+        ] {
+            let goal = goal_from(&r, &nominal, &READY, dx, dy);
+            let Ok(free) = plan(&r, &nominal, &READY, &goal, &CartesianConfig::default()) else {
+                continue;
+            };
+            for (j, net, against) in non_monotone(&free.path) {
+                // Joint j goes back by `against` somewhere: make its range one-sided the net way.
+                let mut e = nominal;
+                if net > 0.0 {
+                    e.qd_min[j] = 0.0;
+                } else {
+                    e.qd_max[j] = 0.0;
+                }
+                let Ok(p) = plan(&r, &e, &READY, &goal, &CartesianConfig::default()) else {
+                    continue;
+                };
+                checked += 1;
+                assert!(
+                    p.path
+                        .windows(2)
+                        .all(|w| (w[1][j] - w[0][j]) * net.signum() >= 0.0),
+                    "joint {j} (net {net}, went back {against}) still goes back toward ({dx}, {dy})"
+                );
+                assert_eq!(p.path[p.path.len() - 1], goal);
+            }
+        }
+        assert!(checked >= 1, "no non-monotone case was planned");
     }
 
     #[test]

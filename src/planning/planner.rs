@@ -233,7 +233,7 @@ impl Planner {
         let tol = tol.cloned().unwrap_or(self.tolerances);
         Validator::with_tolerances(&self.robot, tol).map_err(|e| PlanError::Invalid {
             field: format!("tolerances.{}", e.field),
-            reason: format!("is {}: {}", e.value, e.reason()),
+            reason: format!("is {:?}: {}", e.value, e.reason()),
         })
     }
 

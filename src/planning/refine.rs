@@ -1,6 +1,7 @@
 //! Refinement of constrained-motion waypoints (DESIGN.md §3.4): each interior waypoint is projected
 //! onto the task's geometry — TCP at the start's height, on the start–goal segment in the plane, with
-//! the start's orientation — by damped least squares, inside ξ, with locked joints held.
+//! the start's orientation — by damped least squares, inside ξ, with locked joints held and one-sided
+//! joints monotone.
 //!
 //! Hand-written rather than calling an optimizer crate: it is a few lines of DLS over the 6×7 Jacobian
 //! we already have, runs per waypoint in microseconds, and must honour ξ's box exactly.
@@ -8,6 +9,7 @@
 use crate::classical::ik;
 use crate::embodiment::Embodiment;
 use crate::robot::{DOF, Joints, Robot};
+use crate::trajectory::timing::monotone_window;
 use nalgebra::{Matrix3, OMatrix, U6, U7, Vector3, Vector6};
 
 /// Refinement settings.
@@ -131,8 +133,9 @@ fn line_fraction(p: &Vector3<f64>, p_start: &Vector3<f64>, p_goal: &Vector3<f64>
 /// Refine the interior waypoints of a constrained path in place (the endpoints are kept): low-pass
 /// the path (`smooth_passes`), take each waypoint's progress along the start–goal segment, made
 /// monotone (a push or a wipe never goes back), and project the waypoint onto that point of the
-/// segment at the start's height with the start's orientation. Returns the largest remaining
-/// position error over the waypoints (m).
+/// segment at the start's height with the start's orientation. A joint with a one-sided velocity
+/// range is projected inside [previous waypoint, last waypoint] ([`monotone_window`]), so that it
+/// moves one way only. Returns the largest remaining position error over the waypoints (m).
 pub fn refine_constrained(
     robot: &Robot,
     positions: &mut [Joints],
@@ -160,7 +163,9 @@ pub fn refine_constrained(
     let mut worst: f64 = 0.0;
     for k in 1..n - 1 {
         let target = line_point(&ps, &pg, progress[k]);
-        let (q, pos_err, _) = project_pose(robot, &positions[k], &target, &rs, e, opts);
+        // One-sided joints projected inside [previous waypoint, last]: monotone, exactly.
+        let ek = monotone_window(e, &positions[k - 1], &positions[n - 1]);
+        let (q, pos_err, _) = project_pose(robot, &positions[k], &target, &rs, &ek, opts);
         positions[k] = q;
         worst = worst.max(pos_err);
     }
@@ -266,6 +271,40 @@ mod tests {
             assert!((p.z - ps.z).abs() < 1e-3);
             assert!((line_target(&p, &ps, &pg) - p).norm() < 1e-3);
         }
+    }
+
+    #[test]
+    fn one_sided_joints_stay_monotone() {
+        let r = Robot::panda().unwrap();
+        let mut goal = READY;
+        goal[0] = 0.4;
+        let bowed = || {
+            let mut path: Vec<Joints> = (0..16)
+                .map(|k| crate::robot::lerp(&READY, &goal, k as f64 / 15.0))
+                .collect();
+            for (k, q) in path.iter_mut().enumerate().take(15).skip(1) {
+                q[1] += 0.05 * ((k as f64) * 0.4).sin();
+            }
+            path
+        };
+        // Following the chord moves joints 2 and 4 out and back (net 0): make joint 2 up-only and
+        // joint 4 down-only.
+        let mut e = Embodiment::nominal(&r.limits);
+        let mut free = bowed();
+        refine_constrained(&r, &mut free, &e, &RefineOptions::default());
+        let goes = |p: &[Joints], j: usize, sign: f64| {
+            p.windows(2)
+                .map(|w| (w[1][j] - w[0][j]) * sign)
+                .fold(0.0, f64::max)
+        };
+        assert!(goes(&free, 1, -1.0) > 1e-3 && goes(&free, 3, 1.0) > 1e-3);
+        e.qd_min[1] = 0.0;
+        e.qd_max[3] = 0.0;
+        let mut path = bowed();
+        refine_constrained(&r, &mut path, &e, &RefineOptions::default());
+        assert_eq!(goes(&path, 1, -1.0), 0.0, "joint 2 went down");
+        assert_eq!(goes(&path, 3, 1.0), 0.0, "joint 4 went up");
+        assert_eq!((path[0], path[15]), (READY, goal));
     }
 
     #[test]

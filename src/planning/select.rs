@@ -36,7 +36,8 @@ pub enum Candidate {
     /// slack and waypoint count).
     TimeOptimal(PostOptions),
     /// Minimum jerk over `duration` s, rest to rest, along the blended path through the waypoints
-    /// (corner blends up to `max_blend` rad), `waypoints` samples.
+    /// (corner blends up to `max_blend` rad), `waypoints` samples; one-sided joints made monotone
+    /// first.
     MinJerk {
         duration: f64,
         waypoints: usize,
@@ -84,17 +85,32 @@ impl Candidate {
                 duration,
                 waypoints,
                 max_blend,
-            } => timing::min_jerk_path_with(path, duration, waypoints, max_blend),
+            } => {
+                let path = one_sided(problem, path);
+                timing::min_jerk_path_with(&path, duration, waypoints, max_blend)
+            }
             Candidate::MinJerkQuintic {
                 duration,
                 waypoints,
                 max_blend,
             } => match path {
                 [a, b] => timing::min_jerk_rest_to_rest(a, b, duration, waypoints),
-                _ => timing::min_jerk_path_with(path, duration, waypoints, max_blend),
+                _ => {
+                    let path = one_sided(problem, path);
+                    timing::min_jerk_path_with(&path, duration, waypoints, max_blend)
+                }
             },
         }
     }
+}
+
+/// `path` with the joints of a one-sided velocity range made monotone ([`timing::project_one_sided`]):
+/// a minimum-jerk timing of a monotone path is monotone (the blends stay in each corner's convex hull,
+/// the profile never goes back), so no timing drives such a joint the forbidden way.
+fn one_sided(problem: &Problem, path: &[Joints]) -> Vec<Joints> {
+    let mut p = path.to_vec();
+    timing::project_one_sided(&mut p, &problem.embodiment);
+    p
 }
 
 /// A validated trajectory: the timing (or the sample) and its report.
@@ -251,6 +267,29 @@ mod tests {
     fn problem(robot: &Robot, max_duration: f64) -> Problem {
         let e = Embodiment::nominal(&robot.limits);
         Problem::new(START, GOAL, e, Task::Unconstrained, max_duration).unwrap()
+    }
+
+    #[test]
+    fn minimum_jerk_timings_move_one_sided_joints_one_way() {
+        let robot = Robot::panda().unwrap();
+        let mut e = Embodiment::nominal(&robot.limits);
+        e.qd_min[0] = 0.0; // joint 1 only up (START → GOAL: +0.6)
+        e.qd_max[2] = 0.0; // joint 3 only down (START = GOAL − 0.2 would be refused: hold it)
+        let mut goal = GOAL;
+        goal[2] = START[2];
+        let p = Problem::new(START, goal, e, Task::Unconstrained, 6.0).unwrap();
+        // A path that dips back on joint 1 and wanders up on joint 3.
+        let mut mid = crate::robot::lerp(&START, &goal, 0.5);
+        mid[0] = -0.2;
+        mid[2] = 0.3;
+        let path = [START, mid, goal];
+        for c in [Candidate::min_jerk(6.0), Candidate::min_jerk_quintic(6.0)] {
+            let t = c.time(&robot, &p, &path).unwrap();
+            let v = t.fd_velocities();
+            assert!(v.iter().all(|v| v[0] >= 0.0), "{c:?}: joint 1 went down");
+            assert!(v.iter().all(|v| v[2] <= 0.0), "{c:?}: joint 3 went up");
+            assert_eq!(t.positions[t.len() - 1], goal);
+        }
     }
 
     fn judged(v: &Validator, p: &Problem, duration: f64, index: usize) -> Selected {

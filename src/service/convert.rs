@@ -530,7 +530,7 @@ impl TryFrom<pb::Tolerances> for Tolerances {
             orientation: orientation.unwrap_or(d.orientation),
         };
         tol.check()
-            .map_err(|e| one(e.field, format!("is {}: {}", e.value, e.reason())))?;
+            .map_err(|e| one(e.field, format!("is {:?}: {}", e.value, e.reason())))?;
         Ok(tol)
     }
 }

@@ -5,8 +5,8 @@
 // Joint-indexed loops over several parallel arrays read clearer with an index.
 #![allow(clippy::needless_range_loop)]
 
-use super::Tolerances;
 use super::report::{Comparison, Loc, Source, Worst};
+use super::{Tolerances, ZERO_BOUND_SLACK};
 use crate::problem::Problem;
 use crate::robot::{DOF, Joints, NominalLimits, Robot};
 use crate::trajectory::Trajectory;
@@ -104,17 +104,17 @@ pub(super) fn positions(i: &Input) -> Worst {
 /// `velocities`: segment and provided velocities inside ξ's velocity range.
 pub(super) fn velocities(i: &Input) -> Worst {
     let (q, t, n) = i.arrays();
-    let (xi, tol, nominal) = (&i.problem.embodiment, i.tol, i.nominal);
-    let vhi: Joints = std::array::from_fn(|j| {
-        let b = xi.qd_max[j];
-        let scale = if b > 0.0 { b } else { nominal.qd_max[j] };
-        b + tol.velocity_fraction * scale
-    });
-    let vlo: Joints = std::array::from_fn(|j| {
-        let b = xi.qd_min[j];
-        let scale = if b < 0.0 { -b } else { nominal.qd_max[j] };
-        b - tol.velocity_fraction * scale
-    });
+    let (xi, tol) = (&i.problem.embodiment, i.tol);
+    // Relative slack on a nonzero bound; numeric slack only on a bound of 0 (a one-sided range).
+    let slack = |b: f64| {
+        if b == 0.0 {
+            ZERO_BOUND_SLACK
+        } else {
+            tol.velocity_fraction * b.abs()
+        }
+    };
+    let vhi: Joints = std::array::from_fn(|j| xi.qd_max[j] + slack(xi.qd_max[j]));
+    let vlo: Joints = std::array::from_fn(|j| xi.qd_min[j] - slack(xi.qd_min[j]));
     let mut w = Worst::new(vhi[0], Comparison::AtMost);
     for k in 0..n - 1 {
         let dt = t[k + 1] - t[k];

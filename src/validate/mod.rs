@@ -7,7 +7,7 @@
 //! | `endpoints` | `max_j |q_0 − q_s|, |q_last − q_g| ≤ 1e-3` rad |
 //! | `end_velocity` | `|qd|` at the first and last waypoint ≤ 0.05 rad/s (the provided velocities; without them, the one-sided second-order difference of the positions, exact for a start at constant acceleration) |
 //! | `positions` | every waypoint inside ξ's position range ± 1e-6 rad |
-//! | `velocities` | segment velocities `(q_{k+1} − q_k)/(t_{k+1} − t_k)` and provided velocities inside ξ's velocity range widened by 1 % of each bound's magnitude; a bound of 0 (one-sided range) is widened by 1 % of the nominal limit, so that numeric noise passes |
+//! | `velocities` | segment velocities `(q_{k+1} − q_k)/(t_{k+1} − t_k)` and provided velocities inside ξ's velocity range widened by 1 % of each bound's magnitude; a bound of 0 (one-sided range) is widened by [`ZERO_BOUND_SLACK`] = 1e-6 rad/s only, numeric noise (a deviation from `EVALUATION.md` §2's 1 % of the nominal limit: a joint that may turn one way only is never driven the other way) |
 //! | `velocity_consistency` | (only with provided velocities) at interior waypoints `|qd_k − c_k| ≤ 0.1 rad/s + 10 %·|c_k|`, `c_k` the central difference of the positions (exact for quadratics on uneven grids) |
 //! | `accelerations` | finite-difference accelerations at interior waypoints (change of segment velocity over the distance between segment midpoints) within the nominal limits + 1 % |
 //! | `self_collision` | smallest signed distance of the checked sphere pairs ≥ 0 at every waypoint and at interpolated configurations at most 0.05 rad apart (max-norm) |
@@ -41,7 +41,7 @@ pub use budget::{CHECK_EVERY, CancelOnDrop, MAX_CONFIGURATIONS, Stop, StopReason
 pub use report::{Check, CheckKind, Comparison, Location, Report, Source};
 pub use tolerances::{
     MAX_INTERPOLATION_RESOLUTION, MIN_INTERPOLATION_RESOLUTION, RANGES as TOLERANCE_RANGES,
-    ToleranceError, Tolerances,
+    ToleranceError, Tolerances, ZERO_BOUND_SLACK,
 };
 
 use crate::problem::Problem;

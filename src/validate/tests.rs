@@ -278,7 +278,7 @@ fn velocities_trip_on_a_slowed_joint_and_on_reverse_motion() {
     );
     assert!(at.segment.is_some() && c.worst > 0.6);
     // One-sided [0, 2]: a path that goes up with a backwards wiggle trips the lower side, whose
-    // slack is 1 % of the nominal limit.
+    // slack is numeric only (ZERO_BOUND_SLACK).
     let e = Embodiment::from_failures(
         &[JointFailure::VelocityRange {
             joint: 0,
@@ -297,12 +297,66 @@ fn velocities_trip_on_a_slowed_joint_and_on_reverse_motion() {
     }
     let c = only_failure(&v, &one_sided, &wiggle, CheckKind::Velocities);
     assert_eq!(c.comparison, Comparison::AtLeast);
-    assert!((c.limit + 0.01 * 2.175).abs() < 1e-12);
+    assert_eq!(c.limit, -ZERO_BOUND_SLACK);
     assert!(c.worst < c.limit);
-    // Numeric noise of a stationary one-sided joint passes.
+    // Numeric noise of a stationary one-sided joint passes (1e-9 rad over 48 ms: 2e-8 rad/s).
     let mut noisy = bare.clone();
-    noisy.positions[30][0] -= 1e-6;
+    noisy.positions[30][0] -= 1e-9;
     assert!(v.validate(&one_sided, &noisy).valid);
+}
+
+#[test]
+fn a_zero_velocity_bound_gets_numeric_slack_only() {
+    let r = robot();
+    let v = Validator::new(&r);
+    assert!(ZERO_BOUND_SLACK > 0.0 && ZERO_BOUND_SLACK <= 1e-6);
+    // Joint 3 may only move up (qd_min = 0); the clean trajectory holds it while others move.
+    let e = Embodiment::from_failures(
+        &[JointFailure::VelocityRange {
+            joint: 2,
+            min: 0.0,
+            max: 1.0,
+        }],
+        &r.limits,
+    )
+    .unwrap();
+    let (p, _) = clean_unconstrained(&r);
+    let p = Problem::new(p.start, p.goal, e, Task::Unconstrained, 5.0).unwrap();
+    // Down at `rate` from waypoint 21 to 32, then back up by waypoint 43 (positions only).
+    let with_drift = |rate: f64| {
+        let mut t = bare(clean_unconstrained(&r).1);
+        let times = t.times.clone();
+        let (a, m, b) = (times[21], times[32], times[43]);
+        for (q, &tk) in t.positions.iter_mut().zip(&times) {
+            q[2] -= rate * ((tk.clamp(a, m) - a) - (tk.clamp(m, b) - m));
+        }
+        t
+    };
+    // The case: −0.0175 rad/s passed the old rule (slack 1 % of the nominal 2.175 rad/s).
+    let c = only_failure(&v, &p, &with_drift(0.0175), CheckKind::Velocities);
+    assert_eq!((c.limit, c.at.unwrap().joint), (-ZERO_BOUND_SLACK, Some(2)));
+    assert!((c.worst + 0.0175).abs() < 1e-9, "{}", c.worst);
+    // Just beyond the slack fails; within it passes.
+    assert!(!v.validate(&p, &with_drift(2.0 * ZERO_BOUND_SLACK)).valid);
+    assert!(v.validate(&p, &with_drift(0.5 * ZERO_BOUND_SLACK)).valid);
+    // A nonzero bound keeps its relative slack.
+    let c = only_failure(
+        &v,
+        &Problem {
+            embodiment: Embodiment {
+                qd_min: {
+                    let mut m = e.qd_min;
+                    m[2] = -0.01;
+                    m
+                },
+                ..e
+            },
+            ..p
+        },
+        &with_drift(0.0175),
+        CheckKind::Velocities,
+    );
+    assert!((c.limit + 0.0101).abs() < 1e-12, "{}", c.limit);
 }
 
 #[test]

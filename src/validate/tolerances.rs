@@ -14,7 +14,7 @@ pub struct Tolerances {
     /// Slack on ξ's position ranges, rad; in [0, 0.1].
     pub position: f64,
     /// Slack on ξ's velocity ranges, as a fraction of each bound's magnitude; in [0, 1]. A bound of 0
-    /// (a one-sided range) gets numeric slack only, [`super::ZERO_BOUND_SLACK`], whatever this is.
+    /// (a one-sided range) gets numeric slack only, [`ZERO_BOUND_SLACK`], whatever this is.
     pub velocity_fraction: f64,
     /// Provided vs central-difference velocity: absolute part, rad/s; in [0, 10].
     pub velocity_consistency_abs: f64,
@@ -79,6 +79,12 @@ pub const RANGES: [(&str, f64, f64, &str); 12] = [
     ("orientation", 0.0, 3.0, ""),
 ];
 
+/// The slack of a velocity bound of 0 (a one-sided range), rad/s: numeric noise only, so that a joint
+/// that may only turn one way is never driven the other way (`velocity_fraction` is relative to the
+/// bound and gives a bound of 0 nothing). A deviation from `EVALUATION.md` §2, which widens a bound of
+/// 0 by 1 % of the nominal limit.
+pub const ZERO_BOUND_SLACK: f64 = 1e-6;
+
 /// Smallest accepted `interpolation_resolution`, rad.
 pub const MIN_INTERPOLATION_RESOLUTION: f64 = 1e-3;
 /// Largest accepted `interpolation_resolution`, rad.
@@ -86,7 +92,7 @@ pub const MAX_INTERPOLATION_RESOLUTION: f64 = 10.0;
 
 /// A tolerance outside its range ([`RANGES`]), or not a number.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("tolerance {field} = {value}: {}", self.reason())]
+#[error("tolerance {field} = {value:?}: {}", self.reason())]
 pub struct ToleranceError {
     pub field: &'static str,
     pub value: f64,

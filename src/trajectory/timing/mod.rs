@@ -60,7 +60,7 @@ pub use min_jerk::{
     MIN_JERK_PEAK_RATIO, min_jerk_min_duration, min_jerk_min_duration_with, min_jerk_path,
     min_jerk_path_with, min_jerk_rest_to_rest,
 };
-pub use one_sided::project_one_sided;
+pub use one_sided::{monotone_window, project_one_sided};
 pub use retime::{Derivatives, RetimeOptions, retime_time_optimal};
 pub use scale::{scale_uniform, time_scale_for_limits, try_scale_uniform};
 

@@ -39,3 +39,30 @@ pub fn project_one_sided(positions: &mut [Joints], e: &Embodiment) {
         }
     }
 }
+
+/// ξ narrowed for the waypoint after `prev` on a path ending at `last`, so that a joint with a
+/// one-sided velocity range moves one way only: for `qd_min ≥ 0` the position range becomes
+/// [prev, max(prev, last)] (inside ξ's), for `qd_max ≤ 0` [min(prev, last), prev], for both the
+/// joint is held at `prev`. Other joints keep ξ's range. For planners that solve each waypoint inside
+/// a box (the Cartesian planner's IK, the refinement's projection): their output is then monotone on
+/// those joints by construction, exactly.
+pub fn monotone_window(e: &Embodiment, prev: &Joints, last: &Joints) -> Embodiment {
+    let mut w = *e;
+    for j in 0..DOF {
+        let up = e.qd_min[j] >= 0.0;
+        let down = e.qd_max[j] <= 0.0;
+        let p = prev[j].clamp(e.q_min[j], e.q_max[j]);
+        let (lo, hi) = if up && down {
+            (p, p)
+        } else if up {
+            (p, last[j].max(p).min(e.q_max[j]))
+        } else if down {
+            (last[j].min(p).max(e.q_min[j]), p)
+        } else {
+            continue;
+        };
+        w.q_min[j] = lo;
+        w.q_max[j] = hi;
+    }
+    w
+}
