@@ -17,6 +17,9 @@ pub const REQUESTS_IN_FLIGHT: &str = "deft_requests_in_flight";
 pub const PLAN_DURATION_SECONDS: &str = "deft_plan_duration_seconds";
 /// Counter, labels `planner`, `result` (`found`, `no_valid_trajectory`): Plan results.
 pub const PLANS_TOTAL: &str = "deft_plans_total";
+/// Counter, labels `strategy` (`cascade`, `deft_first`, `best`, `none`: a named planner), `planner`
+/// (the one that answered: `deft`, `rrt_connect`, `cartesian`): Plan answers.
+pub const PLAN_ANSWERS_TOTAL: &str = "deft_plan_answers_total";
 /// Gauge: requests waiting for the engine.
 pub const QUEUE_DEPTH: &str = "deft_queue_depth";
 /// Histogram: time from submission until a request's first sample joined a batch.
@@ -42,6 +45,7 @@ pub const ALL: &[&str] = &[
     REQUESTS_IN_FLIGHT,
     PLAN_DURATION_SECONDS,
     PLANS_TOTAL,
+    PLAN_ANSWERS_TOTAL,
     QUEUE_DEPTH,
     QUEUE_WAIT_SECONDS,
     BATCH_SIZE,
@@ -70,7 +74,7 @@ mod tests {
         for n in [REQUEST_DURATION_SECONDS, PLAN_DURATION_SECONDS] {
             assert!(n.ends_with("_duration_seconds"), "{n}");
         }
-        for n in [REQUESTS_TOTAL, PLANS_TOTAL] {
+        for n in [REQUESTS_TOTAL, PLANS_TOTAL, PLAN_ANSWERS_TOTAL] {
             assert!(n.ends_with("s_total"), "{n}");
         }
     }

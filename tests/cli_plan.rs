@@ -30,6 +30,8 @@ fn plans_with_the_model_and_with_a_classical_planner() {
             "4",
             "--seed",
             "7",
+            "--strategy",
+            "deft_first",
             "--compact",
             "--out",
         ])
@@ -43,6 +45,9 @@ fn plans_with_the_model_and_with_a_classical_planner() {
         Some(if v["found"].as_bool().unwrap() { 0 } else { 1 })
     );
     assert_eq!(v["samples_tried"], 4);
+    assert_eq!(v["strategy"], "deft_first");
+    assert_eq!(v["attempts"][0]["planner"], "deft");
+    assert_eq!(v["attempts"][0]["samples"], 4);
     assert!(v["timings_ms"]["total"].as_f64().unwrap() > 0.0);
     assert!(v["report"]["checks"].as_array().unwrap().len() >= 9);
     // The written trajectory validates with `deft validate` exactly as the report says.

@@ -65,6 +65,7 @@ fn same_answer_alone_and_among_fifteen_others() {
         request: problem(&robot, 0.3),
         samples: 3,
         seed: 99,
+        steps: None,
         deadline: None,
         span: tracing::Span::none(),
     };
@@ -77,6 +78,7 @@ fn same_answer_alone_and_among_fifteen_others() {
             request: problem(&robot, i as f64 / 15.0),
             samples: 1 + i % 4,
             seed: i as u64,
+            steps: None,
             deadline: None,
             span: tracing::Span::none(),
         };
@@ -115,6 +117,7 @@ fn same_seed_same_trajectory_other_seed_other_trajectory() {
         request: problem(&robot, 0.7),
         samples: 2,
         seed,
+        steps: None,
         deadline: None,
         span: tracing::Span::none(),
     };
@@ -201,6 +204,7 @@ fn the_active_samples_gauge_is_zero_once_the_reply_arrives() {
                 request: problem(&robot, 0.2),
                 samples: 3,
                 seed: round,
+                steps: None,
                 deadline: None,
                 span: tracing::Span::none(),
             })
@@ -232,6 +236,7 @@ fn a_caller_who_leaves_is_dropped_from_the_running_batch() {
             request: problem(&robot, 0.2),
             samples: 16,
             seed: 1,
+            steps: None,
             deadline: None,
             span: tracing::Span::none(),
         })
@@ -284,6 +289,7 @@ fn deadline_answers_deadline_exceeded_and_frees_the_batch() {
             request: problem(&robot, 0.2),
             samples: 4,
             seed: 1,
+            steps: None,
             deadline: Some(deadline),
             span: tracing::Span::none(),
         })
@@ -317,6 +323,7 @@ fn a_full_queue_is_refused_at_once() {
             request: problem(&robot, 0.1),
             samples: 1,
             seed: i,
+            steps: None,
             deadline: None,
             span: tracing::Span::none(),
         }) {
@@ -361,6 +368,7 @@ fn stress_every_request_is_answered_exactly_once() {
                     request: req,
                     samples: 1 + (i as usize % 5),
                     seed: t * 100 + i,
+                    steps: None,
                     deadline,
                     span: tracing::Span::none(),
                 }) {
@@ -402,4 +410,55 @@ fn stress_every_request_is_answered_exactly_once() {
         "concurrent requests never shared a batch"
     );
     assert!(seen.load(Ordering::SeqCst) <= 16, "max_batch exceeded");
+}
+
+#[test]
+fn per_request_steps_match_an_engine_configured_with_them_alone_and_batched() {
+    let robot = Robot::panda().unwrap();
+    let card = card(&robot);
+    let engine_with = |k| {
+        let denoiser = OrtDenoiser::load(&card, &OrtOptions::default()).unwrap();
+        let sampler = Sampler::from_card(&card, Some(k), None).unwrap();
+        Engine::start(Box::new(denoiser), sampler, EngineConfig::default()).unwrap()
+    };
+    let request = |steps, seed| EngineRequest {
+        request: problem(&robot, 0.3),
+        samples: 2,
+        seed,
+        steps,
+        deadline: None,
+        span: tracing::Span::none(),
+    };
+    let ten = engine_with(10);
+    let reference = engine_with(25).sample_blocking(request(None, 5)).unwrap();
+    let alone = ten.sample_blocking(request(Some(25), 5)).unwrap();
+    let default = ten.sample_blocking(request(None, 5)).unwrap();
+    // Others at the engine's 10 steps in the same batches.
+    let others: Vec<_> = (0..6)
+        .map(|i| ten.submit(request(None, 100 + i)).unwrap())
+        .collect();
+    let batched = ten.sample_blocking(request(Some(25), 5)).unwrap();
+    for o in others {
+        assert!(o.blocking_recv().unwrap().is_ok());
+    }
+    for i in 0..2 {
+        let d = max_diff(&reference.trajectories[i], &alone.trajectories[i]);
+        assert!(
+            d <= 1e-5,
+            "25 steps per request vs configured differ by {d}"
+        );
+        let d = max_diff(&reference.trajectories[i], &batched.trajectories[i]);
+        assert!(
+            d <= 1e-5,
+            "25 steps batched with 10-step samples differ by {d}"
+        );
+        assert!(max_diff(&default.trajectories[i], &alone.trajectories[i]) > 1e-6);
+    }
+    // Outside 1..=the training steps: refused at once.
+    for k in [0, 101] {
+        match ten.submit(request(Some(k), 1)) {
+            Err(EngineError::BadSteps { got, max }) => assert_eq!((got, max), (k, 100)),
+            other => panic!("steps {k}: {:?}", other.map(|_| ())),
+        }
+    }
 }

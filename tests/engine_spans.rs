@@ -86,6 +86,7 @@ fn the_engine_records_the_requests_events_in_the_callers_span() {
         },
         samples: 2,
         seed: 1,
+        steps: None,
         deadline: None,
         span,
     };

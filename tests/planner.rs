@@ -2,7 +2,7 @@
 //! and validated, falling back to the classical planner; classical planners alone; input errors.
 
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft::planning::{PlanError, PlanOptions, PlannedBy, Planner, PlannerChoice};
+use deft::planning::{PlanError, PlanOptions, PlannedBy, Planner, PlannerChoice, Strategy};
 use deft::validate::Validator;
 use deft::{Embodiment, JointFailure, Problem, Robot, Task};
 use std::path::Path;
@@ -38,7 +38,7 @@ fn rt() -> tokio::runtime::Runtime {
 }
 
 #[test]
-fn deft_samples_are_validated_and_the_fallback_answers_when_none_is_valid() {
+fn deft_first_validates_the_samples_and_the_fallback_answers_when_none_is_valid() {
     let p = planner(true);
     let robot = Robot::panda().unwrap();
     let e = Embodiment::from_failures(
@@ -60,6 +60,7 @@ fn deft_samples_are_validated_and_the_fallback_answers_when_none_is_valid() {
                 samples: 4,
                 seed: 3,
                 fallback: false,
+                strategy: Strategy::DeftFirst,
                 ..Default::default()
             },
         ))
@@ -85,6 +86,7 @@ fn deft_samples_are_validated_and_the_fallback_answers_when_none_is_valid() {
                 samples: 4,
                 seed: 3,
                 fallback: true,
+                strategy: Strategy::DeftFirst,
                 ..Default::default()
             },
         ))
@@ -211,4 +213,152 @@ fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
     let mut p5 = problem;
     p5.max_duration = 5.0;
     assert!(Validator::new(&robot).validate(&p5, &t).valid);
+}
+
+fn easy_problem(robot: &Robot) -> Problem {
+    let e = Embodiment::nominal(&robot.limits);
+    let goal = [0.9, -0.4, 0.3, -2.0, 0.2, 1.9, 0.5];
+    Problem::new(START, goal, e, Task::Unconstrained, 5.0).unwrap()
+}
+
+#[test]
+fn the_cascade_answers_with_the_classical_planner_when_it_is_valid() {
+    let p = planner(true);
+    let robot = Robot::panda().unwrap();
+    let problem = easy_problem(&robot);
+    let o = rt()
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 4,
+                seed: 3,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
+    assert_eq!(o.strategy, Some(Strategy::Cascade));
+    assert!(o.found);
+    assert_eq!(o.planner, PlannedBy::RrtConnect);
+    // The model never ran.
+    assert_eq!(o.samples_tried, 0);
+    assert_eq!(o.attempts.len(), 1);
+    let a = &o.attempts[0];
+    assert_eq!(
+        (a.planner, a.valid, a.reason.as_deref()),
+        (PlannedBy::RrtConnect, true, None)
+    );
+    assert_eq!(a.duration, o.trajectory.as_ref().map(|t| t.duration()));
+    assert!(a.planning_time > std::time::Duration::ZERO);
+    assert_eq!(o.timings.inference, std::time::Duration::ZERO);
+}
+
+#[test]
+fn the_cascade_runs_deft_adaptively_when_the_classical_answer_is_invalid() {
+    let p = planner(true);
+    let robot = Robot::panda().unwrap();
+    let mut problem = easy_problem(&robot);
+    // Far too short for this motion: nobody can be valid, so every stage runs.
+    problem.max_duration = 0.3;
+    let o = rt()
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 5,
+                seed: 3,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
+    assert!(!o.found);
+    let planners: Vec<_> = o.attempts.iter().map(|a| a.planner).collect();
+    assert_eq!(planners, [PlannedBy::RrtConnect, PlannedBy::Deft]);
+    assert!(o.attempts.iter().all(|a| !a.valid && a.reason.is_some()));
+    // 2 samples first; none valid: the other 3.
+    assert_eq!(o.attempts[1].samples, 5);
+    assert_eq!(o.samples_tried, 5);
+    assert_eq!(o.valid_samples, 0);
+    // The returned answer is the better one by the selection rule: no attempt has fewer failures.
+    let failed = o.report.as_ref().unwrap().failures().count();
+    assert!(failed > 0);
+    assert!(o.timings.inference > std::time::Duration::ZERO);
+    assert!(o.timings.fallback > std::time::Duration::ZERO);
+}
+
+#[test]
+fn best_runs_every_planner_and_returns_the_shortest_valid_answer() {
+    let p = planner(true);
+    let robot = Robot::panda().unwrap();
+    let problem = easy_problem(&robot);
+    let o = rt()
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 4,
+                seed: 3,
+                strategy: Strategy::Best,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
+    assert_eq!(o.strategy, Some(Strategy::Best));
+    assert!(o.found);
+    let planners: Vec<_> = o.attempts.iter().map(|a| a.planner).collect();
+    assert_eq!(
+        planners,
+        [PlannedBy::RrtConnect, PlannedBy::Deft, PlannedBy::Cartesian]
+    );
+    let d = o.trajectory.as_ref().unwrap().duration();
+    let shortest = o
+        .attempts
+        .iter()
+        .filter(|a| a.valid)
+        .filter_map(|a| a.duration)
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(d, shortest);
+    let answered = o.attempts.iter().find(|a| a.duration == Some(d)).unwrap();
+    assert_eq!(answered.planner, o.planner);
+    // A named planner runs alone, with no strategy.
+    let o = rt()
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                planner: PlannerChoice::RrtConnect,
+                strategy: Strategy::Best,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
+    assert_eq!(o.strategy, None);
+    assert_eq!(o.attempts.len(), 1);
+}
+
+#[test]
+fn per_request_steps_reach_the_engine() {
+    let p = planner(true);
+    let robot = Robot::panda().unwrap();
+    let problem = easy_problem(&robot);
+    let run = |steps| {
+        rt().block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 2,
+                seed: 11,
+                steps,
+                planner: PlannerChoice::Deft,
+                fallback: false,
+                ..Default::default()
+            },
+        ))
+    };
+    // The engine runs 5 steps; 5 given is the same as unset; other steps run (the samples
+    // themselves are compared in tests/engine.rs: post-processing may straighten them alike).
+    let base = run(None).unwrap().trajectory.unwrap();
+    assert_eq!(run(Some(5)).unwrap().trajectory.unwrap(), base);
+    for k in [2, 50] {
+        let o = run(Some(k)).unwrap();
+        assert_eq!(o.samples_tried, 2, "steps {k}");
+    }
+    // Out of range: the engine's error.
+    let err = run(Some(101)).unwrap_err();
+    assert!(err.to_string().contains("steps"), "{err}");
 }

@@ -198,7 +198,7 @@ async fn plan_happy_paths_for_both_tasks() {
     wait_serving(&server).await;
     let mut c = planner(&server).await;
     for task in [pb::Task::Unconstrained, pb::Task::Constrained] {
-        let resp = c.plan(plan_request(task, 3, 42)).await.unwrap();
+        let resp = c.plan(deft_first(plan_request(task, 3, 42))).await.unwrap();
         let id = resp
             .metadata()
             .get("x-request-id")
@@ -227,6 +227,10 @@ async fn plan_happy_paths_for_both_tasks() {
         assert_eq!(r.planner, "deft");
         assert_eq!(r.samples_tried, 3);
         assert_eq!(r.seed, 42);
+        assert_eq!(r.strategy, "deft_first");
+        assert_eq!(r.attempts[0].planner, "deft");
+        assert_eq!(r.attempts[0].samples, 3);
+        assert_eq!(r.attempts[0].valid, found);
         let t = r.trajectory.expect("a trajectory");
         assert_eq!(t.joint_names, robot.joint_names);
         assert!(t.points.len() >= 16, "at least the fixture model's horizon");
@@ -280,12 +284,22 @@ async fn plan_happy_paths_for_both_tasks() {
         d.trajectory, e.trajectory,
         "the returned seed reproduces the plan"
     );
-    // Defaults: no options at all.
+    // Defaults: no options at all (the cascade; RRT-Connect answers this free pair), and only the
+    // strategy set: DEFT's default samples.
     let r = c
         .plan(pb::PlanRequest {
             problem: Some(problem(pb::Task::Unconstrained)),
             options: None,
         })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!((r.strategy.as_str(), r.samples_tried), ("cascade", 0));
+    let r = c
+        .plan(deft_first(pb::PlanRequest {
+            problem: Some(problem(pb::Task::Unconstrained)),
+            options: None,
+        }))
         .await
         .unwrap()
         .into_inner();
@@ -656,6 +670,11 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
             "options.planner",
         ),
         (
+            "unknown strategy value",
+            plan_with(|r| r.options.as_mut().unwrap().strategy = 9),
+            "options.strategy",
+        ),
+        (
             "zero samples",
             plan_with(|r| r.options.as_mut().unwrap().samples = Some(0)),
             "options.samples",
@@ -929,7 +948,7 @@ async fn classical_planners_and_fallback_answer_with_results() {
     // DEFT with fallback: answered (the fallback runs only when no sample is valid).
     for task in [pb::Task::Unconstrained, pb::Task::Constrained] {
         let r = c
-            .plan(with(task, pb::PlannerChoice::PlannerAuto, true))
+            .plan(deft_first(with(task, pb::PlannerChoice::PlannerAuto, true)))
             .await
             .unwrap_or_else(|e| panic!("{task:?}: {e:?}"))
             .into_inner();
@@ -950,7 +969,7 @@ async fn unset_refine_and_fallback_mean_the_full_planner() {
     wait_serving(&server).await;
     let mut c = planner(&server).await;
     let request = |flags: Option<bool>| {
-        let mut r = plan_request(pb::Task::Constrained, 4, 7);
+        let mut r = deft_first(plan_request(pb::Task::Constrained, 4, 7));
         let o = r.options.as_mut().unwrap();
         o.refine = flags;
         o.fallback = flags;
@@ -971,4 +990,67 @@ async fn unset_refine_and_fallback_mean_the_full_planner() {
     let on = c.plan(request(Some(true))).await.unwrap().into_inner();
     assert_eq!((bare.status, &bare.planner), (on.status, &on.planner));
     assert_eq!(bare.report.map(|r| r.passed), on.report.map(|r| r.passed));
+}
+
+/// PLANNER_AUTO's strategies over gRPC: the cascade's classical answer when it is valid, DEFT after
+/// it when it is not (adaptively), STRATEGY_BEST's shortest valid answer of every planner; each lists
+/// its attempts. Per-request steps other than the server's run.
+#[tokio::test]
+async fn strategies_answer_with_their_attempts() {
+    let robot = robot();
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let server = start(config(), robot, loader).await;
+    wait_serving(&server).await;
+    let mut c = planner(&server).await;
+    // Default (unset strategy): the cascade; RRT-Connect solves the support's free pair.
+    let r = c
+        .plan(plan_request(pb::Task::Unconstrained, 4, 1))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.strategy, "cascade");
+    assert_eq!(r.status, pb::PlanStatus::Found as i32, "{}", r.message);
+    assert_eq!(r.planner, "rrt_connect");
+    assert_eq!(r.samples_tried, 0, "the model did not run");
+    assert_eq!(r.attempts.len(), 1);
+    let a = &r.attempts[0];
+    assert!(a.valid && a.reason.is_empty() && a.planning_seconds > 0.0);
+    assert_eq!(a.duration, Some(r.report.as_ref().unwrap().duration));
+    // The support's constrained pair is not level: the Cartesian answer is invalid, DEFT runs (2
+    // samples, then the other 2 since none is valid), the better of the two answers.
+    let r = c
+        .plan(plan_request(pb::Task::Constrained, 4, 1))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.status, pb::PlanStatus::NoValidTrajectory as i32);
+    let planners: Vec<_> = r.attempts.iter().map(|a| a.planner.as_str()).collect();
+    assert_eq!(planners, ["cartesian", "deft"]);
+    assert!(r.attempts.iter().all(|a| !a.valid && !a.reason.is_empty()));
+    assert_eq!((r.attempts[1].samples, r.samples_tried), (4, 4));
+    let t = r.timings.unwrap();
+    assert!(t.inference_seconds > 0.0 && t.fallback_seconds > 0.0);
+    // Best: every planner; the returned trajectory is the shortest valid attempt.
+    let mut req = plan_request(pb::Task::Unconstrained, 4, 1);
+    req.options.as_mut().unwrap().strategy = pb::Strategy::Best as i32;
+    let r = c.plan(req).await.unwrap().into_inner();
+    assert_eq!(r.strategy, "best");
+    let planners: Vec<_> = r.attempts.iter().map(|a| a.planner.as_str()).collect();
+    assert_eq!(planners, ["rrt_connect", "deft", "cartesian"]);
+    assert_eq!(r.status, pb::PlanStatus::Found as i32);
+    let shortest = r
+        .attempts
+        .iter()
+        .filter(|a| a.valid)
+        .filter_map(|a| a.duration)
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(r.report.unwrap().duration, shortest);
+    // A named planner: no strategy, one attempt.
+    let mut req = plan_request(pb::Task::Unconstrained, 2, 1);
+    req.options.as_mut().unwrap().planner = pb::PlannerChoice::PlannerDeft as i32;
+    req.options.as_mut().unwrap().steps = Some(3);
+    let r = c.plan(req).await.unwrap().into_inner();
+    assert_eq!((r.strategy.as_str(), r.planner.as_str()), ("", "deft"));
+    assert_eq!(r.attempts.len(), 1);
+    assert_eq!(r.samples_tried, 2, "3 steps on a 5-step server run");
 }

@@ -32,7 +32,8 @@ async fn a_full_queue_is_answered_resource_exhausted_at_once() {
     for (i, want) in [(0u64, (1, 0)), (1, (1, 1))] {
         let mut c = c.clone();
         running.push(tokio::spawn(async move {
-            c.plan(plan_request(pb::Task::Unconstrained, 1, i)).await
+            c.plan(deft_first(plan_request(pb::Task::Unconstrained, 1, i)))
+                .await
         }));
         let t0 = Instant::now();
         loop {
@@ -53,7 +54,7 @@ async fn a_full_queue_is_answered_resource_exhausted_at_once() {
     let mut c2 = c.clone();
     let t = Instant::now();
     let s = c2
-        .plan(plan_request(pb::Task::Unconstrained, 1, 9))
+        .plan(deft_first(plan_request(pb::Task::Unconstrained, 1, 9)))
         .await
         .unwrap_err();
     assert_eq!(s.code(), Code::ResourceExhausted, "{s:?}");
@@ -89,7 +90,7 @@ async fn a_short_deadline_is_deadline_exceeded_and_the_engine_drops_the_work() {
     let dropped_before = e.stats().dropped.load(Ordering::SeqCst);
     let calls_before = calls.load(Ordering::SeqCst);
     let mut c = planner(&server).await;
-    let mut req = tonic::Request::new(plan_request(pb::Task::Unconstrained, 4, 1));
+    let mut req = tonic::Request::new(deft_first(plan_request(pb::Task::Unconstrained, 4, 1)));
     req.set_timeout(Duration::from_millis(80));
     let t = Instant::now();
     let s = c.plan(req).await.unwrap_err();
@@ -135,7 +136,7 @@ async fn a_short_deadline_is_deadline_exceeded_and_the_engine_drops_the_work() {
             >= 1.0
     );
     // A generous deadline still succeeds.
-    let mut req = tonic::Request::new(plan_request(pb::Task::Unconstrained, 1, 1));
+    let mut req = tonic::Request::new(deft_first(plan_request(pb::Task::Unconstrained, 1, 1)));
     req.set_timeout(Duration::from_secs(10));
     assert!(c.plan(req).await.is_ok());
 }
@@ -157,8 +158,10 @@ async fn a_client_that_hangs_up_frees_the_engine() {
     let e = engine.lock().unwrap().clone().unwrap();
     let calls_before = calls.load(Ordering::SeqCst);
     let mut c = planner(&server).await;
-    let call =
-        tokio::spawn(async move { c.plan(plan_request(pb::Task::Unconstrained, 4, 1)).await });
+    let call = tokio::spawn(async move {
+        c.plan(deft_first(plan_request(pb::Task::Unconstrained, 4, 1)))
+            .await
+    });
     let t0 = Instant::now();
     while e.stats().active_samples.load(Ordering::SeqCst) != 4 {
         assert!(t0.elapsed() < Duration::from_secs(5));

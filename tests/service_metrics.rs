@@ -40,7 +40,7 @@ async fn metrics_parse_and_move_with_traffic() {
 
     let mut c = planner(&server).await;
     for i in 0..3 {
-        c.plan(plan_request(pb::Task::Unconstrained, 2, i))
+        c.plan(deft_first(plan_request(pb::Task::Unconstrained, 2, i)))
             .await
             .unwrap();
     }
@@ -99,6 +99,29 @@ async fn metrics_parse_and_move_with_traffic() {
             |m: &[PromSample]| get(m, "deft_plan_duration_seconds_count", &[("stage", stage)]);
         assert_eq!(count(&after) - count(&before), 3.0, "{stage}");
     }
+    // Answers by strategy and answering planner; a default (cascade) Plan answered by RRT-Connect.
+    let answers = |m: &[PromSample], strategy: &str, planner: &str| {
+        get(
+            m,
+            "deft_plan_answers_total",
+            &[("strategy", strategy), ("planner", planner)],
+        )
+    };
+    assert_eq!(
+        answers(&after, "deft_first", "deft") - answers(&before, "deft_first", "deft"),
+        3.0
+    );
+    let r = c
+        .plan(plan_request(pb::Task::Unconstrained, 2, 9))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.planner, "rrt_connect");
+    let later = parse_prometheus(&scrape(&server).await);
+    assert_eq!(
+        answers(&later, "cascade", "rrt_connect") - answers(&after, "cascade", "rrt_connect"),
+        1.0
+    );
     // Every name the crate records is exported (the literals in this test pin their spelling).
     for name in deft::telemetry::ALL {
         assert!(text.contains(&format!("# TYPE {name} ")), "{name} missing");

@@ -88,7 +88,9 @@ async fn sigterm_during_load_finishes_in_flight_calls_and_exits_0() {
             let mut c = pb::planner_client::PlannerClient::new(ch.clone());
             tokio::spawn(async move {
                 let t = Instant::now();
-                let r = c.plan(plan_request(pb::Task::Unconstrained, 64, i)).await;
+                let r = c
+                    .plan(deft_first(plan_request(pb::Task::Unconstrained, 64, i)))
+                    .await;
                 (r.map(|r| r.into_inner()), t.elapsed())
             })
         })

@@ -3,7 +3,7 @@
 
 use super::validate::{ProblemArgs, problem_from};
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft::planning::{PlanError, PlanOptions, Planner, PlannerChoice};
+use deft::planning::{PlanError, PlanOptions, Planner, PlannerChoice, Strategy};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -16,9 +16,12 @@ pub struct Args {
     /// rrt_connect|cartesian`) only the classical planners run.
     #[arg(long, env = "DEFT_MODEL", default_value = "models/deft-panda.json")]
     pub model: PathBuf,
-    /// auto (DEFT when a model is loaded), deft, rrt_connect, cartesian.
+    /// auto (by --strategy; without a model the classical planner), deft, rrt_connect, cartesian.
     #[arg(long, default_value = "auto")]
     pub planner: PlannerChoice,
+    /// With --planner auto: cascade (classical first, DEFT when it fails), deft_first, best.
+    #[arg(long, default_value = "cascade")]
+    pub strategy: Strategy,
     /// DEFT samples (best-of-N).
     #[arg(long, default_value_t = 8)]
     pub samples: usize,
@@ -98,7 +101,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         refine: !args.no_refine,
         fallback: !args.no_fallback,
         planner: args.planner,
+        strategy: args.strategy,
         deadline: None,
+        // The engine runs the sampler's steps (`--steps`).
+        steps: None,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -116,6 +122,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let json = serde_json::json!({
         "found": outcome.found,
         "planner": outcome.planner,
+        "strategy": outcome.strategy,
+        "attempts": outcome.attempts.iter().map(|a| serde_json::json!({
+            "planner": a.planner, "valid": a.valid, "reason": a.reason, "duration": a.duration,
+            "planning_ms": ms(a.planning_time), "samples": a.samples,
+        })).collect::<Vec<_>>(),
         "samples_tried": outcome.samples_tried,
         "valid_samples": outcome.valid_samples,
         "seed": outcome.seed,

@@ -114,6 +114,7 @@ pub fn run(
             request,
             samples: 1,
             seed: i,
+            steps: None,
             deadline: None,
             span: tracing::Span::none(),
         })?;
@@ -135,6 +136,7 @@ pub fn run(
                 request,
                 samples: 1,
                 seed: 1000 + i as u64,
+                steps: None,
                 deadline: None,
                 span: tracing::Span::none(),
             })

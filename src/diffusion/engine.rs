@@ -44,6 +44,9 @@ pub struct EngineRequest {
     pub samples: usize,
     /// Sample i uses noise seeded `sample_seed(seed, i)`: alone or in any batch, the same result.
     pub seed: u64,
+    /// Denoising steps of these samples (`None`: the sampler's); samples with different steps share
+    /// a batch.
+    pub steps: Option<usize>,
     pub deadline: Option<Instant>,
     /// The caller's span (usually `tracing::Span::current()`, the gRPC request's): the engine thread
     /// records the request's events in it — `queued` (taken off the queue), `batched` (its first
@@ -76,6 +79,8 @@ pub enum EngineError {
     Backend(#[from] DenoiserError),
     #[error("samples must be in 1..={max}, got {got}")]
     BadSampleCount { got: usize, max: usize },
+    #[error("steps must be in 1..={max} (the training steps), got {got}")]
+    BadSteps { got: usize, max: usize },
 }
 
 struct Job {
@@ -141,6 +146,7 @@ pub struct EngineStats {
 ///     },
 ///     samples: 3,
 ///     seed,
+///     steps: None,
 ///     deadline: None,
 ///     span: tracing::Span::none(),
 /// };
@@ -224,6 +230,15 @@ impl Engine {
             return Err(EngineError::BadSampleCount {
                 got: req.samples,
                 max: MAX_SAMPLES_PER_REQUEST,
+            });
+        }
+        let max_steps = self.sampler.schedule.num_train_timesteps();
+        if let Some(k) = req.steps
+            && (k == 0 || k > max_steps)
+        {
+            return Err(EngineError::BadSteps {
+                got: k,
+                max: max_steps,
             });
         }
         let (reply, rx) = oneshot::channel();
@@ -385,7 +400,21 @@ impl Worker {
                     job.job.req.seed,
                     index as u64,
                 )));
-                let state = self.sampler.start(&job.job.req.request, noise);
+                let request = &job.job.req.request;
+                let state = match job.job.req.steps {
+                    // `submit` checked the steps; a failure here falls back to the sampler's.
+                    Some(k) => match self.sampler.start_with_steps(request, noise, k) {
+                        Ok(s) => s,
+                        Err(_) => self.sampler.start(
+                            request,
+                            Box::new(SeededNoise::new(sample_seed(
+                                job.job.req.seed,
+                                index as u64,
+                            ))),
+                        ),
+                    },
+                    None => self.sampler.start(request, noise),
+                };
                 self.active.push(ActiveSample {
                     job: id,
                     index,

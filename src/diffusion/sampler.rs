@@ -23,6 +23,7 @@ use crate::robot::{DOF, Joints};
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
+use std::sync::Arc;
 
 /// Where a sample's Gaussian noise comes from: the initial x_T, and each step's noise.
 pub trait NoiseSource: Send {
@@ -125,8 +126,37 @@ impl Sampler {
         self.timesteps.len()
     }
 
-    /// A fresh sample: x_T drawn from `noise`, bounds and endpoints normalized.
-    pub fn start(&self, req: &SampleRequest, mut noise: Box<dyn NoiseSource>) -> SampleState {
+    /// A fresh sample: x_T drawn from `noise`, bounds and endpoints normalized; the sampler's steps.
+    pub fn start(&self, req: &SampleRequest, noise: Box<dyn NoiseSource>) -> SampleState {
+        let timesteps: Arc<[i64]> = Arc::from(self.timesteps.as_slice());
+        self.start_on(req, noise, timesteps, self.stride)
+    }
+
+    /// [`Sampler::start`] with `steps` denoising steps of its own ("leading" timesteps over the same
+    /// schedule, skip-aware DDPM or DDIM as the sampler's scheduler): samples with different steps
+    /// share a batch. Fails when `steps` is not in 1..=the training steps.
+    pub fn start_with_steps(
+        &self,
+        req: &SampleRequest,
+        noise: Box<dyn NoiseSource>,
+        steps: usize,
+    ) -> Result<SampleState, ScheduleError> {
+        if steps == self.steps() {
+            return Ok(self.start(req, noise));
+        }
+        let n = self.schedule.num_train_timesteps();
+        let timesteps: Arc<[i64]> = inference_timesteps(n, steps)?.into();
+        let stride = inference_stride(n, steps)? as i64;
+        Ok(self.start_on(req, noise, timesteps, stride))
+    }
+
+    fn start_on(
+        &self,
+        req: &SampleRequest,
+        mut noise: Box<dyn NoiseSource>,
+        timesteps: Arc<[i64]>,
+        stride: i64,
+    ) -> SampleState {
         let n = &self.normalization;
         let xi = n.embodiment(&req.embodiment);
         let mut lo = vec![0.0f32; self.channels];
@@ -153,6 +183,8 @@ impl Sampler {
             xi,
             task,
             step: 0,
+            timesteps,
+            stride,
             noise,
             scratch: Vec::new(),
         }
@@ -165,7 +197,7 @@ impl Sampler {
             s.inpaint_x(self.horizon, self.channels);
             clamp(&mut s.x, &s.lo, &s.hi, self.channels);
             buf.sample.extend_from_slice(&s.x);
-            buf.timestep.push(self.timesteps[s.step]);
+            buf.timestep.push(s.timesteps[s.step]);
             buf.embodiment.extend_from_slice(&s.xi);
             buf.task.extend_from_slice(&s.task);
         }
@@ -207,7 +239,7 @@ impl Sampler {
             self.horizon,
             self.channels,
         );
-        let t = self.timesteps[s.step];
+        let t = s.timesteps[s.step];
         let noise = if self.scheduler.needs_noise(t) {
             s.scratch.resize(s.x.len(), 0.0);
             s.noise.step(s.step, &mut s.scratch);
@@ -215,20 +247,14 @@ impl Sampler {
         } else {
             None
         };
-        self.schedule.step(
-            self.scheduler,
-            &mut s.x,
-            &s.x0_hat,
-            t,
-            t - self.stride,
-            noise,
-        );
+        self.schedule
+            .step(self.scheduler, &mut s.x, &s.x0_hat, t, t - s.stride, noise);
         s.step += 1;
     }
 
     /// Whether the state has been through every step.
     pub fn is_done(&self, s: &SampleState) -> bool {
-        s.step >= self.timesteps.len()
+        s.step >= s.timesteps.len()
     }
 
     /// Run every state to the end, batching all of them in each call.
@@ -239,10 +265,8 @@ impl Sampler {
     ) -> Result<(), DenoiserError> {
         let mut buf = BatchBuffers::default();
         while states.iter().any(|s| !self.is_done(s)) {
-            let mut active: Vec<&mut SampleState> = states
-                .iter_mut()
-                .filter(|s| s.step < self.timesteps.len())
-                .collect();
+            let mut active: Vec<&mut SampleState> =
+                states.iter_mut().filter(|s| !self.is_done(s)).collect();
             self.step_batch(denoiser, &mut active, &mut buf)?;
         }
         Ok(())
@@ -306,6 +330,9 @@ pub struct SampleState {
     task: Vec<f32>,
     /// Index of the next timestep to run.
     pub step: usize,
+    /// This sample's descending timesteps and their stride.
+    timesteps: Arc<[i64]>,
+    stride: i64,
     noise: Box<dyn NoiseSource>,
     scratch: Vec<f32>,
 }

@@ -476,7 +476,7 @@ fn run_deft(
                     refine: matches!(p, EvalPlanner::DeftRefine | EvalPlanner::DeftService),
                     fallback: p == EvalPlanner::DeftService,
                     planner: PlannerChoice::Deft,
-                    deadline: None,
+                    ..PlanOptions::default()
                 };
                 let out =
                     planner

@@ -10,6 +10,8 @@
 //! - [`select`]: THE timing-selection policy — a path timed several ways ([`select::Candidate`]), each
 //!   validated, the best kept ([`select::better`]); used by the facade, the evaluation and the
 //!   classical baseline.
+//! - [`strategy`]: how a `PLANNER_AUTO` request combines the planners ([`Strategy`]: cascade, DEFT
+//!   first, best) and what each run produced ([`Attempt`]).
 //! - [`baseline`]: the EVALUATION.md §6 baseline (the classical planner for the task, minimum-jerk
 //!   timing), also the training-data generator's planner.
 
@@ -18,8 +20,10 @@ mod planner;
 pub mod postprocess;
 pub mod refine;
 pub mod select;
+pub mod strategy;
 
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
 pub use planner::{
     PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerChoice, Timings,
 };
+pub use strategy::{Attempt, Strategy};

@@ -4,10 +4,11 @@
 
 use super::postprocess::PostOptions;
 use super::select::{self, Best, Candidate, Selected};
+use super::strategy::{self, Attempt, FIRST_ROUND, Strategy};
 use crate::classical::cartesian::{self, CartesianConfig};
 use crate::classical::rrt_connect::{self, RrtConfig};
 use crate::classical::{ClassicalError, ClassicalPlanner, Endpoint};
-use crate::diffusion::sampler::SampleRequest;
+use crate::diffusion::sampler::{SampleRequest, sample_seed};
 use crate::diffusion::{Engine, EngineError, EngineRequest};
 use crate::problem::Problem;
 use crate::robot::Robot;
@@ -21,7 +22,7 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PlannerChoice {
-    /// DEFT when a model is loaded, the classical planner for the task otherwise.
+    /// By the request's [`Strategy`] (without a model: the classical planner for the task).
     Auto,
     Deft,
     RrtConnect,
@@ -81,9 +82,13 @@ impl std::fmt::Display for PlannedBy {
 /// Per-request options.
 #[derive(Debug, Clone, Copy)]
 pub struct PlanOptions {
-    /// DEFT samples drawn (best-of-N).
+    /// DEFT samples drawn (best-of-N; adaptive strategies draw [`FIRST_ROUND`] first).
     pub samples: usize,
     pub seed: u64,
+    /// Denoising steps of the DEFT samples (`None`: the engine's).
+    pub steps: Option<usize>,
+    /// How a [`PlannerChoice::Auto`] request combines the planners.
+    pub strategy: Strategy,
     /// Refine constrained samples onto the task geometry.
     pub refine: bool,
     /// Run the classical planner when no sample is valid.
@@ -97,6 +102,8 @@ impl Default for PlanOptions {
         PlanOptions {
             samples: 8,
             seed: 0,
+            steps: None,
+            strategy: Strategy::Cascade,
             refine: true,
             fallback: true,
             planner: PlannerChoice::Auto,
@@ -129,6 +136,10 @@ pub struct PlanOutcome {
     pub report: Option<Report>,
     /// The planner that answered (the fallback's when it answered).
     pub planner: PlannedBy,
+    /// The strategy that ran (`None`: the request named a planner).
+    pub strategy: Option<Strategy>,
+    /// Every planner run, in the order they were started.
+    pub attempts: Vec<Attempt>,
     pub samples_tried: usize,
     pub valid_samples: usize,
     pub seed: u64,
@@ -233,13 +244,31 @@ impl Planner {
         Ok(v.validate(problem, traj))
     }
 
-    /// Plan one problem.
+    /// Plan one problem: a named planner, or for [`PlannerChoice::Auto`] the request's [`Strategy`].
     pub async fn plan(
         &self,
         problem: Problem,
         opts: PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let t0 = Instant::now();
+        let mut outcome = match (opts.planner, opts.strategy) {
+            (PlannerChoice::Auto, Strategy::Cascade) => self.plan_cascade(problem, &opts).await?,
+            (PlannerChoice::Auto, Strategy::Best) => self.plan_best(problem, &opts).await?,
+            _ => self.plan_deft_first(problem, opts).await?,
+        };
+        if opts.planner == PlannerChoice::Auto {
+            outcome.strategy = Some(opts.strategy);
+        }
+        outcome.timings.total = t0.elapsed();
+        Ok(outcome)
+    }
+
+    /// A named planner, or DEFT first with the classical fallback ([`Strategy::DeftFirst`]).
+    async fn plan_deft_first(
+        &self,
+        problem: Problem,
+        opts: PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
         // `None`: DEFT.
         let classical = match opts.planner {
             PlannerChoice::Auto if self.engine.is_none() => {
@@ -250,43 +279,126 @@ impl Planner {
             PlannerChoice::Cartesian => Some(ClassicalPlanner::Cartesian),
         };
         let mut outcome = match classical {
-            None => self.plan_deft(&problem, &opts).await?,
-            Some(c) => {
-                let started = Instant::now();
-                let mut o = self.run_classical(problem, c, opts).await?;
-                o.timings.fallback = started.elapsed();
-                o
-            }
+            None => self.plan_deft(&problem, &opts, false).await?,
+            Some(c) => self.timed_classical(problem, c, opts).await?,
         };
         if !outcome.found && opts.fallback && classical.is_none() {
-            let started = Instant::now();
             let fb = self
-                .run_classical(problem, ClassicalPlanner::for_task(problem.task), opts)
+                .timed_classical(problem, ClassicalPlanner::for_task(problem.task), opts)
                 .await?;
-            let fallback = started.elapsed();
-            if fb.found {
-                let timings = outcome.timings;
-                outcome = PlanOutcome {
-                    samples_tried: outcome.samples_tried,
-                    valid_samples: outcome.valid_samples,
-                    ..fb
-                };
-                outcome.timings = Timings {
-                    fallback,
-                    ..timings
-                };
-            } else {
-                outcome.timings.fallback = fallback;
-            }
+            outcome = combine(outcome, vec![fb]);
         }
-        outcome.timings.total = t0.elapsed();
         Ok(outcome)
     }
 
+    /// [`Strategy::Cascade`]: the classical planner for the task; DEFT (adaptive) only when its
+    /// answer is not valid, then the better answer. Without a model, the classical answer.
+    async fn plan_cascade(
+        &self,
+        problem: Problem,
+        opts: &PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
+        let task_planner = ClassicalPlanner::for_task(problem.task);
+        let classical = self.timed_classical(problem, task_planner, *opts).await?;
+        if classical.found || self.engine.is_none() {
+            return Ok(classical);
+        }
+        let deft = self.plan_deft(&problem, opts, true).await?;
+        Ok(combine(classical, vec![deft]))
+    }
+
+    /// [`Strategy::Best`]: DEFT (adaptive, when a model is loaded) and both classical planners at
+    /// once; the best answer ([`select::better`]).
+    async fn plan_best(
+        &self,
+        problem: Problem,
+        opts: &PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
+        let task_planner = ClassicalPlanner::for_task(problem.task);
+        let other = match task_planner {
+            ClassicalPlanner::RrtConnect => ClassicalPlanner::Cartesian,
+            ClassicalPlanner::Cartesian => ClassicalPlanner::RrtConnect,
+        };
+        let deft = async {
+            match self.engine {
+                Some(_) => self.plan_deft(&problem, opts, true).await.map(Some),
+                None => Ok(None),
+            }
+        };
+        let (first, second, deft) = tokio::join!(
+            self.timed_classical(problem, task_planner, *opts),
+            self.timed_classical(problem, other, *opts),
+            deft
+        );
+        let mut rest = vec![second?];
+        if let Some(d) = deft? {
+            rest.insert(0, d);
+        }
+        Ok(combine(first?, rest))
+    }
+
+    /// A classical planner run as one attempt, its time in `timings.fallback`.
+    async fn timed_classical(
+        &self,
+        problem: Problem,
+        planner: ClassicalPlanner,
+        opts: PlanOptions,
+    ) -> Result<PlanOutcome, PlanError> {
+        let started = Instant::now();
+        let mut o = self.run_classical(problem, planner, opts).await?;
+        o.timings.fallback = started.elapsed();
+        o.attempts = vec![Attempt::of(&o, o.timings.fallback)];
+        Ok(o)
+    }
+
+    /// DEFT best-of-`samples` as one attempt; `adaptive`: [`FIRST_ROUND`] samples first, the rest
+    /// only when none of them is valid.
     async fn plan_deft(
         &self,
         problem: &Problem,
         opts: &PlanOptions,
+        adaptive: bool,
+    ) -> Result<PlanOutcome, PlanError> {
+        let started = Instant::now();
+        let first = if adaptive {
+            opts.samples.min(FIRST_ROUND)
+        } else {
+            opts.samples
+        };
+        let mut o = self.deft_round(problem, opts, first, opts.seed).await?;
+        if !o.found && first < opts.samples {
+            // The second round's noise comes from its own seed (derived from the request's), so
+            // that it does not repeat the first round's samples.
+            let more = self
+                .deft_round(
+                    problem,
+                    opts,
+                    opts.samples - first,
+                    sample_seed(opts.seed, u64::MAX),
+                )
+                .await?;
+            let t = (o.timings, more.timings);
+            o = strategy::pick(o, vec![more]);
+            o.timings = Timings {
+                queue: t.0.queue + t.1.queue,
+                inference: t.0.inference + t.1.inference,
+                postprocess: t.0.postprocess + t.1.postprocess,
+                mean_batch: 0.5 * (t.0.mean_batch + t.1.mean_batch),
+                ..Default::default()
+            };
+        }
+        o.seed = opts.seed;
+        o.attempts = vec![Attempt::of(&o, started.elapsed())];
+        Ok(o)
+    }
+
+    /// One engine request of `samples` samples, every sample post-processed and validated.
+    async fn deft_round(
+        &self,
+        problem: &Problem,
+        opts: &PlanOptions,
+        samples: usize,
+        seed: u64,
     ) -> Result<PlanOutcome, PlanError> {
         let engine = self.engine.as_ref().ok_or_else(|| {
             PlanError::Unavailable(
@@ -300,8 +412,9 @@ impl Planner {
                 embodiment: problem.embodiment,
                 task: problem.task,
             },
-            samples: opts.samples,
-            seed: opts.seed,
+            samples,
+            seed,
+            steps: opts.steps,
             deadline: opts.deadline,
             span: tracing::Span::current(),
         };
@@ -326,9 +439,11 @@ impl Planner {
             report: best.as_ref().map(|c| c.report.clone()),
             trajectory: best.map(|c| c.trajectory),
             planner: PlannedBy::Deft,
-            samples_tried: opts.samples,
+            strategy: None,
+            attempts: Vec::new(),
+            samples_tried: samples,
             valid_samples: valid,
-            seed: opts.seed,
+            seed,
             timings: Timings {
                 queue: out.queue_wait + pool_wait,
                 inference: out.inference,
@@ -433,6 +548,8 @@ impl Planner {
                     trajectory: None,
                     report: None,
                     planner: name,
+                    strategy: None,
+                    attempts: Vec::new(),
                     samples_tried: 0,
                     valid_samples: 0,
                     seed: opts.seed,
@@ -458,13 +575,39 @@ impl Planner {
             report: best.as_ref().map(|c| c.report.clone()),
             trajectory: best.map(|c| c.trajectory),
             planner: name,
+            strategy: None,
+            attempts: Vec::new(),
             samples_tried: 0,
-            valid_samples: found as usize,
+            valid_samples: 0,
             seed: opts.seed,
             timings: Timings::default(),
             message: None,
         })
     }
+}
+
+/// The better of `first` and `rest` ([`strategy::pick`]; ties keep `first`) with every attempt, in
+/// order, and the timings summed (the engine's from the DEFT answer, the classical planners' in
+/// `fallback`).
+fn combine(first: PlanOutcome, rest: Vec<PlanOutcome>) -> PlanOutcome {
+    let mut attempts = first.attempts.clone();
+    let mut timings = first.timings;
+    for o in &rest {
+        attempts.extend(o.attempts.iter().cloned());
+        timings.queue += o.timings.queue;
+        timings.inference += o.timings.inference;
+        timings.postprocess += o.timings.postprocess;
+        timings.fallback += o.timings.fallback;
+        if o.timings.mean_batch > 0.0 {
+            timings.mean_batch = o.timings.mean_batch;
+        }
+    }
+    let seed = first.seed;
+    let mut best = strategy::pick(first, rest);
+    best.attempts = attempts;
+    best.timings = timings;
+    best.seed = seed;
+    best
 }
 
 /// The planners' input errors (a start in collision, say) are the caller's: (field, reason).

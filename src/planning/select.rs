@@ -7,13 +7,15 @@
 //! default). Two rules pick among the timings:
 //!
 //! - [`select_best`]: every candidate is timed and validated, the best one by [`better`] is kept —
-//!   valid first, then fewer failed checks, then shorter; ties keep the earlier candidate. The DEFT
+//!   valid first, then fewer failed checks, then shorter duration, then shorter joint path; ties keep
+//!   the earlier candidate. The DEFT
 //!   samples go through the same ordering with [`Best`].
 //! - [`first_or_slower`]: the evaluation's fixed-horizon rule — the first timing, unless it fails only
 //!   checks that a slower timing of the same path can fix ([`fixable_by_slower_timing`]); then the
 //!   slower one.
 
 use super::postprocess::{PostOptions, postprocess};
+use crate::classical::path_length;
 use crate::problem::Problem;
 use crate::robot::{Joints, Robot};
 use crate::trajectory::Trajectory;
@@ -107,13 +109,20 @@ pub struct Selected {
 }
 
 /// Whether `a` is strictly better than `b`: valid first; then fewer failed checks; then shorter
-/// duration.
+/// duration (execution time); then shorter joint-space path. THE rule of every selection in the
+/// crate (samples, timings, the strategies' attempts of [`super::Planner`], the evaluation's oracle).
 pub fn better(a: &Selected, b: &Selected) -> bool {
-    let key = |s: &Selected| {
+    better_judged((&a.report, &a.trajectory), (&b.report, &b.trajectory))
+}
+
+/// [`better`] on a (report, trajectory) pair each: whether `a` is strictly better than `b`.
+pub fn better_judged(a: (&Report, &Trajectory), b: (&Report, &Trajectory)) -> bool {
+    let key = |(report, trajectory): (&Report, &Trajectory)| {
         (
-            s.report.valid,
-            std::cmp::Reverse(s.report.failures().count()),
-            std::cmp::Reverse(ordered(s.trajectory.duration())),
+            report.valid,
+            std::cmp::Reverse(report.failures().count()),
+            std::cmp::Reverse(ordered(trajectory.duration())),
+            std::cmp::Reverse(ordered(path_length(&trajectory.positions))),
         )
     };
     key(a) > key(b)
@@ -303,6 +312,32 @@ mod tests {
         let kept = best.into_best().unwrap();
         assert_eq!(kept.index, 1);
         assert_eq!(kept.trajectory.duration(), 3.0);
+    }
+
+    #[test]
+    fn equal_durations_prefer_the_shorter_joint_path() {
+        let r = Robot::panda().unwrap();
+        let v = Validator::new(&r);
+        let p = problem(&r, 10.0);
+        let direct = judged(&v, &p, 4.0, 0);
+        // The same duration through a detour in joint 0.
+        let mut detour = START;
+        detour[0] += 0.3;
+        let trajectory = Candidate::min_jerk(4.0)
+            .time(v.robot(), &p, &[START, detour, GOAL])
+            .unwrap();
+        let report = v.validate(&p, &trajectory);
+        assert!(report.valid, "{}", report.summary());
+        let detour = Selected {
+            trajectory,
+            report,
+            index: 1,
+        };
+        assert_eq!(direct.trajectory.duration(), detour.trajectory.duration());
+        assert!(better(&direct, &detour) && !better(&detour, &direct));
+        // Duration still comes first: a faster detour beats a slower direct path.
+        let slow_direct = judged(&v, &p, 6.0, 2);
+        assert!(better(&detour, &slow_direct));
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The seam between the handlers and the planning stack: the request-level facade
 //! [`crate::planning::Planner`] (DEFT best-of-N with post-processing and validation, fallback) and the
-//! validator, plus what the service adds around them (the `steps` option, warm-up).
+//! validator, plus what the service adds around them (warm-up).
 
 use super::error::{ServiceError, Violation};
 use crate::diffusion::{Engine, ModelCard};
@@ -12,7 +12,7 @@ use crate::validate::Tolerances;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub use crate::planning::{PlanOutcome, PlannerChoice, Timings};
+pub use crate::planning::{PlanOutcome, PlannerChoice, Strategy, Timings};
 pub use crate::validate::Report;
 
 /// A Plan request's options as the service parses them: the planner's options plus `steps`.
@@ -24,6 +24,8 @@ pub struct PlanOptions {
     pub refine: bool,
     pub fallback: bool,
     pub planner: PlannerChoice,
+    /// How a `PLANNER_AUTO` request combines the planners.
+    pub strategy: Strategy,
     pub deadline: Option<Instant>,
 }
 
@@ -81,19 +83,11 @@ impl Backend {
             refine,
             fallback,
             planner,
+            strategy,
             deadline,
         } = opts;
-        let k = self.engine.sampler().steps();
-        if let Some(s) = steps
-            && s != k
-        {
-            return Err(ServiceError::invalid(
-                "options.steps",
-                format!(
-                    "is {s}: this server runs {k} denoising steps; leave steps unset or give {k}"
-                ),
-            ));
-        }
+        // Any steps in 1..=the training steps (checked at conversion and by the engine): the
+        // engine batches samples of different steps together.
         Ok(self
             .planner
             .plan(
@@ -101,6 +95,8 @@ impl Backend {
                 planning::PlanOptions {
                     samples,
                     seed,
+                    steps,
+                    strategy,
                     refine,
                     fallback,
                     planner,
@@ -144,6 +140,7 @@ impl Backend {
                     refine: false,
                     fallback: false,
                     planner: PlannerChoice::Deft,
+                    strategy: Strategy::DeftFirst,
                     deadline: Some(Instant::now() + timeout),
                 },
             )

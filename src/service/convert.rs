@@ -6,7 +6,7 @@
 //! converted message**; the caller prefixes its own path with [`nest`], so the client finally sees
 //! `problem.failure.joints.failures[1].velocity_range.min`.
 
-use super::backend::{PlanOptions, PlanOutcome, PlannerChoice, Report};
+use super::backend::{PlanOptions, PlanOutcome, PlannerChoice, Report, Strategy};
 use super::error::Violation;
 use super::pb;
 use crate::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
@@ -419,6 +419,7 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
             refine,
             fallback,
             planner,
+            strategy,
         } = o.unwrap_or_default();
         let mut v = Vec::new();
         let samples = samples.map_or(ctx.default_samples, |s| s as usize);
@@ -453,14 +454,27 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
                 None
             }
         };
-        match planner {
-            Some(planner) if v.is_empty() => Ok(PlanOptions {
+        let strategy = match pb::Strategy::try_from(strategy) {
+            Ok(pb::Strategy::Unspecified | pb::Strategy::Cascade) => Some(Strategy::Cascade),
+            Ok(pb::Strategy::DeftFirst) => Some(Strategy::DeftFirst),
+            Ok(pb::Strategy::Best) => Some(Strategy::Best),
+            Err(_) => {
+                v.push(Violation::new(
+                    "strategy",
+                    format!("unknown value {strategy}: expected STRATEGY_CASCADE (1), STRATEGY_DEFT_FIRST (2) or STRATEGY_BEST (3)"),
+                ));
+                None
+            }
+        };
+        match planner.zip(strategy) {
+            Some((planner, strategy)) if v.is_empty() => Ok(PlanOptions {
                 samples,
                 seed: seed.unwrap_or_else(rand::random),
                 steps,
                 refine: refine.unwrap_or(true),
                 fallback: fallback.unwrap_or(true),
                 planner,
+                strategy,
                 deadline: None,
             }),
             _ => Err(v),
@@ -682,6 +696,8 @@ pub fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> 
         trajectory,
         report,
         planner,
+        strategy,
+        attempts,
         samples_tried,
         valid_samples,
         seed,
@@ -709,6 +725,20 @@ pub fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> 
         request_id,
         valid_samples: valid_samples as u32,
         message: message.unwrap_or_default(),
+        strategy: strategy.map(|s| s.as_str().to_string()).unwrap_or_default(),
+        attempts: attempts.iter().map(attempt_to_pb).collect(),
+    }
+}
+
+/// One planner run as the response message.
+fn attempt_to_pb(a: &crate::planning::Attempt) -> pb::PlanAttempt {
+    pb::PlanAttempt {
+        planner: a.planner.to_string(),
+        valid: a.valid,
+        reason: a.reason.clone().unwrap_or_default(),
+        duration: a.duration,
+        planning_seconds: a.planning_time.as_secs_f64(),
+        samples: a.samples as u32,
     }
 }
 
@@ -762,6 +792,7 @@ mod tests {
                 "unset refine/fallback must default to true"
             );
             assert_eq!(p.samples, 8);
+            assert_eq!(p.strategy, Strategy::Cascade, "unset strategy: the cascade");
         }
         let o = pb::PlanOptions {
             refine: Some(false),

@@ -125,6 +125,10 @@ impl From<EngineError> for ServiceError {
                 "options.samples",
                 format!("must be in 1..={max}, got {got}"),
             ),
+            EngineError::BadSteps { got, max } => ServiceError::invalid(
+                "options.steps",
+                format!("must be in 1..={max} (the model's training steps), got {got}"),
+            ),
         }
     }
 }

@@ -18,9 +18,10 @@
 //! | `deft_engine_batches` | gauge (engine counter, read at scrape) | |
 //! | `deft_ready` | gauge (1 when SERVING) | |
 
-use super::backend::Timings;
+use super::backend::{Strategy, Timings};
 use crate::diffusion::Engine;
 use crate::diffusion::engine::EngineStats;
+use crate::planning::PlannedBy;
 use crate::telemetry as name;
 use metrics_exporter_prometheus::{BuildError, Matcher, PrometheusBuilder, PrometheusHandle};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -83,6 +84,10 @@ fn describe() {
     describe_counter!(
         name::PLANS_TOTAL,
         "Plan results, by the planner that produced them and the result"
+    );
+    describe_counter!(
+        name::PLAN_ANSWERS_TOTAL,
+        "Plan answers, by the strategy that ran (none: a named planner) and the planner that answered"
     );
     describe_gauge!(name::QUEUE_DEPTH, "Requests waiting for the engine");
     describe_histogram!(
@@ -161,6 +166,14 @@ pub fn record_plan(span: &Span, planner: &'static str, found: bool, timings: &Ti
         metrics::histogram!(name::PLAN_DURATION_SECONDS, "stage" => stage).record(d.as_secs_f64());
     }
     metrics::counter!(name::PLANS_TOTAL, "planner" => planner, "result" => result).increment(1);
+}
+
+/// `deft_plan_answers_total{strategy, planner}`: one answered Plan, by the strategy that ran (`none`
+/// when the request named a planner) and the planner whose trajectory was returned.
+pub fn record_answer(strategy: Option<Strategy>, planner: PlannedBy) {
+    let strategy = strategy.map_or("none", Strategy::as_str);
+    metrics::counter!(name::PLAN_ANSWERS_TOTAL, "strategy" => strategy, "planner" => planner.as_str())
+        .increment(1);
 }
 
 /// `deft_ready`: 1 while serving.

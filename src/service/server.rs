@@ -294,6 +294,7 @@ async fn plan_body(
     );
     let out = backend.plan(problem, options).await?;
     metrics::record_plan(&call.span, out.planner.as_str(), out.found, &out.timings);
+    metrics::record_answer(out.strategy, out.planner);
     Ok(convert::outcome_to_pb(
         out,
         &state.robot.joint_names,

@@ -170,6 +170,13 @@ pub fn plan_request(task: pb::Task, samples: u32, seed: u64) -> pb::PlanRequest 
     }
 }
 
+/// `r` with `strategy = STRATEGY_DEFT_FIRST` (the diffusion model first, whatever the classical
+/// planner would answer).
+pub fn deft_first(mut r: pb::PlanRequest) -> pb::PlanRequest {
+    r.options.get_or_insert_with(Default::default).strategy = pb::Strategy::DeftFirst as i32;
+    r
+}
+
 /// A rest-to-rest minimum-jerk line from START to GOAL over `duration` s, `n` points.
 pub fn line(n: usize, duration: f64) -> pb::JointTrajectory {
     let positions = (0..n)

@@ -1,0 +1,153 @@
+//! How a `PLANNER_AUTO` request spends its effort ([`Strategy`]), what each planner it ran produced
+//! ([`Attempt`]) and how the attempts' answers are compared ([`pick`], by [`super::select::better`]).
+//!
+//! - [`Strategy::Cascade`] (the default): the classical planner for the task first; when its answer
+//!   is valid it is returned; otherwise DEFT (adaptive best-of-N: [`FIRST_ROUND`] samples, the rest of
+//!   `samples` only when none of those is valid; refinement), then the better of the two answers.
+//! - [`Strategy::DeftFirst`]: DEFT best-of-N (all `samples` at once), the classical planner when no
+//!   sample is valid and `fallback` is set; the better answer.
+//! - [`Strategy::Best`]: DEFT (adaptive) and both classical planners at once; the best answer (the
+//!   valid one with the shortest execution time, ties by joint-path length).
+
+use super::planner::{PlanOutcome, PlannedBy};
+use super::select::better_judged;
+use serde::Serialize;
+use std::time::Duration;
+
+/// DEFT samples drawn first by an adaptive request; the rest of `samples` only when none is valid.
+pub const FIRST_ROUND: usize = 2;
+
+/// How a `PLANNER_AUTO` request combines DEFT and the classical planners.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Strategy {
+    /// The classical planner first; DEFT only when its answer is not valid.
+    #[default]
+    Cascade,
+    /// DEFT first; the classical planner as fallback (the service's behaviour before strategies).
+    DeftFirst,
+    /// Every planner; the valid answer with the shortest execution time.
+    Best,
+}
+
+impl Strategy {
+    /// `cascade`, `deft_first`, `best` (the serde names; the proto's and the metrics' label).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Strategy::Cascade => "cascade",
+            Strategy::DeftFirst => "deft_first",
+            Strategy::Best => "best",
+        }
+    }
+
+    /// Every strategy, in the proto's order.
+    pub const ALL: [Strategy; 3] = [Strategy::Cascade, Strategy::DeftFirst, Strategy::Best];
+}
+
+impl std::fmt::Display for Strategy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Strategy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "cascade" => Ok(Strategy::Cascade),
+            "deft_first" | "deft-first" => Ok(Strategy::DeftFirst),
+            "best" => Ok(Strategy::Best),
+            other => Err(format!(
+                "unknown strategy `{other}`: expected cascade, deft_first or best"
+            )),
+        }
+    }
+}
+
+/// One planner run of a request.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Attempt {
+    pub planner: PlannedBy,
+    /// Whether its answer passed every check.
+    pub valid: bool,
+    /// Why not: the first failed check's name, or the planner's message when it produced no
+    /// trajectory; `None` when valid.
+    pub reason: Option<String>,
+    /// Execution time of its answer, s (`None`: no trajectory).
+    pub duration: Option<f64>,
+    /// Wall time the planner took (sampling, post-processing, validation).
+    pub planning_time: Duration,
+    /// DEFT samples drawn (0 for a classical planner).
+    pub samples: usize,
+}
+
+impl Attempt {
+    /// The attempt that produced `outcome` in `planning_time`.
+    pub fn of(outcome: &PlanOutcome, planning_time: Duration) -> Self {
+        let reason = if outcome.found {
+            None
+        } else {
+            outcome
+                .report
+                .as_ref()
+                .and_then(|r| r.failures().next().map(|c| c.name.name().to_string()))
+                .or_else(|| outcome.message.clone())
+                .or_else(|| Some("no trajectory".to_string()))
+        };
+        Attempt {
+            planner: outcome.planner,
+            valid: outcome.found,
+            reason,
+            duration: outcome.trajectory.as_ref().map(|t| t.duration()),
+            planning_time,
+            samples: outcome.samples_tried,
+        }
+    }
+}
+
+/// Whether `a`'s answer is strictly better than `b`'s by [`super::select::better`]; an answer with
+/// a trajectory beats one without.
+pub fn outcome_better(a: &PlanOutcome, b: &PlanOutcome) -> bool {
+    match (
+        a.report.as_ref().zip(a.trajectory.as_ref()),
+        b.report.as_ref().zip(b.trajectory.as_ref()),
+    ) {
+        (Some(x), Some(y)) => better_judged(x, y),
+        (Some(_), None) => true,
+        _ => false,
+    }
+}
+
+/// The better of `first` and `rest` (ties keep the earlier one), with the counts of every DEFT
+/// sample drawn.
+pub fn pick(first: PlanOutcome, rest: Vec<PlanOutcome>) -> PlanOutcome {
+    let samples_tried = first.samples_tried + rest.iter().map(|o| o.samples_tried).sum::<usize>();
+    let valid_samples = std::iter::once(&first)
+        .chain(&rest)
+        .filter(|o| o.planner == PlannedBy::Deft)
+        .map(|o| o.valid_samples)
+        .sum();
+    let mut best = first;
+    for o in rest {
+        if outcome_better(&o, &best) {
+            best = o;
+        }
+    }
+    best.samples_tried = samples_tried;
+    best.valid_samples = valid_samples;
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for s in Strategy::ALL {
+            assert_eq!(s.as_str().parse::<Strategy>(), Ok(s));
+        }
+        assert_eq!(Strategy::default(), Strategy::Cascade);
+        assert!("fastest".parse::<Strategy>().is_err());
+    }
+}
