@@ -27,6 +27,9 @@ enum Command {
     GenData(cli::gen_data::Args),
     /// Measure the denoiser ceiling and the engine's batching efficiency and overhead.
     BenchEngine(cli::bench_engine::Args),
+    /// Benchmark Plan per strategy on the evaluation's draws, in process and over gRPC: success at
+    /// 5 s, execution duration, latency percentiles, Plans/s (JSON).
+    BenchPlan(cli::bench_plan::Args),
     /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
     Serve(cli::serve::Args),
     /// Ask a server's health service; exit 0 only when SERVING (for container health checks).
@@ -48,6 +51,7 @@ fn main() -> ExitCode {
         Command::Plan(args) => cli::plan::run(args),
         Command::GenData(args) => cli::gen_data::run(args),
         Command::BenchEngine(args) => cli::bench_engine::run(args),
+        Command::BenchPlan(args) => cli::bench_plan::run(args),
         Command::Serve(args) => cli::serve::run(args),
         Command::Healthcheck(args) => cli::healthcheck::run(args),
         Command::Loadgen(args) => cli::loadgen::run(args),

@@ -75,7 +75,7 @@ fn builtin_problem(robot: &Robot, task: Task) -> anyhow::Result<Problem> {
     )?)
 }
 
-fn problem_to_pb(p: &Problem) -> pb::Problem {
+pub fn problem_to_pb(p: &Problem) -> pb::Problem {
     pb::Problem {
         start: p.start.to_vec(),
         goal: p.goal.to_vec(),

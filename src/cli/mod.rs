@@ -1,6 +1,7 @@
 //! Subcommand implementations of the `deft` binary (each in its own file).
 
 pub mod bench_engine;
+pub mod bench_plan;
 pub mod client;
 pub mod eval;
 pub mod fk;
