@@ -141,6 +141,73 @@ pub fn pick(first: PlanOutcome, rest: Vec<PlanOutcome>) -> PlanOutcome {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::planning::Timings;
+    use crate::planning::select::Candidate;
+    use crate::problem::{Problem, Task};
+    use crate::robot::Robot;
+    use crate::validate::Validator;
+    use crate::{Embodiment, Joints};
+
+    const START: Joints = crate::robot::READY;
+    const GOAL: Joints = [0.6, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5];
+
+    /// An answer of `planner`: the start–goal line timed with minimum jerk over `duration` s
+    /// (`None`: no trajectory), validated, with `samples` samples drawn.
+    fn answer(planner: PlannedBy, duration: Option<f64>, samples: usize) -> PlanOutcome {
+        let r = Robot::panda().unwrap();
+        let p = Problem::new(
+            START,
+            GOAL,
+            Embodiment::nominal(&r.limits),
+            Task::Unconstrained,
+            5.0,
+        )
+        .unwrap();
+        let trajectory =
+            duration.map(|d| Candidate::min_jerk(d).time(&r, &p, &[START, GOAL]).unwrap());
+        let report = trajectory
+            .as_ref()
+            .map(|t| Validator::new(&r).validate(&p, t));
+        PlanOutcome {
+            found: report.as_ref().is_some_and(|r| r.valid),
+            trajectory,
+            report,
+            planner,
+            strategy: None,
+            attempts: Vec::new(),
+            samples_tried: samples,
+            valid_samples: samples.min(1),
+            seed: 0,
+            timings: Timings::default(),
+            message: duration.is_none().then(|| "budget".to_string()),
+        }
+    }
+
+    #[test]
+    fn the_shortest_valid_answer_wins_and_counts_add_up() {
+        let slow = answer(PlannedBy::RrtConnect, Some(4.0), 0);
+        let fast = answer(PlannedBy::Deft, Some(3.0), 2);
+        let too_long = answer(PlannedBy::Cartesian, Some(6.0), 0);
+        let none = answer(PlannedBy::Cartesian, None, 0);
+        assert!(fast.found && slow.found && !too_long.found);
+        assert!(outcome_better(&fast, &slow) && !outcome_better(&slow, &fast));
+        // Valid beats invalid whatever the duration; any trajectory beats none.
+        assert!(outcome_better(&slow, &too_long) && !outcome_better(&too_long, &slow));
+        assert!(outcome_better(&too_long, &none) && !outcome_better(&none, &too_long));
+        let best = pick(slow.clone(), vec![none.clone(), fast, too_long]);
+        assert_eq!(
+            (best.planner, best.samples_tried, best.valid_samples),
+            (PlannedBy::Deft, 2, 1)
+        );
+        // Ties keep the first.
+        let twin = answer(PlannedBy::Deft, Some(4.0), 0);
+        assert_eq!(pick(slow, vec![twin]).planner, PlannedBy::RrtConnect);
+        // Why an attempt failed: its first failed check, or its message.
+        let a = Attempt::of(&answer(PlannedBy::Cartesian, Some(6.0), 0), Duration::ZERO);
+        assert_eq!(a.reason.as_deref(), Some("duration"));
+        let a = Attempt::of(&none, Duration::ZERO);
+        assert_eq!((a.reason.as_deref(), a.duration), (Some("budget"), None));
+    }
 
     #[test]
     fn names_round_trip() {
