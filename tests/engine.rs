@@ -66,6 +66,7 @@ fn same_answer_alone_and_among_fifteen_others() {
         samples: 3,
         seed: 99,
         steps: None,
+        first_sample: 0,
         deadline: None,
         span: tracing::Span::none(),
     };
@@ -79,6 +80,7 @@ fn same_answer_alone_and_among_fifteen_others() {
             samples: 1 + i % 4,
             seed: i as u64,
             steps: None,
+            first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
         };
@@ -118,6 +120,7 @@ fn same_seed_same_trajectory_other_seed_other_trajectory() {
         samples: 2,
         seed,
         steps: None,
+        first_sample: 0,
         deadline: None,
         span: tracing::Span::none(),
     };
@@ -205,6 +208,7 @@ fn the_active_samples_gauge_is_zero_once_the_reply_arrives() {
                 samples: 3,
                 seed: round,
                 steps: None,
+                first_sample: 0,
                 deadline: None,
                 span: tracing::Span::none(),
             })
@@ -237,6 +241,7 @@ fn a_caller_who_leaves_is_dropped_from_the_running_batch() {
             samples: 16,
             seed: 1,
             steps: None,
+            first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
         })
@@ -290,6 +295,7 @@ fn deadline_answers_deadline_exceeded_and_frees_the_batch() {
             samples: 4,
             seed: 1,
             steps: None,
+            first_sample: 0,
             deadline: Some(deadline),
             span: tracing::Span::none(),
         })
@@ -324,6 +330,7 @@ fn a_full_queue_is_refused_at_once() {
             samples: 1,
             seed: i,
             steps: None,
+            first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
         }) {
@@ -369,6 +376,7 @@ fn stress_every_request_is_answered_exactly_once() {
                     samples: 1 + (i as usize % 5),
                     seed: t * 100 + i,
                     steps: None,
+                    first_sample: 0,
                     deadline,
                     span: tracing::Span::none(),
                 }) {
@@ -426,6 +434,7 @@ fn per_request_steps_match_an_engine_configured_with_them_alone_and_batched() {
         samples: 2,
         seed,
         steps,
+        first_sample: 0,
         deadline: None,
         span: tracing::Span::none(),
     };
@@ -453,6 +462,21 @@ fn per_request_steps_match_an_engine_configured_with_them_alone_and_batched() {
             "25 steps batched with 10-step samples differ by {d}"
         );
         assert!(max_diff(&default.trajectories[i], &alone.trajectories[i]) > 1e-6);
+    }
+    // A request continued from sample 2 of the same seed gives samples 2.. of one request of all.
+    let all = ten.sample_blocking(EngineRequest {
+        samples: 5,
+        ..request(None, 8)
+    });
+    let tail = ten.sample_blocking(EngineRequest {
+        samples: 3,
+        first_sample: 2,
+        ..request(None, 8)
+    });
+    let (all, tail) = (all.unwrap(), tail.unwrap());
+    for i in 0..3 {
+        let d = max_diff(&all.trajectories[2 + i], &tail.trajectories[i]);
+        assert!(d <= 1e-5, "continued sample {i} differs by {d}");
     }
     // Outside 1..=the training steps: refused at once.
     for k in [0, 101] {

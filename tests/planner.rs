@@ -276,6 +276,25 @@ fn the_cascade_runs_deft_adaptively_when_the_classical_answer_is_invalid() {
     // 2 samples first; none valid: the other 3.
     assert_eq!(o.attempts[1].samples, 5);
     assert_eq!(o.samples_tried, 5);
+    // Together exactly the samples of one best-of-5 request: the same DEFT answer as DEFT first's.
+    let d = rt()
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 5,
+                seed: 3,
+                strategy: Strategy::DeftFirst,
+                fallback: false,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
+    assert_eq!(o.attempts[1].duration, d.trajectory.map(|t| t.duration()));
+    assert_eq!(
+        o.attempts[1].reason,
+        d.report
+            .and_then(|r| r.failures().next().map(|c| c.name.name().to_string()))
+    );
     assert_eq!(o.valid_samples, 0);
     // The returned answer is the better one by the selection rule: no attempt has fewer failures.
     let failed = o.report.as_ref().unwrap().failures().count();

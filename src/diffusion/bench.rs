@@ -115,6 +115,7 @@ pub fn run(
             samples: 1,
             seed: i,
             steps: None,
+            first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
         })?;
@@ -137,6 +138,7 @@ pub fn run(
                 samples: 1,
                 seed: 1000 + i as u64,
                 steps: None,
+                first_sample: 0,
                 deadline: None,
                 span: tracing::Span::none(),
             })

@@ -42,8 +42,12 @@ impl Default for EngineConfig {
 pub struct EngineRequest {
     pub request: SampleRequest,
     pub samples: usize,
-    /// Sample i uses noise seeded `sample_seed(seed, i)`: alone or in any batch, the same result.
+    /// Sample i uses noise seeded `sample_seed(seed, first_sample + i)`: alone or in any batch, the
+    /// same result.
     pub seed: u64,
+    /// Index of the first sample in the seed's sequence (0; `k` continues a request of `k` samples
+    /// with the same seed: together they are the same samples as one request of all of them).
+    pub first_sample: usize,
     /// Denoising steps of these samples (`None`: the sampler's); samples with different steps share
     /// a batch.
     pub steps: Option<usize>,
@@ -147,6 +151,7 @@ pub struct EngineStats {
 ///     samples: 3,
 ///     seed,
 ///     steps: None,
+///     first_sample: 0,
 ///     deadline: None,
 ///     span: tracing::Span::none(),
 /// };
@@ -396,10 +401,8 @@ impl Worker {
                         "batched"
                     );
                 }
-                let noise = Box::new(SeededNoise::new(sample_seed(
-                    job.job.req.seed,
-                    index as u64,
-                )));
+                let global = (job.job.req.first_sample + index) as u64;
+                let noise = Box::new(SeededNoise::new(sample_seed(job.job.req.seed, global)));
                 let request = &job.job.req.request;
                 let state = match job.job.req.steps {
                     // `submit` checked the steps; a failure here falls back to the sampler's.
@@ -407,10 +410,7 @@ impl Worker {
                         Ok(s) => s,
                         Err(_) => self.sampler.start(
                             request,
-                            Box::new(SeededNoise::new(sample_seed(
-                                job.job.req.seed,
-                                index as u64,
-                            ))),
+                            Box::new(SeededNoise::new(sample_seed(job.job.req.seed, global))),
                         ),
                     },
                     None => self.sampler.start(request, noise),

@@ -8,7 +8,7 @@ use super::strategy::{self, Attempt, FIRST_ROUND, Strategy};
 use crate::classical::cartesian::{self, CartesianConfig};
 use crate::classical::rrt_connect::{self, RrtConfig};
 use crate::classical::{ClassicalError, ClassicalPlanner, Endpoint};
-use crate::diffusion::sampler::{SampleRequest, sample_seed};
+use crate::diffusion::sampler::SampleRequest;
 use crate::diffusion::{Engine, EngineError, EngineRequest};
 use crate::problem::Problem;
 use crate::robot::Robot;
@@ -365,17 +365,12 @@ impl Planner {
         } else {
             opts.samples
         };
-        let mut o = self.deft_round(problem, opts, first, opts.seed).await?;
+        let mut o = self.deft_round(problem, opts, 0, first).await?;
         if !o.found && first < opts.samples {
-            // The second round's noise comes from its own seed (derived from the request's), so
-            // that it does not repeat the first round's samples.
+            // Samples `first..samples` of the same seed: both rounds together are exactly the
+            // samples of one best-of-`samples` request, and the better of them is its answer.
             let more = self
-                .deft_round(
-                    problem,
-                    opts,
-                    opts.samples - first,
-                    sample_seed(opts.seed, u64::MAX),
-                )
+                .deft_round(problem, opts, first, opts.samples - first)
                 .await?;
             let t = (o.timings, more.timings);
             o = strategy::pick(o, vec![more]);
@@ -392,14 +387,16 @@ impl Planner {
         Ok(o)
     }
 
-    /// One engine request of `samples` samples, every sample post-processed and validated.
+    /// One engine request of `samples` samples of the request's seed from index `first_sample` on,
+    /// every sample post-processed and validated.
     async fn deft_round(
         &self,
         problem: &Problem,
         opts: &PlanOptions,
+        first_sample: usize,
         samples: usize,
-        seed: u64,
     ) -> Result<PlanOutcome, PlanError> {
+        let seed = opts.seed;
         let engine = self.engine.as_ref().ok_or_else(|| {
             PlanError::Unavailable(
                 "no DEFT model is loaded: use planner rrt_connect or cartesian".into(),
@@ -415,6 +412,7 @@ impl Planner {
             samples,
             seed,
             steps: opts.steps,
+            first_sample,
             deadline: opts.deadline,
             span: tracing::Span::current(),
         };
