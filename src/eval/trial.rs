@@ -16,7 +16,8 @@ pub enum EvalPlanner {
     DeftBestOfN,
     /// Best of N samples with refinement of constrained samples, no fallback.
     DeftRefine,
-    /// What the service answers by default (`planner: AUTO`): `deft_refine`, then the classical
+    /// What the service answers with `STRATEGY_DEFT_FIRST` (`planner: AUTO`; the default before the
+    /// cascade): `deft_refine`, then the classical
     /// fallback (RRT-Connect / Cartesian, time-optimal or minimum-jerk timing) when no sample is valid.
     DeftService,
     /// The ablation model (ξ and τ zeroed in training) as `deft`: one sample, no refinement.
