@@ -114,6 +114,8 @@ pub fn run(
             request,
             samples: 1,
             seed: i,
+            steps: None,
+            first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
         })?;
@@ -135,6 +137,8 @@ pub fn run(
                 request,
                 samples: 1,
                 seed: 1000 + i as u64,
+                steps: None,
+                first_sample: 0,
                 deadline: None,
                 span: tracing::Span::none(),
             })
