@@ -654,7 +654,7 @@ async fn a_thousand_malformed_requests_are_refused_naming_the_field() {
     let r = c.plan(cheap_plan(7)).await.unwrap().into_inner();
     assert_eq!(r.status, pb::PlanStatus::Found as i32, "{}", r.message);
     let r = c
-        .plan(plan_request(pb::Task::Unconstrained, 2, 3))
+        .plan(deft_first(plan_request(pb::Task::Unconstrained, 2, 3)))
         .await
         .unwrap()
         .into_inner();

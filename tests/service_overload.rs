@@ -50,7 +50,9 @@ async fn twice_the_queue_capacity_at_once_is_ok_or_resource_exhausted_each_answe
             let mut c = c.clone();
             let start_line = start_line.clone();
             tokio::spawn(async move {
-                let mut r = plan_request(pb::Task::Unconstrained, 1, i as u64);
+                // DEFT first: every call goes through the engine's queue (the cascade would answer
+                // classically without queueing).
+                let mut r = deft_first(plan_request(pb::Task::Unconstrained, 1, i as u64));
                 let o = r.options.as_mut().unwrap();
                 o.refine = Some(false);
                 o.fallback = Some(false);
