@@ -231,21 +231,19 @@ fn samples_respect_the_one_sided_ranges_they_were_planned_under() {
         let e = &s.planned;
         let mut any = false;
         for v in s.trajectory.fd_velocities() {
-            for j in 0..DOF {
+            for (j, &vj) in v.iter().enumerate() {
                 if e.qd_min[j] >= 0.0 {
                     any = true;
                     assert!(
-                        v[j] >= -deft::validate::ZERO_BOUND_SLACK,
-                        "slot {slot} joint {j}: {}",
-                        v[j]
+                        vj >= -deft::validate::ZERO_BOUND_SLACK,
+                        "slot {slot} joint {j}: {vj}"
                     );
                 }
                 if e.qd_max[j] <= 0.0 {
                     any = true;
                     assert!(
-                        v[j] <= deft::validate::ZERO_BOUND_SLACK,
-                        "slot {slot} joint {j}: {}",
-                        v[j]
+                        vj <= deft::validate::ZERO_BOUND_SLACK,
+                        "slot {slot} joint {j}: {vj}"
                     );
                 }
             }

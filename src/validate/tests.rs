@@ -309,7 +309,7 @@ fn velocities_trip_on_a_slowed_joint_and_on_reverse_motion() {
 fn a_zero_velocity_bound_gets_numeric_slack_only() {
     let r = robot();
     let v = Validator::new(&r);
-    assert!(ZERO_BOUND_SLACK > 0.0 && ZERO_BOUND_SLACK <= 1e-6);
+    const { assert!(ZERO_BOUND_SLACK > 0.0 && ZERO_BOUND_SLACK <= 1e-6) };
     // Joint 3 may only move up (qd_min = 0); the clean trajectory holds it while others move.
     let e = Embodiment::from_failures(
         &[JointFailure::VelocityRange {
