@@ -37,13 +37,16 @@ ORT_LIB = $(shell $(PY) -c "import onnxruntime, glob, os; print(sorted(glob.glob
 # Container tree, Python client, deployment manifests (make runtime-tree / serve-tree / test-ship).
 include deploy/ship.mk
 
+# The tests build the release profile: the runtime tree, `make serve` and the README-commands check use
+# that same build, so a clean clone compiles the dependencies and the crate once, not twice (CI on this
+# 2-core machine: ~8 min for each build of everything).
 test: venv
-	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --release --locked
 	cd models/train && ../../$(PY) -m pytest tests
 	cd eval && ../$(PY) -m pytest tests
 
 test-rust:
-	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --locked
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --release --locked
 
 test-python: venv
 	cd models/train && ../../$(PY) -m pytest tests
