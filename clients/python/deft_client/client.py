@@ -111,6 +111,14 @@ PLANNERS = {
     "cartesian": pb.PLANNER_CARTESIAN,
 }
 
+# PlanOptions.strategy (with planner "auto"); None leaves it unset: the server's default, the cascade.
+STRATEGIES = {
+    None: pb.STRATEGY_UNSPECIFIED,
+    "cascade": pb.STRATEGY_CASCADE,
+    "deft_first": pb.STRATEGY_DEFT_FIRST,
+    "best": pb.STRATEGY_BEST,
+}
+
 
 def joint_failure(f: dict[str, Any]) -> Any:
     """One failure of the problem file (`{"type": "locked", "joint": 3, "angle": -2.0}`, ...)."""
@@ -269,9 +277,11 @@ class PlannerClient:
 
     def plan(self, problem: Any, *, samples: int | None = None, seed: int | None = None,
              planner: str = "auto", fallback: bool = True, refine: bool = True,
+             strategy: str | None = None,
              timeout: float | None = None, retry: RetryPolicy | None = None,
              request_id: str | None = None) -> Any:
-        opts = pb.PlanOptions(fallback=fallback, refine=refine, planner=PLANNERS[planner])
+        opts = pb.PlanOptions(fallback=fallback, refine=refine, planner=PLANNERS[planner],
+                              strategy=STRATEGIES[strategy])
         if samples is not None:
             opts.samples = samples
         if seed is not None:

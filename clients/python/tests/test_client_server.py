@@ -42,7 +42,7 @@ def test_plan_then_validate(server):
     with PlannerClient(server.grpc_addr, timeout=20) as c:
         info = c.model_info()
         assert info.name == "tiny-denoiser" and info.horizon == 16
-        r = c.plan(p, samples=4, seed=11)
+        r = c.plan(p, samples=4, seed=11, strategy="deft_first")
         assert r.status == pb.PLAN_STATUS_FOUND, r.message
         assert r.report.passed and r.seed == 11 and r.samples_tried >= 1
         pts = r.trajectory.points
@@ -66,7 +66,7 @@ def test_invalid_argument_names_the_field_and_is_not_retried(server):
     policy = RetryPolicy(sleep=sleeps.append)
     with PlannerClient(server.grpc_addr, retry=policy) as c:
         with pytest.raises(DeftError) as e:
-            c.plan(problem(START[:6], GOAL))
+            c.plan(problem(START[:6], GOAL), strategy="deft_first")
     err = e.value
     assert err.code == grpc.StatusCode.INVALID_ARGUMENT
     assert err.attempts == 1 and sleeps == []
@@ -111,9 +111,9 @@ class Busy:
         # deft_queue_wait_seconds counts requests the engine took off its queue (not a gauge that
         # may lag an answer already sent).
         taken = metric(self.s.metrics(), "deft_queue_wait_seconds_count")
-        self.a = _in_thread(lambda: self.c.plan(p, samples=self.samples, seed=1, retry=NO_RETRY))
+        self.a = _in_thread(lambda: self.c.plan(p, samples=self.samples, seed=1, retry=NO_RETRY, strategy="deft_first"))
         _wait_for(self.s, lambda m: metric(m, "deft_queue_wait_seconds_count") == taken + 1, "A taken by the engine")
-        self.b = _in_thread(lambda: self.c.plan(p, samples=1, seed=2, retry=NO_RETRY))
+        self.b = _in_thread(lambda: self.c.plan(p, samples=1, seed=2, retry=NO_RETRY, strategy="deft_first"))
         _wait_for(self.s, lambda m: metric(m, "deft_queue_depth") == 1 or "error" in self.b[1], "B in the queue")
         assert "error" not in self.b[1], f"B was not queued: {self.b[1]['error']}"
         assert metric(self.s.metrics(), "deft_queue_wait_seconds_count") == taken + 1, "A finished already"
@@ -142,13 +142,13 @@ def test_a_full_queue_is_retried_with_backoff_until_it_succeeds(slow_server):
         # C without retries: refused at once, with the server's RetryInfo hint.
         t0 = time.monotonic()
         with pytest.raises(DeftError) as e:
-            c.plan(p, samples=1, seed=3, retry=NO_RETRY)
+            c.plan(p, samples=1, seed=3, retry=NO_RETRY, strategy="deft_first")
         assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
         assert time.monotonic() - t0 < 1.0
         assert e.value.retry_delay is not None and e.value.retry_delay > 0
         # C with retries: backs off (growing, jittered waits) until A is done and B left the queue.
         policy = RetryPolicy(max_attempts=400, initial_backoff=0.02, max_backoff=0.25, sleep=sleep)
-        r = c.plan(p, samples=1, seed=3, retry=policy)
+        r = c.plan(p, samples=1, seed=3, retry=policy, strategy="deft_first")
     assert r.status == pb.PLAN_STATUS_FOUND
     assert c.last_attempts >= 2 and len(sleeps) == c.last_attempts - 1
     assert all(0 <= d <= max(0.25, e.value.retry_delay) for d in sleeps), sleeps
@@ -166,7 +166,7 @@ def test_retries_stop_at_the_deadline(slow_server):
     with Busy(s, samples=192) as busy:  # about 3 s of engine time, far beyond the 0.3 s budget
         t0 = time.monotonic()
         with pytest.raises(DeftError) as e:
-            c.plan(p, samples=1, timeout=0.3, retry=policy)
+            c.plan(p, samples=1, timeout=0.3, retry=policy, strategy="deft_first")
         took = time.monotonic() - t0
     # The real cause (the queue stayed full), within the budget, after several tries.
     assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED, e.value
@@ -182,7 +182,7 @@ def test_a_short_deadline_is_deadline_exceeded_and_the_server_drops_the_work(slo
     with PlannerClient(s.grpc_addr) as c:
         t0 = time.monotonic()
         with pytest.raises(DeftError) as e:
-            c.plan(problem(START, GOAL, max_duration=10.0), samples=128, timeout=0.25)
+            c.plan(problem(START, GOAL, max_duration=10.0), samples=128, timeout=0.25, strategy="deft_first")
         took = time.monotonic() - t0
     assert e.value.code == grpc.StatusCode.DEADLINE_EXCEEDED
     assert e.value.attempts == 1, "DEADLINE_EXCEEDED is not retried"
