@@ -14,6 +14,7 @@
 //! - [`diffusion`]: the model card, sampler and continuous-batching engine;
 //! - [`planning`]: what a Plan request runs (the facade `Planner`: DEFT best-of-N, post-processing,
 //!   validation, fallback) and THE timing-selection policy (`planning::select`);
+//! - [`pose`]: a pose as requests carry it (position, unit quaternion), checked once;
 //! - [`telemetry`]: every metric name (engine and service);
 //! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
 
@@ -23,6 +24,7 @@ pub mod diffusion;
 pub mod embodiment;
 pub mod eval;
 pub mod planning;
+pub mod pose;
 pub mod problem;
 pub mod robot;
 pub mod sampling;

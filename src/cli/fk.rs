@@ -1,6 +1,6 @@
 //! `deft fk`: joint angles in, flange and TCP poses out as JSON.
 
-use deft::robot::Pose;
+use deft::robot::MatrixPose;
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
@@ -16,8 +16,8 @@ pub struct Args {
 #[derive(serde::Serialize)]
 struct Output {
     q: deft::Joints,
-    flange: Pose,
-    tcp: Pose,
+    flange: MatrixPose,
+    tcp: MatrixPose,
     manipulability_tcp: f64,
     in_self_collision: bool,
     floor_clearance_m: f64,
@@ -31,8 +31,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let out = Output {
         q,
-        flange: Pose::from(&robot.flange(&q)),
-        tcp: Pose::from(&robot.tcp(&q)),
+        flange: MatrixPose::from(&robot.flange(&q)),
+        tcp: MatrixPose::from(&robot.tcp(&q)),
         manipulability_tcp: robot.manipulability(&q, robot.tcp_link()),
         in_self_collision: robot.in_self_collision(&q),
         floor_clearance_m: robot.floor_clearance(&q).clearance,

@@ -10,18 +10,19 @@ pub struct Frames {
     pub world_from_moving: [Transform; DOF + 1],
 }
 
-/// A pose: position in metres and rotation matrix (world from frame).
+/// A frame's pose as the `fk` command prints it: position in metres and rotation matrix (world from
+/// frame). Requests carry poses as [`crate::pose::Pose`] (unit quaternion).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct Pose {
+pub struct MatrixPose {
     pub position: [f64; 3],
     /// Row-major rotation matrix.
     pub rotation: [[f64; 3]; 3],
 }
 
-impl From<&Transform> for Pose {
+impl From<&Transform> for MatrixPose {
     fn from(t: &Transform) -> Self {
         let r = t.rotation.matrix();
-        Pose {
+        MatrixPose {
             position: [t.translation.x, t.translation.y, t.translation.z],
             rotation: [
                 [r[(0, 0)], r[(0, 1)], r[(0, 2)]],
@@ -184,8 +185,8 @@ mod tests {
     fn fk_matches_reference_values() {
         let r = Robot::panda().unwrap();
         for (q, flange, tcp) in CASES {
-            let f = Pose::from(&r.flange(&q));
-            let t = Pose::from(&r.tcp(&q));
+            let f = MatrixPose::from(&r.flange(&q));
+            let t = MatrixPose::from(&r.tcp(&q));
             assert!(
                 close(f.position, flange, 1e-4),
                 "flange {:?} vs {:?}",

@@ -10,7 +10,7 @@ mod kinematics;
 mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
-pub use kinematics::{Frames, Pose, rotation_vector};
+pub use kinematics::{Frames, MatrixPose, rotation_vector};
 pub use world::{Clearance, CollisionWorld, WorldProbe};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
