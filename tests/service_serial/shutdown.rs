@@ -1,10 +1,8 @@
 //! The `deft serve` binary end to end: SIGTERM during load lets the calls in flight finish, then the
 //! process exits 0; `deft healthcheck` exits 0 only when SERVING. (Spawns the real binary.)
 
-mod service_support;
-
 use deft::service::pb;
-use service_support::*;
+use crate::support::*;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -28,6 +26,7 @@ fn healthcheck(addr: &str) -> i32 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigterm_during_load_finishes_in_flight_calls_and_exits_0() {
+    let _serial = crate::serial();
     let mut child = deft()
         .args([
             "serve",
@@ -156,6 +155,7 @@ async fn sigterm_during_load_finishes_in_flight_calls_and_exits_0() {
 
 #[test]
 fn healthcheck_exits_1_when_nothing_serves_and_2_on_bad_flags() {
+    let _serial = crate::serial();
     // A port nothing listens on (bound, then released).
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -173,6 +173,7 @@ fn healthcheck_exits_1_when_nothing_serves_and_2_on_bad_flags() {
 
 #[test]
 fn serve_refuses_a_missing_model_with_exit_2() {
+    let _serial = crate::serial();
     let out = deft()
         .args([
             "serve",

@@ -5,11 +5,9 @@
 //!
 //! One test in this binary: the metric deltas it asserts are process-wide.
 
-mod service_support;
-
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
-use service_support::*;
+use crate::support::*;
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 use tonic::Code;
@@ -19,6 +17,7 @@ const QUEUE: usize = 8;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn twice_the_queue_capacity_at_once_is_ok_or_resource_exhausted_each_answered_once() {
+    let _serial = crate::serial();
     let robot = robot();
     // Two samples per denoiser call, 20 ms × 10 steps: the burst outlasts its own arrival.
     let (loader, engine, _) = slow_loader(

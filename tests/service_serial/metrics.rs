@@ -1,13 +1,12 @@
 //! `/metrics` on its own port: Prometheus text that parses, with the documented names, and counters
 //! that move when requests are served.
 
-mod service_support;
-
 use deft::service::pb;
-use service_support::*;
+use crate::support::*;
 
 #[tokio::test]
 async fn metrics_parse_and_move_with_traffic() {
+    let _serial = crate::serial();
     let robot = robot();
     let (loader, _) = ort_loader(robot.clone(), 8, 16);
     let server = start(config(), robot, loader).await;
@@ -155,6 +154,7 @@ async fn metrics_parse_and_move_with_traffic() {
 
 #[test]
 fn the_parser_rejects_malformed_text() {
+    let _serial = crate::serial();
     // The check above is only as good as the parser: it must fail on broken exposition.
     for bad in [
         "deft_x 1\n",                                // no TYPE

@@ -2,10 +2,8 @@
 //! ONNX Runtime), over real gRPC with the generated tonic client: health transitions, reflection,
 //! Plan/Validate/GetModelInfo, and a table of malformed requests.
 
-mod service_support;
-
 use deft::service::pb;
-use service_support::*;
+use crate::support::*;
 use std::time::Duration;
 use tonic::Code;
 use tonic_health::pb::health_check_response::ServingStatus;

@@ -2,11 +2,9 @@
 //! (UNAUTHENTICATED otherwise, counted with that code), health and reflection stay open, /metrics
 //! needs a token with `--metrics-require-token`, and the client subcommands send one.
 
-mod service_support;
-
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
-use service_support::*;
+use crate::support::*;
 use std::process::Command;
 use std::time::Duration;
 use tonic::Code;
@@ -54,6 +52,7 @@ async fn get(addr: std::net::SocketAddr, path: &str, auth: Option<&str>) -> (Str
 // Multi-threaded: the test blocks on client subprocesses while the server answers them.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn planner_calls_need_a_token_health_and_reflection_do_not() {
+    let _serial = crate::serial();
     let dir = tempfile::tempdir().unwrap();
     let tokens = dir.path().join("tokens");
     std::fs::write(&tokens, format!("# deft tokens\n{ONE}\n\n{TWO}\n")).unwrap();
@@ -212,6 +211,7 @@ fn tokio_stream_once<T: Send + 'static>(
 
 #[tokio::test]
 async fn a_bad_token_file_stops_the_start_naming_it() {
+    let _serial = crate::serial();
     let dir = tempfile::tempdir().unwrap();
     let tokens = dir.path().join("tokens");
     std::fs::write(&tokens, "# nothing but a comment\n").unwrap();

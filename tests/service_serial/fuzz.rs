@@ -10,14 +10,12 @@
 //!
 //! One test in this binary: the metric deltas it asserts are process-wide.
 
-mod service_support;
-
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use prost::Message;
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use service_support::*;
+use crate::support::*;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tonic::Code;
@@ -527,6 +525,7 @@ fn check(want: &Want, s: &tonic::Status) -> Result<(), String> {
 
 #[tokio::test]
 async fn a_thousand_malformed_requests_are_refused_naming_the_field() {
+    let _serial = crate::serial();
     let robot = robot();
     // The fake denoiser: nothing here reaches it but the final Plan.
     let (loader, engine, _) = slow_loader(

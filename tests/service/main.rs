@@ -1,0 +1,14 @@
+//! The service's integration tests that may run side by side: real servers on 127.0.0.1:0 over real
+//! gRPC. One test binary for all of them (each test binary links the whole crate and tonic's client and
+//! server code: twelve binaries cost CI about three minutes of compiling and linking on two cores).
+//! Tests that compare process-wide metrics exactly live in `tests/service_serial/`.
+
+mod support;
+
+mod ghz_configs;
+mod grpc;
+mod limits;
+mod sigterm_busy;
+mod tls;
+mod trust;
+mod validate_bounds;
