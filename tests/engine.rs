@@ -66,6 +66,7 @@ fn same_answer_alone_and_among_fifteen_others() {
         samples: 3,
         seed: 99,
         steps: None,
+        guide: None,
         first_sample: 0,
         deadline: None,
         span: tracing::Span::none(),
@@ -80,6 +81,7 @@ fn same_answer_alone_and_among_fifteen_others() {
             samples: 1 + i % 4,
             seed: i as u64,
             steps: None,
+            guide: None,
             first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
@@ -120,6 +122,7 @@ fn same_seed_same_trajectory_other_seed_other_trajectory() {
         samples: 2,
         seed,
         steps: None,
+        guide: None,
         first_sample: 0,
         deadline: None,
         span: tracing::Span::none(),
@@ -208,6 +211,7 @@ fn the_active_samples_gauge_is_zero_once_the_reply_arrives() {
                 samples: 3,
                 seed: round,
                 steps: None,
+                guide: None,
                 first_sample: 0,
                 deadline: None,
                 span: tracing::Span::none(),
@@ -241,6 +245,7 @@ fn a_caller_who_leaves_is_dropped_from_the_running_batch() {
             samples: 16,
             seed: 1,
             steps: None,
+            guide: None,
             first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
@@ -295,6 +300,7 @@ fn deadline_answers_deadline_exceeded_and_frees_the_batch() {
             samples: 4,
             seed: 1,
             steps: None,
+            guide: None,
             first_sample: 0,
             deadline: Some(deadline),
             span: tracing::Span::none(),
@@ -330,6 +336,7 @@ fn a_full_queue_is_refused_at_once() {
             samples: 1,
             seed: i,
             steps: None,
+            guide: None,
             first_sample: 0,
             deadline: None,
             span: tracing::Span::none(),
@@ -376,6 +383,7 @@ fn stress_every_request_is_answered_exactly_once() {
                     samples: 1 + (i as usize % 5),
                     seed: t * 100 + i,
                     steps: None,
+                    guide: None,
                     first_sample: 0,
                     deadline,
                     span: tracing::Span::none(),
@@ -434,6 +442,7 @@ fn per_request_steps_match_an_engine_configured_with_them_alone_and_batched() {
         samples: 2,
         seed,
         steps,
+        guide: None,
         first_sample: 0,
         deadline: None,
         span: tracing::Span::none(),
@@ -484,5 +493,82 @@ fn per_request_steps_match_an_engine_configured_with_them_alone_and_batched() {
             Err(EngineError::BadSteps { got, max }) => assert_eq!((got, max), (k, 100)),
             other => panic!("steps {k}: {:?}", other.map(|_| ())),
         }
+    }
+}
+
+/// Pushes joint 1 of every interior waypoint up by `push` rad per step (a stand-in for a collision
+/// cost's gradient: the mechanism under test is where the guide runs, not what it computes).
+#[derive(Debug)]
+struct PushJoint1 {
+    push: f64,
+}
+
+impl deft::diffusion::Guide for PushJoint1 {
+    fn guide(&self, positions: &mut [deft::Joints], _step: usize, _steps: usize) {
+        for q in positions.iter_mut() {
+            q[0] += self.push;
+        }
+    }
+}
+
+#[test]
+fn a_guide_moves_the_interior_before_clamping_alone_and_in_a_batch_alike() {
+    let robot = Robot::panda().unwrap();
+    let engine = ort_engine(&robot, 16);
+    let request = |guide: Option<std::sync::Arc<dyn deft::diffusion::Guide>>, seed| EngineRequest {
+        request: problem(&robot, 0.2),
+        samples: 2,
+        seed,
+        steps: None,
+        guide,
+        first_sample: 0,
+        deadline: None,
+        span: tracing::Span::none(),
+    };
+    let plain = engine.sample_blocking(request(None, 3)).unwrap();
+    let small: std::sync::Arc<dyn deft::diffusion::Guide> =
+        std::sync::Arc::new(PushJoint1 { push: 0.05 });
+    let guided = engine
+        .sample_blocking(request(Some(small.clone()), 3))
+        .unwrap();
+    let (p, g) = (&plain.trajectories[0], &guided.trajectories[0]);
+    let n = p.positions.len();
+    // The interior moved towards +joint 1; the inpainted end points did not.
+    let mean = |t: &deft::Trajectory| {
+        t.positions[1..n - 1].iter().map(|q| q[0]).sum::<f64>() / (n - 2) as f64
+    };
+    assert!(mean(g) > mean(p) + 0.01, "{} vs {}", mean(g), mean(p));
+    assert!((g.positions[0][0] - p.positions[0][0]).abs() < 1e-6);
+    assert!((g.positions[n - 1][0] - p.positions[n - 1][0]).abs() < 1e-6);
+
+    // A huge push is clamped to ξ: the guide runs before the clamp.
+    let huge: std::sync::Arc<dyn deft::diffusion::Guide> =
+        std::sync::Arc::new(PushJoint1 { push: 100.0 });
+    let clamped = engine.sample_blocking(request(Some(huge), 3)).unwrap();
+    let q_max = robot.limits.q_max[0];
+    for q in &clamped.trajectories[0].positions[1..n - 1] {
+        assert!(
+            q[0] <= q_max + 1e-5 && q[0] > q_max - 1e-3,
+            "{} vs {q_max}",
+            q[0]
+        );
+    }
+
+    // Alone or sharing batches with unguided requests: the same guided samples.
+    let others: Vec<_> = (0..6)
+        .map(|i| engine.submit(request(None, 10 + i)).unwrap())
+        .collect();
+    let batched = engine
+        .submit(request(Some(small), 3))
+        .unwrap()
+        .blocking_recv()
+        .unwrap()
+        .unwrap();
+    for o in others {
+        assert!(o.blocking_recv().unwrap().is_ok());
+    }
+    for (a, b) in guided.trajectories.iter().zip(&batched.trajectories) {
+        let d = max_diff(a, b);
+        assert!(d <= 1e-5, "guided alone vs batched differ by {d}");
     }
 }

@@ -217,6 +217,7 @@ fn plan_options(cfg: &Config, seed: u64) -> PlanOptions {
         samples: cfg.samples as usize,
         seed,
         steps: cfg.steps.map(|s| s as usize),
+        guide: None,
         strategy: cfg.strategy,
         refine: true,
         fallback: cfg.fallback,

@@ -74,7 +74,7 @@ impl ClientArgs {
     }
 
     /// A hint for a failed connection: plaintext against a TLS server fails with an HTTP/2 error
-    /// that does not say so.
+    /// that does not say so. [`ClientArgs::connect`]'s errors carry it already.
     pub fn hint(&self) -> &'static str {
         if self.tls() {
             ""
@@ -140,13 +140,19 @@ impl ClientArgs {
     }
 }
 
-/// An error and its sources, `: `-separated (tonic's transport error says only "transport error").
+/// An error and its sources, `: `-separated (tonic's transport error says only "transport error"); a
+/// source whose text repeats its parent's is left out (hyper's "tcp connect error" wraps another).
 pub fn error_chain(e: &dyn std::error::Error) -> String {
     let mut out = e.to_string();
+    let mut last = out.clone();
     let mut source = e.source();
     while let Some(s) = source {
-        out.push_str(": ");
-        out.push_str(&s.to_string());
+        let text = s.to_string();
+        if text != last {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        last = text;
         source = s.source();
     }
     out
@@ -172,4 +178,40 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
         u => return Err(format!("`{s}`: unknown unit `{u}` (ns, us, ms, s, m, h)")),
     };
     Duration::try_from_secs_f64(secs).map_err(|e| format!("`{s}`: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug)]
+    struct E(&'static str, Option<Box<E>>);
+    impl std::fmt::Display for E {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(self.0)
+        }
+    }
+    impl std::error::Error for E {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            self.1.as_deref().map(|e| e as _)
+        }
+    }
+
+    #[test]
+    fn error_chain_skips_a_source_that_repeats_its_parent() {
+        let e = E(
+            "transport error",
+            Some(Box::new(E(
+                "tcp connect error",
+                Some(Box::new(E(
+                    "tcp connect error",
+                    Some(Box::new(E("Connection refused", None))),
+                ))),
+            ))),
+        );
+        assert_eq!(
+            error_chain(&e),
+            "transport error: tcp connect error: Connection refused"
+        );
+    }
 }

@@ -45,7 +45,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 })
             }
             Ok(Err(e)) => {
-                let why = format!("UNREACHABLE: {e:#}{}", args.client.hint());
+                // A failed connect already says the hint; a failed call does not.
+                let text = format!("{e:#}");
+                let hint = args.client.hint();
+                let hint = if text.contains(hint) { "" } else { hint };
+                let why = format!("UNREACHABLE: {text}{hint}");
                 println!("{why}");
                 eprintln!("deft healthcheck: {why}");
                 Ok(ExitCode::from(1))

@@ -105,6 +105,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         deadline: None,
         // The engine runs the sampler's steps (`--steps`).
         steps: None,
+        guide: None,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)

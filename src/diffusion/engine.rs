@@ -10,6 +10,7 @@
 //! one answer (or its caller has gone).
 
 use super::denoiser::{Denoiser, DenoiserError};
+use super::guide::Guide;
 use super::sampler::{BatchBuffers, SampleRequest, SampleState, Sampler, SeededNoise, sample_seed};
 use crate::telemetry;
 use crate::trajectory::Trajectory;
@@ -51,6 +52,9 @@ pub struct EngineRequest {
     /// Denoising steps of these samples (`None`: the sampler's); samples with different steps share
     /// a batch.
     pub steps: Option<usize>,
+    /// Cost guidance of every sample's x̂0 (`None`: unguided; see [`super::guide`]). It runs on the
+    /// engine thread, inside the batch loop.
+    pub guide: Option<Arc<dyn Guide>>,
     pub deadline: Option<Instant>,
     /// The caller's span (usually `tracing::Span::current()`, the gRPC request's): the engine thread
     /// records the request's events in it — `queued` (taken off the queue), `batched` (its first
@@ -151,6 +155,7 @@ pub struct EngineStats {
 ///     samples: 3,
 ///     seed,
 ///     steps: None,
+///     guide: None,
 ///     first_sample: 0,
 ///     deadline: None,
 ///     span: tracing::Span::none(),
@@ -416,7 +421,7 @@ impl Worker {
                 let global = (job.job.req.first_sample + index) as u64;
                 let noise = Box::new(SeededNoise::new(sample_seed(job.job.req.seed, global)));
                 let request = &job.job.req.request;
-                let state = match job.job.req.steps {
+                let mut state = match job.job.req.steps {
                     // `submit` checked the steps; a failure here falls back to the sampler's.
                     Some(k) => match self.sampler.start_with_steps(request, noise, k) {
                         Ok(s) => s,
@@ -427,6 +432,7 @@ impl Worker {
                     },
                     None => self.sampler.start(request, noise),
                 };
+                state.set_guide(job.job.req.guide.clone());
                 self.active.push(ActiveSample {
                     job: id,
                     index,

@@ -5,7 +5,7 @@
 //! for t in timesteps (descending):
 //!     x  <- clamp(inpaint(x))                      waypoint 0 <- (q_s, 0), waypoint T−1 <- (q_g, 0)
 //!     x̂0 <- denoiser(x, t, ξ, τ)
-//!     x̂0 <- inpaint(clamp(x̂0))
+//!     x̂0 <- inpaint(clamp(guide(x̂0)))            guide: optional, per sample (super::guide)
 //!     x  <- step(x, x̂0, t -> t − stride)
 //! return x̂0 of the last step
 //! ```
@@ -16,6 +16,7 @@
 
 use super::card::ModelCard;
 use super::denoiser::{Denoiser, DenoiserBatch, DenoiserError};
+use super::guide::Guide;
 use super::schedule::{Schedule, ScheduleError, Scheduler, inference_stride, inference_timesteps};
 use crate::embodiment::{Embodiment, Normalization, XI_LEN};
 use crate::problem::Task;
@@ -187,6 +188,8 @@ impl Sampler {
             stride,
             noise,
             scratch: Vec::new(),
+            guide: None,
+            guide_scratch: Vec::new(),
         }
     }
 
@@ -228,9 +231,13 @@ impl Sampler {
         Ok(())
     }
 
-    /// Take the model's x̂0 for one state: clamp, inpaint, scheduler step, next timestep.
+    /// Take the model's x̂0 for one state: guide (if the state has a guide), clamp, inpaint, scheduler
+    /// step, next timestep.
     pub fn advance(&self, s: &mut SampleState, model_x0: &[f32]) {
         s.x0_hat.copy_from_slice(model_x0);
+        if let Some(guide) = s.guide.clone() {
+            self.apply_guide(s, guide.as_ref());
+        }
         clamp(&mut s.x0_hat, &s.lo, &s.hi, self.channels);
         inpaint(
             &mut s.x0_hat,
@@ -250,6 +257,30 @@ impl Sampler {
         self.schedule
             .step(self.scheduler, &mut s.x, &s.x0_hat, t, t - s.stride, noise);
         s.step += 1;
+    }
+
+    /// Hand x̂0's positions (denormalised) to `guide` and write the interior waypoints back.
+    fn apply_guide(&self, s: &mut SampleState, guide: &dyn Guide) {
+        let (c, n) = (self.channels, &self.normalization);
+        s.guide_scratch.clear();
+        s.guide_scratch.extend(
+            s.x0_hat
+                .chunks_exact(c)
+                .map(|row| std::array::from_fn(|j| n.position_inv(j, f64::from(row[j])))),
+        );
+        guide.guide(&mut s.guide_scratch, s.step, s.timesteps.len());
+        let interior = 1..self.horizon.saturating_sub(1);
+        for (row, q) in s
+            .x0_hat
+            .chunks_exact_mut(c)
+            .zip(&s.guide_scratch)
+            .skip(interior.start)
+            .take(interior.len())
+        {
+            for j in 0..DOF {
+                row[j] = n.position(j, q[j]) as f32;
+            }
+        }
     }
 
     /// Whether the state has been through every step.
@@ -335,9 +366,16 @@ pub struct SampleState {
     stride: i64,
     noise: Box<dyn NoiseSource>,
     scratch: Vec<f32>,
+    guide: Option<Arc<dyn Guide>>,
+    guide_scratch: Vec<Joints>,
 }
 
 impl SampleState {
+    /// Guide this sample's x̂0 at every remaining step (`None`: unguided, the default).
+    pub fn set_guide(&mut self, guide: Option<Arc<dyn Guide>>) {
+        self.guide = guide;
+    }
+
     fn inpaint_x(&mut self, horizon: usize, channels: usize) {
         inpaint(&mut self.x, &self.start, &self.goal, horizon, channels);
     }

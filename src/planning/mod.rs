@@ -12,10 +12,12 @@
 //!   classical baseline.
 //! - [`strategy`]: how a `PLANNER_AUTO` request combines the planners ([`Strategy`]: cascade, DEFT
 //!   first, best) and what each run produced ([`Attempt`]).
+//! - [`guide`]: [`guide::WorldGuide`], cost guidance of DEFT's samples away from the collision world.
 //! - [`baseline`]: the EVALUATION.md §6 baseline (the classical planner for the task, minimum-jerk
 //!   timing), also the training-data generator's planner.
 
 pub mod baseline;
+pub mod guide;
 mod planner;
 pub mod postprocess;
 pub mod refine;

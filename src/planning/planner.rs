@@ -9,7 +9,7 @@ use crate::classical::cartesian::{self, CartesianConfig};
 use crate::classical::rrt_connect::{self, RrtConfig};
 use crate::classical::{ClassicalError, ClassicalPlanner, Endpoint};
 use crate::diffusion::sampler::SampleRequest;
-use crate::diffusion::{Engine, EngineError, EngineRequest};
+use crate::diffusion::{Engine, EngineError, EngineRequest, Guide};
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
@@ -80,13 +80,16 @@ impl std::fmt::Display for PlannedBy {
 }
 
 /// Per-request options.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct PlanOptions {
     /// DEFT samples drawn (best-of-N; adaptive strategies draw [`FIRST_ROUND`] first).
     pub samples: usize,
     pub seed: u64,
     /// Denoising steps of the DEFT samples (`None`: the engine's).
     pub steps: Option<usize>,
+    /// Cost guidance of the DEFT samples' x̂0 at every step (`None`: unguided); see
+    /// [`crate::diffusion::guide`] and [`super::guide::WorldGuide`].
+    pub guide: Option<Arc<dyn Guide>>,
     /// How a [`PlannerChoice::Auto`] request combines the planners.
     pub strategy: Strategy,
     /// Refine constrained samples onto the task geometry.
@@ -103,6 +106,7 @@ impl Default for PlanOptions {
             samples: 8,
             seed: 0,
             steps: None,
+            guide: None,
             strategy: Strategy::Cascade,
             refine: true,
             fallback: true,
@@ -260,7 +264,7 @@ impl Planner {
         let mut outcome = match (opts.planner, opts.strategy) {
             (PlannerChoice::Auto, Strategy::Cascade) => self.plan_cascade(problem, &opts).await?,
             (PlannerChoice::Auto, Strategy::Best) => self.plan_best(problem, &opts).await?,
-            _ => self.plan_deft_first(problem, opts).await?,
+            _ => self.plan_deft_first(problem, &opts).await?,
         };
         if opts.planner == PlannerChoice::Auto {
             outcome.strategy = Some(opts.strategy);
@@ -273,7 +277,7 @@ impl Planner {
     async fn plan_deft_first(
         &self,
         problem: Problem,
-        opts: PlanOptions,
+        opts: &PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         // `None`: DEFT.
         let classical = match opts.planner {
@@ -285,7 +289,7 @@ impl Planner {
             PlannerChoice::Cartesian => Some(ClassicalPlanner::Cartesian),
         };
         let mut outcome = match classical {
-            None => self.plan_deft(&problem, &opts, false).await?,
+            None => self.plan_deft(&problem, opts, false).await?,
             Some(c) => self.timed_classical(problem, c, opts).await?,
         };
         if !outcome.found && opts.fallback && classical.is_none() {
@@ -305,7 +309,7 @@ impl Planner {
         opts: &PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let task_planner = ClassicalPlanner::for_task(problem.task);
-        let classical = self.timed_classical(problem, task_planner, *opts).await?;
+        let classical = self.timed_classical(problem, task_planner, opts).await?;
         if classical.found || self.engine.is_none() {
             return Ok(classical);
         }
@@ -332,8 +336,8 @@ impl Planner {
             }
         };
         let (first, second, deft) = tokio::join!(
-            self.timed_classical(problem, task_planner, *opts),
-            self.timed_classical(problem, other, *opts),
+            self.timed_classical(problem, task_planner, opts),
+            self.timed_classical(problem, other, opts),
             deft
         );
         let mut rest = vec![second?];
@@ -348,10 +352,10 @@ impl Planner {
         &self,
         problem: Problem,
         planner: ClassicalPlanner,
-        opts: PlanOptions,
+        opts: &PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let started = Instant::now();
-        let mut o = self.run_classical(problem, planner, opts).await?;
+        let mut o = self.run_classical(problem, planner, opts.clone()).await?;
         o.timings.fallback = started.elapsed();
         o.attempts = vec![Attempt::of(&o, o.timings.fallback)];
         Ok(o)
@@ -418,6 +422,7 @@ impl Planner {
             samples,
             seed,
             steps: opts.steps,
+            guide: opts.guide.clone(),
             first_sample,
             deadline: opts.deadline,
             span: tracing::Span::current(),

@@ -95,6 +95,7 @@ impl Backend {
                     samples,
                     seed,
                     steps,
+                    guide: None,
                     strategy,
                     refine,
                     fallback,

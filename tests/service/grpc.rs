@@ -2,8 +2,8 @@
 //! ONNX Runtime), over real gRPC with the generated tonic client: health transitions, reflection,
 //! Plan/Validate/GetModelInfo, and a table of malformed requests.
 
-use deft::service::pb;
 use crate::support::*;
+use deft::service::pb;
 use std::time::Duration;
 use tonic::Code;
 use tonic_health::pb::health_check_response::ServingStatus;

@@ -1,9 +1,9 @@
 //! Back-pressure and deadlines through the real server, with a slow fake denoiser so that the timing
 //! is controlled (the mechanism under test is the service and the engine, not the model).
 
+use crate::support::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
-use crate::support::*;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use tonic::Code;

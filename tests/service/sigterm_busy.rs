@@ -3,9 +3,9 @@
 //! process alive past `--drain-seconds` (plus a small margin); the exit status is 0, as after any
 //! drain. (Spawns the real binary with the tiny fixture model: needs ONNX Runtime.)
 
+use crate::support::*;
 use deft::service::pb;
 use deft::{Robot, Trajectory};
-use crate::support::*;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

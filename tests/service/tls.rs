@@ -288,6 +288,13 @@ async fn healthcheck_says_why_it_cannot_reach_a_tls_server() {
     assert_ne!(code, Some(0), "{text}");
     assert!(text.contains("UNREACHABLE"), "{text}");
     assert!(text.contains("--tls-ca"), "no hint at TLS: {text}");
+    // Once per line (stdout and stderr each say it).
+    for line in text.lines() {
+        assert!(
+            line.matches("--tls-ca").count() <= 1,
+            "hint repeated: {line}"
+        );
+    }
     // A CA file that is not PEM: named.
     let dir = tempfile::tempdir().unwrap();
     let garbage = dir.path().join("garbage-ca.pem");

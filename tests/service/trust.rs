@@ -3,13 +3,13 @@
 //! overflow the trailer, start and goal are checked before any planner, PLANNER_DEFT is the model
 //! only, and health follows the engine.
 
+use crate::support::*;
 use deft::diffusion::{
     Denoiser, DenoiserBatch, DenoiserError, Engine, EngineConfig, ModelCard, Sampler,
 };
 use deft::service::pb;
 use deft::service::{LoadError, Loaded, Loader};
 use deft::{Joints, Robot};
-use crate::support::*;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};

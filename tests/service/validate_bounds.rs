@@ -3,12 +3,12 @@
 //! the sweep stops at the deadline and when the caller leaves, and concurrent Validate work is bounded
 //! (RESOURCE_EXHAUSTED with RetryInfo beyond it). A fake denoiser: no ONNX Runtime needed.
 
+use crate::support::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use deft::service::pb::planner_client::PlannerClient;
 use deft::service::{RunningServer, ServeConfig};
 use deft::{Robot, Trajectory};
-use crate::support::*;
 use std::time::{Duration, Instant};
 use tonic::Code;
 use tonic::transport::Channel;

@@ -2,9 +2,9 @@
 //! (UNAUTHENTICATED otherwise, counted with that code), health and reflection stay open, /metrics
 //! needs a token with `--metrics-require-token`, and the client subcommands send one.
 
+use crate::support::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
-use crate::support::*;
 use std::process::Command;
 use std::time::Duration;
 use tonic::Code;

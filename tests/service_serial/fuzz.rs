@@ -10,12 +10,12 @@
 //!
 //! One test in this binary: the metric deltas it asserts are process-wide.
 
+use crate::support::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use prost::Message;
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use crate::support::*;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tonic::Code;

@@ -18,5 +18,7 @@ use std::sync::{Mutex, MutexGuard};
 /// it leaves it poisoned; the next one still runs (the failure is already reported).
 pub fn serial() -> MutexGuard<'static, ()> {
     static SERIAL: Mutex<()> = Mutex::new(());
-    SERIAL.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    SERIAL
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }

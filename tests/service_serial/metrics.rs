@@ -1,8 +1,8 @@
 //! `/metrics` on its own port: Prometheus text that parses, with the documented names, and counters
 //! that move when requests are served.
 
-use deft::service::pb;
 use crate::support::*;
+use deft::service::pb;
 
 #[tokio::test]
 async fn metrics_parse_and_move_with_traffic() {

@@ -5,9 +5,9 @@
 //!
 //! One test in this binary: the metric deltas it asserts are process-wide.
 
+use crate::support::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
-use crate::support::*;
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 use tonic::Code;

@@ -1,8 +1,8 @@
 //! The `deft serve` binary end to end: SIGTERM during load lets the calls in flight finish, then the
 //! process exits 0; `deft healthcheck` exits 0 only when SERVING. (Spawns the real binary.)
 
-use deft::service::pb;
 use crate::support::*;
+use deft::service::pb;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

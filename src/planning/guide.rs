@@ -1,0 +1,158 @@
+//! [`WorldGuide`]: cost guidance of DEFT's samples by the collision world (the arm's own links, the
+//! floor, and whatever else the world holds), the planning layer's [`Guide`].
+//!
+//! The cost of a waypoint `q` is `Σ max(0, margin − d(q))²` over the world's worst distances at `q`
+//! ([`Clearance`]: the closest checked link pair, the lowest floor-checked sphere, ...). Each step moves
+//! every interior waypoint by `−scale · ∇cost` (central differences over the seven joints; a waypoint
+//! already `margin` clear of everything costs one clearance query and does not move), each joint by at
+//! most `max_step`. Smooth where the worst contact does not change, which is enough for a push away
+//! from a contact; the validator still decides.
+
+use crate::diffusion::Guide;
+use crate::robot::{Clearance, CollisionWorld, DOF, Joints, Robot};
+use std::sync::Arc;
+
+/// Central-difference step of the gradient, rad.
+const GRADIENT_STEP: f64 = 1e-4;
+
+/// Guidance away from everything in the collision world (see the module documentation).
+#[derive(Debug, Clone)]
+pub struct WorldGuide {
+    robot: Arc<Robot>,
+    /// Distance (m) under which a contact costs.
+    pub margin: f64,
+    /// Gradient step scale (rad per unit of the cost's gradient, m²/rad).
+    pub scale: f64,
+    /// Largest move of one joint of one waypoint per step, rad.
+    pub max_step: f64,
+}
+
+impl WorldGuide {
+    /// Default margin: 1 cm (the closest checked pair at the ready pose is 15 mm apart; a wider
+    /// margin would push valid waypoints).
+    pub const DEFAULT_MARGIN: f64 = 0.01;
+    /// Default scale.
+    pub const DEFAULT_SCALE: f64 = 20.0;
+    /// Default largest move per joint and step.
+    pub const DEFAULT_MAX_STEP: f64 = 0.05;
+
+    /// A guide with the default margin, scale and step limit.
+    pub fn new(robot: Arc<Robot>) -> Self {
+        WorldGuide {
+            robot,
+            margin: Self::DEFAULT_MARGIN,
+            scale: Self::DEFAULT_SCALE,
+            max_step: Self::DEFAULT_MAX_STEP,
+        }
+    }
+
+    /// The guide's cost at `q` (0 when everything is at least `margin` away).
+    pub fn cost(&self, q: &Joints) -> f64 {
+        self.cost_in(&CollisionWorld::new(&self.robot), q)
+    }
+
+    fn cost_in(&self, world: &CollisionWorld<'_>, q: &Joints) -> f64 {
+        distances(&world.clearance(q))
+            .map(|d| (self.margin - d).max(0.0).powi(2))
+            .sum()
+    }
+
+    /// The move of one waypoint: `−scale · ∇cost`, clipped per joint (zero where the cost is zero).
+    pub fn step_of(&self, q: &Joints) -> Joints {
+        let world = CollisionWorld::new(&self.robot);
+        let mut step = [0.0; DOF];
+        if self.cost_in(&world, q) == 0.0 {
+            return step;
+        }
+        for (j, s) in step.iter_mut().enumerate() {
+            let (mut lo, mut hi) = (*q, *q);
+            lo[j] -= GRADIENT_STEP;
+            hi[j] += GRADIENT_STEP;
+            let g = (self.cost_in(&world, &hi) - self.cost_in(&world, &lo)) / (2.0 * GRADIENT_STEP);
+            *s = (-self.scale * g).clamp(-self.max_step, self.max_step);
+        }
+        step
+    }
+}
+
+/// The worst distances of a clearance that guidance pushes up.
+fn distances(c: &Clearance) -> impl Iterator<Item = f64> + '_ {
+    c.self_contact
+        .map(|s| s.distance)
+        .into_iter()
+        .chain(std::iter::once(c.floor.clearance).filter(|d| d.is_finite()))
+}
+
+impl Guide for WorldGuide {
+    fn guide(&self, positions: &mut [Joints], _step: usize, _steps: usize) {
+        let n = positions.len();
+        for q in positions.iter_mut().take(n.saturating_sub(1)).skip(1) {
+            let s = self.step_of(q);
+            for j in 0..DOF {
+                q[j] += s[j];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::READY;
+
+    fn robot() -> Arc<Robot> {
+        Arc::new(Robot::panda().unwrap())
+    }
+
+    /// A configuration with the hand below the floor: shoulder and elbow folded down.
+    fn below_floor(r: &Robot) -> Joints {
+        let mut q = READY;
+        // Search joint 2 (shoulder) forward until the floor clearance is a few cm negative.
+        for k in 0..200 {
+            q[1] = READY[1] + 0.01 * k as f64;
+            let c = CollisionWorld::new(r).floor_clearance(&q).clearance;
+            if c < -0.01 {
+                return q;
+            }
+        }
+        panic!("no configuration below the floor found");
+    }
+
+    #[test]
+    fn a_clear_waypoint_does_not_move() {
+        let g = WorldGuide::new(robot());
+        assert_eq!(g.cost(&READY), 0.0);
+        assert_eq!(g.step_of(&READY), [0.0; DOF]);
+    }
+
+    #[test]
+    fn guidance_lifts_a_waypoint_out_of_the_floor() {
+        let r = robot();
+        let g = WorldGuide::new(r.clone());
+        let q0 = below_floor(&r);
+        let c0 = g.cost(&q0);
+        assert!(c0 > 0.0);
+        let mut path = vec![READY, q0, READY];
+        for step in 0..40 {
+            g.guide(&mut path, step, 40);
+        }
+        // The end points are left alone; the interior waypoint came up.
+        assert_eq!(path[0], READY);
+        assert_eq!(path[2], READY);
+        let c1 = g.cost(&path[1]);
+        assert!(c1 < 0.25 * c0, "cost {c0} -> {c1}");
+        let before = CollisionWorld::new(&r).floor_clearance(&q0).clearance;
+        let after = CollisionWorld::new(&r).floor_clearance(&path[1]).clearance;
+        assert!(after > before, "floor clearance {before} -> {after}");
+    }
+
+    #[test]
+    fn each_joint_moves_at_most_max_step() {
+        let r = robot();
+        let mut g = WorldGuide::new(r.clone());
+        g.scale = 1e6;
+        let s = g.step_of(&below_floor(&r));
+        assert!(s.iter().all(|x| x.abs() <= g.max_step + 1e-15), "{s:?}");
+        assert!(s.iter().any(|x| x.abs() > 0.0));
+    }
+}
