@@ -7,6 +7,8 @@
 //! - [`presets`]: named failure conditions (the paper's Table II and more);
 //! - [`ood`]: the ID/OOD classifier (the same computation as `eval/deft_report/ood.py`);
 //! - [`train_xi`]: the training ξ shipped beside the model card, which ID/OOD is fitted on;
+//! - [`scene_families`]: seeded procedural scenes (table, shelf, bins, cage, wall) for the scene
+//!   benchmark, as `deft.v1.Scene` JSON;
 //! - [`trial`]: the results line and the loader's rules;
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
@@ -14,6 +16,7 @@ pub mod draw;
 pub mod ood;
 pub mod presets;
 pub mod runner;
+pub mod scene_families;
 pub mod train_xi;
 pub mod trial;
 
