@@ -1,4 +1,5 @@
-//! Self-collision and floor checks on the sphere model, with a bounding-sphere first pass.
+//! Self-collision on the tuned sphere model and the floor check on the covering model (environment
+//! spheres + robot padding), each with a bounding-sphere first pass.
 
 use super::{Frames, Joints, Robot, Transform};
 use nalgebra::Point3;
@@ -21,7 +22,8 @@ pub struct Contact {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FloorContact {
     pub link: usize,
-    /// Height of the lowest sphere surface above the floor, m; negative below it.
+    /// Height above the floor of the lowest environment sphere surface (radius + robot padding), m;
+    /// negative below it.
     pub clearance: f64,
 }
 
@@ -117,22 +119,24 @@ impl Robot {
         self.closest_pair(q, false)
     }
 
-    /// The lowest sphere surface of the floor-checked links.
+    /// The lowest environment sphere surface (covering model + robot padding) of the floor-checked
+    /// links: a lower bound of the real surface's height above the floor, less the padding.
     pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
         let frames = self.frames(q);
         let mut worst = FloorContact {
             link: 0,
             clearance: f64::INFINITY,
         };
+        let pad = self.robot_padding;
         for &l in &self.floor_links {
             let link = &self.links[l];
             let pose = self.link_pose(&frames, l);
-            let b = pose * link.bounding.center;
-            if b.z - link.bounding.radius - self.floor_z >= worst.clearance {
+            let b = pose * link.environment_bounding.center;
+            if b.z - link.environment_bounding.radius - pad - self.floor_z >= worst.clearance {
                 continue;
             }
-            for s in &link.spheres {
-                let z = (pose * s.center).z - s.radius - self.floor_z;
+            for s in &link.environment_spheres {
+                let z = (pose * s.center).z - s.radius - pad - self.floor_z;
                 if z < worst.clearance {
                     worst = FloorContact {
                         link: l,

@@ -1,16 +1,28 @@
 //! The robot model: loaded from `models/panda.urdf` (kinematic chain, position and velocity limits,
-//! collision spheres) and `models/panda.robot.json` (what URDF has no field for: acceleration and jerk
-//! limits, the checked self-collision pairs, the floor links, the TCP frame).
+//! the tuned self-collision spheres) and `models/panda.robot.json` (what URDF has no field for:
+//! acceleration and jerk limits, the checked self-collision pairs, the floor links, the TCP frame, and
+//! the covering sphere model for environment checks).
+//!
+//! Two sphere models per link: [`Link::spheres`], the tuned self-collision spheres of PANDA.md (fast,
+//! not an enclosure: the real surface sticks out of them by up to 26 mm), and
+//! [`Link::environment_spheres`], the covering model (`panda-covering-v1`: the tuned spheres inflated by
+//! `scripts/fit_environment_spheres.py` until every point of the real surface, sampled in
+//! `models/panda.surface-points.json`, is inside), which the floor check (and the scene checks) use,
+//! grown by the robot padding ([`Robot::robot_padding`]).
 //!
 //! Nothing about the robot is hard-coded outside those two files: [`Robot::panda`] parses copies of them
 //! embedded in the binary, [`Robot::from_files`] parses them from disk.
 
 mod collision;
 mod kinematics;
+mod surface;
 mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
+pub use surface::{
+    LinkSurface, PANDA_SURFACE_POINTS_FILE, SurfaceClearance, SurfaceError, SurfacePoints,
+};
 pub use world::{Clearance, CollisionWorld, WorldProbe};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
@@ -65,7 +77,14 @@ pub enum RobotError {
     UnknownLink(String),
     #[error("joint `{joint}`: {reason}")]
     Joint { joint: String, reason: String },
+    #[error("environment model: link `{link}`: {reason}")]
+    Environment { link: String, reason: String },
+    #[error("robot padding {padding} m: must be a finite number in [0, {max}] m")]
+    Padding { padding: f64, max: f64 },
 }
+
+/// The largest robot padding accepted, m: beyond it the arm could not move near anything.
+pub const MAX_ROBOT_PADDING: f64 = 0.1;
 
 /// The robot's nominal limits, per joint, in rad, rad/s, rad/s², rad/s³.
 #[derive(Debug, Clone, PartialEq)]
@@ -92,9 +111,15 @@ pub struct Link {
     pub moving_frame: usize,
     /// `moving_from_link`: the fixed transform from the moving frame to this link.
     pub moving_from_link: Transform,
+    /// The tuned self-collision spheres (PANDA.md).
     pub spheres: Vec<Sphere>,
     /// A sphere enclosing all of `spheres` (radius 0 when the link has none).
     pub bounding: Sphere,
+    /// The covering model's spheres: every point of the link's real surface lies inside one of them
+    /// (without the robot padding, which the checks add).
+    pub environment_spheres: Vec<Sphere>,
+    /// A sphere enclosing all of `environment_spheres` (radius 0 when the link has none).
+    pub environment_bounding: Sphere,
 }
 
 #[derive(Debug, Clone)]
@@ -116,6 +141,16 @@ struct Extras {
     jerk_limits: Vec<f64>,
     floor: FloorSpec,
     self_collision_pairs: Vec<(String, String)>,
+    environment: EnvironmentSpec,
+}
+
+/// The covering model's section of the extras (`scripts/fit_environment_spheres.py` writes it; its
+/// other keys are records of the fit).
+#[derive(Debug, Deserialize)]
+struct EnvironmentSpec {
+    model: String,
+    /// Per link: `[x, y, z, r]` in the link frame, m.
+    spheres: HashMap<String, Vec<[f64; 4]>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -134,11 +169,18 @@ pub struct Robot {
     pub links: Vec<Link>,
     /// Checked self-collision pairs, as indices into `links`.
     pub collision_pairs: Vec<(usize, usize)>,
-    /// Links whose spheres must stay above the floor.
+    /// Links whose environment spheres must stay above the floor.
     pub floor_links: Vec<usize>,
     pub floor_z: f64,
+    /// The covering model's name (`panda-covering-v1`), reported by the validator.
+    pub environment_model: String,
+    /// Metres added to every environment sphere's radius in the environment checks (floor, scene):
+    /// 0 for a loaded robot, set with [`Robot::with_robot_padding`].
+    robot_padding: f64,
     /// Start of each link's spheres in the checker's flat sphere buffer.
     sphere_offsets: Vec<usize>,
+    /// Start of each link's environment spheres in the checker's flat buffer of those.
+    environment_offsets: Vec<usize>,
     flange: usize,
     tcp: usize,
 }
@@ -213,12 +255,37 @@ impl Robot {
                     });
                 }
             }
+            let environment_spheres: Vec<Sphere> = extras
+                .environment
+                .spheres
+                .get(name)
+                .map(|v| {
+                    v.iter()
+                        .map(|&[x, y, z, radius]| Sphere {
+                            center: Point3::new(x, y, z),
+                            radius,
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            if let Some(s) = environment_spheres.iter().find(|s| {
+                !(s.radius > 0.0
+                    && s.radius.is_finite()
+                    && s.center.coords.iter().all(|c| c.is_finite()))
+            }) {
+                return Err(RobotError::Environment {
+                    link: name.to_string(),
+                    reason: format!("sphere {s:?} needs a finite centre and a radius > 0"),
+                });
+            }
             links.push(Link {
                 name: name.to_string(),
                 moving_frame: frame,
                 moving_from_link: offset,
                 bounding: bounding_sphere(&spheres),
                 spheres,
+                environment_bounding: bounding_sphere(&environment_spheres),
+                environment_spheres,
             });
             let kids = children.get(name).cloned().unwrap_or_default();
             let revolute: Vec<_> = kids
@@ -317,6 +384,18 @@ impl Robot {
             .iter()
             .map(|l| find(l))
             .collect::<Result<Vec<_>, _>>()?;
+        if let Some(l) = extras.environment.spheres.keys().find(|l| find(l).is_err()) {
+            return Err(RobotError::UnknownLink(l.clone()));
+        }
+        if let Some(&l) = floor_links
+            .iter()
+            .find(|&&l| links[l].environment_spheres.is_empty())
+        {
+            return Err(RobotError::Environment {
+                link: links[l].name.clone(),
+                reason: "a floor link needs environment spheres".into(),
+            });
+        }
         let limits = NominalLimits {
             q_min: to_joints(&q_min, "q_min")?,
             q_max: to_joints(&q_max, "q_max")?,
@@ -330,9 +409,17 @@ impl Robot {
             sphere_offsets.push(total);
             total += l.spheres.len();
         }
-        if total > collision::MAX_SPHERES || links.len() > collision::MAX_LINKS {
+        let mut environment_offsets = Vec::with_capacity(links.len());
+        let mut environment_total = 0;
+        for l in &links {
+            environment_offsets.push(environment_total);
+            environment_total += l.environment_spheres.len();
+        }
+        if total.max(environment_total) > collision::MAX_SPHERES
+            || links.len() > collision::MAX_LINKS
+        {
             return Err(RobotError::Urdf(format!(
-                "{total} collision spheres on {} links: the checker holds at most {} spheres on {} links",
+                "{total} collision and {environment_total} environment spheres on {} links: the checker holds at most {} spheres on {} links",
                 links.len(),
                 collision::MAX_SPHERES,
                 collision::MAX_LINKS
@@ -340,6 +427,9 @@ impl Robot {
         }
         Ok(Robot {
             sphere_offsets,
+            environment_offsets,
+            environment_model: extras.environment.model,
+            robot_padding: 0.0,
             name: model.name,
             joint_names,
             limits,
@@ -361,6 +451,34 @@ impl Robot {
     /// Total number of collision spheres.
     pub fn sphere_count(&self) -> usize {
         self.links.iter().map(|l| l.spheres.len()).sum()
+    }
+
+    /// The covering model's spheres of `link` (link frame, radius without the padding): the spheres
+    /// the floor check uses, and the ones to check scene objects against (each radius grown by
+    /// [`Robot::robot_padding`]; [`crate::robot::WorldProbe::environment_spheres`] gives them in the
+    /// world frame with the padding added).
+    pub fn environment_spheres(&self, link: usize) -> &[Sphere] {
+        &self.links[link].environment_spheres
+    }
+
+    /// The metres every environment sphere grows by in the environment checks.
+    pub fn robot_padding(&self) -> f64 {
+        self.robot_padding
+    }
+
+    /// This robot with `padding` metres on every environment sphere (floor and scene checks;
+    /// self-collision is unchanged), refused outside [0, [`MAX_ROBOT_PADDING`]].
+    pub fn with_robot_padding(&self, padding: f64) -> Result<Robot, RobotError> {
+        if !(padding.is_finite() && (0.0..=MAX_ROBOT_PADDING).contains(&padding)) {
+            return Err(RobotError::Padding {
+                padding,
+                max: MAX_ROBOT_PADDING,
+            });
+        }
+        Ok(Robot {
+            robot_padding: padding,
+            ..self.clone()
+        })
     }
 
     /// Whether q lies inside the nominal position limits (with `tol` rad of slack).
@@ -406,6 +524,34 @@ mod tests {
         assert_eq!(r.limits.qd_max[4], 2.61);
         assert_eq!(r.limits.qdd_max[1], 7.5);
         assert_eq!(r.floor_links.len(), 9);
+        assert_eq!(r.environment_model, "panda-covering-v1");
+        let environment: usize = (0..r.links.len())
+            .map(|l| r.environment_spheres(l).len())
+            .sum();
+        assert_eq!(environment, 55);
+        assert_eq!(r.robot_padding(), 0.0);
+    }
+
+    #[test]
+    fn padding_is_checked_and_grows_the_floor_check_only() {
+        let r = Robot::panda().unwrap();
+        let p = r.with_robot_padding(0.02).unwrap();
+        assert_eq!(p.robot_padding(), 0.02);
+        let (a, b) = (r.floor_clearance(&READY), p.floor_clearance(&READY));
+        assert!(
+            (a.clearance - b.clearance - 0.02).abs() < 1e-12,
+            "{a:?} {b:?}"
+        );
+        assert_eq!(
+            r.closest_self_contact(&READY),
+            p.closest_self_contact(&READY)
+        );
+        for bad in [-0.001, 0.2, f64::NAN] {
+            assert!(matches!(
+                r.with_robot_padding(bad),
+                Err(RobotError::Padding { max, .. }) if max == MAX_ROBOT_PADDING
+            ));
+        }
     }
 
     #[test]
@@ -416,6 +562,10 @@ mod tests {
                 assert!(
                     (s.center - l.bounding.center).norm() + s.radius <= l.bounding.radius + 1e-12
                 );
+            }
+            for s in &l.environment_spheres {
+                let b = &l.environment_bounding;
+                assert!((s.center - b.center).norm() + s.radius <= b.radius + 1e-12);
             }
         }
     }

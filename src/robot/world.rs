@@ -10,7 +10,9 @@
 //! bound, which is what the validator's sweep over a whole trajectory needs.
 
 use super::collision::{MAX_LINKS, MAX_SPHERES};
-use super::{Contact, FloorContact, Frames, Joints, Robot, Transform, interpolation_steps, lerp};
+use super::{
+    Contact, FloorContact, Frames, Joints, Robot, Sphere, Transform, interpolation_steps, lerp,
+};
 use nalgebra::Point3;
 
 /// What a configuration is checked against: the robot's own links and the floor.
@@ -24,8 +26,8 @@ pub struct CollisionWorld<'r> {
 pub struct Clearance {
     /// The closest checked link pair (negative distance: overlap); `None` when no pair has spheres.
     pub self_contact: Option<Contact>,
-    /// The lowest sphere surface of the floor-checked links (`clearance` infinite when there are
-    /// none).
+    /// The lowest environment sphere surface (covering model + robot padding) of the floor-checked
+    /// links (`clearance` infinite when there are none).
     pub floor: FloorContact,
 }
 
@@ -65,7 +67,8 @@ impl<'r> CollisionWorld<'r> {
         p.closest_self_below(f64::INFINITY, false)
     }
 
-    /// The lowest sphere surface of the floor-checked links at `q`.
+    /// The lowest environment sphere surface (covering model + padding) of the floor-checked links at
+    /// `q`.
     pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
         let mut p = self.probe();
         p.set(q);
@@ -165,6 +168,9 @@ pub struct WorldProbe<'w> {
     pose_stamp: [u32; MAX_LINKS],
     centers: [Point3<f64>; MAX_SPHERES],
     center_stamp: [u32; MAX_LINKS],
+    /// World-frame centres of the environment spheres, per link on first use.
+    environment_centers: [Point3<f64>; MAX_SPHERES],
+    environment_stamp: [u32; MAX_LINKS],
 }
 
 impl<'w> WorldProbe<'w> {
@@ -179,6 +185,8 @@ impl<'w> WorldProbe<'w> {
             pose_stamp: [0; MAX_LINKS],
             centers: [Point3::origin(); MAX_SPHERES],
             center_stamp: [0; MAX_LINKS],
+            environment_centers: [Point3::origin(); MAX_SPHERES],
+            environment_stamp: [0; MAX_LINKS],
         }
     }
 
@@ -191,6 +199,9 @@ impl<'w> WorldProbe<'w> {
             // Wrapped: forget everything.
             self.pose_stamp.iter_mut().for_each(|s| *s = u32::MAX);
             self.center_stamp.iter_mut().for_each(|s| *s = u32::MAX);
+            self.environment_stamp
+                .iter_mut()
+                .for_each(|s| *s = u32::MAX);
             self.stamp = 1;
         }
     }
@@ -262,24 +273,52 @@ impl<'w> WorldProbe<'w> {
         found
     }
 
-    /// The lowest sphere surface (height above the floor) of the floor links if below `below`, or
-    /// `None`.
+    /// The environment spheres of `link` at the current configuration: world-frame centres (computed
+    /// on first use) and radii grown by the robot padding. These are the spheres the floor check uses;
+    /// scene objects are checked against the same ones.
+    #[inline]
+    pub fn environment_spheres(&mut self, link: usize) -> impl Iterator<Item = Sphere> + '_ {
+        let robot = self.world.robot;
+        if self.environment_stamp[link] != self.stamp {
+            let pose = self.link_pose(link);
+            let off = robot.environment_offsets[link];
+            for (k, s) in robot.links[link].environment_spheres.iter().enumerate() {
+                self.environment_centers[off + k] = pose * s.center;
+            }
+            self.environment_stamp[link] = self.stamp;
+        }
+        let off = robot.environment_offsets[link];
+        let pad = robot.robot_padding;
+        let spheres = &robot.links[link].environment_spheres;
+        self.environment_centers[off..off + spheres.len()]
+            .iter()
+            .zip(spheres)
+            .map(move |(&center, s)| Sphere {
+                center,
+                radius: s.radius + pad,
+            })
+    }
+
+    /// The lowest environment sphere surface (covering model + robot padding; height above the
+    /// floor) of the floor links if below `below`, or `None`.
     pub fn lowest_floor_below(&mut self, below: f64) -> Option<FloorContact> {
         let robot = self.world.robot;
+        let pad = robot.robot_padding;
         let mut best = below;
         let mut found = None;
         for &l in &robot.floor_links {
             let link = &robot.links[l];
-            if link.spheres.is_empty() {
+            if link.environment_spheres.is_empty() {
                 continue;
             }
             let pose = self.link_pose(l);
-            let zb = (pose * link.bounding.center).z - link.bounding.radius - robot.floor_z;
+            let b = &link.environment_bounding;
+            let zb = (pose * b.center).z - b.radius - pad - robot.floor_z;
             if zb >= best {
                 continue;
             }
-            for s in &link.spheres {
-                let z = (pose * s.center).z - s.radius - robot.floor_z;
+            for s in &link.environment_spheres {
+                let z = (pose * s.center).z - s.radius - pad - robot.floor_z;
                 if z < best {
                     best = z;
                     found = Some(FloorContact {
@@ -292,8 +331,8 @@ impl<'w> WorldProbe<'w> {
         found
     }
 
-    /// The lowest sphere surface of the floor links (link 0 at infinite clearance when none has
-    /// spheres).
+    /// The lowest environment sphere surface of the floor links (link 0 at infinite clearance when
+    /// none has spheres).
     pub fn floor_contact(&mut self) -> FloorContact {
         self.lowest_floor_below(f64::INFINITY)
             .unwrap_or(FloorContact {

@@ -474,7 +474,9 @@ fn floor_trips_below_z_0() {
     let t = min_jerk_rest_to_rest(&a, &b, 4.0, 64).unwrap();
     let p = nominal(&r, a, b, Task::Unconstrained, 5.0);
     let c = only_failure(&v, &p, &t, CheckKind::Floor);
-    assert!(c.worst < -0.07 && c.worst > -0.08, "{}", c.worst);
+    // The covering model (panda-covering-v1) reaches 8.2 cm below the floor here; the tuned
+    // self-collision spheres, which the floor check used before, 7–8 cm.
+    assert!(c.worst < -0.08 && c.worst > -0.085, "{}", c.worst);
     let at = c.at.unwrap();
     assert_eq!(at.waypoint, Some(63));
     assert!(at.link.is_some());

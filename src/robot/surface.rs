@@ -1,0 +1,318 @@
+//! The real arm's surface, sampled: the points of `models/panda.surface-points.json`
+//! (`scripts/surface_points.py`: the detailed meshes of the `franka_panda` model in the pinned
+//! `pybullet` wheel, in our link frames), and what they bound.
+//!
+//! Each link carries points `P` and a covering radius `h`: every point of the link's real surface lies
+//! within `h` of a point of `P`. So for two links, the distance between their real surfaces is at least
+//! `d(P_a, P_b) − h_a − h_b`, and a link's real surface is at least `min_z(P) − h` above the floor;
+//! [`SurfacePoints::clearance`] computes those bounds at a configuration. The covering model's spheres
+//! contain every point's `h`-ball (the test in this file), which makes them a sound pruning bound: a
+//! pair whose environment spheres are `s` apart has a bound ≥ `s`.
+
+use super::{Joints, Robot, Sphere};
+use base64::Engine as _;
+use nalgebra::Point3;
+use serde::Deserialize;
+use std::collections::HashMap;
+
+/// The committed surface points of the Panda, for tests and measurements (not embedded in the binary).
+pub const PANDA_SURFACE_POINTS_FILE: &str = "models/panda.surface-points.json";
+
+/// Errors while reading a surface-points file.
+#[derive(Debug, thiserror::Error)]
+pub enum SurfaceError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("surface points JSON: {0}")]
+    Json(String),
+    #[error("surface points of link `{link}`: {reason}")]
+    Link { link: String, reason: String },
+}
+
+#[derive(Deserialize)]
+struct FileLink {
+    covering_radius_m: f64,
+    count: usize,
+    points_i16le_b64: String,
+}
+
+#[derive(Deserialize)]
+struct File {
+    unit: f64,
+    links: HashMap<String, FileLink>,
+}
+
+/// One link's surface points (link frame, m) and covering radius.
+#[derive(Debug, Clone)]
+pub struct LinkSurface {
+    pub link: usize,
+    pub points: Vec<Point3<f64>>,
+    /// Every point of the real surface lies within this distance of a point, m.
+    pub covering_radius: f64,
+}
+
+/// The surface points of every link that has them.
+#[derive(Debug, Clone)]
+pub struct SurfacePoints {
+    /// Indexed by link (`None`: no points for that link).
+    pub links: Vec<Option<LinkSurface>>,
+}
+
+/// Lower bounds of the real surfaces' distances at one configuration (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceClearance {
+    /// The closest checked link pair: `d(P_a, P_b) − h_a − h_b` (`None` when it is at least the bound
+    /// the caller passed, or no pair has points).
+    pub self_pair: Option<(usize, usize, f64)>,
+    /// The lowest link: `min_z(P) − h − floor_z` over the floor links (`None` as above).
+    pub floor: Option<(usize, f64)>,
+}
+
+impl SurfacePoints {
+    /// Read a surface-points file for `robot` (links by name; unknown names are refused).
+    pub fn load(robot: &Robot, path: &std::path::Path) -> Result<Self, SurfaceError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SurfaceError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_json(robot, &text)
+    }
+
+    /// Parse the JSON text of a surface-points file.
+    pub fn from_json(robot: &Robot, text: &str) -> Result<Self, SurfaceError> {
+        let file: File =
+            serde_json::from_str(text).map_err(|e| SurfaceError::Json(e.to_string()))?;
+        let mut links = vec![None; robot.links.len()];
+        for (name, l) in file.links {
+            let bad = |reason: String| SurfaceError::Link {
+                link: name.clone(),
+                reason,
+            };
+            let link = robot
+                .link_index(&name)
+                .ok_or_else(|| bad("no such link in the robot model".into()))?;
+            let raw = base64::engine::general_purpose::STANDARD
+                .decode(&l.points_i16le_b64)
+                .map_err(|e| bad(format!("points_i16le_b64: {e}")))?;
+            if raw.len() != 6 * l.count {
+                return Err(bad(format!(
+                    "{} bytes of points, expected 6 × count = {}",
+                    raw.len(),
+                    6 * l.count
+                )));
+            }
+            if !(l.covering_radius_m.is_finite() && l.covering_radius_m >= 0.0) {
+                return Err(bad(format!("covering_radius_m {}", l.covering_radius_m)));
+            }
+            let coord =
+                |k: usize| f64::from(i16::from_le_bytes([raw[2 * k], raw[2 * k + 1]])) * file.unit;
+            let points = (0..l.count)
+                .map(|i| Point3::new(coord(3 * i), coord(3 * i + 1), coord(3 * i + 2)))
+                .collect();
+            links[link] = Some(LinkSurface {
+                link,
+                points,
+                covering_radius: l.covering_radius_m,
+            });
+        }
+        Ok(SurfacePoints { links })
+    }
+
+    /// The bounds at `q` that are below `below` (pass `f64::INFINITY` for the exact values): the checked
+    /// pairs and the floor links of `robot`. Pairs and links whose environment spheres (no padding)
+    /// already keep them at or above `below` are skipped without looking at their points, so a running
+    /// minimum over many configurations is cheap.
+    pub fn clearance(&self, robot: &Robot, q: &Joints, below: f64) -> SurfaceClearance {
+        let frames = robot.frames(q);
+        let poses: Vec<_> = (0..robot.links.len())
+            .map(|l| robot.link_pose(&frames, l))
+            .collect();
+        let world = |l: usize, s: &Sphere| Sphere {
+            center: poses[l] * s.center,
+            radius: s.radius,
+        };
+        let mut out = SurfaceClearance {
+            self_pair: None,
+            floor: None,
+        };
+        let mut best = below;
+        for &(a, b) in &robot.collision_pairs {
+            let (Some(sa), Some(sb)) = (&self.links[a], &self.links[b]) else {
+                continue;
+            };
+            let ea: Vec<Sphere> = robot
+                .environment_spheres(a)
+                .iter()
+                .map(|s| world(a, s))
+                .collect();
+            let eb: Vec<Sphere> = robot
+                .environment_spheres(b)
+                .iter()
+                .map(|s| world(b, s))
+                .collect();
+            let spheres_apart = ea
+                .iter()
+                .flat_map(|x| {
+                    eb.iter()
+                        .map(move |y| (x.center - y.center).norm() - x.radius - y.radius)
+                })
+                .fold(f64::INFINITY, f64::min);
+            if spheres_apart >= best {
+                continue;
+            }
+            // Only points closer than best + h to the other link's spheres can give a smaller bound.
+            let near = |s: &LinkSurface, other: &[Sphere]| -> Vec<Point3<f64>> {
+                s.points
+                    .iter()
+                    .map(|p| poses[s.link] * p)
+                    .filter(|p| {
+                        other
+                            .iter()
+                            .any(|o| (p - o.center).norm() - o.radius < best + s.covering_radius)
+                    })
+                    .collect()
+            };
+            let (pa, pb) = (near(sa, &eb), near(sb, &ea));
+            let mut d2 = f64::INFINITY;
+            for p in &pa {
+                for r in &pb {
+                    d2 = d2.min((p - r).norm_squared());
+                }
+            }
+            let bound = d2.sqrt() - sa.covering_radius - sb.covering_radius;
+            if bound < best {
+                best = bound;
+                out.self_pair = Some((a, b, bound));
+            }
+        }
+        let mut best = below;
+        for &l in &robot.floor_links {
+            let Some(s) = &self.links[l] else { continue };
+            let lowest = robot
+                .environment_spheres(l)
+                .iter()
+                .map(|e| (poses[l] * e.center).z - e.radius)
+                .fold(f64::INFINITY, f64::min);
+            if lowest - robot.floor_z >= best {
+                continue;
+            }
+            let z = s
+                .points
+                .iter()
+                .map(|p| (poses[l] * p).z)
+                .fold(f64::INFINITY, f64::min);
+            let bound = z - s.covering_radius - robot.floor_z;
+            if bound < best {
+                best = bound;
+                out.floor = Some((l, bound));
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn panda_points(r: &Robot) -> SurfacePoints {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(PANDA_SURFACE_POINTS_FILE);
+        SurfacePoints::load(r, &path).unwrap()
+    }
+
+    /// The covering model's promise: every surface point's h-ball (hence the real surface) lies inside
+    /// one of its link's environment spheres, for every link with geometry (all configurations follow
+    /// from the link frames).
+    #[test]
+    fn the_environment_spheres_cover_every_surface_point() {
+        let r = Robot::panda().unwrap();
+        let sp = panda_points(&r);
+        let mut links = 0;
+        for s in sp.links.iter().flatten() {
+            let spheres = r.environment_spheres(s.link);
+            let mut worst = f64::NEG_INFINITY;
+            for p in &s.points {
+                // How far the point's h-ball sticks out of the sphere it sticks out of least.
+                let out = spheres
+                    .iter()
+                    .map(|e| (p - e.center).norm() + s.covering_radius - e.radius)
+                    .fold(f64::INFINITY, f64::min);
+                worst = worst.max(out);
+            }
+            assert!(
+                worst <= 1e-12,
+                "{}: sticks out by {worst} m",
+                r.links[s.link].name
+            );
+            assert!(s.points.len() > 300 && s.covering_radius > 0.0 && s.covering_radius < 0.006);
+            links += 1;
+        }
+        // link0 .. link7, the hand and both fingers.
+        assert_eq!(links, 11);
+    }
+
+    /// The tuned self-collision spheres do not cover the arm (PANDA.md: up to 26 mm out), which is why
+    /// the environment checks use the covering model.
+    #[test]
+    fn the_tuned_spheres_do_not_cover_the_surface() {
+        let r = Robot::panda().unwrap();
+        let sp = panda_points(&r);
+        let link1 = r.link_index("panda_link1").unwrap();
+        let s = sp.links[link1].as_ref().unwrap();
+        let worst = s
+            .points
+            .iter()
+            .map(|p| {
+                r.links[link1]
+                    .spheres
+                    .iter()
+                    .map(|e| (p - e.center).norm() - e.radius)
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(worst > 0.02 && worst < 0.03, "{worst}");
+    }
+
+    #[test]
+    fn clearance_bounds_agree_with_brute_force_and_the_covering_spheres() {
+        let r = Robot::panda().unwrap();
+        let sp = panda_points(&r);
+        let q = [0.0, 1.2, 0.0, -0.5, 0.0, 1.5, 0.0];
+        let c = sp.clearance(&r, &q, f64::INFINITY);
+        let (l, floor) = c.floor.unwrap();
+        // Brute force over every floor link.
+        let frames = r.frames(&q);
+        let brute = r
+            .floor_links
+            .iter()
+            .filter_map(|&l| sp.links[l].as_ref())
+            .map(|s| {
+                let pose = r.link_pose(&frames, s.link);
+                s.points
+                    .iter()
+                    .map(|p| (pose * p).z)
+                    .fold(f64::INFINITY, f64::min)
+                    - s.covering_radius
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!((floor - brute).abs() < 1e-12, "{floor} {brute}");
+        // The covering spheres' floor clearance is a lower bound of the real surface's.
+        assert!(
+            r.floor_clearance(&q).clearance <= floor,
+            "{}",
+            r.links[l].name
+        );
+        let (_, _, d) = c.self_pair.unwrap();
+        assert!(d > 0.0 && d.is_finite());
+        // A bound at or below the values prunes them.
+        let pruned = sp.clearance(&r, &q, d.min(floor) - 1e-9);
+        assert_eq!((pruned.self_pair, pruned.floor), (None, None));
+        // Folded onto itself: the real surfaces overlap.
+        let folded = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];
+        let (_, _, d) = sp.clearance(&r, &folded, f64::INFINITY).self_pair.unwrap();
+        assert!(d < 0.0, "{d}");
+    }
+}
