@@ -360,6 +360,18 @@ fn malformed_failures_and_problems_exit_2_naming_the_field() {
     let a = with(&["--xi", &ok]);
     let r = deft(&a.iter().map(|x| x.as_str()).collect::<Vec<_>>());
     assert_eq!(r.code, 0, "{}", r.stderr);
+    // Issue 18: the report names the environment model and the padding; a padding out of range is
+    // bad input.
+    assert_eq!(r.report()["environment_model"], "panda-covering-v1");
+    assert_eq!(r.report()["robot_padding"], 0.0);
+    let a = with(&["--robot-padding", "0.01"]);
+    let r = deft(&a.iter().map(|x| x.as_str()).collect::<Vec<_>>());
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(r.report()["robot_padding"], 0.01);
+    run(
+        &["--robot-padding", "0.5"],
+        &["--robot-padding", "[0, 0.1]"],
+    );
     xi[22] = "nan".into();
     run(
         &["--xi", &xi.join(",")],

@@ -24,6 +24,7 @@ fn with_token<T>(msg: T, token: Option<&str>) -> tonic::Request<T> {
 
 fn validate_request() -> pb::ValidateRequest {
     pb::ValidateRequest {
+        robot_padding: None,
         problem: Some(problem(pb::Task::Unconstrained)),
         trajectory: Some(line(20, 8.0)),
         tolerances: None,

@@ -308,6 +308,7 @@ fn cheap_plan(seed: u64) -> pb::PlanRequest {
 
 fn validate_request() -> pb::ValidateRequest {
     pb::ValidateRequest {
+        robot_padding: None,
         problem: Some(problem(pb::Task::Unconstrained)),
         trajectory: Some(line(12, 8.0)),
         tolerances: None,

@@ -248,6 +248,7 @@ async fn plan_happy_paths_for_both_tasks() {
         // The Validate RPC agrees with the report that came with the plan.
         let again = c
             .validate(pb::ValidateRequest {
+                robot_padding: None,
                 problem: Some(problem(task)),
                 trajectory: Some(t.clone()),
                 tolerances: None,
@@ -351,6 +352,7 @@ async fn validate_happy_paths_for_both_tasks() {
     let mut c = planner(&server).await;
     let validate =
         |task: pb::Task, t: pb::JointTrajectory, tol: Option<pb::Tolerances>| pb::ValidateRequest {
+            robot_padding: None,
             problem: Some(problem(task)),
             trajectory: Some(t),
             tolerances: tol,
@@ -366,6 +368,29 @@ async fn validate_happy_paths_for_both_tasks() {
     assert_eq!(r.waypoints, 50);
     assert!((r.duration - 8.0).abs() < 1e-9);
     assert!(r.configurations_checked >= 50);
+    // Issue 18: the report names the environment model and the padding (the server's default, 0).
+    assert_eq!(r.environment_model, "panda-covering-v1");
+    assert_eq!(r.robot_padding, 0.0);
+    let floor = report_check(&r, "floor").worst;
+    let mut padded = validate(pb::Task::Unconstrained, line(50, 8.0), None);
+    padded.robot_padding = Some(0.05);
+    let p = c
+        .validate(padded.clone())
+        .await
+        .unwrap()
+        .into_inner()
+        .report
+        .unwrap();
+    assert_eq!(p.robot_padding, 0.05);
+    let padded_floor = report_check(&p, "floor").worst;
+    assert!(
+        (floor - padded_floor - 0.05).abs() < 1e-9,
+        "{floor} {padded_floor}"
+    );
+    padded.robot_padding = Some(0.5);
+    let e = c.validate(padded).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument);
+    assert!(e.message().contains("robot_padding"), "{}", e.message());
     for name in [
         "endpoints",
         "positions",
@@ -519,6 +544,7 @@ fn validate_with(f: impl FnOnce(&mut pb::JointTrajectory)) -> Bad {
     let mut t = line(20, 8.0);
     f(&mut t);
     Bad::Validate(pb::ValidateRequest {
+        robot_padding: None,
         problem: Some(problem(pb::Task::Unconstrained)),
         trajectory: Some(t),
         tolerances: None,
@@ -718,6 +744,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         (
             "Validate: no trajectory",
             Bad::Validate(pb::ValidateRequest {
+                robot_padding: None,
                 tolerances: None,
                 problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: None,
@@ -727,6 +754,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         (
             "Validate: no problem",
             Bad::Validate(pb::ValidateRequest {
+                robot_padding: None,
                 tolerances: None,
                 problem: None,
                 trajectory: Some(line(5, 1.0)),
@@ -791,6 +819,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         (
             "Validate: bad problem too",
             Bad::Validate(pb::ValidateRequest {
+                robot_padding: None,
                 tolerances: None,
                 problem: Some(pb::Problem {
                     task: 0,
@@ -884,6 +913,7 @@ async fn a_message_over_the_size_limit_is_refused_by_the_transport() {
         .collect();
     let s = c
         .validate(pb::ValidateRequest {
+            robot_padding: None,
             problem: Some(problem(pb::Task::Unconstrained)),
             trajectory: Some(t),
             tolerances: None,

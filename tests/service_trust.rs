@@ -59,6 +59,7 @@ async fn echoed_client_strings_are_truncated_below_the_metadata_limit() {
             .collect();
         let e = c
             .validate(pb::ValidateRequest {
+                robot_padding: None,
                 problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: Some(trajectory),
                 tolerances: None,

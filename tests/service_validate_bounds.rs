@@ -57,6 +57,7 @@ fn zig_zag(n: usize) -> pb::JointTrajectory {
 
 fn request(trajectory: pb::JointTrajectory, resolution: Option<f64>) -> pb::ValidateRequest {
     pb::ValidateRequest {
+        robot_padding: None,
         problem: Some(problem(pb::Task::Unconstrained)),
         trajectory: Some(trajectory),
         tolerances: resolution.map(|r| pb::Tolerances {

@@ -240,6 +240,7 @@ fn pb_request(cfg: &Config, problem: &Problem, seed: u64) -> pb::PlanRequest {
     pb::PlanRequest {
         problem: Some(problem_to_pb(problem)),
         options: Some(pb::PlanOptions {
+            robot_padding: None,
             samples: Some(cfg.samples),
             seed: Some(seed),
             steps: cfg.steps,

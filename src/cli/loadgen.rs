@@ -365,6 +365,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }),
     };
     let validate_req = pb::ValidateRequest {
+        robot_padding: None,
         problem: Some(problem_to_pb(&problem)),
         trajectory: Some(line_trajectory(&problem, &robot)?),
         tolerances: None,

@@ -53,7 +53,7 @@ fn ms(d: std::time::Duration) -> f64 {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let robot = Arc::new(super::load_robot(args.problem.urdf.as_deref())?);
+    let robot = Arc::new(super::validate::robot_from(&args.problem)?);
     let problem = problem_from(&args.problem, &robot)?;
     if args.samples == 0 || args.samples > deft::diffusion::engine::MAX_SAMPLES_PER_REQUEST {
         anyhow::bail!(

@@ -77,6 +77,16 @@ pub struct ProblemArgs {
     /// Robot URDF (default: the embedded models/panda.urdf); its extras are read from <name>.robot.json.
     #[arg(long)]
     pub urdf: Option<PathBuf>,
+    /// Metres added to the covering sphere model in the environment checks (floor), in [0, 0.1].
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub robot_padding: f64,
+}
+
+/// The robot of `--urdf` with `--robot-padding`.
+pub fn robot_from(args: &ProblemArgs) -> anyhow::Result<deft::Robot> {
+    super::load_robot(args.urdf.as_deref())?
+        .with_robot_padding(args.robot_padding)
+        .map_err(|e| anyhow::anyhow!("--robot-padding: {e}"))
 }
 
 /// The problem file.
@@ -209,7 +219,7 @@ pub fn tolerances_from(path: Option<&Path>) -> anyhow::Result<Tolerances> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let robot = super::load_robot(args.problem.urdf.as_deref())?;
+    let robot = robot_from(&args.problem)?;
     let problem = problem_from(&args.problem, &robot)?;
     let traj = trajectory_from(&args.trajectory)?;
     let tol = tolerances_from(args.tolerances.as_deref())?;

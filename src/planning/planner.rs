@@ -225,6 +225,13 @@ impl Planner {
         &self.robot
     }
 
+    /// This planner on another robot (the same engine and options): e.g. the robot with a request's
+    /// padding ([`Robot::with_robot_padding`]).
+    pub fn with_robot(mut self, robot: Arc<Robot>) -> Self {
+        self.robot = robot;
+        self
+    }
+
     pub fn engine(&self) -> Option<&Engine> {
         self.engine.as_ref()
     }

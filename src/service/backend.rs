@@ -27,6 +27,9 @@ pub struct PlanOptions {
     /// How a `PLANNER_AUTO` request combines the planners.
     pub strategy: Strategy,
     pub deadline: Option<Instant>,
+    /// Metres on the covering model's spheres in every planner's and the validation's environment
+    /// checks (checked: in [0, `MAX_ROBOT_PADDING`]); `None`: the server's (its robot's) padding.
+    pub robot_padding: Option<f64>,
 }
 
 impl From<PlanError> for ServiceError {
@@ -70,6 +73,26 @@ impl Backend {
         self.planner.robot()
     }
 
+    /// The planner, on a robot with `padding` when one is given and differs from the server's (issue
+    /// 18: a per-request robot padding); a padding outside its range names `robot_padding`.
+    fn planner_with_padding(
+        &self,
+        padding: Option<f64>,
+    ) -> Result<std::borrow::Cow<'_, Planner>, ServiceError> {
+        match padding {
+            Some(p) if p != self.robot().robot_padding() => {
+                let robot = self
+                    .robot()
+                    .with_robot_padding(p)
+                    .map_err(|e| ServiceError::invalid("robot_padding", e.to_string()))?;
+                Ok(std::borrow::Cow::Owned(
+                    self.planner.clone().with_robot(Arc::new(robot)),
+                ))
+            }
+            _ => Ok(std::borrow::Cow::Borrowed(&self.planner)),
+        }
+    }
+
     /// Plan one problem.
     pub async fn plan(
         &self,
@@ -85,10 +108,12 @@ impl Backend {
             planner,
             strategy,
             deadline,
+            robot_padding,
         } = opts;
+        let padded = self.planner_with_padding(robot_padding)?;
         // Any steps in 1..=the training steps (checked at conversion and by the engine): the
         // engine batches samples of different steps together.
-        self.planner
+        padded
             .plan(
                 problem,
                 planning::PlanOptions {
@@ -117,15 +142,18 @@ impl Backend {
     /// most `max_configurations` configurations (refused before the sweep, naming
     /// `trajectory.points` with the count) and stopping when `stop` says so (its deadline:
     /// DEADLINE_EXCEEDED; cancelled: the caller left).
+    /// `robot_padding`: as [`PlanOptions::robot_padding`].
     pub fn validate(
         &self,
         problem: &Problem,
         traj: &Trajectory,
         tolerances: Option<&Tolerances>,
+        robot_padding: Option<f64>,
         max_configurations: usize,
         stop: &Stop,
     ) -> Result<Report, ServiceError> {
-        let v = self.planner.validator(tolerances)?;
+        let planner = self.planner_with_padding(robot_padding)?;
+        let v = planner.validator(tolerances)?;
         v.validate_within(problem, traj, max_configurations, stop)
             .map_err(|e| match e {
                 ValidateError::TooManyConfigurations { .. } => {
@@ -168,6 +196,7 @@ impl Backend {
                     refine: false,
                     fallback: false,
                     planner: PlannerChoice::Deft,
+                    robot_padding: None,
                     strategy: Strategy::DeftFirst,
                     deadline: Some(Instant::now() + timeout),
                 },

@@ -70,6 +70,10 @@ pub struct ServeConfig {
     /// the metrics port private, e.g. `--metrics-listen 127.0.0.1:9090` (localhost only).
     #[arg(long, env = "DEFT_METRICS_REQUIRE_TOKEN", requires = "auth_token_file")]
     pub metrics_require_token: bool,
+    /// Metres added to the covering sphere model in the environment checks (floor) of every Plan and
+    /// Validate that does not set `robot_padding` itself, in [0, 0.1].
+    #[arg(long, env = "DEFT_ROBOT_PADDING", default_value_t = 0.0)]
+    pub robot_padding: f64,
 }
 
 /// The metrics listener: an address, or off.
@@ -117,6 +121,8 @@ pub enum ConfigError {
     MaxMessageBytes { bytes: usize, min: usize },
     #[error("--metrics-require-token needs --auth-token-file")]
     MetricsTokenWithoutTokens,
+    #[error("--robot-padding is {padding} m, must be a finite number in [0, {max}] m")]
+    RobotPadding { padding: f64, max: f64 },
 }
 
 /// Why the TLS settings cannot be used: each names the file and what is wrong with it.
@@ -242,6 +248,7 @@ impl ServeConfig {
             tls_client_ca: None,
             auth_token_file: None,
             metrics_require_token: false,
+            robot_padding: 0.0,
         }
     }
 
@@ -251,6 +258,13 @@ impl ServeConfig {
         let max = crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST;
         if self.max_batch == 0 {
             return Err(ConfigError::MaxBatchZero);
+        }
+        let pad = self.robot_padding;
+        if !(pad.is_finite() && (0.0..=crate::robot::MAX_ROBOT_PADDING).contains(&pad)) {
+            return Err(ConfigError::RobotPadding {
+                padding: pad,
+                max: crate::robot::MAX_ROBOT_PADDING,
+            });
         }
         if self.queue_capacity == 0 {
             return Err(ConfigError::QueueCapacityZero);

@@ -423,6 +423,7 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
             fallback,
             planner,
             strategy,
+            robot_padding,
         } = o.unwrap_or_default();
         let mut v = Vec::new();
         let samples = samples.map_or(ctx.default_samples, |s| s as usize);
@@ -469,8 +470,10 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
                 None
             }
         };
+        v.extend(super::convert_padding::robot_padding(robot_padding));
         match planner.zip(strategy) {
             Some((planner, strategy)) if v.is_empty() => Ok(PlanOptions {
+                robot_padding,
                 samples,
                 seed: seed.unwrap_or_else(rand::random),
                 steps,
@@ -648,6 +651,8 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
         configurations_checked,
         checks,
         tolerances,
+        environment_model,
+        robot_padding,
     } = r;
     pb::ValidationReport {
         passed: *valid,
@@ -656,6 +661,8 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
         waypoints: *waypoints as u32,
         duration: *duration,
         configurations_checked: *configurations_checked as u32,
+        environment_model: environment_model.clone(),
+        robot_padding: *robot_padding,
     }
 }
 

@@ -15,6 +15,7 @@ pub mod auth;
 pub mod backend;
 pub mod config;
 pub mod convert;
+pub mod convert_padding;
 pub mod convert_pose;
 pub mod error;
 pub mod guard;

@@ -11,6 +11,7 @@ use super::auth::{AuthError, Tokens};
 use super::backend::{Backend, PlanOptions};
 use super::config::{ConfigError, ServeConfig, TlsError};
 use super::convert::{self, OptionsContext, ProblemContext, optional, required};
+use super::convert_padding;
 use super::error::{ServiceError, code_label};
 use super::guard::{Guarded, Reached};
 use super::health::{Lifecycle, Phase};
@@ -325,8 +326,10 @@ async fn validate_body(
         problem,
         trajectory,
         tolerances,
+        robot_padding,
     } = req;
     let mut v = Vec::new();
+    v.extend(convert_padding::robot_padding(robot_padding));
     let problem = required(
         "problem",
         problem,
@@ -364,6 +367,7 @@ async fn validate_body(
             &problem,
             &trajectory,
             tolerances.as_ref(),
+            robot_padding,
             max_configurations,
             &stop,
         )
@@ -510,6 +514,17 @@ pub async fn start(
     loader: Loader,
 ) -> Result<RunningServer, ServeError> {
     cfg.check()?;
+    // The server's default robot padding (issue 18): on the robot every request starts from.
+    let robot = if cfg.robot_padding != robot.robot_padding() {
+        Arc::new(robot.with_robot_padding(cfg.robot_padding).map_err(|_| {
+            ConfigError::RobotPadding {
+                padding: cfg.robot_padding,
+                max: crate::robot::MAX_ROBOT_PADDING,
+            }
+        })?)
+    } else {
+        robot
+    };
     let tls = cfg.tls()?;
     let tokens = cfg.tokens()?.map(Arc::new);
     let prometheus = cfg

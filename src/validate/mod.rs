@@ -11,7 +11,7 @@
 //! | `velocity_consistency` | (only with provided velocities) at interior waypoints `|qd_k − c_k| ≤ 0.1 rad/s + 10 %·|c_k|`, `c_k` the central difference of the positions (exact for quadratics on uneven grids) |
 //! | `accelerations` | finite-difference accelerations at interior waypoints (change of segment velocity over the distance between segment midpoints) within the nominal limits + 1 % |
 //! | `self_collision` | smallest signed distance of the checked sphere pairs ≥ 0 at every waypoint and at interpolated configurations at most 0.05 rad apart (max-norm) |
-//! | `floor` | lowest sphere surface of the floor-checked links (link 2 onward, hand and fingers) ≥ z = 0, at the same configurations |
+//! | `floor` | lowest surface of the floor-checked links' covering spheres (link 2 onward, hand and fingers; the environment model `panda-covering-v1`, which contains the real surface, radii + the robot padding) ≥ z = 0, at the same configurations |
 //! | `duration` | time of the last waypoint ≤ max_duration (+ 0 s) |
 //! | `plane` | (constrained) `|z_tcp − z_tcp(q_s)| ≤ 0.01` m at every waypoint |
 //! | `line` | (constrained) xy distance of the TCP from the segment TCP(q_s)–TCP(q_g) ≤ 0.02 m at every waypoint |
@@ -19,7 +19,8 @@
 //!
 //! Each [`Check`] reports `worst` (the value closest to, or furthest past, its limit), `limit` (the
 //! bound it is compared with, tolerance included), the comparison, and where: the waypoint, the segment
-//! (and fraction along it for interpolated configurations), the joint, the link pair or link.
+//! (and fraction along it for interpolated configurations), the joint, the link pair or link. The
+//! report names the environment model and the robot padding its floor check used.
 //!
 //! Cost: one FK per checked configuration, shared by the collision, floor and constrained checks;
 //! link poses and sphere centres computed lazily; bounding spheres prune pairs against the smallest
@@ -241,9 +242,12 @@ impl<'r> Validator<'r> {
     ) -> (Report, Option<StopReason>) {
         let robot = self.robot();
         if let Err(why) = checks::check_input(robot, problem, traj) {
-            return (Report::input_failure(problem, traj, &self.tol, why), None);
+            return (
+                Report::input_failure(problem, traj, &self.tol, robot, why),
+                None,
+            );
         }
-        let mut report = Report::start(problem, traj, &self.tol);
+        let mut report = Report::start(problem, traj, &self.tol, robot);
         let input = Input {
             problem,
             traj,

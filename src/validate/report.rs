@@ -146,6 +146,13 @@ pub struct Report {
     pub configurations_checked: usize,
     pub checks: Vec<Check>,
     pub tolerances: Tolerances,
+    /// The sphere model the environment checks (`floor`) used: the robot's covering model
+    /// (`panda-covering-v1`; `self_collision` always uses the tuned spheres).
+    #[serde(default)]
+    pub environment_model: String,
+    /// Metres added to every environment sphere's radius in those checks.
+    #[serde(default)]
+    pub robot_padding: f64,
 }
 
 impl Report {
@@ -284,7 +291,12 @@ impl Worst {
 
 impl Report {
     /// An empty report (valid, nothing checked yet) for `traj` under `problem`.
-    pub(super) fn start(problem: &Problem, traj: &Trajectory, tol: &Tolerances) -> Self {
+    pub(super) fn start(
+        problem: &Problem,
+        traj: &Trajectory,
+        tol: &Tolerances,
+        robot: &Robot,
+    ) -> Self {
         let n = traj.positions.len();
         Report {
             valid: true,
@@ -294,6 +306,8 @@ impl Report {
             configurations_checked: 0,
             checks: Vec::with_capacity(12),
             tolerances: *tol,
+            environment_model: robot.environment_model.clone(),
+            robot_padding: robot.robot_padding(),
         }
     }
 
@@ -302,6 +316,7 @@ impl Report {
         problem: &Problem,
         traj: &Trajectory,
         tol: &Tolerances,
+        robot: &Robot,
         why: String,
     ) -> Self {
         Report {
@@ -321,6 +336,8 @@ impl Report {
                 detail: Some(why),
             }],
             tolerances: *tol,
+            environment_model: robot.environment_model.clone(),
+            robot_padding: robot.robot_padding(),
         }
     }
 
