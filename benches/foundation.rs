@@ -72,6 +72,24 @@ fn bench(c: &mut Criterion) {
     c.bench_function("collision/floor_clearance", |b| {
         b.iter(|| r.floor_clearance(black_box(&READY)))
     });
+    // Issue 18: the floor check on the tuned spheres, as before the covering model (the same code on
+    // a robot whose environment spheres are the tuned ones), and the covering model through a probe.
+    let mut tuned = r.clone();
+    for l in &mut tuned.links {
+        l.environment_spheres = l.spheres.clone();
+        l.environment_bounding = l.bounding;
+    }
+    c.bench_function("collision/floor_clearance tuned spheres (before)", |b| {
+        b.iter(|| tuned.floor_clearance(black_box(&READY)))
+    });
+    let low = [0.0, 1.2, 0.0, -0.5, 0.0, 1.5, 0.0];
+    c.bench_function("collision/floor_clearance low arm", |b| {
+        b.iter(|| r.floor_clearance(black_box(&low)))
+    });
+    c.bench_function(
+        "collision/floor_clearance low arm tuned spheres (before)",
+        |b| b.iter(|| tuned.floor_clearance(black_box(&low))),
+    );
 
     let v = Validator::new(&r);
     let push = constrained_push(&r);
