@@ -87,6 +87,7 @@ fn the_engine_records_the_requests_events_in_the_callers_span() {
         samples: 2,
         seed: 1,
         steps: None,
+        guide: None,
         first_sample: 0,
         deadline: None,
         span,
