@@ -15,6 +15,7 @@
 //! - [`planning`]: what a Plan request runs (the facade `Planner`: DEFT best-of-N, post-processing,
 //!   validation, fallback) and THE timing-selection policy (`planning::select`);
 //! - [`pose`]: a pose as requests carry it (position, unit quaternion), checked once;
+//! - [`scene`]: collision scenes (boxes, spheres, cylinders; attached objects) and their exact distances;
 //! - [`telemetry`]: every metric name (engine and service);
 //! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
 
@@ -28,6 +29,7 @@ pub mod pose;
 pub mod problem;
 pub mod robot;
 pub mod sampling;
+pub mod scene;
 pub mod service;
 pub mod telemetry;
 pub mod trajectory;
