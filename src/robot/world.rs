@@ -1,7 +1,15 @@
-//! The collision world: everything a configuration can collide with, behind one type. Today that is the
-//! arm itself (the checked sphere pairs) and the floor; scene objects join it later as more fields of
-//! [`CollisionWorld`] and one more query of [`WorldProbe`], so that a caller holding a world (a planner,
-//! the post-processing, the validator) needs no new parameter when the world grows.
+//! The collision world: everything a configuration can collide with, behind one type: the arm itself
+//! (the checked sphere pairs), the floor, and optionally a [`Scene`] (boxes, spheres, cylinders) and
+//! objects attached to the TCP ([`Attached`]). A caller holding a world (a planner, the
+//! post-processing, the validator) checks all of it through [`CollisionWorld::is_free`],
+//! [`Clearance`] or a [`WorldProbe`], with no parameter per kind of obstacle.
+//!
+//! Scene objects are checked against the robot spheres of one private helper (`scene_links`: today
+//! the floor check's links and spheres), by exact signed distance ([`Scene::sphere_distance`]) after a
+//! bounding-sphere first pass (each link's bounding sphere against each object's). Attached objects
+//! (their sphere covers, moving with the TCP) are checked against the scene and against the arm's
+//! links that move relative to the TCP (`attached_arm_links`: every link with spheres not on the
+//! last moving frame, so not link 7, the hand or the fingers, which hold the object).
 //!
 //! The checks are the robot model's ([`Robot::in_self_collision`], [`Robot::closest_self_contact`],
 //! [`Robot::floor_clearance`], [`Robot::motion_is_collision_free`]) with the same numbers; a
@@ -10,13 +18,48 @@
 //! bound, which is what the validator's sweep over a whole trajectory needs.
 
 use super::collision::{MAX_LINKS, MAX_SPHERES};
-use super::{Contact, FloorContact, Frames, Joints, Robot, Transform, interpolation_steps, lerp};
+use super::{
+    Contact, DOF, FloorContact, Frames, Joints, Robot, Transform, interpolation_steps, lerp,
+};
+use crate::scene::{Attached, Scene};
 use nalgebra::Point3;
+use std::sync::Arc;
 
-/// What a configuration is checked against: the robot's own links and the floor.
+/// What a configuration is checked against: the robot's own links, the floor, and optionally a scene
+/// and objects attached to the TCP. Cheap to clone (the scene is shared).
 #[derive(Debug, Clone)]
 pub struct CollisionWorld<'r> {
     robot: &'r Robot,
+    scene: Option<Arc<Scene>>,
+    attached: Option<Arc<[Attached]>>,
+}
+
+/// The closest (or most penetrating) pair of the scene check: a robot link or an attached object
+/// against a scene object, or an attached object against an arm link. Exactly two of `link`,
+/// `attached`, `object` are set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SceneContact {
+    /// The robot link (index into `Robot::links`).
+    pub link: Option<usize>,
+    /// The attached object (index into [`CollisionWorld::attached`]).
+    pub attached: Option<usize>,
+    /// The scene object (index into [`Scene::objects`]).
+    pub object: Option<usize>,
+    /// Signed distance, m; negative when they overlap.
+    pub distance: f64,
+}
+
+/// The robot spheres that scene objects are checked against: THE one place that says which (today the
+/// floor check's links, with their collision spheres).
+fn scene_links(robot: &Robot) -> &[usize] {
+    &robot.floor_links
+}
+
+/// The arm links an attached object is checked against: every link with spheres that moves relative
+/// to the TCP (not on the last moving frame, which carries link 7, the hand, the fingers and the TCP).
+fn attached_arm_links(robot: &Robot) -> impl Iterator<Item = usize> + '_ {
+    (0..robot.links.len())
+        .filter(|&l| robot.links[l].moving_frame < DOF && !robot.links[l].spheres.is_empty())
 }
 
 /// The worst distances of one configuration.
@@ -27,23 +70,90 @@ pub struct Clearance {
     /// The lowest sphere surface of the floor-checked links (`clearance` infinite when there are
     /// none).
     pub floor: FloorContact,
+    /// The closest scene pair; `None` without a scene or attached objects.
+    pub scene: Option<SceneContact>,
 }
 
 impl Clearance {
-    /// Whether nothing overlaps: every checked pair at distance ≥ 0 and every floor link at height ≥ 0.
+    /// Whether nothing overlaps: every checked pair at distance ≥ 0, every floor link at height ≥ 0,
+    /// every scene pair at distance ≥ 0.
     pub fn is_free(&self) -> bool {
-        self.floor.clearance >= 0.0 && self.self_contact.is_none_or(|c| c.distance >= 0.0)
+        self.floor.clearance >= 0.0
+            && self.self_contact.is_none_or(|c| c.distance >= 0.0)
+            && self.scene.is_none_or(|c| c.distance >= 0.0)
     }
 }
 
 impl<'r> CollisionWorld<'r> {
     /// The robot alone: self-collision and the floor of its description.
     pub fn new(robot: &'r Robot) -> Self {
-        CollisionWorld { robot }
+        CollisionWorld {
+            robot,
+            scene: None,
+            attached: None,
+        }
+    }
+
+    /// The robot in `scene` (if any), holding `attached` (checked by [`Attached::new_all`]).
+    pub fn with_scene(
+        robot: &'r Robot,
+        scene: Option<Arc<Scene>>,
+        attached: Vec<Attached>,
+    ) -> Self {
+        CollisionWorld {
+            robot,
+            scene: scene.filter(|s| !s.is_empty()),
+            attached: (!attached.is_empty()).then(|| attached.into()),
+        }
     }
 
     pub fn robot(&self) -> &'r Robot {
         self.robot
+    }
+
+    /// The scene, when it has objects.
+    pub fn scene(&self) -> Option<&Scene> {
+        self.scene.as_deref()
+    }
+
+    /// The shared scene, when it has objects.
+    pub fn scene_arc(&self) -> Option<&Arc<Scene>> {
+        self.scene.as_ref()
+    }
+
+    /// The objects attached to the TCP.
+    pub fn attached(&self) -> &[Attached] {
+        self.attached.as_deref().unwrap_or(&[])
+    }
+
+    /// Whether anything beyond the robot and the floor is checked (a scene or attached objects).
+    pub fn has_scene(&self) -> bool {
+        self.scene.is_some() || self.attached.is_some()
+    }
+
+    /// A name for the body of a [`SceneContact`] (`panda_link5`, `attached part`) and its obstacle
+    /// (`object table`, `panda_link3`), for messages.
+    pub fn describe(&self, c: &SceneContact) -> (String, String) {
+        let link = |l: usize| self.robot.links[l].name.clone();
+        let att = |a: usize| format!("attached object `{}`", self.attached()[a].object().id);
+        let obj = |o: usize| {
+            let id = self.scene().map_or("", |s| s.objects()[o].id.as_str());
+            format!("object `{id}`")
+        };
+        match (c.link, c.attached, c.object) {
+            (Some(l), _, Some(o)) => (link(l), obj(o)),
+            (_, Some(a), Some(o)) => (att(a), obj(o)),
+            (Some(l), Some(a), None) => (att(a), link(l)),
+            _ => (String::new(), String::new()),
+        }
+    }
+
+    /// The closest scene pair at `q` (see [`SceneContact`]); `None` without a scene and attached
+    /// objects.
+    pub fn closest_scene_contact(&self, q: &Joints) -> Option<SceneContact> {
+        let mut p = self.probe();
+        p.set(q);
+        p.closest_scene_below(f64::INFINITY, false)
     }
 
     /// Scratch for checking many configurations in turn (see [`WorldProbe`]).
@@ -79,6 +189,7 @@ impl<'r> CollisionWorld<'r> {
         Clearance {
             self_contact: p.closest_self_below(f64::INFINITY, false),
             floor: p.floor_contact(),
+            scene: p.closest_scene_below(f64::INFINITY, false),
         }
     }
 
@@ -165,6 +276,9 @@ pub struct WorldProbe<'w> {
     pose_stamp: [u32; MAX_LINKS],
     centers: [Point3<f64>; MAX_SPHERES],
     center_stamp: [u32; MAX_LINKS],
+    /// World centres of the attached objects' cover spheres, flat (empty without attached objects).
+    attached_centers: Vec<Point3<f64>>,
+    attached_stamp: u32,
 }
 
 impl<'w> WorldProbe<'w> {
@@ -179,6 +293,11 @@ impl<'w> WorldProbe<'w> {
             pose_stamp: [0; MAX_LINKS],
             centers: [Point3::origin(); MAX_SPHERES],
             center_stamp: [0; MAX_LINKS],
+            attached_centers: vec![
+                Point3::origin();
+                world.attached().iter().map(|a| a.spheres().len()).sum()
+            ],
+            attached_stamp: 0,
         }
     }
 
@@ -191,6 +310,7 @@ impl<'w> WorldProbe<'w> {
             // Wrapped: forget everything.
             self.pose_stamp.iter_mut().for_each(|s| *s = u32::MAX);
             self.center_stamp.iter_mut().for_each(|s| *s = u32::MAX);
+            self.attached_stamp = u32::MAX;
             self.stamp = 1;
         }
     }
@@ -302,9 +422,143 @@ impl<'w> WorldProbe<'w> {
             })
     }
 
-    /// Whether the current configuration is free (floor first: it is the cheaper check).
+    /// Whether the current configuration is free (floor first: it is the cheaper check; the scene
+    /// last).
     pub fn is_free(&mut self) -> bool {
-        self.lowest_floor_below(0.0).is_none() && self.closest_self_below(0.0, true).is_none()
+        self.lowest_floor_below(0.0).is_none()
+            && self.closest_self_below(0.0, true).is_none()
+            && self.closest_scene_below(0.0, true).is_none()
+    }
+
+    /// The attached objects' cover-sphere centres in the world at the current configuration.
+    fn ensure_attached(&mut self) {
+        if self.attached_stamp != self.stamp {
+            let tcp = self.link_pose(self.world.robot.tcp_link());
+            let mut k = 0;
+            for a in self.world.attached() {
+                for (c, _) in a.spheres() {
+                    self.attached_centers[k] = tcp * c;
+                    k += 1;
+                }
+            }
+            self.attached_stamp = self.stamp;
+        }
+    }
+
+    /// The closest scene pair whose signed distance is below `below` (bounding spheres prune the
+    /// rest), or `None`; with `stop_on_overlap`, returns at the first overlap found. Checks, in
+    /// order: the `scene_links` spheres against every object, each attached object against every
+    /// object, each attached object against the `attached_arm_links`.
+    pub fn closest_scene_below(
+        &mut self,
+        below: f64,
+        stop_on_overlap: bool,
+    ) -> Option<SceneContact> {
+        let world = self.world;
+        let robot = world.robot;
+        let mut best = below;
+        let mut found = None;
+        // Keeps the contact when it is the closest so far; whether to stop (an overlap, when asked).
+        let offer = |d: f64, c: SceneContact, best: &mut f64, found: &mut Option<SceneContact>| {
+            if d < *best {
+                *best = d;
+                *found = Some(SceneContact { distance: d, ..c });
+                stop_on_overlap && d < 0.0
+            } else {
+                false
+            }
+        };
+        if let Some(scene) = world.scene() {
+            for &l in scene_links(robot) {
+                let link = &robot.links[l];
+                if link.spheres.is_empty() {
+                    continue;
+                }
+                let bc = self.link_pose(l) * link.bounding.center;
+                for i in 0..scene.len() {
+                    if scene.bound(i, &bc, link.bounding.radius) >= best {
+                        continue;
+                    }
+                    self.ensure_centers(l);
+                    let off = robot.sphere_offsets[l];
+                    let contact = SceneContact {
+                        link: Some(l),
+                        attached: None,
+                        object: Some(i),
+                        distance: 0.0,
+                    };
+                    for (k, s) in link.spheres.iter().enumerate() {
+                        let d = scene.sphere_distance(i, &self.centers[off + k], s.radius);
+                        if offer(d, contact, &mut best, &mut found) {
+                            return found;
+                        }
+                    }
+                }
+            }
+        }
+        if world.attached().is_empty() {
+            return found;
+        }
+        self.ensure_attached();
+        let tcp = self.link_pose(robot.tcp_link());
+        let mut off = 0;
+        for (ai, a) in world.attached().iter().enumerate() {
+            let n = a.spheres().len();
+            let (bc, br) = a.bounding();
+            let bc = tcp * bc;
+            let first = off;
+            off += n;
+            if let Some(scene) = world.scene() {
+                for i in 0..scene.len() {
+                    if scene.bound(i, &bc, br) >= best {
+                        continue;
+                    }
+                    let contact = SceneContact {
+                        link: None,
+                        attached: Some(ai),
+                        object: Some(i),
+                        distance: 0.0,
+                    };
+                    for (m, (_, r)) in a.spheres().iter().enumerate() {
+                        let d = scene.sphere_distance(i, &self.attached_centers[first + m], *r);
+                        if offer(d, contact, &mut best, &mut found) {
+                            return found;
+                        }
+                    }
+                }
+            }
+            for l in attached_arm_links(robot) {
+                let link = &robot.links[l];
+                let lc = self.poses_center(l);
+                if (lc - bc).norm() - link.bounding.radius - br >= best {
+                    continue;
+                }
+                self.ensure_centers(l);
+                let lo = robot.sphere_offsets[l];
+                let contact = SceneContact {
+                    link: Some(l),
+                    attached: Some(ai),
+                    object: None,
+                    distance: 0.0,
+                };
+                for (k, s) in link.spheres.iter().enumerate() {
+                    let p = self.centers[lo + k];
+                    for (m, (_, r)) in a.spheres().iter().enumerate() {
+                        let d = (p - self.attached_centers[first + m]).norm() - s.radius - r;
+                        if offer(d, contact, &mut best, &mut found) {
+                            return found;
+                        }
+                    }
+                }
+            }
+        }
+        found
+    }
+
+    /// The world centre of `link`'s bounding sphere.
+    #[inline]
+    fn poses_center(&mut self, link: usize) -> Point3<f64> {
+        self.link_pose(link) * self.world.robot.links[link].bounding.center
     }
 }
 
@@ -412,3 +666,7 @@ mod tests {
         assert_eq!(w.path_collision(&[folded, ready], 0.05), Some((0, 0)));
     }
 }
+
+#[cfg(test)]
+#[path = "world_scene_tests.rs"]
+mod scene_tests;

@@ -1,0 +1,174 @@
+//! The scene query of [`CollisionWorld`] against brute force (every sphere against every object).
+
+use super::*;
+use crate::pose::Pose;
+use crate::robot::READY;
+use crate::scene::{AttachedObject, CollisionObject, Shape};
+use rand::{RngExt, SeedableRng};
+
+fn configurations(r: &Robot, n: usize, seed: u64) -> Vec<Joints> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j])))
+        .collect()
+}
+
+/// `n` objects of every shape at random poses around the arm.
+pub(crate) fn random_scene(n: usize, seed: u64) -> Scene {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let objects = (0..n)
+        .map(|i| {
+            let q: [f64; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let pose = Pose::new(
+                [
+                    rng.random_range(-0.8..0.8),
+                    rng.random_range(-0.8..0.8),
+                    rng.random_range(0.0..1.2),
+                ],
+                q.map(|x| x / norm),
+            )
+            .unwrap();
+            let mut size = || rng.random_range(0.02..0.15);
+            let shape = match i % 3 {
+                0 => Shape::Box {
+                    size: [size(), size(), size()],
+                },
+                1 => Shape::Sphere { radius: size() },
+                _ => Shape::Cylinder {
+                    radius: size(),
+                    height: size(),
+                },
+            };
+            CollisionObject {
+                id: format!("o{i}"),
+                pose,
+                shape,
+            }
+        })
+        .collect();
+    Scene::new(objects, 0.005).unwrap()
+}
+
+/// The closest pair by brute force, in the query's order of kinds.
+fn brute_force(w: &CollisionWorld, q: &Joints) -> Option<f64> {
+    let r = w.robot();
+    let frames = r.frames(q);
+    let mut best: Option<f64> = None;
+    let mut keep = |d: f64| best = Some(best.map_or(d, |b: f64| b.min(d)));
+    let sphere_world = |l: usize, k: usize| {
+        let s = r.links[l].spheres[k];
+        (r.link_pose(&frames, l) * s.center, s.radius)
+    };
+    let tcp = r.link_pose(&frames, r.tcp_link());
+    if let Some(scene) = w.scene() {
+        for &l in scene_links(r) {
+            for k in 0..r.links[l].spheres.len() {
+                let (c, rad) = sphere_world(l, k);
+                for i in 0..scene.len() {
+                    keep(scene.sphere_distance(i, &c, rad));
+                }
+            }
+        }
+    }
+    for a in w.attached() {
+        for (c, rad) in a.spheres() {
+            let c = tcp * c;
+            if let Some(scene) = w.scene() {
+                for i in 0..scene.len() {
+                    keep(scene.sphere_distance(i, &c, *rad));
+                }
+            }
+            for l in attached_arm_links(r) {
+                for k in 0..r.links[l].spheres.len() {
+                    let (p, pr) = sphere_world(l, k);
+                    keep((p - c).norm() - pr - rad);
+                }
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn the_scene_query_is_exact_against_brute_force() {
+    let r = Robot::panda().unwrap();
+    let w = CollisionWorld::with_scene(&r, Some(Arc::new(random_scene(50, 1))), vec![]);
+    assert!(w.has_scene() && w.attached().is_empty());
+    let (mut hits, mut free) = (0, 0);
+    let mut p = w.probe();
+    for q in configurations(&r, 400, 2) {
+        let want = brute_force(&w, &q).unwrap();
+        p.set(&q);
+        let got = p.closest_scene_below(f64::INFINITY, false).unwrap();
+        assert!(
+            (got.distance - want).abs() < 1e-12,
+            "{q:?}: {got:?} vs {want}"
+        );
+        assert!(got.link.is_some() && got.object.is_some() && got.attached.is_none());
+        // The early-exit form agrees on overlap, and a bound prunes everything at or above it.
+        assert_eq!(p.closest_scene_below(0.0, true).is_some(), want < 0.0);
+        assert_eq!(p.closest_scene_below(want, false), None);
+        assert_eq!(w.clearance(&q).scene, Some(got));
+        let robot_free = r.is_collision_free(&q);
+        assert_eq!(w.is_free(&q), robot_free && want >= 0.0);
+        hits += (want < 0.0) as usize;
+        free += (want >= 0.0) as usize;
+    }
+    assert!(hits > 20 && free > 20, "{hits} {free}");
+    // Without a scene the world is the robot alone.
+    let empty = CollisionWorld::with_scene(&r, Some(Arc::new(Scene::default())), vec![]);
+    assert!(!empty.has_scene());
+    assert_eq!(empty.closest_scene_contact(&READY), None);
+}
+
+#[test]
+fn attached_objects_are_checked_against_the_scene_and_the_arm() {
+    let r = Robot::panda().unwrap();
+    let rod = AttachedObject {
+        id: "rod".into(),
+        pose_in_tcp: Pose::new([0.0, 0.0, 0.1], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+        shape: Shape::Cylinder {
+            radius: 0.02,
+            height: 0.2,
+        },
+    };
+    let attached = Attached::new_all(vec![rod]).unwrap();
+    let w = CollisionWorld::with_scene(&r, Some(Arc::new(random_scene(30, 3))), attached.clone());
+    let (mut on_scene, mut on_arm) = (0, 0);
+    for q in configurations(&r, 300, 4) {
+        let want = brute_force(&w, &q).unwrap();
+        let got = w.closest_scene_contact(&q).unwrap();
+        assert!(
+            (got.distance - want).abs() < 1e-12,
+            "{q:?}: {got:?} vs {want}"
+        );
+        if got.attached.is_some() && got.distance < 0.0 {
+            on_scene += got.object.is_some() as usize;
+            on_arm += got.link.is_some() as usize;
+        }
+    }
+    assert!(on_scene > 0 && on_arm > 0, "{on_scene} {on_arm}");
+    // At the ready pose the rod points down from the TCP: free alone, hitting a block below it.
+    let alone = CollisionWorld::with_scene(&r, None, attached.clone());
+    assert!(alone.is_free(&READY));
+    let tcp = r.tcp(&READY).translation.vector;
+    let block = CollisionObject {
+        id: "block".into(),
+        pose: Pose::new([tcp.x, tcp.y, tcp.z - 0.2], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+        shape: Shape::Box {
+            size: [0.1, 0.1, 0.1],
+        },
+    };
+    let scene = Arc::new(Scene::new(vec![block], 0.0).unwrap());
+    let held = CollisionWorld::with_scene(&r, Some(scene.clone()), attached);
+    let c = held.closest_scene_contact(&READY).unwrap();
+    assert!(c.distance < 0.0, "{c:?}");
+    assert_eq!((c.attached, c.object), (Some(0), Some(0)));
+    assert_eq!(
+        held.describe(&c),
+        ("attached object `rod`".into(), "object `block`".into())
+    );
+    // Without the rod the hand stays clear of the block.
+    assert!(CollisionWorld::with_scene(&r, Some(scene), vec![]).is_free(&READY));
+}
