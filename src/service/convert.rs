@@ -604,6 +604,8 @@ fn check_to_pb(c: &Check) -> pb::ValidationCheck {
         joint_name,
         links,
         link,
+        object,
+        attached,
         source,
     } = at.clone().unwrap_or_default();
     let (link_a, link_b) = match (links, link) {
@@ -635,6 +637,8 @@ fn check_to_pb(c: &Check) -> pb::ValidationCheck {
             Some(Source::Estimated) => "estimated".into(),
         },
         detail: detail.clone().unwrap_or_default(),
+        object: object.unwrap_or_default(),
+        attached: attached.unwrap_or_default(),
     }
 }
 

@@ -12,6 +12,7 @@
 //! | `accelerations` | finite-difference accelerations at interior waypoints (change of segment velocity over the distance between segment midpoints) within the nominal limits + 1 % |
 //! | `self_collision` | smallest signed distance of the checked sphere pairs ≥ 0 at every waypoint and at interpolated configurations at most 0.05 rad apart (max-norm) |
 //! | `floor` | lowest sphere surface of the floor-checked links (link 2 onward, hand and fingers) ≥ z = 0, at the same configurations |
+//! | `scene_collision` | (only when the world has a scene or attached objects; absent from the report otherwise) smallest exact signed distance of the robot's scene spheres and the attached objects to the scene's objects (padding included), and of the attached objects to the arm links, ≥ 0, at the same configurations; where: waypoint or segment + fraction, `link`, `object` id, `attached` id |
 //! | `duration` | time of the last waypoint ≤ max_duration (+ 0 s) |
 //! | `plane` | (constrained) `|z_tcp − z_tcp(q_s)| ≤ 0.01` m at every waypoint |
 //! | `line` | (constrained) xy distance of the TCP from the segment TCP(q_s)–TCP(q_g) ≤ 0.02 m at every waypoint |
@@ -32,6 +33,8 @@
 mod budget;
 mod checks;
 mod report;
+#[cfg(test)]
+mod scene_tests;
 mod sweep;
 #[cfg(test)]
 pub(crate) mod tests;
@@ -269,7 +272,7 @@ impl<'r> Validator<'r> {
         );
         report.configurations_checked = swept.configurations;
         for (kind, w) in &swept.checks {
-            if report.push(w.check(*kind, robot)) && fast {
+            if report.push(w.check_in(*kind, &self.world)) && fast {
                 return (report, swept.stopped);
             }
         }

@@ -3,7 +3,7 @@
 
 use super::Tolerances;
 use crate::problem::{Problem, Task};
-use crate::robot::Robot;
+use crate::robot::{CollisionWorld, Robot};
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +22,9 @@ pub enum CheckKind {
     Duration,
     SelfCollision,
     Floor,
+    /// Only when the validator's world has a scene or attached objects (absent from the report
+    /// otherwise).
+    SceneCollision,
     Plane,
     Line,
     Orientation,
@@ -40,6 +43,7 @@ impl CheckKind {
             CheckKind::Duration => "duration",
             CheckKind::SelfCollision => "self_collision",
             CheckKind::Floor => "floor",
+            CheckKind::SceneCollision => "scene_collision",
             CheckKind::Plane => "plane",
             CheckKind::Line => "line",
             CheckKind::Orientation => "orientation",
@@ -55,7 +59,11 @@ impl CheckKind {
             }
             CheckKind::Accelerations => "rad/s^2",
             CheckKind::Duration => "s",
-            CheckKind::SelfCollision | CheckKind::Floor | CheckKind::Plane | CheckKind::Line => "m",
+            CheckKind::SelfCollision
+            | CheckKind::Floor
+            | CheckKind::SceneCollision
+            | CheckKind::Plane
+            | CheckKind::Line => "m",
             CheckKind::Orientation => "",
         }
     }
@@ -109,9 +117,16 @@ pub struct Location {
     /// The link pair (self-collision).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub links: Option<[String; 2]>,
-    /// The link (floor).
+    /// The link (floor; scene collision: the robot link touching `object`, or the arm link touching
+    /// `attached`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub link: Option<String>,
+    /// The scene object's id (scene collision).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object: Option<String>,
+    /// The attached object's id (scene collision of an object held at the TCP).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub attached: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<Source>,
 }
@@ -192,6 +207,10 @@ pub(super) struct Loc {
     pub joint: Option<usize>,
     pub links: Option<(usize, usize)>,
     pub link: Option<usize>,
+    /// Scene object index (scene collision).
+    pub object: Option<usize>,
+    /// Attached object index (scene collision).
+    pub attached: Option<usize>,
     pub source: Option<Source>,
 }
 
@@ -207,6 +226,8 @@ impl Loc {
             joint_name: self.joint.and_then(|j| robot.joint_names.get(j).cloned()),
             links: self.links.map(|(a, b)| [name(a), name(b)]),
             link: self.link.map(name),
+            object: None,
+            attached: None,
             source: self.source,
         }
     }
@@ -279,6 +300,20 @@ impl Worst {
             at: self.loc.as_ref().map(|l| l.location(robot)),
             detail: None,
         }
+    }
+
+    /// [`Worst::check`] with the scene's and the attached objects' ids looked up in `world`.
+    pub fn check_in(self, kind: CheckKind, world: &CollisionWorld) -> Check {
+        let mut c = self.check(kind, world.robot());
+        if let (Some(at), Some(loc)) = (c.at.as_mut(), self.loc) {
+            at.object = loc
+                .object
+                .and_then(|o| world.scene().map(|s| s.objects()[o].id.clone()));
+            at.attached = loc
+                .attached
+                .map(|a| world.attached()[a].object().id.clone());
+        }
+        c
     }
 }
 

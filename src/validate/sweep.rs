@@ -1,7 +1,8 @@
 //! The configuration sweep: one pass over every waypoint and the interpolated configurations between
 //! them (at most `interpolation_resolution` apart, max-norm), one FK each through a [`WorldProbe`] of
-//! the [`CollisionWorld`], shared by the self-collision and floor checks (at every configuration) and,
-//! for constrained tasks, the plane, line and orientation checks (at the waypoints).
+//! the [`CollisionWorld`], shared by the self-collision and floor checks (at every configuration), the
+//! scene check (at every configuration, only when the world has a scene or attached objects) and, for
+//! constrained tasks, the plane, line and orientation checks (at the waypoints).
 //!
 //! The collision queries prune against the smallest distance found so far over the whole trajectory,
 //! so the reported worst distance is exact at little cost; in fast mode they look only for overlaps
@@ -50,7 +51,8 @@ impl Reference {
 }
 
 /// What the sweep found: the configurations it checked and the worst of each configuration check, in
-/// report order (self-collision, floor, then plane, line, orientation for constrained tasks).
+/// report order (self-collision, floor, scene collision with a scene, then plane, line, orientation for
+/// constrained tasks).
 pub(super) struct Sweep {
     pub configurations: usize,
     /// Set when the [`Stop`] ended the sweep early (the checks are then incomplete).
@@ -93,6 +95,8 @@ pub(super) fn sweep(
     let mut wp = Worst::new(tol.plane, Comparison::AtMost);
     let mut wl = Worst::new(tol.line, Comparison::AtMost);
     let mut wo = Worst::new(tol.orientation, Comparison::AtMost);
+    let scene = world.has_scene();
+    let mut ws = Worst::new(0.0, Comparison::AtLeast);
     let mut configs = 0usize;
     let mut stopped = None;
     'outer: for k in 0..n {
@@ -152,6 +156,19 @@ pub(super) fn sweep(
                     },
                 );
             }
+            let below = if fast { 0.0 } else { ws.margin };
+            if scene && let Some(c) = probe.closest_scene_below(below, fast) {
+                ws.at_least(
+                    c.distance,
+                    0.0,
+                    Loc {
+                        link: c.link,
+                        object: c.object,
+                        attached: c.attached,
+                        ..loc
+                    },
+                );
+            }
             if i == 0
                 && let Some(r) = &reference
             {
@@ -164,12 +181,22 @@ pub(super) fn sweep(
                 );
                 wo.at_most((p.rotation.matrix() - r.rot).norm(), tol.orientation, loc);
             }
-            if fast && !(wc.passed() && wf.passed() && wp.passed() && wl.passed() && wo.passed()) {
+            if fast
+                && !(wc.passed()
+                    && wf.passed()
+                    && ws.passed()
+                    && wp.passed()
+                    && wl.passed()
+                    && wo.passed())
+            {
                 break 'outer;
             }
         }
     }
     let mut checks = vec![(CheckKind::SelfCollision, wc), (CheckKind::Floor, wf)];
+    if scene {
+        checks.push((CheckKind::SceneCollision, ws));
+    }
     if constrained {
         checks.extend([
             (CheckKind::Plane, wp),
