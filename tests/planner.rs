@@ -381,3 +381,123 @@ fn per_request_steps_reach_the_engine() {
     let err = run(Some(101)).unwrap_err();
     assert!(err.to_string().contains("steps"), "{err}");
 }
+
+/// A box in the way of the base turning 1.6 rad from READY: the straight segment drives the hand
+/// through it (issue 13).
+fn boxed_in(robot: &Robot) -> (Problem, deft::robot::Obstacles) {
+    use deft::pose::Pose;
+    use deft::scene::{CollisionObject, Scene, Shape};
+    let mut goal = START;
+    goal[0] += 1.6;
+    let mid = robot
+        .tcp(&deft::robot::lerp(&START, &goal, 0.5))
+        .translation
+        .vector;
+    let scene = Scene::new(
+        vec![CollisionObject {
+            id: "crate".into(),
+            pose: Pose::new([mid.x, mid.y, mid.z], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+            shape: Shape::Box {
+                size: [0.12, 0.12, 0.12],
+            },
+        }],
+        0.01,
+    )
+    .unwrap();
+    let obstacles = deft::robot::Obstacles::new(Some(Arc::new(scene)), vec![]);
+    let problem = Problem::nominal(robot, START, goal, Task::Unconstrained, 5.0).unwrap();
+    (problem, obstacles)
+}
+
+#[test]
+fn rrt_connect_goes_around_a_box_on_the_straight_segment() {
+    use deft::classical::{RrtConfig, path_collision, rrt_connect};
+    use deft::robot::CollisionWorld;
+    let robot = Robot::panda().unwrap();
+    let (p, obstacles) = boxed_in(&robot);
+    let world = CollisionWorld::with_obstacles(&robot, &obstacles);
+    assert!(world.is_free(&p.start) && world.is_free(&p.goal));
+    assert!(!world.segment_is_free(&p.start, &p.goal, 0.05));
+    // Without the scene the direct segment is the answer; with it, a detour.
+    let bare = rrt_connect::plan(
+        &robot,
+        &p.embodiment,
+        &p.start,
+        &p.goal,
+        &RrtConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(bare.path.len(), 2);
+    let plan = rrt_connect::plan(
+        &world,
+        &p.embodiment,
+        &p.start,
+        &p.goal,
+        &RrtConfig::default(),
+    )
+    .unwrap();
+    assert!(!plan.stats.direct && plan.path.len() > 2);
+    assert_eq!(path_collision(&world, &plan.path, 0.05), None);
+    assert_eq!(plan.path[0], p.start);
+    assert_eq!(plan.path[plan.path.len() - 1], p.goal);
+}
+
+#[test]
+fn the_facade_plans_around_the_scene_and_refuses_a_start_inside_it() {
+    use deft::validate::CheckKind;
+    let robot = Robot::panda().unwrap();
+    let (problem, obstacles) = boxed_in(&robot);
+    for (with_model, strategy) in [(false, Strategy::Cascade), (true, Strategy::DeftFirst)] {
+        let p = planner(with_model);
+        let o = rt()
+            .block_on(p.plan_in(
+                problem,
+                PlanOptions {
+                    samples: 2,
+                    strategy,
+                    ..Default::default()
+                },
+                obstacles.clone(),
+            ))
+            .unwrap();
+        assert!(o.found, "{strategy:?}: {:?}", o.message);
+        let report = o.report.unwrap();
+        assert!(
+            report.passed(CheckKind::SceneCollision),
+            "{}",
+            report.summary()
+        );
+        // An independent validator in the same world agrees; the robot alone would not have needed
+        // the detour.
+        let t = o.trajectory.unwrap();
+        let v = p.validator_in(None, &obstacles).unwrap();
+        assert!(v.validate(&problem, &t).valid);
+        assert!(p.validator(None).unwrap().validate(&problem, &t).valid);
+    }
+    // A goal inside the box: the caller's error, naming the link and the object.
+    let inside = robot.tcp(&problem.goal).translation.vector;
+    let scene = deft::scene::Scene::new(
+        vec![deft::scene::CollisionObject {
+            id: "post".into(),
+            pose: deft::pose::Pose::new([inside.x, inside.y, inside.z], [0.0, 0.0, 0.0, 1.0])
+                .unwrap(),
+            shape: deft::scene::Shape::Sphere { radius: 0.05 },
+        }],
+        0.0,
+    )
+    .unwrap();
+    let obstacles = deft::robot::Obstacles::new(Some(Arc::new(scene)), vec![]);
+    let err = rt()
+        .block_on(planner(false).plan_in(problem, PlanOptions::default(), obstacles))
+        .unwrap_err();
+    match err {
+        PlanError::Invalid { field, reason } => {
+            assert_eq!(field, "goal");
+            assert!(
+                reason.contains("object `post`") && reason.contains("panda_"),
+                "{reason}"
+            );
+        }
+        other => panic!("{other}"),
+    }
+}

@@ -17,7 +17,7 @@ use super::ik::{self, IkConfig, IkTarget};
 use super::lerp;
 use super::{ClassicalError, DEFAULT_RESOLUTION, check_problem, check_resolution, path_collision};
 use crate::embodiment::Embodiment;
-use crate::robot::{DOF, Joints, Robot, Transform};
+use crate::robot::{CollisionWorld, DOF, Joints, Transform};
 use crate::trajectory::timing::monotone_window;
 use nalgebra::Translation3;
 
@@ -87,8 +87,8 @@ pub struct CartesianPlan {
 /// assert_eq!(plan.path.len(), 64);
 /// assert_eq!(plan.path[63], goal);
 /// ```
-pub fn plan(
-    robot: &Robot,
+pub fn plan<'r>(
+    world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
     start: &Joints,
     goal: &Joints,
@@ -103,13 +103,13 @@ pub fn plan(
     }
     let n = config.waypoints;
     let fractions: Vec<f64> = (0..n).map(|k| k as f64 / (n - 1) as f64).collect();
-    plan_at(robot, e, start, goal, &fractions, config)
+    plan_at(world, e, start, goal, &fractions, config)
 }
 
 /// Plan with waypoints at the given fractions of the segment (first 0, last 1, non-decreasing): e.g. a
 /// minimum-jerk profile, so that waypoints at uniform times lie exactly on the line.
-pub fn plan_at(
-    robot: &Robot,
+pub fn plan_at<'r>(
+    world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
     start: &Joints,
     goal: &Joints,
@@ -120,7 +120,9 @@ pub fn plan_at(
     if let Some(res) = config.collision_resolution {
         check_resolution(res)?;
     }
-    check_problem(robot, e, start, goal)?;
+    let world = world.into();
+    let robot = world.robot();
+    check_problem(&world, e, start, goal)?;
     let start = e.clamp(start);
     let mut goal = e.clamp(goal);
     for j in 0..DOF {
@@ -196,7 +198,7 @@ pub fn plan_at(
         }
     }
     if let Some(res) = config.collision_resolution
-        && let Some((waypoint, next)) = path_collision(robot, &path, res)
+        && let Some((waypoint, next)) = path_collision(&world, &path, res)
     {
         return Err(ClassicalError::PathCollision { waypoint, next });
     }
@@ -239,6 +241,7 @@ mod tests {
     use super::*;
     use crate::classical::ik::{solve_level, yaw_of};
     use crate::embodiment::JointFailure;
+    use crate::robot::Robot;
 
     use crate::robot::READY;
 

@@ -3,7 +3,7 @@
 
 use super::error::{ClassicalError, Endpoint};
 use crate::embodiment::Embodiment;
-use crate::robot::{CollisionWorld, DOF, Joints, Robot};
+use crate::robot::{CollisionWorld, DOF, Joints};
 
 /// Tolerance on start/goal lying inside ξ (the validator's position tolerance).
 pub const RANGE_TOL: f64 = 1e-6;
@@ -34,13 +34,16 @@ pub fn directions(e: &Embodiment) -> [Direction; DOF] {
 }
 
 /// Check a problem for the planners: ξ valid, start and goal finite, inside ξ (locked joints at their
-/// angle), consistent with one-sided velocity ranges, and collision free (self and floor).
-pub fn check_problem(
-    robot: &Robot,
+/// angle), consistent with one-sided velocity ranges, and collision free (self, floor, the world's
+/// scene and attached objects). `world`: a [`CollisionWorld`] or a bare `&Robot` (no scene).
+pub fn check_problem<'r>(
+    world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
     start: &Joints,
     goal: &Joints,
 ) -> Result<(), ClassicalError> {
+    let world = world.into();
+    let robot = world.robot();
     e.validate(&robot.limits)?;
     for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
         if let Some((joint, &value)) = q.iter().enumerate().find(|(_, v)| !v.is_finite()) {
@@ -92,19 +95,20 @@ pub fn check_problem(
         }
     }
     for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
-        check_configuration(robot, which, q)?;
+        check_configuration(&world, which, q)?;
     }
     Ok(())
 }
 
-/// Self-collision and floor check of one endpoint, with the contact in the error (checked through
-/// the robot's [`CollisionWorld`]).
-pub fn check_configuration(
-    robot: &Robot,
+/// Self-collision, floor and scene check of one endpoint, with the contact in the error.
+pub fn check_configuration<'r>(
+    world: impl Into<CollisionWorld<'r>>,
     which: Endpoint,
     q: &Joints,
 ) -> Result<(), ClassicalError> {
-    let c = CollisionWorld::new(robot).clearance(q);
+    let world = world.into();
+    let robot = world.robot();
+    let c = world.clearance(q);
     if c.floor.clearance < 0.0 {
         return Err(ClassicalError::BelowFloor {
             which,
@@ -122,21 +126,41 @@ pub fn check_configuration(
             depth: -contact.distance,
         });
     }
+    if let Some(contact) = c.scene
+        && contact.distance < 0.0
+    {
+        let (body, obstacle) = world.describe(&contact);
+        return Err(ClassicalError::SceneCollision {
+            which,
+            body,
+            obstacle,
+            depth: -contact.distance,
+        });
+    }
     Ok(())
 }
 
 /// Whether the straight motion a → b is collision free at configurations at most `resolution` apart
 /// (max-norm), the end points excluded (the caller knows them to be free): the robot's
 /// [`CollisionWorld::segment_interior_is_free`] (midpoint first, allocation free).
-pub fn segment_interior_free(robot: &Robot, a: &Joints, b: &Joints, resolution: f64) -> bool {
-    CollisionWorld::new(robot).segment_interior_is_free(a, b, resolution)
+pub fn segment_interior_free<'r>(
+    world: impl Into<CollisionWorld<'r>>,
+    a: &Joints,
+    b: &Joints,
+    resolution: f64,
+) -> bool {
+    world.into().segment_interior_is_free(a, b, resolution)
 }
 
 /// Whether the whole polyline is collision free at `resolution` (every waypoint and every edge).
 /// Returns the first colliding edge (waypoint indices) on failure: the robot's
 /// [`CollisionWorld::path_collision`].
-pub fn path_collision(robot: &Robot, path: &[Joints], resolution: f64) -> Option<(usize, usize)> {
-    CollisionWorld::new(robot).path_collision(path, resolution)
+pub fn path_collision<'r>(
+    world: impl Into<CollisionWorld<'r>>,
+    path: &[Joints],
+    resolution: f64,
+) -> Option<(usize, usize)> {
+    world.into().path_collision(path, resolution)
 }
 
 pub(crate) fn check_resolution(resolution: f64) -> Result<(), ClassicalError> {
@@ -154,6 +178,7 @@ pub(crate) fn check_resolution(resolution: f64) -> Result<(), ClassicalError> {
 mod tests {
     use super::*;
     use crate::embodiment::JointFailure;
+    use crate::robot::Robot;
     use crate::robot::{READY, interpolation_steps};
 
     #[test]

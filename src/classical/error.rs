@@ -51,6 +51,15 @@ pub enum ClassicalError {
         link_b: String,
         depth: f64,
     },
+    #[error("{which} is in collision with the scene: {body} overlaps {obstacle} by {depth:.4} m")]
+    SceneCollision {
+        which: Endpoint,
+        /// The robot link or attached object (`attached object `part``).
+        body: String,
+        /// The scene object (`object `table``) or the arm link an attached object touches.
+        obstacle: String,
+        depth: f64,
+    },
     #[error("{which} is below the floor: {link} reaches {depth:.4} m below it")]
     BelowFloor {
         which: Endpoint,

@@ -26,7 +26,7 @@ use super::{
     segment_interior_free,
 };
 use crate::embodiment::Embodiment;
-use crate::robot::{CollisionWorld, DOF, Joints, Robot};
+use crate::robot::{CollisionWorld, DOF, Joints};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::{Duration, Instant};
@@ -246,16 +246,17 @@ impl Search<'_> {
 /// let plan = rrt_connect::plan(&robot, &xi, &start, &goal, &RrtConfig::default()).unwrap();
 /// assert_eq!(plan.path, vec![start, goal]); // the straight segment is free
 /// ```
-pub fn plan(
-    robot: &Robot,
+pub fn plan<'r>(
+    world: impl Into<CollisionWorld<'r>>,
     embodiment: &Embodiment,
     start: &Joints,
     goal: &Joints,
     config: &RrtConfig,
 ) -> Result<RrtPlan, ClassicalError> {
     let t0 = Instant::now();
+    let world = world.into();
     check_config(config)?;
-    check_problem(robot, embodiment, start, goal)?;
+    check_problem(&world, embodiment, start, goal)?;
     // Locked joints take their exact value (start and goal agree to within the range tolerance).
     let start = embodiment.clamp(start);
     let mut goal = embodiment.clamp(goal);
@@ -265,7 +266,7 @@ pub fn plan(
         }
     }
     let mut stats = RrtStats::default();
-    if config.try_direct && segment_interior_free(robot, &start, &goal, config.resolution) {
+    if config.try_direct && segment_interior_free(&world, &start, &goal, config.resolution) {
         stats.direct = true;
         stats.raw_waypoints = 2;
         stats.waypoints = 2;
@@ -288,7 +289,7 @@ pub fn plan(
         }
     }
     let search = Search {
-        world: CollisionWorld::new(robot),
+        world: world.clone(),
         config,
         free,
         dirs,
@@ -351,7 +352,7 @@ pub fn plan(
     stats.raw_waypoints = raw.len();
     let mut smooth_rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5348_4f52_5443_5554);
     let path = shortcut(
-        robot,
+        &world,
         &raw,
         config.resolution,
         &config.shortcut,
@@ -393,6 +394,7 @@ mod tests {
     use super::*;
     use crate::classical::path_collision;
     use crate::embodiment::JointFailure;
+    use crate::robot::Robot;
     use rand::RngExt;
 
     /// Random collision-free pairs inside ξ whose straight segment collides.

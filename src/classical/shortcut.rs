@@ -11,7 +11,7 @@
 //! (one-sided velocity range) moves monotonically on a chord between two of its points, too.
 
 use super::{distance, lerp, segment_interior_free};
-use crate::robot::{CollisionWorld, Joints, Robot};
+use crate::robot::{CollisionWorld, Joints};
 use rand::{Rng, RngExt};
 
 /// Options of the smoother.
@@ -39,27 +39,29 @@ impl Default for ShortcutConfig {
 }
 
 /// Smooth `path` (whose edges are collision free at `resolution`). The result starts and ends at the
-/// same configurations, is collision free at `resolution`, and is never longer.
-pub fn shortcut<R: Rng + ?Sized>(
-    robot: &Robot,
+/// same configurations, is collision free at `resolution` in `world` (a [`CollisionWorld`], its scene
+/// included, or a bare `&Robot`), and is never longer.
+pub fn shortcut<'r, R: Rng + ?Sized>(
+    world: impl Into<CollisionWorld<'r>>,
     path: &[Joints],
     resolution: f64,
     config: &ShortcutConfig,
     rng: &mut R,
 ) -> Vec<Joints> {
+    let world = world.into();
     let mut path = dedup(path);
     if path.len() <= 2 {
         return path;
     }
     if config.greedy {
-        path = greedy(robot, &path, resolution);
+        path = greedy(&world, &path, resolution);
     }
     let mut misses = 0;
     for _ in 0..config.iterations {
         if path.len() <= 2 || misses >= config.patience {
             break;
         }
-        if random_shortcut(robot, &mut path, resolution, rng) {
+        if random_shortcut(&world, &mut path, resolution, rng) {
             misses = 0;
         } else {
             misses += 1;
@@ -69,14 +71,14 @@ pub fn shortcut<R: Rng + ?Sized>(
 }
 
 /// Greedy pass: from each kept waypoint, the farthest later waypoint it sees.
-fn greedy(robot: &Robot, path: &[Joints], resolution: f64) -> Vec<Joints> {
+fn greedy(world: &CollisionWorld, path: &[Joints], resolution: f64) -> Vec<Joints> {
     let n = path.len();
     let mut out = vec![path[0]];
     let mut i = 0;
     while i < n - 1 {
         let mut next = i + 1;
         for k in (i + 2..n).rev() {
-            if segment_interior_free(robot, &path[i], &path[k], resolution) {
+            if segment_interior_free(world, &path[i], &path[k], resolution) {
                 next = k;
                 break;
             }
@@ -89,7 +91,7 @@ fn greedy(robot: &Robot, path: &[Joints], resolution: f64) -> Vec<Joints> {
 
 /// One random shortcut attempt between two arc-length positions.
 fn random_shortcut<R: Rng + ?Sized>(
-    robot: &Robot,
+    world: &CollisionWorld,
     path: &mut Vec<Joints>,
     resolution: f64,
     rng: &mut R,
@@ -134,15 +136,14 @@ fn random_shortcut<R: Rng + ?Sized>(
     if (v - u) - distance(&a, &b) < MIN_GAIN * total {
         return false;
     }
-    let world = CollisionWorld::new(robot);
     if !world.is_free(&a) || !world.is_free(&b) {
         return false;
     }
     // The pieces kept of the cut segments are checked again: at their own discretization the
     // interpolated points differ from the ones checked on the whole segment.
-    if !segment_interior_free(robot, &a, &b, resolution)
-        || !segment_interior_free(robot, &path[ia], &a, resolution)
-        || !segment_interior_free(robot, &b, &path[ib + 1], resolution)
+    if !segment_interior_free(world, &a, &b, resolution)
+        || !segment_interior_free(world, &path[ia], &a, resolution)
+        || !segment_interior_free(world, &b, &path[ib + 1], resolution)
     {
         return false;
     }
@@ -179,6 +180,7 @@ fn dedup(path: &[Joints]) -> Vec<Joints> {
 mod tests {
     use super::*;
     use crate::classical::{path_collision, path_length};
+    use crate::robot::Robot;
     use rand::SeedableRng;
 
     #[test]

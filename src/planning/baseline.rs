@@ -8,7 +8,7 @@ use crate::classical::cartesian::{self, CartesianConfig};
 use crate::classical::rrt_connect::{self, RrtConfig};
 use crate::classical::{ClassicalError, ClassicalPlanner};
 use crate::problem::Problem;
-use crate::robot::{Joints, Robot};
+use crate::robot::{CollisionWorld, Joints};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::TimingError;
 
@@ -72,23 +72,24 @@ pub enum BaselineError {
 /// assert_eq!(plan.trajectory.len(), 64);
 /// assert_eq!(plan.trajectory.duration(), 5.0);
 /// ```
-pub fn plan_baseline(
-    robot: &Robot,
+pub fn plan_baseline<'r>(
+    world: impl Into<CollisionWorld<'r>>,
     problem: &Problem,
     config: &BaselineConfig,
 ) -> Result<BaselinePlan, BaselineError> {
+    let world = world.into();
     let e = &problem.embodiment;
     let planner = ClassicalPlanner::for_task(problem.task);
     let path = match planner {
         ClassicalPlanner::RrtConnect => {
-            rrt_connect::plan(robot, e, &problem.start, &problem.goal, &config.rrt)?.path
+            rrt_connect::plan(&world, e, &problem.start, &problem.goal, &config.rrt)?.path
         }
         ClassicalPlanner::Cartesian => {
             let c = CartesianConfig {
                 waypoints: config.waypoints.max(2),
                 ..config.cartesian
             };
-            cartesian::plan(robot, e, &problem.start, &problem.goal, &c)?.path
+            cartesian::plan(&world, e, &problem.start, &problem.goal, &c)?.path
         }
     };
     let trajectory = Candidate::MinJerk {
@@ -96,7 +97,7 @@ pub fn plan_baseline(
         waypoints: config.waypoints,
         max_blend: config.max_blend,
     }
-    .time(robot, problem, &path)?;
+    .time(&world, problem, &path)?;
     Ok(BaselinePlan {
         planner,
         path,
@@ -110,6 +111,7 @@ mod tests {
     use crate::classical::{IkConfig, ik};
     use crate::embodiment::Embodiment;
     use crate::problem::Task;
+    use crate::robot::Robot;
 
     use crate::robot::READY;
 

@@ -11,7 +11,7 @@ use crate::classical::{ClassicalError, ClassicalPlanner, Endpoint};
 use crate::diffusion::sampler::SampleRequest;
 use crate::diffusion::{Engine, EngineError, EngineRequest};
 use crate::problem::Problem;
-use crate::robot::Robot;
+use crate::robot::{CollisionWorld, Obstacles, Robot};
 use crate::trajectory::Trajectory;
 use crate::validate::{Report, Tolerances, Validator};
 use serde::Serialize;
@@ -241,26 +241,56 @@ impl Planner {
 
     /// The validator of the planner's tolerances (or the given ones, checked).
     pub fn validator(&self, tol: Option<&Tolerances>) -> Result<Validator<'_>, PlanError> {
+        self.validator_in(tol, &Obstacles::default())
+    }
+
+    /// The planner's robot among `obstacles` (a request's scene and attached objects).
+    pub fn world(&self, obstacles: &Obstacles) -> CollisionWorld<'_> {
+        CollisionWorld::with_obstacles(&self.robot, obstacles)
+    }
+
+    /// [`Planner::validator`] checking configurations among `obstacles` too.
+    pub fn validator_in(
+        &self,
+        tol: Option<&Tolerances>,
+        obstacles: &Obstacles,
+    ) -> Result<Validator<'_>, PlanError> {
         let tol = tol.cloned().unwrap_or(self.tolerances);
-        Validator::with_tolerances(&self.robot, tol).map_err(|e| PlanError::Invalid {
+        Validator::with_world(self.world(obstacles), tol).map_err(|e| PlanError::Invalid {
             field: format!("tolerances.{}", e.field),
             reason: format!("is {:?}: {}", e.value, e.reason()),
         })
     }
 
     /// Plan one problem: start and goal first ([`check_endpoints`]), then a named planner, or for
-    /// [`PlannerChoice::Auto`] the request's [`Strategy`].
+    /// [`PlannerChoice::Auto`] the request's [`Strategy`]. The robot alone (no scene): see
+    /// [`Planner::plan_in`].
     pub async fn plan(
         &self,
         problem: Problem,
         opts: PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
+        self.plan_in(problem, opts, Obstacles::default()).await
+    }
+
+    /// [`Planner::plan`] among `obstacles` (a scene and attached objects): every planner, the
+    /// post-processing and the validation check against them, and a start or goal in collision with
+    /// them is the caller's error.
+    pub async fn plan_in(
+        &self,
+        problem: Problem,
+        opts: PlanOptions,
+        obstacles: Obstacles,
+    ) -> Result<PlanOutcome, PlanError> {
         let t0 = Instant::now();
-        check_endpoints(&self.robot, &problem)?;
+        check_endpoints(&self.world(&obstacles), &problem)?;
+        let obs = &obstacles;
         let mut outcome = match (opts.planner, opts.strategy) {
-            (PlannerChoice::Auto, Strategy::Cascade) => self.plan_cascade(problem, &opts).await?,
-            (PlannerChoice::Auto, Strategy::Best) => self.plan_best(problem, &opts).await?,
-            _ => self.plan_deft_first(problem, opts).await?,
+            (PlannerChoice::Auto, Strategy::Cascade) => {
+                self.plan_cascade(problem, &opts, obs).await?
+            }
+            (PlannerChoice::Auto, Strategy::Best) => self.plan_best(problem, &opts, obs).await?,
+            _ => self.plan_deft_first(problem, opts, obs).await?,
         };
         if opts.planner == PlannerChoice::Auto {
             outcome.strategy = Some(opts.strategy);
@@ -274,6 +304,7 @@ impl Planner {
         &self,
         problem: Problem,
         opts: PlanOptions,
+        obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         // `None`: DEFT.
         let classical = match opts.planner {
@@ -285,12 +316,12 @@ impl Planner {
             PlannerChoice::Cartesian => Some(ClassicalPlanner::Cartesian),
         };
         let mut outcome = match classical {
-            None => self.plan_deft(&problem, &opts, false).await?,
-            Some(c) => self.timed_classical(problem, c, opts).await?,
+            None => self.plan_deft(&problem, &opts, false, obs).await?,
+            Some(c) => self.timed_classical(problem, c, opts, obs).await?,
         };
         if !outcome.found && opts.fallback && classical.is_none() {
             let fb = self
-                .timed_classical(problem, ClassicalPlanner::for_task(problem.task), opts)
+                .timed_classical(problem, ClassicalPlanner::for_task(problem.task), opts, obs)
                 .await?;
             outcome = combine(outcome, vec![fb]);
         }
@@ -303,13 +334,16 @@ impl Planner {
         &self,
         problem: Problem,
         opts: &PlanOptions,
+        obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let task_planner = ClassicalPlanner::for_task(problem.task);
-        let classical = self.timed_classical(problem, task_planner, *opts).await?;
+        let classical = self
+            .timed_classical(problem, task_planner, *opts, obs)
+            .await?;
         if classical.found || self.engine.is_none() {
             return Ok(classical);
         }
-        let deft = self.plan_deft(&problem, opts, true).await?;
+        let deft = self.plan_deft(&problem, opts, true, obs).await?;
         Ok(combine(classical, vec![deft]))
     }
 
@@ -319,6 +353,7 @@ impl Planner {
         &self,
         problem: Problem,
         opts: &PlanOptions,
+        obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let task_planner = ClassicalPlanner::for_task(problem.task);
         let other = match task_planner {
@@ -327,13 +362,13 @@ impl Planner {
         };
         let deft = async {
             match self.engine {
-                Some(_) => self.plan_deft(&problem, opts, true).await.map(Some),
+                Some(_) => self.plan_deft(&problem, opts, true, obs).await.map(Some),
                 None => Ok(None),
             }
         };
         let (first, second, deft) = tokio::join!(
-            self.timed_classical(problem, task_planner, *opts),
-            self.timed_classical(problem, other, *opts),
+            self.timed_classical(problem, task_planner, *opts, obs),
+            self.timed_classical(problem, other, *opts, obs),
             deft
         );
         let mut rest = vec![second?];
@@ -349,9 +384,12 @@ impl Planner {
         problem: Problem,
         planner: ClassicalPlanner,
         opts: PlanOptions,
+        obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let started = Instant::now();
-        let mut o = self.run_classical(problem, planner, opts).await?;
+        let mut o = self
+            .run_classical(problem, planner, opts, obs.clone())
+            .await?;
         o.timings.fallback = started.elapsed();
         o.attempts = vec![Attempt::of(&o, o.timings.fallback)];
         Ok(o)
@@ -364,6 +402,7 @@ impl Planner {
         problem: &Problem,
         opts: &PlanOptions,
         adaptive: bool,
+        obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let started = Instant::now();
         let first = if adaptive {
@@ -371,12 +410,12 @@ impl Planner {
         } else {
             opts.samples
         };
-        let mut o = self.deft_round(problem, opts, 0, first).await?;
+        let mut o = self.deft_round(problem, opts, 0, first, obs).await?;
         if !o.found && first < opts.samples {
             // Samples `first..samples` of the same seed: both rounds together are exactly the
             // samples of one best-of-`samples` request, and the better of them is its answer.
             let more = self
-                .deft_round(problem, opts, first, opts.samples - first)
+                .deft_round(problem, opts, first, opts.samples - first, obs)
                 .await?;
             let t = (o.timings, more.timings);
             o = strategy::pick(o, vec![more]);
@@ -401,6 +440,7 @@ impl Planner {
         opts: &PlanOptions,
         first_sample: usize,
         samples: usize,
+        obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let seed = opts.seed;
         let engine = self.engine.as_ref().ok_or_else(|| {
@@ -427,11 +467,12 @@ impl Planner {
         let me = self.clone();
         let problem = *problem;
         let refine = opts.refine;
+        let obs = obs.clone();
         // CPU work (retiming, refinement, validation) off the async runtime. `postprocess` is the
         // work itself; waiting for a free blocking thread counts as queueing.
         let (selected, postprocess) = tokio::task::spawn_blocking(move || {
             let t = Instant::now();
-            let r = me.select(&problem, &out.trajectories, refine);
+            let r = me.select(&problem, &out.trajectories, refine, &obs);
             (r, t.elapsed())
         })
         .await
@@ -466,8 +507,10 @@ impl Planner {
         problem: &Problem,
         samples: &[Trajectory],
         refine: bool,
+        obs: &Obstacles,
     ) -> Result<(Option<Selected>, usize), PlanError> {
-        let validator = Validator::with_tolerances(&self.robot, self.tolerances)
+        let world = self.world(obs);
+        let validator = Validator::with_world(world.clone(), self.tolerances)
             .map_err(|e| PlanError::Internal(e.to_string()))?;
         let timing = Candidate::TimeOptimal(PostOptions {
             refine,
@@ -475,7 +518,7 @@ impl Planner {
         });
         let mut best = Best::default();
         for (index, s) in samples.iter().enumerate() {
-            let trajectory = match timing.time(&self.robot, problem, &s.positions) {
+            let trajectory = match timing.time(&world, problem, &s.positions) {
                 Ok(t) => t,
                 // Retiming failed (e.g. the path needs longer than max_duration): judge the sample as
                 // sampled, so that the report says what is wrong with it.
@@ -497,9 +540,10 @@ impl Planner {
         problem: Problem,
         planner: ClassicalPlanner,
         opts: PlanOptions,
+        obs: Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let me = self.clone();
-        tokio::task::spawn_blocking(move || me.classical_blocking(&problem, planner, &opts))
+        tokio::task::spawn_blocking(move || me.classical_blocking(&problem, planner, &opts, &obs))
             .await
             .map_err(|e| PlanError::Internal(format!("classical planner task failed: {e}")))?
     }
@@ -512,8 +556,9 @@ impl Planner {
         problem: &Problem,
         planner: ClassicalPlanner,
         opts: &PlanOptions,
+        obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
-        let robot = &*self.robot;
+        let world = self.world(obs);
         let e = &problem.embodiment;
         let path = match planner {
             ClassicalPlanner::RrtConnect => {
@@ -528,10 +573,10 @@ impl Planner {
                     max_iterations: RRT_ITERATIONS,
                     ..RrtConfig::default()
                 };
-                rrt_connect::plan(robot, e, &problem.start, &problem.goal, &cfg).map(|p| p.path)
+                rrt_connect::plan(&world, e, &problem.start, &problem.goal, &cfg).map(|p| p.path)
             }
             ClassicalPlanner::Cartesian => cartesian::plan(
-                robot,
+                &world,
                 e,
                 &problem.start,
                 &problem.goal,
@@ -562,7 +607,7 @@ impl Planner {
                 });
             }
         };
-        let validator = Validator::with_tolerances(robot, self.tolerances)
+        let validator = Validator::with_world(world, self.tolerances)
             .map_err(|e| PlanError::Internal(e.to_string()))?;
         let candidates = [
             Candidate::TimeOptimal(PostOptions {
@@ -591,11 +636,15 @@ impl Planner {
 }
 
 /// Start and goal checked once, before any planner and whatever the options: inside ξ (locked joints
-/// at their angle, one-sided joints moving their way) and collision free (self and floor). A bad
-/// endpoint is the caller's error, its field `start` / `goal` (or `start[j]` / `goal[j]` for one
-/// joint), relative to the problem.
-pub fn check_endpoints(robot: &Robot, problem: &Problem) -> Result<(), PlanError> {
-    crate::classical::check_problem(robot, &problem.embodiment, &problem.start, &problem.goal)
+/// at their angle, one-sided joints moving their way) and collision free (self, floor, and the
+/// world's scene and attached objects: the error names the link and the object). A bad endpoint is
+/// the caller's error, its field `start` / `goal` (or `start[j]` / `goal[j]` for one joint), relative
+/// to the problem. `world`: a [`CollisionWorld`] or a bare `&Robot`.
+pub fn check_endpoints<'r>(
+    world: impl Into<CollisionWorld<'r>>,
+    problem: &Problem,
+) -> Result<(), PlanError> {
+    crate::classical::check_problem(world, &problem.embodiment, &problem.start, &problem.goal)
         .map_err(|err| match input_error(&err) {
             Some((field, reason)) => PlanError::Invalid { field, reason },
             None => PlanError::Internal(format!("checking the problem: {err}")),
@@ -631,9 +680,9 @@ fn input_error(err: &ClassicalError) -> Option<(String, String)> {
     use ClassicalError as E;
     let endpoint = |w: &Endpoint| format!("{w}");
     match err {
-        E::SelfCollision { which, .. } | E::BelowFloor { which, .. } => {
-            Some((endpoint(which), err.to_string()))
-        }
+        E::SelfCollision { which, .. }
+        | E::BelowFloor { which, .. }
+        | E::SceneCollision { which, .. } => Some((endpoint(which), err.to_string())),
         E::OutsideRange { which, joint, .. } | E::NotFinite { which, joint, .. } => {
             Some((format!("{}[{joint}]", endpoint(which)), err.to_string()))
         }

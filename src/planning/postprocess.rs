@@ -5,17 +5,18 @@
 
 use super::refine::{RefineOptions, refine_constrained};
 use crate::problem::{Problem, Task};
-use crate::robot::{Joints, Robot};
+use crate::robot::{CollisionWorld, Joints};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::{self, JointLimits, RetimeOptions, TimingError};
 
 /// Blend caps (rad) tried in turn when the time-optimal timing's corner blends collide.
 const TIGHTER_BLENDS: [f64; 3] = [0.1, 0.03, 0.0];
 
-/// Whether the trajectory's waypoints and the motions between them are free of self-collision and
-/// the floor, checked as the validator does (at most 0.05 rad apart).
-fn trajectory_is_collision_free(robot: &Robot, t: &Trajectory) -> bool {
-    crate::classical::path_collision(robot, &t.positions, crate::classical::DEFAULT_RESOLUTION)
+/// Whether the trajectory's waypoints and the motions between them are free in `world` (self, floor,
+/// scene), checked as the validator does (at most 0.05 rad apart).
+fn trajectory_is_collision_free(world: &CollisionWorld, t: &Trajectory) -> bool {
+    world
+        .path_collision(&t.positions, crate::classical::DEFAULT_RESOLUTION)
         .is_none()
 }
 
@@ -78,12 +79,14 @@ impl Default for PostOptions {
 /// assert!(t.duration() <= 5.0);
 /// assert!(Validator::new(&robot).validate(&problem, &t).valid);
 /// ```
-pub fn postprocess(
-    robot: &Robot,
+pub fn postprocess<'r>(
+    world: impl Into<CollisionWorld<'r>>,
     problem: &Problem,
     positions: &[Joints],
     opts: &PostOptions,
 ) -> Result<Trajectory, TimingError> {
+    let world = world.into();
+    let robot = world.robot();
     let e = &problem.embodiment;
     // Output waypoints: as many as the input (before the shortcut thins the path).
     let n = opts.n_points.unwrap_or(positions.len());
@@ -100,7 +103,7 @@ pub fn postprocess(
         // Seeded and deterministic: the same sample gives the same trajectory.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         path = crate::classical::shortcut::shortcut(
-            robot,
+            &world,
             &path,
             crate::classical::DEFAULT_RESOLUTION,
             &crate::classical::shortcut::ShortcutConfig::default(),
@@ -129,11 +132,11 @@ pub fn postprocess(
     // can hit it on the blend. Tighter blends follow the polyline more closely (slower); the first
     // tighter timing that is collision free replaces the default one. When none is (the path itself
     // collides), the default one stays: a tight blend would only add acceleration spikes.
-    if !trajectory_is_collision_free(robot, &fast) {
+    if !trajectory_is_collision_free(&world, &fast) {
         if let Some(t) = TIGHTER_BLENDS
             .iter()
             .filter_map(|&b| retime(b).ok())
-            .find(|t| trajectory_is_collision_free(robot, t))
+            .find(|t| trajectory_is_collision_free(&world, t))
         {
             fast = t;
         }
@@ -156,6 +159,7 @@ pub fn postprocess(
 mod tests {
     use super::*;
     use crate::embodiment::{Embodiment, JointFailure};
+    use crate::robot::Robot;
     use crate::validate::Validator;
 
     fn line(a: &Joints, b: &Joints, n: usize) -> Vec<Joints> {

@@ -17,7 +17,7 @@
 use super::postprocess::{PostOptions, postprocess};
 use crate::classical::path_length;
 use crate::problem::Problem;
-use crate::robot::{Joints, Robot};
+use crate::robot::{CollisionWorld, Joints};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::{self, TimingError};
 use crate::validate::{CheckKind, Report, Validator};
@@ -75,14 +75,14 @@ impl Candidate {
     }
 
     /// Time `path` for `problem` this way (not validated).
-    pub fn time(
+    pub fn time<'r>(
         &self,
-        robot: &Robot,
+        world: impl Into<CollisionWorld<'r>>,
         problem: &Problem,
         path: &[Joints],
     ) -> Result<Trajectory, TimingError> {
         match *self {
-            Candidate::TimeOptimal(opts) => postprocess(robot, problem, path, &opts),
+            Candidate::TimeOptimal(opts) => postprocess(world, problem, path, &opts),
             Candidate::MinJerk {
                 duration,
                 waypoints,
@@ -188,7 +188,7 @@ pub fn select_best(
 ) -> Option<Selected> {
     let mut best = Best::default();
     for (index, c) in candidates.iter().enumerate() {
-        if let Ok(trajectory) = c.time(validator.robot(), problem, path) {
+        if let Ok(trajectory) = c.time(validator.world(), problem, path) {
             let report = validator.validate(problem, &trajectory);
             best.offer(Selected {
                 trajectory,
@@ -235,9 +235,9 @@ pub fn first_or_slower(
     first: &Candidate,
     slower: &Candidate,
 ) -> Option<Retimed> {
-    let robot = validator.robot();
+    let world = validator.world();
     let t0 = Instant::now();
-    let trajectory = first.time(robot, problem, path).ok()?;
+    let trajectory = first.time(world, problem, path).ok()?;
     let mut spent = t0.elapsed();
     let report = validator.validate(problem, &trajectory);
     if report.valid || !fixable_by_slower_timing(&report) {
@@ -248,7 +248,7 @@ pub fn first_or_slower(
         });
     }
     let t1 = Instant::now();
-    let slow = slower.time(robot, problem, path).ok();
+    let slow = slower.time(world, problem, path).ok();
     spent += t1.elapsed();
     Some(match slow {
         Some(trajectory) => Retimed {
@@ -269,6 +269,7 @@ mod tests {
     use super::*;
     use crate::embodiment::Embodiment;
     use crate::problem::Task;
+    use crate::robot::Robot;
 
     const START: Joints = crate::robot::READY;
     const GOAL: Joints = [0.6, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5];

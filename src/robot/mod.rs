@@ -11,7 +11,7 @@ mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
-pub use world::{Clearance, CollisionWorld, SceneContact, WorldProbe};
+pub use world::{Clearance, CollisionWorld, Obstacles, SceneContact, WorldProbe};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
 use serde::Deserialize;

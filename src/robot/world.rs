@@ -49,6 +49,50 @@ pub struct SceneContact {
     pub distance: f64,
 }
 
+/// The part of a world beyond the robot, owned and cheap to clone (shared): a scene and the attached
+/// objects. What a request carries across tasks and threads; [`CollisionWorld::with_obstacles`] puts
+/// it around a robot.
+#[derive(Debug, Clone, Default)]
+pub struct Obstacles {
+    scene: Option<Arc<Scene>>,
+    attached: Option<Arc<[Attached]>>,
+}
+
+impl Obstacles {
+    /// A scene (`None` or empty: none) and the attached objects (checked by [`Attached::new_all`]).
+    pub fn new(scene: Option<Arc<Scene>>, attached: Vec<Attached>) -> Self {
+        Obstacles {
+            scene: scene.filter(|s| !s.is_empty()),
+            attached: (!attached.is_empty()).then(|| attached.into()),
+        }
+    }
+
+    /// Whether there is nothing beyond the robot and the floor.
+    pub fn is_empty(&self) -> bool {
+        self.scene.is_none() && self.attached.is_none()
+    }
+
+    pub fn scene(&self) -> Option<&Arc<Scene>> {
+        self.scene.as_ref()
+    }
+}
+
+/// The robot alone (no scene): what an entry point taking `impl Into<CollisionWorld>` gets from a bare
+/// `&Robot`.
+impl<'r> From<&'r Robot> for CollisionWorld<'r> {
+    fn from(robot: &'r Robot) -> Self {
+        CollisionWorld::new(robot)
+    }
+}
+
+/// A world passed by reference to an entry point taking `impl Into<CollisionWorld>` (a cheap clone:
+/// the scene is shared).
+impl<'r> From<&CollisionWorld<'r>> for CollisionWorld<'r> {
+    fn from(world: &CollisionWorld<'r>) -> Self {
+        world.clone()
+    }
+}
+
 /// The robot spheres that scene objects are checked against: THE one place that says which (today the
 /// floor check's links, with their collision spheres).
 fn scene_links(robot: &Robot) -> &[usize] {
@@ -100,10 +144,23 @@ impl<'r> CollisionWorld<'r> {
         scene: Option<Arc<Scene>>,
         attached: Vec<Attached>,
     ) -> Self {
+        CollisionWorld::with_obstacles(robot, &Obstacles::new(scene, attached))
+    }
+
+    /// The robot among `obstacles` (shared, not copied).
+    pub fn with_obstacles(robot: &'r Robot, obstacles: &Obstacles) -> Self {
         CollisionWorld {
             robot,
-            scene: scene.filter(|s| !s.is_empty()),
-            attached: (!attached.is_empty()).then(|| attached.into()),
+            scene: obstacles.scene.clone(),
+            attached: obstacles.attached.clone(),
+        }
+    }
+
+    /// What this world holds beyond the robot (shared, not copied).
+    pub fn obstacles(&self) -> Obstacles {
+        Obstacles {
+            scene: self.scene.clone(),
+            attached: self.attached.clone(),
         }
     }
 
