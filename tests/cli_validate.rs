@@ -470,3 +470,106 @@ fn malformed_trajectories_exit_2_naming_the_field() {
         &["--trajectory: cannot read", "missing.json"],
     );
 }
+
+/// `--scene` (issue 13): `deft plan` goes around a box on the straight motion, `deft validate` with the
+/// same scene passes that answer and fails the straight motion on `scene_collision`; a bad scene file
+/// exits 2 naming the field.
+#[test]
+fn scenes_are_planned_around_and_validated_against() {
+    let f = Files::new();
+    let robot = deft::Robot::panda().unwrap();
+    let mut goal = READY;
+    goal[0] += 1.6;
+    let mid = robot
+        .tcp(&deft::robot::lerp(&READY, &goal, 0.5))
+        .translation
+        .vector;
+    let scene = f.json(
+        "scene.json",
+        &json!({"objects": [{"id": "crate", "pose": {"position": [mid.x, mid.y, mid.z],
+            "orientation": [0, 0, 0, 1]}, "box": {"size": [0.12, 0.12, 0.12]}}], "padding": 0.01}),
+    );
+    let problem = f.json("p.json", &json!({"start": READY, "goal": goal}));
+    let out = f.dir.path().join("planned.json");
+    let r = deft(&[
+        "plan",
+        "--problem",
+        s(&problem),
+        "--scene",
+        s(&scene),
+        "--planner",
+        "rrt_connect",
+        "--compact",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    assert_eq!(
+        check(&r.report()["report"], "scene_collision")["passed"],
+        true
+    );
+    let validate = |traj: &Path| {
+        deft(&[
+            "validate",
+            "--trajectory",
+            s(traj),
+            "--problem",
+            s(&problem),
+            "--scene",
+            s(&scene),
+        ])
+    };
+    let r = validate(&out);
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    let straight = f.trajectory(
+        "straight.json",
+        &min_jerk_rest_to_rest(&READY, &goal, 3.0, 64).unwrap(),
+    );
+    let r = validate(&straight);
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let rep = r.report();
+    let c = check(&rep, "scene_collision");
+    assert_eq!(
+        (&c["passed"], &c["at"]["object"]),
+        (&json!(false), &json!("crate"))
+    );
+    // Without --scene there is no scene check, and the straight motion is valid.
+    let r = deft(&[
+        "validate",
+        "--trajectory",
+        s(&straight),
+        "--problem",
+        s(&problem),
+    ]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(!r.stdout.contains("scene_collision"));
+    // Bad files: the field and the numbers.
+    let bad = f.json(
+        "bad.json",
+        &json!({"objects": [{"id": "a", "pose": {"position": [0, 0, 0],
+            "orientation": [0, 0, 0, 1]}, "box": {"size": [0.1, -1, 0.1]}}]}),
+    );
+    let t = s(&straight);
+    let p = s(&problem);
+    bad_input(
+        &[
+            "validate",
+            "--trajectory",
+            t,
+            "--problem",
+            p,
+            "--scene",
+            s(&bad),
+        ],
+        &["objects[0].box.size[1]", "-1"],
+    );
+    let unknown = f.json("unknown.json", &json!({"objects": [], "walls": 1}));
+    bad_input(
+        &["plan", "--problem", p, "--scene", s(&unknown)],
+        &["scene", "walls"],
+    );
+    bad_input(
+        &["plan", "--problem", p, "--scene", "/nonexistent/scene.json"],
+        &["--scene", "cannot read"],
+    );
+}

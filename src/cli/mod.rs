@@ -9,6 +9,7 @@ pub mod gen_data;
 pub mod healthcheck;
 pub mod loadgen;
 pub mod plan;
+pub mod scene;
 pub mod serve;
 pub mod validate;
 

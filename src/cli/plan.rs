@@ -55,6 +55,7 @@ fn ms(d: std::time::Duration) -> f64 {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let robot = Arc::new(super::load_robot(args.problem.urdf.as_deref())?);
     let problem = problem_from(&args.problem, &robot)?;
+    let obstacles = super::scene::obstacles_from(args.problem.scene.as_deref())?;
     if args.samples == 0 || args.samples > deft::diffusion::engine::MAX_SAMPLES_PER_REQUEST {
         anyhow::bail!(
             "samples: {} is not in 1..={}",
@@ -110,7 +111,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .worker_threads(1)
         .enable_all()
         .build()?;
-    let outcome = match rt.block_on(planner.plan(problem, opts)) {
+    let outcome = match rt.block_on(planner.plan_in(problem, opts, obstacles)) {
         Ok(o) => o,
         Err(PlanError::Invalid { field, reason }) => anyhow::bail!("{field}: {reason}"),
         Err(e) => return Err(e.into()),

@@ -77,6 +77,10 @@ pub struct ProblemArgs {
     /// Robot URDF (default: the embedded models/panda.urdf); its extras are read from <name>.robot.json.
     #[arg(long)]
     pub urdf: Option<PathBuf>,
+    /// Collision scene JSON (the proto's Scene shape: {"objects": [{"id", "pose", "box"|"sphere"|
+    /// "cylinder"}], "padding"}); checked against as well as the floor and the arm itself.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
 }
 
 /// The problem file.
@@ -213,7 +217,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let problem = problem_from(&args.problem, &robot)?;
     let traj = trajectory_from(&args.trajectory)?;
     let tol = tolerances_from(args.tolerances.as_deref())?;
-    let validator = Validator::with_tolerances(&robot, tol)?;
+    let obstacles = super::scene::obstacles_from(args.problem.scene.as_deref())?;
+    let world = deft::robot::CollisionWorld::with_obstacles(&robot, &obstacles);
+    let validator = Validator::with_world(world, tol)?;
     let report = validator.validate(&problem, &traj);
     let json = if args.compact {
         serde_json::to_string(&report)?

@@ -79,13 +79,13 @@ pub enum SceneError {
         id: String,
         first: String,
     },
-    #[error("{field}: {source}")]
+    #[error("{field}.{source}")]
     Pose { field: String, source: PoseError },
     #[error("{field}: required")]
     Missing { field: String },
     #[error("{field}: {reason}")]
     Shape { field: String, reason: String },
-    #[error("{field}: {source}")]
+    #[error("{field}.{source}")]
     Size { field: String, source: ShapeError },
     #[error("padding is {value} m: it must be finite, ≥ 0 and ≤ {max} m")]
     Padding { value: f64, max: f64 },
