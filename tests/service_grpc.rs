@@ -1054,3 +1054,81 @@ async fn strategies_answer_with_their_attempts() {
     assert_eq!(r.attempts.len(), 1);
     assert_eq!(r.samples_tried, 2, "3 steps on a 5-step server run");
 }
+
+/// Issue 13: an inline scene over real gRPC. A box on the straight START → GOAL motion: Plan goes
+/// around it (the report's scene_collision passes and names the box), Validate fails the straight
+/// line on scene_collision, a bad size and a goal inside an object are INVALID_ARGUMENT naming the
+/// field (and the link and the object).
+#[tokio::test]
+async fn inline_scenes_are_planned_around_and_validated_against() {
+    let robot = robot();
+    let mid = robot
+        .tcp(&deft::robot::lerp(&START, &GOAL, 0.5))
+        .translation
+        .vector;
+    let object = |id: &str, p: [f64; 3], size: f64| pb::CollisionObject {
+        id: id.into(),
+        pose: Some(pb::Pose {
+            position: p.to_vec(),
+            orientation: vec![0.0, 0.0, 0.0, 1.0],
+        }),
+        shape: Some(pb::collision_object::Shape::Box(pb::Box {
+            size: vec![size; 3],
+        })),
+    };
+    let scene = pb::Scene {
+        objects: vec![object("crate", [mid.x, mid.y, mid.z], 0.08)],
+        padding: 0.0,
+    };
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let server = start(config(), robot.clone(), loader).await;
+    wait_serving(&server).await;
+    let mut c = planner(&server).await;
+    let mut req = plan_request(pb::Task::Unconstrained, 2, 3);
+    req.problem.as_mut().unwrap().scene = Some(scene.clone());
+    req.options.as_mut().unwrap().planner = pb::PlannerChoice::PlannerRrtConnect as i32;
+    let r = c.plan(req.clone()).await.unwrap().into_inner();
+    assert_eq!(r.status, pb::PlanStatus::Found as i32, "{}", r.message);
+    let report = r.report.unwrap();
+    let sc = report_check(&report, "scene_collision");
+    assert!(sc.passed && sc.object == "crate", "{sc:?}");
+    // The straight line drives through the box.
+    let mut problem = problem(pb::Task::Unconstrained);
+    problem.scene = Some(scene.clone());
+    let v = c
+        .validate(pb::ValidateRequest {
+            problem: Some(problem.clone()),
+            trajectory: Some(line(50, 10.0)),
+            tolerances: None,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let report = v.report.unwrap();
+    let sc = report_check(&report, "scene_collision");
+    assert!(!report.passed && !sc.passed && sc.worst < 0.0, "{sc:?}");
+    assert_eq!(sc.object, "crate");
+    assert!(sc.link_a.starts_with("panda_"), "{sc:?}");
+    // Bad input: the field's path.
+    let mut bad = req.clone();
+    let s = bad.problem.as_mut().unwrap().scene.as_mut().unwrap();
+    s.objects[0].shape = Some(pb::collision_object::Shape::Box(pb::Box {
+        size: vec![0.1, -0.2, 0.1],
+    }));
+    let e = c.plan(bad).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert_eq!(
+        violated_fields(&e),
+        ["problem.scene.objects[0].box.size[1]"]
+    );
+    let goal_tcp = robot.tcp(&GOAL).translation.vector;
+    let mut inside = req.clone();
+    inside.problem.as_mut().unwrap().scene = Some(pb::Scene {
+        objects: vec![object("post", [goal_tcp.x, goal_tcp.y, goal_tcp.z], 0.12)],
+        padding: 0.0,
+    });
+    let e = c.plan(inside).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert_eq!(violated_fields(&e), ["problem.goal"]);
+    assert!(e.message().contains("object `post`"), "{}", e.message());
+}

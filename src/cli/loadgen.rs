@@ -89,6 +89,7 @@ pub fn problem_to_pb(p: &Problem) -> pb::Problem {
             Task::Constrained => pb::Task::Constrained,
         } as i32,
         max_duration: Some(p.max_duration),
+        ..Default::default()
     }
 }
 

@@ -6,6 +6,7 @@ use super::error::{ServiceError, Violation};
 use crate::diffusion::{Engine, ModelCard};
 use crate::planning::{self, PlanError, Planner};
 use crate::problem::Problem;
+use crate::robot::Obstacles;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
 use crate::validate::{Stop, StopReason, Tolerances, ValidateError};
@@ -70,11 +71,21 @@ impl Backend {
         self.planner.robot()
     }
 
-    /// Plan one problem.
+    /// Plan one problem (the robot alone).
     pub async fn plan(
         &self,
         problem: Problem,
         opts: PlanOptions,
+    ) -> Result<PlanOutcome, ServiceError> {
+        self.plan_in(problem, opts, Obstacles::default()).await
+    }
+
+    /// Plan one problem among `obstacles` (issue 13: the request's scene and attached objects).
+    pub async fn plan_in(
+        &self,
+        problem: Problem,
+        opts: PlanOptions,
+        obstacles: Obstacles,
     ) -> Result<PlanOutcome, ServiceError> {
         let PlanOptions {
             samples,
@@ -89,7 +100,7 @@ impl Backend {
         // Any steps in 1..=the training steps (checked at conversion and by the engine): the
         // engine batches samples of different steps together.
         self.planner
-            .plan(
+            .plan_in(
                 problem,
                 planning::PlanOptions {
                     samples,
@@ -101,6 +112,7 @@ impl Backend {
                     planner,
                     deadline,
                 },
+                obstacles,
             )
             .await
             .map_err(|e| match e {
@@ -117,15 +129,17 @@ impl Backend {
     /// most `max_configurations` configurations (refused before the sweep, naming
     /// `trajectory.points` with the count) and stopping when `stop` says so (its deadline:
     /// DEADLINE_EXCEEDED; cancelled: the caller left).
+    /// `obstacles`: the request's scene and attached objects (issue 13).
     pub fn validate(
         &self,
         problem: &Problem,
         traj: &Trajectory,
         tolerances: Option<&Tolerances>,
+        obstacles: &Obstacles,
         max_configurations: usize,
         stop: &Stop,
     ) -> Result<Report, ServiceError> {
-        let v = self.planner.validator(tolerances)?;
+        let v = self.planner.validator_in(tolerances, obstacles)?;
         v.validate_within(problem, traj, max_configurations, stop)
             .map_err(|e| match e {
                 ValidateError::TooManyConfigurations { .. } => {

@@ -322,6 +322,10 @@ impl TryFrom<(pb::Problem, ProblemContext<'_>)> for Problem {
             failure,
             task: task_value,
             max_duration,
+            // The scene fields are the world's, converted by `convert_scene::obstacles`.
+            scene: _,
+            scene_id: _,
+            attached: _,
         } = p;
         let mut v = Vec::new();
         let start = joints("start", &start).map_err(|e| v.extend(e)).ok();
@@ -769,6 +773,7 @@ mod tests {
             failure: None,
             task: pb::Task::Unconstrained as i32,
             max_duration: None,
+            ..Default::default()
         }
     }
 

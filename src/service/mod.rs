@@ -16,6 +16,7 @@ pub mod backend;
 pub mod config;
 pub mod convert;
 pub mod convert_pose;
+pub mod convert_scene;
 pub mod error;
 pub mod guard;
 pub mod health;

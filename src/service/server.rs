@@ -276,6 +276,25 @@ impl PlannerService {
     }
 }
 
+/// Issue 13: the world of a request's problem (its scene fields taken out of the message; the rest
+/// converts as before), or `None` with the violations (`problem.scene.objects[3]…`) added to `v`.
+fn scene_of(
+    problem: Option<&mut pb::Problem>,
+    v: &mut convert::Violations,
+) -> Option<crate::robot::Obstacles> {
+    let Some(p) = problem else {
+        return Some(crate::robot::Obstacles::default());
+    };
+    let (scene, scene_id, attached) = (
+        p.scene.take(),
+        std::mem::take(&mut p.scene_id),
+        std::mem::take(&mut p.attached),
+    );
+    super::convert_scene::obstacles(scene.as_ref(), &scene_id, &attached)
+        .map_err(|e| v.extend(convert::nest("problem")(e)))
+        .ok()
+}
+
 async fn plan_body(
     state: Arc<State>,
     call: Call,
@@ -283,8 +302,12 @@ async fn plan_body(
 ) -> Result<pb::PlanResponse, ServiceError> {
     let backend = state.ready()?;
     let card = backend.card();
-    let pb::PlanRequest { problem, options } = req;
+    let pb::PlanRequest {
+        mut problem,
+        options,
+    } = req;
     let mut v = Vec::new();
+    let obstacles = scene_of(problem.as_mut(), &mut v);
     let problem = required(
         "problem",
         problem,
@@ -295,7 +318,7 @@ async fn plan_body(
     let options = PlanOptions::try_from((options, state.options_context(card)))
         .map_err(|e| v.extend(convert::nest("options")(e)))
         .ok();
-    let (Some(problem), Some(mut options)) = (problem, options) else {
+    let (Some(problem), Some(mut options), Some(obstacles)) = (problem, options, obstacles) else {
         return Err(ServiceError::Invalid(v));
     };
     options.deadline = call.deadline;
@@ -305,7 +328,7 @@ async fn plan_body(
         seed = options.seed,
         "plan"
     );
-    let out = backend.plan(problem, options).await?;
+    let out = backend.plan_in(problem, options, obstacles).await?;
     metrics::record_plan(&call.span, out.planner.as_str(), out.found, &out.timings);
     metrics::record_answer(out.strategy, out.planner);
     Ok(convert::outcome_to_pb(
@@ -322,11 +345,12 @@ async fn validate_body(
 ) -> Result<pb::ValidateResponse, ServiceError> {
     let backend = state.ready()?;
     let pb::ValidateRequest {
-        problem,
+        mut problem,
         trajectory,
         tolerances,
     } = req;
     let mut v = Vec::new();
+    let obstacles = scene_of(problem.as_mut(), &mut v);
     let problem = required(
         "problem",
         problem,
@@ -341,7 +365,8 @@ async fn validate_body(
         &mut v,
     );
     let tolerances = optional("tolerances", tolerances, Tolerances::try_from, &mut v);
-    let (Some(problem), Some(trajectory), Some(tolerances)) = (problem, trajectory, tolerances)
+    let (Some(problem), Some(trajectory), Some(tolerances), Some(obstacles)) =
+        (problem, trajectory, tolerances, obstacles)
     else {
         return Err(ServiceError::Invalid(v));
     };
@@ -364,6 +389,7 @@ async fn validate_body(
             &problem,
             &trajectory,
             tolerances.as_ref(),
+            &obstacles,
             max_configurations,
             &stop,
         )
