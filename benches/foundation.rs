@@ -1,5 +1,6 @@
 //! Foundation benchmarks: FK of the TCP, one full self-collision check, validation of a 64-waypoint
-//! constrained trajectory, time-optimal retiming of a 64-point path.
+//! constrained trajectory, time-optimal retiming of a 64-point path; a configuration and the
+//! validation against a 50-object scene (issue 13: `cargo bench --bench foundation -- scene/ 50`).
 //!
 //! `cargo bench --bench foundation -- --warm-up-time 1 --measurement-time 3`
 
@@ -137,5 +138,85 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
+/// Issue 13: `n` objects (boxes, spheres, cylinders of 2–12 cm at random poses in the arm's workspace)
+/// none of which touches the constrained push: a cluttered cell in which every configuration of the
+/// push is free, so that each check measures the full query rather than an early exit.
+fn cluttered_scene(r: &Robot, push: &Trajectory, n: usize) -> deft::scene::Scene {
+    use deft::pose::Pose;
+    use deft::robot::CollisionWorld;
+    use deft::scene::{CollisionObject, Scene, Shape};
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+    let mut objects: Vec<CollisionObject> = Vec::new();
+    while objects.len() < n {
+        let i = objects.len();
+        let q: [f64; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+        let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let p = [
+            rng.random_range(-0.8..0.8),
+            rng.random_range(-0.8..0.8),
+            rng.random_range(0.05..1.2),
+        ];
+        let mut size = || rng.random_range(0.02..0.12);
+        let shape = match i % 3 {
+            0 => Shape::Box {
+                size: [size(), size(), size()],
+            },
+            1 => Shape::Sphere { radius: size() },
+            _ => Shape::Cylinder {
+                radius: size(),
+                height: size(),
+            },
+        };
+        let o = CollisionObject {
+            id: format!("o{i}"),
+            pose: Pose::new(p, q.map(|x| x / norm)).expect("pose"),
+            shape,
+        };
+        let one = std::sync::Arc::new(Scene::new(vec![o.clone()], 0.0).expect("scene"));
+        let w = CollisionWorld::with_scene(r, Some(one), vec![]);
+        if w.path_collision(&push.positions, 0.05).is_none() {
+            objects.push(o);
+        }
+    }
+    Scene::new(objects, 0.0).expect("scene")
+}
+
+/// Issue 13 targets: one configuration against a 50-object scene ≤ 10 µs; validate-64 with 50
+/// objects ≤ 1 ms.
+fn bench_scene(c: &mut Criterion) {
+    use deft::robot::CollisionWorld;
+    use deft::validate::{CheckKind, Tolerances};
+    let r = Robot::panda().expect("robot");
+    let push = constrained_push(&r);
+    let goal = *push.positions.last().expect("goal");
+    let cp = Problem::nominal(&r, READY, goal, Task::Constrained, 5.0).expect("problem");
+    let scene = std::sync::Arc::new(cluttered_scene(&r, &push, 50));
+    let world = CollisionWorld::with_scene(&r, Some(scene), vec![]);
+    let mid = push.positions[32];
+    let closest = world.closest_scene_contact(&mid).expect("contact");
+    assert!(closest.distance > 0.0, "{closest:?}");
+    c.bench_function(
+        "scene/50 objects: closest contact, one configuration",
+        |b| b.iter(|| world.closest_scene_contact(black_box(&mid))),
+    );
+    c.bench_function(
+        "scene/50 objects: clearance (self, floor, scene), one configuration",
+        |b| b.iter(|| world.clearance(black_box(&mid))),
+    );
+    c.bench_function("scene/50 objects: is_free, one configuration", |b| {
+        b.iter(|| world.is_free(black_box(&mid)))
+    });
+    let v = Validator::with_world(world.clone(), Tolerances::default()).expect("validator");
+    let report = v.validate(&cp, &push);
+    assert!(report.valid && report.check(CheckKind::SceneCollision).is_some());
+    c.bench_function("validate/constrained_64, 50 objects (full report)", |b| {
+        b.iter(|| v.validate(black_box(&cp), black_box(&push)))
+    });
+    c.bench_function("validate/constrained_64, 50 objects is_valid", |b| {
+        b.iter(|| v.is_valid(black_box(&cp), black_box(&push)))
+    });
+}
+
+criterion_group!(benches, bench, bench_scene);
 criterion_main!(benches);
