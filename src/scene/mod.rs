@@ -223,8 +223,8 @@ impl Scene {
         self.objects.is_empty()
     }
 
-    /// This scene with `more` objects after its own (a stored scene plus a request's inline objects),
-    /// under this scene's padding; checked like [`Scene::new`].
+    /// This scene with `more`'s objects after its own (a stored scene plus a request's inline
+    /// objects), under the larger of the two paddings; checked like [`Scene::new`].
     pub fn extended(&self, more: &Scene) -> Result<Scene, SceneError> {
         let mut objects = self.objects.clone();
         objects.extend(more.objects.iter().cloned());
