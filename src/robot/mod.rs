@@ -23,7 +23,7 @@ pub use kinematics::{Frames, MatrixPose, rotation_vector};
 pub use surface::{
     LinkSurface, PANDA_SURFACE_POINTS_FILE, SurfaceClearance, SurfaceError, SurfacePoints,
 };
-pub use world::{Clearance, CollisionWorld, WorldProbe};
+pub use world::{Clearance, CollisionWorld, Obstacles, SceneContact, WorldProbe};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
 use serde::Deserialize;

@@ -322,6 +322,10 @@ impl TryFrom<(pb::Problem, ProblemContext<'_>)> for Problem {
             failure,
             task: task_value,
             max_duration,
+            // The scene fields are the world's, converted by `convert_scene::obstacles`.
+            scene: _,
+            scene_id: _,
+            attached: _,
         } = p;
         let mut v = Vec::new();
         let start = joints("start", &start).map_err(|e| v.extend(e)).ok();
@@ -607,6 +611,8 @@ fn check_to_pb(c: &Check) -> pb::ValidationCheck {
         joint_name,
         links,
         link,
+        object,
+        attached,
         source,
     } = at.clone().unwrap_or_default();
     let (link_a, link_b) = match (links, link) {
@@ -638,6 +644,8 @@ fn check_to_pb(c: &Check) -> pb::ValidationCheck {
             Some(Source::Estimated) => "estimated".into(),
         },
         detail: detail.clone().unwrap_or_default(),
+        object: object.unwrap_or_default(),
+        attached: attached.unwrap_or_default(),
     }
 }
 
@@ -772,6 +780,7 @@ mod tests {
             failure: None,
             task: pb::Task::Unconstrained as i32,
             max_duration: None,
+            ..Default::default()
         }
     }
 

@@ -17,6 +17,7 @@ pub mod config;
 pub mod convert;
 pub mod convert_padding;
 pub mod convert_pose;
+pub mod convert_scene;
 pub mod error;
 pub mod guard;
 pub mod health;
