@@ -62,9 +62,13 @@ fn brute_force(w: &CollisionWorld, q: &Joints) -> Option<f64> {
     };
     let tcp = r.link_pose(&frames, r.tcp_link());
     if let Some(scene) = w.scene() {
-        for &l in scene_links(r) {
-            for k in 0..r.links[l].spheres.len() {
-                let (c, rad) = sphere_world(l, k);
+        // Scene objects meet the environment spheres (covering model + robot padding).
+        for l in scene_links(r) {
+            for s in &r.links[l].environment_spheres {
+                let (c, rad) = (
+                    r.link_pose(&frames, l) * s.center,
+                    s.radius + r.robot_padding(),
+                );
                 for i in 0..scene.len() {
                     keep(scene.sphere_distance(i, &c, rad));
                 }

@@ -1128,6 +1128,7 @@ async fn inline_scenes_are_planned_around_and_validated_against() {
             problem: Some(problem.clone()),
             trajectory: Some(line(50, 10.0)),
             tolerances: None,
+            robot_padding: None,
         })
         .await
         .unwrap()
