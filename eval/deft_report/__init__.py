@@ -8,8 +8,12 @@ render (report.md), plots (PNG), ood (reference ID/OOD classifier of EVALUATION.
 
 __version__ = "0.1.0"
 
-PLANNERS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_nocond", "baseline", "straight_line")
-DEFT_VARIANTS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_nocond")
+PLANNERS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_cascade", "deft_nocond", "baseline",
+            "classical_service", "straight_line")
+DEFT_VARIANTS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_cascade", "deft_nocond")
+CLASSICAL = ("baseline", "classical_service", "straight_line")
+# The headline (issue 12): what the service's DEFT-first answer adds over its strongest classical pipeline.
+HEADLINE = ("deft_service", "classical_service")
 TASKS = ("unconstrained", "constrained")
 FAILURE_TYPES = ("angle", "velocity", "both")
 REGIMES = ("fixed", "scaled")  # max_duration 5.0 s and 10.0 s (EVALUATION.md §2)

@@ -17,13 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import DEFT_VARIANTS, FAILURE_TYPES, PLANNERS, REGIME_SECONDS, REGIMES, SCOPES, TASKS, __version__
+from . import DEFT_VARIANTS, FAILURE_TYPES, HEADLINE, PLANNERS, REGIME_SECONDS, REGIMES, SCOPES, TASKS, __version__
 from .loader import Trials, describe_inputs
+from .pairs import pairwise
 from .paper import (PAPER_ID_SHARE, PAPER_OVERALL_DIFF, PAPER_PER_CONDITION_UNCONSTRAINED, ROWS, Row)
 from .stats import (DEFAULT_BOOTSTRAP, benjamini_hochberg, bootstrap_paired_binary, chi2_independence,
                     cluster_bootstrap, mann_whitney_binary, mann_whitney_u)
 
-REFERENCES = ("baseline", "straight_line")  # planners every other planner is compared against
+REFERENCES = ("baseline", "classical_service", "straight_line")  # planners every other planner is compared against
 K_BINS = (("1", (1,)), ("2", (2,)), ("3", (3,)), (">=4", (4, 5, 6, 7)))  # for the Mann–Whitney tests
 
 
@@ -400,6 +401,21 @@ def build_table(cells: Cells, planners, settings, mwu_tests):
     return table
 
 
+def headline(table) -> dict | None:
+    """Per row of the table: `deft_service` and `classical_service` (rates) and their difference, paired by
+    condition (the table's bootstrap); None when either planner is missing."""
+    a, b = HEADLINE
+    if not any(r["measured"]["fixed"]["all"].get(a) and r["measured"]["fixed"]["all"].get(b) for r in table):
+        return None
+    rows = []
+    for r in table:
+        rows.append({"key": r["key"], "label": r["label"],
+                     "rates": {rg: {sc: {p: r["measured"][rg][sc].get(p) for p in HEADLINE} for sc in SCOPES}
+                               for rg in REGIMES},
+                     "diff": {rg: {sc: r["diffs"][rg][sc].get(f"{a}-{b}") for sc in SCOPES} for rg in REGIMES}})
+    return {"a": a, "b": b, "rows": rows}
+
+
 # --- counts --------------------------------------------------------------------------------------------
 
 def counts(t: Trials):
@@ -476,6 +492,8 @@ def analyse(t: Trials, settings: Settings = Settings()) -> dict:
                     "correlate — the bootstrap intervals are the primary inference",
         },
         "paper": {"overall_diff_pp": PAPER_OVERALL_DIFF, "per_condition_unconstrained": PAPER_PER_CONDITION_UNCONSTRAINED},
+        "headline": headline(table),
+        "pairwise": pairwise(t),
         "overall": overall,
         "differences": differences,
         "table": table,

@@ -176,7 +176,8 @@ def parse_record(rec) -> tuple:
     for regime, ok in (("fixed", sf), ("scaled", ss)):
         if ok and dur > REGIME_LIMITS[regime] + DURATION_TOL:
             raise _FieldError("duration_s", f"{dur} s exceeds {REGIME_LIMITS[regime]} s but success_{regime} is true")
-    samples = _int(rec, "samples", 1)
+    # The cascade draws no DEFT sample where its classical stage answers.
+    samples = _int(rec, "samples", 0 if PLANNERS[planner] == "deft_cascade" else 1)
     if PLANNERS[planner] not in DEFT_VARIANTS and samples != 1:
         raise _FieldError("samples", f"expected 1 for planner {PLANNERS[planner]}, got {samples}")
     return (condition, pair, seed, planner, task, ftype, k, locked, ood, maha, knn, certified, sf, ss, cf, cs,

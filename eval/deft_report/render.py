@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from . import REGIME_SECONDS, REGIMES, SCOPES
+from . import REGIME_SECONDS, REGIMES, SCOPES, TASKS
 
 SCOPE_TITLE = {"all": "all pairs", "certified": "certified pairs (uncertified constrained pairs dropped)"}
 
@@ -63,6 +63,64 @@ def planners_table(report: dict) -> str:
     return _md_table(header, rows)
 
 
+def _per_task(by_task: dict, fmt) -> str:
+    return "; ".join(f"{task} {fmt(by_task[task])}" for task in ("both",) + TASKS)
+
+
+def headline_section(report: dict) -> list[str]:
+    """The headline (issue 12): what the DEFT-first service adds over its strongest classical pipeline."""
+    h, pw = report.get("headline"), report.get("pairwise", {})
+    if h is None and not any(pw.get(k) for k in ("deft_only_wins", "duration_ratio", "cascade_losses")):
+        return []
+    out = ["", "## Headline: DEFT in the service vs the classical service", ""]
+    if h is not None:
+        out += [f"`{h['a']}` − `{h['b']}` per row: pooled success rates and their difference [95 % bootstrap "
+                "interval], paired by condition.", ""]
+        header = ["condition"]
+        for rg in REGIMES:
+            s = f"{REGIME_SECONDS[rg]:g} s"
+            header += [f"{h['a']} {s}", f"{h['b']} {s}", f"difference {s}", f"difference {s}, certified"]
+        rows = []
+        for r in h["rows"]:
+            line = [r["label"]]
+            for rg in REGIMES:
+                rates = r["rates"][rg]["all"]
+                line += [cell(rates[h["a"]]), cell(rates[h["b"]]), diff_cell(r["diff"][rg]["all"]),
+                         diff_cell(r["diff"][rg]["certified"])]
+            rows.append(line)
+        out += [_md_table(header, rows), ""]
+    wins = pw.get("deft_only_wins")
+    if wins is not None:
+        for rg in REGIMES:
+            e = wins[rg]
+            out.append(f"- **DEFT-only wins at {REGIME_SECONDS[rg]:g} s** (a DEFT variant valid, no classical planner "
+                       f"of {', '.join(wins['classical_planners'])} valid): "
+                       + _per_task(e, lambda x: f"{x['deft_only_wins']} of {x['pairs']} pairs")
+                       + "; the reverse (only a classical planner valid): "
+                       + _per_task(e, lambda x: str(x["classical_only_wins"]))
+                       + (f". Pairs: {e['both']['listed']}" if e["both"]["listed"] else "") + ".")
+    ratio = pw.get("duration_ratio")
+    if ratio is not None:
+        def fmt(x):
+            if x["median"] is None:
+                return "no pair both solve"
+            return (f"median {x['median']:.3f} [{x['q25']:.3f}, {x['q75']:.3f}] over {x['pairs_both_solve']} pairs, "
+                    f"{100 * x['share_a_shorter']:.0f} % shorter")
+        for rg in REGIMES:
+            out.append(f"- **Execution duration {ratio['a']} / {ratio['b']} at {REGIME_SECONDS[rg]:g} s** on the pairs "
+                       "both solve (quartiles in brackets; < 1: DEFT's is faster to execute): "
+                       + _per_task(ratio[rg], fmt) + ".")
+    losses = pw.get("cascade_losses")
+    if losses is not None:
+        for rg in REGIMES:
+            e = losses[rg]
+            out.append(f"- **Pairs deft_cascade loses at {REGIME_SECONDS[rg]:g} s** (solved by "
+                       f"{' or '.join(losses['against'])}, not by the cascade): "
+                       + _per_task(e, lambda x: f"{x['lost']} of {x['solved_by_others']}")
+                       + (f". Pairs: {e['both']['listed']}" if e["both"]["listed"] else "") + ".")
+    return out
+
+
 def render(report: dict, plots: dict[str, str]) -> str:
     c = report["counts"]
     out = ["# DEFT evaluation report", ""]
@@ -87,6 +145,7 @@ def render(report: dict, plots: dict[str, str]) -> str:
                + ", ".join(f"{p} ({n} trials)" for p, n in c["planners"].items()) + ".")
     if report["warnings"]:
         out += ["", "**Warnings**", ""] + [f"- {w}" for w in report["warnings"]]
+    out += headline_section(report)
 
     for sc in SCOPES:
         out += ["", f"## Table I, side by side — {SCOPE_TITLE[sc]}", "",

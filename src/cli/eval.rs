@@ -3,7 +3,9 @@
 //! write one JSONL line per trial (docs/results-format.md) plus `<out>.meta.json`.
 
 use anyhow::{Context, bail};
-use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
+use deft::diffusion::{
+    Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler, Scheduler,
+};
 use deft::eval::draw::Shard;
 use deft::eval::runner::{self, ConditionSource, EvalConfig, Models, Progress};
 use deft::eval::train_xi::TrainXiRef;
@@ -50,7 +52,8 @@ pub struct Args {
     #[arg(long, default_value = "models/deft-panda-nocond.json")]
     pub nocond_model: PathBuf,
     /// Planners, comma separated, or `all` [default: all whose model exists]:
-    /// deft, deft_best_of_n, deft_refine, deft_service, deft_nocond, baseline, straight_line.
+    /// deft, deft_best_of_n, deft_refine, deft_service, deft_cascade, deft_nocond, baseline,
+    /// classical_service, straight_line.
     #[arg(long)]
     pub planners: Option<String>,
     /// Training dataset (a `deft gen-data` folder) whose ξ define in-distribution (EVALUATION.md §5)
@@ -83,6 +86,9 @@ pub struct Args {
     /// Denoising steps (default: the model card's).
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Denoising scheduler: ddpm or ddim (default: the model card's).
+    #[arg(long)]
+    pub scheduler: Option<Scheduler>,
     /// Conditions per chunk (drawn, planned and written together).
     #[arg(long, default_value_t = 16)]
     pub chunk: usize,
@@ -141,8 +147,8 @@ fn load_planner(
             cuda: false,
         },
     )?;
-    let sampler =
-        Sampler::from_card(&card, args.steps, None).map_err(|e| anyhow::anyhow!("steps: {e}"))?;
+    let sampler = Sampler::from_card(&card, args.steps, args.scheduler)
+        .map_err(|e| anyhow::anyhow!("steps: {e}"))?;
     let engine = Engine::start(
         Box::new(denoiser),
         sampler,
@@ -274,7 +280,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             models.deft = Some(p);
         } else if explicit {
             bail!(
-                "model: {} not found (planners deft, deft_best_of_n, deft_refine, deft_service need it)",
+                "model: {} not found (planners deft, deft_best_of_n, deft_refine, deft_service, deft_cascade need it)",
                 args.model.display()
             );
         } else {
@@ -424,6 +430,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "presets": presets_run,
         "quick": args.quick,
         "best_of": best_of,
+        "steps": args.steps,
+        "scheduler": args.scheduler.map(|s| s.name()),
         "train_data": train.describe(),
         "train_xi_sha256": match &train {
             TrainSource::Shipped(r) => Some(r.sha256.clone()),

@@ -39,7 +39,7 @@ use crate::embodiment::Embodiment;
 use crate::planning::BaselineConfig;
 use crate::planning::postprocess::PostOptions;
 use crate::planning::select::{self, Candidate};
-use crate::planning::{PlanError, PlanOptions, Planner, PlannerChoice};
+use crate::planning::{PlanError, PlanOptions, Planner, PlannerChoice, Strategy};
 use crate::problem::{Problem, ProblemError, Task};
 use crate::robot::Robot;
 use crate::sampling::{FailureDistribution, PairConfig, derive_seed};
@@ -170,11 +170,14 @@ impl EvalConfig {
         }
     }
 
+    /// Samples a trial of `p` may draw (`deft_cascade` writes those it drew, 0 when its classical
+    /// stage answered).
     fn samples_of(&self, p: EvalPlanner) -> usize {
         match p {
-            EvalPlanner::DeftBestOfN | EvalPlanner::DeftRefine | EvalPlanner::DeftService => {
-                self.best_of
-            }
+            EvalPlanner::DeftBestOfN
+            | EvalPlanner::DeftRefine
+            | EvalPlanner::DeftService
+            | EvalPlanner::DeftCascade => self.best_of,
             _ => 1,
         }
     }
@@ -372,9 +375,15 @@ struct DeftAnswer {
     planner: EvalPlanner,
     trajectory: Option<Trajectory>,
     time_s: f64,
+    /// Samples drawn, as the trial writes them.
+    samples: usize,
 }
 
-/// The DEFT trials of the chunk that must run (pair index, planner); the others are copies.
+/// A judged answer of the facade loop: the judgement, the planning time, the samples written.
+type Answers = HashMap<(usize, EvalPlanner), (Judged, f64, usize)>;
+
+/// The trials of the chunk that run through the `planning::Planner` facade and the shared engine
+/// (pair index, planner): the DEFT variants and `classical_service`; some are copies.
 ///
 /// - `deft_refine` on an unconstrained pair is `deft_best_of_n`'s answer (refinement does nothing
 ///   there; same seed, same samples).
@@ -386,7 +395,7 @@ fn deft_jobs(config: &EvalConfig, pairs: &[(Pair, Embodiment)]) -> Vec<(usize, E
     let has_refine = config.planners.contains(&EvalPlanner::DeftRefine);
     let mut jobs = Vec::new();
     for (i, (pair, _)) in pairs.iter().enumerate() {
-        for &p in config.planners.iter().filter(|p| p.is_deft()) {
+        for &p in config.planners.iter().filter(|p| through_facade(**p)) {
             if p == EvalPlanner::DeftRefine && pair.task == Task::Unconstrained && copy_refine {
                 continue;
             }
@@ -399,11 +408,49 @@ fn deft_jobs(config: &EvalConfig, pairs: &[(Pair, Embodiment)]) -> Vec<(usize, E
     jobs
 }
 
+/// Whether `p` runs in the facade loop ([`run_deft`]) rather than on the rayon pool.
+fn through_facade(p: EvalPlanner) -> bool {
+    p.is_deft() || p == EvalPlanner::ClassicalService
+}
+
+/// The request options of facade planner `p` on `pair`.
+fn facade_options(config: &EvalConfig, p: EvalPlanner, pair: &Pair) -> PlanOptions {
+    let samples = config.samples_of(p);
+    let base = PlanOptions {
+        samples,
+        seed: pair.seed,
+        refine: matches!(
+            p,
+            EvalPlanner::DeftRefine
+                | EvalPlanner::DeftService
+                | EvalPlanner::DeftCascade
+                | EvalPlanner::ClassicalService
+        ),
+        fallback: p == EvalPlanner::DeftService,
+        planner: PlannerChoice::Deft,
+        ..PlanOptions::default()
+    };
+    match p {
+        EvalPlanner::DeftCascade => PlanOptions {
+            planner: PlannerChoice::Auto,
+            strategy: Strategy::Cascade,
+            fallback: true,
+            ..base
+        },
+        EvalPlanner::ClassicalService => PlanOptions {
+            planner: match pair.task {
+                Task::Unconstrained => PlannerChoice::RrtConnect,
+                Task::Constrained => PlannerChoice::Cartesian,
+            },
+            samples: 1,
+            ..base
+        },
+        _ => base,
+    }
+}
+
 /// The answer `deft_refine` gave on pair `i` (its own, or the copy of `deft_best_of_n`'s).
-fn refine_key(
-    answers: &HashMap<(usize, EvalPlanner), (Judged, f64)>,
-    i: usize,
-) -> (usize, EvalPlanner) {
+fn refine_key(answers: &Answers, i: usize) -> (usize, EvalPlanner) {
     if answers.contains_key(&(i, EvalPlanner::DeftRefine)) {
         (i, EvalPlanner::DeftRefine)
     } else {
@@ -415,7 +462,7 @@ fn refine_key(
 fn service_jobs(
     config: &EvalConfig,
     pairs: &[(Pair, Embodiment)],
-    answers: &HashMap<(usize, EvalPlanner), (Judged, f64)>,
+    answers: &Answers,
 ) -> Vec<(usize, EvalPlanner)> {
     if !config.planners.contains(&EvalPlanner::DeftService)
         || !config.planners.contains(&EvalPlanner::DeftRefine)
@@ -426,17 +473,19 @@ fn service_jobs(
         .filter(|&i| {
             answers
                 .get(&refine_key(answers, i))
-                .is_none_or(|(j, _)| !j.success_scaled)
+                .is_none_or(|(j, _, _)| !j.success_scaled)
         })
         .map(|i| (i, EvalPlanner::DeftService))
         .collect()
 }
 
-/// The given DEFT trials, through the shared engine.
+/// The given facade trials: the DEFT variants through the shared engine, `classical_service` through
+/// `classical` (the facade without a model).
 fn run_deft(
     rt: &tokio::runtime::Runtime,
     config: &EvalConfig,
     models: &Models,
+    classical: &Planner,
     pairs: &[(Pair, Embodiment)],
     todo: Vec<(usize, EvalPlanner)>,
     progress: &Arc<dyn Progress>,
@@ -445,6 +494,7 @@ fn run_deft(
     for (i, p) in todo {
         let planner = match p {
             EvalPlanner::DeftNocond => models.nocond.clone(),
+            EvalPlanner::ClassicalService => Some(classical.clone()),
             _ => models.deft.clone(),
         }
         .ok_or(EvalError::NoModel(p))?;
@@ -458,7 +508,8 @@ fn run_deft(
         let mut set = tokio::task::JoinSet::new();
         for (i, p, planner) in jobs {
             let (pair, e) = pairs[i];
-            let samples = config.samples_of(p);
+            let opts = facade_options(config, p, &pair);
+            let samples = opts.samples;
             let sem = sem.clone();
             let progress = progress.clone();
             set.spawn(async move {
@@ -470,14 +521,6 @@ fn run_deft(
                         source,
                     },
                 )?;
-                let opts = PlanOptions {
-                    samples,
-                    seed: pair.seed,
-                    refine: matches!(p, EvalPlanner::DeftRefine | EvalPlanner::DeftService),
-                    fallback: p == EvalPlanner::DeftService,
-                    planner: PlannerChoice::Deft,
-                    ..PlanOptions::default()
-                };
                 let out =
                     planner
                         .plan(problem, opts)
@@ -491,8 +534,9 @@ fn run_deft(
                 let t = out.timings;
                 // The request's share of the batched denoiser time, plus its post-processing and
                 // validation of every sample (module documentation of `deft eval`).
+                let drawn = out.samples_tried;
                 let share = if t.mean_batch > 0.0 {
-                    t.inference.as_secs_f64() * samples as f64 / t.mean_batch.max(samples as f64)
+                    t.inference.as_secs_f64() * drawn as f64 / t.mean_batch.max(drawn as f64)
                 } else {
                     t.inference.as_secs_f64()
                 };
@@ -502,6 +546,11 @@ fn run_deft(
                     planner: p,
                     trajectory: out.trajectory,
                     time_s: share + t.postprocess.as_secs_f64() + t.fallback.as_secs_f64(),
+                    samples: if p == EvalPlanner::DeftCascade {
+                        drawn
+                    } else {
+                        samples
+                    },
                 })
             });
         }
@@ -556,6 +605,7 @@ pub fn run(
         deft: models.deft.clone().map(|p| p.with_post_options(post)),
         nocond: models.nocond.clone().map(|p| p.with_post_options(post)),
     };
+    let classical = Planner::new(robot.clone(), None).with_post_options(post);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .max_blocking_threads(rayon::current_num_threads().max(1))
@@ -604,12 +654,13 @@ pub fn run(
             .planners
             .iter()
             .copied()
-            .filter(|p| !p.is_deft())
+            .filter(|p| !through_facade(*p))
             .collect();
         // Classical planners and the oracle on the rayon pool, DEFT through the engine, concurrently.
         let (classical_out, deft_out) = std::thread::scope(|s| {
             let first = deft_jobs(config, &pairs);
-            let deft = s.spawn(|| run_deft(&rt, config, &models, &pairs, first, &progress));
+            let deft =
+                s.spawn(|| run_deft(&rt, config, &models, &classical, &pairs, first, &progress));
             let classical: Result<Vec<_>, EvalError> = pairs
                 .par_iter()
                 .enumerate()
@@ -644,29 +695,31 @@ pub fn run(
                     let v = Validator::new(robot);
                     let (p5, p10) = problems(pair, e)?;
                     Ok((
-                        a.pair,
-                        a.planner,
-                        judge(&v, &p5, &p10, a.trajectory.as_ref()),
-                        a.time_s,
+                        (a.pair, a.planner),
+                        (
+                            judge(&v, &p5, &p10, a.trajectory.as_ref()),
+                            a.time_s,
+                            a.samples,
+                        ),
                     ))
                 })
-                .collect::<Result<Vec<(usize, EvalPlanner, Judged, f64)>, EvalError>>()
+                .collect::<Result<Vec<_>, EvalError>>()
         };
-        let mut by_pair_planner: HashMap<(usize, EvalPlanner), (Judged, f64)> = HashMap::new();
-        for (i, p, j, time) in judge_all(deft_out)? {
-            by_pair_planner.insert((i, p), (j, time));
-        }
+        let mut by_pair_planner: Answers = judge_all(deft_out)?.into_iter().collect();
         let second = service_jobs(config, &pairs, &by_pair_planner);
         if !second.is_empty() {
-            let answers = run_deft(&rt, config, &models, &pairs, second, &progress)?;
-            for (i, p, j, time) in judge_all(answers)? {
-                by_pair_planner.insert((i, p), (j, time));
-            }
+            let answers = run_deft(&rt, config, &models, &classical, &pairs, second, &progress)?;
+            by_pair_planner.extend(judge_all(answers)?);
         }
         // Assemble the chunk's trials.
         let mut certified: Vec<Option<bool>> = vec![None; pairs.len()];
         let mut trials: Vec<Trial> = Vec::new();
-        let make = |i: usize, planner: EvalPlanner, j: &Judged, time: f64, cert: Option<bool>| {
+        let make = |i: usize,
+                    planner: EvalPlanner,
+                    j: &Judged,
+                    time: f64,
+                    samples: usize,
+                    cert: Option<bool>| {
             let (pair, _) = &pairs[i];
             let ci = cond_of[&pair.condition];
             let c = &conditions[ci];
@@ -690,13 +743,13 @@ pub fn run(
                 failed_checks_scaled: j.failed_scaled.clone(),
                 planning_time_s: if config.zero_times { 0.0 } else { time },
                 duration_s: j.duration,
-                samples: config.samples_of(planner),
+                samples,
             }
         };
         for (i, cert, out) in &classical_out {
             certified[*i] = *cert;
             for (p, j, time) in out {
-                trials.push(make(*i, *p, j, *time, *cert));
+                trials.push(make(*i, *p, j, *time, 1, *cert));
             }
         }
         let constrained = pairs
@@ -704,7 +757,7 @@ pub fn run(
             .filter(|(p, _)| p.task == Task::Constrained)
             .count();
         for (i, (pair, _)) in pairs.iter().enumerate() {
-            for &p in config.planners.iter().filter(|p| p.is_deft()) {
+            for &p in config.planners.iter().filter(|p| through_facade(**p)) {
                 let key = if by_pair_planner.contains_key(&(i, p)) {
                     (i, p)
                 } else if p == EvalPlanner::DeftRefine && pair.task == Task::Unconstrained {
@@ -716,10 +769,15 @@ pub fn run(
                 } else {
                     (i, p)
                 };
-                let (j, time) = by_pair_planner
+                let (j, time, _) = by_pair_planner
                     .get(&key)
                     .ok_or_else(|| EvalError::Runtime(format!("no answer of {p} on pair {i}")))?;
-                trials.push(make(i, p, j, *time, certified[i]));
+                // A copy writes its own planner's samples (the same as the original's).
+                let samples = match by_pair_planner.get(&(i, p)) {
+                    Some((_, _, s)) => *s,
+                    None => config.samples_of(p),
+                };
+                trials.push(make(i, p, j, *time, samples, certified[i]));
             }
         }
         summary.constrained_pairs += constrained;

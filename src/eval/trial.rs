@@ -20,23 +20,33 @@ pub enum EvalPlanner {
     /// cascade): `deft_refine`, then the classical
     /// fallback (RRT-Connect / Cartesian, time-optimal or minimum-jerk timing) when no sample is valid.
     DeftService,
+    /// What the service answers by default (`planner: AUTO`, `STRATEGY_CASCADE`, through the
+    /// `planning::Planner` facade): `classical_service`'s planner first, DEFT (adaptive, refinement)
+    /// only when that answer is not valid, then the better of the two.
+    DeftCascade,
     /// The ablation model (ξ and τ zeroed in training) as `deft`: one sample, no refinement.
     DeftNocond,
     /// The paper's baseline: RRT-Connect / Cartesian line under ξ, minimum-jerk timing.
     Baseline,
+    /// The strongest classical pipeline: the service's classical planner for the task (RRT-Connect /
+    /// Cartesian under ξ, through the `planning::Planner` facade) with the service's post-processing
+    /// (time-optimal retiming with refinement, or minimum jerk) and its one selection rule.
+    ClassicalService,
     /// The trivial baseline: the joint-space straight line (unconstrained) or the Cartesian line
     /// (constrained), minimum-jerk timing.
     StraightLine,
 }
 
 impl EvalPlanner {
-    pub const ALL: [EvalPlanner; 7] = [
+    pub const ALL: [EvalPlanner; 9] = [
         EvalPlanner::Deft,
         EvalPlanner::DeftBestOfN,
         EvalPlanner::DeftRefine,
         EvalPlanner::DeftService,
+        EvalPlanner::DeftCascade,
         EvalPlanner::DeftNocond,
         EvalPlanner::Baseline,
+        EvalPlanner::ClassicalService,
         EvalPlanner::StraightLine,
     ];
 
@@ -46,8 +56,10 @@ impl EvalPlanner {
             EvalPlanner::DeftBestOfN => "deft_best_of_n",
             EvalPlanner::DeftRefine => "deft_refine",
             EvalPlanner::DeftService => "deft_service",
+            EvalPlanner::DeftCascade => "deft_cascade",
             EvalPlanner::DeftNocond => "deft_nocond",
             EvalPlanner::Baseline => "baseline",
+            EvalPlanner::ClassicalService => "classical_service",
             EvalPlanner::StraightLine => "straight_line",
         }
     }
@@ -60,7 +72,17 @@ impl EvalPlanner {
                 | EvalPlanner::DeftBestOfN
                 | EvalPlanner::DeftRefine
                 | EvalPlanner::DeftService
+                | EvalPlanner::DeftCascade
                 | EvalPlanner::DeftNocond
+        )
+    }
+
+    /// Whether it runs through the `planning::Planner` facade as the service does (its RRT-Connect has
+    /// the service's wall-time budget, so its trials need not reproduce byte for byte under load).
+    pub fn is_service(self) -> bool {
+        matches!(
+            self,
+            EvalPlanner::DeftService | EvalPlanner::DeftCascade | EvalPlanner::ClassicalService
         )
     }
 }
@@ -249,7 +271,9 @@ impl Trial {
             }
             None => {}
         }
-        if self.samples < 1 || (!self.planner.is_deft() && self.samples != 1) {
+        // The cascade draws no sample where its classical stage answers.
+        let least = usize::from(self.planner != EvalPlanner::DeftCascade);
+        if self.samples < least || (!self.planner.is_deft() && self.samples != 1) {
             return err(
                 "samples",
                 format!("{} for planner {}", self.samples, self.planner),
@@ -299,6 +323,13 @@ mod tests {
     #[test]
     fn the_loader_rules_reject_what_the_loader_rejects() {
         ok().check().unwrap();
+        // Only the cascade may write 0 samples (its classical stage answered).
+        let cascade = Trial {
+            planner: EvalPlanner::DeftCascade,
+            samples: 0,
+            ..ok()
+        };
+        cascade.check().unwrap();
         type Mutation = Box<dyn Fn(&mut Trial)>;
         let cases: Vec<(&str, Mutation)> = vec![
             ("certified", Box::new(|t| t.certified = None)),
@@ -332,6 +363,13 @@ mod tests {
             ("duration_s", Box::new(|t| t.duration_s = None)),
             ("samples", Box::new(|t| t.samples = 8)),
             (
+                "samples",
+                Box::new(|t| {
+                    t.planner = EvalPlanner::DeftService;
+                    t.samples = 0;
+                }),
+            ),
+            (
                 "locked",
                 Box::new(|t| t.failure_type = FailureType::Velocity),
             ),
@@ -355,7 +393,16 @@ mod tests {
                 EvalPlanner::StraightLine
             ]
         );
-        assert_eq!(parse_planners("all").unwrap().len(), 7);
+        assert_eq!(parse_planners("all").unwrap().len(), 9);
+        assert_eq!(
+            parse_planners("classical_service,deft_cascade,baseline").unwrap(),
+            [
+                EvalPlanner::DeftCascade,
+                EvalPlanner::Baseline,
+                EvalPlanner::ClassicalService
+            ]
+        );
+        assert!(EvalPlanner::DeftCascade.is_deft() && !EvalPlanner::ClassicalService.is_deft());
         assert!(parse_planners("deft,rrt").unwrap_err().contains("rrt"));
     }
 }
