@@ -122,7 +122,8 @@ fn every_line_passes_the_format_and_the_report_loader() {
             "--best-of",
             "3",
             "--planners",
-            "deft,deft_best_of_n,deft_refine,deft_service,baseline,straight_line",
+            "deft,deft_best_of_n,deft_refine,deft_service,deft_cascade,baseline,classical_service,\
+             straight_line",
         ],
     );
     let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -130,14 +131,14 @@ fn every_line_passes_the_format_and_the_report_loader() {
     assert_eq!(ts.len() as u64, summary["trials"].as_u64().unwrap());
     for t in &ts {
         t.check().unwrap_or_else(|e| panic!("{e}: {t:?}"));
-        let want = match t.planner.name() {
-            "deft_best_of_n" | "deft_refine" | "deft_service" => 3,
-            _ => 1,
-        };
-        assert_eq!(t.samples, want);
+        match t.planner.name() {
+            "deft_best_of_n" | "deft_refine" | "deft_service" => assert_eq!(t.samples, 3),
+            "deft_cascade" => assert!(t.samples <= 3, "{t:?}"),
+            _ => assert_eq!(t.samples, 1),
+        }
     }
     let planners: std::collections::BTreeSet<&str> = ts.iter().map(|t| t.planner.name()).collect();
-    assert_eq!(planners.len(), 6);
+    assert_eq!(planners.len(), 8);
     // deft_service is deft_refine where that one is valid at 10 s, and the classical fallback's
     // answer elsewhere: never worse, and better with the untrained tiny model.
     let of = |name: &str| -> std::collections::BTreeMap<(usize, usize), &deft::eval::Trial> {
@@ -166,6 +167,31 @@ fn every_line_passes_the_format_and_the_report_loader() {
         "the fallback solved nothing: service {service_ok}, refine {refine_ok} of {}",
         refine.len()
     );
+    // deft_cascade is classical_service's answer wherever that one is valid at 10 s (no sample
+    // drawn); elsewhere DEFT ran, and the cascade solves what either of them solves.
+    let (classical, cascade) = (of("classical_service"), of("deft_cascade"));
+    assert_eq!(classical.len(), cascade.len());
+    for (k, c) in &classical {
+        let cc = cascade[k];
+        if c.success_scaled {
+            assert_eq!(
+                (cc.success_scaled, cc.duration_s, cc.samples),
+                (true, c.duration_s, 0),
+                "{k:?}: not classical_service's answer"
+            );
+        } else {
+            assert!(cc.samples > 0, "{k:?}: DEFT did not run after a failure");
+        }
+        assert!(
+            cc.success_scaled || !service[k].success_scaled,
+            "{k:?}: lost"
+        );
+    }
+    assert!(
+        classical.values().filter(|t| t.success_scaled).count() > 0,
+        "the classical service solved nothing"
+    );
+
     // The report's loader accepts the file (and its meta sidecar), and counts what we wrote.
     let report = eval_support::report(&[&out], &s.root.join("report"));
     assert_eq!(
@@ -176,6 +202,12 @@ fn every_line_passes_the_format_and_the_report_loader() {
     );
     let warnings = report["warnings"].as_array().unwrap();
     assert!(warnings.is_empty(), "{warnings:?}");
+    // The headline and the pair-by-pair lines (the Python tests check their numbers).
+    assert_eq!(report["headline"]["a"], "deft_service");
+    assert_eq!(
+        report["pairwise"]["cascade_losses"]["scaled"]["both"]["pairs"].as_u64(),
+        Some(refine.len() as u64)
+    );
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(s.root.join("all.jsonl.meta.json")).unwrap())
             .unwrap();

@@ -114,10 +114,25 @@ fn configs(args: &Args) -> anyhow::Result<Vec<Config>> {
 /// One answered (or failed) request.
 #[derive(Debug, Clone)]
 struct Sample {
+    /// The problem's index in the draws.
+    index: usize,
     latency: Duration,
     found: bool,
     duration: Option<f64>,
     planner: String,
+    /// Its attempts: `planner:valid-or-reason:planning ms:samples`, in order.
+    attempts: Vec<String>,
+}
+
+/// Requests listed per row in `slowest` (where the tail comes from).
+const SLOWEST: usize = 5;
+
+fn attempt_line(planner: &str, reason: Option<&str>, planning_s: f64, samples: u32) -> String {
+    format!(
+        "{planner}:{}:{:.1}ms:{samples}",
+        reason.unwrap_or("valid"),
+        planning_s * 1e3
+    )
 }
 
 /// The evaluation's draws: conditions 0, 1, … of `seed`, `pairs` pairs each, until `n` problems.
@@ -170,6 +185,21 @@ fn summarize(samples: &[Sample], wall: Duration) -> serde_json::Value {
     for s in samples {
         *by.entry(s.planner.clone()).or_insert(0usize) += 1;
     }
+    let mut slow: Vec<&Sample> = samples.iter().collect();
+    slow.sort_by(|a, b| b.latency.cmp(&a.latency));
+    let slowest: Vec<serde_json::Value> = slow
+        .iter()
+        .take(SLOWEST)
+        .map(|s| {
+            serde_json::json!({
+                "problem": s.index,
+                "latency_ms": s.latency.as_secs_f64() * 1e3,
+                "found": s.found,
+                "planner": s.planner,
+                "attempts": s.attempts,
+            })
+        })
+        .collect();
     serde_json::json!({
         "problems": n,
         "success_5s": found as f64 / n.max(1) as f64,
@@ -177,6 +207,7 @@ fn summarize(samples: &[Sample], wall: Duration) -> serde_json::Value {
         "latency_ms": { "p50": quantile(&lat, 0.5), "p95": quantile(&lat, 0.95), "p99": quantile(&lat, 0.99) },
         "plans_per_s": n as f64 / wall.as_secs_f64(),
         "answered_by": by,
+        "slowest": slowest,
     })
 }
 
@@ -296,16 +327,31 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                                     let latency = t.elapsed();
                                     match out {
                                         Ok(o) => Sample {
+                                            index: i,
                                             latency,
                                             found: o.found,
                                             duration: o.trajectory.map(|t| t.duration()),
                                             planner: o.planner.to_string(),
+                                            attempts: o
+                                                .attempts
+                                                .iter()
+                                                .map(|a| {
+                                                    attempt_line(
+                                                        a.planner.as_str(),
+                                                        a.reason.as_deref(),
+                                                        a.planning_time.as_secs_f64(),
+                                                        a.samples as u32,
+                                                    )
+                                                })
+                                                .collect(),
                                         },
                                         Err(_) => Sample {
+                                            index: i,
                                             latency,
                                             found: false,
                                             duration: None,
                                             planner: "error".into(),
+                                            attempts: Vec::new(),
                                         },
                                     }
                                 }
@@ -354,13 +400,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                                         Ok(r) => {
                                             let r = r.into_inner();
                                             Sample {
+                                                index: i,
                                                 latency,
                                                 found: r.status == pb::PlanStatus::Found as i32,
                                                 duration: r.report.map(|x| x.duration),
                                                 planner: r.planner,
+                                                attempts: r
+                                                    .attempts
+                                                    .iter()
+                                                    .map(|a| {
+                                                        attempt_line(
+                                                            &a.planner,
+                                                            (!a.valid).then_some(a.reason.as_str()),
+                                                            a.planning_seconds,
+                                                            a.samples,
+                                                        )
+                                                    })
+                                                    .collect(),
                                             }
                                         }
                                         Err(s) => Sample {
+                                            index: i,
+                                            attempts: Vec::new(),
                                             latency,
                                             found: false,
                                             duration: None,

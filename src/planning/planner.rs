@@ -298,15 +298,21 @@ impl Planner {
     }
 
     /// [`Strategy::Cascade`]: the classical planner for the task; DEFT (adaptive) only when its
-    /// answer is not valid, then the better answer. Without a model, the classical answer.
+    /// answer is not valid and some trajectory could be ([`strategy::unreachable_in_time`]), then the
+    /// better answer. Without a model, the classical answer.
     async fn plan_cascade(
         &self,
         problem: Problem,
         opts: &PlanOptions,
     ) -> Result<PlanOutcome, PlanError> {
         let task_planner = ClassicalPlanner::for_task(problem.task);
-        let classical = self.timed_classical(problem, task_planner, *opts).await?;
+        let mut classical = self.timed_classical(problem, task_planner, *opts).await?;
         if classical.found || self.engine.is_none() {
+            return Ok(classical);
+        }
+        // No trajectory can pass: DEFT's samples could not either.
+        if let Some(why) = strategy::unreachable_in_time(&problem, &self.tolerances) {
+            classical.message = Some(why.to_string());
             return Ok(classical);
         }
         let deft = self.plan_deft(&problem, opts, true).await?;

@@ -4,6 +4,8 @@
 //! - [`Strategy::Cascade`] (the default): the classical planner for the task first; when its answer
 //!   is valid it is returned; otherwise DEFT (adaptive best-of-N: [`FIRST_ROUND`] samples, the rest of
 //!   `samples` only when none of those is valid; refinement), then the better of the two answers.
+//!   DEFT is skipped when no trajectory at all can pass ([`unreachable_in_time`]: the goal is
+//!   farther than the velocity bounds can carry a joint within `max_duration`).
 //! - [`Strategy::DeftFirst`]: DEFT best-of-N (all `samples` at once), the classical planner when no
 //!   sample is valid and `fallback` is set; the better answer.
 //! - [`Strategy::Best`]: DEFT (adaptive) and both classical planners at once; the best answer (the
@@ -11,11 +13,84 @@
 
 use super::planner::{PlanOutcome, PlannedBy};
 use super::select::better_judged;
+use crate::problem::Problem;
+use crate::validate::{Tolerances, ZERO_BOUND_SLACK};
 use serde::Serialize;
 use std::time::Duration;
 
 /// DEFT samples drawn first by an adaptive request; the rest of `samples` only when none is valid.
 pub const FIRST_ROUND: usize = 2;
+
+/// A joint that cannot reach its goal in time: the cascade's reason to skip DEFT.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Unreachable {
+    pub joint: usize,
+    /// The least time any trajectory the validator accepts needs for this joint, s.
+    pub needs: f64,
+    /// The problem's `max_duration` plus the duration tolerance, s.
+    pub allowed: f64,
+}
+
+impl std::fmt::Display for Unreachable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "no trajectory reaches the goal in time: joint {} needs at least {:.3} s at its velocity \
+             bound, {:.3} s are allowed",
+            self.joint, self.needs, self.allowed
+        )
+    }
+}
+
+/// Whether the goal is out of reach within `max_duration` for every trajectory the validator would
+/// accept (so DEFT cannot fix the classical planner's failure, and the cascade does not run it).
+///
+/// The bound is exact, not a heuristic: the `velocities` check holds every segment's velocity inside
+/// ξ's range widened by `velocity_fraction` of the bound (a bound of 0 by [`ZERO_BOUND_SLACK`]), the
+/// endpoints may miss start and goal by `endpoint_position` each, and the duration may exceed
+/// `max_duration` by `duration`. So joint j travels at least `|goal_j − start_j| − 2·endpoint_position`
+/// at most at its widened bound in that direction. On the quick problems (bench-plan, seed 1) this is
+/// the reason of 3 of the 4 classical failures, each of which then cost 350–510 ms of DEFT samples
+/// that could not be valid (docs/measurements/bench-plan-cascade.json).
+pub fn unreachable_in_time(problem: &Problem, tol: &Tolerances) -> Option<Unreachable> {
+    let e = &problem.embodiment;
+    let allowed = problem.max_duration + tol.duration;
+    let widened = |b: f64| {
+        if b == 0.0 {
+            ZERO_BOUND_SLACK
+        } else {
+            b.abs() * (1.0 + tol.velocity_fraction)
+        }
+    };
+    (0..problem.start.len())
+        .filter_map(|j| {
+            let delta = problem.goal[j] - problem.start[j];
+            let distance = delta.abs() - 2.0 * tol.endpoint_position;
+            if distance <= 0.0 {
+                return None;
+            }
+            // The bound in the direction of travel; a range that excludes that direction (checked
+            // before planning) allows only the numeric slack.
+            let bound = if delta > 0.0 {
+                if e.qd_max[j] > 0.0 {
+                    widened(e.qd_max[j])
+                } else {
+                    ZERO_BOUND_SLACK
+                }
+            } else if e.qd_min[j] < 0.0 {
+                widened(e.qd_min[j])
+            } else {
+                ZERO_BOUND_SLACK
+            };
+            let needs = distance / bound;
+            (needs > allowed).then_some(Unreachable {
+                joint: j,
+                needs,
+                allowed,
+            })
+        })
+        .max_by(|a, b| a.needs.total_cmp(&b.needs))
+}
 
 /// How a `PLANNER_AUTO` request combines DEFT and the classical planners.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
@@ -207,6 +282,42 @@ mod tests {
         assert_eq!(a.reason.as_deref(), Some("duration"));
         let a = Attempt::of(&none, Duration::ZERO);
         assert_eq!((a.reason.as_deref(), a.duration), (Some("budget"), None));
+    }
+
+    #[test]
+    fn a_goal_out_of_reach_in_time_is_named_by_its_joint() {
+        let r = Robot::panda().unwrap();
+        let tol = Tolerances::default();
+        let mut e = Embodiment::nominal(&r.limits);
+        let mut goal = START;
+        goal[0] += 1.0;
+        goal[3] += 0.5;
+        let problem =
+            |e: Embodiment, d: f64| Problem::new(START, goal, e, Task::Unconstrained, d).unwrap();
+        assert_eq!(unreachable_in_time(&problem(e, 5.0), &tol), None);
+        // Joint 0 at 0.1 rad/s: 1 rad needs (1 − 2 mrad) / 0.101 = 9.88 s.
+        e.qd_max[0] = 0.1;
+        e.qd_min[0] = -0.1;
+        let u = unreachable_in_time(&problem(e, 5.0), &tol).unwrap();
+        assert_eq!(u.joint, 0);
+        assert!((u.needs - 0.998 / 0.101).abs() < 1e-9, "{u:?}");
+        assert!(u.to_string().contains("joint 0"));
+        assert_eq!(unreachable_in_time(&problem(e, 10.0), &tol), None);
+        // The direction of travel counts: joint 3 moves up; its lower bound does not limit it.
+        let mut e = Embodiment::nominal(&r.limits);
+        e.qd_min[3] = -0.01;
+        assert_eq!(unreachable_in_time(&problem(e, 5.0), &tol), None);
+        e.qd_max[3] = 0.05;
+        assert_eq!(
+            unreachable_in_time(&problem(e, 5.0), &tol).unwrap().joint,
+            3
+        );
+        // The duration tolerance widens what is allowed.
+        let loose = Tolerances {
+            duration: 10.0,
+            ..tol
+        };
+        assert_eq!(unreachable_in_time(&problem(e, 5.0), &loose), None);
     }
 
     #[test]
