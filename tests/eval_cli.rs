@@ -133,7 +133,8 @@ fn every_line_passes_the_format_and_the_report_loader() {
         t.check().unwrap_or_else(|e| panic!("{e}: {t:?}"));
         match t.planner.name() {
             "deft_best_of_n" | "deft_refine" | "deft_service" => assert_eq!(t.samples, 3),
-            "deft_cascade" => assert!(t.samples <= 3, "{t:?}"),
+            // 0 where its classical stage answered, else one round of CASCADE_SAMPLES = 2.
+            "deft_cascade" => assert!(t.samples <= 2, "{t:?}"),
             _ => assert_eq!(t.samples, 1),
         }
     }
@@ -168,7 +169,8 @@ fn every_line_passes_the_format_and_the_report_loader() {
         refine.len()
     );
     // deft_cascade is classical_service's answer wherever that one is valid at 10 s (no sample
-    // drawn); elsewhere DEFT ran, and the cascade solves what either of them solves.
+    // drawn); elsewhere DEFT ran (one round of at most CASCADE_SAMPLES = 2), or was skipped because
+    // no trajectory could arrive in time.
     let (classical, cascade) = (of("classical_service"), of("deft_cascade"));
     assert_eq!(classical.len(), cascade.len());
     for (k, c) in &classical {
@@ -179,14 +181,12 @@ fn every_line_passes_the_format_and_the_report_loader() {
                 (true, c.duration_s, 0),
                 "{k:?}: not classical_service's answer"
             );
-        } else {
-            assert!(cc.samples > 0, "{k:?}: DEFT did not run after a failure");
         }
-        assert!(
-            cc.success_scaled || !service[k].success_scaled,
-            "{k:?}: lost"
-        );
+        assert!(cc.samples <= 2, "{k:?}: {cc:?}");
     }
+    let solved =
+        |m: &std::collections::BTreeMap<_, &Trial>| m.values().filter(|t| t.success_scaled).count();
+    assert!(solved(&cascade) >= solved(&classical));
     assert!(
         classical.values().filter(|t| t.success_scaled).count() > 0,
         "the classical service solved nothing"

@@ -253,12 +253,13 @@ fn the_cascade_answers_with_the_classical_planner_when_it_is_valid() {
 }
 
 #[test]
-fn the_cascade_runs_deft_adaptively_when_the_classical_answer_is_invalid() {
+fn the_cascade_runs_one_deft_round_when_the_classical_answer_is_invalid() {
     let p = planner(true);
     let robot = Robot::panda().unwrap();
+    // Constrained, but the goal is not on the start's plane: the Cartesian answer cannot be valid,
+    // while the motion itself fits in 5 s, so DEFT runs.
     let mut problem = easy_problem(&robot);
-    // Far too short for this motion: nobody can be valid, so every stage runs.
-    problem.max_duration = 0.3;
+    problem.task = Task::Constrained;
     let o = rt()
         .block_on(p.plan(
             problem,
@@ -271,17 +272,17 @@ fn the_cascade_runs_deft_adaptively_when_the_classical_answer_is_invalid() {
         .unwrap();
     assert!(!o.found);
     let planners: Vec<_> = o.attempts.iter().map(|a| a.planner).collect();
-    assert_eq!(planners, [PlannedBy::RrtConnect, PlannedBy::Deft]);
+    assert_eq!(planners, [PlannedBy::Cartesian, PlannedBy::Deft]);
     assert!(o.attempts.iter().all(|a| !a.valid && a.reason.is_some()));
-    // 2 samples first; none valid: the other 3.
-    assert_eq!(o.attempts[1].samples, 5);
-    assert_eq!(o.samples_tried, 5);
-    // Together exactly the samples of one best-of-5 request: the same DEFT answer as DEFT first's.
+    // One round of CASCADE_SAMPLES of the 5 asked for.
+    assert_eq!(deft::planning::strategy::CASCADE_SAMPLES, 2);
+    assert_eq!((o.attempts[1].samples, o.samples_tried), (2, 2));
+    // Exactly the first 2 samples of the request's seed: DEFT first's answer with 2 samples.
     let d = rt()
         .block_on(p.plan(
             problem,
             PlanOptions {
-                samples: 5,
+                samples: 2,
                 seed: 3,
                 strategy: Strategy::DeftFirst,
                 fallback: false,
@@ -301,6 +302,50 @@ fn the_cascade_runs_deft_adaptively_when_the_classical_answer_is_invalid() {
     assert!(failed > 0);
     assert!(o.timings.inference > std::time::Duration::ZERO);
     assert!(o.timings.fallback > std::time::Duration::ZERO);
+}
+
+#[test]
+fn the_cascade_skips_deft_when_no_trajectory_can_arrive_in_time() {
+    let p = planner(true);
+    let robot = Robot::panda().unwrap();
+    let mut problem = easy_problem(&robot);
+    // Far too short for this motion at any speed the limits allow.
+    problem.max_duration = 0.3;
+    let o = rt()
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 5,
+                seed: 3,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
+    assert!(!o.found);
+    let planners: Vec<_> = o.attempts.iter().map(|a| a.planner).collect();
+    assert_eq!(planners, [PlannedBy::RrtConnect]);
+    assert_eq!(
+        (o.samples_tried, o.timings.inference),
+        (0, std::time::Duration::ZERO)
+    );
+    let message = o.message.unwrap_or_default();
+    assert!(
+        message.contains("no trajectory reaches the goal in time"),
+        "{message}"
+    );
+    // DEFT first still runs the model (the skip is the cascade's policy).
+    let d = rt()
+        .block_on(p.plan(
+            problem,
+            PlanOptions {
+                samples: 2,
+                seed: 3,
+                strategy: Strategy::DeftFirst,
+                ..Default::default()
+            },
+        ))
+        .unwrap();
+    assert_eq!(d.samples_tried, 2);
 }
 
 #[test]

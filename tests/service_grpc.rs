@@ -1016,8 +1016,8 @@ async fn strategies_answer_with_their_attempts() {
     let a = &r.attempts[0];
     assert!(a.valid && a.reason.is_empty() && a.planning_seconds > 0.0);
     assert_eq!(a.duration, Some(r.report.as_ref().unwrap().duration));
-    // The support's constrained pair is not level: the Cartesian answer is invalid, DEFT runs (2
-    // samples, then the other 2 since none is valid), the better of the two answers.
+    // The support's constrained pair is not level: the Cartesian answer is invalid, DEFT runs (one
+    // round of 2 of the 4 samples asked for), the better of the two answers.
     let r = c
         .plan(plan_request(pb::Task::Constrained, 4, 1))
         .await
@@ -1027,7 +1027,7 @@ async fn strategies_answer_with_their_attempts() {
     let planners: Vec<_> = r.attempts.iter().map(|a| a.planner.as_str()).collect();
     assert_eq!(planners, ["cartesian", "deft"]);
     assert!(r.attempts.iter().all(|a| !a.valid && !a.reason.is_empty()));
-    assert_eq!((r.attempts[1].samples, r.samples_tried), (4, 4));
+    assert_eq!((r.attempts[1].samples, r.samples_tried), (2, 2));
     let t = r.timings.unwrap();
     assert!(t.inference_seconds > 0.0 && t.fallback_seconds > 0.0);
     // Best: every planner; the returned trajectory is the shortest valid attempt.

@@ -298,8 +298,9 @@ impl Planner {
     }
 
     /// [`Strategy::Cascade`]: the classical planner for the task; DEFT (adaptive) only when its
-    /// answer is not valid and some trajectory could be ([`strategy::unreachable_in_time`]), then the
-    /// better answer. Without a model, the classical answer.
+    /// answer is not valid and some trajectory could be ([`strategy::unreachable_in_time`]), at most
+    /// [`strategy::CASCADE_SAMPLES`] samples; then the better answer. Without a model, the classical
+    /// answer.
     async fn plan_cascade(
         &self,
         problem: Problem,
@@ -315,7 +316,11 @@ impl Planner {
             classical.message = Some(why.to_string());
             return Ok(classical);
         }
-        let deft = self.plan_deft(&problem, opts, true).await?;
+        let capped = PlanOptions {
+            samples: opts.samples.min(strategy::CASCADE_SAMPLES),
+            ..*opts
+        };
+        let deft = self.plan_deft(&problem, &capped, true).await?;
         Ok(combine(classical, vec![deft]))
     }
 

@@ -2,10 +2,10 @@
 //! ([`Attempt`]) and how the attempts' answers are compared ([`pick`], by [`super::select::better`]).
 //!
 //! - [`Strategy::Cascade`] (the default): the classical planner for the task first; when its answer
-//!   is valid it is returned; otherwise DEFT (adaptive best-of-N: [`FIRST_ROUND`] samples, the rest of
-//!   `samples` only when none of those is valid; refinement), then the better of the two answers.
-//!   DEFT is skipped when no trajectory at all can pass ([`unreachable_in_time`]: the goal is
-//!   farther than the velocity bounds can carry a joint within `max_duration`).
+//!   is valid it is returned; otherwise DEFT (one round of at most [`CASCADE_SAMPLES`] of the
+//!   request's `samples`; refinement), then the better of the two answers. DEFT is skipped when no
+//!   trajectory at all can pass ([`unreachable_in_time`]: the goal is farther than the velocity
+//!   bounds can carry some joint within `max_duration`).
 //! - [`Strategy::DeftFirst`]: DEFT best-of-N (all `samples` at once), the classical planner when no
 //!   sample is valid and `fallback` is set; the better answer.
 //! - [`Strategy::Best`]: DEFT (adaptive) and both classical planners at once; the best answer (the
@@ -20,6 +20,14 @@ use std::time::Duration;
 
 /// DEFT samples drawn first by an adaptive request; the rest of `samples` only when none is valid.
 pub const FIRST_ROUND: usize = 2;
+
+/// Most DEFT samples the cascade draws after a classical failure (of the request's `samples`): one
+/// round. Measured with `deft eval --conditions 100 --pairs 10 --planners classical_service,
+/// deft_cascade --steps 5` (941 pairs, seed 1; README "Cascade policy"): the classical service failed
+/// 21 pairs at 10 s; DEFT rescued 12, every one within its first 2 samples, and the 9 that drew all 8
+/// found none valid. Drawing the other 6 cost 300–500 ms per such request (the cascade's p99) and won
+/// nothing; `STRATEGY_DEFT_FIRST` and `STRATEGY_BEST` still draw all `samples`.
+pub const CASCADE_SAMPLES: usize = FIRST_ROUND;
 
 /// A joint that cannot reach its goal in time: the cascade's reason to skip DEFT.
 #[derive(Debug, Clone, Copy, PartialEq)]
