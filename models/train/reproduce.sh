@@ -54,5 +54,6 @@ echo "== train: $STEPS steps, batch $BATCH, $DEVICE -> $OUT"
   --device "$DEVICE" --threads "$THREADS" --seed "$SEED" "${extra[@]}" "$@"
 echo "== export: $MODELS_DIR/$NAME.onnx + .json"
 # The training ξ (ID/OOD of deft eval) beside the card; every model trained on this data shares one file.
+# K = 5 denoising steps by default: as good as 25 after post-processing (README "Denoising steps").
 "$PY" -m deft_train.export --checkpoint "$OUT/final.pt" --onnx "$MODELS_DIR/$NAME.onnx" --name "$NAME" \
-  --train-data "$DATA" --train-xi "${TRAIN_XI:-$MODELS_DIR/deft-panda.train-xi.safetensors}"
+  --default-steps 5 --train-data "$DATA" --train-xi "${TRAIN_XI:-$MODELS_DIR/deft-panda.train-xi.safetensors}"
