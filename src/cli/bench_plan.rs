@@ -186,7 +186,7 @@ fn summarize(samples: &[Sample], wall: Duration) -> serde_json::Value {
         *by.entry(s.planner.clone()).or_insert(0usize) += 1;
     }
     let mut slow: Vec<&Sample> = samples.iter().collect();
-    slow.sort_by(|a, b| b.latency.cmp(&a.latency));
+    slow.sort_by_key(|s| std::cmp::Reverse(s.latency));
     let slowest: Vec<serde_json::Value> = slow
         .iter()
         .take(SLOWEST)
