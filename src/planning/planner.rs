@@ -340,7 +340,9 @@ impl Planner {
     }
 
     /// [`Strategy::Cascade`]: the classical planner for the task; DEFT (adaptive) only when its
-    /// answer is not valid, then the better answer. Without a model, the classical answer.
+    /// answer is not valid and some trajectory could be ([`strategy::unreachable_in_time`]), at most
+    /// [`strategy::CASCADE_SAMPLES`] samples; then the better answer. Without a model, the classical
+    /// answer.
     async fn plan_cascade(
         &self,
         problem: Problem,
@@ -348,13 +350,22 @@ impl Planner {
         obs: &Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let task_planner = ClassicalPlanner::for_task(problem.task);
-        let classical = self
+        let mut classical = self
             .timed_classical(problem, task_planner, opts, obs)
             .await?;
         if classical.found || self.engine.is_none() {
             return Ok(classical);
         }
-        let deft = self.plan_deft(&problem, opts, true, obs).await?;
+        // No trajectory can pass: DEFT's samples could not either.
+        if let Some(why) = strategy::unreachable_in_time(&problem, &self.tolerances) {
+            classical.message = Some(why.to_string());
+            return Ok(classical);
+        }
+        let capped = PlanOptions {
+            samples: opts.samples.min(strategy::CASCADE_SAMPLES),
+            ..opts.clone()
+        };
+        let deft = self.plan_deft(&problem, &capped, true, obs).await?;
         Ok(combine(classical, vec![deft]))
     }
 
