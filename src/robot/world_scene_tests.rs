@@ -20,15 +20,19 @@ pub(crate) fn random_scene(n: usize, seed: u64) -> Scene {
         .map(|i| {
             let q: [f64; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
             let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-            let pose = Pose::new(
-                [
+            // Out of the base column (link 0 and link 1 do not move: their covering spheres would
+            // make every configuration collide with an object placed there).
+            let position = loop {
+                let p: [f64; 3] = [
                     rng.random_range(-0.8..0.8),
                     rng.random_range(-0.8..0.8),
                     rng.random_range(0.0..1.2),
-                ],
-                q.map(|x| x / norm),
-            )
-            .unwrap();
+                ];
+                if p[0].hypot(p[1]) > 0.45 || p[2] > 0.75 {
+                    break p;
+                }
+            };
+            let pose = Pose::new(position, q.map(|x| x / norm)).unwrap();
             let mut size = || rng.random_range(0.02..0.15);
             let shape = match i % 3 {
                 0 => Shape::Box {
