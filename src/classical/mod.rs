@@ -10,6 +10,9 @@
 //! - [`ik`]: the damped-least-squares IK both of them and the start–goal draws use (level poses,
 //!   projection of a configuration onto a level pose at its height).
 //!
+//! - [`pose_goal`]: a TCP pose goal solved into a joint goal by multi-seed IK under ξ, collision free,
+//!   the fastest solution (velocity-limited time from the start) chosen.
+//!
 //! - [`ClassicalPlanner`] (`kind.rs`): which of the two, and the one a task gets.
 //!
 //! The EVALUATION.md §6 baseline (planner + minimum-jerk timing) is `crate::planning::baseline`: it
@@ -26,6 +29,7 @@ mod error;
 pub mod ik;
 mod kind;
 mod path;
+pub mod pose_goal;
 pub mod rrt_connect;
 pub mod shortcut;
 
@@ -39,6 +43,7 @@ pub use error::{ClassicalError, Endpoint};
 pub use ik::{IkConfig, IkError, IkSolution};
 pub use kind::ClassicalPlanner;
 pub use path::{distance, path_length};
+pub use pose_goal::{PoseGoal, PoseGoalConfig, PoseGoalError, PoseGoalSolution, solve_pose_goal};
 pub use rrt_connect::{RrtConfig, RrtPlan, RrtStats};
 pub use shortcut::ShortcutConfig;
 
