@@ -251,6 +251,7 @@ async fn plan_happy_paths_for_both_tasks() {
                 problem: Some(problem(task)),
                 trajectory: Some(t.clone()),
                 tolerances: None,
+                segments: vec![],
             })
             .await
             .unwrap()
@@ -354,6 +355,7 @@ async fn validate_happy_paths_for_both_tasks() {
             problem: Some(problem(task)),
             trajectory: Some(t),
             tolerances: tol,
+            segments: vec![],
         };
     // A slow minimum-jerk line between two free configurations: valid unconstrained.
     let r = c
@@ -522,6 +524,7 @@ fn validate_with(f: impl FnOnce(&mut pb::JointTrajectory)) -> Bad {
         problem: Some(problem(pb::Task::Unconstrained)),
         trajectory: Some(t),
         tolerances: None,
+        segments: vec![],
     })
 }
 
@@ -719,6 +722,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
             "Validate: no trajectory",
             Bad::Validate(pb::ValidateRequest {
                 tolerances: None,
+                segments: vec![],
                 problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: None,
             }),
@@ -728,6 +732,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
             "Validate: no problem",
             Bad::Validate(pb::ValidateRequest {
                 tolerances: None,
+                segments: vec![],
                 problem: None,
                 trajectory: Some(line(5, 1.0)),
             }),
@@ -792,6 +797,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
             "Validate: bad problem too",
             Bad::Validate(pb::ValidateRequest {
                 tolerances: None,
+                segments: vec![],
                 problem: Some(pb::Problem {
                     task: 0,
                     ..problem(pb::Task::Unconstrained)
@@ -887,6 +893,7 @@ async fn a_message_over_the_size_limit_is_refused_by_the_transport() {
             problem: Some(problem(pb::Task::Unconstrained)),
             trajectory: Some(t),
             tolerances: None,
+            segments: vec![],
         })
         .await
         .unwrap_err();

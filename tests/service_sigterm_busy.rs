@@ -55,6 +55,7 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
             problem: Some(problem(pb::Task::Unconstrained)),
             trajectory: Some(line(50, 8.0)),
             tolerances: None,
+            segments: vec![],
         })
         .await
         .is_err()
@@ -84,6 +85,7 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
             interpolation_resolution: Some(1e-3),
             ..Default::default()
         }),
+        segments: vec![],
     };
     let mut lc = c.clone();
     let call = tokio::spawn(async move { lc.validate(long).await });

@@ -62,6 +62,7 @@ async fn echoed_client_strings_are_truncated_below_the_metadata_limit() {
                 problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: Some(trajectory),
                 tolerances: None,
+                segments: vec![],
             })
             .await
             .unwrap_err();

@@ -63,6 +63,7 @@ fn request(trajectory: pb::JointTrajectory, resolution: Option<f64>) -> pb::Vali
             interpolation_resolution: Some(r),
             ..Default::default()
         }),
+        segments: vec![],
     }
 }
 

@@ -89,6 +89,7 @@ pub fn problem_to_pb(p: &Problem) -> pb::Problem {
             Task::Constrained => pb::Task::Constrained,
         } as i32,
         max_duration: Some(p.max_duration),
+        pose_goal: None,
     }
 }
 
@@ -368,6 +369,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         problem: Some(problem_to_pb(&problem)),
         trajectory: Some(line_trajectory(&problem, &robot)?),
         tolerances: None,
+        segments: vec![],
     };
     let total = match (args.total, args.duration) {
         (Some(n), _) => Some(n),

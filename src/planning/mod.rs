@@ -12,17 +12,24 @@
 //!   classical baseline.
 //! - [`strategy`]: how a `PLANNER_AUTO` request combines the planners ([`Strategy`]: cascade, DEFT
 //!   first, best) and what each run produced ([`Attempt`]).
+//! - [`goal`]: a problem whose goal is joints or a TCP pose ([`Goal`], [`GoalProblem`]), resolved into
+//!   a [`crate::Problem`] (pose goals by multi-seed IK; constrained tasks keep height and orientation).
+//! - [`sequence`]: sequences of motions (issue 14), each segment from where the last ended, at rest,
+//!   joined into one trajectory with the boundaries marked; the first failing segment ends it.
 //! - [`baseline`]: the EVALUATION.md §6 baseline (the classical planner for the task, minimum-jerk
 //!   timing), also the training-data generator's planner.
 
 pub mod baseline;
+pub mod goal;
 mod planner;
 pub mod postprocess;
 pub mod refine;
 pub mod select;
+pub mod sequence;
 pub mod strategy;
 
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
+pub use goal::{Goal, GoalProblem, ResolvedGoal};
 pub use planner::{
     PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerChoice, Timings,
     check_endpoints,

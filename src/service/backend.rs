@@ -4,7 +4,8 @@
 
 use super::error::{ServiceError, Violation};
 use crate::diffusion::{Engine, ModelCard};
-use crate::planning::{self, PlanError, Planner};
+use crate::planning::sequence::{Sequence, SequenceOutcome, resolve_blocking};
+use crate::planning::{self, GoalProblem, PlanError, Planner, ResolvedGoal};
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
@@ -142,6 +143,56 @@ impl Backend {
                     ..
                 } => ServiceError::Unavailable(format!("validation cancelled: {e}")),
             })
+    }
+
+    // --- issue 14: pose goals and sequences ---
+
+    /// Plan a problem whose goal may be a pose: the goal resolved first (a pose by IK, off the async
+    /// workers; refusals name `problem.pose_goal`), then [`Backend::plan`].
+    pub async fn plan_goal(
+        &self,
+        problem: GoalProblem,
+        opts: PlanOptions,
+    ) -> Result<(PlanOutcome, ResolvedGoal), ServiceError> {
+        let resolved = resolve_blocking(&self.planner, &problem, &Tolerances::default()).map_err(
+            |e| match e {
+                PlanError::Invalid { field, reason } => ServiceError::Invalid(
+                    super::convert::nest("problem")(vec![Violation::new(field, reason)]),
+                ),
+                other => other.into(),
+            },
+        )?;
+        let out = self.plan(resolved.problem, opts).await?;
+        Ok((out, resolved))
+    }
+
+    /// Plan a sequence (`planning::sequence`): a segment that cannot be planned is in the answer.
+    pub async fn plan_sequence(
+        &self,
+        seq: &Sequence,
+        opts: PlanOptions,
+    ) -> Result<SequenceOutcome, ServiceError> {
+        let PlanOptions {
+            samples,
+            seed,
+            steps,
+            refine,
+            fallback,
+            planner,
+            strategy,
+            deadline,
+        } = opts;
+        let opts = planning::PlanOptions {
+            samples,
+            seed,
+            steps,
+            strategy,
+            refine,
+            fallback,
+            planner,
+            deadline,
+        };
+        Ok(planning::sequence::plan_sequence(&self.planner, seq, opts).await?)
     }
 
     /// One real engine call (the health check turns SERVING only after it succeeds).

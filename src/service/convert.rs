@@ -10,7 +10,8 @@ use super::backend::{PlanOptions, PlanOutcome, PlannerChoice, Report, Strategy};
 use super::error::{Violation, echo};
 use super::pb;
 use crate::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
-use crate::problem::{Problem, Task};
+use crate::planning::GoalProblem;
+use crate::problem::Task;
 use crate::robot::{DOF, Joints, NominalLimits};
 use crate::trajectory::{PointJson, Trajectory, TrajectoryJson};
 use crate::validate::{Check, Comparison, Location, Source, Tolerances};
@@ -312,7 +313,9 @@ pub struct ProblemContext<'a> {
     pub default_max_duration: f64,
 }
 
-impl TryFrom<(pb::Problem, ProblemContext<'_>)> for Problem {
+/// A problem whose goal is `goal` or `pose_goal` (exactly one); `Problem::try_from` (in
+/// `convert_goal.rs`) takes joint goals only.
+impl TryFrom<(pb::Problem, ProblemContext<'_>)> for GoalProblem {
     type Error = Violations;
 
     fn try_from((p, ctx): (pb::Problem, ProblemContext<'_>)) -> Result<Self, Violations> {
@@ -322,10 +325,13 @@ impl TryFrom<(pb::Problem, ProblemContext<'_>)> for Problem {
             failure,
             task: task_value,
             max_duration,
+            pose_goal,
         } = p;
         let mut v = Vec::new();
         let start = joints("start", &start).map_err(|e| v.extend(e)).ok();
-        let goal = joints("goal", &goal).map_err(|e| v.extend(e)).ok();
+        let goal = super::convert_goal::goal(&goal, pose_goal)
+            .map_err(|e| v.extend(e))
+            .ok();
         let embodiment = match failure {
             None => Some(Embodiment::nominal(ctx.limits)),
             Some(f) => Embodiment::try_from((f, ctx.limits))
@@ -344,7 +350,8 @@ impl TryFrom<(pb::Problem, ProblemContext<'_>)> for Problem {
         }
         match (start, goal, embodiment, task) {
             (Some(s), Some(g), Some(e), Some(t)) if v.is_empty() => {
-                Problem::new(s, g, e, t, max_duration).map_err(|e| one(e.field(), e.to_string()))
+                GoalProblem::new(s, g, e, t, max_duration)
+                    .map_err(|e| one(e.field(), e.to_string()))
             }
             _ => Err(v),
         }
@@ -731,11 +738,13 @@ pub fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> 
         message: message.unwrap_or_default(),
         strategy: strategy.map(|s| s.as_str().to_string()).unwrap_or_default(),
         attempts: attempts.iter().map(attempt_to_pb).collect(),
+        goal: Vec::new(),
+        pose_goal_solution: None,
     }
 }
 
 /// One planner run as the response message.
-fn attempt_to_pb(a: &crate::planning::Attempt) -> pb::PlanAttempt {
+pub fn attempt_to_pb(a: &crate::planning::Attempt) -> pb::PlanAttempt {
     pb::PlanAttempt {
         planner: a.planner.to_string(),
         valid: a.valid,
@@ -749,7 +758,7 @@ fn attempt_to_pb(a: &crate::planning::Attempt) -> pb::PlanAttempt {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::Robot;
+    use crate::{Problem, Robot};
 
     fn ctx(robot: &Robot) -> ProblemContext<'_> {
         ProblemContext {
@@ -765,6 +774,7 @@ mod tests {
             failure: None,
             task: pb::Task::Unconstrained as i32,
             max_duration: None,
+            pose_goal: None,
         }
     }
 

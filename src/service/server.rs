@@ -11,6 +11,8 @@ use super::auth::{AuthError, Tokens};
 use super::backend::{Backend, PlanOptions};
 use super::config::{ConfigError, ServeConfig, TlsError};
 use super::convert::{self, OptionsContext, ProblemContext, optional, required};
+use super::convert_goal::pose_goal_solution_to_pb;
+use super::convert_sequence;
 use super::error::{ServiceError, code_label};
 use super::guard::{Guarded, Reached};
 use super::health::{Lifecycle, Phase};
@@ -19,6 +21,7 @@ use super::metrics::{self, InFlight, MetricsError};
 use super::pb;
 use crate::diffusion::ModelCard;
 use crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST;
+use crate::planning::GoalProblem;
 use crate::problem::Problem;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
@@ -288,7 +291,7 @@ async fn plan_body(
     let problem = required(
         "problem",
         problem,
-        |p| Problem::try_from((p, state.problem_context(card))),
+        |p| GoalProblem::try_from((p, state.problem_context(card))),
         &mut v,
     );
     // Options are optional as a whole: their conversion applies the defaults to an absent message.
@@ -305,13 +308,35 @@ async fn plan_body(
         seed = options.seed,
         "plan"
     );
-    let out = backend.plan(problem, options).await?;
+    let (out, resolved) = backend.plan_goal(problem, options).await?;
     metrics::record_plan(&call.span, out.planner.as_str(), out.found, &out.timings);
     metrics::record_answer(out.strategy, out.planner);
-    Ok(convert::outcome_to_pb(
-        out,
-        &state.robot.joint_names,
-        call.id,
+    let mut resp = convert::outcome_to_pb(out, &state.robot.joint_names, call.id);
+    resp.goal = resolved.problem.goal.to_vec();
+    resp.pose_goal_solution = resolved
+        .pose_solution
+        .as_ref()
+        .map(pose_goal_solution_to_pb);
+    Ok(resp)
+}
+
+/// issue 14: PlanSequence (conversions in `convert_sequence.rs`, planning in `planning::sequence`).
+async fn plan_sequence_body(
+    state: Arc<State>,
+    call: Call,
+    req: pb::PlanSequenceRequest,
+) -> Result<pb::PlanSequenceResponse, ServiceError> {
+    let backend = state.ready()?;
+    let card = backend.card();
+    let ctx = (state.problem_context(card), state.options_context(card));
+    let (seq, mut options) =
+        convert_sequence::sequence_request(req, ctx.0, ctx.1).map_err(ServiceError::Invalid)?;
+    options.deadline = call.deadline;
+    let seed = options.seed;
+    let out = backend.plan_sequence(&seq, options).await?;
+    let names = &state.robot.joint_names;
+    Ok(convert_sequence::sequence_outcome_to_pb(
+        out, names, call.id, seed,
     ))
 }
 
@@ -325,6 +350,7 @@ async fn validate_body(
         problem,
         trajectory,
         tolerances,
+        segments,
     } = req;
     let mut v = Vec::new();
     let problem = required(
@@ -345,6 +371,8 @@ async fn validate_body(
     else {
         return Err(ServiceError::Invalid(v));
     };
+    let pieces = convert_sequence::validate_segments(segments, &problem, &trajectory)
+        .map_err(ServiceError::Invalid)?;
     // The validator is CPU work: keep it off the async workers, at most `validate_limit` at once (the
     // blocking task holds the permit until its sweep ends), stopped at the deadline or when this
     // future is dropped (the caller left, the deadline passed, the grace period ended).
@@ -360,19 +388,20 @@ async fn validate_body(
     let max_configurations = state.validate_max_configurations;
     let report = tokio::task::spawn_blocking(move || {
         let _permit = permit;
-        backend.validate(
-            &problem,
-            &trajectory,
-            tolerances.as_ref(),
-            max_configurations,
-            &stop,
-        )
+        let tol = tolerances.as_ref();
+        let whole = backend.validate(&problem, &trajectory, tol, max_configurations, &stop)?;
+        let parts = pieces
+            .iter()
+            .map(|(p, t)| backend.validate(p, t, tol, max_configurations, &stop))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok::<_, ServiceError>((whole, parts))
     })
     .await
     .map_err(|e| ServiceError::Internal(format!("validator task: {e}")))??;
     Ok(pb::ValidateResponse {
-        report: Some(convert::report_to_pb(&report)),
+        report: Some(convert::report_to_pb(&report.0)),
         request_id: call.id,
+        segment_reports: report.1.iter().map(convert::report_to_pb).collect(),
     })
 }
 
@@ -424,6 +453,17 @@ impl pb::planner_server::Planner for PlannerService {
         let (metadata, ext, msg) = request.into_parts();
         self.call("Validate", &metadata, &ext, move |s, c| {
             validate_body(s, c, msg)
+        })
+        .await
+    }
+
+    async fn plan_sequence(
+        &self,
+        request: Request<pb::PlanSequenceRequest>,
+    ) -> Result<Response<pb::PlanSequenceResponse>, Status> {
+        let (metadata, ext, msg) = request.into_parts();
+        self.call("PlanSequence", &metadata, &ext, move |s, c| {
+            plan_sequence_body(s, c, msg)
         })
         .await
     }

@@ -150,6 +150,7 @@ pub fn problem(task: pb::Task) -> pb::Problem {
         failure: None,
         task: task as i32,
         max_duration: Some(10.0),
+        pose_goal: None,
     }
 }
 

@@ -1,0 +1,219 @@
+//! A problem whose goal is a joint configuration or a TCP pose, and its resolution into a
+//! [`Problem`] (the pose solved by [`crate::classical::pose_goal`]).
+//!
+//! For a constrained task the pose must keep the start's height and orientation within the
+//! constrained-task tolerances (the validator's `plane` and `orientation`); otherwise the request is
+//! refused with the numbers before any IK runs.
+
+use super::PlanError;
+use crate::classical::pose_goal::{self, PoseGoal, PoseGoalConfig, PoseGoalSolution};
+use crate::embodiment::Embodiment;
+use crate::problem::{Problem, ProblemError, Task};
+use crate::robot::{CollisionWorld, Joints, Robot};
+use crate::validate::Tolerances;
+
+/// What a motion should reach.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Goal {
+    /// A joint configuration.
+    Joints(Joints),
+    /// A TCP pose (solved by IK when planned).
+    Pose(PoseGoal),
+}
+
+/// A planning problem before its goal is resolved.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalProblem {
+    pub start: Joints,
+    pub goal: Goal,
+    pub embodiment: Embodiment,
+    pub task: Task,
+    pub max_duration: f64,
+}
+
+impl GoalProblem {
+    /// Checked as [`Problem::new`] checks (a pose goal: the start and the duration only).
+    pub fn new(
+        start: Joints,
+        goal: Goal,
+        embodiment: Embodiment,
+        task: Task,
+        max_duration: f64,
+    ) -> Result<GoalProblem, ProblemError> {
+        let q_goal = match goal {
+            Goal::Joints(q) => q,
+            Goal::Pose(_) => start,
+        };
+        Problem::new(start, q_goal, embodiment, task, max_duration)?;
+        Ok(GoalProblem {
+            start,
+            goal,
+            embodiment,
+            task,
+            max_duration,
+        })
+    }
+}
+
+impl From<Problem> for GoalProblem {
+    fn from(p: Problem) -> GoalProblem {
+        GoalProblem {
+            start: p.start,
+            goal: Goal::Joints(p.goal),
+            embodiment: p.embodiment,
+            task: p.task,
+            max_duration: p.max_duration,
+        }
+    }
+}
+
+/// A resolved problem and, for a pose goal, the IK solution chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResolvedGoal {
+    pub problem: Problem,
+    pub pose_solution: Option<PoseGoalSolution>,
+}
+
+/// Resolve the goal: a joint goal as it is, a pose goal by [`pose_goal::solve_pose_goal`] from the
+/// start (CPU work, some milliseconds). Errors are the caller's ([`PlanError::Invalid`], fields
+/// relative to the problem: `pose_goal.pose.position`, `pose_goal`).
+pub fn resolve(
+    robot: &Robot,
+    p: &GoalProblem,
+    tolerances: &Tolerances,
+) -> Result<ResolvedGoal, PlanError> {
+    let invalid = |field: &str, reason: String| PlanError::Invalid {
+        field: field.to_string(),
+        reason,
+    };
+    let g = match p.goal {
+        Goal::Joints(q) => {
+            let problem = Problem::new(p.start, q, p.embodiment, p.task, p.max_duration)
+                .map_err(|e| invalid(&e.field(), e.to_string()))?;
+            return Ok(ResolvedGoal {
+                problem,
+                pose_solution: None,
+            });
+        }
+        Goal::Pose(g) => g,
+    };
+    let mut g = g;
+    if p.task == Task::Constrained {
+        let s = robot.tcp(&p.start);
+        let t = g.pose.transform();
+        let dz = t.translation.z - s.translation.z;
+        if dz.abs() > tolerances.plane {
+            return Err(invalid(
+                "pose_goal.pose.position",
+                format!(
+                    "the goal's height z = {:.4} m differs from the start's {:.4} m by {:.4} m: a \
+                     constrained task keeps the height within {} m",
+                    t.translation.z, s.translation.z, dz, tolerances.plane
+                ),
+            ));
+        }
+        let r = if g.free_yaw {
+            g.aligned_rotation(&s.rotation)
+        } else {
+            t.rotation
+        };
+        let dr = (r.matrix() - s.rotation.matrix()).norm();
+        if dr > tolerances.orientation {
+            return Err(invalid(
+                "pose_goal.pose.orientation",
+                format!(
+                    "the goal's orientation differs from the start's by ‖R_goal − R_start‖_F = {dr:.4}: a \
+                     constrained task keeps it within {}",
+                    tolerances.orientation
+                ),
+            ));
+        }
+        // The Cartesian line keeps the start's orientation: aim at it with free yaw fixed.
+        if g.free_yaw {
+            let pose = crate::pose::Pose::from_transform(&crate::robot::Transform::from_parts(
+                t.translation,
+                r,
+            ));
+            g = PoseGoal {
+                pose,
+                free_yaw: false,
+                ..g
+            };
+        }
+    }
+    let world = CollisionWorld::new(robot);
+    let sol = pose_goal::solve_pose_goal(
+        &world,
+        &p.embodiment,
+        &p.start,
+        &g,
+        &PoseGoalConfig::default(),
+    )
+    .map_err(|e| invalid("pose_goal", e.to_string()))?;
+    let problem = Problem::new(p.start, sol.q, p.embodiment, p.task, p.max_duration)
+        .map_err(|e| PlanError::Internal(format!("the IK goal of a pose goal: {e}")))?;
+    Ok(ResolvedGoal {
+        problem,
+        pose_solution: Some(sol),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::Pose;
+    use crate::robot::READY;
+
+    #[test]
+    fn constrained_pose_goals_keep_height_and_orientation() {
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::nominal(&r.limits);
+        let s = r.tcp(&READY);
+        let at = |dx: f64, dz: f64| {
+            let mut t = s;
+            t.translation.x += dx;
+            t.translation.z += dz;
+            GoalProblem::new(
+                READY,
+                Goal::Pose(PoseGoal::new(Pose::from_transform(&t), 0.0, 0.0, false).unwrap()),
+                e,
+                Task::Constrained,
+                5.0,
+            )
+            .unwrap()
+        };
+        let tol = Tolerances::default();
+        let ok = resolve(&r, &at(0.1, 0.0), &tol).unwrap();
+        let tcp = r.tcp(&ok.problem.goal);
+        assert!((tcp.translation.x - s.translation.x - 0.1).abs() < 1e-3);
+        assert!(ok.pose_solution.is_some());
+        let err = resolve(&r, &at(0.1, 0.05), &tol).unwrap_err();
+        let PlanError::Invalid { field, reason } = err else {
+            panic!("{err}")
+        };
+        assert_eq!(field, "pose_goal.pose.position");
+        assert!(
+            reason.contains("0.0500") && reason.contains("0.01"),
+            "{reason}"
+        );
+        // A tilted goal.
+        let mut t = s;
+        t.rotation = nalgebra::Rotation3::from_euler_angles(0.3, 0.0, 0.0) * s.rotation;
+        let gp = GoalProblem::new(
+            READY,
+            Goal::Pose(PoseGoal::new(Pose::from_transform(&t), 0.0, 0.0, true).unwrap()),
+            e,
+            Task::Constrained,
+            5.0,
+        )
+        .unwrap();
+        let err = resolve(&r, &gp, &tol).unwrap_err();
+        assert!(
+            matches!(&err, PlanError::Invalid { field, .. } if field == "pose_goal.pose.orientation"),
+            "{err}"
+        );
+        // A joint goal passes through.
+        let p = Problem::nominal(&r, READY, READY, Task::Unconstrained, 5.0).unwrap();
+        assert_eq!(resolve(&r, &p.into(), &tol).unwrap().problem, p);
+    }
+}
