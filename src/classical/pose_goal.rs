@@ -183,8 +183,8 @@ pub struct PoseGoalSolution {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PoseGoalError {
     #[error(
-        "{pose} is out of reach: no IK solution for the healthy arm either (closest {position_error:.4} m, \
-         {orientation_error:.4} rad away after {seeds} seeds)"
+        "{pose} is out of reach: not even the healthy arm reaches it (closest {position_error:.4} m, \
+         {orientation_error:.4} rad away, {seeds} seeds)"
     )]
     OutOfReach {
         pose: String,
@@ -193,13 +193,13 @@ pub enum PoseGoalError {
         seeds: usize,
     },
     #[error(
-        "{pose} is outside ξ: the healthy arm reaches it (e.g. with {joint_hint}), but no IK solution \
-         lies inside the failure's limits (locked joints, reduced ranges, one-sided joints moving their \
-         way; closest {position_error:.4} m, {orientation_error:.4} rad away after {seeds} seeds)"
+        "{pose} is outside ξ: the healthy arm reaches it, not within the failure's limits (closest \
+         {position_error:.4} m, {orientation_error:.4} rad away, {seeds} seeds)"
     )]
     OutsideLimits {
         pose: String,
-        joint_hint: String,
+        /// A configuration of the healthy arm that reaches the pose.
+        healthy: Joints,
         position_error: f64,
         orientation_error: f64,
         seeds: usize,
@@ -373,13 +373,7 @@ pub fn solve_pose_goal(
     match healthy.first() {
         Some((q, _, _)) => Err(PoseGoalError::OutsideLimits {
             pose,
-            joint_hint: format!(
-                "q = [{}]",
-                q.iter()
-                    .map(|x| format!("{x:.3}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
+            healthy: *q,
             position_error: closest.0,
             orientation_error: closest.1,
             seeds,
