@@ -132,3 +132,56 @@ fn bad_input_exits_2_naming_the_field() {
         );
     }
 }
+
+#[test]
+fn goal_pose_plans_to_the_ik_goal_and_refusals_say_why() {
+    let robot = deft::Robot::panda().unwrap();
+    let goal: deft::Joints = [0.9, -0.4, 0.3, -2.0, 0.2, 1.9, 0.5];
+    let p = deft::pose::Pose::from_transform(&robot.tcp(&goal));
+    let (x, o) = (p.position(), p.orientation());
+    let pose = format!(
+        "{},{},{},{},{},{},{}",
+        x[0], x[1], x[2], o[0], o[1], o[2], o[3]
+    );
+    let out = deft()
+        .args(["plan", "--start", START, "--goal-pose", &pose])
+        .args(["--planner", "rrt_connect", "--compact"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let q: Vec<f64> = serde_json::from_value(v["goal"].clone()).unwrap();
+    let q: deft::Joints = q.try_into().unwrap();
+    let reached = robot.tcp(&q);
+    assert!((reached.translation.vector - robot.tcp(&goal).translation.vector).norm() < 1e-3);
+    assert!(v["pose_goal_solution"]["solutions"].as_u64().unwrap() >= 1);
+    let out = deft()
+        .args([
+            "plan",
+            "--start",
+            START,
+            "--planner",
+            "rrt_connect",
+            "--goal-pose",
+        ])
+        .arg(r#"{"position":[2,0,0.5],"orientation":[1,0,0,0]}"#)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("pose_goal: pose position (2.0000") && err.contains("out of reach"),
+        "{err}"
+    );
+    let out = deft()
+        .args(["plan", "--start", START, "--goal-pose", "1,2,3"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("goal-pose: 3 values, expected 7"));
+}

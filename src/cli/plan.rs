@@ -1,9 +1,13 @@
 //! `deft plan`: one planning request from the command line (problem JSON and/or flags), the answer,
 //! its validation report and timings as JSON. Exit status 0 found, 1 no valid trajectory, 2 bad input.
 
-use super::validate::{ProblemArgs, problem_from};
+use super::validate::{ProblemArgs, parse_list, problem_goal_optional};
+use deft::classical::PoseGoal;
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
+use deft::planning::{Goal, GoalProblem, sequence::resolve_blocking};
 use deft::planning::{PlanError, PlanOptions, Planner, PlannerChoice, Strategy};
+use deft::pose::{Pose, PoseJson};
+use deft::validate::Tolerances;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -12,6 +16,15 @@ use std::sync::Arc;
 pub struct Args {
     #[command(flatten)]
     pub problem: ProblemArgs,
+    /// The goal as a TCP pose instead of --goal: `x,y,z,qx,qy,qz,qw` (m, unit quaternion, base
+    /// frame), or JSON: a pose `{"position":[..],"orientation":[..]}` or a pose goal `{"pose":{..},
+    /// "position_tolerance":..,"orientation_tolerance":..,"free_yaw":..}`. Solved by IK under the
+    /// failure; the answer's `goal` is the configuration chosen.
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "goal")]
+    pub goal_pose: Option<String>,
+    /// With --goal-pose: rotation about the TCP z-axis is free.
+    #[arg(long, requires = "goal_pose")]
+    pub free_yaw: bool,
     /// Model card of the DEFT denoiser (the ONNX file beside it). Without it (or with `--planner
     /// rrt_connect|cartesian`) only the classical planners run.
     #[arg(long, env = "DEFT_MODEL", default_value = "models/deft-panda.json")]
@@ -54,7 +67,11 @@ fn ms(d: std::time::Duration) -> f64 {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let robot = Arc::new(super::load_robot(args.problem.urdf.as_deref())?);
-    let problem = problem_from(&args.problem, &robot)?;
+    let problem = problem_goal_optional(&args.problem, &robot, args.goal_pose.is_some())?;
+    let goal = match &args.goal_pose {
+        None => Goal::Joints(problem.goal),
+        Some(s) => Goal::Pose(goal_pose(s, args.free_yaw)?),
+    };
     if args.samples == 0 || args.samples > deft::diffusion::engine::MAX_SAMPLES_PER_REQUEST {
         anyhow::bail!(
             "samples: {} is not in 1..={}",
@@ -110,7 +127,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .worker_threads(1)
         .enable_all()
         .build()?;
-    let outcome = match rt.block_on(planner.plan(problem, opts)) {
+    let gp = GoalProblem {
+        goal,
+        ..GoalProblem::from(problem)
+    };
+    let resolved = resolve_blocking(&planner, &gp, &Tolerances::default())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let outcome = match rt.block_on(planner.plan(resolved.problem, opts)) {
         Ok(o) => o,
         Err(PlanError::Invalid { field, reason }) => anyhow::bail!("{field}: {reason}"),
         Err(e) => return Err(e.into()),
@@ -127,6 +150,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "planner": a.planner, "valid": a.valid, "reason": a.reason, "duration": a.duration,
             "planning_ms": ms(a.planning_time), "samples": a.samples,
         })).collect::<Vec<_>>(),
+        "goal": resolved.problem.goal,
+        "pose_goal_solution": resolved.pose_solution.map(|s| serde_json::json!({
+            "position_error": s.position_error, "orientation_error": s.orientation_error,
+            "velocity_limited_time": s.time, "solutions": s.solutions, "seeds": s.seeds,
+        })),
         "samples_tried": outcome.samples_tried,
         "valid_samples": outcome.valid_samples,
         "seed": outcome.seed,
@@ -148,4 +176,52 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::from(1)
     })
+}
+
+/// The pose goal JSON of `--goal-pose` (the proto's shape; tolerances 0 or absent: the defaults).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PoseGoalJson {
+    pose: PoseJson,
+    #[serde(default)]
+    position_tolerance: f64,
+    #[serde(default)]
+    orientation_tolerance: f64,
+    #[serde(default)]
+    free_yaw: bool,
+}
+
+/// `--goal-pose`: seven numbers, a pose JSON or a pose goal JSON.
+fn goal_pose(s: &str, free_yaw: bool) -> anyhow::Result<PoseGoal> {
+    let named = |e: deft::pose::PoseError| anyhow::anyhow!("goal-pose.{}: {e}", e.field());
+    let (pose, pt, ot, fy) = if s.trim_start().starts_with('{') {
+        let v: serde_json::Value =
+            serde_json::from_str(s).map_err(|e| anyhow::anyhow!("goal-pose: invalid JSON: {e}"))?;
+        if v.get("pose").is_some() {
+            let g: PoseGoalJson = serde_json::from_value(v)
+                .map_err(|e| anyhow::anyhow!("goal-pose: not a pose goal: {e}"))?;
+            let p = Pose::try_from(&g.pose).map_err(named)?;
+            (p, g.position_tolerance, g.orientation_tolerance, g.free_yaw)
+        } else {
+            let j: PoseJson = serde_json::from_value(v)
+                .map_err(|e| anyhow::anyhow!("goal-pose: not a pose: {e}"))?;
+            (Pose::try_from(&j).map_err(named)?, 0.0, 0.0, false)
+        }
+    } else {
+        let v = parse_list("goal-pose", s)?;
+        if v.len() != 7 {
+            anyhow::bail!(
+                "goal-pose: {} values, expected 7 (x, y, z in m, then the unit quaternion qx, qy, qz, qw)",
+                v.len()
+            );
+        }
+        (
+            Pose::from_slices(&v[..3], &v[3..]).map_err(named)?,
+            0.0,
+            0.0,
+            false,
+        )
+    };
+    PoseGoal::new(pose, pt, ot, fy || free_yaw)
+        .map_err(|e| anyhow::anyhow!("goal-pose.{}: {e}", e.field()))
 }

@@ -96,7 +96,7 @@ fn read(path: &Path, what: &str) -> anyhow::Result<String> {
 }
 
 /// Parse a comma/space separated list of numbers (any length).
-fn parse_list(field: &str, s: &str) -> anyhow::Result<Vec<f64>> {
+pub fn parse_list(field: &str, s: &str) -> anyhow::Result<Vec<f64>> {
     s.split(|c: char| c == ',' || c.is_whitespace())
         .filter(|t| !t.is_empty())
         .map(|t| {
@@ -123,6 +123,16 @@ fn joints(field: &str, v: &[f64]) -> anyhow::Result<deft::Joints> {
 
 /// Build the checked problem from the file and the flags.
 pub fn problem_from(args: &ProblemArgs, robot: &deft::Robot) -> anyhow::Result<Problem> {
+    problem_goal_optional(args, robot, false)
+}
+
+/// [`problem_from`], with a missing goal taken as the start when `goal_optional` (`deft plan
+/// --goal-pose` gives the goal as a pose).
+pub fn problem_goal_optional(
+    args: &ProblemArgs,
+    robot: &deft::Robot,
+    goal_optional: bool,
+) -> anyhow::Result<Problem> {
     let mut file = match &args.problem {
         Some(p) => {
             let text = read(p, "--problem")?;
@@ -158,12 +168,13 @@ pub fn problem_from(args: &ProblemArgs, robot: &deft::Robot) -> anyhow::Result<P
             .as_deref()
             .context("start: missing (give it in --problem or with --start)")?,
     )?;
-    let goal = joints(
-        "goal",
-        file.goal
-            .as_deref()
-            .context("goal: missing (give it in --problem or with --goal)")?,
-    )?;
+    let goal = match file.goal.as_deref() {
+        None if goal_optional => start,
+        g => joints(
+            "goal",
+            g.context("goal: missing (give it in --problem or with --goal)")?,
+        )?,
+    };
     let embodiment = match (&file.xi, &file.failures) {
         (Some(_), Some(_)) => bail!("xi and failures: give one of them, not both"),
         (Some(xi), None) => Embodiment::from_xi(xi, &robot.limits)
