@@ -43,7 +43,9 @@ pub use error::{ClassicalError, Endpoint};
 pub use ik::{IkConfig, IkError, IkSolution};
 pub use kind::ClassicalPlanner;
 pub use path::{distance, path_length};
-pub use pose_goal::{PoseGoal, PoseGoalConfig, PoseGoalError, PoseGoalSolution, solve_pose_goal};
+pub use pose_goal::{
+    PoseGoal, PoseGoalConfig, PoseGoalError, PoseGoalSolution, solve_pose_goal, solve_pose_goal_all,
+};
 pub use rrt_connect::{RrtConfig, RrtPlan, RrtStats};
 pub use shortcut::ShortcutConfig;
 

@@ -147,6 +147,9 @@ pub struct PoseGoalConfig {
     pub random_seeds: usize,
     /// Seed of the random seeds' generator (the answer is deterministic).
     pub rng_seed: u64,
+    /// When nothing is found under ξ, search again under the nominal limits to tell "outside ξ" from
+    /// "out of reach" (off: every miss is [`PoseGoalError::OutOfReach`], at half the cost).
+    pub classify: bool,
     pub ik: IkConfig,
 }
 
@@ -155,6 +158,7 @@ impl Default for PoseGoalConfig {
         PoseGoalConfig {
             random_seeds: 16,
             rng_seed: 0,
+            classify: true,
             ik: IkConfig {
                 max_iterations: 150,
                 ..IkConfig::default()
@@ -233,7 +237,7 @@ pub fn velocity_limited_time(e: &Embodiment, from: &Joints, to: &Joints) -> f64 
 }
 
 /// ξ with each one-sided joint's range cut at the start (it may only move its way).
-fn directional(e: &Embodiment, start: &Joints) -> Embodiment {
+pub fn directional(e: &Embodiment, start: &Joints) -> Embodiment {
     let mut d = *e;
     for j in 0..DOF {
         if e.qd_min[j] >= 0.0 {
@@ -326,15 +330,27 @@ pub fn solve_pose_goal(
     goal: &PoseGoal,
     config: &PoseGoalConfig,
 ) -> Result<PoseGoalSolution, PoseGoalError> {
+    let mut all = solve_pose_goal_all(world, e, start, goal, config)?;
+    Ok(all.swap_remove(0))
+}
+
+/// Every converged, collision-free solution of [`solve_pose_goal`] (at least one), fastest first
+/// (ties keep seed order); each carries the count of all of them.
+pub fn solve_pose_goal_all(
+    world: &CollisionWorld<'_>,
+    e: &Embodiment,
+    start: &Joints,
+    goal: &PoseGoal,
+    config: &PoseGoalConfig,
+) -> Result<Vec<PoseGoalSolution>, PoseGoalError> {
     if let Some((joint, &value)) = start.iter().enumerate().find(|(_, v)| !v.is_finite()) {
         return Err(PoseGoalError::BadStart { joint, value });
     }
     let robot = world.robot();
     let limited = directional(e, start);
     let (found, closest, seeds) = search(robot, &limited, start, goal, config);
-    let mut best: Option<PoseGoalSolution> = None;
+    let mut free: Vec<PoseGoalSolution> = Vec::new();
     let mut first_contact: Option<String> = None;
-    let mut solutions = 0;
     for (q, dp, da) in &found {
         let c = world.clearance(q);
         if !c.is_free() {
@@ -343,22 +359,22 @@ pub fn solve_pose_goal(
             }
             continue;
         }
-        solutions += 1;
-        let time = velocity_limited_time(e, start, q);
-        if best.is_none_or(|b| time < b.time) {
-            best = Some(PoseGoalSolution {
-                q: *q,
-                position_error: *dp,
-                orientation_error: *da,
-                time,
-                solutions: 0,
-                seeds,
-            });
-        }
+        free.push(PoseGoalSolution {
+            q: *q,
+            position_error: *dp,
+            orientation_error: *da,
+            time: velocity_limited_time(e, start, q),
+            solutions: 0,
+            seeds,
+        });
     }
-    if let Some(mut b) = best {
-        b.solutions = solutions;
-        return Ok(b);
+    if !free.is_empty() {
+        free.sort_by(|a, b| a.time.total_cmp(&b.time));
+        let n = free.len();
+        for s in &mut free {
+            s.solutions = n;
+        }
+        return Ok(free);
     }
     let pose = goal.describe();
     if let Some(contact) = first_contact {
@@ -369,7 +385,11 @@ pub fn solve_pose_goal(
         });
     }
     let nominal = Embodiment::nominal(&robot.limits);
-    let (healthy, _, _) = search(robot, &nominal, start, goal, config);
+    let healthy = if config.classify {
+        search(robot, &nominal, start, goal, config).0
+    } else {
+        Vec::new()
+    };
     match healthy.first() {
         Some((q, _, _)) => Err(PoseGoalError::OutsideLimits {
             pose,
@@ -385,6 +405,40 @@ pub fn solve_pose_goal(
             seeds,
         }),
     }
+}
+
+/// The configuration that follows the TCP from its pose at `q` to `target` along the straight line
+/// (orientation interpolated), by IK continuation under ξ: a solution every `step` metres (at least
+/// one), each seeded with the previous one, redundancy pulled toward it, collision free. `None` when a
+/// step does not converge or collides. For a constrained motion this is the goal the Cartesian line
+/// leads to (a multi-seed solution may lie in another branch of the arm's redundancy).
+pub fn follow_line(
+    world: &CollisionWorld<'_>,
+    e: &Embodiment,
+    q: &Joints,
+    target: &Transform,
+    step: f64,
+) -> Option<Joints> {
+    let robot = world.robot();
+    let from = robot.tcp(q);
+    let d = target.translation.vector - from.translation.vector;
+    let steps = (d.norm() / step.max(1e-3)).ceil().max(1.0) as usize;
+    let (r0, r1) = (
+        nalgebra::UnitQuaternion::from_rotation_matrix(&from.rotation),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&target.rotation),
+    );
+    let mut cur = *q;
+    for k in 1..=steps {
+        let s = k as f64 / steps as f64;
+        let p = from.translation.vector + d * s;
+        let r = r0.slerp(&r1, s).to_rotation_matrix();
+        let t = IkTarget::Pose(Transform::from_parts(nalgebra::Translation3::from(p), r));
+        match ik::solve_converged(robot, e, &t, &cur, Some(&cur), &IkConfig::default()) {
+            Ok(sol) if world.is_free(&sol.q) => cur = sol.q,
+            _ => return None,
+        }
+    }
+    Some(cur)
 }
 
 fn describe_contact(robot: &Robot, c: &crate::robot::Clearance) -> String {

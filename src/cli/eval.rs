@@ -74,6 +74,10 @@ pub struct Args {
     /// List the presets and exit.
     #[arg(long)]
     pub list_presets: bool,
+    /// With --preset drawer and/or erasing: run the task as a sequence (reach, pull/wipe, retreat)
+    /// on this many randomised instances instead of drawn pairs (issue 14; `deft::eval::tasks`).
+    #[arg(long, requires = "preset")]
+    pub instances: Option<usize>,
     /// Worker threads of the classical planners and the post-processing (default: all cores).
     #[arg(long, env = "DEFT_THREADS")]
     pub threads: Option<usize>,
@@ -201,6 +205,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             println!("{:16} {}", p.name, p.description);
         }
         return Ok(ExitCode::SUCCESS);
+    }
+    if let (Some(n), Some(p)) = (args.instances, &args.preset) {
+        return super::eval_tasks::run(p, n, args.seed, args.out.clone(), args.threads);
     }
     let out = args.out.clone().unwrap_or_else(|| default_out(&args));
     let robot = Arc::new(super::load_robot(None)?);

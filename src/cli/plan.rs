@@ -131,7 +131,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         goal,
         ..GoalProblem::from(problem)
     };
-    let resolved = resolve_blocking(&planner, &gp, &Tolerances::default())
+    let resolved = resolve_blocking(&planner, &gp, &Tolerances::default(), |_| true)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let outcome = match rt.block_on(planner.plan(resolved.problem, opts)) {
         Ok(o) => o,

@@ -8,12 +8,15 @@
 //! - [`ood`]: the ID/OOD classifier (the same computation as `eval/deft_report/ood.py`);
 //! - [`train_xi`]: the training ξ shipped beside the model card, which ID/OOD is fitted on;
 //! - [`trial`]: the results line and the loader's rules;
+//! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
+//!   (`deft eval --preset drawer --instances N`);
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
 pub mod draw;
 pub mod ood;
 pub mod presets;
 pub mod runner;
+pub mod tasks;
 pub mod train_xi;
 pub mod trial;
 

@@ -3,7 +3,9 @@
 //!
 //! For a constrained task the pose must keep the start's height and orientation within the
 //! constrained-task tolerances (the validator's `plane` and `orientation`); otherwise the request is
-//! refused with the numbers before any IK runs.
+//! refused with the numbers before any IK runs. Its goal is then where IK continuation along the
+//! line from the start arrives ([`pose_goal::follow_line`]), the multi-seed solution only when that
+//! fails.
 
 use super::PlanError;
 use crate::classical::pose_goal::{self, PoseGoal, PoseGoalConfig, PoseGoalSolution};
@@ -82,6 +84,18 @@ pub fn resolve(
     p: &GoalProblem,
     tolerances: &Tolerances,
 ) -> Result<ResolvedGoal, PlanError> {
+    resolve_preferring(robot, p, tolerances, |_| true)
+}
+
+/// [`resolve`], a pose goal's solution the fastest one that `prefer` accepts (the fastest of all when
+/// it accepts none): a sequence prefers the solution from which its next, constrained, line is
+/// reachable.
+pub fn resolve_preferring(
+    robot: &Robot,
+    p: &GoalProblem,
+    tolerances: &Tolerances,
+    prefer: impl Fn(&Joints) -> bool,
+) -> Result<ResolvedGoal, PlanError> {
     let invalid = |field: &str, reason: String| PlanError::Invalid {
         field: field.to_string(),
         reason,
@@ -142,7 +156,32 @@ pub fn resolve(
         }
     }
     let world = CollisionWorld::new(robot);
-    let sol = pose_goal::solve_pose_goal(
+    // A constrained motion follows the line: its goal is where IK continuation along it from the
+    // start arrives (1 cm steps), when that works; otherwise the multi-seed solution.
+    if p.task == Task::Constrained {
+        let limited = pose_goal::directional(&p.embodiment, &p.start);
+        let target = g.pose.transform();
+        if let Some(q) = pose_goal::follow_line(&world, &limited, &p.start, &target, 0.01) {
+            let (dp, da) = g.errors(&robot.tcp(&q));
+            if dp <= g.position_tolerance && da <= g.orientation_tolerance {
+                let problem = Problem::new(p.start, q, p.embodiment, p.task, p.max_duration)
+                    .map_err(|e| PlanError::Internal(format!("the IK goal of a pose goal: {e}")))?;
+                let time = pose_goal::velocity_limited_time(&p.embodiment, &p.start, &q);
+                return Ok(ResolvedGoal {
+                    problem,
+                    pose_solution: Some(PoseGoalSolution {
+                        q,
+                        position_error: dp,
+                        orientation_error: da,
+                        time,
+                        solutions: 1,
+                        seeds: 1,
+                    }),
+                });
+            }
+        }
+    }
+    let all = pose_goal::solve_pose_goal_all(
         &world,
         &p.embodiment,
         &p.start,
@@ -150,6 +189,12 @@ pub fn resolve(
         &PoseGoalConfig::default(),
     )
     .map_err(|e| invalid("pose_goal", e.to_string()))?;
+    let sol = all
+        .iter()
+        .find(|s| prefer(&s.q))
+        .or(all.first())
+        .copied()
+        .ok_or_else(|| PlanError::Internal("a pose goal without solutions".into()))?;
     let problem = Problem::new(p.start, sol.q, p.embodiment, p.task, p.max_duration)
         .map_err(|e| PlanError::Internal(format!("the IK goal of a pose goal: {e}")))?;
     Ok(ResolvedGoal {

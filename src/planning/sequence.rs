@@ -8,8 +8,9 @@
 //! one failed and why. A hold appends one point at the segment's goal `hold_seconds` later (at rest).
 //! A segment whose goal is its start (e.g. "release": only a hold) plans nothing.
 
-use super::goal::{Goal, GoalProblem, ResolvedGoal, resolve};
+use super::goal::{Goal, GoalProblem, ResolvedGoal, resolve_preferring};
 use super::{PlanError, PlanOptions, PlanOutcome, Planner};
+use crate::classical::pose_goal;
 use crate::embodiment::Embodiment;
 use crate::problem::{Problem, Task};
 use crate::robot::Joints;
@@ -19,6 +20,9 @@ use std::time::{Duration, Instant};
 
 /// Most segments of one sequence.
 pub const MAX_SEGMENTS: usize = 64;
+
+/// Pieces the first and last interval of each segment are cut into when joined.
+pub const END_SUBDIVISIONS: usize = 8;
 
 /// One motion of a sequence.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -101,18 +105,58 @@ impl Joined {
         self.times.last().copied().unwrap_or(0.0)
     }
 
-    /// Append `t` (its first point is the current last point: skipped).
+    /// Append `t` (its first point is the current last point: skipped), its first and last
+    /// intervals subdivided ([`END_SUBDIVISIONS`], cubic Hermite on positions and velocities,
+    /// accelerations linear). Why: inside a joined trajectory a segment's end is an interior point,
+    /// where the validator compares the provided velocity (0, at rest) with the central difference
+    /// of the samples; over a coarse last interval of a stop at full deceleration that difference is
+    /// a·h/2 (up to 0.3 rad/s), over a subdivided one it is a·h/(2·m).
     fn push(&mut self, t: &Trajectory) {
         let t0 = self.end_time();
         self.has_velocities &= t.velocities.is_some();
         self.has_accelerations &= t.accelerations.is_some();
-        for i in 1..t.len() {
+        let n = t.len();
+        let fd = t.fd_velocities();
+        let vel = |i: usize| match &t.velocities {
+            Some(v) => v[i],
+            // Without velocities: the one-sided difference into the point (0 at the ends).
+            None if i == 0 || i + 1 == n => [0.0; 7],
+            None => fd[i - 1],
+        };
+        let acc = |i: usize| t.accelerations.as_ref().map_or([0.0; 7], |a| a[i]);
+        for i in 1..n {
+            if i == 1 || i + 1 == n {
+                let (h, v0, v1) = (t.times[i] - t.times[i - 1], vel(i - 1), vel(i));
+                let (q0, q1, a0, a1) = (t.positions[i - 1], t.positions[i], acc(i - 1), acc(i));
+                for k in 1..END_SUBDIVISIONS {
+                    let s = k as f64 / END_SUBDIVISIONS as f64;
+                    let (h00, h10, h01, h11) = (
+                        2.0 * s * s * s - 3.0 * s * s + 1.0,
+                        s * s * s - 2.0 * s * s + s,
+                        -2.0 * s * s * s + 3.0 * s * s,
+                        s * s * s - s * s,
+                    );
+                    let (d00, d10, d01, d11) = (
+                        (6.0 * s * s - 6.0 * s) / h,
+                        3.0 * s * s - 4.0 * s + 1.0,
+                        (-6.0 * s * s + 6.0 * s) / h,
+                        3.0 * s * s - 2.0 * s,
+                    );
+                    self.times.push(t0 + t.times[i - 1] + s * h);
+                    self.positions.push(std::array::from_fn(|j| {
+                        h00 * q0[j] + h10 * h * v0[j] + h01 * q1[j] + h11 * h * v1[j]
+                    }));
+                    self.velocities.push(std::array::from_fn(|j| {
+                        d00 * q0[j] + d10 * v0[j] + d01 * q1[j] + d11 * v1[j]
+                    }));
+                    self.accelerations
+                        .push(std::array::from_fn(|j| a0[j] + s * (a1[j] - a0[j])));
+                }
+            }
             self.times.push(t0 + t.times[i]);
             self.positions.push(t.positions[i]);
-            self.velocities
-                .push(t.velocities.as_ref().map_or([0.0; 7], |v| v[i]));
-            self.accelerations
-                .push(t.accelerations.as_ref().map_or([0.0; 7], |a| a[i]));
+            self.velocities.push(vel(i));
+            self.accelerations.push(acc(i));
         }
     }
 
@@ -182,7 +226,20 @@ pub async fn plan_sequence(
             task: s.task,
             max_duration: s.max_duration,
         };
-        let resolved = resolve_blocking(planner, &gp, &tolerances);
+        // Look ahead: when the next motion follows a line to a pose, prefer a goal here from which
+        // that line is reachable (IK continuation), among this pose goal's solutions.
+        let next_line = seq.segments.get(i + 1).and_then(|n| match n.goal {
+            Goal::Pose(g) if n.task == Task::Constrained => Some(g.pose.transform()),
+            _ => None,
+        });
+        let world = crate::robot::CollisionWorld::new(planner.robot());
+        let prefer = |q: &Joints| {
+            next_line.is_none_or(|t| {
+                let e = pose_goal::directional(&seq.embodiment, q);
+                pose_goal::follow_line(&world, &e, q, &t, 0.01).is_some()
+            })
+        };
+        let resolved = resolve_blocking(planner, &gp, &tolerances, prefer);
         let plan = match resolved {
             Ok(r) => {
                 out.resolved = Some(r);
@@ -272,14 +329,15 @@ pub async fn plan_sequence(
     })
 }
 
-/// [`resolve`] off the async workers where the runtime allows it (a multi-thread runtime), inline
+/// [`resolve_preferring`] off the async workers where the runtime allows it (a multi-thread runtime), inline
 /// otherwise (a few milliseconds of IK).
 pub fn resolve_blocking(
     planner: &Planner,
     gp: &GoalProblem,
     tolerances: &Tolerances,
+    prefer: impl Fn(&Joints) -> bool,
 ) -> Result<ResolvedGoal, PlanError> {
-    let run = || resolve(planner.robot(), gp, tolerances);
+    let run = || resolve_preferring(planner.robot(), gp, tolerances, prefer);
     match tokio::runtime::Handle::try_current() {
         Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
             tokio::task::block_in_place(run)

@@ -154,14 +154,13 @@ impl Backend {
         problem: GoalProblem,
         opts: PlanOptions,
     ) -> Result<(PlanOutcome, ResolvedGoal), ServiceError> {
-        let resolved = resolve_blocking(&self.planner, &problem, &Tolerances::default()).map_err(
-            |e| match e {
+        let resolved = resolve_blocking(&self.planner, &problem, &Tolerances::default(), |_| true)
+            .map_err(|e| match e {
                 PlanError::Invalid { field, reason } => ServiceError::Invalid(
                     super::convert::nest("problem")(vec![Violation::new(field, reason)]),
                 ),
                 other => other.into(),
-            },
-        )?;
+            })?;
         let out = self.plan(resolved.problem, opts).await?;
         Ok((out, resolved))
     }
