@@ -370,6 +370,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         problem: Some(problem_to_pb(&problem)),
         trajectory: Some(line_trajectory(&problem, &robot)?),
         tolerances: None,
+        segments: vec![],
     };
     let total = match (args.total, args.duration) {
         (Some(n), _) => Some(n),

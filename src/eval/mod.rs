@@ -10,6 +10,8 @@
 //! - [`scene_families`]: seeded procedural scenes (table, shelf, bins, cage, wall) for the scene
 //!   benchmark, as `deft.v1.Scene` JSON;
 //! - [`trial`]: the results line and the loader's rules;
+//! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
+//!   (`deft eval --preset drawer --instances N`);
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
 pub mod draw;
@@ -17,6 +19,7 @@ pub mod ood;
 pub mod presets;
 pub mod runner;
 pub mod scene_families;
+pub mod tasks;
 pub mod train_xi;
 pub mod trial;
 

@@ -250,6 +250,7 @@ async fn plan_happy_paths_for_both_tasks() {
                 problem: Some(problem(task)),
                 trajectory: Some(t.clone()),
                 tolerances: None,
+                segments: vec![],
             })
             .await
             .unwrap()
@@ -354,6 +355,7 @@ async fn validate_happy_paths_for_both_tasks() {
             problem: Some(problem(task)),
             trajectory: Some(t),
             tolerances: tol,
+            segments: vec![],
         };
     // A slow minimum-jerk line between two free configurations: valid unconstrained.
     let r = c
@@ -546,6 +548,7 @@ fn validate_with(f: impl FnOnce(&mut pb::JointTrajectory)) -> Bad {
         problem: Some(problem(pb::Task::Unconstrained)),
         trajectory: Some(t),
         tolerances: None,
+        segments: vec![],
     })
 }
 
@@ -744,6 +747,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
             Bad::Validate(pb::ValidateRequest {
                 robot_padding: None,
                 tolerances: None,
+                segments: vec![],
                 problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: None,
             }),
@@ -754,6 +758,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
             Bad::Validate(pb::ValidateRequest {
                 robot_padding: None,
                 tolerances: None,
+                segments: vec![],
                 problem: None,
                 trajectory: Some(line(5, 1.0)),
             }),
@@ -819,6 +824,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
             Bad::Validate(pb::ValidateRequest {
                 robot_padding: None,
                 tolerances: None,
+                segments: vec![],
                 problem: Some(pb::Problem {
                     task: 0,
                     ..problem(pb::Task::Unconstrained)
@@ -915,6 +921,7 @@ async fn a_message_over_the_size_limit_is_refused_by_the_transport() {
             problem: Some(problem(pb::Task::Unconstrained)),
             trajectory: Some(t),
             tolerances: None,
+            segments: vec![],
         })
         .await
         .unwrap_err();

@@ -54,6 +54,7 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
             trajectory: Some(line(50, 8.0)),
             tolerances: None,
             robot_padding: None,
+            segments: vec![],
         })
         .await
         .is_err()
@@ -84,6 +85,7 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
             ..Default::default()
         }),
         robot_padding: None,
+        segments: vec![],
     };
     let mut lc = c.clone();
     let call = tokio::spawn(async move { lc.validate(long).await });
