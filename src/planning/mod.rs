@@ -21,8 +21,8 @@
 //!   timing), also the training-data generator's planner.
 
 pub mod baseline;
-pub mod guide;
 pub mod goal;
+pub mod guide;
 mod planner;
 pub mod postprocess;
 pub mod refine;

@@ -248,7 +248,7 @@ pub async fn plan_sequence(
                 } else {
                     let o = PlanOptions {
                         seed: opts.seed.wrapping_add(i as u64),
-                        ..opts
+                        ..opts.clone()
                     };
                     planner.plan(r.problem, o).await.map(Some)
                 }

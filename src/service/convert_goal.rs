@@ -132,6 +132,7 @@ mod tests {
             task: pb::Task::Unconstrained as i32,
             max_duration: None,
             pose_goal: Some(pg(unit, 0.0)),
+            ..Default::default()
         };
         assert!(GoalProblem::try_from((p.clone(), ctx)).is_ok());
         assert_eq!(

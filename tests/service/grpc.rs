@@ -1136,6 +1136,7 @@ async fn inline_scenes_are_planned_around_and_validated_against() {
             trajectory: Some(line(50, 10.0)),
             tolerances: None,
             robot_padding: None,
+            segments: vec![],
         })
         .await
         .unwrap()

@@ -6,6 +6,7 @@
 mod support;
 
 mod ghz_configs;
+mod goals;
 mod grpc;
 mod limits;
 mod sigterm_busy;

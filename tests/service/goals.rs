@@ -3,11 +3,9 @@
 //! kinematics), refusals naming the pose and the reason, a sequence joined with its boundaries, a
 //! failing middle segment, and Validate with segments.
 
-mod service_support;
-
+use crate::support::*;
 use deft::Robot;
 use deft::service::pb;
-use service_support::*;
 use tonic_types::StatusExt;
 
 fn pose_of(robot: &Robot, q: &[f64]) -> pb::Pose {
@@ -204,6 +202,7 @@ async fn pose_goals_are_reached_within_a_millimetre_and_refusals_say_why() {
             problem: Some(p),
             trajectory: Some(line(20, 8.0)),
             tolerances: None,
+            robot_padding: None,
             segments: vec![],
         })
         .await
@@ -314,6 +313,7 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
             problem: Some(whole.clone()),
             trajectory: Some(t.clone()),
             tolerances: None,
+            robot_padding: None,
             segments: spans([
                 pb::Task::Unconstrained,
                 pb::Task::Constrained,
@@ -332,6 +332,7 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
             problem: Some(whole.clone()),
             trajectory: Some(t.clone()),
             tolerances: None,
+            robot_padding: None,
             segments: spans([
                 pb::Task::Constrained,
                 pb::Task::Constrained,
@@ -349,6 +350,7 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
             problem: Some(whole),
             trajectory: Some(t),
             tolerances: None,
+            robot_padding: None,
             segments: bad_span,
         })
         .await
