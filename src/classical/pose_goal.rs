@@ -147,6 +147,10 @@ pub struct PoseGoalConfig {
     pub random_seeds: usize,
     /// Seed of the random seeds' generator (the answer is deterministic).
     pub rng_seed: u64,
+    /// Random seeds of a second, wider round when the first converges nowhere under ξ (0: none).
+    /// Narrowed ranges leave small islands of solutions that 19 seeds can miss: on 100 `erasing`
+    /// instances the first round missed 2 poses whose own drawn configuration solves them.
+    pub retry_seeds: usize,
     /// When nothing is found under ξ, search again under the nominal limits to tell "outside ξ" from
     /// "out of reach" (off: every miss is [`PoseGoalError::OutOfReach`], at half the cost).
     pub classify: bool,
@@ -158,6 +162,7 @@ impl Default for PoseGoalConfig {
         PoseGoalConfig {
             random_seeds: 16,
             rng_seed: 0,
+            retry_seeds: 64,
             classify: true,
             ik: IkConfig {
                 max_iterations: 150,
@@ -348,7 +353,20 @@ pub fn solve_pose_goal_all(
     }
     let robot = world.robot();
     let limited = directional(e, start);
-    let (found, closest, seeds) = search(robot, &limited, start, goal, config);
+    let (mut found, mut closest, mut seeds) = search(robot, &limited, start, goal, config);
+    if found.is_empty() && config.retry_seeds > 0 {
+        let wider = PoseGoalConfig {
+            random_seeds: config.retry_seeds,
+            rng_seed: config.rng_seed ^ 0x5eed_2_0000,
+            ..*config
+        };
+        let (again, near, more) = search(robot, &limited, start, goal, &wider);
+        found = again;
+        seeds += more;
+        if near.0 + near.1 < closest.0 + closest.1 {
+            closest = near;
+        }
+    }
     let mut free: Vec<PoseGoalSolution> = Vec::new();
     let mut first_contact: Option<String> = None;
     for (q, dp, da) in &found {

@@ -151,6 +151,7 @@ pub fn instance(
     let cfg = PoseGoalConfig {
         random_seeds: 4,
         classify: false,
+        retry_seeds: 0,
         ..Default::default()
     };
     let reachable = |from: &Joints, t: &Transform| {
