@@ -305,6 +305,55 @@ fn presets_run_alone() {
     );
 }
 
+/// Issue 18: with --surface-audit every valid answer is bounded against the real arm's surface (the
+/// committed surface points), and no valid answer lets the real surfaces touch: checked link pairs and
+/// the floor keep a bound ≥ 0.
+#[test]
+fn the_surface_audit_bounds_every_valid_answer() {
+    let s = setup();
+    let out = s.root.join("audit.jsonl");
+    let o = eval(&s, &out, &[CLASSICAL, &["--surface-audit"]].concat());
+    let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{}.meta.json", out.display())).unwrap(),
+    )
+    .unwrap();
+    let a = &meta["surface_audit"];
+    assert_eq!(a, &printed["surface_audit"]);
+    let valid = trials(&out).iter().filter(|t| t.success_scaled).count();
+    assert!(valid > 0);
+    assert_eq!(a["answers"], valid, "{a}");
+    assert!(
+        a["configurations"].as_u64().unwrap() >= 64 * valid as u64,
+        "{a}"
+    );
+    assert_eq!(a["self_pair_below_zero"], 0, "{a}");
+    assert_eq!(a["floor_below_zero"], 0, "{a}");
+    // Some answer comes within the 2 cm threshold of a checked pair, and names it.
+    let worst = &a["self_pair_min"];
+    assert!(worst["bound_m"].as_f64().unwrap() >= 0.0, "{a}");
+    assert_eq!(worst["links"].as_array().unwrap().len(), 2, "{a}");
+    // Without the flag there is no audit; a missing file is refused naming the flag.
+    let plain = s.root.join("plain.jsonl");
+    let o = eval(&s, &plain, CLASSICAL);
+    let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(printed["surface_audit"].is_null());
+    let o = deft()
+        .args(["eval", "--quiet", "--train-data"])
+        .arg(&s.data)
+        .args(CLASSICAL)
+        .args(["--surface-audit", "/nonexistent.json", "--out"])
+        .arg(s.root.join("x.jsonl"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--surface-audit") && err.contains("/nonexistent.json"),
+        "{err}"
+    );
+}
+
 #[test]
 fn bad_input_exits_2_naming_the_field() {
     let s = setup();

@@ -105,6 +105,11 @@ pub struct Args {
     /// Write planning_time_s = 0, so that two runs with the same options are byte-identical.
     #[arg(long)]
     pub zero_times: bool,
+    /// Issue 18: bound the real arm's surface distances on every valid answer (checked link pairs and
+    /// the floor, at the validator's configurations) with the committed surface points (or this file);
+    /// the smallest bounds go into the meta file's `surface_audit` and the printed summary.
+    #[arg(long, num_args = 0..=1, default_missing_value = deft::robot::PANDA_SURFACE_POINTS_FILE)]
+    pub surface_audit: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -366,6 +371,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         chunk: args.chunk.max(1),
         max_in_flight: args.in_flight.max(1),
         zero_times: args.zero_times,
+        surface: match &args.surface_audit {
+            Some(p) => Some(Arc::new(
+                deft::robot::SurfacePoints::load(&robot, p)
+                    .map_err(|e| anyhow::anyhow!("--surface-audit: {e}"))?,
+            )),
+            None => None,
+        },
         ..EvalConfig::default()
     };
 
@@ -470,6 +482,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "threads": pool.current_num_threads(),
             "intra_threads": args.intra_threads,
         },
+        "surface_audit": summary.surface,
     });
     let mp = meta_path(&out);
     std::fs::write(&mp, serde_json::to_string_pretty(&meta)? + "\n")
@@ -487,6 +500,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "constrained_pairs": summary.constrained_pairs,
             "ood_conditions": summary.ood_conditions,
             "wall_time_s": summary.wall_time_s,
+            "surface_audit": summary.surface,
         }))?
     );
     Ok(ExitCode::SUCCESS)

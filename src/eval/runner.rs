@@ -41,7 +41,7 @@ use crate::planning::postprocess::PostOptions;
 use crate::planning::select::{self, Candidate};
 use crate::planning::{PlanError, PlanOptions, Planner, PlannerChoice, Strategy};
 use crate::problem::{Problem, ProblemError, Task};
-use crate::robot::Robot;
+use crate::robot::{Robot, SurfaceAudit, SurfacePoints};
 use crate::sampling::{FailureDistribution, PairConfig, derive_seed};
 use crate::trajectory::Trajectory;
 use crate::validate::Validator;
@@ -110,6 +110,9 @@ pub struct EvalConfig {
     pub rrt_iterations: usize,
     /// Write `planning_time_s` = 0 so that runs are byte-identical (tests, reproducibility checks).
     pub zero_times: bool,
+    /// Issue 18: measure every valid answer's real-surface bounds with these points
+    /// (`--surface-audit`); the smallest are in [`Summary::surface`].
+    pub surface: Option<Arc<SurfacePoints>>,
 }
 
 impl Default for EvalConfig {
@@ -129,6 +132,7 @@ impl Default for EvalConfig {
             max_in_flight: 128,
             rrt_iterations: 20_000,
             zero_times: false,
+            surface: None,
         }
     }
 }
@@ -223,6 +227,71 @@ pub struct Summary {
     pub constrained_pairs: usize,
     pub ood_conditions: usize,
     pub wall_time_s: f64,
+    /// The real-surface audit of the valid answers (`None` without [`EvalConfig::surface`]).
+    pub surface: Option<SurfaceSummary>,
+}
+
+/// Bounds below this (m) are recorded by the surface audit; the rest count as "at least this".
+pub const SURFACE_AUDIT_BELOW: f64 = 0.02;
+
+/// The real-surface audit over a run's valid answers (valid at 10 s): the smallest lower bounds of the
+/// real surfaces' distances (`robot::SurfacePoints`), checked link pairs and floor, at the validator's
+/// configurations.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct SurfaceSummary {
+    pub answers: usize,
+    pub configurations: usize,
+    /// Answers with a bound below 0 (the real surfaces may touch or overlap there).
+    pub self_pair_below_zero: usize,
+    pub floor_below_zero: usize,
+    /// Answers with a bound below [`SURFACE_AUDIT_BELOW`].
+    pub self_pair_below_threshold: usize,
+    pub floor_below_threshold: usize,
+    pub threshold_m: f64,
+    /// The smallest bound and where: `None` when every answer kept at least the threshold.
+    pub self_pair_min: Option<SurfaceWorst>,
+    pub floor_min: Option<SurfaceWorst>,
+}
+
+/// Where the surface audit's smallest bound was.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SurfaceWorst {
+    pub bound_m: f64,
+    /// The link (floor) or the two links (a checked pair).
+    pub links: Vec<String>,
+    pub condition: usize,
+    pub pair: usize,
+    pub planner: String,
+}
+
+impl SurfaceSummary {
+    fn add(&mut self, robot: &Robot, t: &Trial, a: &SurfaceAudit) {
+        let worst = |bound_m: f64, links: Vec<String>| SurfaceWorst {
+            bound_m,
+            links,
+            condition: t.condition,
+            pair: t.pair,
+            planner: t.planner.name().to_string(),
+        };
+        let name = |l: usize| robot.links[l].name.clone();
+        self.answers += 1;
+        self.configurations += a.configurations;
+        self.threshold_m = SURFACE_AUDIT_BELOW;
+        if let Some((la, lb, d)) = a.self_pair {
+            self.self_pair_below_threshold += 1;
+            self.self_pair_below_zero += usize::from(d < 0.0);
+            if self.self_pair_min.as_ref().is_none_or(|w| d < w.bound_m) {
+                self.self_pair_min = Some(worst(d, vec![name(la), name(lb)]));
+            }
+        }
+        if let Some((l, d)) = a.floor {
+            self.floor_below_threshold += 1;
+            self.floor_below_zero += usize::from(d < 0.0);
+            if self.floor_min.as_ref().is_none_or(|w| d < w.bound_m) {
+                self.floor_min = Some(worst(d, vec![name(l)]));
+            }
+        }
+    }
 }
 
 /// One trajectory judged in both regimes.
@@ -233,13 +302,21 @@ struct Judged {
     failed_fixed: Vec<String>,
     failed_scaled: Vec<String>,
     duration: Option<f64>,
+    /// The real-surface audit of a valid answer, when the run measures it.
+    surface: Option<SurfaceAudit>,
 }
 
 fn failed_names(r: &crate::validate::Report) -> Vec<String> {
     r.failures().map(|c| c.name.name().to_string()).collect()
 }
 
-fn judge(v: &Validator, p5: &Problem, p10: &Problem, t: Option<&Trajectory>) -> Judged {
+fn judge(
+    v: &Validator,
+    p5: &Problem,
+    p10: &Problem,
+    t: Option<&Trajectory>,
+    surface: Option<&SurfacePoints>,
+) -> Judged {
     match t {
         None => Judged {
             success_fixed: false,
@@ -247,11 +324,16 @@ fn judge(v: &Validator, p5: &Problem, p10: &Problem, t: Option<&Trajectory>) -> 
             failed_fixed: vec![NO_TRAJECTORY.into()],
             failed_scaled: vec![NO_TRAJECTORY.into()],
             duration: None,
+            surface: None,
         },
         Some(t) => {
             let r5 = v.validate(p5, t);
             let r10 = v.validate(p10, t);
+            let surface = surface
+                .filter(|_| r10.valid)
+                .map(|s| s.audit(v.robot(), &v.swept_configurations(t), SURFACE_AUDIT_BELOW));
             Judged {
+                surface,
                 success_fixed: r5.valid,
                 success_scaled: r10.valid,
                 failed_fixed: failed_names(&r5),
@@ -673,7 +755,11 @@ pub fn run(
                     for &p in &classical_planners {
                         let (t, time) =
                             classical_trial(robot, &v, p, pair, &p5, config.rrt_iterations);
-                        out.push((p, judge(&v, &p5, &p10, t.as_ref()), time));
+                        out.push((
+                            p,
+                            judge(&v, &p5, &p10, t.as_ref(), config.surface.as_deref()),
+                            time,
+                        ));
                         progress.inc(1);
                     }
                     Ok((i, certified, out))
@@ -697,7 +783,13 @@ pub fn run(
                     Ok((
                         (a.pair, a.planner),
                         (
-                            judge(&v, &p5, &p10, a.trajectory.as_ref()),
+                            judge(
+                                &v,
+                                &p5,
+                                &p10,
+                                a.trajectory.as_ref(),
+                                config.surface.as_deref(),
+                            ),
                             a.time_s,
                             a.samples,
                         ),
@@ -746,10 +838,19 @@ pub fn run(
                 samples,
             }
         };
+        let audit = |summary: &mut Summary, t: Option<&Trial>, j: &Judged| {
+            if let (Some(t), Some(a)) = (t, &j.surface) {
+                summary
+                    .surface
+                    .get_or_insert_with(SurfaceSummary::default)
+                    .add(robot, t, a);
+            }
+        };
         for (i, cert, out) in &classical_out {
             certified[*i] = *cert;
             for (p, j, time) in out {
                 trials.push(make(*i, *p, j, *time, 1, *cert));
+                audit(&mut summary, trials.last(), j);
             }
         }
         let constrained = pairs
@@ -778,6 +879,7 @@ pub fn run(
                     None => config.samples_of(p),
                 };
                 trials.push(make(i, p, j, *time, samples, certified[i]));
+                audit(&mut summary, trials.last(), j);
             }
         }
         summary.constrained_pairs += constrained;

@@ -21,7 +21,8 @@ mod world;
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
 pub use surface::{
-    LinkSurface, PANDA_SURFACE_POINTS_FILE, SurfaceClearance, SurfaceError, SurfacePoints,
+    LinkSurface, PANDA_SURFACE_POINTS_FILE, SurfaceAudit, SurfaceClearance, SurfaceError,
+    SurfacePoints,
 };
 pub use world::{Clearance, CollisionWorld, Obstacles, SceneContact, WorldProbe};
 

@@ -71,6 +71,16 @@ pub struct SurfaceClearance {
     pub floor: Option<(usize, f64)>,
 }
 
+/// The smallest real-surface bounds over many configurations (m), as [`SurfaceClearance`]: `None`
+/// where every configuration kept at least the threshold the caller passed.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SurfaceAudit {
+    /// Configurations looked at.
+    pub configurations: usize,
+    pub self_pair: Option<(usize, usize, f64)>,
+    pub floor: Option<(usize, f64)>,
+}
+
 impl SurfacePoints {
     /// Read a surface-points file for `robot` (links by name; unknown names are refused).
     pub fn load(robot: &Robot, path: &std::path::Path) -> Result<Self, SurfaceError> {
@@ -126,6 +136,38 @@ impl SurfacePoints {
     /// already keep them at or above `below` are skipped without looking at their points, so a running
     /// minimum over many configurations is cheap.
     pub fn clearance(&self, robot: &Robot, q: &Joints, below: f64) -> SurfaceClearance {
+        self.clearance_below(robot, q, below, below)
+    }
+
+    /// The smallest bounds over `configurations` (a trajectory as the validator sweeps it:
+    /// [`crate::validate::Validator::swept_configurations`]) that are below `below`. Each
+    /// configuration prunes against the smallest bound found so far, so a trajectory far from contact
+    /// costs about one sphere pass per configuration.
+    pub fn audit<'q>(
+        &self,
+        robot: &Robot,
+        configurations: impl IntoIterator<Item = &'q Joints>,
+        below: f64,
+    ) -> SurfaceAudit {
+        let mut out = SurfaceAudit::default();
+        for q in configurations {
+            out.configurations += 1;
+            let self_below = out.self_pair.map_or(below, |(_, _, d)| d);
+            let floor_below = out.floor.map_or(below, |(_, d)| d);
+            let c = self.clearance_below(robot, q, self_below, floor_below);
+            out.self_pair = c.self_pair.or(out.self_pair);
+            out.floor = c.floor.or(out.floor);
+        }
+        out
+    }
+
+    fn clearance_below(
+        &self,
+        robot: &Robot,
+        q: &Joints,
+        self_below: f64,
+        floor_below: f64,
+    ) -> SurfaceClearance {
         let frames = robot.frames(q);
         let poses: Vec<_> = (0..robot.links.len())
             .map(|l| robot.link_pose(&frames, l))
@@ -138,7 +180,7 @@ impl SurfacePoints {
             self_pair: None,
             floor: None,
         };
-        let mut best = below;
+        let mut best = self_below;
         for &(a, b) in &robot.collision_pairs {
             let (Some(sa), Some(sb)) = (&self.links[a], &self.links[b]) else {
                 continue;
@@ -188,7 +230,7 @@ impl SurfacePoints {
                 out.self_pair = Some((a, b, bound));
             }
         }
-        let mut best = below;
+        let mut best = floor_below;
         for &l in &robot.floor_links {
             let Some(s) = &self.links[l] else { continue };
             let lowest = robot
@@ -314,5 +356,53 @@ mod tests {
         let folded = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];
         let (_, _, d) = sp.clearance(&r, &folded, f64::INFINITY).self_pair.unwrap();
         assert!(d < 0.0, "{d}");
+    }
+
+    /// The audit's running pruning finds the same minimum as exact bounds at every configuration, and
+    /// says where; a threshold above every bound hides them.
+    #[test]
+    fn an_audit_is_the_minimum_of_the_exact_bounds() {
+        let r = Robot::panda().unwrap();
+        let sp = panda_points(&r);
+        let configs: Vec<Joints> = (0..6)
+            .map(|i| {
+                let s = i as f64 / 5.0;
+                [
+                    0.3 * s,
+                    0.4 + 0.9 * s,
+                    -0.2,
+                    -2.6 + 1.2 * s,
+                    0.1,
+                    1.2 + 0.8 * s,
+                    0.5,
+                ]
+            })
+            .collect();
+        let exact: Vec<SurfaceClearance> = configs
+            .iter()
+            .map(|q| sp.clearance(&r, q, f64::INFINITY))
+            .collect();
+        let min_self = exact
+            .iter()
+            .filter_map(|c| c.self_pair)
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .unwrap();
+        let min_floor = exact
+            .iter()
+            .filter_map(|c| c.floor)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        let a = sp.audit(&r, &configs, f64::INFINITY);
+        assert_eq!(a.configurations, 6);
+        assert_eq!(a.self_pair, Some(min_self));
+        assert_eq!(a.floor, Some(min_floor));
+        let below = min_self.2.min(min_floor.1) - 1e-9;
+        let hidden = sp.audit(&r, &configs, below);
+        assert_eq!((hidden.self_pair, hidden.floor), (None, None));
+        // A fold in the middle of the motion is found, with its pair.
+        let mut folded = configs.clone();
+        folded.insert(3, [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0]);
+        let (la, lb, d) = sp.audit(&r, &folded, 0.02).self_pair.unwrap();
+        assert!(d < 0.0 && la != lb, "{d}");
     }
 }

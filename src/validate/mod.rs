@@ -165,6 +165,15 @@ impl<'r> Validator<'r> {
         sweep::count(traj, &self.tol, self.max_steps)
     }
 
+    /// The configurations [`Validator::validate`] checks for `traj` (collision and floor checks at each
+    /// of them), in order: for measurements that must look where the validator looked (the real-surface
+    /// audit, `deft eval --surface-audit`).
+    pub fn swept_configurations(&self, traj: &Trajectory) -> Vec<crate::robot::Joints> {
+        sweep::configurations(traj, &self.tol, self.max_steps)
+            .map(|(q, _)| q)
+            .collect()
+    }
+
     /// [`Validator::validate`] with its work bounded: refused before any check when it would sweep
     /// more than `max_configurations` configurations, stopped inside the sweep when `stop` says so
     /// (its deadline passed, or it was cancelled: the caller left).

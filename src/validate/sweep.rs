@@ -72,41 +72,26 @@ pub(super) fn count(traj: &Trajectory, tol: &Tolerances, max_steps: usize) -> us
     })
 }
 
-/// Sweep `traj` (checked input) for `problem`. A segment is checked at no more than `max_steps`
-/// configurations, so that absurd input cannot stall the validator. With `fast`, stop at the first
-/// failure; with a `stop`, also when it says so (looked at every [`CHECK_EVERY`] configurations).
-pub(super) fn sweep(
-    world: &CollisionWorld,
-    problem: &Problem,
-    traj: &Trajectory,
+/// The configurations [`sweep`] checks, in order, with where each lies: every waypoint, and after
+/// each waypoint but the last the `interpolation_steps − 1` interpolated ones of its segment (capped
+/// at `max_steps` per segment). One list for every check of the sweep and for the measurements that
+/// must look at the same configurations ([`super::Validator::swept_configurations`]).
+pub(super) fn configurations<'t>(
+    traj: &'t Trajectory,
     tol: &Tolerances,
     max_steps: usize,
-    fast: bool,
-    stop: Option<&Stop>,
-) -> Sweep {
+) -> impl Iterator<Item = (crate::robot::Joints, Loc)> + 't {
     let q = &traj.positions;
     let n = q.len();
-    let constrained = problem.task == Task::Constrained;
-    let reference = constrained.then(|| Reference::new(world, problem));
-    let tcp_link = world.robot().tcp_link();
-    let mut probe = world.probe();
-    let mut wc = Worst::new(0.0, Comparison::AtLeast);
-    let mut wf = Worst::new(0.0, Comparison::AtLeast);
-    let mut wp = Worst::new(tol.plane, Comparison::AtMost);
-    let mut wl = Worst::new(tol.line, Comparison::AtMost);
-    let mut wo = Worst::new(tol.orientation, Comparison::AtMost);
-    let scene = world.has_scene();
-    let mut ws = Worst::new(0.0, Comparison::AtLeast);
-    let mut configs = 0usize;
-    let mut stopped = None;
-    'outer: for k in 0..n {
+    let resolution = tol.interpolation_resolution;
+    (0..n).flat_map(move |k| {
         let steps = if k + 1 < n {
-            interpolation_steps(&q[k], &q[k + 1], tol.interpolation_resolution).min(max_steps)
+            interpolation_steps(&q[k], &q[k + 1], resolution).min(max_steps)
         } else {
             1
         };
-        for i in 0..steps {
-            let (cfg, loc) = if i == 0 {
+        (0..steps).map(move |i| {
+            if i == 0 {
                 (
                     q[k],
                     Loc {
@@ -124,73 +109,102 @@ pub(super) fn sweep(
                         ..Loc::default()
                     },
                 )
-            };
-            if configs % CHECK_EVERY == 0
-                && let Some(r) = stop.and_then(Stop::reason)
-            {
-                stopped = Some(r);
-                break 'outer;
             }
-            probe.set(&cfg);
-            configs += 1;
-            // In fast mode look only for overlaps (distance < 0).
-            let below = if fast { 0.0 } else { wc.margin };
-            if let Some(c) = probe.closest_self_below(below, fast) {
-                wc.at_least(
-                    c.distance,
-                    0.0,
-                    Loc {
-                        links: Some((c.link_a, c.link_b)),
-                        ..loc
-                    },
-                );
-            }
-            let below = if fast { 0.0 } else { wf.margin };
-            if let Some(f) = probe.lowest_floor_below(below) {
-                wf.at_least(
-                    f.clearance,
-                    0.0,
-                    Loc {
-                        link: Some(f.link),
-                        ..loc
-                    },
-                );
-            }
-            let below = if fast { 0.0 } else { ws.margin };
-            if scene && let Some(c) = probe.closest_scene_below(below, fast) {
-                ws.at_least(
-                    c.distance,
-                    0.0,
-                    Loc {
-                        link: c.link,
-                        object: c.object,
-                        attached: c.attached,
-                        ..loc
-                    },
-                );
-            }
-            if i == 0
-                && let Some(r) = &reference
-            {
-                let p = probe.link_pose(tcp_link);
-                wp.at_most((p.translation.z - r.z).abs(), tol.plane, loc);
-                wl.at_most(
-                    r.line_distance([p.translation.x, p.translation.y]),
-                    tol.line,
-                    loc,
-                );
-                wo.at_most((p.rotation.matrix() - r.rot).norm(), tol.orientation, loc);
-            }
-            if fast
-                && !(wc.passed()
-                    && wf.passed()
-                    && ws.passed()
-                    && wp.passed()
-                    && wl.passed()
-                    && wo.passed())
-            {
-                break 'outer;
-            }
+        })
+    })
+}
+
+/// Sweep `traj` (checked input) for `problem`. A segment is checked at no more than `max_steps`
+/// configurations, so that absurd input cannot stall the validator. With `fast`, stop at the first
+/// failure; with a `stop`, also when it says so (looked at every [`CHECK_EVERY`] configurations).
+pub(super) fn sweep(
+    world: &CollisionWorld,
+    problem: &Problem,
+    traj: &Trajectory,
+    tol: &Tolerances,
+    max_steps: usize,
+    fast: bool,
+    stop: Option<&Stop>,
+) -> Sweep {
+    let constrained = problem.task == Task::Constrained;
+    let reference = constrained.then(|| Reference::new(world, problem));
+    let tcp_link = world.robot().tcp_link();
+    let mut probe = world.probe();
+    let mut wc = Worst::new(0.0, Comparison::AtLeast);
+    let mut wf = Worst::new(0.0, Comparison::AtLeast);
+    let mut wp = Worst::new(tol.plane, Comparison::AtMost);
+    let mut wl = Worst::new(tol.line, Comparison::AtMost);
+    let mut wo = Worst::new(tol.orientation, Comparison::AtMost);
+    let scene = world.has_scene();
+    let mut ws = Worst::new(0.0, Comparison::AtLeast);
+    let mut configs = 0usize;
+    let mut stopped = None;
+    for (cfg, loc) in configurations(traj, tol, max_steps) {
+        if configs % CHECK_EVERY == 0
+            && let Some(r) = stop.and_then(Stop::reason)
+        {
+            stopped = Some(r);
+            break;
+        }
+        probe.set(&cfg);
+        configs += 1;
+        // In fast mode look only for overlaps (distance < 0).
+        let below = if fast { 0.0 } else { wc.margin };
+        if let Some(c) = probe.closest_self_below(below, fast) {
+            wc.at_least(
+                c.distance,
+                0.0,
+                Loc {
+                    links: Some((c.link_a, c.link_b)),
+                    ..loc
+                },
+            );
+        }
+        let below = if fast { 0.0 } else { wf.margin };
+        if let Some(f) = probe.lowest_floor_below(below) {
+            wf.at_least(
+                f.clearance,
+                0.0,
+                Loc {
+                    link: Some(f.link),
+                    ..loc
+                },
+            );
+        }
+        let below = if fast { 0.0 } else { ws.margin };
+        if scene && let Some(c) = probe.closest_scene_below(below, fast) {
+            ws.at_least(
+                c.distance,
+                0.0,
+                Loc {
+                    link: c.link,
+                    object: c.object,
+                    attached: c.attached,
+                    ..loc
+                },
+            );
+        }
+        if loc.waypoint.is_some()
+            && let Some(r) = &reference
+        {
+            let p = probe.link_pose(tcp_link);
+            wp.at_most((p.translation.z - r.z).abs(), tol.plane, loc);
+            wl.at_most(
+                r.line_distance([p.translation.x, p.translation.y]),
+                tol.line,
+                loc,
+            );
+            wo.at_most((p.rotation.matrix() - r.rot).norm(), tol.orientation, loc);
+        }
+        if fast
+            && !(wc.passed()
+                && wf.passed()
+                && ws.passed()
+                && wp.passed()
+                && wl.passed()
+                && wo.passed())
+        {
+            break;
         }
     }
     let mut checks = vec![(CheckKind::SelfCollision, wc), (CheckKind::Floor, wf)];

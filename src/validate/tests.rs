@@ -132,6 +132,14 @@ fn clean_trajectories_pass_every_check() {
         ]
     );
     assert!(report.configurations_checked >= 64);
+    // The configurations it reports checking are the ones it lists, waypoints first and last.
+    let swept = v.swept_configurations(&t);
+    assert_eq!(swept.len(), report.configurations_checked);
+    assert_eq!(swept.len(), v.configurations(&t));
+    assert_eq!(
+        (swept[0], *swept.last().unwrap()),
+        (t.positions[0], *t.positions.last().unwrap())
+    );
     // The closest pair and the lowest link are reported even when passing.
     let sc = report.check(SelfCollision).unwrap();
     assert!(sc.worst > 0.0 && sc.at.as_ref().unwrap().links.is_some());
