@@ -37,6 +37,10 @@ pub const ENGINE_DROPPED_REQUESTS: &str = "deft_engine_dropped_requests";
 pub const ENGINE_BATCHES: &str = "deft_engine_batches";
 /// Gauge: 1 while the service is SERVING, 0 otherwise.
 pub const READY: &str = "deft_ready";
+/// Gauge: scenes in the scene store (PutScene).
+pub const SCENES_STORED: &str = "deft_scenes_stored";
+/// Counter, label `op` (`put`, `delete`): successful writes to the scene store.
+pub const SCENE_WRITES_TOTAL: &str = "deft_scene_writes_total";
 
 /// Every name above (for the tests that check the exposition).
 pub const ALL: &[&str] = &[
@@ -54,6 +58,8 @@ pub const ALL: &[&str] = &[
     ENGINE_DROPPED_REQUESTS,
     ENGINE_BATCHES,
     READY,
+    SCENES_STORED,
+    SCENE_WRITES_TOTAL,
 ];
 
 #[cfg(test)]
@@ -74,7 +80,12 @@ mod tests {
         for n in [REQUEST_DURATION_SECONDS, PLAN_DURATION_SECONDS] {
             assert!(n.ends_with("_duration_seconds"), "{n}");
         }
-        for n in [REQUESTS_TOTAL, PLANS_TOTAL, PLAN_ANSWERS_TOTAL] {
+        for n in [
+            REQUESTS_TOTAL,
+            PLANS_TOTAL,
+            PLAN_ANSWERS_TOTAL,
+            SCENE_WRITES_TOTAL,
+        ] {
             assert!(n.ends_with("s_total"), "{n}");
         }
     }

@@ -12,11 +12,21 @@
   python cell_controller.py --addr 127.0.0.1:50051
   python cell_controller.py --addr 127.0.0.1:50051 --problem problem.json --timeout 5 --out traj.json
   python cell_controller.py --addr dns:///deft-headless.robots.svc.cluster.local:50051 --round-robin
+  python cell_controller.py --addr 127.0.0.1:50051 --demo drawer --json
 
 The problem file is the one `deft validate --problem` reads (start, goal, failures or xi, task,
 max_duration). Exit status: 0 a valid trajectory, 1 none found (or it failed the second check),
 2 the call failed (the gRPC code is printed: DEADLINE_EXCEEDED, RESOURCE_EXHAUSTED after the retries,
 INVALID_ARGUMENT with the fields named, UNAVAILABLE, ...).
+
+`--demo drawer` (issues 13 and 14) is a whole task instead of one motion: it stores the cell (a table
+and a shelf, PutScene `drawer-cell`), plans the drawer task as one PlanSequence under the paper's
+failure (J4 locked at -2.59 rad) — reach the handle pose (hold 0.5 s: grasp), pull it 10 cm along a
+line (TASK_CONSTRAINED, hold 0.5 s: release), retreat 8 cm up, back home — then re-validates the whole
+trajectory and each segment against the stored scene (Validate with `scene_id` and segments) and
+prints a summary. The sequence is planned in the stored scene when the server's PlanSequenceRequest
+carries one (`scene_id`); otherwise the re-validation is what checks it against the cell (the summary
+says which: `planned_in_scene`). Same exit status: 0 every segment found and every check passed.
 """
 
 from __future__ import annotations
@@ -26,10 +36,25 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from deft_client import DeftError, PlannerClient, RetryPolicy, pb, problem_from_file, to_dict, trajectory_to_json  # noqa: E402
+from deft_client import (  # noqa: E402
+    DeftError,
+    PlannerClient,
+    RetryPolicy,
+    collision_object,
+    pb,
+    pose_goal,
+    problem,
+    problem_from_file,
+    scene,
+    segment,
+    sequence_has_scenes,
+    to_dict,
+    trajectory_to_json,
+)
 
 # Pick and place with two damaged joints: joint 7 locked at its start angle, joint 1 at 30 % speed.
 DEMO_PROBLEM = {
@@ -42,6 +67,95 @@ DEMO_PROBLEM = {
     "task": "unconstrained",
     "max_duration": 10.0,
 }
+
+
+# The drawer task under the paper's failure: J4 locked at -2.59 rad. Home is the ready pose with J4 at
+# its locked angle; the handle pose is the TCP pose of a collision-free configuration under that
+# failure from which a 10 cm pull at constant height and orientation is reachable (found with the
+# server: `deft fk` of the configuration, PlanSequence of the task).
+DRAWER_FAILURES = [{"type": "locked", "joint": 3, "angle": -2.59}]
+DRAWER_HOME = [0.0, -0.785, 0.0, -2.59, 0.0, 1.571, 0.785]
+DRAWER_HANDLE = [0.45247700472927016, -0.27497197653985794, 0.278774092205084]
+DRAWER_ORIENTATION = [0.6689524308248805, -0.6481515233835, 0.35597323077008763, -0.07540097482286047]
+DRAWER_PULLED = [0.38308916779036395, -0.346981198761319, 0.278774092205084]
+DRAWER_LIFT = 0.08
+DRAWER_SCENE_ID = "drawer-cell"
+
+
+def drawer_cell() -> Any:
+    """The cell of the drawer demo: a table under the drawer, a shelf (two boards and a back) to the
+    robot's left."""
+    return scene([
+        collision_object("table", [0.55, -0.30, 0.075], box=[0.40, 0.60, 0.05]),
+        collision_object("shelf-low", [0.50, 0.50, 0.25], box=[0.30, 0.30, 0.02]),
+        collision_object("shelf-high", [0.50, 0.50, 0.55], box=[0.30, 0.30, 0.02]),
+        collision_object("shelf-back", [0.66, 0.50, 0.40], box=[0.02, 0.30, 0.60]),
+    ])
+
+
+def drawer_segments() -> list[Any]:
+    up = DRAWER_PULLED[:2] + [DRAWER_PULLED[2] + DRAWER_LIFT]
+    return [
+        segment(pose_goal=pose_goal(DRAWER_HANDLE, DRAWER_ORIENTATION), hold_seconds=0.5, max_duration=10.0),
+        segment(pose_goal=pose_goal(DRAWER_PULLED, DRAWER_ORIENTATION), task="constrained",
+                hold_seconds=0.5, max_duration=10.0),
+        segment(pose_goal=pose_goal(up, DRAWER_ORIENTATION), max_duration=10.0),
+        segment(goal=DRAWER_HOME, max_duration=10.0),
+    ]
+
+
+DRAWER_SEGMENT_NAMES = ["reach", "pull", "retreat", "home"]
+DRAWER_TASKS = ["unconstrained", "constrained", "unconstrained", "unconstrained"]
+
+
+def run_drawer(client: PlannerClient, seed: int | None) -> dict[str, Any]:
+    """The drawer demo (see the module's doc): the summary; raises DeftError when a call fails."""
+    put = client.put_scene(DRAWER_SCENE_ID, drawer_cell(), timeout=5.0)
+    in_scene = sequence_has_scenes()
+    t0 = time.monotonic()
+    r = client.plan_sequence(DRAWER_HOME, drawer_segments(), failures=DRAWER_FAILURES,
+                             scene_id=DRAWER_SCENE_ID if in_scene else None, seed=seed)
+    plan_s = time.monotonic() - t0
+    found = r.status == pb.PLAN_STATUS_FOUND
+    segments = []
+    for i, sr in enumerate(r.segments):
+        segments.append({
+            "name": DRAWER_SEGMENT_NAMES[i], "status": pb.PlanStatus.Name(sr.status), "planner": sr.planner,
+            "points": [sr.first_point, sr.last_point], "duration_s": round(sr.end_time - sr.start_time, 4),
+            "position_error_m": sr.pose_goal_solution.position_error if sr.HasField("pose_goal_solution") else None,
+            "message": sr.message,
+        })
+    check = None
+    pts = r.trajectory.points
+    if found and pts:
+        whole = problem(list(pts[0].positions), list(pts[-1].positions), failures=DRAWER_FAILURES,
+                        max_duration=pts[-1].time_from_start + 1.0, scene_id=DRAWER_SCENE_ID)
+        spans = [(sr.first_point, sr.last_point, DRAWER_TASKS[i]) for i, sr in enumerate(r.segments)]
+        check = client.validate(whole, r.trajectory, segments=spans, timeout=10.0)
+    reports = [check.report] + list(check.segment_reports) if check is not None else []
+    failed = sorted({c.name for rep in reports for c in rep.checks if not c.passed})
+    clearance = [c for c in reports[0].checks if c.name == "scene_collision"] if reports else []
+    return {
+        "task": "drawer",
+        "status": pb.PlanStatus.Name(r.status),
+        "scene": {"id": put.id, "version": put.version, "objects": put.objects},
+        "planned_in_scene": in_scene,
+        "failed_segment": r.failed_segment if r.HasField("failed_segment") else None,
+        "message": r.message,
+        "segments": segments,
+        "points": len(pts),
+        "duration_s": pts[-1].time_from_start if pts else None,
+        "revalidated_scene_version": check.scene_version if check is not None else None,
+        # The whole trajectory's closest approach to the cell (m) and the object it was to.
+        "scene_clearance": ({"distance_m": round(clearance[0].worst, 4), "object": clearance[0].object}
+                            if clearance else None),
+        "controller_check_passed": bool(reports) and all(rep.passed for rep in reports),
+        "controller_check_failed": failed,
+        "plan_call_s": round(plan_s, 4),
+        "planning_seconds": round(r.planning_seconds, 4),
+        "request_id": r.request_id,
+        "_found": found,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,7 +175,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="the controller's own endpoint tolerance for the second check (rad)")
     ap.add_argument("--out", type=Path, help="write the trajectory JSON here")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ap.add_argument("--demo", choices=["drawer"], help="run a whole task instead (see above)")
     a = ap.parse_args(argv)
+    if a.demo:
+        return demo(a)
 
     spec = json.loads(a.problem.read_text()) if a.problem else DEMO_PROBLEM
     try:
@@ -85,12 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                                         tolerances={"endpoint_position": a.endpoint_tolerance},
                                         timeout=5.0).report
         except DeftError as e:
-            print(f"error: {e}", file=sys.stderr)
-            for f, why in e.field_violations:
-                print(f"  {f}: {why}", file=sys.stderr)
-            if a.json:
-                print(json.dumps({"error": e.code.name, "details": e.details, "attempts": e.attempts,
-                                  "elapsed_s": round(e.elapsed, 4), "field_violations": e.field_violations}))
+            _report_error(e, a.json)
             return 2
         except TimeoutError as e:
             print(f"error: {e}", file=sys.stderr)
@@ -122,6 +234,36 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for k, v in summary.items():
             print(f"{k:>24}: {v}")
+    return 0 if found and summary["controller_check_passed"] else 1
+
+
+def _report_error(e: DeftError, as_json: bool) -> None:
+    print(f"error: {e}", file=sys.stderr)
+    for f, why in e.field_violations:
+        print(f"  {f}: {why}", file=sys.stderr)
+    if as_json:
+        print(json.dumps({"error": e.code.name, "details": e.details, "attempts": e.attempts,
+                          "elapsed_s": round(e.elapsed, 4), "field_violations": e.field_violations}))
+
+
+def demo(a: argparse.Namespace) -> int:
+    retry = RetryPolicy(max_attempts=a.attempts, initial_backoff=a.initial_backoff, max_backoff=a.max_backoff)
+    with PlannerClient(a.addr, timeout=max(a.timeout, 30.0), retry=retry, round_robin=a.round_robin) as client:
+        try:
+            client.wait_until_serving(a.wait_serving)
+            summary = run_drawer(client, a.seed)
+        except DeftError as e:
+            _report_error(e, a.json)
+            return 2
+        except TimeoutError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    found = summary.pop("_found")
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        for k, v in summary.items():
+            print(f"{k:>26}: {v}")
     return 0 if found and summary["controller_check_passed"] else 1
 
 

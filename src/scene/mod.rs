@@ -5,7 +5,8 @@
 //! non-empty and unique, every size finite, > 0 and < [`MAX_SIZE`] m, the padding finite, ≥ 0 and ≤
 //! [`MAX_PADDING`]; the poses are already checked [`Pose`]s. Each error names the field relative to
 //! the scene (`objects[3].box.size[1]`) and carries the numbers; the service prefixes its own path.
-//! The JSON shape (`json.rs`, the `--scene` file) is the proto's.
+//! The JSON shape (`json.rs`, the `--scene` file) is the proto's. [`SceneStore`] (`store.rs`) holds
+//! named, versioned scenes (the service's PutScene/GetScene), optionally persisted in a directory.
 //!
 //! Distances: [`Scene::sphere_distance`] is the exact signed distance of a sphere (centre, radius) to an
 //! object (negative: penetration), padding included; [`Scene::bound`] the cheap first pass (the
@@ -15,12 +16,14 @@
 
 mod json;
 mod shape;
+mod store;
 
 pub use json::{
     AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, SceneFileError, SceneJson,
     SphereJson,
 };
 pub use shape::{MAX_SIZE, Shape, ShapeError};
+pub use store::{MAX_STORED, SceneStore, StoreError, StoredScene, check_id};
 
 use crate::pose::{Pose, PoseError};
 use crate::robot::Transform;

@@ -74,6 +74,11 @@ pub struct ServeConfig {
     /// Validate that does not set `robot_padding` itself, in [0, 0.1].
     #[arg(long, env = "DEFT_ROBOT_PADDING", default_value_t = 0.0)]
     pub robot_padding: f64,
+    /// Directory of the stored scenes (PutScene): one `<id>.json` per scene, written atomically,
+    /// loaded at start (created when missing). Not set: stored scenes live in memory only and are lost
+    /// when the server stops.
+    #[arg(long, env = "DEFT_SCENE_DIR")]
+    pub scene_dir: Option<PathBuf>,
 }
 
 /// The metrics listener: an address, or off.
@@ -249,6 +254,7 @@ impl ServeConfig {
             auth_token_file: None,
             metrics_require_token: false,
             robot_padding: 0.0,
+            scene_dir: None,
         }
     }
 

@@ -311,6 +311,8 @@ pub struct ProblemContext<'a> {
     pub limits: &'a NominalLimits,
     /// `max_duration` when the request leaves it unset (the model's horizon).
     pub default_max_duration: f64,
+    /// The stored scenes a `scene_id` names (`convert_scene::resolve`).
+    pub scenes: &'a crate::scene::SceneStore,
 }
 
 /// A problem whose goal is `goal` or `pose_goal` (exactly one); `Problem::try_from` (in
@@ -755,6 +757,9 @@ pub fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> 
         attempts: attempts.iter().map(attempt_to_pb).collect(),
         goal: Vec::new(),
         pose_goal_solution: None,
+        // Set by the handler (the stored scene of the request's world).
+        scene_id: String::new(),
+        scene_version: 0,
     }
 }
 

@@ -124,6 +124,7 @@ mod tests {
         let ctx = ProblemContext {
             limits: &r.limits,
             default_max_duration: 5.0,
+            scenes: &crate::scene::SceneStore::in_memory(),
         };
         let p = pb::Problem {
             start: crate::robot::READY.to_vec(),

@@ -1,5 +1,6 @@
 //! Proto ↔ domain conversion of scenes (`deft.v1.Scene`, `CollisionObject`, `AttachedObject`) and
-//! the world a request plans in ([`obstacles`]). The messages go through the scene's JSON shape
+//! the world a request plans in ([`resolve`], [`obstacles`]: inline scene, stored scene by id from the
+//! [`SceneStore`], attached objects). The messages go through the scene's JSON shape
 //! ([`crate::scene::SceneJson`], the proto's), so that a `--scene` file and a request are checked by
 //! the same code with the same field paths (`scene.objects[3].box.size[1]`).
 
@@ -10,7 +11,7 @@ use crate::pose::PoseJson;
 use crate::robot::Obstacles;
 use crate::scene::{
     Attached, AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, Scene, SceneError,
-    SceneJson, Shape, SphereJson,
+    SceneJson, SceneStore, Shape, SphereJson, StoredScene,
 };
 use std::sync::Arc;
 
@@ -118,32 +119,109 @@ pub fn attached(list: &[pb::AttachedObject]) -> Result<Vec<Attached>, Violations
     Attached::new_all(objects).map_err(|e| vec![Violation::new(e.field(), e.to_string())])
 }
 
-/// The world of a request from its problem's scene fields; violations are relative to the problem
-/// (`scene.objects[3].box.size[1]`, `attached[0].pose_in_tcp`, `scene_id`). Every independent field
-/// is reported.
-pub fn obstacles(
+/// The world of a request and the stored scene version in it.
+#[derive(Debug, Clone, Default)]
+pub struct RequestWorld {
+    pub obstacles: Obstacles,
+    /// The stored scene (`scene_id`) the world holds: its id and version.
+    pub stored: Option<(String, u64)>,
+}
+
+/// The stored scene `id` (one whole version, taken now), or the violation naming `scene_id`.
+fn stored(store: &SceneStore, id: &str) -> Result<StoredScene, Violation> {
+    crate::scene::check_id(id).map_err(|e| Violation::new("scene_id", e.to_string()))?;
+    store.get(id).ok_or_else(|| {
+        Violation::new(
+            "scene_id",
+            format!("no scene `{id}` is stored (PutScene stores one, ListScenes lists them)"),
+        )
+    })
+}
+
+/// THE resolution of a request's scene fields (Plan, Validate, PlanSequence): the inline scene, the
+/// stored scene `scene_id` (its current version, one snapshot for the whole request), both (the
+/// stored objects, then the inline ones: [`Scene::extended`]), and the attached objects. Violations
+/// are relative to the message holding the fields (`scene.objects[3].box.size[1]`,
+/// `attached[0].pose_in_tcp`, `scene_id`: an id not stored is INVALID_ARGUMENT on it); every
+/// independent field is reported.
+pub fn resolve(
+    store: &SceneStore,
     scene_msg: Option<&pb::Scene>,
     scene_id: &str,
     attached_msgs: &[pb::AttachedObject],
-) -> Result<Obstacles, Violations> {
+) -> Result<RequestWorld, Violations> {
     let mut v = Vec::new();
-    if !scene_id.is_empty() {
-        v.push(Violation::new(
-            "scene_id",
-            "stored scenes are not supported yet: send the scene inline in `scene`",
-        ));
-    }
-    let scene = scene_msg
+    let stored = (!scene_id.is_empty())
+        .then(|| stored(store, scene_id))
+        .transpose()
+        .map_err(|e| v.push(e))
+        .ok()
+        .flatten();
+    let inline = scene_msg
         .map(|s| scene("scene", s))
         .transpose()
         .map_err(|e| v.extend(e))
         .ok()
         .flatten();
     let attached = attached(attached_msgs).map_err(|e| v.extend(e)).ok();
+    let scene = match (&stored, inline) {
+        (Some(s), Some(more)) => s
+            .scene
+            .extended(&more)
+            .map(Arc::new)
+            .map_err(|e| {
+                v.push(Violation::new(
+                    "scene",
+                    format!(
+                        "with the stored scene `{}` (version {}, {} objects first): {e}",
+                        s.id,
+                        s.version,
+                        s.scene.len()
+                    ),
+                ))
+            })
+            .ok(),
+        (Some(s), None) => Some(s.scene.clone()),
+        (None, more) => more.map(Arc::new),
+    };
     match attached {
-        Some(a) if v.is_empty() => Ok(Obstacles::new(scene.map(Arc::new), a)),
+        Some(a) if v.is_empty() => Ok(RequestWorld {
+            obstacles: Obstacles::new(scene, a),
+            stored: stored.map(|s| (s.id, s.version)),
+        }),
         _ => Err(v),
     }
+}
+
+/// Issue 13: the world of a request's problem (its scene fields taken out of the message; the rest
+/// converts as before), or `None` with the violations (`problem.scene_id`,
+/// `problem.scene.objects[3]…`) added to `v`.
+pub fn problem_world(
+    store: &SceneStore,
+    problem: Option<&mut pb::Problem>,
+    v: &mut Violations,
+) -> Option<RequestWorld> {
+    let Some(p) = problem else {
+        return Some(RequestWorld::default());
+    };
+    let (scene, scene_id, attached) = (
+        p.scene.take(),
+        std::mem::take(&mut p.scene_id),
+        std::mem::take(&mut p.attached),
+    );
+    resolve(store, scene.as_ref(), &scene_id, &attached)
+        .map_err(|e| v.extend(super::convert::nest("problem")(e)))
+        .ok()
+}
+
+/// The world of a request from its scene fields ([`resolve`] without the stored version).
+pub fn obstacles(
+    store: &SceneStore,
+    scene_msg: Option<&pb::Scene>,
+    scene_id: &str,
+    attached_msgs: &[pb::AttachedObject],
+) -> Result<Obstacles, Violations> {
+    resolve(store, scene_msg, scene_id, attached_msgs).map(|w| w.obstacles)
 }
 
 fn shape_to_pb(shape: &Shape) -> pb::collision_object::Shape {
@@ -245,18 +323,66 @@ mod tests {
             objects: vec![],
             padding: -1.0,
         };
-        let e = obstacles(Some(&bad_scene), "stored", std::slice::from_ref(&held)).unwrap_err();
+        let store = SceneStore::in_memory();
+        let e = obstacles(
+            &store,
+            Some(&bad_scene),
+            "stored",
+            std::slice::from_ref(&held),
+        )
+        .unwrap_err();
         let fields: Vec<_> = e.iter().map(|v| v.field.as_str()).collect();
         assert_eq!(
             fields,
             ["scene_id", "scene.padding", "attached[0].pose_in_tcp"]
         );
+        assert!(e[0].reason.contains("no scene `stored`"), "{}", e[0].reason);
+        let e = obstacles(&store, None, "../x", &[]).unwrap_err();
+        assert_eq!(e[0].field, "scene_id");
         let ok = pb::AttachedObject {
             pose_in_tcp: unit(),
             ..held
         };
-        let o = obstacles(None, "", &[ok]).unwrap();
+        let o = obstacles(&store, None, "", &[ok]).unwrap();
         assert!(!o.is_empty() && o.scene().is_none());
-        assert!(obstacles(None, "", &[]).unwrap().is_empty());
+        assert!(obstacles(&store, None, "", &[]).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_stored_scene_resolves_alone_and_with_inline_objects() {
+        use pb::collision_object::Shape as S;
+        let store = SceneStore::in_memory();
+        let wall = pb::Scene {
+            objects: vec![object(
+                "wall",
+                S::Box(pb::Box {
+                    size: vec![0.05, 1.0, 1.0],
+                }),
+            )],
+            padding: 0.0,
+        };
+        store.put("cell", scene("scene", &wall).unwrap()).unwrap();
+        store.put("cell", scene("scene", &wall).unwrap()).unwrap();
+        let w = resolve(&store, None, "cell", &[]).unwrap();
+        assert_eq!(w.stored, Some(("cell".to_string(), 2)));
+        assert_eq!(w.obstacles.scene().unwrap().len(), 1);
+        let ball = pb::Scene {
+            objects: vec![object("ball", S::Sphere(pb::Sphere { radius: 0.05 }))],
+            padding: 0.02,
+        };
+        let w = resolve(&store, Some(&ball), "cell", &[]).unwrap();
+        let s = w.obstacles.scene().unwrap();
+        let ids: Vec<_> = s.objects().iter().map(|o| o.id.as_str()).collect();
+        assert_eq!((ids, s.padding()), (vec!["wall", "ball"], 0.02));
+        // An inline id that the stored scene has already: refused on `scene`.
+        let e = resolve(&store, Some(&wall), "cell", &[]).unwrap_err();
+        assert_eq!(e[0].field, "scene");
+        assert!(
+            e[0].reason.contains("stored scene `cell` (version 2"),
+            "{}",
+            e[0].reason
+        );
+        // Inline only: no stored version.
+        assert_eq!(resolve(&store, Some(&ball), "", &[]).unwrap().stored, None);
     }
 }

@@ -3,10 +3,13 @@
 use super::*;
 use crate::{Problem, Robot};
 
+static NO_SCENES: crate::scene::SceneStore = crate::scene::SceneStore::in_memory();
+
 fn ctx(robot: &Robot) -> ProblemContext<'_> {
     ProblemContext {
         limits: &robot.limits,
         default_max_duration: 5.0,
+        scenes: &NO_SCENES,
     }
 }
 

@@ -94,6 +94,9 @@ pub enum ServiceError {
     /// The request has no valid bearer token (the server was started with `--auth-token-file`).
     #[error("unauthenticated: {0}")]
     Unauthenticated(String),
+    /// What the request names does not exist (GetScene / DeleteScene of an id not stored).
+    #[error("not found: {0}")]
+    NotFound(String),
 }
 
 fn summary(v: &[Violation]) -> String {
@@ -125,6 +128,7 @@ impl ServiceError {
             ServiceError::Unavailable(_) => Code::Unavailable,
             ServiceError::Internal(_) => Code::Internal,
             ServiceError::Unauthenticated(_) => Code::Unauthenticated,
+            ServiceError::NotFound(_) => Code::NotFound,
         }
     }
 

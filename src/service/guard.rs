@@ -51,6 +51,11 @@ pub fn method_label(path: &str) -> &'static str {
         Some("Plan") => "Plan",
         Some("Validate") => "Validate",
         Some("GetModelInfo") => "GetModelInfo",
+        Some("PlanSequence") => "PlanSequence",
+        Some("PutScene") => "PutScene",
+        Some("GetScene") => "GetScene",
+        Some("ListScenes") => "ListScenes",
+        Some("DeleteScene") => "DeleteScene",
         _ => "other",
     }
 }

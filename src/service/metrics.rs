@@ -118,6 +118,11 @@ fn describe() {
         "Denoiser calls the engine made (since start)"
     );
     describe_gauge!(name::READY, "1 while the service is SERVING, 0 otherwise");
+    describe_gauge!(name::SCENES_STORED, "Scenes in the scene store");
+    describe_counter!(
+        name::SCENE_WRITES_TOTAL,
+        "Successful writes to the scene store, by op (put, delete)"
+    );
 }
 
 /// The span of one gRPC request. It declares the fields [`record_plan`] fills in.
@@ -175,6 +180,16 @@ pub fn record_answer(strategy: Option<Strategy>, planner: PlannedBy) {
     let strategy = strategy.map_or("none", Strategy::as_str);
     metrics::counter!(name::PLAN_ANSWERS_TOTAL, "strategy" => strategy, "planner" => planner.as_str())
         .increment(1);
+}
+
+/// `deft_scenes_stored` (= `stored`) and `deft_scene_writes_total{op}` after a write to the scene
+/// store (`op`: `put`, `delete`); `None` at start, which registers both counters at 0.
+pub fn record_scene_write(op: Option<&'static str>, stored: usize) {
+    metrics::gauge!(name::SCENES_STORED).set(stored as f64);
+    for o in ["put", "delete"] {
+        let n = u64::from(op == Some(o));
+        metrics::counter!(name::SCENE_WRITES_TOTAL, "op" => o).increment(n);
+    }
 }
 
 /// `deft_ready`: 1 while serving.

@@ -25,6 +25,7 @@ pub mod guard;
 pub mod health;
 pub mod loader;
 pub mod metrics;
+pub mod scenes;
 pub mod server;
 
 pub use auth::{AuthError, Tokens};

@@ -13,6 +13,7 @@ use super::config::{ConfigError, ServeConfig, TlsError};
 use super::convert::{self, OptionsContext, ProblemContext, optional, required};
 use super::convert_goal::pose_goal_solution_to_pb;
 use super::convert_padding;
+use super::convert_scene;
 use super::convert_sequence;
 use super::error::{ServiceError, code_label};
 use super::guard::{Guarded, Reached};
@@ -20,11 +21,13 @@ use super::health::{Lifecycle, Phase};
 use super::loader::{LoadError, Loaded, Loader};
 use super::metrics::{self, InFlight, MetricsError};
 use super::pb;
+use super::scenes;
 use crate::diffusion::ModelCard;
 use crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST;
 use crate::planning::GoalProblem;
 use crate::problem::Problem;
 use crate::robot::Robot;
+use crate::scene::{SceneStore, StoreError};
 use crate::trajectory::Trajectory;
 use crate::validate::{Stop, Tolerances};
 use std::future::Future;
@@ -59,6 +62,8 @@ pub enum ServeError {
     Metrics(#[from] MetricsError),
     #[error("loading the model: {0}")]
     Load(#[from] LoadError),
+    #[error("--scene-dir: {0}")]
+    Scenes(#[from] StoreError),
     #[error("loading the model: loader task: {0}")]
     LoaderTask(JoinError),
     #[error("warming up the model: {0}")]
@@ -84,6 +89,8 @@ struct State {
     validate_permits: Arc<tokio::sync::Semaphore>,
     validate_limit: usize,
     validate_max_configurations: usize,
+    /// Stored scenes (PutScene); `--scene-dir` persists them.
+    scenes: Arc<SceneStore>,
 }
 
 impl State {
@@ -96,6 +103,16 @@ impl State {
             )),
             Phase::Starting => Err(starting()),
             Phase::Serving => self.backend.get().cloned().ok_or_else(starting),
+        }
+    }
+
+    /// UNAVAILABLE while draining (the scene RPCs need no model: they answer while starting).
+    fn accepting(&self) -> Result<Arc<SceneStore>, ServiceError> {
+        match self.lifecycle.phase() {
+            Phase::Draining => Err(ServiceError::Unavailable(
+                "draining: the server is shutting down".into(),
+            )),
+            _ => Ok(self.scenes.clone()),
         }
     }
 
@@ -118,6 +135,7 @@ impl State {
         ProblemContext {
             limits: &self.robot.limits,
             default_max_duration: card.horizon_s,
+            scenes: &self.scenes,
         }
     }
 
@@ -280,25 +298,6 @@ impl PlannerService {
     }
 }
 
-/// Issue 13: the world of a request's problem (its scene fields taken out of the message; the rest
-/// converts as before), or `None` with the violations (`problem.scene.objects[3]…`) added to `v`.
-fn scene_of(
-    problem: Option<&mut pb::Problem>,
-    v: &mut convert::Violations,
-) -> Option<crate::robot::Obstacles> {
-    let Some(p) = problem else {
-        return Some(crate::robot::Obstacles::default());
-    };
-    let (scene, scene_id, attached) = (
-        p.scene.take(),
-        std::mem::take(&mut p.scene_id),
-        std::mem::take(&mut p.attached),
-    );
-    super::convert_scene::obstacles(scene.as_ref(), &scene_id, &attached)
-        .map_err(|e| v.extend(convert::nest("problem")(e)))
-        .ok()
-}
-
 async fn plan_body(
     state: Arc<State>,
     call: Call,
@@ -311,7 +310,7 @@ async fn plan_body(
         options,
     } = req;
     let mut v = Vec::new();
-    let obstacles = scene_of(problem.as_mut(), &mut v);
+    let world = convert_scene::problem_world(&state.scenes, problem.as_mut(), &mut v);
     let problem = required(
         "problem",
         problem,
@@ -322,7 +321,7 @@ async fn plan_body(
     let options = PlanOptions::try_from((options, state.options_context(card)))
         .map_err(|e| v.extend(convert::nest("options")(e)))
         .ok();
-    let (Some(problem), Some(mut options), Some(obstacles)) = (problem, options, obstacles) else {
+    let (Some(problem), Some(mut options), Some(world)) = (problem, options, world) else {
         return Err(ServiceError::Invalid(v));
     };
     options.deadline = call.deadline;
@@ -332,7 +331,7 @@ async fn plan_body(
         seed = options.seed,
         "plan"
     );
-    let (out, resolved) = backend.plan_goal(problem, options, obstacles).await?;
+    let (out, resolved) = backend.plan_goal(problem, options, world.obstacles).await?;
     metrics::record_plan(&call.span, out.planner.as_str(), out.found, &out.timings);
     metrics::record_answer(out.strategy, out.planner);
     let mut resp = convert::outcome_to_pb(out, &state.robot.joint_names, call.id);
@@ -341,6 +340,7 @@ async fn plan_body(
         .pose_solution
         .as_ref()
         .map(pose_goal_solution_to_pb);
+    (resp.scene_id, resp.scene_version) = world.stored.unwrap_or_default();
     Ok(resp)
 }
 
@@ -379,7 +379,7 @@ async fn validate_body(
     } = req;
     let mut v = Vec::new();
     v.extend(convert_padding::robot_padding(robot_padding));
-    let obstacles = scene_of(problem.as_mut(), &mut v);
+    let world = convert_scene::problem_world(&state.scenes, problem.as_mut(), &mut v);
     let problem = required(
         "problem",
         problem,
@@ -394,8 +394,8 @@ async fn validate_body(
         &mut v,
     );
     let tolerances = optional("tolerances", tolerances, Tolerances::try_from, &mut v);
-    let (Some(problem), Some(trajectory), Some(tolerances), Some(obstacles)) =
-        (problem, trajectory, tolerances, obstacles)
+    let (Some(problem), Some(trajectory), Some(tolerances), Some(world)) =
+        (problem, trajectory, tolerances, world)
     else {
         return Err(ServiceError::Invalid(v));
     };
@@ -414,6 +414,7 @@ async fn validate_body(
     let stop = Stop::new(call.deadline);
     let _cancel = stop.cancel_on_drop();
     let max_configurations = state.validate_max_configurations;
+    let (obstacles, stored) = (world.obstacles, world.stored);
     let report = tokio::task::spawn_blocking(move || {
         let _permit = permit;
         let tol = tolerances.as_ref();
@@ -437,10 +438,13 @@ async fn validate_body(
     })
     .await
     .map_err(|e| ServiceError::Internal(format!("validator task: {e}")))??;
+    let (scene_id, scene_version) = stored.unwrap_or_default();
     Ok(pb::ValidateResponse {
         report: Some(convert::report_to_pb(&report.0)),
         request_id: call.id,
         segment_reports: report.1.iter().map(convert::report_to_pb).collect(),
+        scene_id,
+        scene_version,
     })
 }
 
@@ -516,6 +520,43 @@ impl pb::planner_server::Planner for PlannerService {
             model_info_body(s, c, msg)
         })
         .await
+    }
+
+    // issue 13: stored scenes (`scenes.rs`).
+    async fn put_scene(
+        &self,
+        request: Request<pb::PutSceneRequest>,
+    ) -> Result<Response<pb::PutSceneResponse>, Status> {
+        let (metadata, ext, msg) = request.into_parts();
+        let body = |s: Arc<State>, _| async move { scenes::put(s.accepting()?, msg).await };
+        self.call("PutScene", &metadata, &ext, body).await
+    }
+
+    async fn get_scene(
+        &self,
+        request: Request<pb::GetSceneRequest>,
+    ) -> Result<Response<pb::GetSceneResponse>, Status> {
+        let (metadata, ext, msg) = request.into_parts();
+        let body = |s: Arc<State>, _| async move { scenes::get(&*s.accepting()?, msg) };
+        self.call("GetScene", &metadata, &ext, body).await
+    }
+
+    async fn list_scenes(
+        &self,
+        request: Request<pb::ListScenesRequest>,
+    ) -> Result<Response<pb::ListScenesResponse>, Status> {
+        let (metadata, ext, msg) = request.into_parts();
+        let body = |s: Arc<State>, _| async move { Ok(scenes::list(&*s.accepting()?, msg)) };
+        self.call("ListScenes", &metadata, &ext, body).await
+    }
+
+    async fn delete_scene(
+        &self,
+        request: Request<pb::DeleteSceneRequest>,
+    ) -> Result<Response<pb::DeleteSceneResponse>, Status> {
+        let (metadata, ext, msg) = request.into_parts();
+        let body = |s: Arc<State>, _| async move { scenes::delete(s.accepting()?, msg).await };
+        self.call("DeleteScene", &metadata, &ext, body).await
     }
 }
 
@@ -613,6 +654,11 @@ pub async fn start(
         None => None,
     };
     let metrics_addr = metrics_listener.as_ref().map(|(_, a)| *a);
+    let scenes = match &cfg.scene_dir {
+        Some(dir) => SceneStore::open(dir)?,
+        None => SceneStore::in_memory(),
+    };
+    metrics::record_scene_write(None, scenes.len());
     let (lifecycle, health) = Lifecycle::new().await;
     let state = Arc::new(State {
         robot,
@@ -625,6 +671,7 @@ pub async fn start(
         validate_permits: Arc::new(tokio::sync::Semaphore::new(cfg.validate_permits())),
         validate_limit: cfg.validate_permits(),
         validate_max_configurations: cfg.validate_max_configurations,
+        scenes: Arc::new(scenes),
     });
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
 
@@ -833,45 +880,5 @@ async fn supervise(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn grpc_timeout_header_parses() {
-        assert_eq!(parse_grpc_timeout("100m"), Some(Duration::from_millis(100)));
-        assert_eq!(parse_grpc_timeout("2S"), Some(Duration::from_secs(2)));
-        assert_eq!(parse_grpc_timeout("1H"), Some(Duration::from_secs(3600)));
-        assert_eq!(parse_grpc_timeout("5u"), Some(Duration::from_micros(5)));
-        assert_eq!(parse_grpc_timeout("123456789S"), None);
-        assert_eq!(parse_grpc_timeout("m"), None);
-        assert_eq!(parse_grpc_timeout("1x"), None);
-        assert_eq!(parse_grpc_timeout("-1S"), None);
-    }
-
-    /// The loader signals the stop, then its thread is preempted before its task completes (what a
-    /// loaded machine does): the supervisor must still report the load failure, never a clean stop.
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_load_failure_is_reported_even_when_the_loader_is_slow_to_finish() {
-        for _ in 0..5 {
-            let (tx, rx) = watch::channel(false);
-            // The gRPC server notices the drain on the other worker (woken by its timer, not by
-            // the loader's thread) and ends at once.
-            let grpc_rx = rx.clone();
-            let grpc = tokio::spawn(async move {
-                while !*grpc_rx.borrow() {
-                    tokio::time::sleep(Duration::from_millis(1)).await;
-                }
-                Ok(())
-            });
-            let loading = tokio::spawn(async move {
-                let _ = tx.send(true);
-                // Preempted between the signal and the end of the task.
-                std::thread::sleep(Duration::from_millis(200));
-                Err(ServeError::Load(LoadError::from("corrupt model")))
-            });
-            let r = supervise(grpc, None, loading, rx, Duration::from_secs(5)).await;
-            let e = r.expect_err("a failed load was reported as a clean stop");
-            assert!(e.to_string().contains("corrupt model"), "{e}");
-        }
-    }
-}
+#[path = "server_tests.rs"]
+mod tests;

@@ -335,13 +335,6 @@ async fn plan_happy_paths_for_both_tasks() {
     );
 }
 
-fn report_check<'a>(r: &'a pb::ValidationReport, name: &str) -> &'a pb::ValidationCheck {
-    r.checks
-        .iter()
-        .find(|c| c.name == name)
-        .unwrap_or_else(|| panic!("no {name} check in {r:?}"))
-}
-
 #[tokio::test]
 async fn validate_happy_paths_for_both_tasks() {
     let robot = robot();

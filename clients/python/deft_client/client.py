@@ -135,22 +135,129 @@ def joint_failure(f: dict[str, Any]) -> Any:
     raise ValueError(f"failure type {kind!r}: expected locked, position_range, velocity_range or velocity_scale")
 
 
-def problem(start: Iterable[float], goal: Iterable[float], *, failures: Iterable[dict] | None = None,
-            xi: Iterable[float] | None = None, task: str = "unconstrained",
-            max_duration: float | None = None) -> Any:
-    """A `deft.v1.Problem` from the fields of the problem file."""
-    if failures is not None and xi is not None:
-        raise ValueError("give the failure as `failures` or as `xi`, not both")
+def _task(task: str) -> int:
     if task not in TASKS:
         raise ValueError(f"task {task!r}: expected one of {sorted(TASKS)}")
-    p = pb.Problem(start=list(start), goal=list(goal), task=TASKS[task])
+    return TASKS[task]
+
+
+def failure(failures: Iterable[dict] | None = None, xi: Iterable[float] | None = None) -> Any | None:
+    """A `deft.v1.Failure` from per-joint failures or a raw ξ (None: the healthy robot)."""
+    if failures is not None and xi is not None:
+        raise ValueError("give the failure as `failures` or as `xi`, not both")
+    if failures is None and xi is None:
+        return None
+    f = pb.Failure()
     if failures is not None:
-        p.failure.joints.failures.extend(joint_failure(f) for f in failures)
-    elif xi is not None:
-        p.failure.xi.values.extend(xi)
+        f.joints.failures.extend(joint_failure(x) for x in failures)
+    else:
+        f.xi.values.extend(xi)
+    return f
+
+
+def problem(start: Iterable[float], goal: Iterable[float] | None = None, *,
+            failures: Iterable[dict] | None = None, xi: Iterable[float] | None = None,
+            task: str = "unconstrained", max_duration: float | None = None,
+            pose_goal: Any | None = None, scene: Any | None = None, scene_id: str | None = None,
+            attached: Iterable[Any] = ()) -> Any:
+    """A `deft.v1.Problem` from the fields of the problem file; the goal as joints (`goal`) or as a
+    TCP pose (`pose_goal`, see `pose_goal()`); the world: an inline `scene` (see `scene()`), a stored
+    one by `scene_id` (both: the stored objects plus the inline ones), objects held at the TCP
+    (`attached`, see `attached()`)."""
+    if (goal is None) == (pose_goal is None):
+        raise ValueError("give exactly one of `goal` (joints) and `pose_goal`")
+    p = pb.Problem(start=list(start), goal=list(goal or []), task=_task(task))
+    f = failure(failures, xi)
+    if f is not None:
+        p.failure.CopyFrom(f)
     if max_duration is not None:
         p.max_duration = max_duration
+    if pose_goal is not None:
+        p.pose_goal.CopyFrom(pose_goal)
+    if scene is not None:
+        p.scene.CopyFrom(scene)
+    if scene_id:
+        p.scene_id = scene_id
+    p.attached.extend(attached)
     return p
+
+
+# --- poses, scenes, sequences (issues 13 and 14) ----------------------------------------------------
+
+
+def pose(position: Iterable[float], orientation: Iterable[float] = (0.0, 0.0, 0.0, 1.0)) -> Any:
+    """A `deft.v1.Pose`: position in metres, unit quaternion x, y, z, w (robot base frame)."""
+    return pb.Pose(position=list(position), orientation=list(orientation))
+
+
+def pose_goal(position: Iterable[float], orientation: Iterable[float] = (0.0, 0.0, 0.0, 1.0), *,
+              position_tolerance: float = 0.0, orientation_tolerance: float = 0.0,
+              free_yaw: bool = False) -> Any:
+    """A `deft.v1.PoseGoal` for the TCP (tolerances 0: the server's 1 mm and 0.01 rad)."""
+    return pb.PoseGoal(pose=pose(position, orientation), position_tolerance=position_tolerance,
+                       orientation_tolerance=orientation_tolerance, free_yaw=free_yaw)
+
+
+def _shape(msg: Any, box: Iterable[float] | None, sphere: float | None,
+           cylinder: tuple[float, float] | None) -> Any:
+    given = [x is not None for x in (box, sphere, cylinder)]
+    if sum(given) != 1:
+        raise ValueError("give exactly one shape: box=(x, y, z) full extents, sphere=radius, "
+                         "cylinder=(radius, height)")
+    if box is not None:
+        msg.box.size.extend(box)
+    elif sphere is not None:
+        msg.sphere.radius = sphere
+    else:
+        msg.cylinder.radius, msg.cylinder.height = cylinder
+    return msg
+
+
+def collision_object(id: str, position: Iterable[float], orientation: Iterable[float] = (0.0, 0.0, 0.0, 1.0),
+                     *, box: Iterable[float] | None = None, sphere: float | None = None,
+                     cylinder: tuple[float, float] | None = None) -> Any:
+    """A `deft.v1.CollisionObject` at a pose (base frame) with one shape."""
+    o = pb.CollisionObject(id=id, pose=pose(position, orientation))
+    return _shape(o, box, sphere, cylinder)
+
+
+def attached(id: str, position_in_tcp: Iterable[float] = (0.0, 0.0, 0.0),
+             orientation_in_tcp: Iterable[float] = (0.0, 0.0, 0.0, 1.0), *,
+             box: Iterable[float] | None = None, sphere: float | None = None,
+             cylinder: tuple[float, float] | None = None) -> Any:
+    """A `deft.v1.AttachedObject`: a part held at the TCP (pose in the TCP frame)."""
+    o = pb.AttachedObject(id=id, pose_in_tcp=pose(position_in_tcp, orientation_in_tcp))
+    return _shape(o, box, sphere, cylinder)
+
+
+def scene(objects: Iterable[Any], padding: float = 0.0) -> Any:
+    """A `deft.v1.Scene` (at most 256 objects, ids unique; `padding` m added to every object)."""
+    return pb.Scene(objects=list(objects), padding=padding)
+
+
+def scene_from_json(d: dict[str, Any]) -> Any:
+    """A scene from its JSON shape (the proto's JSON, the `--scene` file of `deft plan`)."""
+    return json_format.ParseDict(d, pb.Scene())
+
+
+def segment(goal: Iterable[float] | None = None, *, pose_goal: Any | None = None,
+            task: str = "unconstrained", max_duration: float | None = None,
+            hold_seconds: float = 0.0) -> Any:
+    """One motion of a PlanSequence: a joint `goal` or a `pose_goal`, its task, its longest
+    duration, and how long to rest at its goal before the next one."""
+    if (goal is None) == (pose_goal is None):
+        raise ValueError("give exactly one of `goal` (joints) and `pose_goal`")
+    s = pb.SequenceSegment(goal=list(goal or []), task=_task(task), hold_seconds=hold_seconds)
+    if pose_goal is not None:
+        s.pose_goal.CopyFrom(pose_goal)
+    if max_duration is not None:
+        s.max_duration = max_duration
+    return s
+
+
+def sequence_has_scenes() -> bool:
+    """Whether this proto's PlanSequenceRequest carries a scene (`scene`, `scene_id`)."""
+    return "scene_id" in pb.PlanSequenceRequest.DESCRIPTOR.fields_by_name
 
 
 def problem_from_file(d: dict[str, Any]) -> Any:
@@ -275,25 +382,98 @@ class PlannerClient:
 
     # --- the RPCs ---
 
-    def plan(self, problem: Any, *, samples: int | None = None, seed: int | None = None,
-             planner: str = "auto", fallback: bool = True, refine: bool = True,
-             strategy: str | None = None,
-             timeout: float | None = None, retry: RetryPolicy | None = None,
-             request_id: str | None = None) -> Any:
+    @staticmethod
+    def _options(samples: int | None, seed: int | None, planner: str, fallback: bool, refine: bool,
+                 strategy: str | None) -> Any:
         opts = pb.PlanOptions(fallback=fallback, refine=refine, planner=PLANNERS[planner],
                               strategy=STRATEGIES[strategy])
         if samples is not None:
             opts.samples = samples
         if seed is not None:
             opts.seed = seed
+        return opts
+
+    def plan(self, problem: Any, *, samples: int | None = None, seed: int | None = None,
+             planner: str = "auto", fallback: bool = True, refine: bool = True,
+             strategy: str | None = None, scene: Any | None = None, scene_id: str | None = None,
+             attached: Iterable[Any] = (),
+             timeout: float | None = None, retry: RetryPolicy | None = None,
+             request_id: str | None = None) -> Any:
+        """Plan one motion. `scene` / `scene_id` / `attached` set the problem's world (on a copy);
+        the answer names the stored scene and version used (`scene_id`, `scene_version`), and for
+        a pose goal the joint goal chosen (`goal`, `pose_goal_solution`)."""
+        if scene is not None or scene_id or attached:
+            p = pb.Problem()
+            p.CopyFrom(problem)
+            if scene is not None:
+                p.scene.CopyFrom(scene)
+            if scene_id:
+                p.scene_id = scene_id
+            p.attached.extend(attached)
+            problem = p
+        opts = self._options(samples, seed, planner, fallback, refine, strategy)
         req = pb.PlanRequest(problem=problem, options=opts)
         return self._call("Plan", self.planner.Plan, req, timeout, retry, request_id)
 
+    def plan_sequence(self, start: Iterable[float], segments: Iterable[Any], *,
+                      failures: Iterable[dict] | None = None, xi: Iterable[float] | None = None,
+                      scene: Any | None = None, scene_id: str | None = None,
+                      samples: int | None = None, seed: int | None = None, planner: str = "auto",
+                      fallback: bool = True, refine: bool = True, strategy: str | None = None,
+                      timeout: float | None = None, retry: RetryPolicy | None = None,
+                      request_id: str | None = None) -> Any:
+        """PlanSequence: `segments` (see `segment()`) from `start`, each from where the last ended,
+        at rest. The answer: the joined `trajectory`, one `segments[i]` result each (status,
+        planner, report, first/last point, goal, pose_goal_solution), `failed_segment` when one
+        could not be planned. A scene needs a server whose PlanSequenceRequest has one
+        (`sequence_has_scenes()`); otherwise `scene`/`scene_id` raise ValueError."""
+        req = pb.PlanSequenceRequest(start=list(start), segments=list(segments),
+                                     options=self._options(samples, seed, planner, fallback, refine,
+                                                           strategy))
+        f = failure(failures, xi)
+        if f is not None:
+            req.failure.CopyFrom(f)
+        if scene is not None or scene_id:
+            if not sequence_has_scenes():
+                raise ValueError("this deft.v1 proto's PlanSequenceRequest has no scene fields")
+            if scene is not None:
+                req.scene.CopyFrom(scene)
+            if scene_id:
+                req.scene_id = scene_id
+        return self._call("PlanSequence", self.planner.PlanSequence, req, timeout, retry, request_id)
+
     def validate(self, problem: Any, trajectory: Any, *, tolerances: dict[str, float] | None = None,
+                 segments: Iterable[tuple[int, int, str]] = (),
                  timeout: float | None = None, retry: RetryPolicy | None = None) -> Any:
+        """Validate a trajectory against a problem (its scene fields included: the answer names the
+        stored scene version checked against); `segments` (first point, last point, task) also
+        checks each span on its own (`segment_reports`)."""
         req = pb.ValidateRequest(problem=problem, trajectory=trajectory,
                                  tolerances=pb.Tolerances(**(tolerances or {})))
+        for first, last, task in segments:
+            req.segments.add(first_point=first, last_point=last, task=_task(task))
         return self._call("Validate", self.planner.Validate, req, timeout, retry)
+
+    # --- stored scenes ---
+
+    def put_scene(self, id: str, scene: Any, *, timeout: float | None = None) -> Any:
+        """Store `scene` as the next version of `id`; the answer's `version` (1 for a new id)."""
+        return self._call("PutScene", self.planner.PutScene, pb.PutSceneRequest(id=id, scene=scene),
+                          timeout, None)
+
+    def get_scene(self, id: str, *, timeout: float | None = None) -> Any:
+        """The current version of a stored scene (`id`, `version`, `scene`); NOT_FOUND if absent."""
+        return self._call("GetScene", self.planner.GetScene, pb.GetSceneRequest(id=id), timeout, None)
+
+    def list_scenes(self, *, timeout: float | None = None) -> list[Any]:
+        """Every stored scene's `id`, `version` and `objects` count, by id."""
+        r = self._call("ListScenes", self.planner.ListScenes, pb.ListScenesRequest(), timeout, None)
+        return list(r.scenes)
+
+    def delete_scene(self, id: str, *, timeout: float | None = None) -> Any:
+        """Remove a stored scene; the answer's `version` is the one removed. NOT_FOUND if absent."""
+        return self._call("DeleteScene", self.planner.DeleteScene, pb.DeleteSceneRequest(id=id),
+                          timeout, None)
 
     def model_info(self, *, timeout: float | None = None) -> Any:
         return self._call("GetModelInfo", self.planner.GetModelInfo, pb.GetModelInfoRequest(),

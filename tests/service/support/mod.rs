@@ -193,6 +193,14 @@ pub fn line(n: usize, duration: f64) -> pb::JointTrajectory {
     deft::service::convert::trajectory_to_pb(&t, &Robot::panda().unwrap().joint_names)
 }
 
+/// The check `name` of a report.
+pub fn report_check<'a>(r: &'a pb::ValidationReport, name: &str) -> &'a pb::ValidationCheck {
+    r.checks
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no {name} check in {r:?}"))
+}
+
 /// Field names of the BadRequest detail of an INVALID_ARGUMENT status.
 pub fn violated_fields(s: &tonic::Status) -> Vec<String> {
     use tonic_types::StatusExt;
