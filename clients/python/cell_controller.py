@@ -229,11 +229,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.out and plan.trajectory.points:
         a.out.write_text(json.dumps(trajectory_to_json(plan.trajectory), indent=1) + "\n")
         summary["trajectory_file"] = str(a.out)
-    if a.json:
+    return _finish(summary, found, a.json)
+
+
+def _finish(summary: dict[str, Any], found: bool, as_json: bool) -> int:
+    """Print the summary; the exit status (0: found and the controller's check passed, else 1)."""
+    if as_json:
         print(json.dumps(summary))
     else:
+        width = max(map(len, summary))
         for k, v in summary.items():
-            print(f"{k:>24}: {v}")
+            print(f"{k:>{width}}: {v}")
     return 0 if found and summary["controller_check_passed"] else 1
 
 
@@ -259,12 +265,7 @@ def demo(a: argparse.Namespace) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
     found = summary.pop("_found")
-    if a.json:
-        print(json.dumps(summary))
-    else:
-        for k, v in summary.items():
-            print(f"{k:>26}: {v}")
-    return 0 if found and summary["controller_check_passed"] else 1
+    return _finish(summary, found, a.json)
 
 
 if __name__ == "__main__":
