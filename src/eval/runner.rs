@@ -251,6 +251,12 @@ pub struct SurfaceSummary {
     /// The smallest bound and where: `None` when every answer kept at least the threshold.
     pub self_pair_min: Option<SurfaceWorst>,
     pub floor_min: Option<SurfaceWorst>,
+    /// Answers with a bound below 0, by checked pair (`link_a+link_b`).
+    pub self_pair_below_zero_by_pair: std::collections::BTreeMap<String, usize>,
+    /// What a self-collision check on the covering model (instead of the tuned spheres) would see:
+    /// answers whose covering spheres of a checked pair overlap, and the deepest overlap.
+    pub covering_self_below_zero: usize,
+    pub covering_self_min: Option<SurfaceWorst>,
 }
 
 /// Where the surface audit's smallest bound was.
@@ -280,8 +286,24 @@ impl SurfaceSummary {
         if let Some((la, lb, d)) = a.self_pair {
             self.self_pair_below_threshold += 1;
             self.self_pair_below_zero += usize::from(d < 0.0);
+            if d < 0.0 {
+                *self
+                    .self_pair_below_zero_by_pair
+                    .entry(format!("{}+{}", name(la), name(lb)))
+                    .or_default() += 1;
+            }
             if self.self_pair_min.as_ref().is_none_or(|w| d < w.bound_m) {
                 self.self_pair_min = Some(worst(d, vec![name(la), name(lb)]));
+            }
+        }
+        if let Some((la, lb, d)) = a.covering_self {
+            self.covering_self_below_zero += usize::from(d < 0.0);
+            if self
+                .covering_self_min
+                .as_ref()
+                .is_none_or(|w| d < w.bound_m)
+            {
+                self.covering_self_min = Some(worst(d, vec![name(la), name(lb)]));
             }
         }
         if let Some((l, d)) = a.floor {

@@ -69,6 +69,9 @@ pub struct SurfaceClearance {
     pub self_pair: Option<(usize, usize, f64)>,
     /// The lowest link: `min_z(P) − h − floor_z` over the floor links (`None` as above).
     pub floor: Option<(usize, f64)>,
+    /// The closest checked pair on the covering model (environment spheres, no padding), exact
+    /// whatever the bound passed: what a self-collision check on the covering model would see.
+    pub covering_self: Option<(usize, usize, f64)>,
 }
 
 /// The smallest real-surface bounds over many configurations (m), as [`SurfaceClearance`]: `None`
@@ -79,6 +82,8 @@ pub struct SurfaceAudit {
     pub configurations: usize,
     pub self_pair: Option<(usize, usize, f64)>,
     pub floor: Option<(usize, f64)>,
+    /// Exact minimum over the configurations (see [`SurfaceClearance::covering_self`]).
+    pub covering_self: Option<(usize, usize, f64)>,
 }
 
 impl SurfacePoints {
@@ -157,6 +162,11 @@ impl SurfacePoints {
             let c = self.clearance_below(robot, q, self_below, floor_below);
             out.self_pair = c.self_pair.or(out.self_pair);
             out.floor = c.floor.or(out.floor);
+            if let Some(cs) = c.covering_self
+                && out.covering_self.is_none_or(|(_, _, d)| cs.2 < d)
+            {
+                out.covering_self = Some(cs);
+            }
         }
         out
     }
@@ -179,6 +189,7 @@ impl SurfacePoints {
         let mut out = SurfaceClearance {
             self_pair: None,
             floor: None,
+            covering_self: None,
         };
         let mut best = self_below;
         for &(a, b) in &robot.collision_pairs {
@@ -202,6 +213,9 @@ impl SurfacePoints {
                         .map(move |y| (x.center - y.center).norm() - x.radius - y.radius)
                 })
                 .fold(f64::INFINITY, f64::min);
+            if out.covering_self.is_none_or(|(_, _, d)| spheres_apart < d) {
+                out.covering_self = Some((a, b, spheres_apart));
+            }
             if spheres_apart >= best {
                 continue;
             }
@@ -352,6 +366,10 @@ mod tests {
         // A bound at or below the values prunes them.
         let pruned = sp.clearance(&r, &q, d.min(floor) - 1e-9);
         assert_eq!((pruned.self_pair, pruned.floor), (None, None));
+        // The covering spheres' pair distance is exact whatever the bound, and below the points' bound.
+        let (_, _, cs) = pruned.covering_self.unwrap();
+        assert_eq!(pruned.covering_self, c.covering_self);
+        assert!(cs <= d, "{cs} {d}");
         // Folded onto itself: the real surfaces overlap.
         let folded = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];
         let (_, _, d) = sp.clearance(&r, &folded, f64::INFINITY).self_pair.unwrap();
@@ -399,6 +417,11 @@ mod tests {
         let below = min_self.2.min(min_floor.1) - 1e-9;
         let hidden = sp.audit(&r, &configs, below);
         assert_eq!((hidden.self_pair, hidden.floor), (None, None));
+        let min_covering = exact
+            .iter()
+            .filter_map(|c| c.covering_self)
+            .min_by(|a, b| a.2.total_cmp(&b.2));
+        assert_eq!(hidden.covering_self, min_covering);
         // A fold in the middle of the motion is found, with its pair.
         let mut folded = configs.clone();
         folded.insert(3, [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0]);
