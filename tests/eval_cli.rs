@@ -379,3 +379,98 @@ fn bad_input_exits_2_naming_the_field() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("shard"));
 }
+
+/// `deft eval --scenes`: one family, one scene, two certified pairs (a free one and a hard one), the
+/// four scene planners with the real model; every line names its family and scene, the cascade
+/// solves every certified pair at 10 s, and the DEFT planners (no wall-time budget) rerun byte for
+/// byte.
+#[test]
+fn scenes_run_certified_pairs_and_record_the_family() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, planners: &str| {
+        let out = dir.path().join(name);
+        let o = deft()
+            .args([
+                "eval",
+                "--scenes",
+                "wall",
+                "--scene-count",
+                "1",
+                "--pairs",
+                "2",
+            ])
+            .args([
+                "--seed",
+                "4",
+                "--best-of",
+                "4",
+                "--zero-times",
+                "--planners",
+                planners,
+            ])
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "deft eval --scenes failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        // One progress line per scene on stderr.
+        assert!(String::from_utf8_lossy(&o.stderr).contains("scene 1/1: wall #0"));
+        let text = std::fs::read_to_string(&out).unwrap();
+        let lines: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        (text, lines)
+    };
+    let (_, lines) = run("all.jsonl", "all");
+    assert_eq!(lines.len(), 2 * 4);
+    for l in &lines {
+        assert_eq!(l["family"], "wall", "{l}");
+        assert_eq!(l["scene"], 0);
+        assert!(l["attempts"].as_u64().unwrap() >= 1);
+    }
+    let kinds: Vec<&str> = lines.iter().map(|l| l["kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds[0], "free");
+    assert_eq!(kinds[4], "hard");
+    for l in lines.iter().filter(|l| l["planner"] == "deft_cascade") {
+        assert_eq!(l["success_scaled"], true, "a certified pair unsolved: {l}");
+    }
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("all.jsonl.meta.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta["schema"], "deft-eval-scenes/1");
+    assert_eq!(meta["summary"]["pairs"], 2);
+    let (a, _) = run("a.jsonl", "deft,deft_guided");
+    let (b, _) = run("b.jsonl", "deft,deft_guided");
+    assert_eq!(a, b);
+    // Bad input names the flag.
+    for (args, field) in [
+        (&["--scenes", "kitchen"][..], "scenes"),
+        (
+            &["--scenes", "wall", "--planners", "baseline"][..],
+            "planners",
+        ),
+        (
+            &["--scenes", "wall", "--guide-scale", "-1"][..],
+            "guide-scale",
+        ),
+    ] {
+        let o = deft()
+            .args(["eval", "--quiet", "--out"])
+            .arg(dir.path().join("x.jsonl"))
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(field),
+            "{args:?}: `{err}` does not name {field}"
+        );
+    }
+}

@@ -108,6 +108,17 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// The scene benchmark instead (issue 13): these scene families, comma separated, or `all`
+    /// (table, shelf, bins, cage, wall); --pairs is then pairs per scene [default: 5] and --planners
+    /// picks among deft, deft_guided, classical_service, deft_cascade [default: all four].
+    #[arg(long, conflicts_with_all = ["preset", "conditions", "quick"])]
+    pub scenes: Option<String>,
+    /// With --scenes: scenes drawn per family.
+    #[arg(long, default_value_t = 8, requires = "scenes")]
+    pub scene_count: usize,
+    /// With --scenes: the gradient scale of deft_guided's WorldGuide.
+    #[arg(long, default_value_t = deft::planning::guide::WorldGuide::DEFAULT_SCALE, requires = "scenes")]
+    pub guide_scale: f64,
 }
 
 /// Where the training ξ of ID/OOD come from.
@@ -138,7 +149,7 @@ impl Progress for Bar {
     }
 }
 
-fn load_planner(
+pub(super) fn load_planner(
     robot: &Arc<deft::Robot>,
     path: &Path,
     args: &Args,
@@ -164,7 +175,7 @@ fn load_planner(
     Ok((Planner::new(robot.clone(), Some(engine)), card))
 }
 
-fn git_commit() -> String {
+pub(super) fn git_commit() -> String {
     if let Ok(c) = std::env::var("DEFT_GIT_COMMIT") {
         return c;
     }
@@ -186,7 +197,7 @@ fn git_commit() -> String {
     }
 }
 
-fn meta_path(out: &Path) -> PathBuf {
+pub(super) fn meta_path(out: &Path) -> PathBuf {
     let mut s = out.as_os_str().to_owned();
     s.push(".meta.json");
     PathBuf::from(s)
@@ -211,6 +222,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             println!("{:16} {}", p.name, p.description);
         }
         return Ok(ExitCode::SUCCESS);
+    }
+    if let Some(families) = args.scenes.clone() {
+        return super::eval_scenes::run(&args, &families);
     }
     if let (Some(n), Some(p)) = (args.instances, &args.preset) {
         return super::eval_tasks::run(p, n, args.seed, args.out.clone(), args.threads);

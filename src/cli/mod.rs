@@ -4,6 +4,7 @@ pub mod bench_engine;
 pub mod bench_plan;
 pub mod client;
 pub mod eval;
+pub mod eval_scenes;
 pub mod eval_tasks;
 pub mod fk;
 pub mod gen_data;

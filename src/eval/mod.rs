@@ -9,6 +9,10 @@
 //! - [`train_xi`]: the training ξ shipped beside the model card, which ID/OOD is fitted on;
 //! - [`scene_families`]: seeded procedural scenes (table, shelf, bins, cage, wall) for the scene
 //!   benchmark, as `deft.v1.Scene` JSON;
+//! - [`scene_pairs`]: the scene benchmark's certified start–goal pairs (free, hard, level on the
+//!   table top) in those scenes;
+//! - [`scenes`]: the scene benchmark's loop (`deft eval --scenes`: `deft`, `deft_guided`,
+//!   `classical_service`, `deft_cascade` through the facade in each scene);
 //! - [`trial`]: the results line and the loader's rules;
 //! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
 //!   (`deft eval --preset drawer --instances N`);
@@ -19,6 +23,8 @@ pub mod ood;
 pub mod presets;
 pub mod runner;
 pub mod scene_families;
+pub mod scene_pairs;
+pub mod scenes;
 pub mod tasks;
 pub mod train_xi;
 pub mod trial;

@@ -227,19 +227,20 @@ pub struct Summary {
 
 /// One trajectory judged in both regimes.
 #[derive(Debug, Clone, PartialEq)]
-struct Judged {
-    success_fixed: bool,
-    success_scaled: bool,
-    failed_fixed: Vec<String>,
-    failed_scaled: Vec<String>,
-    duration: Option<f64>,
+pub(crate) struct Judged {
+    pub(crate) success_fixed: bool,
+    pub(crate) success_scaled: bool,
+    pub(crate) failed_fixed: Vec<String>,
+    pub(crate) failed_scaled: Vec<String>,
+    pub(crate) duration: Option<f64>,
 }
 
 fn failed_names(r: &crate::validate::Report) -> Vec<String> {
     r.failures().map(|c| c.name.name().to_string()).collect()
 }
 
-fn judge(v: &Validator, p5: &Problem, p10: &Problem, t: Option<&Trajectory>) -> Judged {
+/// `t` validated at 5 s (`p5`) and at 10 s (`p10`) by `v` (its world: the robot, or a scene too).
+pub(crate) fn judge(v: &Validator, p5: &Problem, p10: &Problem, t: Option<&Trajectory>) -> Judged {
     match t {
         None => Judged {
             success_fixed: false,
@@ -350,9 +351,10 @@ fn oracle_configs() -> Vec<CartesianConfig> {
     ]
 }
 
-/// Whether the oracle finds a trajectory valid at 10 s for a constrained pair.
-fn certify(robot: &Robot, v: &Validator, pair: &Pair, p10: &Problem) -> bool {
-    let candidates = [
+/// The timings the oracle tries on each of its paths: minimum jerk over 5 s and 10 s, time-optimal
+/// with refinement within 10 s.
+pub(crate) fn oracle_candidates() -> [Candidate; 3] {
+    [
         Candidate::min_jerk(FIXED_S),
         Candidate::min_jerk(SCALED_S),
         Candidate::TimeOptimal(PostOptions {
@@ -361,9 +363,15 @@ fn certify(robot: &Robot, v: &Validator, pair: &Pair, p10: &Problem) -> bool {
             target_duration: Some(FIXED_S),
             ..PostOptions::default()
         }),
-    ];
+    ]
+}
+
+/// Whether the oracle finds a trajectory valid at 10 s for a constrained problem (in the validator's
+/// world: the robot alone, or a scene's).
+pub(crate) fn certify(v: &Validator, p10: &Problem) -> bool {
+    let candidates = oracle_candidates();
     oracle_configs().iter().any(|cfg| {
-        cartesian::plan(robot, &p10.embodiment, &pair.start, &pair.goal, cfg).is_ok_and(|plan| {
+        cartesian::plan(v.world(), &p10.embodiment, &p10.start, &p10.goal, cfg).is_ok_and(|plan| {
             select::select_best(v, p10, &plan.path, &candidates).is_some_and(|s| s.report.valid)
         })
     })
@@ -415,10 +423,19 @@ fn through_facade(p: EvalPlanner) -> bool {
 
 /// The request options of facade planner `p` on `pair`.
 fn facade_options(config: &EvalConfig, p: EvalPlanner, pair: &Pair) -> PlanOptions {
-    let samples = config.samples_of(p);
+    facade_options_for(config.samples_of(p), p, pair.seed, pair.task)
+}
+
+/// [`facade_options`] of a planner drawing `samples` for a pair of seed `seed` and task `task`.
+pub(crate) fn facade_options_for(
+    samples: usize,
+    p: EvalPlanner,
+    seed: u64,
+    task: Task,
+) -> PlanOptions {
     let base = PlanOptions {
         samples,
-        seed: pair.seed,
+        seed,
         refine: matches!(
             p,
             EvalPlanner::DeftRefine
@@ -438,7 +455,7 @@ fn facade_options(config: &EvalConfig, p: EvalPlanner, pair: &Pair) -> PlanOptio
             ..base
         },
         EvalPlanner::ClassicalService => PlanOptions {
-            planner: match pair.task {
+            planner: match task {
                 Task::Unconstrained => PlannerChoice::RrtConnect,
                 Task::Constrained => PlannerChoice::Cartesian,
             },
@@ -531,21 +548,14 @@ fn run_deft(
                             planner: p,
                             source,
                         })?;
-                let t = out.timings;
-                // The request's share of the batched denoiser time, plus its post-processing and
-                // validation of every sample (module documentation of `deft eval`).
                 let drawn = out.samples_tried;
-                let share = if t.mean_batch > 0.0 {
-                    t.inference.as_secs_f64() * drawn as f64 / t.mean_batch.max(drawn as f64)
-                } else {
-                    t.inference.as_secs_f64()
-                };
+                let time_s = request_time(&out);
                 progress.inc(1);
                 Ok::<_, EvalError>(DeftAnswer {
                     pair: i,
                     planner: p,
                     trajectory: out.trajectory,
-                    time_s: share + t.postprocess.as_secs_f64() + t.fallback.as_secs_f64(),
+                    time_s,
                     samples: if p == EvalPlanner::DeftCascade {
                         drawn
                     } else {
@@ -565,6 +575,39 @@ fn run_deft(
         Ok(out)
     })?;
     Ok(results)
+}
+
+/// The runtime of the facade requests: one worker, the blocking pool as wide as rayon's.
+pub(crate) fn eval_runtime() -> Result<tokio::runtime::Runtime, EvalError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .max_blocking_threads(rayon::current_num_threads().max(1))
+        .enable_all()
+        .build()
+        .map_err(|e| EvalError::Runtime(e.to_string()))
+}
+
+/// The post-processing of every facade planner of the evaluation: the time-optimal retiming's slack
+/// capped at 5 s (module documentation).
+pub(crate) fn eval_post_options() -> PostOptions {
+    PostOptions {
+        target_duration: Some(FIXED_S),
+        ..PostOptions::default()
+    }
+}
+
+/// The planning time a trial writes for a facade answer: the request's share of the batched denoiser
+/// time, plus its post-processing and validation of every sample and its fallback (module
+/// documentation of `deft eval`).
+pub(crate) fn request_time(out: &crate::planning::PlanOutcome) -> f64 {
+    let t = out.timings;
+    let drawn = out.samples_tried;
+    let share = if t.mean_batch > 0.0 {
+        t.inference.as_secs_f64() * drawn as f64 / t.mean_batch.max(drawn as f64)
+    } else {
+        t.inference.as_secs_f64()
+    };
+    share + t.postprocess.as_secs_f64() + t.fallback.as_secs_f64()
 }
 
 /// Run the evaluation of this shard's conditions; the sink gets each chunk's trials in order.
@@ -597,21 +640,13 @@ pub fn run(
             return Err(EvalError::NoModel(p));
         }
     }
-    let post = PostOptions {
-        target_duration: Some(FIXED_S),
-        ..PostOptions::default()
-    };
+    let post = eval_post_options();
     let models = Models {
         deft: models.deft.clone().map(|p| p.with_post_options(post)),
         nocond: models.nocond.clone().map(|p| p.with_post_options(post)),
     };
     let classical = Planner::new(robot.clone(), None).with_post_options(post);
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .max_blocking_threads(rayon::current_num_threads().max(1))
-        .enable_all()
-        .build()
-        .map_err(|e| EvalError::Runtime(e.to_string()))?;
+    let rt = eval_runtime()?;
     let range = config.condition_range();
     let n_planners = config.planners.len() as u64;
     let mut total = (range.len() * config.pairs) as u64 * n_planners;
@@ -667,8 +702,7 @@ pub fn run(
                 .map(|(i, (pair, e))| {
                     let v = Validator::new(robot);
                     let (p5, p10) = problems(pair, e)?;
-                    let certified =
-                        (pair.task == Task::Constrained).then(|| certify(robot, &v, pair, &p10));
+                    let certified = (pair.task == Task::Constrained).then(|| certify(&v, &p10));
                     let mut out = Vec::new();
                     for &p in &classical_planners {
                         let (t, time) =

@@ -27,7 +27,7 @@ pub const BASE_CLEARANCE: f64 = 0.25;
 pub const BASE_COLUMN_HEIGHT: f64 = 0.45;
 
 /// A scene family.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Family {
     Table,

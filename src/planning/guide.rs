@@ -1,15 +1,18 @@
 //! [`WorldGuide`]: cost guidance of DEFT's samples by the collision world (the arm's own links, the
-//! floor, and whatever else the world holds), the planning layer's [`Guide`].
+//! floor, and the request's [`Obstacles`]: a scene's objects, attached parts), the planning layer's
+//! [`Guide`].
 //!
 //! The cost of a waypoint `q` is `Σ max(0, margin − d(q))²` over the world's worst distances at `q`
-//! ([`Clearance`]: the closest checked link pair, the lowest floor-checked sphere, ...). Each step moves
+//! (the closest checked link pair, the lowest floor-checked sphere, the closest scene pair: the
+//! covering spheres against the objects by exact signed distance), each queried only below `margin`
+//! (the probes' bounding-sphere pruning skips everything farther). Each step moves
 //! every interior waypoint by `−scale · ∇cost` (central differences over the seven joints; a waypoint
 //! already `margin` clear of everything costs one clearance query and does not move), each joint by at
 //! most `max_step`. Smooth where the worst contact does not change, which is enough for a push away
 //! from a contact; the validator still decides.
 
 use crate::diffusion::Guide;
-use crate::robot::{Clearance, CollisionWorld, DOF, Joints, Robot};
+use crate::robot::{CollisionWorld, DOF, Joints, Obstacles, Robot};
 use std::sync::Arc;
 
 /// Central-difference step of the gradient, rad.
@@ -19,6 +22,8 @@ const GRADIENT_STEP: f64 = 1e-4;
 #[derive(Debug, Clone)]
 pub struct WorldGuide {
     robot: Arc<Robot>,
+    /// What the world holds beyond the robot and the floor (empty: the robot alone).
+    obstacles: Obstacles,
     /// Distance (m) under which a contact costs.
     pub margin: f64,
     /// Gradient step scale (rad per unit of the cost's gradient, m²/rad).
@@ -40,26 +45,49 @@ impl WorldGuide {
     pub fn new(robot: Arc<Robot>) -> Self {
         WorldGuide {
             robot,
+            obstacles: Obstacles::default(),
             margin: Self::DEFAULT_MARGIN,
             scale: Self::DEFAULT_SCALE,
             max_step: Self::DEFAULT_MAX_STEP,
         }
     }
 
+    /// The guide among `obstacles` (a scene and attached objects, shared).
+    pub fn with_obstacles(mut self, obstacles: Obstacles) -> Self {
+        self.obstacles = obstacles;
+        self
+    }
+
+    /// The guide with gradient scale `scale`.
+    pub fn with_scale(mut self, scale: f64) -> Self {
+        self.scale = scale;
+        self
+    }
+
+    fn world(&self) -> CollisionWorld<'_> {
+        CollisionWorld::with_obstacles(&self.robot, &self.obstacles)
+    }
+
     /// The guide's cost at `q` (0 when everything is at least `margin` away).
     pub fn cost(&self, q: &Joints) -> f64 {
-        self.cost_in(&CollisionWorld::new(&self.robot), q)
+        self.cost_in(&self.world(), q)
     }
 
     fn cost_in(&self, world: &CollisionWorld<'_>, q: &Joints) -> f64 {
-        distances(&world.clearance(q))
-            .map(|d| (self.margin - d).max(0.0).powi(2))
-            .sum()
+        let m = self.margin;
+        let mut p = world.probe();
+        p.set(q);
+        let worst = [
+            p.closest_self_below(m, false).map(|c| c.distance),
+            p.lowest_floor_below(m).map(|c| c.clearance),
+            p.closest_scene_below(m, false).map(|c| c.distance),
+        ];
+        worst.into_iter().flatten().map(|d| (m - d).powi(2)).sum()
     }
 
     /// The move of one waypoint: `−scale · ∇cost`, clipped per joint (zero where the cost is zero).
     pub fn step_of(&self, q: &Joints) -> Joints {
-        let world = CollisionWorld::new(&self.robot);
+        let world = self.world();
         let mut step = [0.0; DOF];
         if self.cost_in(&world, q) == 0.0 {
             return step;
@@ -73,14 +101,6 @@ impl WorldGuide {
         }
         step
     }
-}
-
-/// The worst distances of a clearance that guidance pushes up.
-fn distances(c: &Clearance) -> impl Iterator<Item = f64> + '_ {
-    c.self_contact
-        .map(|s| s.distance)
-        .into_iter()
-        .chain(std::iter::once(c.floor.clearance).filter(|d| d.is_finite()))
 }
 
 impl Guide for WorldGuide {

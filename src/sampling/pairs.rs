@@ -5,7 +5,7 @@ use super::seeds::uniform;
 use crate::classical::ik::{self, IkConfig};
 use crate::classical::{Direction, directions, segment_interior_free};
 use crate::embodiment::Embodiment;
-use crate::robot::{CollisionWorld, DOF, Joints, Robot};
+use crate::robot::{CollisionWorld, DOF, Joints};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -84,15 +84,16 @@ pub fn uniform_configuration<R: Rng + ?Sized>(e: &Embodiment, rng: &mut R) -> Jo
 }
 
 /// A collision-free configuration uniform inside ξ.
-pub fn draw_configuration<R: Rng + ?Sized>(
-    robot: &Robot,
+pub fn draw_configuration<'r, R: Rng + ?Sized>(
+    world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
     rng: &mut R,
     max_tries: usize,
 ) -> Result<Joints, PairError> {
+    let world = world.into();
     for _ in 0..max_tries {
         let q = uniform_configuration(e, rng);
-        if CollisionWorld::new(robot).is_free(&q) {
+        if world.is_free(&q) {
             return Ok(q);
         }
     }
@@ -126,21 +127,23 @@ pub fn direction_consistent(e: &Embodiment, start: &Joints, goal: &Joints) -> bo
     })
 }
 
-/// An unconstrained pair (EVALUATION.md §4): both uniform inside ξ, collision free, direction
-/// consistent with one-sided velocity ranges.
-pub fn draw_unconstrained_pair<R: Rng + ?Sized>(
-    robot: &Robot,
+/// An unconstrained pair (EVALUATION.md §4): both uniform inside ξ, collision free in `world` (a
+/// bare `&Robot`: the robot alone; a scene's world: its objects too), direction consistent with
+/// one-sided velocity ranges.
+pub fn draw_unconstrained_pair<'r, R: Rng + ?Sized>(
+    world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
     rng: &mut R,
     config: &PairConfig,
 ) -> Result<StartGoal, PairError> {
+    let world = world.into();
     let mut tries = 0;
     for _ in 0..config.max_configuration_tries {
         tries += 1;
         let mut s = uniform_configuration(e, rng);
         let mut g = uniform_configuration(e, rng);
         orient_pair(e, &mut s, &mut g);
-        if CollisionWorld::new(robot).is_free(&s) && CollisionWorld::new(robot).is_free(&g) {
+        if world.is_free(&s) && world.is_free(&g) {
             return Ok(StartGoal {
                 start: s,
                 goal: g,
@@ -151,19 +154,20 @@ pub fn draw_unconstrained_pair<R: Rng + ?Sized>(
     Err(PairError::NoFreeConfiguration { tries })
 }
 
-/// An unconstrained pair whose straight joint-space segment is invalid (self-collision or floor at
-/// `config.resolution`): the problems a straight line cannot solve.
-pub fn draw_hard_unconstrained_pair<R: Rng + ?Sized>(
-    robot: &Robot,
+/// An unconstrained pair whose straight joint-space segment is invalid (self-collision, floor or the
+/// world's scene at `config.resolution`): the problems a straight line cannot solve.
+pub fn draw_hard_unconstrained_pair<'r, R: Rng + ?Sized>(
+    world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
     rng: &mut R,
     config: &PairConfig,
 ) -> Result<StartGoal, PairError> {
+    let world = world.into();
     let mut tries = 0;
     for _ in 0..config.max_pair_tries {
-        let p = draw_unconstrained_pair(robot, e, rng, config)?;
+        let p = draw_unconstrained_pair(&world, e, rng, config)?;
         tries += p.tries;
-        if !segment_interior_free(robot, &p.start, &p.goal, config.resolution) {
+        if !segment_interior_free(&world, &p.start, &p.goal, config.resolution) {
             return Ok(StartGoal { tries, ..p });
         }
     }
@@ -176,12 +180,14 @@ pub fn draw_hard_unconstrained_pair<R: Rng + ?Sized>(
 /// the tries draw positions on a plane; with locked joints (level poses are then a thin set that random
 /// positions rarely hit), and for the second half of the tries otherwise, a configuration inside ξ is
 /// projected onto a level pose at its height and the goal is placed on that plane from there.
-pub fn draw_constrained_pair<R: Rng + ?Sized>(
-    robot: &Robot,
+pub fn draw_constrained_pair<'r, R: Rng + ?Sized>(
+    world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
     rng: &mut R,
     config: &PairConfig,
 ) -> Result<ConstrainedPair, PairError> {
+    let world = world.into();
+    let robot = world.robot();
     let any_locked = (0..DOF).any(|j| e.is_locked(j));
     for t in 0..config.max_pair_tries {
         let from_configuration = any_locked || t >= config.max_pair_tries / 2;
@@ -213,7 +219,7 @@ pub fn draw_constrained_pair<R: Rng + ?Sized>(
         let Some((q_s, p_s, yaw)) = start else {
             continue;
         };
-        if !CollisionWorld::new(robot).is_free(&q_s) {
+        if !world.is_free(&q_s) {
             continue;
         }
         let theta = uniform(rng, -PI, PI);
@@ -226,7 +232,7 @@ pub fn draw_constrained_pair<R: Rng + ?Sized>(
         let Ok(g) = ik::solve_level(robot, e, p_g, yaw, &q_s, &config.ik) else {
             continue;
         };
-        if !CollisionWorld::new(robot).is_free(&g.q) || !direction_consistent(e, &q_s, &g.q) {
+        if !world.is_free(&g.q) || !direction_consistent(e, &q_s, &g.q) {
             continue;
         }
         return Ok(ConstrainedPair {
@@ -247,6 +253,7 @@ pub fn draw_constrained_pair<R: Rng + ?Sized>(
 mod tests {
     use super::*;
     use crate::embodiment::JointFailure;
+    use crate::robot::Robot;
     use crate::sampling::{FailureDistribution, derive_seed, rng, sample_failure};
 
     #[test]
