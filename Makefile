@@ -15,7 +15,7 @@ STAMP  := $(VENV)/.installed
 # No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
 PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
-.PHONY: test test-rust test-python serve venv bench fmt report lock
+.PHONY: test test-rust test-python serve venv bench fmt report scene-report lock
 
 # The pinned closure of requirements.txt (requirements.lock), without resolving again: --no-deps lets
 # it leave out triton, which torch pulls in on Linux but only torch.compile on a GPU uses.
@@ -55,6 +55,10 @@ test-python: venv
 # The evaluation report from `deft eval` results: make report RESULTS=runs/quick.jsonl OUT=out/report
 report: venv
 	cd eval && ../$(PY) -m deft_report --results ../$(RESULTS) --out ../$(OUT) --paper-table
+
+# The scene benchmark's report from `deft eval --scenes` results: make scene-report RESULTS=runs/scenes-s1.jsonl OUT=out/scenes
+scene-report: venv
+	cd eval && ../$(PY) -m deft_report.scenes --results ../$(RESULTS) --out ../$(OUT)
 
 serve: venv
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo run --release --locked -- serve

@@ -252,3 +252,66 @@ fn samples_respect_the_one_sided_ranges_they_were_planned_under() {
     }
     assert!(one_sided >= 10, "{one_sided}");
 }
+
+/// `SampleConfig::scenes`: every sample records its scene (family, seed), and every stored
+/// trajectory read back from the shard is free of that scene (THE validator in the scene's world,
+/// `scene_collision` included) with its own ξ; the same seed regenerates the same scene.
+#[test]
+fn scene_samples_record_their_scene_and_are_free_of_it() {
+    use deft::data::SceneRef;
+    use deft::eval::scene_families::{Family, FamilySet};
+    use deft::planning::Planner;
+    use deft::robot::Obstacles;
+    use std::sync::Arc;
+    let robot = Robot::panda().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let families = [Family::Table, Family::Shelf, Family::Wall];
+    let cfg = GenConfig {
+        sample: SampleConfig {
+            scenes: FamilySet::of(&families),
+            ..SampleConfig::default()
+        },
+        ..config(6, 5)
+    };
+    let m = run(&robot, &cfg, dir.path(), 2);
+    let shard = read_shard(&dir.path().join(&m.shards[0].file)).unwrap();
+    assert_eq!(shard.samples.len(), 6);
+    let planner = Planner::new(Arc::new(robot.clone()), None);
+    let mut seen = std::collections::BTreeSet::new();
+    for s in &shard.samples {
+        let (f, scene_seed) = s.scene.expect("a scene sample records its scene");
+        let scene = SceneRef::of_sample(cfg.sample.scenes, s.seed).unwrap();
+        assert_eq!((scene.family.index() as u8, scene.seed), (f, scene_seed));
+        assert!(families.contains(&scene.family));
+        seen.insert(f);
+        let obstacles = Obstacles::new(Some(Arc::new(scene.scene().unwrap())), Vec::new());
+        let task = Task::from_index(s.task as usize).unwrap();
+        let e = Embodiment::from_xi(&s.embodiment, &robot.limits).unwrap();
+        let n = s.positions.len();
+        let problem = Problem::new(s.positions[0], s.positions[n - 1], e, task, 5.0).unwrap();
+        let traj = Trajectory::new(
+            (0..n).map(|k| k as f64 * shard.dt).collect(),
+            s.positions.clone(),
+            Some(s.velocities.clone()),
+            None,
+        )
+        .unwrap();
+        let report = planner
+            .validator_in(None, &obstacles)
+            .unwrap()
+            .validate(&problem, &traj);
+        assert!(report.valid, "sample {}: {}", s.seed, report.summary());
+        assert!(
+            report
+                .checks
+                .iter()
+                .any(|c| c.name.name() == "scene_collision")
+        );
+    }
+    assert!(seen.len() >= 2, "the families are drawn: {seen:?}");
+    // Without scenes the shards carry no scene tensors.
+    let plain = tempfile::tempdir().unwrap();
+    let m = run(&robot, &config(2, 5), plain.path(), 2);
+    let shard = read_shard(&plain.path().join(&m.shards[0].file)).unwrap();
+    assert!(shard.samples.iter().all(|s| s.scene.is_none()));
+}

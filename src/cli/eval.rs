@@ -119,6 +119,9 @@ pub struct Args {
     /// With --scenes: the gradient scale of deft_guided's WorldGuide.
     #[arg(long, default_value_t = deft::planning::guide::WorldGuide::DEFAULT_SCALE, requires = "scenes")]
     pub guide_scale: f64,
+    /// With --scenes: deft_guided's largest move of one joint of one waypoint per denoising step, rad.
+    #[arg(long, default_value_t = deft::planning::guide::WorldGuide::DEFAULT_MAX_STEP, requires = "scenes")]
+    pub guide_max_step: f64,
 }
 
 /// Where the training ξ of ID/OOD come from.

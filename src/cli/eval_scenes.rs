@@ -36,6 +36,13 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
             args.guide_scale
         );
     }
+    if !(args.guide_max_step.is_finite() && args.guide_max_step > 0.0 && args.guide_max_step <= 1.0)
+    {
+        bail!(
+            "guide-max-step: {} is not in (0, 1] rad",
+            args.guide_max_step
+        );
+    }
     let best_of = args.best_of.unwrap_or(8);
     if best_of == 0 || best_of > deft::diffusion::engine::MAX_SAMPLES_PER_REQUEST {
         bail!(
@@ -65,6 +72,7 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
         planners: planners.clone(),
         best_of,
         guide_scale: args.guide_scale,
+        guide_max_step: args.guide_max_step,
         max_in_flight: args.in_flight.max(1),
         zero_times: args.zero_times,
         ..SceneEvalConfig::default()
@@ -133,6 +141,7 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
         "model": deft.as_ref().map(|_| args.model.display().to_string()),
         "best_of": best_of,
         "guide_scale": args.guide_scale,
+        "guide_max_step": args.guide_max_step,
         "steps": args.steps,
         "regimes": { "fixed": FIXED_S, "scaled": SCALED_S },
         "pair_kinds": "table: free, level, hard, level (pair index mod 4); other families: free, hard alternating; \

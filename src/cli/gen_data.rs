@@ -3,6 +3,7 @@
 
 use anyhow::Context;
 use deft::data::{self, GenConfig, Progress, SampleConfig, TaskSelection};
+use deft::eval::scene_families::FamilySet;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -45,6 +46,10 @@ pub struct Args {
     /// Robot URDF (default: the embedded models/panda.urdf); its extras are read from <name>.robot.json.
     #[arg(long)]
     pub urdf: Option<PathBuf>,
+    /// Plan every sample in a scene of its own drawn from these families (comma separated, or
+    /// `all`: table, shelf, bins, cage, wall); the shards record each sample's scene family and seed.
+    #[arg(long)]
+    pub scenes: Option<String>,
 }
 
 fn parse_task(s: &str) -> Result<TaskSelection, String> {
@@ -64,6 +69,12 @@ struct RunInfo {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let robot = super::load_robot(args.urdf.as_deref())?;
+    let scenes = match &args.scenes {
+        None => FamilySet::default(),
+        Some(s) => FamilySet::of(
+            &deft::eval::scenes::parse_families(s).map_err(|e| anyhow::anyhow!("scenes: {e}"))?,
+        ),
+    };
     let config = GenConfig {
         count: args.count,
         task: args.task,
@@ -73,6 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             hard_share: args.hard_share,
             horizon: args.horizon,
             duration: args.duration,
+            scenes,
             ..SampleConfig::default()
         },
         ..GenConfig::default()

@@ -5,19 +5,74 @@
 //!
 //! Everything is a function of `(config, task, seed)`: [`generate_sample`] regenerates any stored sample
 //! alone.
+//!
+//! ## Scenes (optional)
+//!
+//! With `SampleConfig::scenes` set (`deft gen-data --scenes table,shelf`), each sample draws its own
+//! scene: the scene seed is `derive_seed(seed, STREAM_DATA_SCENE, 0)`, the family the set's member at
+//! `scene_seed mod n`, the scene `eval::scene_families::draw_scene(family, scene_seed)`. The pair is
+//! drawn free in it, the baseline plans in it, the validator checks against it, and the sample records
+//! the family and scene seed ([`SceneRef`]; the shards' `scene_family` / `scene_seed` tensors). Without
+//! scenes nothing of this runs and the rng streams are those of a scene-free run.
 
 use crate::classical::{self, CartesianConfig, ClassicalError, RrtConfig};
 use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 use crate::embodiment::Embodiment;
+use crate::eval::scene_families::{Family, FamilySet, draw_scene};
 use crate::planning::{BaselineConfig, BaselineError};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, DOF, Joints, Robot};
-use crate::sampling::{self, FailureCondition, FailureDistribution, PairConfig, PairError};
+use crate::sampling::{
+    self, FailureCondition, FailureDistribution, PairConfig, PairError, derive_seed,
+};
 use crate::trajectory::Trajectory;
 use crate::trajectory::timing::TimingError;
 use crate::validate::Validator;
 use rand::RngExt;
 use serde::Serialize;
+use std::sync::Arc;
+
+/// `derive_seed` stream of a sample's scene.
+pub const STREAM_DATA_SCENE: u64 = 0xDA7A_5CE0;
+
+/// The scene a sample was drawn and planned in: its family and the seed it was drawn from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct SceneRef {
+    pub family: Family,
+    pub seed: u64,
+}
+
+impl SceneRef {
+    /// The scene of sample `seed` when `families` is not empty.
+    pub fn of_sample(families: FamilySet, seed: u64) -> Option<SceneRef> {
+        let f = families.families();
+        if f.is_empty() {
+            return None;
+        }
+        let scene_seed = derive_seed(seed, STREAM_DATA_SCENE, 0);
+        Some(SceneRef {
+            family: f[(scene_seed % f.len() as u64) as usize],
+            seed: scene_seed,
+        })
+    }
+
+    /// The collision scene (drawn again from the family and seed).
+    pub fn scene(&self) -> Result<crate::scene::Scene, Rejection> {
+        crate::eval::scene_pairs::to_scene(&draw_scene(self.family, self.seed))
+            .map_err(|e| Rejection::Invalid(format!("scene: {e}")))
+    }
+
+    /// `robot` in the scene of `scene` (the robot alone for `None`).
+    pub fn world<'r>(
+        robot: &'r Robot,
+        scene: Option<&SceneRef>,
+    ) -> Result<CollisionWorld<'r>, Rejection> {
+        Ok(match scene {
+            None => CollisionWorld::new(robot),
+            Some(s) => CollisionWorld::with_scene(robot, Some(Arc::new(s.scene()?)), Vec::new()),
+        })
+    }
+}
 
 /// The paper's validity filter (§III-C, "Task Validity Filtering"), applied before the validator.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -69,6 +124,9 @@ pub struct SampleConfig {
     pub filter: FilterConfig,
     pub rrt: RrtConfig,
     pub cartesian: CartesianConfig,
+    /// Scene families a sample draws its scene from (empty: no scene; see the module documentation).
+    #[serde(skip_serializing_if = "FamilySet::is_empty")]
+    pub scenes: FamilySet,
 }
 
 impl Default for SampleConfig {
@@ -90,6 +148,7 @@ impl Default for SampleConfig {
                 ..RrtConfig::default()
             },
             cartesian: CartesianConfig::default(),
+            scenes: FamilySet::default(),
         }
     }
 }
@@ -114,6 +173,8 @@ pub struct Sample {
     pub straight_invalid: bool,
     pub start: Joints,
     pub goal: Joints,
+    /// The scene it was drawn and planned in (`None`: the robot alone).
+    pub scene: Option<SceneRef>,
 }
 
 /// Why a slot produced no sample.
@@ -186,7 +247,8 @@ pub fn generate_sample(
 ) -> Result<Sample, Rejection> {
     let sample = draft_sample(robot, config, task, seed)?.quantized()?;
     let problem = sample.problem(config.duration)?;
-    validate(robot, &problem, &sample.trajectory)?;
+    let world = SceneRef::world(robot, sample.scene.as_ref())?;
+    validate(world, &problem, &sample.trajectory)?;
     Ok(sample)
 }
 
@@ -233,6 +295,8 @@ pub fn draft_sample(
     task: Task,
     seed: u64,
 ) -> Result<Sample, Rejection> {
+    let scene = SceneRef::of_sample(config.scenes, seed);
+    let world = SceneRef::world(robot, scene.as_ref())?;
     let mut rng = sampling::rng(seed);
     let condition = sampling::sample_failure(&robot.limits, &config.failure, &mut rng);
     let planned = if rng.random_bool(config.plan_under_drawn) {
@@ -245,14 +309,14 @@ pub fn draft_sample(
     let (start, goal) = match task {
         Task::Unconstrained => {
             let pair = if hard {
-                sampling::draw_hard_unconstrained_pair(robot, &planned, &mut rng, &config.pairs)?
+                sampling::draw_hard_unconstrained_pair(&world, &planned, &mut rng, &config.pairs)?
             } else {
-                sampling::draw_unconstrained_pair(robot, &planned, &mut rng, &config.pairs)?
+                sampling::draw_unconstrained_pair(&world, &planned, &mut rng, &config.pairs)?
             };
             (pair.start, pair.goal)
         }
         Task::Constrained => {
-            let pair = sampling::draw_constrained_pair(robot, &planned, &mut rng, &config.pairs)?;
+            let pair = sampling::draw_constrained_pair(&world, &planned, &mut rng, &config.pairs)?;
             (pair.start, pair.goal)
         }
     };
@@ -268,7 +332,7 @@ pub fn draft_sample(
         waypoints: config.horizon,
         max_blend: config.max_blend,
     };
-    let trajectory = match crate::planning::plan_baseline(robot, &problem, &baseline) {
+    let trajectory = match crate::planning::plan_baseline(&world, &problem, &baseline) {
         Ok(b) => b.trajectory,
         Err(BaselineError::Plan(e)) => return Err(e.into()),
         Err(BaselineError::Timing(e)) => return Err(e.into()),
@@ -282,7 +346,6 @@ pub fn draft_sample(
         &config.tightening,
         &mut rng,
     );
-    let world = CollisionWorld::new(robot);
     let straight_invalid = !(world.is_free(&start)
         && world.is_free(&goal)
         && world.segment_interior_is_free(&start, &goal, classical::DEFAULT_RESOLUTION));
@@ -297,12 +360,19 @@ pub fn draft_sample(
         straight_invalid,
         start,
         goal,
+        scene,
     })
 }
 
 /// The validator against the sample's own ξ; the first failing check names the rejection.
-fn validate(robot: &Robot, problem: &Problem, trajectory: &Trajectory) -> Result<(), Rejection> {
-    match Validator::new(robot).first_failure(problem, trajectory) {
+fn validate(
+    world: CollisionWorld<'_>,
+    problem: &Problem,
+    trajectory: &Trajectory,
+) -> Result<(), Rejection> {
+    let v = Validator::with_world(world, crate::validate::Tolerances::default())
+        .map_err(|e| Rejection::Invalid(format!("tolerances: {e}")))?;
+    match v.first_failure(problem, trajectory) {
         None => Ok(()),
         Some(check) => Err(Rejection::Invalid(check.name.name().to_string())),
     }

@@ -20,7 +20,9 @@ pub mod generate;
 pub mod shard;
 pub mod tighten;
 
-pub use generate::{FilterConfig, Rejection, Sample, SampleConfig, draft_sample, generate_sample};
+pub use generate::{
+    FilterConfig, Rejection, Sample, SampleConfig, SceneRef, draft_sample, generate_sample,
+};
 pub use shard::{Shard, ShardError, ShardSample, read_shard, read_shard_embodiments, write_shard};
 pub use tighten::{TighteningConfig, tighten_to_trajectory};
 
@@ -391,6 +393,7 @@ pub fn generate(
             embodiment: sample.embodiment.to_xi(),
             task: sample.task.index() as u8,
             seed: sample.seed,
+            scene: sample.scene.map(|s| (s.family.index() as u8, s.seed)),
         });
         written_per_task[s] += 1;
         written += 1;

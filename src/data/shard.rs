@@ -44,6 +44,9 @@ pub struct ShardSample {
     /// 0 = unconstrained, 1 = constrained.
     pub task: u8,
     pub seed: u64,
+    /// The scene it was planned in: (family index in `Family::ALL`, scene seed); the optional
+    /// tensors `scene_family` / `scene_seed`, written when every sample of the shard has one.
+    pub scene: Option<(u8, u64)>,
 }
 
 /// A shard read back into memory.
@@ -88,6 +91,14 @@ pub fn write_shard(
     let mut positions = Vec::with_capacity(m * horizon * DOF * 4);
     let mut velocities = Vec::with_capacity(m * horizon * DOF * 4);
     let mut task = Vec::with_capacity(m);
+    let scenes: Option<Vec<(u8, u64)>> = samples.iter().map(|s| s.scene).collect();
+    let scenes = scenes.filter(|_| m > 0);
+    let mut scene_family = Vec::new();
+    let mut scene_seed = Vec::new();
+    for &(f, seed) in scenes.iter().flatten() {
+        scene_family.push(f);
+        scene_seed.extend_from_slice(&seed.to_le_bytes());
+    }
     for s in samples {
         seed.extend_from_slice(&s.seed.to_le_bytes());
         for v in s.embodiment {
@@ -106,13 +117,31 @@ pub fn write_shard(
         task.push(s.task);
     }
     // Data order as safetensors sorts it: by alignment (largest first), then by name.
-    let tensors: [(&str, &str, Vec<usize>, &[u8]); 5] = [
-        ("seed", "U64", vec![m], &seed),
-        ("embodiment", "F32", vec![m, XI_LEN], &embodiment),
-        ("positions", "F32", vec![m, horizon, DOF], &positions),
-        ("velocities", "F32", vec![m, horizon, DOF], &velocities),
-        ("task", "U8", vec![m], &task),
-    ];
+    let with_scenes = scenes.is_some();
+    let tensors: Vec<(&str, &str, Vec<usize>, &[u8])> = [
+        (with_scenes, ("scene_seed", "U64", vec![m], &scene_seed[..])),
+        (true, ("seed", "U64", vec![m], &seed[..])),
+        (
+            true,
+            ("embodiment", "F32", vec![m, XI_LEN], &embodiment[..]),
+        ),
+        (
+            true,
+            ("positions", "F32", vec![m, horizon, DOF], &positions[..]),
+        ),
+        (
+            true,
+            ("velocities", "F32", vec![m, horizon, DOF], &velocities[..]),
+        ),
+        (
+            with_scenes,
+            ("scene_family", "U8", vec![m], &scene_family[..]),
+        ),
+        (true, ("task", "U8", vec![m], &task[..])),
+    ]
+    .into_iter()
+    .filter_map(|(keep, t)| keep.then_some(t))
+    .collect();
     let mut header: BTreeMap<String, Value> = BTreeMap::new();
     let metadata: BTreeMap<&str, String> = BTreeMap::from([
         ("dt", format!("{dt}")),
@@ -201,6 +230,19 @@ pub fn read_shard(path: &Path) -> Result<Shard, ShardError> {
     let (pos_shape, pos) = tensor("positions", Dtype::F32, 4)?;
     let (vel_shape, vel) = tensor("velocities", Dtype::F32, 4)?;
     let (task_shape, tasks) = tensor("task", Dtype::U8, 1)?;
+    let has_scenes = st.names().iter().any(|n| *n == "scene_seed");
+    let scenes = if has_scenes {
+        let (fs, families) = tensor("scene_family", Dtype::U8, 1)?;
+        let (ss, seeds) = tensor("scene_seed", Dtype::U64, 8)?;
+        if fs != [m] || ss != [m] {
+            return Err(fmt(format!(
+                "shapes scene_family {fs:?} scene_seed {ss:?} do not match M = {m}"
+            )));
+        }
+        Some((families, seeds))
+    } else {
+        None
+    };
     if emb_shape != [m, XI_LEN]
         || pos_shape != [m, horizon, DOF]
         || vel_shape != [m, horizon, DOF]
@@ -222,6 +264,12 @@ pub fn read_shard(path: &Path) -> Result<Shard, ShardError> {
             embodiment: std::array::from_fn(|x| f(&emb[i * XI_LEN + x])),
             task: tasks[i][0],
             seed: u64::from_le_bytes(std::array::from_fn(|b| seeds[i][b])),
+            scene: scenes.as_ref().map(|(f, s)| {
+                (
+                    f[i][0],
+                    u64::from_le_bytes(std::array::from_fn(|b| s[i][b])),
+                )
+            }),
         })
         .collect();
     Ok(Shard {
@@ -312,6 +360,7 @@ mod tests {
             embodiment: std::array::from_fn(|i| i as f64 * 0.125),
             task: (s % 2) as u8,
             seed: u64::MAX - s,
+            scene: None,
         };
         let samples = vec![sample(0), sample(1), sample(2)];
         let names: Vec<String> = (1..=7).map(|j| format!("panda_joint{j}")).collect();

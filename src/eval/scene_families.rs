@@ -56,9 +56,44 @@ impl Family {
         }
     }
 
+    /// Position in [`Family::ALL`].
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
     /// The family of a name (`table`, `shelf`, `bins`, `cage`, `wall`).
     pub fn parse(name: &str) -> Option<Family> {
         Family::ALL.into_iter().find(|f| f.name() == name)
+    }
+}
+
+/// A set of families (a bit per [`Family::ALL`] entry): cheap to copy, serialised as the list of
+/// names in [`Family::ALL`] order (the data generator's `--scenes`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash)]
+pub struct FamilySet(u8);
+
+impl FamilySet {
+    /// The set of `families`.
+    pub fn of(families: &[Family]) -> Self {
+        FamilySet(families.iter().fold(0, |m, f| m | (1 << f.index())))
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0 == 0
+    }
+
+    /// The members, in [`Family::ALL`] order.
+    pub fn families(&self) -> Vec<Family> {
+        Family::ALL
+            .into_iter()
+            .filter(|f| self.0 & (1 << f.index()) != 0)
+            .collect()
+    }
+}
+
+impl Serialize for FamilySet {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.families().iter().map(|f| f.name()))
     }
 }
 
@@ -403,5 +438,9 @@ mod tests {
         assert_eq!(v["padding"], 0.0);
         assert_eq!(Family::parse("bins"), Some(Family::Bins));
         assert_eq!(Family::parse("kitchen"), None);
+        let set = FamilySet::of(&[Family::Wall, Family::Table]);
+        assert_eq!(set.families(), [Family::Table, Family::Wall]);
+        assert_eq!(serde_json::to_string(&set).unwrap(), r#"["table","wall"]"#);
+        assert!(FamilySet::default().is_empty() && !set.is_empty());
     }
 }

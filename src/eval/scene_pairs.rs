@@ -93,8 +93,11 @@ pub struct DrawnScene {
 
 /// Scene `index` of `family` in a run with seed `global` (independent of the other families).
 pub fn scene_seed(global: u64, family: Family, index: usize) -> u64 {
-    let f = Family::ALL.iter().position(|x| *x == family).unwrap_or(0) as u64;
-    derive_seed(global, STREAM_SCENE, (f << 20) | index as u64)
+    derive_seed(
+        global,
+        STREAM_SCENE,
+        ((family.index() as u64) << 20) | index as u64,
+    )
 }
 
 /// The `deft.v1.Scene` JSON of a drawn scene as the collision code's [`Scene`].

@@ -135,6 +135,8 @@ pub struct SceneEvalConfig {
     pub best_of: usize,
     /// [`WorldGuide`]'s scale for `deft_guided`.
     pub guide_scale: f64,
+    /// [`WorldGuide`]'s largest move of a joint per waypoint and step, rad.
+    pub guide_max_step: f64,
     pub distribution: FailureDistribution,
     /// Facade requests in flight at once.
     pub max_in_flight: usize,
@@ -152,6 +154,7 @@ impl Default for SceneEvalConfig {
             planners: ScenePlanner::ALL.to_vec(),
             best_of: 8,
             guide_scale: WorldGuide::DEFAULT_SCALE,
+            guide_max_step: WorldGuide::DEFAULT_MAX_STEP,
             distribution: FailureDistribution::default(),
             max_in_flight: 64,
             zero_times: false,
@@ -237,9 +240,10 @@ fn options(
     };
     let mut o = facade_options_for(samples, p.facade_planner(), pair.seed, pair.kind.task());
     if p == ScenePlanner::DeftGuided {
-        let g = WorldGuide::new(robot.clone())
+        let mut g = WorldGuide::new(robot.clone())
             .with_obstacles(scene.obstacles.clone())
             .with_scale(config.guide_scale);
+        g.max_step = config.guide_max_step;
         o.guide = Some(Arc::new(g));
     }
     o

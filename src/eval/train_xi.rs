@@ -364,6 +364,7 @@ mod tests {
             embodiment: rows(1)[0],
             task: 0,
             seed: 0,
+            scene: None,
         };
         crate::data::write_shard(&p, &[s], 2, 0.1, &names).unwrap();
         let e = read(&p).unwrap_err();

@@ -167,6 +167,36 @@ mod tests {
     }
 
     #[test]
+    fn guidance_pushes_a_waypoint_out_of_a_scene_object() {
+        let r = robot();
+        let t = r.tcp(&READY).translation.vector;
+        let json = format!(
+            r#"{{"objects": [{{"id": "ball", "pose": {{"position": [{}, {}, {}], "orientation": [0, 0, 0, 1]}},
+                "sphere": {{"radius": 0.05}}}}]}}"#,
+            t.x + 0.03,
+            t.y,
+            t.z
+        );
+        let scene = Arc::new(crate::scene::Scene::from_json(&json).unwrap());
+        let obstacles = Obstacles::new(Some(scene), Vec::new());
+        let world = CollisionWorld::with_obstacles(&r, &obstacles);
+        let d0 = world.closest_scene_contact(&READY).unwrap().distance;
+        assert!(d0 < 0.0, "the ball overlaps the hand: {d0}");
+        // The robot alone sees nothing to avoid at READY; the guide in the scene does.
+        assert_eq!(WorldGuide::new(r.clone()).cost(&READY), 0.0);
+        let g = WorldGuide::new(r.clone()).with_obstacles(obstacles.clone());
+        assert!(g.cost(&READY) > 0.0);
+        let mut path = vec![READY, READY, READY];
+        for step in 0..40 {
+            g.guide(&mut path, step, 40);
+        }
+        let d1 = world.closest_scene_contact(&path[1]).unwrap().distance;
+        assert!(d1 > d0 + 0.02, "scene distance {d0} -> {d1}");
+        assert!(g.cost(&path[1]) < 0.25 * g.cost(&READY));
+        assert_eq!((path[0], path[2]), (READY, READY));
+    }
+
+    #[test]
     fn each_joint_moves_at_most_max_step() {
         let r = robot();
         let mut g = WorldGuide::new(r.clone());

@@ -29,6 +29,7 @@ pub fn training_dataset(dir: &Path, n: usize, seed: u64) {
                 embodiment: c.embodiment.to_xi(),
                 task: (i % 2) as u8,
                 seed: i as u64,
+                scene: None,
             }
         })
         .collect();
