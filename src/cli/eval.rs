@@ -120,7 +120,7 @@ pub struct Args {
     #[arg(long, default_value_t = deft::planning::guide::WorldGuide::DEFAULT_SCALE, requires = "scenes")]
     pub guide_scale: f64,
     /// With --scenes: deft_guided's largest move of one joint of one waypoint per denoising step, rad.
-    #[arg(long, default_value_t = deft::planning::guide::WorldGuide::DEFAULT_MAX_STEP, requires = "scenes")]
+    #[arg(long, default_value_t = deft::eval::scenes::GUIDE_MAX_STEP, requires = "scenes")]
     pub guide_max_step: f64,
 }
 

@@ -67,6 +67,7 @@ impl PairKind {
     pub fn of(family: Family, index: usize) -> PairKind {
         match (family, index % 4) {
             (Family::Table, 1 | 3) => PairKind::Level,
+            (Family::Table, 2) => PairKind::Hard,
             (_, 0 | 2) => PairKind::Free,
             _ => PairKind::Hard,
         }

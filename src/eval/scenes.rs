@@ -23,6 +23,12 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
 
+/// `deft_guided`'s default largest move of a joint per waypoint and denoising step, rad: the
+/// benchmark's small sweep (README, "Scene benchmark") found the scale saturated from 5 up (every step
+/// hits this limit) and success rising with the limit: 0.05 → 0.1 → 0.2 → 0.4 rad gave 82, 86, 92, 95
+/// of 100 sweep pairs.
+pub const GUIDE_MAX_STEP: f64 = 0.4;
+
 /// The planners of the scene benchmark, in report order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -154,7 +160,7 @@ impl Default for SceneEvalConfig {
             planners: ScenePlanner::ALL.to_vec(),
             best_of: 8,
             guide_scale: WorldGuide::DEFAULT_SCALE,
-            guide_max_step: WorldGuide::DEFAULT_MAX_STEP,
+            guide_max_step: GUIDE_MAX_STEP,
             distribution: FailureDistribution::default(),
             max_in_flight: 64,
             zero_times: false,
