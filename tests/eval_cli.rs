@@ -455,10 +455,7 @@ fn scenes_run_certified_pairs_and_record_the_family() {
             &["--scenes", "wall", "--planners", "baseline"][..],
             "planners",
         ),
-        (
-            &["--scenes", "wall", "--guide-scale", "-1"][..],
-            "guide-scale",
-        ),
+        (&["--scenes", "wall", "--guide-scale=-1"][..], "guide-scale"),
     ] {
         let o = deft()
             .args(["eval", "--quiet", "--out"])
