@@ -67,6 +67,22 @@ const CLASSICAL: &[&str] = &[
     "--zero-times",
 ];
 
+/// `deft eval --out OUT ARGS` exits 2 with a message naming `field`.
+fn assert_bad_input(out: &Path, args: &[&str], field: &str) {
+    let o = deft()
+        .args(["eval", "--quiet", "--out"])
+        .arg(out)
+        .args(args)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(
+        err.contains(field),
+        "{args:?}: `{err}` does not name {field}"
+    );
+}
+
 #[test]
 fn the_same_seed_gives_byte_identical_classical_results_whatever_the_threads() {
     let s = setup();
@@ -358,18 +374,7 @@ fn bad_input_exits_2_naming_the_field() {
         ),
     ];
     for (args, field) in cases {
-        let o = deft()
-            .args(["eval", "--quiet", "--out"])
-            .arg(&out)
-            .args(args)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-        assert!(
-            err.contains(field),
-            "{args:?}: `{err}` does not name {field}"
-        );
+        assert_bad_input(&out, args, field);
     }
     let o = deft()
         .args(["eval", "--shard", "3/3", "--out"])
@@ -457,17 +462,6 @@ fn scenes_run_certified_pairs_and_record_the_family() {
         ),
         (&["--scenes", "wall", "--guide-scale=-1"][..], "guide-scale"),
     ] {
-        let o = deft()
-            .args(["eval", "--quiet", "--out"])
-            .arg(dir.path().join("x.jsonl"))
-            .args(args)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-        assert!(
-            err.contains(field),
-            "{args:?}: `{err}` does not name {field}"
-        );
+        assert_bad_input(&dir.path().join("x.jsonl"), args, field);
     }
 }

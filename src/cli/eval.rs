@@ -200,7 +200,15 @@ pub(super) fn git_commit() -> String {
     }
 }
 
-pub(super) fn meta_path(out: &Path) -> PathBuf {
+/// Write `meta` (pretty JSON) beside the results `out` as `<out>.meta.json`; its path.
+pub(super) fn write_meta(out: &Path, meta: &serde_json::Value) -> anyhow::Result<PathBuf> {
+    let mp = meta_path(out);
+    std::fs::write(&mp, serde_json::to_string_pretty(meta)? + "\n")
+        .with_context(|| format!("cannot write {}", mp.display()))?;
+    Ok(mp)
+}
+
+fn meta_path(out: &Path) -> PathBuf {
     let mut s = out.as_os_str().to_owned();
     s.push(".meta.json");
     PathBuf::from(s)
@@ -488,9 +496,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "intra_threads": args.intra_threads,
         },
     });
-    let mp = meta_path(&out);
-    std::fs::write(&mp, serde_json::to_string_pretty(&meta)? + "\n")
-        .with_context(|| format!("cannot write {}", mp.display()))?;
+    let mp = write_meta(&out, &meta)?;
     println!(
         "{}",
         serde_json::to_string_pretty(&serde_json::json!({

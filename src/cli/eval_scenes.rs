@@ -3,7 +3,7 @@
 //! trial in `--out` plus `<out>.meta.json`, a progress line per scene on stderr, the summary as JSON
 //! on stdout.
 
-use super::eval::{Args, git_commit, load_planner, meta_path};
+use super::eval::{Args, git_commit, load_planner, write_meta};
 use anyhow::{Context, bail};
 use deft::eval::scene_pairs::{CERTIFY_ITERATIONS, LEVEL_HEIGHT, MAX_ATTEMPTS};
 use deft::eval::scenes::{self, SceneDone, SceneEvalConfig, ScenePlanner, SceneTrial};
@@ -157,9 +157,7 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
         "summary": summary,
         "threads": pool.current_num_threads(),
     });
-    let mp = meta_path(&out);
-    std::fs::write(&mp, serde_json::to_string_pretty(&meta)? + "\n")
-        .with_context(|| format!("cannot write {}", mp.display()))?;
+    let mp = write_meta(&out, &meta)?;
     println!(
         "{}",
         serde_json::to_string_pretty(&serde_json::json!({
