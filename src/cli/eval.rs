@@ -113,6 +113,20 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// The scene benchmark instead (issue 13): these scene families, comma separated, or `all`
+    /// (table, shelf, bins, cage, wall); --pairs is then pairs per scene [default: 5] and --planners
+    /// picks among deft, deft_guided, classical_service, deft_cascade [default: all four].
+    #[arg(long, conflicts_with_all = ["preset", "conditions", "quick"])]
+    pub scenes: Option<String>,
+    /// With --scenes: scenes drawn per family.
+    #[arg(long, default_value_t = 8, requires = "scenes")]
+    pub scene_count: usize,
+    /// With --scenes: the gradient scale of deft_guided's WorldGuide.
+    #[arg(long, default_value_t = deft::planning::guide::WorldGuide::DEFAULT_SCALE, requires = "scenes")]
+    pub guide_scale: f64,
+    /// With --scenes: deft_guided's largest move of one joint of one waypoint per denoising step, rad.
+    #[arg(long, default_value_t = deft::eval::scenes::GUIDE_MAX_STEP, requires = "scenes")]
+    pub guide_max_step: f64,
 }
 
 /// Where the training ξ of ID/OOD come from.
@@ -143,7 +157,7 @@ impl Progress for Bar {
     }
 }
 
-fn load_planner(
+pub(super) fn load_planner(
     robot: &Arc<deft::Robot>,
     path: &Path,
     args: &Args,
@@ -169,7 +183,7 @@ fn load_planner(
     Ok((Planner::new(robot.clone(), Some(engine)), card))
 }
 
-fn git_commit() -> String {
+pub(super) fn git_commit() -> String {
     if let Ok(c) = std::env::var("DEFT_GIT_COMMIT") {
         return c;
     }
@@ -189,6 +203,14 @@ fn git_commit() -> String {
         }
         _ => "unknown".into(),
     }
+}
+
+/// Write `meta` (pretty JSON) beside the results `out` as `<out>.meta.json`; its path.
+pub(super) fn write_meta(out: &Path, meta: &serde_json::Value) -> anyhow::Result<PathBuf> {
+    let mp = meta_path(out);
+    std::fs::write(&mp, serde_json::to_string_pretty(meta)? + "\n")
+        .with_context(|| format!("cannot write {}", mp.display()))?;
+    Ok(mp)
 }
 
 fn meta_path(out: &Path) -> PathBuf {
@@ -216,6 +238,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             println!("{:16} {}", p.name, p.description);
         }
         return Ok(ExitCode::SUCCESS);
+    }
+    if let Some(families) = args.scenes.clone() {
+        return super::eval_scenes::run(&args, &families);
     }
     if let (Some(n), Some(p)) = (args.instances, &args.preset) {
         return super::eval_tasks::run(p, n, args.seed, args.out.clone(), args.threads);
@@ -484,9 +509,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         },
         "surface_audit": summary.surface,
     });
-    let mp = meta_path(&out);
-    std::fs::write(&mp, serde_json::to_string_pretty(&meta)? + "\n")
-        .with_context(|| format!("cannot write {}", mp.display()))?;
+    let mp = write_meta(&out, &meta)?;
     println!(
         "{}",
         serde_json::to_string_pretty(&serde_json::json!({
