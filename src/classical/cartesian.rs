@@ -145,43 +145,24 @@ pub fn plan_at<'r>(
     let p_s = t_s.translation.vector;
     let mut p_g = t_g.translation.vector;
     p_g.z = p_s.z;
-    let n = fractions.len();
-    let mut path = Vec::with_capacity(n);
-    path.push(start);
-    let (mut max_pos, mut max_ori, mut iters) = (0.0f64, 0.0f64, 0usize);
-    for (k, &s) in fractions.iter().enumerate().take(n - 1).skip(1) {
-        let p = p_s + (p_g - p_s) * s;
-        let target = IkTarget::Pose(Transform::from_parts(Translation3::from(p), t_s.rotation));
-        let q_line = lerp(&start, &goal, s);
-        let prev = path[k - 1];
-        // One-sided joints solved inside [prev, goal]: the path is monotone on them, exactly.
-        let ek = monotone_window(e, &prev, &goal);
-        let sol =
-            ik::solve(robot, &ek, &target, &prev, Some(&q_line), &config.ik).map_err(|_| {
-                ClassicalError::IkFailed {
-                    waypoint: k,
-                    count: n,
-                    position_error: f64::NAN,
-                    orientation_error: f64::NAN,
-                    iterations: 0,
-                }
-            })?;
-        iters += sol.iterations;
-        if sol.position_error > config.position_tolerance
-            || sol.orientation_error > config.orientation_tolerance
-        {
-            return Err(ClassicalError::IkFailed {
-                waypoint: k,
-                count: n,
-                position_error: sol.position_error,
-                orientation_error: sol.orientation_error,
-                iterations: sol.iterations,
-            });
-        }
-        max_pos = max_pos.max(sol.position_error);
-        max_ori = max_ori.max(sol.orientation_error);
-        path.push(sol.q);
-    }
+    let line = Line {
+        start,
+        goal,
+        rotation: t_s.rotation,
+        p_s,
+        p_g,
+    };
+    // First pass: the redundancy pulled toward the joint-space line. Where a waypoint's IK stalls
+    // there (e.g. near reduced bounds with a locked elbow, 2 of 100 `erasing` strokes), a second pass
+    // pulls it toward the previous waypoint instead (IK continuation, as `pose_goal::follow_line`
+    // reaches a constrained pose goal); the first pass's error is kept when both fail.
+    let (mut path, max_pos, max_ori, iters) =
+        match line.waypoints(robot, e, fractions, config, NullPull::JointLine) {
+            Err(first @ ClassicalError::IkFailed { .. }) => line
+                .waypoints(robot, e, fractions, config, NullPull::Previous)
+                .map_err(|_| first)?,
+            other => other?,
+        };
     path.push(goal);
     for (k, w) in path.windows(2).enumerate() {
         for (j, (a, b)) in w[0].iter().zip(&w[1]).enumerate() {
@@ -209,6 +190,84 @@ pub fn plan_at<'r>(
         max_orientation_error: max_ori,
         ik_iterations: iters,
     })
+}
+
+/// Where the redundancy of a waypoint's IK is pulled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum NullPull {
+    /// Toward the straight joint-space line from the start to the goal at the same fraction.
+    JointLine,
+    /// Toward the previous waypoint (IK continuation).
+    Previous,
+}
+
+/// The TCP line of a plan: from the start's position to the goal's at the start's height, at the
+/// start's orientation.
+struct Line {
+    start: Joints,
+    goal: Joints,
+    rotation: nalgebra::Rotation3<f64>,
+    p_s: nalgebra::Vector3<f64>,
+    p_g: nalgebra::Vector3<f64>,
+}
+
+/// Waypoints solved along a line, and the largest errors and the iterations.
+type Waypoints = (Vec<Joints>, f64, f64, usize);
+
+impl Line {
+    /// The start and every interior waypoint (not the goal), each solved warm-started from the
+    /// previous one.
+    fn waypoints(
+        &self,
+        robot: &crate::robot::Robot,
+        e: &Embodiment,
+        fractions: &[f64],
+        config: &CartesianConfig,
+        pull: NullPull,
+    ) -> Result<Waypoints, ClassicalError> {
+        let n = fractions.len();
+        let mut path = Vec::with_capacity(n);
+        path.push(self.start);
+        let (mut max_pos, mut max_ori, mut iters) = (0.0f64, 0.0f64, 0usize);
+        for (k, &s) in fractions.iter().enumerate().take(n - 1).skip(1) {
+            let p = self.p_s + (self.p_g - self.p_s) * s;
+            let target =
+                IkTarget::Pose(Transform::from_parts(Translation3::from(p), self.rotation));
+            let prev = path[k - 1];
+            let q_null = match pull {
+                NullPull::JointLine => lerp(&self.start, &self.goal, s),
+                NullPull::Previous => prev,
+            };
+            // One-sided joints solved inside [prev, goal]: the path is monotone on them, exactly.
+            let ek = monotone_window(e, &prev, &self.goal);
+            let sol =
+                ik::solve(robot, &ek, &target, &prev, Some(&q_null), &config.ik).map_err(|_| {
+                    ClassicalError::IkFailed {
+                        waypoint: k,
+                        count: n,
+                        position_error: f64::NAN,
+                        orientation_error: f64::NAN,
+                        iterations: 0,
+                    }
+                })?;
+            iters += sol.iterations;
+            if sol.position_error > config.position_tolerance
+                || sol.orientation_error > config.orientation_tolerance
+            {
+                return Err(ClassicalError::IkFailed {
+                    waypoint: k,
+                    count: n,
+                    position_error: sol.position_error,
+                    orientation_error: sol.orientation_error,
+                    iterations: sol.iterations,
+                });
+            }
+            max_pos = max_pos.max(sol.position_error);
+            max_ori = max_ori.max(sol.orientation_error);
+            path.push(sol.q);
+        }
+        Ok((path, max_pos, max_ori, iters))
+    }
 }
 
 fn check_fractions(f: &[f64]) -> Result<(), ClassicalError> {

@@ -373,7 +373,7 @@ pub fn solve_pose_goal_all(
         let c = world.clearance(q);
         if !c.is_free() {
             if first_contact.is_none() {
-                first_contact = Some(describe_contact(robot, &c));
+                first_contact = Some(describe_contact(world, &c));
             }
             continue;
         }
@@ -459,7 +459,8 @@ pub fn follow_line(
     Some(cur)
 }
 
-fn describe_contact(robot: &Robot, c: &crate::robot::Clearance) -> String {
+fn describe_contact(world: &CollisionWorld<'_>, c: &crate::robot::Clearance) -> String {
+    let robot = world.robot();
     if c.floor.clearance < 0.0 {
         return format!(
             "{} is {:.4} m below the floor",
@@ -471,7 +472,16 @@ fn describe_contact(robot: &Robot, c: &crate::robot::Clearance) -> String {
             "{} and {} overlap by {:.4} m",
             robot.links[k.link_a].name, robot.links[k.link_b].name, -k.distance
         ),
-        _ => "a collision".into(),
+        _ => match c.scene {
+            Some(k) if k.distance < 0.0 => {
+                let (body, obstacle) = world.describe(&k);
+                format!(
+                    "in collision with the scene: {body} and {obstacle} overlap by {:.4} m",
+                    -k.distance
+                )
+            }
+            _ => "a collision".into(),
+        },
     }
 }
 

@@ -133,7 +133,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         goal,
         ..GoalProblem::from(problem)
     };
-    let resolved = resolve_blocking(&planner, &gp, &Tolerances::default(), |_| true)
+    let resolved = resolve_blocking(&planner, &obstacles, &gp, &Tolerances::default(), |_| true)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let outcome = match rt.block_on(planner.plan_in(resolved.problem, opts, obstacles)) {
         Ok(o) => o,

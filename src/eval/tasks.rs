@@ -27,7 +27,7 @@ use crate::planning::sequence::{Segment, Sequence, SequenceOutcome, plan_sequenc
 use crate::planning::{Goal, PlanOptions, Planner};
 use crate::pose::Pose;
 use crate::problem::{Problem, Task};
-use crate::robot::{CollisionWorld, DOF, Joints, READY, Robot, Transform};
+use crate::robot::{CollisionWorld, DOF, Joints, Obstacles, READY, Robot, Transform};
 use crate::validate::Validator;
 use nalgebra::{Translation3, Vector3};
 use rand::{RngExt, SeedableRng};
@@ -115,6 +115,7 @@ fn segment(goal: Goal, task: Task, hold_seconds: f64) -> Segment {
         task,
         max_duration: SEGMENT_MAX_DURATION,
         hold_seconds,
+        attached: Vec::new(),
     }
 }
 
@@ -229,6 +230,7 @@ pub fn instance(
             sequence: Sequence {
                 start,
                 embodiment: *e,
+                obstacles: Obstacles::default(),
                 segments,
             },
             target: Pose::from_transform(&t),
@@ -273,16 +275,21 @@ pub struct TaskResult {
     pub message: Option<String>,
 }
 
-/// Re-validate each planned segment on its own span of the joined trajectory.
+/// Re-validate each planned segment on its own span of the joined trajectory, among the scene and
+/// that segment's attached objects.
 pub fn revalidate(robot: &Robot, seq: &Sequence, out: &SequenceOutcome) -> Vec<bool> {
-    let v = Validator::new(robot);
     let Some(t) = &out.trajectory else {
         return vec![false; out.segments.len()];
     };
     out.segments
         .iter()
         .zip(&seq.segments)
-        .map(|(s, spec)| {
+        .enumerate()
+        .map(|(i, (s, spec))| {
+            let world = CollisionWorld::with_obstacles(robot, &seq.segment_obstacles(i));
+            let Ok(v) = Validator::with_world(world, Default::default()) else {
+                return false;
+            };
             if !s.found {
                 return false;
             }

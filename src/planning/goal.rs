@@ -11,8 +11,11 @@ use super::PlanError;
 use crate::classical::pose_goal::{self, PoseGoal, PoseGoalConfig, PoseGoalSolution};
 use crate::embodiment::Embodiment;
 use crate::problem::{Problem, ProblemError, Task};
-use crate::robot::{CollisionWorld, Joints, Robot};
+use crate::robot::{CollisionWorld, Joints};
 use crate::validate::Tolerances;
+
+/// Generator of the wider search's seeds (xor the configuration's).
+const WIDER_RNG: u64 = 0x0005_1de5_ca1e;
 
 /// What a motion should reach.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,26 +79,30 @@ pub struct ResolvedGoal {
     pub pose_solution: Option<PoseGoalSolution>,
 }
 
-/// Resolve the goal: a joint goal as it is, a pose goal by [`pose_goal::solve_pose_goal`] from the
-/// start (CPU work, some milliseconds). Errors are the caller's ([`PlanError::Invalid`], fields
-/// relative to the problem: `pose_goal.pose.position`, `pose_goal`).
+/// Resolve the goal in `world` (the request's scene and attached objects: IK solutions in collision
+/// with them are dropped, a pose whose every solution collides is refused naming the link and the
+/// object): a joint goal as it is, a pose goal by [`pose_goal::solve_pose_goal`] from the start (CPU
+/// work, some milliseconds). Errors are the caller's ([`PlanError::Invalid`], fields relative to the
+/// problem: `pose_goal.pose.position`, `pose_goal`).
 pub fn resolve(
-    robot: &Robot,
+    world: &CollisionWorld<'_>,
     p: &GoalProblem,
     tolerances: &Tolerances,
 ) -> Result<ResolvedGoal, PlanError> {
-    resolve_preferring(robot, p, tolerances, |_| true)
+    resolve_preferring(world, p, tolerances, |_| true)
 }
 
-/// [`resolve`], a pose goal's solution the fastest one that `prefer` accepts (the fastest of all when
-/// it accepts none): a sequence prefers the solution from which its next, constrained, line is
-/// reachable.
+/// [`resolve`], a pose goal's solution the fastest one that `prefer` accepts: a sequence prefers the
+/// solution from which its next, constrained, line can be planned. When `prefer` accepts none of the
+/// first search's solutions, a second, wider search ([`PoseGoalConfig::retry_seeds`] random seeds
+/// from another generator) looks for one it accepts; failing that, the fastest of the first search.
 pub fn resolve_preferring(
-    robot: &Robot,
+    world: &CollisionWorld<'_>,
     p: &GoalProblem,
     tolerances: &Tolerances,
     prefer: impl Fn(&Joints) -> bool,
 ) -> Result<ResolvedGoal, PlanError> {
+    let robot = world.robot();
     let invalid = |field: &str, reason: String| PlanError::Invalid {
         field: field.to_string(),
         reason,
@@ -155,13 +162,12 @@ pub fn resolve_preferring(
             };
         }
     }
-    let world = CollisionWorld::new(robot);
     // A constrained motion follows the line: its goal is where IK continuation along it from the
     // start arrives (1 cm steps), when that works; otherwise the multi-seed solution.
     if p.task == Task::Constrained {
         let limited = pose_goal::directional(&p.embodiment, &p.start);
         let target = g.pose.transform();
-        if let Some(q) = pose_goal::follow_line(&world, &limited, &p.start, &target, 0.01) {
+        if let Some(q) = pose_goal::follow_line(world, &limited, &p.start, &target, 0.01) {
             let (dp, da) = g.errors(&robot.tcp(&q));
             if dp <= g.position_tolerance && da <= g.orientation_tolerance {
                 let problem = Problem::new(p.start, q, p.embodiment, p.task, p.max_duration)
@@ -181,19 +187,25 @@ pub fn resolve_preferring(
             }
         }
     }
-    let all = pose_goal::solve_pose_goal_all(
-        &world,
-        &p.embodiment,
-        &p.start,
-        &g,
-        &PoseGoalConfig::default(),
-    )
-    .map_err(|e| invalid("pose_goal", e.to_string()))?;
+    let config = PoseGoalConfig::default();
+    let all = pose_goal::solve_pose_goal_all(world, &p.embodiment, &p.start, &g, &config)
+        .map_err(|e| invalid("pose_goal", e.to_string()))?;
+    let wider = || {
+        let c = PoseGoalConfig {
+            random_seeds: config.retry_seeds,
+            rng_seed: config.rng_seed ^ WIDER_RNG,
+            retry_seeds: 0,
+            classify: false,
+            ..config
+        };
+        pose_goal::solve_pose_goal_all(world, &p.embodiment, &p.start, &g, &c).ok()
+    };
     let sol = all
         .iter()
         .find(|s| prefer(&s.q))
-        .or(all.first())
         .copied()
+        .or_else(|| wider()?.into_iter().find(|s| prefer(&s.q)))
+        .or(all.first().copied())
         .ok_or_else(|| PlanError::Internal("a pose goal without solutions".into()))?;
     let problem = Problem::new(p.start, sol.q, p.embodiment, p.task, p.max_duration)
         .map_err(|e| PlanError::Internal(format!("the IK goal of a pose goal: {e}")))?;
@@ -207,7 +219,7 @@ pub fn resolve_preferring(
 mod tests {
     use super::*;
     use crate::pose::Pose;
-    use crate::robot::READY;
+    use crate::robot::{READY, Robot};
 
     #[test]
     fn constrained_pose_goals_keep_height_and_orientation() {
@@ -228,11 +240,12 @@ mod tests {
             .unwrap()
         };
         let tol = Tolerances::default();
-        let ok = resolve(&r, &at(0.1, 0.0), &tol).unwrap();
+        let w = CollisionWorld::new(&r);
+        let ok = resolve(&w, &at(0.1, 0.0), &tol).unwrap();
         let tcp = r.tcp(&ok.problem.goal);
         assert!((tcp.translation.x - s.translation.x - 0.1).abs() < 1e-3);
         assert!(ok.pose_solution.is_some());
-        let err = resolve(&r, &at(0.1, 0.05), &tol).unwrap_err();
+        let err = resolve(&w, &at(0.1, 0.05), &tol).unwrap_err();
         let PlanError::Invalid { field, reason } = err else {
             panic!("{err}")
         };
@@ -252,13 +265,13 @@ mod tests {
             5.0,
         )
         .unwrap();
-        let err = resolve(&r, &gp, &tol).unwrap_err();
+        let err = resolve(&w, &gp, &tol).unwrap_err();
         assert!(
             matches!(&err, PlanError::Invalid { field, .. } if field == "pose_goal.pose.orientation"),
             "{err}"
         );
         // A joint goal passes through.
         let p = Problem::nominal(&r, READY, READY, Task::Unconstrained, 5.0).unwrap();
-        assert_eq!(resolve(&r, &p.into(), &tol).unwrap().problem, p);
+        assert_eq!(resolve(&w, &p.into(), &tol).unwrap().problem, p);
     }
 }

@@ -7,13 +7,21 @@
 //! no valid trajectory ends the sequence: the answer keeps the segments before it and says which
 //! one failed and why. A hold appends one point at the segment's goal `hold_seconds` later (at rest).
 //! A segment whose goal is its start (e.g. "release": only a hold) plans nothing.
+//!
+//! Issue 13 + 14: the sequence has a scene ([`Sequence::obstacles`]) and each segment its own attached
+//! objects ([`Segment::attached`]: what the TCP holds during that motion): a segment's goal is
+//! resolved, its next line looked ahead and its motion planned among the scene and its attached
+//! objects; the joined trajectory is validated again among the scene (the attached objects are each
+//! segment's, checked by its own plan).
 
 use super::goal::{Goal, GoalProblem, ResolvedGoal, resolve_preferring};
 use super::{PlanError, PlanOptions, PlanOutcome, Planner};
 use crate::classical::pose_goal;
+use crate::classical::{CartesianConfig, cartesian};
 use crate::embodiment::Embodiment;
 use crate::problem::{Problem, Task};
-use crate::robot::Joints;
+use crate::robot::{CollisionWorld, Joints, Obstacles};
+use crate::scene::Attached;
 use crate::trajectory::Trajectory;
 use crate::validate::{Report, Tolerances};
 use std::time::{Duration, Instant};
@@ -25,7 +33,7 @@ pub const MAX_SEGMENTS: usize = 64;
 pub const END_SUBDIVISIONS: usize = 8;
 
 /// One motion of a sequence.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Segment {
     pub goal: Goal,
     pub task: Task,
@@ -33,14 +41,27 @@ pub struct Segment {
     pub max_duration: f64,
     /// Seconds at rest at the goal afterwards.
     pub hold_seconds: f64,
+    /// Objects held at the TCP during this motion (and its hold).
+    pub attached: Vec<Attached>,
 }
 
-/// A sequence: the start, the failure and the motions.
+/// A sequence: the start, the failure, the scene and the motions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sequence {
     pub start: Joints,
     pub embodiment: Embodiment,
+    /// The scene every segment plans in (its attached objects, if any, are replaced by each
+    /// segment's [`Segment::attached`]).
+    pub obstacles: Obstacles,
     pub segments: Vec<Segment>,
+}
+
+impl Sequence {
+    /// Segment `i`'s world: the scene and that segment's attached objects.
+    pub fn segment_obstacles(&self, i: usize) -> Obstacles {
+        self.obstacles
+            .holding(self.segments.get(i).map_or(&[], |s| s.attached.as_slice()))
+    }
 }
 
 /// What became of one segment.
@@ -227,19 +248,19 @@ pub async fn plan_sequence(
             max_duration: s.max_duration,
         };
         // Look ahead: when the next motion follows a line to a pose, prefer a goal here from which
-        // that line is reachable (IK continuation), among this pose goal's solutions.
+        // that line can be planned (IK continuation reaches its end, and the Cartesian planner
+        // follows it there), among this pose goal's solutions, in the next segment's world.
         let next_line = seq.segments.get(i + 1).and_then(|n| match n.goal {
             Goal::Pose(g) if n.task == Task::Constrained => Some(g.pose.transform()),
             _ => None,
         });
-        let world = crate::robot::CollisionWorld::new(planner.robot());
+        let obstacles = seq.segment_obstacles(i);
+        let next_obstacles = seq.segment_obstacles(i + 1);
+        let next_world = planner.world(&next_obstacles);
         let prefer = |q: &Joints| {
-            next_line.is_none_or(|t| {
-                let e = pose_goal::directional(&seq.embodiment, q);
-                pose_goal::follow_line(&world, &e, q, &t, 0.01).is_some()
-            })
+            next_line.is_none_or(|t| line_plannable(&next_world, &seq.embodiment, q, &t))
         };
-        let resolved = resolve_blocking(planner, &gp, &tolerances, prefer);
+        let resolved = resolve_blocking(planner, &obstacles, &gp, &tolerances, prefer);
         let plan = match resolved {
             Ok(r) => {
                 out.resolved = Some(r);
@@ -250,7 +271,10 @@ pub async fn plan_sequence(
                         seed: opts.seed.wrapping_add(i as u64),
                         ..opts.clone()
                     };
-                    planner.plan(r.problem, o).await.map(Some)
+                    planner
+                        .plan_in(r.problem, o, obstacles.clone())
+                        .await
+                        .map(Some)
                 }
             }
             Err(e) => Err(e),
@@ -305,7 +329,8 @@ pub async fn plan_sequence(
             let last = t.positions[t.len() - 1];
             let whole = Problem::new(seq.start, last, seq.embodiment, Task::Unconstrained, budget)
                 .map_err(|e| PlanError::Internal(format!("the whole sequence's problem: {e}")))?;
-            Some(planner.validate(&whole, t, None)?)
+            let v = planner.validator_in(None, &seq.obstacles.holding(&[]))?;
+            Some(v.validate(&whole, t))
         }
         None => None,
     };
@@ -329,15 +354,32 @@ pub async fn plan_sequence(
     })
 }
 
-/// [`resolve_preferring`] off the async workers where the runtime allows it (a multi-thread runtime), inline
-/// otherwise (a few milliseconds of IK).
+/// Whether the constrained line from `q`'s TCP to `target` can be planned from `q` in `world`: IK
+/// continuation reaches its end ([`pose_goal::follow_line`], the goal a constrained pose goal
+/// resolves to) and the Cartesian planner follows the line to it (which refuses joint jumps that
+/// continuation in 1 cm steps lets through, e.g. next to the J1/J3 alignment at J2 ≈ 0).
+pub fn line_plannable(
+    world: &CollisionWorld<'_>,
+    e: &Embodiment,
+    q: &Joints,
+    target: &crate::robot::Transform,
+) -> bool {
+    let limited = pose_goal::directional(e, q);
+    pose_goal::follow_line(world, &limited, q, target, 0.01)
+        .is_some_and(|g| cartesian::plan(world, e, q, &g, &CartesianConfig::default()).is_ok())
+}
+
+/// [`resolve_preferring`] among `obstacles`, off the async workers where the runtime allows it (a
+/// multi-thread runtime), inline otherwise (a few milliseconds of IK).
 pub fn resolve_blocking(
     planner: &Planner,
+    obstacles: &Obstacles,
     gp: &GoalProblem,
     tolerances: &Tolerances,
     prefer: impl Fn(&Joints) -> bool,
 ) -> Result<ResolvedGoal, PlanError> {
-    let run = || resolve_preferring(planner.robot(), gp, tolerances, prefer);
+    let world = planner.world(obstacles);
+    let run = || resolve_preferring(&world, gp, tolerances, prefer);
     match tokio::runtime::Handle::try_current() {
         Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
             tokio::task::block_in_place(run)
@@ -375,11 +417,13 @@ mod tests {
             task,
             max_duration: 5.0,
             hold_seconds: hold,
+            attached: Vec::new(),
         };
         let pose = Goal::Pose(PoseGoal::new(Pose::from_transform(&tcp), 0.0, 0.0, false).unwrap());
         let seq = Sequence {
             start: READY,
             embodiment: e,
+            obstacles: Obstacles::default(),
             segments: vec![
                 seg(Goal::Joints(a), Task::Unconstrained, 0.5),
                 seg(pose, Task::Constrained, 0.0),

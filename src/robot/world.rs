@@ -53,7 +53,7 @@ pub struct SceneContact {
 /// The part of a world beyond the robot, owned and cheap to clone (shared): a scene and the attached
 /// objects. What a request carries across tasks and threads; [`CollisionWorld::with_obstacles`] puts
 /// it around a robot.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Obstacles {
     scene: Option<Arc<Scene>>,
     attached: Option<Arc<[Attached]>>,
@@ -75,6 +75,20 @@ impl Obstacles {
 
     pub fn scene(&self) -> Option<&Arc<Scene>> {
         self.scene.as_ref()
+    }
+
+    /// The attached objects.
+    pub fn attached(&self) -> &[Attached] {
+        self.attached.as_deref().unwrap_or(&[])
+    }
+
+    /// The same scene (shared), holding `attached` instead (none: the scene alone): a sequence's
+    /// segment with its own attached objects.
+    pub fn holding(&self, attached: &[Attached]) -> Obstacles {
+        Obstacles {
+            scene: self.scene.clone(),
+            attached: (!attached.is_empty()).then(|| attached.into()),
+        }
     }
 }
 

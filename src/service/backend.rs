@@ -190,15 +190,25 @@ impl Backend {
 
     // --- issue 14: pose goals and sequences ---
 
-    /// Plan a problem whose goal may be a pose: the goal resolved first (a pose by IK, off the async
-    /// workers; refusals name `problem.pose_goal`), then [`Backend::plan`].
+    /// Plan a problem whose goal may be a pose: the goal resolved first among `obstacles` (a pose by
+    /// IK, off the async workers; refusals name `problem.pose_goal`, a pose in collision with the
+    /// scene the link and the object), then [`Backend::plan_in`].
     pub async fn plan_goal(
         &self,
         problem: GoalProblem,
         opts: PlanOptions,
         obstacles: Obstacles,
     ) -> Result<(PlanOutcome, ResolvedGoal), ServiceError> {
-        let resolved = resolve_blocking(&self.planner, &problem, &Tolerances::default(), |_| true)
+        // Solved with the request's robot padding, as the plan's collision checks run.
+        let padded = self.planner_with_padding(opts.robot_padding)?;
+        let resolved =
+            resolve_blocking(
+                &padded,
+                &obstacles,
+                &problem,
+                &Tolerances::default(),
+                |_| true,
+            )
             .map_err(|e| match e {
                 PlanError::Invalid { field, reason } => ServiceError::Invalid(
                     super::convert::nest("problem")(vec![Violation::new(field, reason)]),

@@ -38,8 +38,12 @@ fn segment(
         task: task_value,
         max_duration,
         hold_seconds,
+        attached,
     } = s;
     let mut v = Vec::new();
+    let attached = super::convert_scene::attached(&attached)
+        .map_err(|e| v.extend(e))
+        .ok();
     let g = goal(&q_goal, pose_goal).map_err(|e| v.extend(e)).ok();
     if let Some(Goal::Joints(q)) = g
         && let Some((j, value, min, max)) = e.first_violation(&q, RANGE_TOL)
@@ -57,18 +61,20 @@ fn segment(
         &mut v,
     );
     let hold_seconds = seconds("hold_seconds", hold_seconds, true, &mut v);
-    match (g, t) {
-        (Some(goal), Some(task)) if v.is_empty() => Ok(Segment {
+    match (g, t, attached) {
+        (Some(goal), Some(task), Some(attached)) if v.is_empty() => Ok(Segment {
             goal,
             task,
             max_duration,
             hold_seconds,
+            attached,
         }),
         _ => Err(v),
     }
 }
 
-/// A PlanSequence request: the sequence (start inside ξ, 1 to 64 segments, each goal well formed)
+/// A PlanSequence request: the sequence (start inside ξ, 1 to 64 segments, each goal and its attached
+/// objects well formed, the scene through [`super::convert_scene::obstacles`]: `scene…`, `scene_id`)
 /// and the options (as Plan's).
 pub fn sequence_request(
     r: pb::PlanSequenceRequest,
@@ -80,8 +86,13 @@ pub fn sequence_request(
         failure,
         segments,
         options,
+        scene,
+        scene_id,
     } = r;
     let mut v = Vec::new();
+    let obstacles = super::convert_scene::obstacles(scene.as_ref(), &scene_id, &[])
+        .map_err(|e| v.extend(e))
+        .ok();
     let start = joints("start", &start).map_err(|e| v.extend(e)).ok();
     let embodiment = match failure {
         None => Some(Embodiment::nominal(pctx.limits)),
@@ -115,11 +126,12 @@ pub fn sequence_request(
     let options = PlanOptions::try_from((options, octx))
         .map_err(|e| v.extend(nest("options")(e)))
         .ok();
-    match (start, embodiment, options) {
-        (Some(start), Some(embodiment), Some(o)) if v.is_empty() => Ok((
+    match (start, embodiment, options, obstacles) {
+        (Some(start), Some(embodiment), Some(o), Some(obstacles)) if v.is_empty() => Ok((
             Sequence {
                 start,
                 embodiment,
+                obstacles,
                 segments: list,
             },
             o,
