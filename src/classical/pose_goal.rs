@@ -354,14 +354,16 @@ pub fn solve_pose_goal_all(
     let robot = world.robot();
     let limited = directional(e, start);
     let (mut found, mut closest, mut seeds) = search(robot, &limited, start, goal, config);
-    if found.is_empty() && config.retry_seeds > 0 {
+    // The wider round also when every solution of the first collides (in a scene, solutions of
+    // another branch of the redundancy often clear the object).
+    if !found.iter().any(|(q, _, _)| world.is_free(q)) && config.retry_seeds > 0 {
         let wider = PoseGoalConfig {
             random_seeds: config.retry_seeds,
             rng_seed: config.rng_seed ^ 0x5eed_2_0000,
             ..*config
         };
         let (again, near, more) = search(robot, &limited, start, goal, &wider);
-        found = again;
+        found.extend(again);
         seeds += more;
         if near.0 + near.1 < closest.0 + closest.1 {
             closest = near;

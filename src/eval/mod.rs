@@ -11,11 +11,13 @@
 //!   benchmark, as `deft.v1.Scene` JSON;
 //! - [`trial`]: the results line and the loader's rules;
 //! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
-//!   (`deft eval --preset drawer --instances N`);
+//!   (`deft eval --preset drawer --instances N`), and [`pick_place`] (a part carried around a wall
+//!   in a table scene);
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
 pub mod draw;
 pub mod ood;
+pub mod pick_place;
 pub mod presets;
 pub mod runner;
 pub mod scene_families;

@@ -7,6 +7,7 @@
 //! | `drawer` | paper Table II: all seven joints' position ranges reduced | angle |
 //! | `erasing` | paper Table II: J4 locked at −2.59 rad; J1, J5, J6 reduced | angle |
 //! | `erasing_text` | the same with J4 locked at −2.4 rad, as the paper's text (§IV-B) says | angle |
+//! | `pick_place` | the `pick_place` task's: J4 locked at −2.59 rad (the paper's erasing lock), the rest nominal | angle |
 //! | `elbow_locked` | J4 (elbow) locked at −2.0 rad, mid-range | angle |
 //! | `base_locked` | J1 (base) locked at 0: the arm moves in one vertical plane (plus the wrist) | angle |
 //! | `shoulder_slow` | J2 at 10 % of its nominal speed in both directions | velocity |
@@ -76,6 +77,11 @@ pub fn all() -> Vec<Preset> {
                 range(4, -0.073, 0.957),
                 range(5, 1.865, 2.958),
             ],
+        },
+        Preset {
+            name: "pick_place",
+            description: "the pick_place task (issue 14): J4 locked at -2.59 rad, the rest nominal",
+            failures: vec![locked(3, -2.59)],
         },
         Preset {
             name: "elbow_locked",

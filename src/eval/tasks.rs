@@ -39,6 +39,7 @@ use serde::Serialize;
 pub enum TaskKind {
     Drawer,
     Erasing,
+    PickPlace,
 }
 
 impl TaskKind {
@@ -47,6 +48,7 @@ impl TaskKind {
         match name {
             "drawer" => Some(TaskKind::Drawer),
             "erasing" => Some(TaskKind::Erasing),
+            "pick_place" => Some(TaskKind::PickPlace),
             _ => None,
         }
     }
@@ -55,6 +57,7 @@ impl TaskKind {
         match self {
             TaskKind::Drawer => "drawer",
             TaskKind::Erasing => "erasing",
+            TaskKind::PickPlace => "pick_place",
         }
     }
 
@@ -63,6 +66,7 @@ impl TaskKind {
         match self {
             TaskKind::Drawer => &["reach", "pull", "retreat", "home"],
             TaskKind::Erasing => &["reach", "wipe", "wipe_back", "wipe_again", "retreat"],
+            TaskKind::PickPlace => super::pick_place::SEGMENT_NAMES,
         }
     }
 }
@@ -139,6 +143,9 @@ pub fn instance(
     seed: u64,
     index: usize,
 ) -> Result<Instance, TaskError> {
+    if kind == TaskKind::PickPlace {
+        return super::pick_place::instance(robot, e, seed, index);
+    }
     let world = CollisionWorld::new(robot);
     let start = home(e);
     if !world.is_free(&start) {
@@ -169,7 +176,8 @@ pub fn instance(
             }
         });
         let q = match kind {
-            TaskKind::Drawer => q,
+            // (pick_place is drawn by its own module, above.)
+            TaskKind::Drawer | TaskKind::PickPlace => q,
             TaskKind::Erasing => match project_to_level(robot, e, &q, &IkConfig::default()) {
                 Ok(p) => p.q,
                 Err(_) => continue,
@@ -180,7 +188,7 @@ pub fn instance(
             continue;
         }
         let (lift, far) = match kind {
-            TaskKind::Drawer => {
+            TaskKind::Drawer | TaskKind::PickPlace => {
                 let h = Vector3::new(t.translation.x, t.translation.y, 0.0);
                 if h.norm() < 0.2 {
                     continue;
@@ -212,7 +220,7 @@ pub fn instance(
         let up = shifted(&far, Vector3::new(0.0, 0.0, lift));
         let pose = |t: &Transform| Goal::Pose(pose_goal(t));
         let segments = match kind {
-            TaskKind::Drawer => vec![
+            TaskKind::Drawer | TaskKind::PickPlace => vec![
                 segment(pose(&t), Task::Unconstrained, 0.5),
                 segment(pose(&far), Task::Constrained, 0.5),
                 segment(pose(&up), Task::Unconstrained, 0.0),
@@ -267,7 +275,10 @@ pub struct TaskResult {
     pub segments: Vec<SegmentResult>,
     /// Duration of the whole trajectory (holds included), s; 0 when nothing was planned.
     pub duration: f64,
+    /// Planning the sequence, s (not drawing the instance).
     pub planning_s: f64,
+    /// Drawing the instance (its reachability checks), s.
+    pub draw_s: f64,
     pub rejected_draws: usize,
     pub target: crate::pose::PoseJson,
     /// Why not, when it failed: the failed segment's reason or the joined trajectory's failed check.
@@ -360,7 +371,8 @@ pub async fn run_instance(
         success,
         segments,
         duration: out.trajectory.as_ref().map_or(0.0, |t| t.duration()),
-        planning_s: t0.elapsed().as_secs_f64(),
+        planning_s: out.planning_time.as_secs_f64(),
+        draw_s: (t0.elapsed() - out.planning_time).as_secs_f64(),
         rejected_draws: inst.rejected,
         target: (&inst.target).into(),
         message: out.message.clone(),

@@ -566,9 +566,27 @@ impl Planner {
         obs: Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let me = self.clone();
-        tokio::task::spawn_blocking(move || me.classical_blocking(&problem, planner, &opts, &obs))
-            .await
-            .map_err(|e| PlanError::Internal(format!("classical planner task failed: {e}")))?
+        tokio::task::spawn_blocking(move || {
+            let mut out = me.classical_blocking(&problem, planner, &opts, &obs)?;
+            // Among scene objects a timed RRT path can cut a corner into one (both timings fail the
+            // validator's scene check, the path itself was free at its resolution): RRT again with
+            // other seeds (derived, so the answer stays reproducible from the seed).
+            for k in 1..SCENE_RRT_ATTEMPTS {
+                let late = opts.deadline.is_some_and(|d| Instant::now() >= d);
+                if out.found || planner != ClassicalPlanner::RrtConnect || obs.is_empty() || late {
+                    break;
+                }
+                let o = PlanOptions {
+                    seed: crate::sampling::derive_seed(opts.seed, 0x5cee, k as u64),
+                    ..opts.clone()
+                };
+                out = me.classical_blocking(&problem, planner, &o, &obs)?;
+                out.seed = opts.seed;
+            }
+            Ok(out)
+        })
+        .await
+        .map_err(|e| PlanError::Internal(format!("classical planner task failed: {e}")))?
     }
 
     /// The classical planner under ξ: its path timed both time-optimally (as DEFT samples are) and
@@ -657,6 +675,9 @@ impl Planner {
         })
     }
 }
+
+/// RRT-Connect runs of a classical plan among scene objects, until one is valid.
+const SCENE_RRT_ATTEMPTS: usize = 3;
 
 /// Start and goal checked once, before any planner and whatever the options: inside ξ (locked joints
 /// at their angle, one-sided joints moving their way) and collision free (self, floor, and the
