@@ -449,12 +449,14 @@ mod tests {
             .enable_all()
             .build()
             .unwrap();
-        for kind in [TaskKind::Drawer, TaskKind::Erasing] {
+        for kind in [TaskKind::Drawer, TaskKind::Erasing, TaskKind::PickPlace] {
             let e = crate::eval::presets::by_name(kind.name())
                 .unwrap()
                 .embodiment(&robot.limits)
                 .unwrap();
-            let results: Vec<TaskResult> = (0..2)
+            // pick_place: one instance (its draws and scene plans cost about 2 s).
+            let n = if kind == TaskKind::PickPlace { 1 } else { 2 };
+            let results: Vec<TaskResult> = (0..n)
                 .map(|i| rt.block_on(run_instance(&planner, kind, &e, 3, i)).unwrap())
                 .collect();
             for r in &results {
@@ -468,8 +470,19 @@ mod tests {
             // Deterministic draws.
             let a = instance(&robot, kind, &e, 3, 1).unwrap();
             assert_eq!(a, instance(&robot, kind, &e, 3, 1).unwrap());
-            if kind == TaskKind::Erasing {
+            if kind != TaskKind::Drawer {
                 assert_eq!(a.sequence.start[3], -2.59);
+            }
+            if kind == TaskKind::PickPlace {
+                // The part is held from the lift to the place, not before nor after.
+                let held: Vec<bool> = a
+                    .sequence
+                    .segments
+                    .iter()
+                    .map(|s| !s.attached.is_empty())
+                    .collect();
+                assert_eq!(held, [false, false, true, true, true, false]);
+                assert_eq!(a.sequence.obstacles.scene().unwrap().len(), 3);
             }
         }
     }

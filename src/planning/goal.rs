@@ -274,4 +274,36 @@ mod tests {
         let p = Problem::nominal(&r, READY, READY, Task::Unconstrained, 5.0).unwrap();
         assert_eq!(resolve(&w, &p.into(), &tol).unwrap().problem, p);
     }
+
+    #[test]
+    fn a_pose_goal_inside_a_scene_object_is_refused_naming_it() {
+        use crate::scene::{CollisionObject, Scene, Shape};
+        let r = Robot::panda().unwrap();
+        let e = Embodiment::nominal(&r.limits);
+        let mut q = READY;
+        q[0] = 0.5;
+        let tcp = r.tcp(&q);
+        let c = tcp.translation.vector;
+        let ball = CollisionObject {
+            id: "ball".into(),
+            pose: Pose::new([c.x, c.y, c.z], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+            shape: Shape::Sphere { radius: 0.05 },
+        };
+        let scene = std::sync::Arc::new(Scene::new(vec![ball], 0.0).unwrap());
+        let world = CollisionWorld::with_scene(&r, Some(scene), Vec::new());
+        let g = PoseGoal::new(Pose::from_transform(&tcp), 0.0, 0.0, false).unwrap();
+        let gp = GoalProblem::new(READY, Goal::Pose(g), e, Task::Unconstrained, 5.0).unwrap();
+        let tol = Tolerances::default();
+        // Without the scene the pose is reached; with it every solution puts the hand in the ball.
+        assert!(resolve(&CollisionWorld::new(&r), &gp, &tol).is_ok());
+        let err = resolve(&world, &gp, &tol).unwrap_err();
+        let PlanError::Invalid { field, reason } = err else {
+            panic!("{err}")
+        };
+        assert_eq!(field, "pose_goal");
+        assert!(
+            reason.contains("in collision with the scene") && reason.contains("object `ball`"),
+            "{reason}"
+        );
+    }
 }

@@ -8,13 +8,13 @@ use deft::Robot;
 use deft::service::pb;
 use tonic_types::StatusExt;
 
-fn pose_of(robot: &Robot, q: &[f64]) -> pb::Pose {
+pub(crate) fn pose_of(robot: &Robot, q: &[f64]) -> pb::Pose {
     let q: deft::Joints = q.try_into().unwrap();
     let p = deft::pose::Pose::from_transform(&robot.tcp(&q));
     deft::service::convert_pose::pose_to_pb(&p)
 }
 
-fn pose_goal(pose: pb::Pose, free_yaw: bool) -> pb::PoseGoal {
+pub(crate) fn pose_goal(pose: pb::Pose, free_yaw: bool) -> pb::PoseGoal {
     pb::PoseGoal {
         pose: Some(pose),
         position_tolerance: 0.0,
@@ -55,7 +55,7 @@ fn errors(robot: &Robot, q: &[f64], p: &pb::Pose, free_yaw: bool) -> (f64, f64) 
     g.errors(&robot.tcp(&q))
 }
 
-fn violations(s: &tonic::Status) -> Vec<(String, String)> {
+pub(crate) fn violations(s: &tonic::Status) -> Vec<(String, String)> {
     s.get_details_bad_request()
         .map(|b| {
             b.field_violations
@@ -223,6 +223,7 @@ fn segment(
         task: task as i32,
         max_duration: Some(8.0),
         hold_seconds: hold,
+        attached: vec![],
     }
 }
 
@@ -245,6 +246,8 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
             seed: Some(11),
             ..Default::default()
         }),
+        scene: None,
+        scene_id: String::new(),
     };
     let good = vec![
         segment(GOAL.to_vec(), None, pb::Task::Unconstrained, 0.5),

@@ -9,6 +9,7 @@ mod ghz_configs;
 mod goals;
 mod grpc;
 mod limits;
+mod scene_sequences;
 mod sigterm_busy;
 mod tls;
 mod trust;
