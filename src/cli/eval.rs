@@ -77,8 +77,9 @@ pub struct Args {
     /// List the presets and exit.
     #[arg(long)]
     pub list_presets: bool,
-    /// With --preset drawer and/or erasing: run the task as a sequence (reach, pull/wipe, retreat)
-    /// on this many randomised instances instead of drawn pairs (issue 14; `deft::eval::tasks`).
+    /// With --preset drawer, erasing and/or pick_place: run the task as a sequence (reach, pull/wipe/
+    /// carry, retreat) on this many randomised instances instead of drawn pairs (issue 14;
+    /// `deft::eval::tasks`, `deft::eval::pick_place`).
     #[arg(long, requires = "preset")]
     pub instances: Option<usize>,
     /// Worker threads of the classical planners and the post-processing (default: all cores).

@@ -29,7 +29,7 @@ pub fn run(
     for p in &list {
         let kind = TaskKind::from_preset(p.name).with_context(|| {
             format!(
-                "preset: `{}` has no task sequence (--instances runs drawer and erasing)",
+                "preset: `{}` has no task sequence (--instances runs drawer, erasing and pick_place)",
                 p.name
             )
         })?;

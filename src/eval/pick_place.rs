@@ -16,7 +16,7 @@
 //! kept when home is free in the scene and every pose has a collision-free IK solution in its
 //! segment's world (rejected draws counted), a property of the instance, not of a planner.
 
-use super::tasks::{Instance, TaskError, home};
+use super::tasks::{Instance, TaskError, home, random_inside};
 use crate::classical::ik::{IkConfig, project_to_level};
 use crate::classical::pose_goal::{
     DEFAULT_ORIENTATION_TOLERANCE, DEFAULT_POSITION_TOLERANCE, PoseGoal, PoseGoalConfig,
@@ -27,7 +27,7 @@ use crate::planning::Goal;
 use crate::planning::sequence::{Segment, Sequence};
 use crate::pose::Pose;
 use crate::problem::Task;
-use crate::robot::{CollisionWorld, Joints, Obstacles, Robot, Transform};
+use crate::robot::{CollisionWorld, Obstacles, Robot, Transform};
 use crate::scene::{Attached, AttachedObject, CollisionObject, Scene, Shape};
 use nalgebra::{Rotation3, Translation3, Vector3};
 use rand::{RngExt, SeedableRng};
@@ -125,20 +125,9 @@ pub fn instance(
     if !bare.is_free(&start) {
         return Err(TaskError::BadHome { task });
     }
-    let draw_q = |rng: &mut rand_chacha::ChaCha8Rng| -> Joints {
-        std::array::from_fn(|j| {
-            let (lo, hi) = (e.q_min[j], e.q_max[j]);
-            let m = 0.05 * (hi - lo);
-            if hi > lo {
-                rng.random_range(lo + m..=hi - m)
-            } else {
-                lo
-            }
-        })
-    };
     // A level pose at 0.12–0.5 m whose approach pose has an IK solution (the robot alone).
     let level_pose = |rng: &mut rand_chacha::ChaCha8Rng| {
-        let q = project_to_level(robot, e, &draw_q(rng), &IkConfig::default())
+        let q = project_to_level(robot, e, &random_inside(e, rng), &IkConfig::default())
             .ok()?
             .q;
         let t = robot.tcp(&q);

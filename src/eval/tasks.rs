@@ -135,6 +135,20 @@ pub fn line_reachable(
     follow_line(world, e, q, to, 0.01).is_some()
 }
 
+/// A configuration drawn uniformly inside ξ, 5 % of each range off its bounds (a locked joint at its
+/// angle).
+pub fn random_inside(e: &Embodiment, rng: &mut rand_chacha::ChaCha8Rng) -> Joints {
+    std::array::from_fn(|j| {
+        let (lo, hi) = (e.q_min[j], e.q_max[j]);
+        let m = 0.05 * (hi - lo);
+        if hi > lo {
+            rng.random_range(lo + m..=hi - m)
+        } else {
+            lo
+        }
+    })
+}
+
 /// Draw instance `index` of a task under ξ (deterministic in `seed` and `index`).
 pub fn instance(
     robot: &Robot,
@@ -166,15 +180,7 @@ pub fn instance(
         solve_pose_goal(&world, e, from, &pose_goal(t), &cfg).is_ok()
     };
     for rejected in 0..MAX_DRAWS {
-        let q: Joints = std::array::from_fn(|j| {
-            let (lo, hi) = (e.q_min[j], e.q_max[j]);
-            let m = 0.05 * (hi - lo);
-            if hi > lo {
-                rng.random_range(lo + m..=hi - m)
-            } else {
-                lo
-            }
-        });
+        let q = random_inside(e, &mut rng);
         let q = match kind {
             // (pick_place is drawn by its own module, above.)
             TaskKind::Drawer | TaskKind::PickPlace => q,
