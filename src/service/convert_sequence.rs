@@ -216,14 +216,18 @@ pub fn sequence_outcome_to_pb(
     }
 }
 
-/// The segments of a Validate request as (problem, trajectory) pairs: each span of points (in order,
-/// not overlapping, at least 2 points) from its first to its last point, times from 0, under the
-/// problem's ξ (fields relative to the request: `segments[1].last_point`).
+/// A Validate segment: its problem, its span of the trajectory, and the objects it holds when it
+/// names them (`None`: the problem's).
+pub type ValidatePiece = (Problem, Trajectory, Option<Vec<crate::scene::Attached>>);
+
+/// The segments of a Validate request: each span of points (in order, not overlapping, at least 2
+/// points) from its first to its last point, times from 0, under the problem's ξ, with its attached
+/// objects (fields relative to the request: `segments[1].last_point`, `segments[0].attached[0]…`).
 pub fn validate_segments(
     segments: Vec<pb::ValidateSegment>,
     problem: &Problem,
     traj: &Trajectory,
-) -> Result<Vec<(Problem, Trajectory)>, Violations> {
+) -> Result<Vec<ValidatePiece>, Violations> {
     if segments.len() > MAX_SEGMENTS {
         return Err(vec![Violation::new(
             "segments",
@@ -239,9 +243,18 @@ pub fn validate_segments(
             last_point,
             task: task_value,
             max_duration,
+            attached,
         } = s;
         let (first, last) = (first_point as usize, last_point as usize);
         let field = |f: &str| format!("segments[{i}].{f}");
+        let held = if attached.is_empty() {
+            Some(None)
+        } else {
+            super::convert_scene::attached(&attached)
+                .map_err(|e| v.extend(nest(&format!("segments[{i}]"))(e)))
+                .ok()
+                .map(Some)
+        };
         if last >= traj.len() || first >= last {
             v.push(Violation::new(
                 field("last_point"),
@@ -268,7 +281,9 @@ pub fn validate_segments(
             false,
             &mut v,
         );
-        let Some(t) = t else { continue };
+        let (Some(t), Some(held)) = (t, held) else {
+            continue;
+        };
         let t0 = traj.times[first];
         let sub = |a: &Option<Vec<crate::Joints>>| a.as_ref().map(|a| a[first..=last].to_vec());
         let piece = Trajectory::new(
@@ -285,7 +300,7 @@ pub fn validate_segments(
             max_duration,
         );
         match (piece, p) {
-            (Ok(piece), Ok(p)) => out.push((p, piece)),
+            (Ok(piece), Ok(p)) => out.push((p, piece, held)),
             (Err(e), _) => v.push(Violation::new(field("first_point"), e.to_string())),
             (_, Err(e)) => v.push(Violation::new(field("last_point"), e.to_string())),
         }

@@ -417,21 +417,16 @@ async fn validate_body(
     let report = tokio::task::spawn_blocking(move || {
         let _permit = permit;
         let tol = tolerances.as_ref();
-        let check = |p: &Problem, t: &Trajectory| {
-            backend.validate(
-                p,
-                t,
-                tol,
-                robot_padding,
-                &obstacles,
-                max_configurations,
-                &stop,
-            )
+        let check = |p: &Problem, t: &Trajectory, o: &crate::robot::Obstacles| {
+            backend.validate(p, t, tol, robot_padding, o, max_configurations, &stop)
         };
-        let whole = check(&problem, &trajectory)?;
+        let whole = check(&problem, &trajectory, &obstacles)?;
         let parts = pieces
             .iter()
-            .map(|(p, t)| check(p, t))
+            .map(|(p, t, held)| match held {
+                None => check(p, t, &obstacles),
+                Some(a) => check(p, t, &obstacles.holding(a)),
+            })
             .collect::<Result<Vec<_>, _>>()?;
         Ok::<_, ServiceError>((whole, parts))
     })

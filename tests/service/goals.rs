@@ -305,6 +305,7 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
                 last_point: seg.last_point,
                 task: task as i32,
                 max_duration: None,
+                attached: vec![],
             })
             .collect()
     };

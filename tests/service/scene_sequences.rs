@@ -121,6 +121,50 @@ async fn a_sequence_in_a_scene_plans_around_an_object_and_refuses_a_pose_inside_
     assert!((reached.translation.vector - want).norm() < 1e-3);
     assert!(s.iter().all(|x| x.report.as_ref().unwrap().passed));
 
+    // Validate takes the sequence back among the scene, segment 1 holding the part; holding a 40 cm
+    // box instead, segment 1 fails (it reaches the arm and the ball) while the whole (no part) passes.
+    let mut whole = problem(pb::Task::Unconstrained);
+    whole.goal = START.to_vec();
+    whole.max_duration = Some(60.0);
+    whole.scene = Some(scene_msg.clone());
+    let spans = |held: Vec<pb::AttachedObject>| -> Vec<pb::ValidateSegment> {
+        s.iter()
+            .enumerate()
+            .map(|(k, seg)| pb::ValidateSegment {
+                first_point: seg.first_point,
+                last_point: seg.last_point,
+                task: pb::Task::Unconstrained as i32,
+                max_duration: None,
+                attached: if k == 1 { held.clone() } else { vec![] },
+            })
+            .collect()
+    };
+    let validate = |segments| pb::ValidateRequest {
+        problem: Some(whole.clone()),
+        trajectory: Some(t.clone()),
+        tolerances: None,
+        robot_padding: None,
+        segments,
+    };
+    let v = c
+        .validate(validate(spans(vec![part()])))
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(v.report.unwrap().passed);
+    assert!(v.segment_reports.iter().all(|r| r.passed));
+    let mut big = part();
+    big.shape = Some(pb::attached_object::Shape::Box(pb::Box {
+        size: vec![0.4, 0.4, 0.4],
+    }));
+    let v = c
+        .validate(validate(spans(vec![big])))
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(v.report.unwrap().passed);
+    assert!(v.segment_reports[0].passed && !v.segment_reports[1].passed);
+
     // A pose goal at the ball's centre (the TCP pose of the midpoint): every IK solution puts the
     // hand in it.
     let inside = pose_of(&robot, &deft::robot::lerp(&START, &GOAL, 0.5));
