@@ -109,7 +109,10 @@ pub fn instance(
 ) -> Result<Instance, TaskError> {
     let task = "pick_place";
     let start = home(e);
-    let held = part().map_err(|_| TaskError::BadHome { task })?;
+    let held = part().map_err(|e| TaskError::BadPart {
+        task,
+        reason: e.to_string(),
+    })?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(crate::sampling::derive_seed(
         seed,
         0x91c4,

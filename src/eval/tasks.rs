@@ -93,6 +93,8 @@ pub enum TaskError {
     NoInstance { task: &'static str, draws: usize },
     #[error("{task}: the home configuration is in collision under the failure")]
     BadHome { task: &'static str },
+    #[error("{task}: the held part is refused: {reason}")]
+    BadPart { task: &'static str, reason: String },
 }
 
 /// Home: the ready pose clamped into ξ.
