@@ -354,14 +354,16 @@ pub fn solve_pose_goal_all(
     let robot = world.robot();
     let limited = directional(e, start);
     let (mut found, mut closest, mut seeds) = search(robot, &limited, start, goal, config);
-    if found.is_empty() && config.retry_seeds > 0 {
+    // The wider round also when every solution of the first collides (in a scene, solutions of
+    // another branch of the redundancy often clear the object).
+    if !found.iter().any(|(q, _, _)| world.is_free(q)) && config.retry_seeds > 0 {
         let wider = PoseGoalConfig {
             random_seeds: config.retry_seeds,
             rng_seed: config.rng_seed ^ 0x5eed_2_0000,
             ..*config
         };
         let (again, near, more) = search(robot, &limited, start, goal, &wider);
-        found = again;
+        found.extend(again);
         seeds += more;
         if near.0 + near.1 < closest.0 + closest.1 {
             closest = near;
@@ -373,7 +375,7 @@ pub fn solve_pose_goal_all(
         let c = world.clearance(q);
         if !c.is_free() {
             if first_contact.is_none() {
-                first_contact = Some(describe_contact(robot, &c));
+                first_contact = Some(describe_contact(world, &c));
             }
             continue;
         }
@@ -459,7 +461,8 @@ pub fn follow_line(
     Some(cur)
 }
 
-fn describe_contact(robot: &Robot, c: &crate::robot::Clearance) -> String {
+fn describe_contact(world: &CollisionWorld<'_>, c: &crate::robot::Clearance) -> String {
+    let robot = world.robot();
     if c.floor.clearance < 0.0 {
         return format!(
             "{} is {:.4} m below the floor",
@@ -471,7 +474,16 @@ fn describe_contact(robot: &Robot, c: &crate::robot::Clearance) -> String {
             "{} and {} overlap by {:.4} m",
             robot.links[k.link_a].name, robot.links[k.link_b].name, -k.distance
         ),
-        _ => "a collision".into(),
+        _ => match c.scene {
+            Some(k) if k.distance < 0.0 => {
+                let (body, obstacle) = world.describe(&k);
+                format!(
+                    "in collision with the scene: {body} and {obstacle} overlap by {:.4} m",
+                    -k.distance
+                )
+            }
+            _ => "a collision".into(),
+        },
     }
 }
 

@@ -15,11 +15,13 @@
 //!   `classical_service`, `deft_cascade` through the facade in each scene);
 //! - [`trial`]: the results line and the loader's rules;
 //! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
-//!   (`deft eval --preset drawer --instances N`);
+//!   (`deft eval --preset drawer --instances N`), and [`pick_place`] (a part carried around a wall
+//!   in a table scene);
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
 pub mod draw;
 pub mod ood;
+pub mod pick_place;
 pub mod presets;
 pub mod runner;
 pub mod scene_families;

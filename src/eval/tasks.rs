@@ -27,7 +27,7 @@ use crate::planning::sequence::{Segment, Sequence, SequenceOutcome, plan_sequenc
 use crate::planning::{Goal, PlanOptions, Planner};
 use crate::pose::Pose;
 use crate::problem::{Problem, Task};
-use crate::robot::{CollisionWorld, DOF, Joints, READY, Robot, Transform};
+use crate::robot::{CollisionWorld, DOF, Joints, Obstacles, READY, Robot, Transform};
 use crate::validate::Validator;
 use nalgebra::{Translation3, Vector3};
 use rand::{RngExt, SeedableRng};
@@ -39,6 +39,7 @@ use serde::Serialize;
 pub enum TaskKind {
     Drawer,
     Erasing,
+    PickPlace,
 }
 
 impl TaskKind {
@@ -47,6 +48,7 @@ impl TaskKind {
         match name {
             "drawer" => Some(TaskKind::Drawer),
             "erasing" => Some(TaskKind::Erasing),
+            "pick_place" => Some(TaskKind::PickPlace),
             _ => None,
         }
     }
@@ -55,6 +57,7 @@ impl TaskKind {
         match self {
             TaskKind::Drawer => "drawer",
             TaskKind::Erasing => "erasing",
+            TaskKind::PickPlace => "pick_place",
         }
     }
 
@@ -63,6 +66,7 @@ impl TaskKind {
         match self {
             TaskKind::Drawer => &["reach", "pull", "retreat", "home"],
             TaskKind::Erasing => &["reach", "wipe", "wipe_back", "wipe_again", "retreat"],
+            TaskKind::PickPlace => super::pick_place::SEGMENT_NAMES,
         }
     }
 }
@@ -89,6 +93,8 @@ pub enum TaskError {
     NoInstance { task: &'static str, draws: usize },
     #[error("{task}: the home configuration is in collision under the failure")]
     BadHome { task: &'static str },
+    #[error("{task}: the held part is refused: {reason}")]
+    BadPart { task: &'static str, reason: String },
 }
 
 /// Home: the ready pose clamped into ξ.
@@ -115,6 +121,7 @@ fn segment(goal: Goal, task: Task, hold_seconds: f64) -> Segment {
         task,
         max_duration: SEGMENT_MAX_DURATION,
         hold_seconds,
+        attached: Vec::new(),
     }
 }
 
@@ -130,6 +137,20 @@ pub fn line_reachable(
     follow_line(world, e, q, to, 0.01).is_some()
 }
 
+/// A configuration drawn uniformly inside ξ, 5 % of each range off its bounds (a locked joint at its
+/// angle).
+pub fn random_inside(e: &Embodiment, rng: &mut rand_chacha::ChaCha8Rng) -> Joints {
+    std::array::from_fn(|j| {
+        let (lo, hi) = (e.q_min[j], e.q_max[j]);
+        let m = 0.05 * (hi - lo);
+        if hi > lo {
+            rng.random_range(lo + m..=hi - m)
+        } else {
+            lo
+        }
+    })
+}
+
 /// Draw instance `index` of a task under ξ (deterministic in `seed` and `index`).
 pub fn instance(
     robot: &Robot,
@@ -138,6 +159,9 @@ pub fn instance(
     seed: u64,
     index: usize,
 ) -> Result<Instance, TaskError> {
+    if kind == TaskKind::PickPlace {
+        return super::pick_place::instance(robot, e, seed, index);
+    }
     let world = CollisionWorld::new(robot);
     let start = home(e);
     if !world.is_free(&start) {
@@ -158,17 +182,10 @@ pub fn instance(
         solve_pose_goal(&world, e, from, &pose_goal(t), &cfg).is_ok()
     };
     for rejected in 0..MAX_DRAWS {
-        let q: Joints = std::array::from_fn(|j| {
-            let (lo, hi) = (e.q_min[j], e.q_max[j]);
-            let m = 0.05 * (hi - lo);
-            if hi > lo {
-                rng.random_range(lo + m..=hi - m)
-            } else {
-                lo
-            }
-        });
+        let q = random_inside(e, &mut rng);
         let q = match kind {
-            TaskKind::Drawer => q,
+            // (pick_place is drawn by its own module, above.)
+            TaskKind::Drawer | TaskKind::PickPlace => q,
             TaskKind::Erasing => match project_to_level(robot, e, &q, &IkConfig::default()) {
                 Ok(p) => p.q,
                 Err(_) => continue,
@@ -179,7 +196,7 @@ pub fn instance(
             continue;
         }
         let (lift, far) = match kind {
-            TaskKind::Drawer => {
+            TaskKind::Drawer | TaskKind::PickPlace => {
                 let h = Vector3::new(t.translation.x, t.translation.y, 0.0);
                 if h.norm() < 0.2 {
                     continue;
@@ -211,7 +228,7 @@ pub fn instance(
         let up = shifted(&far, Vector3::new(0.0, 0.0, lift));
         let pose = |t: &Transform| Goal::Pose(pose_goal(t));
         let segments = match kind {
-            TaskKind::Drawer => vec![
+            TaskKind::Drawer | TaskKind::PickPlace => vec![
                 segment(pose(&t), Task::Unconstrained, 0.5),
                 segment(pose(&far), Task::Constrained, 0.5),
                 segment(pose(&up), Task::Unconstrained, 0.0),
@@ -229,6 +246,7 @@ pub fn instance(
             sequence: Sequence {
                 start,
                 embodiment: *e,
+                obstacles: Obstacles::default(),
                 segments,
             },
             target: Pose::from_transform(&t),
@@ -265,7 +283,10 @@ pub struct TaskResult {
     pub segments: Vec<SegmentResult>,
     /// Duration of the whole trajectory (holds included), s; 0 when nothing was planned.
     pub duration: f64,
+    /// Planning the sequence, s (not drawing the instance).
     pub planning_s: f64,
+    /// Drawing the instance (its reachability checks), s.
+    pub draw_s: f64,
     pub rejected_draws: usize,
     pub target: crate::pose::PoseJson,
     /// Why not, when it failed: the failed segment's reason or the joined trajectory's failed check.
@@ -273,16 +294,21 @@ pub struct TaskResult {
     pub message: Option<String>,
 }
 
-/// Re-validate each planned segment on its own span of the joined trajectory.
+/// Re-validate each planned segment on its own span of the joined trajectory, among the scene and
+/// that segment's attached objects.
 pub fn revalidate(robot: &Robot, seq: &Sequence, out: &SequenceOutcome) -> Vec<bool> {
-    let v = Validator::new(robot);
     let Some(t) = &out.trajectory else {
         return vec![false; out.segments.len()];
     };
     out.segments
         .iter()
         .zip(&seq.segments)
-        .map(|(s, spec)| {
+        .enumerate()
+        .map(|(i, (s, spec))| {
+            let world = CollisionWorld::with_obstacles(robot, &seq.segment_obstacles(i));
+            let Ok(v) = Validator::with_world(world, Default::default()) else {
+                return false;
+            };
             if !s.found {
                 return false;
             }
@@ -353,7 +379,8 @@ pub async fn run_instance(
         success,
         segments,
         duration: out.trajectory.as_ref().map_or(0.0, |t| t.duration()),
-        planning_s: t0.elapsed().as_secs_f64(),
+        planning_s: out.planning_time.as_secs_f64(),
+        draw_s: (t0.elapsed() - out.planning_time).as_secs_f64(),
         rejected_draws: inst.rejected,
         target: (&inst.target).into(),
         message: out.message.clone(),
@@ -430,12 +457,14 @@ mod tests {
             .enable_all()
             .build()
             .unwrap();
-        for kind in [TaskKind::Drawer, TaskKind::Erasing] {
+        for kind in [TaskKind::Drawer, TaskKind::Erasing, TaskKind::PickPlace] {
             let e = crate::eval::presets::by_name(kind.name())
                 .unwrap()
                 .embodiment(&robot.limits)
                 .unwrap();
-            let results: Vec<TaskResult> = (0..2)
+            // pick_place: one instance (its draws and scene plans cost about 2 s).
+            let n = if kind == TaskKind::PickPlace { 1 } else { 2 };
+            let results: Vec<TaskResult> = (0..n)
                 .map(|i| rt.block_on(run_instance(&planner, kind, &e, 3, i)).unwrap())
                 .collect();
             for r in &results {
@@ -449,8 +478,19 @@ mod tests {
             // Deterministic draws.
             let a = instance(&robot, kind, &e, 3, 1).unwrap();
             assert_eq!(a, instance(&robot, kind, &e, 3, 1).unwrap());
-            if kind == TaskKind::Erasing {
+            if kind != TaskKind::Drawer {
                 assert_eq!(a.sequence.start[3], -2.59);
+            }
+            if kind == TaskKind::PickPlace {
+                // The part is held from the lift to the place, not before nor after.
+                let held: Vec<bool> = a
+                    .sequence
+                    .segments
+                    .iter()
+                    .map(|s| !s.attached.is_empty())
+                    .collect();
+                assert_eq!(held, [false, false, true, true, true, false]);
+                assert_eq!(a.sequence.obstacles.scene().unwrap().len(), 3);
             }
         }
     }
