@@ -109,6 +109,8 @@ def test_cell_controller_drawer_demo(server):
     assert r.returncode == 0, r.stderr + r.stdout
     s = json.loads(r.stdout)
     assert s["status"] == "PLAN_STATUS_FOUND" and s["controller_check_passed"], s
+    # This server's PlanSequence takes the stored scene: the sequence was planned in the cell itself.
+    assert s["planned_in_scene"] is True, s
     assert [x["name"] for x in s["segments"]] == ["reach", "pull", "retreat", "home"]
     assert all(x["status"] == "PLAN_STATUS_FOUND" for x in s["segments"])
     assert s["scene"]["objects"] == 4 and s["revalidated_scene_version"] == s["scene"]["version"]
