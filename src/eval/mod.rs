@@ -27,6 +27,7 @@ pub mod runner;
 pub mod scene_families;
 pub mod scene_pairs;
 pub mod scenes;
+pub mod surface_audit;
 pub mod tasks;
 pub mod train_xi;
 pub mod trial;

@@ -95,6 +95,38 @@ impl Backend {
         }
     }
 
+    /// The planner for the request's robot padding and the pipeline's options: every field of the
+    /// service's options (destructured, so a new one cannot be forgotten); the service plans unguided.
+    fn pipeline(
+        &self,
+        opts: PlanOptions,
+    ) -> Result<(std::borrow::Cow<'_, Planner>, planning::PlanOptions), ServiceError> {
+        let PlanOptions {
+            samples,
+            seed,
+            steps,
+            refine,
+            fallback,
+            planner,
+            strategy,
+            deadline,
+            robot_padding,
+        } = opts;
+        let padded = self.planner_with_padding(robot_padding)?;
+        let opts = planning::PlanOptions {
+            samples,
+            seed,
+            steps,
+            guide: None,
+            strategy,
+            refine,
+            fallback,
+            planner,
+            deadline,
+        };
+        Ok((padded, opts))
+    }
+
     /// Plan one problem (the robot alone).
     pub async fn plan(
         &self,
@@ -111,36 +143,11 @@ impl Backend {
         opts: PlanOptions,
         obstacles: Obstacles,
     ) -> Result<PlanOutcome, ServiceError> {
-        let PlanOptions {
-            samples,
-            seed,
-            steps,
-            refine,
-            fallback,
-            planner,
-            strategy,
-            deadline,
-            robot_padding,
-        } = opts;
-        let padded = self.planner_with_padding(robot_padding)?;
+        let (padded, opts) = self.pipeline(opts)?;
         // Any steps in 1..=the training steps (checked at conversion and by the engine): the
         // engine batches samples of different steps together.
         padded
-            .plan_in(
-                problem,
-                planning::PlanOptions {
-                    samples,
-                    seed,
-                    steps,
-                    guide: None,
-                    strategy,
-                    refine,
-                    fallback,
-                    planner,
-                    deadline,
-                },
-                obstacles,
-            )
+            .plan_in(problem, opts, obstacles)
             .await
             .map_err(|e| match e {
                 // The planner's fields are the problem's (`goal`): the request's path is
@@ -225,29 +232,7 @@ impl Backend {
         seq: &Sequence,
         opts: PlanOptions,
     ) -> Result<SequenceOutcome, ServiceError> {
-        let PlanOptions {
-            samples,
-            seed,
-            steps,
-            refine,
-            fallback,
-            planner,
-            strategy,
-            deadline,
-            robot_padding,
-        } = opts;
-        let padded = self.planner_with_padding(robot_padding)?;
-        let opts = planning::PlanOptions {
-            samples,
-            seed,
-            steps,
-            guide: None,
-            strategy,
-            refine,
-            fallback,
-            planner,
-            deadline,
-        };
+        let (padded, opts) = self.pipeline(opts)?;
         Ok(planning::sequence::plan_sequence(&padded, seq, opts).await?)
     }
 
