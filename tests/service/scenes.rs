@@ -269,6 +269,9 @@ async fn concurrent_puts_and_plans_never_see_a_half_written_scene() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = config();
     cfg.scene_dir = Some(dir.path().to_path_buf());
+    // One validator permit per reader: four Validates at once must not meet RESOURCE_EXHAUSTED (the
+    // default is one per core, 2 on CI's machine).
+    cfg.validate_concurrency = 4;
     let server = start(cfg, robot.clone(), loader).await;
     wait_serving(&server).await;
     // Off the START → GOAL motion (behind the base); `n` objects, the first the closest.
