@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-MODEL = "panda-covering-v1"
+MODEL = "panda-covering-v2"
 UNIT = 1e-4
 
 

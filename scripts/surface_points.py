@@ -49,6 +49,7 @@ WHEEL = "pybullet-3.2.7-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.w
 WHEEL_SHA256 = "5d858abf7c12a21ef3ed351cf81dac1b5e486ec25c9ab59bfc84beb89034edff"
 MODEL_DIR = "pybullet_data/franka_panda/"
 UNIT = 1e-4  # metres per stored integer (0.1 mm)
+MODEL = "panda-surface-v2"  # v1: the first file, thinned on a 4 mm grid (h 4.2–5.1 mm)
 SEED = 18
 # The links of deft's model that carry geometry (panda_link8 and panda_hand_tcp are frames only).
 LINKS = [
@@ -234,9 +235,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cache", type=Path, default=Path("/tmp/deft-pybullet"))
     ap.add_argument("--out", type=Path, default=ROOT / "models/panda.surface-points.json")
-    ap.add_argument("--grid", type=float, default=0.004, help="thinning voxel side, m")
-    ap.add_argument("--dense-spacing", type=float, default=0.001, help="sample spacing before thinning, m")
-    ap.add_argument("--check-spacing", type=float, default=0.0005, help="sample spacing of the h check, m")
+    ap.add_argument("--grid", type=float, default=0.002, help="thinning voxel side, m")
+    ap.add_argument("--dense-spacing", type=float, default=0.0005, help="sample spacing before thinning, m")
+    ap.add_argument("--check-spacing", type=float, default=0.00025, help="sample spacing of the h check, m")
     ap.add_argument("--check", action="store_true", help="compare with --out instead of writing it")
     args = ap.parse_args()
 
@@ -283,6 +284,7 @@ def main() -> None:
 
     doc = {
         "schema": "deft-surface-points/1",
+        "model": MODEL,
         "comment": "Surface points of the franka_panda meshes in pybullet_data, in deft's link frames "
                    "(scripts/surface_points.py). points_i16le_b64: base64 of little-endian int16 x, y, z "
                    "triples in units of `unit` metres. Every "

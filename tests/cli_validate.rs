@@ -362,7 +362,7 @@ fn malformed_failures_and_problems_exit_2_naming_the_field() {
     assert_eq!(r.code, 0, "{}", r.stderr);
     // Issue 18: the report names the environment model and the padding; a padding out of range is
     // bad input.
-    assert_eq!(r.report()["environment_model"], "panda-covering-v1");
+    assert_eq!(r.report()["environment_model"], "panda-covering-v2");
     assert_eq!(r.report()["robot_padding"], 0.0);
     let a = with(&["--robot-padding", "0.01"]);
     let r = deft(&a.iter().map(|x| x.as_str()).collect::<Vec<_>>());

@@ -5,7 +5,7 @@
 //!
 //! Two sphere models per link: [`Link::spheres`], the tuned self-collision spheres of PANDA.md (fast,
 //! not an enclosure: the real surface sticks out of them by up to 26 mm), and
-//! [`Link::environment_spheres`], the covering model (`panda-covering-v1`: the tuned spheres inflated by
+//! [`Link::environment_spheres`], the covering model (`panda-covering-v2`: the tuned spheres inflated by
 //! `scripts/fit_environment_spheres.py` until every point of the real surface, sampled in
 //! `models/panda.surface-points.json`, is inside), which the floor check (and the scene checks) use,
 //! grown by the robot padding ([`Robot::robot_padding`]).
@@ -16,20 +16,23 @@
 mod collision;
 mod kinematics;
 mod surface;
+mod surface_tree;
 mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
 pub use surface::{
-    LinkSurface, PANDA_SURFACE_POINTS_FILE, SurfaceAudit, SurfaceClearance, SurfaceError,
-    SurfacePoints,
+    LinkSurface, PANDA_SURFACE_POINTS, PANDA_SURFACE_POINTS_FILE, SurfaceAudit, SurfaceClearance,
+    SurfaceError, SurfacePoints,
 };
+pub use surface_tree::PointTree;
 pub use world::{Clearance, CollisionWorld, Obstacles, SceneContact, WorldProbe};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
 use serde::Deserialize;
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::{Arc, OnceLock};
 
 /// Number of actuated joints. The service is built for the 7-DoF Panda; the loader refuses any other
 /// URDF so that fixed-size arrays can be used on the hot paths (FK, collision, validation).
@@ -82,6 +85,8 @@ pub enum RobotError {
     Environment { link: String, reason: String },
     #[error("robot padding {padding} m: must be a finite number in [0, {max}] m")]
     Padding { padding: f64, max: f64 },
+    #[error("the embedded surface points: {0}")]
+    Surface(String),
 }
 
 /// The largest robot padding accepted, m: beyond it the arm could not move near anything.
@@ -173,11 +178,15 @@ pub struct Robot {
     /// Links whose environment spheres must stay above the floor.
     pub floor_links: Vec<usize>,
     pub floor_z: f64,
-    /// The covering model's name (`panda-covering-v1`), reported by the validator.
+    /// The covering model's name (`panda-covering-v2`), reported by the validator.
     pub environment_model: String,
     /// Metres added to every environment sphere's radius in the environment checks (floor, scene):
     /// 0 for a loaded robot, set with [`Robot::with_robot_padding`].
     robot_padding: f64,
+    /// The real surface's points (`models/panda.surface-points.json` for [`Robot::panda`]): what the
+    /// validator's `self_surface` check bounds the checked pairs' real distances with. `None` for a
+    /// robot loaded from files (the check is then absent), set with [`Robot::with_surface`].
+    surface: Option<Arc<SurfacePoints>>,
     /// Start of each link's spheres in the checker's flat sphere buffer.
     sphere_offsets: Vec<usize>,
     /// Start of each link's environment spheres in the checker's flat buffer of those.
@@ -202,7 +211,31 @@ fn transform_of(pose: &urdf_rs::Pose) -> Transform {
 impl Robot {
     /// The Panda from the description embedded in the binary (`models/panda.urdf`, `models/panda.robot.json`).
     pub fn panda() -> Result<Self, RobotError> {
-        Self::from_strs(PANDA_URDF, PANDA_EXTRAS)
+        // Parsed once per process (about 270k points); every Panda shares them.
+        static SURFACE: OnceLock<Result<Arc<SurfacePoints>, String>> = OnceLock::new();
+        let robot = Self::from_strs(PANDA_URDF, PANDA_EXTRAS)?;
+        let surface = SURFACE
+            .get_or_init(|| {
+                SurfacePoints::from_json(&robot, PANDA_SURFACE_POINTS)
+                    .map(Arc::new)
+                    .map_err(|e| e.to_string())
+            })
+            .clone()
+            .map_err(RobotError::Surface)?;
+        Ok(robot.with_surface(Some(surface)))
+    }
+
+    /// The real surface's points the `self_surface` check uses, if this robot has them.
+    pub fn surface(&self) -> Option<&SurfacePoints> {
+        self.surface.as_deref()
+    }
+
+    /// This robot with `surface` as its real surface's points (`None`: no `self_surface` check).
+    pub fn with_surface(&self, surface: Option<Arc<SurfacePoints>>) -> Robot {
+        Robot {
+            surface,
+            ..self.clone()
+        }
     }
 
     /// Load from a URDF file and its extras JSON.
@@ -431,6 +464,7 @@ impl Robot {
             environment_offsets,
             environment_model: extras.environment.model,
             robot_padding: 0.0,
+            surface: None,
             name: model.name,
             joint_names,
             limits,
@@ -525,12 +559,19 @@ mod tests {
         assert_eq!(r.limits.qd_max[4], 2.61);
         assert_eq!(r.limits.qdd_max[1], 7.5);
         assert_eq!(r.floor_links.len(), 9);
-        assert_eq!(r.environment_model, "panda-covering-v1");
+        assert_eq!(r.environment_model, "panda-covering-v2");
         let environment: usize = (0..r.links.len())
             .map(|l| r.environment_spheres(l).len())
             .sum();
-        assert_eq!(environment, 55);
+        assert_eq!(environment, 56);
         assert_eq!(r.robot_padding(), 0.0);
+        // The embedded surface points, one set per link with geometry, shared by every Panda.
+        let s = r.surface().unwrap();
+        assert_eq!(s.model, "panda-surface-v2");
+        assert_eq!(s.links.iter().flatten().count(), 11);
+        let again = Robot::panda().unwrap();
+        assert!(std::ptr::eq(s, again.surface().unwrap()));
+        assert!(r.with_surface(None).surface().is_none());
     }
 
     #[test]

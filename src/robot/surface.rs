@@ -9,14 +9,18 @@
 //! contain every point's `h`-ball (the test in this file), which makes them a sound pruning bound: a
 //! pair whose environment spheres are `s` apart has a bound ≥ `s`.
 
-use super::{Joints, Robot, Sphere};
+use super::surface_tree::PointTree;
+use super::{Joints, Robot, Sphere, Transform};
 use base64::Engine as _;
 use nalgebra::Point3;
 use serde::Deserialize;
 use std::collections::HashMap;
 
-/// The committed surface points of the Panda, for tests and measurements (not embedded in the binary).
+/// The committed surface points of the Panda, for tests and measurements (the path; [`PANDA_SURFACE_POINTS`] is its text).
 pub const PANDA_SURFACE_POINTS_FILE: &str = "models/panda.surface-points.json";
+
+/// That file, embedded: [`Robot::panda`] carries its points for the validator's `self_surface` check.
+pub const PANDA_SURFACE_POINTS: &str = include_str!("../../models/panda.surface-points.json");
 
 /// Errors while reading a surface-points file.
 #[derive(Debug, thiserror::Error)]
@@ -41,22 +45,37 @@ struct FileLink {
 
 #[derive(Deserialize)]
 struct File {
+    /// The points' name (`panda-surface-v2`), reported by the validator.
+    model: String,
     unit: f64,
     links: HashMap<String, FileLink>,
 }
 
-/// One link's surface points (link frame, m) and covering radius.
+/// One link's surface points (link frame, m) and covering radius, in a bounding-sphere tree
+/// ([`PointTree`]: the bounds below are branch-and-bound queries of it).
 #[derive(Debug, Clone)]
 pub struct LinkSurface {
     pub link: usize,
-    pub points: Vec<Point3<f64>>,
+    pub tree: PointTree,
+}
+
+impl LinkSurface {
+    /// The points (link frame, m), in the tree's order.
+    pub fn points(&self) -> &[Point3<f64>] {
+        self.tree.points()
+    }
+
     /// Every point of the real surface lies within this distance of a point, m.
-    pub covering_radius: f64,
+    pub fn covering_radius(&self) -> f64 {
+        self.tree.covering_radius()
+    }
 }
 
 /// The surface points of every link that has them.
 #[derive(Debug, Clone)]
 pub struct SurfacePoints {
+    /// The file's `model` name (`panda-surface-v2`).
+    pub model: String,
     /// Indexed by link (`None`: no points for that link).
     pub links: Vec<Option<LinkSurface>>,
 }
@@ -127,13 +146,14 @@ impl SurfacePoints {
             let points = (0..l.count)
                 .map(|i| Point3::new(coord(3 * i), coord(3 * i + 1), coord(3 * i + 2)))
                 .collect();
-            links[link] = Some(LinkSurface {
-                link,
-                points,
-                covering_radius: l.covering_radius_m,
-            });
+            let tree = PointTree::new(points, l.covering_radius_m)
+                .ok_or_else(|| bad("no points".into()))?;
+            links[link] = Some(LinkSurface { link, tree });
         }
-        Ok(SurfacePoints { links })
+        Ok(SurfacePoints {
+            model: file.model,
+            links,
+        })
     }
 
     /// The bounds at `q` that are below `below` (pass `f64::INFINITY` for the exact values): the checked
@@ -186,87 +206,89 @@ impl SurfacePoints {
             center: poses[l] * s.center,
             radius: s.radius,
         };
-        let mut out = SurfaceClearance {
-            self_pair: None,
-            floor: None,
-            covering_self: None,
-        };
-        let mut best = self_below;
+        let mut covering_self: Option<(usize, usize, f64)> = None;
         for &(a, b) in &robot.collision_pairs {
-            let (Some(sa), Some(sb)) = (&self.links[a], &self.links[b]) else {
+            if self.links[a].is_none() || self.links[b].is_none() {
                 continue;
-            };
+            }
             let ea: Vec<Sphere> = robot
                 .environment_spheres(a)
                 .iter()
                 .map(|s| world(a, s))
                 .collect();
-            let eb: Vec<Sphere> = robot
+            let apart = robot
                 .environment_spheres(b)
                 .iter()
                 .map(|s| world(b, s))
-                .collect();
-            let spheres_apart = ea
-                .iter()
-                .flat_map(|x| {
-                    eb.iter()
-                        .map(move |y| (x.center - y.center).norm() - x.radius - y.radius)
+                .flat_map(|y| {
+                    ea.iter()
+                        .map(move |x| (x.center - y.center).norm() - x.radius - y.radius)
                 })
                 .fold(f64::INFINITY, f64::min);
-            if out.covering_self.is_none_or(|(_, _, d)| spheres_apart < d) {
-                out.covering_self = Some((a, b, spheres_apart));
-            }
-            if spheres_apart >= best {
-                continue;
-            }
-            // Only points closer than best + h to the other link's spheres can give a smaller bound.
-            let near = |s: &LinkSurface, other: &[Sphere]| -> Vec<Point3<f64>> {
-                s.points
-                    .iter()
-                    .map(|p| poses[s.link] * p)
-                    .filter(|p| {
-                        other
-                            .iter()
-                            .any(|o| (p - o.center).norm() - o.radius < best + s.covering_radius)
-                    })
-                    .collect()
-            };
-            let (pa, pb) = (near(sa, &eb), near(sb, &ea));
-            let mut d2 = f64::INFINITY;
-            for p in &pa {
-                for r in &pb {
-                    d2 = d2.min((p - r).norm_squared());
-                }
-            }
-            let bound = d2.sqrt() - sa.covering_radius - sb.covering_radius;
-            if bound < best {
-                best = bound;
-                out.self_pair = Some((a, b, bound));
+            if covering_self.is_none_or(|(_, _, d)| apart < d) {
+                covering_self = Some((a, b, apart));
             }
         }
-        let mut best = floor_below;
+        SurfaceClearance {
+            self_pair: self.closest_pair_below(robot, &poses, self_below),
+            floor: self.lowest_below(robot, &poses, floor_below),
+            covering_self,
+        }
+    }
+
+    /// The checked pair of `robot` with the smallest real-surface bound below `below`, at the link
+    /// poses `world_from_link` (indexed by link): `(link_a, link_b, d(P_a, P_b) − h_a − h_b)`. Pairs
+    /// without points are skipped. What the validator's `self_surface` check computes.
+    pub fn closest_pair_below(
+        &self,
+        robot: &Robot,
+        world_from_link: &[Transform],
+        below: f64,
+    ) -> Option<(usize, usize, f64)> {
+        let mut best = below;
+        let mut found = None;
+        for &(a, b) in &robot.collision_pairs {
+            if let Some(d) = self.pair_below(a, b, world_from_link, best) {
+                best = d;
+                found = Some((a, b, d));
+            }
+        }
+        found
+    }
+
+    /// The real-surface bound of links `a` and `b` when it is below `below` (`None` also when either
+    /// has no points).
+    pub fn pair_below(
+        &self,
+        a: usize,
+        b: usize,
+        world_from_link: &[Transform],
+        below: f64,
+    ) -> Option<f64> {
+        let (Some(sa), Some(sb)) = (&self.links[a], &self.links[b]) else {
+            return None;
+        };
+        let a_from_b = world_from_link[a].inverse() * world_from_link[b];
+        sa.tree.bound_below(&sb.tree, &a_from_b, below)
+    }
+
+    /// The floor link with the lowest real surface below `below` (height above `robot.floor_z`).
+    pub fn lowest_below(
+        &self,
+        robot: &Robot,
+        world_from_link: &[Transform],
+        below: f64,
+    ) -> Option<(usize, f64)> {
+        let mut best = below;
+        let mut found = None;
         for &l in &robot.floor_links {
             let Some(s) = &self.links[l] else { continue };
-            let lowest = robot
-                .environment_spheres(l)
-                .iter()
-                .map(|e| (poses[l] * e.center).z - e.radius)
-                .fold(f64::INFINITY, f64::min);
-            if lowest - robot.floor_z >= best {
-                continue;
-            }
-            let z = s
-                .points
-                .iter()
-                .map(|p| (poses[l] * p).z)
-                .fold(f64::INFINITY, f64::min);
-            let bound = z - s.covering_radius - robot.floor_z;
-            if bound < best {
-                best = bound;
-                out.floor = Some((l, bound));
+            if let Some(z) = s.tree.lowest_below(&world_from_link[l], best + robot.floor_z) {
+                best = z - robot.floor_z;
+                found = Some((l, best));
             }
         }
-        out
+        found
     }
 }
 
@@ -290,11 +312,11 @@ mod tests {
         for s in sp.links.iter().flatten() {
             let spheres = r.environment_spheres(s.link);
             let mut worst = f64::NEG_INFINITY;
-            for p in &s.points {
+            for p in s.points() {
                 // How far the point's h-ball sticks out of the sphere it sticks out of least.
                 let out = spheres
                     .iter()
-                    .map(|e| (p - e.center).norm() + s.covering_radius - e.radius)
+                    .map(|e| (p - e.center).norm() + s.covering_radius() - e.radius)
                     .fold(f64::INFINITY, f64::min);
                 worst = worst.max(out);
             }
@@ -303,7 +325,7 @@ mod tests {
                 "{}: sticks out by {worst} m",
                 r.links[s.link].name
             );
-            assert!(s.points.len() > 300 && s.covering_radius > 0.0 && s.covering_radius < 0.006);
+            assert!(s.points().len() > 1000 && s.covering_radius() > 0.0 && s.covering_radius() < 0.003);
             links += 1;
         }
         // link0 .. link7, the hand and both fingers.
@@ -319,7 +341,7 @@ mod tests {
         let link1 = r.link_index("panda_link1").unwrap();
         let s = sp.links[link1].as_ref().unwrap();
         let worst = s
-            .points
+            .points()
             .iter()
             .map(|p| {
                 r.links[link1]
@@ -347,11 +369,11 @@ mod tests {
             .filter_map(|&l| sp.links[l].as_ref())
             .map(|s| {
                 let pose = r.link_pose(&frames, s.link);
-                s.points
+                s.points()
                     .iter()
                     .map(|p| (pose * p).z)
                     .fold(f64::INFINITY, f64::min)
-                    - s.covering_radius
+                    - s.covering_radius()
             })
             .fold(f64::INFINITY, f64::min);
         assert!((floor - brute).abs() < 1e-12, "{floor} {brute}");

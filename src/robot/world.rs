@@ -464,6 +464,25 @@ impl<'w> WorldProbe<'w> {
         found
     }
 
+    /// The checked pair with the smallest real-surface bound below `below`
+    /// ([`super::SurfacePoints::closest_pair_below`]: `d(P_a, P_b) − h_a − h_b` from the robot's surface
+    /// points), or `None` (also for a robot without surface points).
+    pub fn closest_surface_below(&mut self, below: f64) -> Option<Contact> {
+        let robot = self.world.robot;
+        let surface = robot.surface()?;
+        let n = robot.links.len();
+        for l in 0..n {
+            self.link_pose(l);
+        }
+        surface
+            .closest_pair_below(robot, &self.poses[..n], below)
+            .map(|(link_a, link_b, distance)| Contact {
+                link_a,
+                link_b,
+                distance,
+            })
+    }
+
     /// The environment spheres of `link` at the current configuration: world-frame centres (computed
     /// on first use) and radii grown by the robot padding. These are the spheres the floor check uses;
     /// scene objects are checked against the same ones.

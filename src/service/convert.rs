@@ -670,6 +670,7 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
         tolerances,
         environment_model,
         robot_padding,
+        surface_model,
     } = r;
     pb::ValidationReport {
         passed: *valid,
@@ -680,6 +681,7 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
         configurations_checked: *configurations_checked as u32,
         environment_model: environment_model.clone(),
         robot_padding: *robot_padding,
+        surface_model: surface_model.clone(),
     }
 }
 

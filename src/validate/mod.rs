@@ -11,7 +11,7 @@
 //! | `velocity_consistency` | (only with provided velocities) at interior waypoints `|qd_k − c_k| ≤ 0.1 rad/s + 10 %·|c_k|`, `c_k` the central difference of the positions (exact for quadratics on uneven grids) |
 //! | `accelerations` | finite-difference accelerations at interior waypoints (change of segment velocity over the distance between segment midpoints) within the nominal limits + 1 % |
 //! | `self_collision` | smallest signed distance of the checked sphere pairs ≥ 0 at every waypoint and at interpolated configurations at most 0.05 rad apart (max-norm) |
-//! | `floor` | lowest surface of the floor-checked links' covering spheres (link 2 onward, hand and fingers; the environment model `panda-covering-v1`, which contains the real surface, radii + the robot padding) ≥ z = 0, at the same configurations |
+//! | `floor` | lowest surface of the floor-checked links' covering spheres (link 2 onward, hand and fingers; the environment model `panda-covering-v2`, which contains the real surface, radii + the robot padding) ≥ z = 0, at the same configurations |
 //! | `scene_collision` | (only when the world has a scene or attached objects; absent from the report otherwise) smallest exact signed distance of the robot's environment spheres (the covering model + robot padding, every link that has them) and the attached objects to the scene's objects (padding included), and of the attached objects to the arm links, ≥ 0, at the same configurations; where: waypoint or segment + fraction, `link`, `object` id, `attached` id |
 //! | `duration` | time of the last waypoint ≤ max_duration (+ 0 s) |
 //! | `plane` | (constrained) `|z_tcp − z_tcp(q_s)| ≤ 0.01` m at every waypoint |

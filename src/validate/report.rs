@@ -21,6 +21,8 @@ pub enum CheckKind {
     Accelerations,
     Duration,
     SelfCollision,
+    /// Only when the robot has surface points ([`crate::robot::Robot::surface`]; the Panda does).
+    SelfSurface,
     Floor,
     /// Only when the validator's world has a scene or attached objects (absent from the report
     /// otherwise).
@@ -42,6 +44,7 @@ impl CheckKind {
             CheckKind::Accelerations => "accelerations",
             CheckKind::Duration => "duration",
             CheckKind::SelfCollision => "self_collision",
+            CheckKind::SelfSurface => "self_surface",
             CheckKind::Floor => "floor",
             CheckKind::SceneCollision => "scene_collision",
             CheckKind::Plane => "plane",
@@ -60,6 +63,7 @@ impl CheckKind {
             CheckKind::Accelerations => "rad/s^2",
             CheckKind::Duration => "s",
             CheckKind::SelfCollision
+            | CheckKind::SelfSurface
             | CheckKind::Floor
             | CheckKind::SceneCollision
             | CheckKind::Plane
@@ -161,13 +165,16 @@ pub struct Report {
     pub configurations_checked: usize,
     pub checks: Vec<Check>,
     pub tolerances: Tolerances,
-    /// The sphere model the environment checks (`floor`) used: the robot's covering model
-    /// (`panda-covering-v1`; `self_collision` always uses the tuned spheres).
+    /// The sphere model the environment checks (`floor`, `scene_collision`) used: the robot's covering
+    /// model (`panda-covering-v2`; `self_collision` always uses the tuned spheres).
     #[serde(default)]
     pub environment_model: String,
     /// Metres added to every environment sphere's radius in those checks.
     #[serde(default)]
     pub robot_padding: f64,
+    /// The surface points the `self_surface` check used (`panda-surface-v2`; empty: no such check).
+    #[serde(default)]
+    pub surface_model: String,
 }
 
 impl Report {
@@ -343,6 +350,10 @@ impl Report {
             tolerances: *tol,
             environment_model: robot.environment_model.clone(),
             robot_padding: robot.robot_padding(),
+            surface_model: robot
+                .surface()
+                .map(|s| s.model.clone())
+                .unwrap_or_default(),
         }
     }
 
@@ -373,6 +384,10 @@ impl Report {
             tolerances: *tol,
             environment_model: robot.environment_model.clone(),
             robot_padding: robot.robot_padding(),
+            surface_model: robot
+                .surface()
+                .map(|s| s.model.clone())
+                .unwrap_or_default(),
         }
     }
 

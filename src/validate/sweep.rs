@@ -132,6 +132,8 @@ pub(super) fn sweep(
     let mut probe = world.probe();
     let mut wc = Worst::new(0.0, Comparison::AtLeast);
     let mut wf = Worst::new(0.0, Comparison::AtLeast);
+    let surface = world.robot().surface().is_some();
+    let mut wr = Worst::new(0.0, Comparison::AtLeast);
     let mut wp = Worst::new(tol.plane, Comparison::AtMost);
     let mut wl = Worst::new(tol.line, Comparison::AtMost);
     let mut wo = Worst::new(tol.orientation, Comparison::AtMost);
@@ -152,6 +154,17 @@ pub(super) fn sweep(
         let below = if fast { 0.0 } else { wc.margin };
         if let Some(c) = probe.closest_self_below(below, fast) {
             wc.at_least(
+                c.distance,
+                0.0,
+                Loc {
+                    links: Some((c.link_a, c.link_b)),
+                    ..loc
+                },
+            );
+        }
+        let below = if fast { 0.0 } else { wr.margin };
+        if surface && let Some(c) = probe.closest_surface_below(below) {
+            wr.at_least(
                 c.distance,
                 0.0,
                 Loc {
@@ -198,6 +211,7 @@ pub(super) fn sweep(
         }
         if fast
             && !(wc.passed()
+                && wr.passed()
                 && wf.passed()
                 && ws.passed()
                 && wp.passed()
@@ -207,7 +221,11 @@ pub(super) fn sweep(
             break;
         }
     }
-    let mut checks = vec![(CheckKind::SelfCollision, wc), (CheckKind::Floor, wf)];
+    let mut checks = vec![(CheckKind::SelfCollision, wc)];
+    if surface {
+        checks.push((CheckKind::SelfSurface, wr));
+    }
+    checks.push((CheckKind::Floor, wf));
     if scene {
         checks.push((CheckKind::SceneCollision, ws));
     }

@@ -128,9 +128,13 @@ fn clean_trajectories_pass_every_check() {
             Accelerations,
             Duration,
             SelfCollision,
+            SelfSurface,
             Floor
         ]
     );
+    assert_eq!(report.surface_model, "panda-surface-v2");
+    let ss = report.check(SelfSurface).unwrap();
+    assert!(ss.worst > 0.0 && ss.at.as_ref().unwrap().links.is_some());
     assert!(report.configurations_checked >= 64);
     // The configurations it reports checking are the ones it lists, waypoints first and last.
     let swept = v.swept_configurations(&t);
@@ -437,7 +441,8 @@ fn duration_trips_past_max_duration() {
 
 #[test]
 fn self_collision_trips_at_a_waypoint_and_between_waypoints() {
-    let r = robot();
+    // The tuned spheres alone (the real-surface check has a test of its own).
+    let r = robot().with_surface(None);
     let v = Validator::new(&r);
     // Into the folded elbow (the hand comes down onto the upper arm).
     let free = [0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0];
@@ -473,6 +478,43 @@ fn self_collision_trips_at_a_waypoint_and_between_waypoints() {
     assert!(coarse.validate(&p, &t).valid);
 }
 
+/// Where the tuned spheres keep two links apart but their real surfaces come closer than the points
+/// can tell apart, `self_surface` fails alone, naming the pair; without surface points the check is
+/// absent and the same motion is valid.
+#[test]
+fn self_surface_trips_where_the_tuned_spheres_pass() {
+    use rand::{RngExt, SeedableRng};
+    let r = robot();
+    let v = Validator::new(&r);
+    let surface = r.surface().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(18);
+    let mut frames = Vec::new();
+    let q = (0..50_000)
+        .map(|_| -> crate::robot::Joints {
+            std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]))
+        })
+        .find(|q| {
+            let f = r.frames(q);
+            frames = (0..r.links.len()).map(|l| r.link_pose(&f, l)).collect();
+            r.is_collision_free(q)
+                && r.floor_clearance(q).clearance > 0.0
+                && surface.closest_pair_below(&r, &frames, -0.002).is_some()
+        })
+        .expect("a configuration whose tuned spheres pass and real surfaces touch");
+    let (a, b, d) = surface.closest_pair_below(&r, &frames, 0.0).unwrap();
+    let t = Trajectory::new(vec![0.0, 1.0], vec![q, q], Some(vec![[0.0; DOF]; 2]), None).unwrap();
+    let p = nominal(&r, q, q, Task::Unconstrained, 5.0);
+    let c = only_failure(&v, &p, &t, CheckKind::SelfSurface);
+    assert!((c.worst - d).abs() < 1e-12 && c.worst < -0.002, "{} {d}", c.worst);
+    let names = [r.links[a].name.clone(), r.links[b].name.clone()];
+    assert_eq!(c.at.unwrap().links, Some(names));
+    let without = r.with_surface(None);
+    let bare = Validator::new(&without);
+    let report = bare.validate(&p, &t);
+    assert!(report.valid && report.check(CheckKind::SelfSurface).is_none());
+    assert_eq!(report.surface_model, "");
+}
+
 #[test]
 fn floor_trips_below_z_0() {
     let r = robot();
@@ -482,7 +524,7 @@ fn floor_trips_below_z_0() {
     let t = min_jerk_rest_to_rest(&a, &b, 4.0, 64).unwrap();
     let p = nominal(&r, a, b, Task::Unconstrained, 5.0);
     let c = only_failure(&v, &p, &t, CheckKind::Floor);
-    // The covering model (panda-covering-v1) reaches 8.2 cm below the floor here; the tuned
+    // The covering model (panda-covering-v2) reaches 8.2 cm below the floor here; the tuned
     // self-collision spheres, which the floor check used before, 7–8 cm.
     assert!(c.worst < -0.08 && c.worst > -0.085, "{}", c.worst);
     let at = c.at.unwrap();

@@ -1,0 +1,272 @@
+//! A bounding-sphere tree over one link's surface points, and the lower bound of the distance between
+//! two links' real surfaces that it answers fast (issue 18's self check on the real arm).
+//!
+//! Hand-written rather than a k-d tree crate: the query is a *dual-tree* branch and bound between two
+//! point sets under a rigid transform, each point standing for an `h`-ball, pruned against a running
+//! threshold — one short loop over a fixed-size stack, no allocation per call. Nearest-neighbour crates
+//! answer one point at a time (and `parry3d`'s mesh distances would need the meshes in the repository).
+//!
+//! Every node's sphere contains the `h`-balls of the points under it (radius = farthest point + `h`),
+//! so for any two nodes, `|c_a − c_b| − r_a − r_b` is at most the bound `|p_a − p_b| − h_a − h_b` of any
+//! two of their points: a node pair at or above the threshold is skipped whole.
+
+use super::Transform;
+use nalgebra::Point3;
+
+/// Points per leaf: 16 points on a 2 mm grid are a patch about 8 mm across.
+const LEAF: usize = 16;
+/// The traversal's stack: depth-first, two entries pushed per split, so it never holds more than the
+/// sum of the two trees' depths plus one (≤ 2 × 24 for a million points a link).
+const STACK: usize = 64;
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    center: Point3<f64>,
+    /// Farthest point under the node from `center`, plus `h`.
+    radius: f64,
+    start: u32,
+    end: u32,
+    /// Child indices (`0`: a leaf; the root is node 0, never a child).
+    left: u32,
+    right: u32,
+}
+
+/// One link's points (link frame, m), reordered so that each node's points are contiguous.
+#[derive(Debug, Clone)]
+pub struct PointTree {
+    points: Vec<Point3<f64>>,
+    nodes: Vec<Node>,
+    h: f64,
+}
+
+impl PointTree {
+    /// The tree of `points`, each standing for a ball of radius `h` (the link's covering radius).
+    /// `None` for an empty set.
+    pub fn new(mut points: Vec<Point3<f64>>, h: f64) -> Option<Self> {
+        if points.is_empty() {
+            return None;
+        }
+        let mut nodes = Vec::with_capacity(2 * points.len() / LEAF + 1);
+        build(&mut points, 0, &mut nodes, h);
+        let depth = depth(&nodes, 0);
+        // The fixed stack holds both trees' depths; a link would need billions of points to exceed it.
+        debug_assert!(2 * depth < STACK, "depth {depth}");
+        Some(PointTree { points, nodes, h })
+    }
+
+    /// The points, in the tree's order.
+    pub fn points(&self) -> &[Point3<f64>] {
+        &self.points
+    }
+
+    /// The covering radius every point stands for.
+    pub fn covering_radius(&self) -> f64 {
+        self.h
+    }
+
+    /// The root's bounding sphere (centre in the link frame, radius including `h`).
+    pub fn bounding(&self) -> (Point3<f64>, f64) {
+        (self.nodes[0].center, self.nodes[0].radius)
+    }
+
+    /// `min |p_a − a_from_b·p_b| − h_a − h_b` over the points of `self` (frame a) and `other` (frame
+    /// b), when it is below `below`; `None` when it is at least `below` (then it was not computed).
+    /// Pass `f64::INFINITY` for the exact value.
+    pub fn bound_below(&self, other: &PointTree, a_from_b: &Transform, below: f64) -> Option<f64> {
+        let mut best = below;
+        let mut found = false;
+        let lower = |na: &Node, nb: &Node| {
+            (na.center - a_from_b * nb.center).norm() - na.radius - nb.radius
+        };
+        let mut stack = [(0u32, 0u32, 0.0f64); STACK];
+        stack[0] = (0, 0, lower(&self.nodes[0], &other.nodes[0]));
+        let mut len = 1;
+        while len > 0 {
+            len -= 1;
+            let (ia, ib, lb) = stack[len];
+            if lb >= best {
+                continue;
+            }
+            let (na, nb) = (&self.nodes[ia as usize], &other.nodes[ib as usize]);
+            let (leaf_a, leaf_b) = (na.left == 0, nb.left == 0);
+            if leaf_a && leaf_b {
+                let pa = &self.points[na.start as usize..na.end as usize];
+                let mut d2 = f64::INFINITY;
+                for q in &other.points[nb.start as usize..nb.end as usize] {
+                    let q = a_from_b * q;
+                    for p in pa {
+                        d2 = d2.min((p - q).norm_squared());
+                    }
+                }
+                let bound = d2.sqrt() - self.h - other.h;
+                if bound < best {
+                    best = bound;
+                    found = true;
+                }
+                continue;
+            }
+            // Split the larger node (a leaf is never split); visit the nearer child pair first.
+            let pairs = if leaf_b || (!leaf_a && na.radius >= nb.radius) {
+                [(na.left, ib), (na.right, ib)]
+            } else {
+                [(ia, nb.left), (ia, nb.right)]
+            };
+            let lbs = pairs.map(|(x, y)| lower(&self.nodes[x as usize], &other.nodes[y as usize]));
+            let (near, far) = if lbs[0] <= lbs[1] { (0, 1) } else { (1, 0) };
+            for k in [far, near] {
+                if lbs[k] < best {
+                    stack[len] = (pairs[k].0, pairs[k].1, lbs[k]);
+                    len += 1;
+                }
+            }
+        }
+        found.then_some(best)
+    }
+
+    /// The lowest `z` of the points' `h`-balls under `world_from_link`, when it is below `below`.
+    pub fn lowest_below(&self, world_from_link: &Transform, below: f64) -> Option<f64> {
+        let mut best = below;
+        let mut found = false;
+        let lower = |n: &Node| (world_from_link * n.center).z - n.radius;
+        let mut stack = [0u32; STACK];
+        let mut len = 1;
+        while len > 0 {
+            len -= 1;
+            let n = &self.nodes[stack[len] as usize];
+            if lower(n) >= best {
+                continue;
+            }
+            if n.left == 0 {
+                for p in &self.points[n.start as usize..n.end as usize] {
+                    let z = (world_from_link * p).z - self.h;
+                    if z < best {
+                        best = z;
+                        found = true;
+                    }
+                }
+                continue;
+            }
+            for child in [n.right, n.left] {
+                stack[len] = child;
+                len += 1;
+            }
+        }
+        found.then_some(best)
+    }
+}
+
+/// Builds the subtree of `points` (the slice starting at `offset` in the tree's order) into `nodes`;
+/// returns its index.
+fn build(points: &mut [Point3<f64>], offset: usize, nodes: &mut Vec<Node>, h: f64) -> u32 {
+    let (mut lo, mut hi) = (points[0], points[0]);
+    for p in points.iter() {
+        lo = lo.inf(p);
+        hi = hi.sup(p);
+    }
+    let center = nalgebra::center(&lo, &hi);
+    let radius = points
+        .iter()
+        .map(|p| (p - center).norm())
+        .fold(0.0, f64::max)
+        + h;
+    let index = nodes.len();
+    nodes.push(Node {
+        center,
+        radius,
+        start: offset as u32,
+        end: (offset + points.len()) as u32,
+        left: 0,
+        right: 0,
+    });
+    if points.len() > LEAF {
+        let extent = hi - lo;
+        let axis = extent.imax();
+        let mid = points.len() / 2;
+        points.select_nth_unstable_by(mid, |a, b| a[axis].total_cmp(&b[axis]));
+        let (left, right) = points.split_at_mut(mid);
+        let l = build(left, offset, nodes, h);
+        let r = build(right, offset + mid, nodes, h);
+        nodes[index].left = l;
+        nodes[index].right = r;
+    }
+    index as u32
+}
+
+fn depth(nodes: &[Node], i: usize) -> usize {
+    let n = &nodes[i];
+    if n.left == 0 {
+        1
+    } else {
+        1 + depth(nodes, n.left as usize).max(depth(nodes, n.right as usize))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Translation3, Vector3};
+    use rand::{RngExt, SeedableRng};
+
+    fn cloud(n: usize, seed: u64, scale: f64) -> Vec<Point3<f64>> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-scale..scale),
+                    rng.random_range(-scale..scale) * 0.5,
+                    rng.random_range(-scale..scale) * 0.2,
+                )
+            })
+            .collect()
+    }
+
+    fn brute(a: &[Point3<f64>], b: &[Point3<f64>], t: &Transform, ha: f64, hb: f64) -> f64 {
+        let mut d2 = f64::INFINITY;
+        for q in b {
+            let q = t * q;
+            for p in a {
+                d2 = d2.min((p - q).norm_squared());
+            }
+        }
+        d2.sqrt() - ha - hb
+    }
+
+    #[test]
+    fn the_dual_tree_bound_is_the_brute_force_minimum_and_prunes_at_the_threshold() {
+        let (pa, pb) = (cloud(700, 1, 0.1), cloud(450, 2, 0.08));
+        let (ta, tb) = (
+            PointTree::new(pa.clone(), 0.002).unwrap(),
+            PointTree::new(pb.clone(), 0.003).unwrap(),
+        );
+        assert_eq!(ta.points().len(), 700);
+        for (k, dx) in [0.0, 0.05, 0.15, 0.25, 0.6].into_iter().enumerate() {
+            let t = Transform::from_parts(
+                Translation3::new(dx, 0.02 * k as f64, -0.01),
+                Rotation3::from_scaled_axis(Vector3::new(0.3, -0.2 * k as f64, 0.7)),
+            );
+            let exact = brute(&pa, &pb, &t, 0.002, 0.003);
+            let got = ta.bound_below(&tb, &t, f64::INFINITY).unwrap();
+            assert!((got - exact).abs() < 1e-12, "{dx}: {got} vs {exact}");
+            // Just above the value: found; at or below it: pruned.
+            assert_eq!(ta.bound_below(&tb, &t, exact + 1e-9), Some(got));
+            assert_eq!(ta.bound_below(&tb, &t, exact - 1e-9), None);
+            // Symmetric: b against a under the inverse transform.
+            let back = tb.bound_below(&ta, &t.inverse(), f64::INFINITY).unwrap();
+            assert!((back - exact).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn the_lowest_point_is_the_brute_force_minimum() {
+        let p = cloud(900, 3, 0.2);
+        let t = PointTree::new(p.clone(), 0.004).unwrap();
+        let pose = Transform::from_parts(
+            Translation3::new(0.1, 0.0, 0.3),
+            Rotation3::from_scaled_axis(Vector3::new(1.1, 0.4, -0.2)),
+        );
+        let exact = p.iter().map(|q| (pose * q).z).fold(f64::INFINITY, f64::min) - 0.004;
+        assert!((t.lowest_below(&pose, f64::INFINITY).unwrap() - exact).abs() < 1e-12);
+        assert_eq!(t.lowest_below(&pose, exact), None);
+        assert!(PointTree::new(Vec::new(), 0.001).is_none());
+    }
+}
