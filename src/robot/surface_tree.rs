@@ -13,6 +13,13 @@
 use super::Transform;
 use nalgebra::Point3;
 
+/// How close to exact a positive bound is: node pairs whose lower bound is within this fraction of the
+/// best bound found are skipped. A bound at or below zero is exact (the sign, what the check decides,
+/// never depends on it); a positive one is at most 1 / (1 − 0.05) ≈ 5.3 % above the exact value. Exact
+/// values of links 30 cm apart would visit every facing leaf pair (12 ms a configuration instead of
+/// microseconds).
+pub const RELATIVE_SLACK: f64 = 0.05;
+
 /// Points per leaf: 16 points on a 2 mm grid are a patch about 8 mm across.
 const LEAF: usize = 16;
 /// The traversal's stack: depth-first, two entries pushed per split, so it never holds more than the
@@ -69,12 +76,20 @@ impl PointTree {
         (self.nodes[0].center, self.nodes[0].radius)
     }
 
-    /// `min |p_a − a_from_b·p_b| − h_a − h_b` over the points of `self` (frame a) and `other` (frame
-    /// b), when it is below `below`; `None` when it is at least `below` (then it was not computed).
-    /// Pass `f64::INFINITY` for the exact value.
+    /// `b = min |p_a − a_from_b·p_b| − h_a − h_b` over the points of `self` (frame a) and `other`
+    /// (frame b), when it is below `below`; `None` when it is at least `below` (then it was not
+    /// computed). Exact when `b ≤ 0`; a positive value `v` has `b ≤ v ≤ b / (1 − RELATIVE_SLACK)`
+    /// (see [`RELATIVE_SLACK`]), and `None` then means `b ≥ (1 − RELATIVE_SLACK) · below`.
     pub fn bound_below(&self, other: &PointTree, a_from_b: &Transform, below: f64) -> Option<f64> {
         let mut best = below;
         let mut found = false;
+        let skip = |best: f64| {
+            if best > 0.0 {
+                (1.0 - RELATIVE_SLACK) * best
+            } else {
+                best
+            }
+        };
         let lower = |na: &Node, nb: &Node| {
             (na.center - a_from_b * nb.center).norm() - na.radius - nb.radius
         };
@@ -84,7 +99,7 @@ impl PointTree {
         while len > 0 {
             len -= 1;
             let (ia, ib, lb) = stack[len];
-            if lb >= best {
+            if lb >= skip(best) {
                 continue;
             }
             let (na, nb) = (&self.nodes[ia as usize], &other.nodes[ib as usize]);
@@ -114,7 +129,7 @@ impl PointTree {
             let lbs = pairs.map(|(x, y)| lower(&self.nodes[x as usize], &other.nodes[y as usize]));
             let (near, far) = if lbs[0] <= lbs[1] { (0, 1) } else { (1, 0) };
             for k in [far, near] {
-                if lbs[k] < best {
+                if lbs[k] < skip(best) {
                     stack[len] = (pairs[k].0, pairs[k].1, lbs[k]);
                     len += 1;
                 }
@@ -239,21 +254,37 @@ mod tests {
             PointTree::new(pb.clone(), 0.003).unwrap(),
         );
         assert_eq!(ta.points().len(), 700);
-        for (k, dx) in [0.0, 0.05, 0.15, 0.25, 0.6].into_iter().enumerate() {
+        let mut signs = [0, 0];
+        for (k, dx) in [0.0, 0.02, 0.05, 0.15, 0.25, 0.6].into_iter().enumerate() {
             let t = Transform::from_parts(
                 Translation3::new(dx, 0.02 * k as f64, -0.01),
                 Rotation3::from_scaled_axis(Vector3::new(0.3, -0.2 * k as f64, 0.7)),
             );
             let exact = brute(&pa, &pb, &t, 0.002, 0.003);
             let got = ta.bound_below(&tb, &t, f64::INFINITY).unwrap();
-            assert!((got - exact).abs() < 1e-12, "{dx}: {got} vs {exact}");
-            // Just above the value: found; at or below it: pruned.
-            assert_eq!(ta.bound_below(&tb, &t, exact + 1e-9), Some(got));
-            assert_eq!(ta.bound_below(&tb, &t, exact - 1e-9), None);
+            let within = |v: f64| {
+                if exact <= 0.0 {
+                    (v - exact).abs() < 1e-12
+                } else {
+                    v >= exact - 1e-12 && v <= exact / (1.0 - RELATIVE_SLACK) + 1e-12
+                }
+            };
+            assert!(within(got), "{dx}: {got} vs {exact}");
+            // At or below (1 − slack) × the value: pruned; above the value: found.
+            assert_eq!(ta.bound_below(&tb, &t, exact.min(exact * (1.0 - RELATIVE_SLACK)) - 1e-9), None);
+            let above = if exact > 0.0 {
+                exact / (1.0 - RELATIVE_SLACK)
+            } else {
+                exact
+            };
+            assert!(ta.bound_below(&tb, &t, above + 1e-9).is_some_and(within));
             // Symmetric: b against a under the inverse transform.
             let back = tb.bound_below(&ta, &t.inverse(), f64::INFINITY).unwrap();
-            assert!((back - exact).abs() < 1e-12);
+            assert!(within(back));
+            signs[usize::from(exact > 0.0)] += 1;
         }
+        // Overlapping and apart clouds both met.
+        assert!(signs[0] > 0 && signs[1] > 0, "{signs:?}");
     }
 
     #[test]

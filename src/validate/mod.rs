@@ -11,6 +11,7 @@
 //! | `velocity_consistency` | (only with provided velocities) at interior waypoints `|qd_k − c_k| ≤ 0.1 rad/s + 10 %·|c_k|`, `c_k` the central difference of the positions (exact for quadratics on uneven grids) |
 //! | `accelerations` | finite-difference accelerations at interior waypoints (change of segment velocity over the distance between segment midpoints) within the nominal limits + 1 % |
 //! | `self_collision` | smallest signed distance of the checked sphere pairs ≥ 0 at every waypoint and at interpolated configurations at most 0.05 rad apart (max-norm) |
+//! | `self_surface` | (only when the robot has surface points: the Panda's `panda-surface-v2`, `models/panda.surface-points.json`) smallest lower bound of the real surfaces' distance of the checked pairs, `d(P_a, P_b) − h_a − h_b` (stored points `P`, covering radii `h` ≈ 2.2–2.5 mm) ≥ 0, at the same configurations; exact at or below 0, within 5.3 % above, computed below [`SURFACE_REPORTED_BELOW`] = 0.01 m (a trajectory whose pairs stay further apart reports 0.01, unlocated) |
 //! | `floor` | lowest surface of the floor-checked links' covering spheres (link 2 onward, hand and fingers; the environment model `panda-covering-v2`, which contains the real surface, radii + the robot padding) ≥ z = 0, at the same configurations |
 //! | `scene_collision` | (only when the world has a scene or attached objects; absent from the report otherwise) smallest exact signed distance of the robot's environment spheres (the covering model + robot padding, every link that has them) and the attached objects to the scene's objects (padding included), and of the attached objects to the arm links, ≥ 0, at the same configurations; where: waypoint or segment + fraction, `link`, `object` id, `attached` id |
 //! | `duration` | time of the last waypoint ≤ max_duration (+ 0 s) |
@@ -41,6 +42,7 @@ mod sweep;
 pub(crate) mod tests;
 mod tolerances;
 
+pub use sweep::SURFACE_REPORTED_BELOW;
 pub use budget::{CHECK_EVERY, CancelOnDrop, MAX_CONFIGURATIONS, Stop, StopReason, ValidateError};
 pub use report::{Check, CheckKind, Comparison, Location, Report, Source};
 pub use tolerances::{

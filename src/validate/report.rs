@@ -269,6 +269,21 @@ impl Worst {
         }
     }
 
+    /// A value that stands for the whole check, at no location.
+    pub fn unlocated(value: f64, limit: f64, cmp: Comparison) -> Self {
+        let margin = match cmp {
+            Comparison::AtLeast => value - limit,
+            Comparison::AtMost => limit - value,
+        };
+        Worst {
+            margin,
+            value,
+            limit,
+            cmp,
+            loc: None,
+        }
+    }
+
     #[inline]
     pub fn at_most(&mut self, value: f64, limit: f64, loc: Loc) {
         let m = limit - value;

@@ -6,7 +6,10 @@
 //!
 //! The collision queries prune against the smallest distance found so far over the whole trajectory,
 //! so the reported worst distance is exact at little cost; in fast mode they look only for overlaps
-//! and the sweep stops at the first failing configuration.
+//! and the sweep stops at the first failing configuration. The real-surface check (`self_surface`)
+//! computes its bound only below [`SURFACE_REPORTED_BELOW`] (exact at or below zero, within 5.3 %
+//! above: `robot::PointTree::bound_below`); a trajectory whose checked pairs all stay further apart
+//! reports that value, unlocated.
 
 use super::Tolerances;
 use super::budget::{CHECK_EVERY, Stop, StopReason};
@@ -14,6 +17,11 @@ use super::report::{CheckKind, Comparison, Loc, Worst};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, interpolation_steps};
 use crate::trajectory::Trajectory;
+
+/// The `self_surface` check's reporting range, m: its worst value is computed when below this; above it
+/// the check reports this value (proving more would visit every facing leaf pair of links far apart:
+/// about 3 ms a 64-waypoint trajectory instead of a few hundred µs).
+pub const SURFACE_REPORTED_BELOW: f64 = 0.01;
 
 /// The TCP references of a constrained problem.
 struct Reference {
@@ -162,7 +170,11 @@ pub(super) fn sweep(
                 },
             );
         }
-        let below = if fast { 0.0 } else { wr.margin };
+        let below = if fast {
+            0.0
+        } else {
+            wr.margin.min(SURFACE_REPORTED_BELOW)
+        };
         if surface && let Some(c) = probe.closest_surface_below(below) {
             wr.at_least(
                 c.distance,
@@ -223,6 +235,10 @@ pub(super) fn sweep(
     }
     let mut checks = vec![(CheckKind::SelfCollision, wc)];
     if surface {
+        if wr.margin == f64::INFINITY && !fast {
+            // No pair came within the reported range: its edge is the value, unlocated.
+            wr = Worst::unlocated(SURFACE_REPORTED_BELOW, 0.0, Comparison::AtLeast);
+        }
         checks.push((CheckKind::SelfSurface, wr));
     }
     checks.push((CheckKind::Floor, wf));

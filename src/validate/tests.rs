@@ -133,8 +133,9 @@ fn clean_trajectories_pass_every_check() {
         ]
     );
     assert_eq!(report.surface_model, "panda-surface-v2");
+    // Every pair's real surfaces more than the reported range apart: that value, unlocated.
     let ss = report.check(SelfSurface).unwrap();
-    assert!(ss.worst > 0.0 && ss.at.as_ref().unwrap().links.is_some());
+    assert!(ss.passed && ss.worst == crate::validate::SURFACE_REPORTED_BELOW && ss.at.is_none());
     assert!(report.configurations_checked >= 64);
     // The configurations it reports checking are the ones it lists, waypoints first and last.
     let swept = v.swept_configurations(&t);
