@@ -73,10 +73,22 @@ fn report<F: FnMut(usize) -> bool>(name: &str, n: usize, reps: usize, mut run: F
 }
 
 fn rrt_summary() {
-    let robot = Robot::panda().expect("robot");
+    let panda = Robot::panda().expect("robot");
+    let random = problems(&panda, 300, false, 1);
+    let hard = problems(&panda, 100, true, 2);
+    // Issue 18: the same problems planned without the real-surface self check, for its cost.
+    for (label, robot) in [
+        ("", panda.clone()),
+        (" [without self_surface]", panda.with_surface(None)),
+    ] {
+        rrt_summary_for(label, &robot, &random, &hard);
+    }
+}
+
+fn rrt_summary_for(label: &str, robot: &Robot, random: &[(Joints, Joints)], hard: &[(Joints, Joints)]) {
+    println!("-- planners{label}");
+    let robot = robot.clone();
     let e = Embodiment::nominal(&robot.limits);
-    let random = problems(&robot, 300, false, 1);
-    let hard = problems(&robot, 100, true, 2);
     let cfg = RrtConfig {
         max_time: None,
         ..RrtConfig::default()

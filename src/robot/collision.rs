@@ -148,9 +148,28 @@ impl Robot {
         worst
     }
 
-    /// Whether `q` is free of self-collision and above the floor.
+    /// Whether the real surfaces of a checked pair may touch at `q`: the surface points' bound
+    /// ([`super::SurfacePoints::closest_pair_below`]) below zero; `false` for a robot without surface
+    /// points.
+    pub fn in_surface_contact(&self, q: &Joints) -> bool {
+        let Some(surface) = self.surface() else {
+            return false;
+        };
+        let frames = self.frames(q);
+        let mut poses = [Transform::identity(); MAX_LINKS];
+        for (l, pose) in poses.iter_mut().enumerate().take(self.links.len()) {
+            *pose = self.link_pose(&frames, l);
+        }
+        surface
+            .closest_pair_below(self, &poses[..self.links.len()], 0.0)
+            .is_some()
+    }
+
+    /// Whether `q` is above the floor and free of self-collision: the tuned spheres apart and the real
+    /// surfaces apart (what the validator's `floor`, `self_collision` and `self_surface` checks ask).
+    /// One FK for the three (the robot's [`super::CollisionWorld`]).
     pub fn is_collision_free(&self, q: &Joints) -> bool {
-        self.floor_clearance(q).clearance >= 0.0 && !self.in_self_collision(q)
+        super::CollisionWorld::new(self).is_free(q)
     }
 
     /// Whether the straight joint-space motion from `a` to `b` is collision free, checked at

@@ -301,3 +301,4 @@ mod tests {
         assert!(PointTree::new(Vec::new(), 0.001).is_none());
     }
 }
+

@@ -563,6 +563,7 @@ impl<'w> WorldProbe<'w> {
     pub fn is_free(&mut self) -> bool {
         self.lowest_floor_below(0.0).is_none()
             && self.closest_self_below(0.0, true).is_none()
+            && self.closest_surface_below(0.0).is_none()
             && self.closest_scene_below(0.0, true).is_none()
     }
 
