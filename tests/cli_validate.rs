@@ -116,6 +116,7 @@ fn a_valid_trajectory_exits_0_with_the_full_report() {
         "accelerations",
         "duration",
         "self_collision",
+        "self_surface",
         "floor",
     ] {
         let c = check(&rep, name);
@@ -123,6 +124,7 @@ fn a_valid_trajectory_exits_0_with_the_full_report() {
         assert!(c["worst"].is_number() && c["limit"].is_number(), "{c}");
     }
     assert!(check(&rep, "self_collision")["at"]["links"].is_array());
+    assert_eq!(rep["surface_model"], "panda-surface-v2");
     assert_eq!(rep["tolerances"]["interpolation_resolution"], 0.05);
     // Flags instead of a file, compact output.
     let start = READY.map(|x| x.to_string()).join(",");

@@ -20,6 +20,9 @@ struct Output {
     tcp: MatrixPose,
     manipulability_tcp: f64,
     in_self_collision: bool,
+    /// Whether the real surfaces of a checked pair may touch (`self_surface` below 0; false without
+    /// surface points: `--urdf`).
+    in_surface_contact: bool,
     floor_clearance_m: f64,
 }
 
@@ -35,6 +38,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         tcp: MatrixPose::from(&robot.tcp(&q)),
         manipulability_tcp: robot.manipulability(&q, robot.tcp_link()),
         in_self_collision: robot.in_self_collision(&q),
+        in_surface_contact: robot.in_surface_contact(&q),
         floor_clearance_m: robot.floor_clearance(&q).clearance,
     };
     println!("{}", serde_json::to_string_pretty(&out)?);

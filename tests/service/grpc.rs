@@ -363,6 +363,7 @@ async fn validate_happy_paths_for_both_tasks() {
     assert!(r.configurations_checked >= 50);
     // Issue 18: the report names the environment model and the padding (the server's default, 0).
     assert_eq!(r.environment_model, "panda-covering-v2");
+    assert_eq!(r.surface_model, "panda-surface-v2");
     assert_eq!(r.robot_padding, 0.0);
     let floor = report_check(&r, "floor").worst;
     let mut padded = validate(pb::Task::Unconstrained, line(50, 8.0), None);
@@ -390,6 +391,7 @@ async fn validate_happy_paths_for_both_tasks() {
         "velocities",
         "accelerations",
         "self_collision",
+        "self_surface",
         "floor",
         "duration",
     ] {
