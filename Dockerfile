@@ -25,7 +25,7 @@ WORKDIR /src
 # files change.
 COPY Cargo.toml Cargo.lock build.rs ./
 COPY proto/ proto/
-COPY models/panda.urdf models/panda.robot.json models/
+COPY models/panda.urdf models/panda.robot.json models/panda.surface-points.json models/
 RUN mkdir -p src benches \
  && echo 'fn main() {}' > src/main.rs \
  && touch src/lib.rs \

@@ -122,25 +122,31 @@ fn bench(c: &mut Criterion) {
     // Issue 18: the same validations without the real-surface self check (`self_surface`), for its cost.
     let tuned_only = r.with_surface(None);
     let vt = Validator::new(&tuned_only);
-    c.bench_function("validate/constrained_64 (full report) without self_surface", |b| {
-        b.iter(|| vt.validate(black_box(&cp), black_box(&push)))
-    });
-    c.bench_function("validate/constrained_64 is_valid without self_surface", |b| {
-        b.iter(|| vt.is_valid(black_box(&cp), black_box(&push)))
-    });
+    c.bench_function(
+        "validate/constrained_64 (full report) without self_surface",
+        |b| b.iter(|| vt.validate(black_box(&cp), black_box(&push))),
+    );
+    c.bench_function(
+        "validate/constrained_64 is_valid without self_surface",
+        |b| b.iter(|| vt.is_valid(black_box(&cp), black_box(&push))),
+    );
     c.bench_function(
         "validate/unconstrained_64 with velocities (full report) without self_surface",
         |b| b.iter(|| vt.validate(black_box(&up), black_box(&free))),
     );
     let surface = r.surface().expect("the Panda's surface points");
     let frames = r.frames(&READY);
-    let poses: Vec<_> = (0..r.links.len()).map(|l| r.link_pose(&frames, l)).collect();
-    c.bench_function("collision/self_surface exact, one configuration (READY)", |b| {
-        b.iter(|| surface.closest_pair_below(&r, black_box(&poses), f64::INFINITY))
-    });
-    c.bench_function("collision/self_surface below 0, one configuration (READY)", |b| {
-        b.iter(|| surface.closest_pair_below(&r, black_box(&poses), 0.0))
-    });
+    let poses: Vec<_> = (0..r.links.len())
+        .map(|l| r.link_pose(&frames, l))
+        .collect();
+    c.bench_function(
+        "collision/self_surface exact, one configuration (READY)",
+        |b| b.iter(|| surface.closest_pair_below(&r, black_box(&poses), f64::INFINITY)),
+    );
+    c.bench_function(
+        "collision/self_surface below 0, one configuration (READY)",
+        |b| b.iter(|| surface.closest_pair_below(&r, black_box(&poses), 0.0)),
+    );
 
     // Retiming: the 64 waypoints of the constrained push, nominal limits and a slowed joint.
     let e = Embodiment::nominal(&r.limits);

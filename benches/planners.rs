@@ -85,7 +85,12 @@ fn rrt_summary() {
     }
 }
 
-fn rrt_summary_for(label: &str, robot: &Robot, random: &[(Joints, Joints)], hard: &[(Joints, Joints)]) {
+fn rrt_summary_for(
+    label: &str,
+    robot: &Robot,
+    random: &[(Joints, Joints)],
+    hard: &[(Joints, Joints)],
+) {
     println!("-- planners{label}");
     let robot = robot.clone();
     let e = Embodiment::nominal(&robot.limits);

@@ -126,6 +126,14 @@ pub fn check_configuration<'r>(
             depth: -contact.distance,
         });
     }
+    if let Some(contact) = c.surface {
+        return Err(ClassicalError::SurfaceContact {
+            which,
+            link_a: robot.links[contact.link_a].name.clone(),
+            link_b: robot.links[contact.link_b].name.clone(),
+            depth: -contact.distance,
+        });
+    }
     if let Some(contact) = c.scene
         && contact.distance < 0.0
     {
@@ -262,6 +270,16 @@ mod tests {
             matches!(err, ClassicalError::SelfCollision { which: Endpoint::Start, depth, .. } if depth > 0.0),
             "{err}"
         );
+        // Tuned spheres apart, real surfaces touching: refused, naming the pair.
+        let (touching, _) = crate::robot::surface_contact_configuration(&r);
+        let free = Embodiment::nominal(&r.limits);
+        let err = check_problem(&r, &free, &READY, &touching).unwrap_err();
+        assert!(
+            matches!(&err, ClassicalError::SurfaceContact { which: Endpoint::Goal, depth, link_a, .. }
+                if *depth > 0.002 && link_a.starts_with("panda_")),
+            "{err}"
+        );
+        assert!(err.to_string().contains("real surfaces"), "{err}");
         let down = [0.0, 1.76, 0.0, -0.07, 0.0, 1.5, 0.0];
         assert!(matches!(
             check_problem(&r, &e, &READY, &down),

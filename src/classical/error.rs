@@ -51,6 +51,16 @@ pub enum ClassicalError {
         link_b: String,
         depth: f64,
     },
+    #[error(
+        "{which} is in self-collision: the real surfaces of {link_a} and {link_b} may touch (surface \
+         points {depth:.4} m inside their covering radii)"
+    )]
+    SurfaceContact {
+        which: Endpoint,
+        link_a: String,
+        link_b: String,
+        depth: f64,
+    },
     #[error("{which} is in collision with the scene: {body} overlaps {obstacle} by {depth:.4} m")]
     SceneCollision {
         which: Endpoint,

@@ -474,8 +474,12 @@ fn describe_contact(world: &CollisionWorld<'_>, c: &crate::robot::Clearance) -> 
             "{} and {} overlap by {:.4} m",
             robot.links[k.link_a].name, robot.links[k.link_b].name, -k.distance
         ),
-        _ => match c.scene {
-            Some(k) if k.distance < 0.0 => {
+        _ => match (c.surface, c.scene) {
+            (Some(k), _) => format!(
+                "the real surfaces of {} and {} may touch ({:.4} m inside their covering radii)",
+                robot.links[k.link_a].name, robot.links[k.link_b].name, -k.distance
+            ),
+            (None, Some(k)) if k.distance < 0.0 => {
                 let (body, obstacle) = world.describe(&k);
                 format!(
                     "in collision with the scene: {body} and {obstacle} overlap by {:.4} m",

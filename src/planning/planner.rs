@@ -725,6 +725,7 @@ fn input_error(err: &ClassicalError) -> Option<(String, String)> {
     let endpoint = |w: &Endpoint| format!("{w}");
     match err {
         E::SelfCollision { which, .. }
+        | E::SurfaceContact { which, .. }
         | E::BelowFloor { which, .. }
         | E::SceneCollision { which, .. } => Some((endpoint(which), err.to_string())),
         E::OutsideRange { which, joint, .. } | E::NotFinite { which, joint, .. } => {

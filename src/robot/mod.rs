@@ -21,6 +21,8 @@ mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
+#[cfg(test)]
+pub(crate) use surface::surface_contact_configuration;
 pub use surface::{
     LinkSurface, PANDA_SURFACE_POINTS, PANDA_SURFACE_POINTS_FILE, SurfaceAudit, SurfaceClearance,
     SurfaceError, SurfacePoints,

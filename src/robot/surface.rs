@@ -283,13 +283,41 @@ impl SurfacePoints {
         let mut found = None;
         for &l in &robot.floor_links {
             let Some(s) = &self.links[l] else { continue };
-            if let Some(z) = s.tree.lowest_below(&world_from_link[l], best + robot.floor_z) {
+            if let Some(z) = s
+                .tree
+                .lowest_below(&world_from_link[l], best + robot.floor_z)
+            {
                 best = z - robot.floor_z;
                 found = Some((l, best));
             }
         }
         found
     }
+}
+
+/// For tests: a seeded configuration of `robot` whose tuned spheres keep every checked pair apart and
+/// whose links are above the floor, but where the real surfaces of a checked pair may touch (bound
+/// below −2 mm), with its link poses.
+#[cfg(test)]
+pub(crate) fn surface_contact_configuration(robot: &Robot) -> (Joints, Vec<Transform>) {
+    use rand::{RngExt, SeedableRng};
+    let surface = robot.surface().expect("surface points");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(18);
+    for _ in 0..50_000 {
+        let q: Joints =
+            std::array::from_fn(|j| rng.random_range(robot.limits.q_min[j]..robot.limits.q_max[j]));
+        let f = robot.frames(&q);
+        let poses: Vec<Transform> = (0..robot.links.len())
+            .map(|l| robot.link_pose(&f, l))
+            .collect();
+        if !robot.in_self_collision(&q)
+            && robot.floor_clearance(&q).clearance > 0.0
+            && surface.closest_pair_below(robot, &poses, -0.002).is_some()
+        {
+            return (q, poses);
+        }
+    }
+    panic!("no configuration whose tuned spheres pass and real surfaces touch");
 }
 
 #[cfg(test)]
@@ -325,7 +353,9 @@ mod tests {
                 "{}: sticks out by {worst} m",
                 r.links[s.link].name
             );
-            assert!(s.points().len() > 1000 && s.covering_radius() > 0.0 && s.covering_radius() < 0.003);
+            assert!(
+                s.points().len() > 1000 && s.covering_radius() > 0.0 && s.covering_radius() < 0.003
+            );
             links += 1;
         }
         // link0 .. link7, the hand and both fingers.

@@ -271,7 +271,10 @@ mod tests {
             };
             assert!(within(got), "{dx}: {got} vs {exact}");
             // At or below (1 − slack) × the value: pruned; above the value: found.
-            assert_eq!(ta.bound_below(&tb, &t, exact.min(exact * (1.0 - RELATIVE_SLACK)) - 1e-9), None);
+            assert_eq!(
+                ta.bound_below(&tb, &t, exact.min(exact * (1.0 - RELATIVE_SLACK)) - 1e-9),
+                None
+            );
             let above = if exact > 0.0 {
                 exact / (1.0 - RELATIVE_SLACK)
             } else {
@@ -301,4 +304,3 @@ mod tests {
         assert!(PointTree::new(Vec::new(), 0.001).is_none());
     }
 }
-

@@ -132,14 +132,18 @@ pub struct Clearance {
     pub floor: FloorContact,
     /// The closest scene pair; `None` without a scene or attached objects.
     pub scene: Option<SceneContact>,
+    /// A checked pair whose real surfaces may touch (surface-points bound < 0, the most negative);
+    /// `None` when every pair's bound is ≥ 0 or the robot has no surface points.
+    pub surface: Option<Contact>,
 }
 
 impl Clearance {
-    /// Whether nothing overlaps: every checked pair at distance ≥ 0, every floor link at height ≥ 0,
-    /// every scene pair at distance ≥ 0.
+    /// Whether nothing overlaps: every checked pair at distance ≥ 0 (tuned spheres and real surfaces),
+    /// every floor link at height ≥ 0, every scene pair at distance ≥ 0.
     pub fn is_free(&self) -> bool {
         self.floor.clearance >= 0.0
             && self.self_contact.is_none_or(|c| c.distance >= 0.0)
+            && self.surface.is_none()
             && self.scene.is_none_or(|c| c.distance >= 0.0)
     }
 }
@@ -264,6 +268,7 @@ impl<'r> CollisionWorld<'r> {
             self_contact: p.closest_self_below(f64::INFINITY, false),
             floor: p.floor_contact(),
             scene: p.closest_scene_below(f64::INFINITY, false),
+            surface: p.closest_surface_below(0.0),
         }
     }
 

@@ -42,9 +42,9 @@ mod sweep;
 pub(crate) mod tests;
 mod tolerances;
 
-pub use sweep::SURFACE_REPORTED_BELOW;
 pub use budget::{CHECK_EVERY, CancelOnDrop, MAX_CONFIGURATIONS, Stop, StopReason, ValidateError};
 pub use report::{Check, CheckKind, Comparison, Location, Report, Source};
+pub use sweep::SURFACE_REPORTED_BELOW;
 pub use tolerances::{
     MAX_INTERPOLATION_RESOLUTION, MIN_INTERPOLATION_RESOLUTION, RANGES as TOLERANCE_RANGES,
     ToleranceError, Tolerances, ZERO_BOUND_SLACK,

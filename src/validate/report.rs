@@ -365,10 +365,7 @@ impl Report {
             tolerances: *tol,
             environment_model: robot.environment_model.clone(),
             robot_padding: robot.robot_padding(),
-            surface_model: robot
-                .surface()
-                .map(|s| s.model.clone())
-                .unwrap_or_default(),
+            surface_model: robot.surface().map(|s| s.model.clone()).unwrap_or_default(),
         }
     }
 
@@ -399,10 +396,7 @@ impl Report {
             tolerances: *tol,
             environment_model: robot.environment_model.clone(),
             robot_padding: robot.robot_padding(),
-            surface_model: robot
-                .surface()
-                .map(|s| s.model.clone())
-                .unwrap_or_default(),
+            surface_model: robot.surface().map(|s| s.model.clone()).unwrap_or_default(),
         }
     }
 

@@ -484,29 +484,19 @@ fn self_collision_trips_at_a_waypoint_and_between_waypoints() {
 /// absent and the same motion is valid.
 #[test]
 fn self_surface_trips_where_the_tuned_spheres_pass() {
-    use rand::{RngExt, SeedableRng};
     let r = robot();
     let v = Validator::new(&r);
     let surface = r.surface().unwrap();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(18);
-    let mut frames = Vec::new();
-    let q = (0..50_000)
-        .map(|_| -> crate::robot::Joints {
-            std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]))
-        })
-        .find(|q| {
-            let f = r.frames(q);
-            frames = (0..r.links.len()).map(|l| r.link_pose(&f, l)).collect();
-            r.is_collision_free(q)
-                && r.floor_clearance(q).clearance > 0.0
-                && surface.closest_pair_below(&r, &frames, -0.002).is_some()
-        })
-        .expect("a configuration whose tuned spheres pass and real surfaces touch");
+    let (q, frames) = crate::robot::surface_contact_configuration(&r);
     let (a, b, d) = surface.closest_pair_below(&r, &frames, 0.0).unwrap();
     let t = Trajectory::new(vec![0.0, 1.0], vec![q, q], Some(vec![[0.0; DOF]; 2]), None).unwrap();
     let p = nominal(&r, q, q, Task::Unconstrained, 5.0);
     let c = only_failure(&v, &p, &t, CheckKind::SelfSurface);
-    assert!((c.worst - d).abs() < 1e-12 && c.worst < -0.002, "{} {d}", c.worst);
+    assert!(
+        (c.worst - d).abs() < 1e-12 && c.worst < -0.002,
+        "{} {d}",
+        c.worst
+    );
     let names = [r.links[a].name.clone(), r.links[b].name.clone()];
     assert_eq!(c.at.unwrap().links, Some(names));
     let without = r.with_surface(None);
