@@ -510,6 +510,13 @@ fn scenes_run_certified_pairs_and_record_the_family() {
             "planners",
         ),
         (&["--scenes", "wall", "--guide-scale=-1"][..], "guide-scale"),
+        // Flags the scene benchmark does not take are refused, not ignored.
+        (&["--scenes", "wall", "--shard", "1/2"][..], "shard"),
+        (&["--scenes", "wall", "--chunk", "4"][..], "chunk"),
+        (
+            &["--scenes", "wall", "--surface-audit"][..],
+            "surface-audit",
+        ),
     ] {
         assert_bad_input(&dir.path().join("x.jsonl"), args, field);
     }

@@ -259,9 +259,9 @@ fn samples_respect_the_one_sided_ranges_they_were_planned_under() {
 #[test]
 fn scene_samples_record_their_scene_and_are_free_of_it() {
     use deft::data::SceneRef;
-    use deft::eval::scene_families::{Family, FamilySet};
     use deft::planning::Planner;
     use deft::robot::Obstacles;
+    use deft::sampling::scene_families::{Family, FamilySet};
     use std::sync::Arc;
     let robot = Robot::panda().unwrap();
     let dir = tempfile::tempdir().unwrap();

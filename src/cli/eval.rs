@@ -116,8 +116,9 @@ pub struct Args {
     pub quiet: bool,
     /// The scene benchmark instead (issue 13): these scene families, comma separated, or `all`
     /// (table, shelf, bins, cage, wall); --pairs is then pairs per scene [default: 5] and --planners
-    /// picks among deft, deft_guided, classical_service, deft_cascade [default: all four].
-    #[arg(long, conflicts_with_all = ["preset", "conditions", "quick"])]
+    /// picks among deft, deft_guided, classical_service, deft_cascade [default: all four]. It runs
+    /// whole (no --shard, --chunk or --surface-audit).
+    #[arg(long, conflicts_with_all = ["preset", "conditions", "quick", "shard", "chunk", "surface_audit"])]
     pub scenes: Option<String>,
     /// With --scenes: scenes drawn per family.
     #[arg(long, default_value_t = 8, requires = "scenes")]

@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use deft::data::{self, GenConfig, Progress, SampleConfig, TaskSelection};
-use deft::eval::scene_families::FamilySet;
+use deft::sampling::scene_families::FamilySet;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -10,7 +10,7 @@
 //!
 //! With `SampleConfig::scenes` set (`deft gen-data --scenes table,shelf`), each sample draws its own
 //! scene: the scene seed is `derive_seed(seed, STREAM_DATA_SCENE, 0)`, the family the set's member at
-//! `scene_seed mod n`, the scene `eval::scene_families::draw_scene(family, scene_seed)`. The pair is
+//! `scene_seed mod n`, the scene `sampling::scene_families::draw_scene(family, scene_seed)`. The pair is
 //! drawn free in it, the baseline plans in it, the validator checks against it, and the sample records
 //! the family and scene seed ([`SceneRef`]; the shards' `scene_family` / `scene_seed` tensors). Without
 //! scenes nothing of this runs and the rng streams are those of a scene-free run.
@@ -18,10 +18,10 @@
 use crate::classical::{self, CartesianConfig, ClassicalError, RrtConfig};
 use crate::data::tighten::{TighteningConfig, tighten_to_trajectory};
 use crate::embodiment::Embodiment;
-use crate::eval::scene_families::{Family, FamilySet, draw_scene};
 use crate::planning::{BaselineConfig, BaselineError};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, DOF, Joints, Robot};
+use crate::sampling::scene_families::{Family, FamilySet, draw_scene};
 use crate::sampling::{
     self, FailureCondition, FailureDistribution, PairConfig, PairError, derive_seed,
 };

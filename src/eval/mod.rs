@@ -7,8 +7,6 @@
 //! - [`presets`]: named failure conditions (the paper's Table II and more);
 //! - [`ood`]: the ID/OOD classifier (the same computation as `eval/deft_report/ood.py`);
 //! - [`train_xi`]: the training ξ shipped beside the model card, which ID/OOD is fitted on;
-//! - [`scene_families`]: seeded procedural scenes (table, shelf, bins, cage, wall) for the scene
-//!   benchmark, as `deft.v1.Scene` JSON;
 //! - [`scene_pairs`]: the scene benchmark's certified start–goal pairs (free, hard, level on the
 //!   table top) in those scenes;
 //! - [`scenes`]: the scene benchmark's loop (`deft eval --scenes`: `deft`, `deft_guided`,
@@ -24,7 +22,6 @@ pub mod ood;
 pub mod pick_place;
 pub mod presets;
 pub mod runner;
-pub mod scene_families;
 pub mod scene_pairs;
 pub mod scenes;
 pub mod surface_audit;

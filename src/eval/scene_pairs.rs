@@ -1,5 +1,5 @@
 //! The problems of the scene benchmark (`deft eval --scenes`): per family, seeded scenes
-//! ([`super::scene_families`]); per scene, start–goal pairs drawn collision free under a failure ξ in
+//! ([`crate::sampling::scene_families`]); per scene, start–goal pairs drawn collision free under a failure ξ in
 //! that scene (failures drawn as EVALUATION.md §3), each certified solvable before it is kept.
 //!
 //! ## Pair kinds
@@ -25,13 +25,13 @@
 //! pair from the next attempt's seed), up to [`MAX_ATTEMPTS`] times; the trial records the attempts.
 
 use super::runner::{certify, oracle_candidates};
-use super::scene_families::{Family, SceneJson, ShapeJson, draw_scene};
 use super::trial::{FIXED_S, SCALED_S};
 use crate::classical::RrtConfig;
 use crate::embodiment::Embodiment;
 use crate::planning::{BaselineConfig, plan_baseline, select};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, Joints, Obstacles, Robot};
+use crate::sampling::scene_families::{Family, SceneJson, ShapeJson, draw_scene};
 use crate::sampling::{
     self, FailureCondition, FailureDistribution, PairConfig, derive_seed, rng, sample_failure,
 };

@@ -9,13 +9,13 @@
 use super::runner::{
     EvalError, eval_post_options, eval_runtime, facade_options_for, judge, request_time,
 };
-use super::scene_families::Family;
 use super::scene_pairs::{self, DrawnScene, PairKind, ScenePair};
 use super::trial::{EvalPlanner, FIXED_S, SCALED_S};
 use crate::planning::guide::WorldGuide;
 use crate::planning::{PlanOptions, Planner};
 use crate::problem::Task;
 use crate::robot::Robot;
+use crate::sampling::scene_families::Family;
 use crate::sampling::{FailureDistribution, FailureType};
 use crate::validate::{Tolerances, Validator};
 use rayon::prelude::*;

@@ -3,11 +3,14 @@
 //! Everything is driven by a `u64` seed per sample ([`derive_seed`] from a global seed, a stream and an
 //! index; [`rng`] turns it into a ChaCha8 generator), so that any one sample can be regenerated alone.
 //!
-//! The parts: [`seeds`] (per-sample seeds), [`failures`] (§3), [`pairs`] (§4). The training tightening
+//! The parts: [`seeds`] (per-sample seeds), [`failures`] (§3), [`pairs`] (§4), [`scene_families`]
+//! (seeded procedural scenes — table, shelf, bins, cage, wall — as `deft.v1.Scene` JSON, drawn by the
+//! scene benchmark and by `deft gen-data --scenes`). The training tightening
 //! of ξ to a trajectory is the data generator's (`crate::data::tighten`): sampling sits below `data`.
 
 pub mod failures;
 pub mod pairs;
+pub mod scene_families;
 pub mod seeds;
 
 pub use failures::{

@@ -10,13 +10,13 @@
 //! collision code and a drawn scene can be saved and replayed as it is.
 //!
 //! ```
-//! use deft::eval::scene_families::{Family, draw_scene};
+//! use deft::sampling::scene_families::{Family, draw_scene};
 //! let a = draw_scene(Family::Shelf, 7);
 //! assert_eq!(a, draw_scene(Family::Shelf, 7));
 //! assert!(a.objects.len() >= 6);
 //! ```
 
-use crate::sampling::rng;
+use super::rng;
 use rand::RngExt;
 use serde::Serialize;
 use std::f64::consts::PI;
