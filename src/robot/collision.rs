@@ -152,17 +152,10 @@ impl Robot {
     /// ([`super::SurfacePoints::closest_pair_below`]) below zero; `false` for a robot without surface
     /// points.
     pub fn in_surface_contact(&self, q: &Joints) -> bool {
-        let Some(surface) = self.surface() else {
-            return false;
-        };
-        let frames = self.frames(q);
-        let mut poses = [Transform::identity(); MAX_LINKS];
-        for (l, pose) in poses.iter_mut().enumerate().take(self.links.len()) {
-            *pose = self.link_pose(&frames, l);
-        }
-        surface
-            .closest_pair_below(self, &poses[..self.links.len()], 0.0)
-            .is_some()
+        let world = super::CollisionWorld::new(self);
+        let mut probe = world.probe();
+        probe.set(q);
+        probe.closest_surface_below(0.0).is_some()
     }
 
     /// Whether `q` is above the floor and free of self-collision: the tuned spheres apart and the real
