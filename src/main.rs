@@ -30,6 +30,9 @@ enum Command {
     /// Benchmark Plan per strategy on the evaluation's draws, in process and over gRPC: success at
     /// 5 s, execution duration, latency percentiles, Plans/s (JSON).
     BenchPlan(cli::bench_plan::Args),
+    /// Benchmark the timing (issue 23): jerk-limited time-optimal vs the old slack and the
+    /// time-optimal references, the controller's 1 kHz accelerations and jerks (JSON).
+    BenchTiming(cli::bench_timing::Args),
     /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
     Serve(cli::serve::Args),
     /// Ask a server's health service; exit 0 only when SERVING (for container health checks).
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
         Command::GenData(args) => cli::gen_data::run(args),
         Command::BenchEngine(args) => cli::bench_engine::run(args),
         Command::BenchPlan(args) => cli::bench_plan::run(args),
+        Command::BenchTiming(args) => cli::bench_timing::run(args),
         Command::Serve(args) => cli::serve::run(args),
         Command::Healthcheck(args) => cli::healthcheck::run(args),
         Command::Loadgen(args) => cli::loadgen::run(args),

@@ -108,6 +108,83 @@ pub struct Problem {
     pub task: Task,
     /// Seconds; the trajectory's last waypoint must come no later.
     pub max_duration: f64,
+    /// The fractions of the limits the motion may use (MoveIt's scaling factors; default 1.0 each):
+    /// ξ's velocity ranges, the nominal acceleration and jerk limits, times these.
+    #[serde(default, skip_serializing_if = "Scaling::is_full")]
+    pub scaling: Scaling,
+}
+
+/// MoveIt's `max_velocity_scaling_factor`, `max_acceleration_scaling_factor` and (Pilz / Ruckig)
+/// `max_jerk_scaling_factor`: each in (0, 1], 1.0 = the limits themselves. Velocity scales ξ's
+/// velocity ranges (so a one-sided range stays one-sided), acceleration and jerk the nominal limits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Scaling {
+    pub velocity: f64,
+    pub acceleration: f64,
+    pub jerk: f64,
+}
+
+impl Default for Scaling {
+    fn default() -> Self {
+        Scaling::FULL
+    }
+}
+
+/// A scaling factor outside (0, 1]; `field` is MoveIt's name of it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field} = {value}: must be a number in (0, 1] (1.0 = the limits themselves)")]
+pub struct ScalingError {
+    pub field: &'static str,
+    pub value: f64,
+}
+
+impl Scaling {
+    /// The limits themselves.
+    pub const FULL: Scaling = Scaling {
+        velocity: 1.0,
+        acceleration: 1.0,
+        jerk: 1.0,
+    };
+
+    /// Checked: each factor in (0, 1], the first that is not is the error, named as MoveIt names it
+    /// (`max_velocity_scaling_factor`, `max_acceleration_scaling_factor`, `max_jerk_scaling_factor`).
+    ///
+    /// ```
+    /// use deft::problem::Scaling;
+    /// assert!(Scaling::new(0.5, 1.0, 1.0).is_ok());
+    /// let e = Scaling::new(1.0, 0.0, 1.0).unwrap_err();
+    /// assert_eq!(e.field, "max_acceleration_scaling_factor");
+    /// assert!(Scaling::new(f64::NAN, 1.0, 1.0).is_err());
+    /// ```
+    pub fn new(velocity: f64, acceleration: f64, jerk: f64) -> Result<Self, ScalingError> {
+        let s = Scaling {
+            velocity,
+            acceleration,
+            jerk,
+        };
+        s.check()?;
+        Ok(s)
+    }
+
+    /// Each factor in (0, 1].
+    pub fn check(&self) -> Result<(), ScalingError> {
+        for (field, value) in [
+            ("max_velocity_scaling_factor", self.velocity),
+            ("max_acceleration_scaling_factor", self.acceleration),
+            ("max_jerk_scaling_factor", self.jerk),
+        ] {
+            if !(value.is_finite() && value > 0.0 && value <= 1.0) {
+                return Err(ScalingError { field, value });
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether every factor is 1.0.
+    pub fn is_full(&self) -> bool {
+        *self == Scaling::FULL
+    }
 }
 
 /// Tolerance on start/goal lying inside ξ (same as the validator's position tolerance).
@@ -170,7 +247,15 @@ impl Problem {
             embodiment,
             task,
             max_duration,
+            scaling: Scaling::FULL,
         })
+    }
+
+    /// The same problem under `scaling` (checked: [`Scaling::check`]).
+    pub fn with_scaling(mut self, scaling: Scaling) -> Result<Self, ScalingError> {
+        scaling.check()?;
+        self.scaling = scaling;
+        Ok(self)
     }
 
     /// Parse a joint vector from a slice, naming the field on a wrong length.

@@ -188,10 +188,7 @@ fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
     let pair = drawn.pairs.iter().find(|p| p.index == 8).unwrap();
     assert_eq!(pair.task, Task::Unconstrained);
     let problem = Problem::new(pair.start, pair.goal, *c.embodiment(), pair.task, 10.0).unwrap();
-    let p = planner(false).with_post_options(PostOptions {
-        target_duration: Some(5.0),
-        ..PostOptions::default()
-    });
+    let p = planner(false).with_post_options(PostOptions::default());
     let out = rt()
         .block_on(p.plan(
             problem,

@@ -254,6 +254,7 @@ fn plan_options(cfg: &Config, seed: u64) -> PlanOptions {
         fallback: cfg.fallback,
         planner: cfg.planner,
         deadline: None,
+        scaling: None,
     }
 }
 
@@ -280,6 +281,7 @@ fn pb_request(cfg: &Config, problem: &Problem, seed: u64) -> pb::PlanRequest {
             fallback: Some(cfg.fallback),
             planner: planner as i32,
             strategy: strategy as i32,
+            ..Default::default()
         }),
     }
 }

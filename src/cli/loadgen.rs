@@ -371,6 +371,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         trajectory: Some(line_trajectory(&problem, &robot)?),
         tolerances: None,
         segments: vec![],
+        ..Default::default()
     };
     let total = match (args.total, args.duration) {
         (Some(n), _) => Some(n),

@@ -2,6 +2,7 @@
 
 pub mod bench_engine;
 pub mod bench_plan;
+pub mod bench_timing;
 pub mod client;
 pub mod eval;
 pub mod eval_scenes;

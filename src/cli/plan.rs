@@ -59,6 +59,10 @@ pub struct Args {
     /// Print on one line.
     #[arg(long)]
     pub compact: bool,
+    /// Issue 23: resample the answer every this many seconds (0.001: libfranka's 1 kHz stream;
+    /// 0.004: a 250 Hz ros2_control loop), in [0.0005, 1]; the answer may have at most 10000 points.
+    #[arg(long)]
+    pub sample_period: Option<f64>,
 }
 
 fn ms(d: std::time::Duration) -> f64 {
@@ -124,6 +128,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         // The engine runs the sampler's steps (`--steps`).
         steps: None,
         guide: None,
+        // The problem file's `scaling`, or the --max-*-scaling-factor flags.
+        scaling: Some(problem.scaling),
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -133,13 +139,38 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         goal,
         ..GoalProblem::from(problem)
     };
-    let resolved = resolve_blocking(&planner, &obstacles, &gp, &Tolerances::default(), |_| true)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let outcome = match rt.block_on(planner.plan_in(resolved.problem, opts, obstacles)) {
+    let mut resolved =
+        resolve_blocking(&planner, &obstacles, &gp, &Tolerances::default(), |_| true)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    resolved.problem.scaling = problem.scaling;
+    if let Some(p) = args.sample_period {
+        let mut v = Vec::new();
+        deft::service::convert_scaling::sample_period(Some(p), &mut v);
+        if let Some(bad) = v.into_iter().next() {
+            anyhow::bail!("--sample-period: {}", bad.reason);
+        }
+    }
+    let mut outcome = match rt.block_on(planner.plan_in(resolved.problem, opts, obstacles.clone()))
+    {
         Ok(o) => o,
         Err(PlanError::Invalid { field, reason }) => anyhow::bail!("{field}: {reason}"),
         Err(e) => return Err(e.into()),
     };
+    if let (Some(p), Some(t)) = (args.sample_period, outcome.trajectory.as_ref()) {
+        if let Err(bad) =
+            deft::service::convert_scaling::answer_fits("sample_period", p, t.duration())
+        {
+            anyhow::bail!("--sample-period: {}", bad.reason);
+        }
+        let r = deft::trajectory::interp::resample(t, p)?;
+        let report = planner
+            .validator_in(None, &obstacles)
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .validate(&resolved.problem, &r);
+        outcome.found = report.valid;
+        outcome.trajectory = Some(r);
+        outcome.report = Some(report);
+    }
     if let (Some(path), Some(t)) = (&args.out, &outcome.trajectory) {
         std::fs::write(path, serde_json::to_string_pretty(t)?)?;
     }

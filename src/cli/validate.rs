@@ -85,6 +85,16 @@ pub struct ProblemArgs {
     /// "cylinder"}], "padding"}); checked against as well as the floor and the arm itself.
     #[arg(long)]
     pub scene: Option<PathBuf>,
+    /// Issue 23: the fraction of ξ's velocity ranges the motion may use, in (0, 1] (MoveIt's
+    /// max_velocity_scaling_factor; overrides the problem file's `scaling.velocity`).
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_velocity_scaling_factor: Option<f64>,
+    /// The fraction of the nominal acceleration limits, in (0, 1].
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_acceleration_scaling_factor: Option<f64>,
+    /// The fraction of the nominal jerk limits, in (0, 1].
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_jerk_scaling_factor: Option<f64>,
 }
 
 /// The robot of `--urdf` with `--robot-padding`.
@@ -104,6 +114,8 @@ pub struct ProblemFile {
     pub failures: Option<Vec<JointFailure>>,
     pub task: Option<Task>,
     pub max_duration: Option<f64>,
+    /// Issue 23: `{"velocity", "acceleration", "jerk"}` factors in (0, 1] (missing: 1.0).
+    pub scaling: Option<deft::problem::Scaling>,
 }
 
 fn read(path: &Path, what: &str) -> anyhow::Result<String> {
@@ -200,8 +212,17 @@ pub fn problem_goal_optional(
     };
     let task = file.task.unwrap_or(Task::Unconstrained);
     let max_duration = file.max_duration.unwrap_or(DEFAULT_MAX_DURATION);
-    Problem::new(start, goal, embodiment, task, max_duration)
-        .map_err(|e| anyhow::anyhow!(named(&e.field(), e.to_string())))
+    let problem = Problem::new(start, goal, embodiment, task, max_duration)
+        .map_err(|e| anyhow::anyhow!(named(&e.field(), e.to_string())))?;
+    let mut scaling = file.scaling.unwrap_or_default();
+    scaling.velocity = args.max_velocity_scaling_factor.unwrap_or(scaling.velocity);
+    scaling.acceleration = args
+        .max_acceleration_scaling_factor
+        .unwrap_or(scaling.acceleration);
+    scaling.jerk = args.max_jerk_scaling_factor.unwrap_or(scaling.jerk);
+    problem
+        .with_scaling(scaling)
+        .map_err(|e| anyhow::anyhow!("--{}: {e}", e.field.replace('_', "-")))
 }
 
 /// `field: message`, unless the message already starts with the field.

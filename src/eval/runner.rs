@@ -381,7 +381,6 @@ pub(crate) fn oracle_candidates() -> [Candidate; 3] {
         Candidate::TimeOptimal(PostOptions {
             refine: true,
             n_points: Some(select::WAYPOINTS),
-            target_duration: Some(FIXED_S),
             ..PostOptions::default()
         }),
     ]
@@ -611,10 +610,7 @@ pub(crate) fn eval_runtime() -> Result<tokio::runtime::Runtime, EvalError> {
 /// The post-processing of every facade planner of the evaluation: the time-optimal retiming's slack
 /// capped at 5 s (module documentation).
 pub(crate) fn eval_post_options() -> PostOptions {
-    PostOptions {
-        target_duration: Some(FIXED_S),
-        ..PostOptions::default()
-    }
+    PostOptions::default()
 }
 
 /// The planning time a trial writes for a facade answer: the request's share of the batched denoiser

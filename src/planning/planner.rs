@@ -98,6 +98,9 @@ pub struct PlanOptions {
     pub fallback: bool,
     pub planner: PlannerChoice,
     pub deadline: Option<Instant>,
+    /// The scaling factors every planner and the validation use (issue 23); `None`: the problem's
+    /// own ([`Problem::scaling`]).
+    pub scaling: Option<crate::problem::Scaling>,
 }
 
 impl Default for PlanOptions {
@@ -112,6 +115,7 @@ impl Default for PlanOptions {
             fallback: true,
             planner: PlannerChoice::Auto,
             deadline: None,
+            scaling: None,
         }
     }
 }
@@ -294,6 +298,10 @@ impl Planner {
         obstacles: Obstacles,
     ) -> Result<PlanOutcome, PlanError> {
         let t0 = Instant::now();
+        let mut problem = problem;
+        if let Some(s) = opts.scaling {
+            problem.scaling = s;
+        }
         check_endpoints(&self.world(&obstacles), &problem)?;
         let obs = &obstacles;
         let mut outcome = match (opts.planner, opts.strategy) {

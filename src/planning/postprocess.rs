@@ -1,7 +1,8 @@
 //! Post-processing of one sampled path into an executable trajectory (DESIGN.md §3.4, §6):
 //! endpoints exact and positions inside ξ (by construction), one-sided joints made monotone,
-//! constrained waypoints optionally refined onto the task geometry, then time-optimal retiming within
-//! `max_duration` with some slack kept when there is time to spare.
+//! constrained waypoints optionally refined onto the task geometry, then jerk-limited time-optimal
+//! retiming within `max_duration` under the problem's scaling factors (no hidden slack: a cell that
+//! wants a margin sets `max_velocity_scaling_factor` and friends).
 
 use super::refine::{RefineOptions, refine_constrained};
 use crate::problem::{Problem, Task};
@@ -25,15 +26,8 @@ fn trajectory_is_collision_free(world: &CollisionWorld, t: &Trajectory) -> bool 
 pub struct PostOptions {
     /// Project constrained waypoints onto the plane, the line and the start orientation.
     pub refine: bool,
-    /// Slow a time-optimal trajectory down by up to this factor when `max_duration` leaves room, so
-    /// that a real controller is not driven at its limits (1.0: stay time-optimal).
-    pub slack: f64,
     /// Waypoints of the output (default: as many as the input).
     pub n_points: Option<usize>,
-    /// Prefer to finish by this time (s): the slack never stretches a trajectory that ends by it past
-    /// it. The evaluation plans at the scaled limit (10 s) with a target of 5 s, so that one trajectory
-    /// is fair to both duration regimes (EVALUATION.md §2); `None` (the service): no target.
-    pub target_duration: Option<f64>,
     /// Unconstrained tasks: replace stretches of the sampled path by collision-checked straight
     /// segments (the classical planners' deterministic shortcut smoother) before retiming. Sampled
     /// paths wiggle from waypoint to waypoint, and a time-optimal timing of a wiggly path is slow.
@@ -44,9 +38,7 @@ impl Default for PostOptions {
     fn default() -> Self {
         PostOptions {
             refine: true,
-            slack: 1.25,
             n_points: None,
-            target_duration: None,
             shortcut: true,
         }
     }
@@ -75,7 +67,7 @@ impl Default for PostOptions {
 ///     })
 ///     .collect();
 /// let t = postprocess(&robot, &problem, &path, &PostOptions::default()).unwrap();
-/// assert_eq!((t.positions[0], t.positions[31]), (start, goal));
+/// assert_eq!((t.positions[0], *t.positions.last().unwrap()), (start, goal));
 /// assert!(t.duration() <= 5.0);
 /// assert!(Validator::new(&robot).validate(&problem, &t).valid);
 /// ```
@@ -86,10 +78,22 @@ pub fn postprocess<'r>(
     opts: &PostOptions,
 ) -> Result<Trajectory, TimingError> {
     let world = world.into();
+    // Output waypoints: at least as many as the input (before the shortcut thins the path).
+    let n = opts.n_points.unwrap_or(positions.len());
+    let path = prepare_path(&world, problem, positions, opts);
+    time_path(&world, problem, &path, n)
+}
+
+/// The geometric half of [`postprocess`]: clamped into ξ, exact endpoints, one-sided joints monotone,
+/// shortcut (unconstrained) or refinement (constrained) as `opts` say.
+pub fn prepare_path(
+    world: &CollisionWorld<'_>,
+    problem: &Problem,
+    positions: &[Joints],
+    opts: &PostOptions,
+) -> Vec<Joints> {
     let robot = world.robot();
     let e = &problem.embodiment;
-    // Output waypoints: as many as the input (before the shortcut thins the path).
-    let n = opts.n_points.unwrap_or(positions.len());
     let mut path: Vec<Joints> = positions.iter().map(|q| e.clamp(q)).collect();
     if let Some(first) = path.first_mut() {
         *first = problem.start;
@@ -103,7 +107,7 @@ pub fn postprocess<'r>(
         // Seeded and deterministic: the same sample gives the same trajectory.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         path = crate::classical::shortcut::shortcut(
-            &world,
+            world,
             &path,
             crate::classical::DEFAULT_RESOLUTION,
             &crate::classical::shortcut::ShortcutConfig::default(),
@@ -115,13 +119,26 @@ pub fn postprocess<'r>(
         refine_constrained(robot, &mut path, e, &RefineOptions::default());
         timing::project_one_sided(&mut path, e);
     }
+    path
+}
+
+/// The timing half of [`postprocess`]: jerk-limited time-optimal retiming of a prepared path under
+/// the problem's limits and scaling factors, within its `max_duration`, at least `n_points` points;
+/// when the corner blends collide, tighter blends until the timing is collision free.
+pub fn time_path(
+    world: &CollisionWorld<'_>,
+    problem: &Problem,
+    path: &[Joints],
+    n_points: usize,
+) -> Result<Trajectory, TimingError> {
+    let robot = world.robot();
     let retime = |max_blend: f64| {
         timing::retime_time_optimal(
-            &path,
-            &JointLimits::for_embodiment(e, &robot.limits),
+            path,
+            &JointLimits::for_problem(problem, &robot.limits),
             &RetimeOptions {
                 max_duration: Some(problem.max_duration),
-                n_points: Some(n),
+                n_points: Some(n_points),
                 max_blend,
                 ..RetimeOptions::default()
             },
@@ -132,27 +149,16 @@ pub fn postprocess<'r>(
     // can hit it on the blend. Tighter blends follow the polyline more closely (slower); the first
     // tighter timing that is collision free replaces the default one. When none is (the path itself
     // collides), the default one stays: a tight blend would only add acceleration spikes.
-    if !trajectory_is_collision_free(&world, &fast) {
+    if !trajectory_is_collision_free(world, &fast) {
         if let Some(t) = TIGHTER_BLENDS
             .iter()
             .filter_map(|&b| retime(b).ok())
-            .find(|t| trajectory_is_collision_free(&world, t))
+            .find(|t| trajectory_is_collision_free(world, t))
         {
             fast = t;
         }
     }
-    let room = problem.max_duration / fast.duration().max(1e-9);
-    let mut factor = room.min(opts.slack).max(1.0);
-    if let Some(target) = opts.target_duration
-        && fast.duration() <= target
-    {
-        factor = factor.min(target / fast.duration().max(1e-9)).max(1.0);
-    }
-    if factor > 1.0 + 1e-9 {
-        timing::try_scale_uniform(&fast, factor * (1.0 - 1e-9))
-    } else {
-        Ok(fast)
-    }
+    Ok(fast)
 }
 
 #[cfg(test)]
@@ -212,56 +218,6 @@ mod tests {
             t.positions.windows(2).all(|w| w[1][3] >= w[0][3] - 1e-12),
             "joint 3 must be monotone"
         );
-        // Slack: slower than time-optimal by the slack factor when there is room.
-        let fast = postprocess(
-            &r,
-            &p,
-            &path,
-            &PostOptions {
-                slack: 1.0,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        assert!((t.duration() / fast.duration() - 1.25).abs() < 1e-6);
-    }
-
-    #[test]
-    fn a_target_duration_caps_the_slack_but_never_forces_a_violation() {
-        let r = Robot::panda().unwrap();
-        let e = Embodiment::from_failures(
-            &[JointFailure::VelocityScale {
-                joint: 0,
-                factor: 0.3,
-            }],
-            &r.limits,
-        )
-        .unwrap();
-        let start = [-1.0, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0];
-        let goal = [1.0, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0];
-        let p = Problem::new(start, goal, e, Task::Unconstrained, 10.0).unwrap();
-        let path = line(&start, &goal, 64);
-        let opts = |slack, target| PostOptions {
-            slack,
-            target_duration: target,
-            ..Default::default()
-        };
-        let fast = postprocess(&r, &p, &path, &opts(1.0, None)).unwrap();
-        let t_opt = fast.duration();
-        assert!(t_opt > 2.5 && t_opt < 5.0, "{t_opt}");
-        // Without a target the slack stretches past 5 s; with a target of 5 s it stops at 5 s.
-        let free = postprocess(&r, &p, &path, &opts(2.0, None)).unwrap();
-        assert!((free.duration() / t_opt - 2.0).abs() < 1e-6);
-        let capped = postprocess(&r, &p, &path, &opts(2.0, Some(5.0))).unwrap();
-        assert!(
-            capped.duration() <= 5.0 && capped.duration() > 5.0 - 1e-6,
-            "{} (time-optimal {t_opt})",
-            capped.duration()
-        );
-        // A target below the time-optimal duration is ignored (the slack still applies up to 10 s).
-        let above = postprocess(&r, &p, &path, &opts(2.0, Some(0.5 * t_opt))).unwrap();
-        assert!((above.duration() / t_opt - 2.0).abs() < 1e-6);
-        assert!(Validator::new(&r).validate(&p, &capped).valid);
     }
 
     #[test]

@@ -34,12 +34,14 @@ pub const MAX_BLEND: f64 = 0.2;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Candidate {
     /// [`postprocess`]: clamped into ξ, exact endpoints, one-sided joints monotone, shortcut or
-    /// refinement, then time-optimal retiming within the problem's `max_duration` (with the options'
-    /// slack and waypoint count).
+    /// refinement, then jerk-limited time-optimal retiming within the problem's `max_duration` (with
+    /// the options' waypoint count).
     TimeOptimal(PostOptions),
     /// Minimum jerk over `duration` s, rest to rest, along the blended path through the waypoints
-    /// (corner blends up to `max_blend` rad), `waypoints` samples; one-sided joints made monotone
-    /// first.
+    /// (corner blends up to `max_blend` rad), `waypoints` samples (the paper's baseline timing: its
+    /// acceleration jumps where a blend starts or ends, which the validator's `jerks` check judges at
+    /// 1 kHz; [`timing::min_jerk_path_limited`] is the jerk-limited variant); one-sided joints made
+    /// monotone first.
     MinJerk {
         duration: f64,
         waypoints: usize,
@@ -201,7 +203,7 @@ pub fn select_best(
 }
 
 /// The checks a slower timing of the same path can fix (velocities, velocity consistency,
-/// accelerations, end velocity): whether every failed check of `report` is one of them.
+/// accelerations, the controller's accelerations and jerks, end velocity): whether every failed check of `report` is one of them.
 pub fn fixable_by_slower_timing(report: &Report) -> bool {
     report.failures().all(|c| {
         matches!(
@@ -209,6 +211,8 @@ pub fn fixable_by_slower_timing(report: &Report) -> bool {
             CheckKind::Velocities
                 | CheckKind::VelocityConsistency
                 | CheckKind::Accelerations
+                | CheckKind::InterpolatedAccelerations
+                | CheckKind::Jerks
                 | CheckKind::EndVelocity
         )
     })
@@ -403,10 +407,7 @@ mod tests {
         // Time-optimal retiming of the same path is valid and shorter than 3 s: it wins.
         let kinds = [
             Candidate::min_jerk(3.0),
-            Candidate::TimeOptimal(PostOptions {
-                slack: 1.0,
-                ..PostOptions::default()
-            }),
+            Candidate::TimeOptimal(PostOptions::default()),
         ];
         let s = select_best(&v, &p, &path, &kinds).unwrap();
         assert_eq!(s.index, 1);

@@ -145,8 +145,12 @@ impl Joined {
             None => fd[i - 1],
         };
         let acc = |i: usize| t.accelerations.as_ref().map_or([0.0; 7], |a| a[i]);
+        // A jerk-limited answer (positions, velocities and accelerations, issue 23) starts and stops
+        // with zero acceleration and its points already satisfy the central differences: joined as it
+        // is, so that the controller's quintic through it stays the planned motion.
+        let subdivide = t.velocities.is_none() || t.accelerations.is_none();
         for i in 1..n {
-            if i == 1 || i + 1 == n {
+            if subdivide && (i == 1 || i + 1 == n) {
                 let (h, v0, v1) = (t.times[i] - t.times[i - 1], vel(i - 1), vel(i));
                 let (q0, q1, a0, a1) = (t.positions[i - 1], t.positions[i], acc(i - 1), acc(i));
                 for k in 1..END_SUBDIVISIONS {
@@ -327,8 +331,14 @@ pub async fn plan_sequence(
     let report = match &trajectory {
         Some(t) => {
             let last = t.positions[t.len() - 1];
-            let whole = Problem::new(seq.start, last, seq.embodiment, Task::Unconstrained, budget)
-                .map_err(|e| PlanError::Internal(format!("the whole sequence's problem: {e}")))?;
+            let mut whole =
+                Problem::new(seq.start, last, seq.embodiment, Task::Unconstrained, budget)
+                    .map_err(|e| {
+                        PlanError::Internal(format!("the whole sequence's problem: {e}"))
+                    })?;
+            if let Some(s) = opts.scaling {
+                whole.scaling = s;
+            }
             let v = planner.validator_in(None, &seq.obstacles.holding(&[]))?;
             Some(v.validate(&whole, t))
         }

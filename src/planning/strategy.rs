@@ -63,11 +63,13 @@ impl std::fmt::Display for Unreachable {
 pub fn unreachable_in_time(problem: &Problem, tol: &Tolerances) -> Option<Unreachable> {
     let e = &problem.embodiment;
     let allowed = problem.max_duration + tol.duration;
+    // The velocity scaling factor narrows the ranges the `velocities` check holds.
+    let sv = problem.scaling.velocity;
     let widened = |b: f64| {
         if b == 0.0 {
             ZERO_BOUND_SLACK
         } else {
-            b.abs() * (1.0 + tol.velocity_fraction)
+            b.abs() * sv * (1.0 + tol.velocity_fraction)
         }
     };
     (0..problem.start.len())

@@ -6,7 +6,7 @@ use super::error::{ServiceError, Violation};
 use crate::diffusion::{Engine, ModelCard};
 use crate::planning::sequence::{Sequence, SequenceOutcome, resolve_blocking};
 use crate::planning::{self, GoalProblem, PlanError, Planner, ResolvedGoal};
-use crate::problem::Problem;
+use crate::problem::{Problem, Scaling};
 use crate::robot::Obstacles;
 use crate::robot::Robot;
 use crate::trajectory::Trajectory;
@@ -32,6 +32,10 @@ pub struct PlanOptions {
     /// Metres on the covering model's spheres in every planner's and the validation's environment
     /// checks (checked: in [0, `MAX_ROBOT_PADDING`]); `None`: the server's (its robot's) padding.
     pub robot_padding: Option<f64>,
+    /// Issue 23: the scaling factors (the request's, or the server's default), checked.
+    pub scaling: Scaling,
+    /// Issue 23: resample the answer every this many seconds (checked); `None`: the planner's points.
+    pub sample_period: Option<f64>,
 }
 
 impl From<PlanError> for ServiceError {
@@ -111,6 +115,9 @@ impl Backend {
             strategy,
             deadline,
             robot_padding,
+            scaling,
+            // Applied to the answer by the callers (`resampled`).
+            sample_period: _,
         } = opts;
         let padded = self.planner_with_padding(robot_padding)?;
         let opts = planning::PlanOptions {
@@ -123,6 +130,7 @@ impl Backend {
             fallback,
             planner,
             deadline,
+            scaling: Some(scaling),
         };
         Ok((padded, opts))
     }
@@ -143,11 +151,12 @@ impl Backend {
         opts: PlanOptions,
         obstacles: Obstacles,
     ) -> Result<PlanOutcome, ServiceError> {
+        let period = opts.sample_period;
         let (padded, opts) = self.pipeline(opts)?;
         // Any steps in 1..=the training steps (checked at conversion and by the engine): the
         // engine batches samples of different steps together.
-        padded
-            .plan_in(problem, opts, obstacles)
+        let mut out = padded
+            .plan_in(problem, opts.clone(), obstacles.clone())
             .await
             .map_err(|e| match e {
                 // The planner's fields are the problem's (`goal`): the request's path is
@@ -156,7 +165,18 @@ impl Backend {
                     super::convert::nest("problem")(vec![Violation::new(field, reason)]),
                 ),
                 other => other.into(),
-            })
+            })?;
+        if let (Some(p), Some(t)) = (period, out.trajectory.as_ref()) {
+            super::convert_scaling::answer_fits("options.sample_period", p, t.duration())
+                .map_err(|v| ServiceError::Invalid(vec![v]))?;
+            let mut problem = problem;
+            problem.scaling = opts.scaling.unwrap_or(problem.scaling);
+            let (t, report) = resampled(&padded, &obstacles, &problem, t, p)?;
+            out.found = report.valid;
+            out.trajectory = Some(t);
+            out.report = Some(report);
+        }
+        Ok(out)
     }
 
     /// Validate a trajectory against a problem (CPU work: call it off the async workers), sweeping at
@@ -227,13 +247,51 @@ impl Backend {
     }
 
     /// Plan a sequence (`planning::sequence`): a segment that cannot be planned is in the answer.
+    /// With a sample period, the joined trajectory is resampled (each segment's first and last point
+    /// moved to the resampled point at its start and end time) and validated again.
     pub async fn plan_sequence(
         &self,
         seq: &Sequence,
         opts: PlanOptions,
     ) -> Result<SequenceOutcome, ServiceError> {
+        let period = opts.sample_period;
         let (padded, opts) = self.pipeline(opts)?;
-        Ok(planning::sequence::plan_sequence(&padded, seq, opts).await?)
+        let mut out = planning::sequence::plan_sequence(&padded, seq, opts.clone()).await?;
+        if let (Some(p), Some(t), Some(r)) = (period, out.trajectory.as_ref(), out.report.as_ref())
+        {
+            super::convert_scaling::answer_fits("options.sample_period", p, t.duration())
+                .map_err(|v| ServiceError::Invalid(vec![v]))?;
+            let last = t.positions[t.len() - 1];
+            let mut whole = Problem::new(
+                seq.start,
+                last,
+                seq.embodiment,
+                crate::Task::Unconstrained,
+                r.duration.max(1e-3) * 2.0 + 1.0,
+            )
+            .map_err(|e| ServiceError::Internal(format!("the whole sequence's problem: {e}")))?;
+            whole.max_duration = seq
+                .segments
+                .iter()
+                .map(|s| s.max_duration + s.hold_seconds)
+                .sum::<f64>()
+                .max(whole.max_duration);
+            whole.scaling = opts.scaling.unwrap_or_default();
+            let d0 = t.duration();
+            let (t, report) = resampled(&padded, &seq.obstacles.holding(&[]), &whole, t, p)?;
+            let stretch = t.duration() / d0.max(1e-12);
+            let index = |time: f64| ((time * stretch / p).round() as usize).min(t.len() - 1);
+            for s in &mut out.segments {
+                s.first_point = index(s.start_time);
+                s.last_point = index(s.end_time);
+                s.start_time = t.times[s.first_point];
+                s.end_time = t.times[s.last_point];
+            }
+            out.found &= report.valid;
+            out.trajectory = Some(t);
+            out.report = Some(report);
+        }
+        Ok(out)
     }
 
     /// One real engine call (the health check turns SERVING only after it succeeds).
@@ -261,6 +319,8 @@ impl Backend {
                     fallback: false,
                     planner: PlannerChoice::Deft,
                     robot_padding: None,
+                    scaling: Scaling::FULL,
+                    sample_period: None,
                     strategy: Strategy::DeftFirst,
                     deadline: Some(Instant::now() + timeout),
                 },
@@ -274,4 +334,20 @@ impl Backend {
         }
         Ok(t0.elapsed())
     }
+}
+
+/// `t` resampled every `period` s ([`crate::trajectory::interp::resample`]) and validated in the
+/// planner's world among `obstacles`.
+fn resampled(
+    planner: &Planner,
+    obstacles: &Obstacles,
+    problem: &Problem,
+    t: &Trajectory,
+    period: f64,
+) -> Result<(Trajectory, Report), ServiceError> {
+    let r = crate::trajectory::interp::resample(t, period)
+        .map_err(|e| ServiceError::Internal(format!("resampling the answer: {e}")))?;
+    let v = planner.validator_in(None, obstacles)?;
+    let report = v.validate(problem, &r);
+    Ok((r, report))
 }

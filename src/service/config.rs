@@ -74,6 +74,20 @@ pub struct ServeConfig {
     /// Validate that does not set `robot_padding` itself, in [0, 0.1].
     #[arg(long, env = "DEFT_ROBOT_PADDING", default_value_t = 0.0)]
     pub robot_padding: f64,
+    /// Issue 23: the fraction of ξ's velocity ranges a Plan or Validate that does not set
+    /// `max_velocity_scaling_factor` uses, in (0, 1] (MoveIt's default_velocity_scaling_factor).
+    #[arg(long, env = "DEFT_MAX_VELOCITY_SCALING_FACTOR", default_value_t = 1.0)]
+    pub max_velocity_scaling_factor: f64,
+    /// Issue 23: the same for the nominal acceleration limits, in (0, 1].
+    #[arg(
+        long,
+        env = "DEFT_MAX_ACCELERATION_SCALING_FACTOR",
+        default_value_t = 1.0
+    )]
+    pub max_acceleration_scaling_factor: f64,
+    /// Issue 23: the same for the nominal jerk limits, in (0, 1].
+    #[arg(long, env = "DEFT_MAX_JERK_SCALING_FACTOR", default_value_t = 1.0)]
+    pub max_jerk_scaling_factor: f64,
     /// Directory of the stored scenes (PutScene): one `<id>.json` per scene, written atomically,
     /// loaded at start (created when missing). Not set: stored scenes live in memory only and are lost
     /// when the server stops.
@@ -128,6 +142,8 @@ pub enum ConfigError {
     MetricsTokenWithoutTokens,
     #[error("--robot-padding is {padding} m, must be a finite number in [0, {max}] m")]
     RobotPadding { padding: f64, max: f64 },
+    #[error("--{} is {value}, must be in (0, 1]", .field.replace('_', "-"))]
+    Scaling { field: &'static str, value: f64 },
 }
 
 /// Why the TLS settings cannot be used: each names the file and what is wrong with it.
@@ -254,7 +270,19 @@ impl ServeConfig {
             auth_token_file: None,
             metrics_require_token: false,
             robot_padding: 0.0,
+            max_velocity_scaling_factor: 1.0,
+            max_acceleration_scaling_factor: 1.0,
+            max_jerk_scaling_factor: 1.0,
             scene_dir: None,
+        }
+    }
+
+    /// The scaling factors of requests that set none (`--max-*-scaling-factor`).
+    pub fn default_scaling(&self) -> crate::problem::Scaling {
+        crate::problem::Scaling {
+            velocity: self.max_velocity_scaling_factor,
+            acceleration: self.max_acceleration_scaling_factor,
+            jerk: self.max_jerk_scaling_factor,
         }
     }
 
@@ -264,6 +292,12 @@ impl ServeConfig {
         let max = crate::diffusion::engine::MAX_SAMPLES_PER_REQUEST;
         if self.max_batch == 0 {
             return Err(ConfigError::MaxBatchZero);
+        }
+        if let Err(e) = self.default_scaling().check() {
+            return Err(ConfigError::Scaling {
+                field: e.field,
+                value: e.value,
+            });
         }
         let pad = self.robot_padding;
         if !(pad.is_finite() && (0.0..=crate::robot::MAX_ROBOT_PADDING).contains(&pad)) {

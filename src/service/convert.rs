@@ -421,6 +421,8 @@ pub struct OptionsContext {
     pub max_steps: usize,
     /// Samples when the request does not say.
     pub default_samples: usize,
+    /// Scaling factors when the request does not say (`deft serve --max-*-scaling-factor`).
+    pub default_scaling: crate::problem::Scaling,
 }
 
 impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
@@ -437,8 +439,20 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
             planner,
             strategy,
             robot_padding,
+            max_velocity_scaling_factor,
+            max_acceleration_scaling_factor,
+            max_jerk_scaling_factor,
+            sample_period,
         } = o.unwrap_or_default();
         let mut v = Vec::new();
+        let scaling = super::convert_scaling::scaling(
+            max_velocity_scaling_factor,
+            max_acceleration_scaling_factor,
+            max_jerk_scaling_factor,
+            ctx.default_scaling,
+            &mut v,
+        );
+        let sample_period = super::convert_scaling::sample_period(sample_period, &mut v);
         let samples = samples.map_or(ctx.default_samples, |s| s as usize);
         if samples == 0 || samples > ctx.max_samples {
             v.push(Violation::new(
@@ -487,6 +501,8 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
         match planner.zip(strategy) {
             Some((planner, strategy)) if v.is_empty() => Ok(PlanOptions {
                 robot_padding,
+                scaling,
+                sample_period,
                 samples,
                 seed: seed.unwrap_or_else(rand::random),
                 steps,
@@ -671,6 +687,8 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
         environment_model,
         robot_padding,
         surface_model,
+        interpolation,
+        scaling,
     } = r;
     pb::ValidationReport {
         passed: *valid,
@@ -682,6 +700,12 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
         environment_model: environment_model.clone(),
         robot_padding: *robot_padding,
         surface_model: surface_model.clone(),
+        interpolation: interpolation
+            .map(|i| i.name().to_string())
+            .unwrap_or_default(),
+        max_velocity_scaling_factor: scaling.velocity,
+        max_acceleration_scaling_factor: scaling.acceleration,
+        max_jerk_scaling_factor: scaling.jerk,
     }
 }
 

@@ -62,6 +62,7 @@ impl TryFrom<(pb::Problem, ProblemContext<'_>)> for Problem {
                 embodiment: gp.embodiment,
                 task: gp.task,
                 max_duration: gp.max_duration,
+                scaling: crate::problem::Scaling::FULL,
             }),
             Goal::Pose(_) => Err(vec![Violation::new(
                 "pose_goal",

@@ -299,6 +299,11 @@ pub fn validate_segments(
             t,
             max_duration,
         );
+        // Each segment is checked under the whole problem's scaling factors.
+        let p = p.map(|p| Problem {
+            scaling: problem.scaling,
+            ..p
+        });
         match (piece, p) {
             (Ok(piece), Ok(p)) => out.push((p, piece, held)),
             (Err(e), _) => v.push(Violation::new(field("first_point"), e.to_string())),

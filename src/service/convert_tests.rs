@@ -43,6 +43,7 @@ fn unset_options_refine_and_fall_back_and_explicit_false_is_kept() {
         max_steps: 100,
         default_samples: 8,
         max_samples: 64,
+        default_scaling: crate::problem::Scaling::FULL,
     };
     // No options at all, and options without refine/fallback: the service's full planner.
     for o in [None, Some(pb::PlanOptions::default())] {

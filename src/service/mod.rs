@@ -18,6 +18,7 @@ pub mod convert;
 pub mod convert_goal;
 pub mod convert_padding;
 pub mod convert_pose;
+pub mod convert_scaling;
 pub mod convert_scene;
 pub mod convert_sequence;
 pub mod error;

@@ -85,6 +85,8 @@ struct State {
     next_id: AtomicU64,
     id_prefix: u32,
     default_samples: usize,
+    /// Issue 23: the scaling factors of requests that do not set them.
+    default_scaling: crate::problem::Scaling,
     /// Validate calls sweeping now: one permit each, held by the blocking task until its sweep ends.
     validate_permits: Arc<tokio::sync::Semaphore>,
     validate_limit: usize,
@@ -144,6 +146,7 @@ impl State {
             max_samples: MAX_SAMPLES_PER_REQUEST,
             max_steps: card.schedule.num_train_timesteps,
             default_samples: self.default_samples,
+            default_scaling: self.default_scaling,
         }
     }
 }
@@ -376,9 +379,19 @@ async fn validate_body(
         tolerances,
         robot_padding,
         segments,
+        max_velocity_scaling_factor,
+        max_acceleration_scaling_factor,
+        max_jerk_scaling_factor,
     } = req;
     let mut v = Vec::new();
     v.extend(convert_padding::robot_padding(robot_padding));
+    let scaling = super::convert_scaling::scaling(
+        max_velocity_scaling_factor,
+        max_acceleration_scaling_factor,
+        max_jerk_scaling_factor,
+        state.default_scaling,
+        &mut v,
+    );
     let world = convert_scene::problem_world(&state.scenes, problem.as_mut(), &mut v);
     let problem = required(
         "problem",
@@ -394,11 +407,12 @@ async fn validate_body(
         &mut v,
     );
     let tolerances = optional("tolerances", tolerances, Tolerances::try_from, &mut v);
-    let (Some(problem), Some(trajectory), Some(tolerances), Some(world)) =
-        (problem, trajectory, tolerances, world)
+    let (Some(mut problem), Some(trajectory), Some(tolerances), Some(world), true) =
+        (problem, trajectory, tolerances, world, v.is_empty())
     else {
         return Err(ServiceError::Invalid(v));
     };
+    problem.scaling = scaling;
     let pieces = convert_sequence::validate_segments(segments, &problem, &trajectory)
         .map_err(ServiceError::Invalid)?;
     // The validator is CPU work: keep it off the async workers, at most `validate_limit` at once (the
@@ -663,6 +677,7 @@ pub async fn start(
         next_id: AtomicU64::new(0),
         id_prefix: rand::random(),
         default_samples: cfg.default_samples,
+        default_scaling: cfg.default_scaling(),
         validate_permits: Arc::new(tokio::sync::Semaphore::new(cfg.validate_permits())),
         validate_limit: cfg.validate_permits(),
         validate_max_configurations: cfg.validate_max_configurations,

@@ -3,6 +3,7 @@
 //!
 //! Timing (minimum jerk, time-optimal retiming, scaling, one-sided projection) lives in [`timing`].
 
+pub mod interp;
 pub mod timing;
 
 use crate::robot::{DOF, Joints};

@@ -10,6 +10,7 @@ use super::{Tolerances, ZERO_BOUND_SLACK};
 use crate::problem::Problem;
 use crate::robot::{DOF, Joints, NominalLimits, Robot};
 use crate::trajectory::Trajectory;
+use crate::trajectory::interp::{CONTROL_PERIOD, Interpolant};
 
 /// What the array checks read: the problem, the trajectory (checked by [`check_input`]), the
 /// tolerances and the robot's nominal limits.
@@ -18,12 +19,19 @@ pub(super) struct Input<'a> {
     pub traj: &'a Trajectory,
     pub tol: &'a Tolerances,
     pub nominal: &'a NominalLimits,
+    /// The 1 kHz pass over the controller's interpolation, shared by its two checks.
+    pub controller: std::cell::OnceCell<(Worst, Worst)>,
 }
 
 /// An array check: its running worst, or `None` when it does not apply to the input.
 pub(super) type ArrayCheck = fn(&Input) -> Option<Worst>;
 
 impl Input<'_> {
+    /// `interpolated_accelerations` and `jerks`, computed once.
+    pub fn controller(&self) -> (Worst, Worst) {
+        *self.controller.get_or_init(|| controller(self))
+    }
+
     #[inline]
     fn arrays(&self) -> (&[Joints], &[f64], usize) {
         let q = &self.traj.positions;
@@ -113,8 +121,9 @@ pub(super) fn velocities(i: &Input) -> Worst {
             tol.velocity_fraction * b.abs()
         }
     };
-    let vhi: Joints = std::array::from_fn(|j| xi.qd_max[j] + slack(xi.qd_max[j]));
-    let vlo: Joints = std::array::from_fn(|j| xi.qd_min[j] - slack(xi.qd_min[j]));
+    let sv = i.problem.scaling.velocity;
+    let vhi: Joints = std::array::from_fn(|j| xi.qd_max[j] * sv + slack(xi.qd_max[j] * sv));
+    let vlo: Joints = std::array::from_fn(|j| xi.qd_min[j] * sv - slack(xi.qd_min[j] * sv));
     let mut w = Worst::new(vhi[0], Comparison::AtMost);
     for k in 0..n - 1 {
         let dt = t[k + 1] - t[k];
@@ -177,8 +186,9 @@ pub(super) fn velocity_consistency(i: &Input) -> Option<Worst> {
 pub(super) fn accelerations(i: &Input) -> Worst {
     let (q, t, n) = i.arrays();
     let (tol, nominal) = (i.tol, i.nominal);
+    let sa = i.problem.scaling.acceleration;
     let ahi: Joints =
-        std::array::from_fn(|j| nominal.qdd_max[j] * (1.0 + tol.acceleration_fraction));
+        std::array::from_fn(|j| nominal.qdd_max[j] * sa * (1.0 + tol.acceleration_fraction));
     let mut w = Worst::new(ahi[0], Comparison::AtMost);
     for k in 1..n - 1 {
         let (h0, h1) = (t[k] - t[k - 1], t[k + 1] - t[k]);
@@ -196,6 +206,45 @@ pub(super) fn accelerations(i: &Input) -> Worst {
         }
     }
     w
+}
+
+/// `interpolated_accelerations` and `jerks`: the controller's interpolation of the points
+/// ([`Interpolant`]: quintic through positions, velocities and accelerations; cubic without
+/// accelerations; quintic through estimated derivatives without velocities) sampled at 1 kHz
+/// ([`CONTROL_PERIOD`]). The acceleration at every sample within the nominal limit × the acceleration
+/// scaling; the jerk — the difference of consecutive samples' accelerations over their time step, what
+/// a 1 kHz controller sees (an acceleration jump at a point of a cubic shows up in full) — within the
+/// nominal jerk limit × the jerk scaling; both with `acceleration_fraction` of slack.
+fn controller(i: &Input) -> (Worst, Worst) {
+    let (tol, nominal, s) = (i.tol, i.nominal, i.problem.scaling);
+    let slack = 1.0 + tol.acceleration_fraction;
+    let ahi: Joints = std::array::from_fn(|j| nominal.qdd_max[j] * s.acceleration * slack);
+    let jhi: Joints = std::array::from_fn(|j| nominal.jerk_max[j] * s.jerk * slack);
+    let mut wa = Worst::new(ahi[0], Comparison::AtMost);
+    let mut wj = Worst::new(jhi[0], Comparison::AtMost);
+    let ip = Interpolant::new(i.traj);
+    let mut hint = 0;
+    let mut prev: Option<(f64, Joints)> = None;
+    for t in ip.control_times(CONTROL_PERIOD) {
+        let smp = ip.eval_with_hint(t, &mut hint);
+        let loc = |j| Loc {
+            segment: Some(smp.segment),
+            fraction: Some(smp.fraction),
+            joint: Some(j),
+            ..Loc::default()
+        };
+        for j in 0..DOF {
+            wa.at_most(smp.acceleration[j].abs(), ahi[j], loc(j));
+        }
+        if let Some((t0, a0)) = prev {
+            let dt = t - t0;
+            for j in 0..DOF {
+                wj.at_most(((smp.acceleration[j] - a0[j]) / dt).abs(), jhi[j], loc(j));
+            }
+        }
+        prev = Some((t, smp.acceleration));
+    }
+    (wa, wj)
 }
 
 /// `duration`: the time of the last waypoint against `max_duration`.

@@ -95,13 +95,17 @@ pub struct Validator<'r> {
 }
 
 /// The array checks in report order; `None`: the check does not apply.
-const ARRAY_CHECKS: [(CheckKind, checks::ArrayCheck); 7] = [
+const ARRAY_CHECKS: [(CheckKind, checks::ArrayCheck); 9] = [
     (CheckKind::Endpoints, |i| Some(checks::endpoints(i))),
     (CheckKind::EndVelocity, |i| Some(checks::end_velocity(i))),
     (CheckKind::Positions, |i| Some(checks::positions(i))),
     (CheckKind::Velocities, |i| Some(checks::velocities(i))),
     (CheckKind::VelocityConsistency, checks::velocity_consistency),
     (CheckKind::Accelerations, |i| Some(checks::accelerations(i))),
+    (CheckKind::InterpolatedAccelerations, |i| {
+        Some(i.controller().0)
+    }),
+    (CheckKind::Jerks, |i| Some(i.controller().1)),
     (CheckKind::Duration, |i| Some(checks::duration(i))),
 ];
 
@@ -267,6 +271,7 @@ impl<'r> Validator<'r> {
             traj,
             tol: &self.tol,
             nominal: &robot.limits,
+            controller: Default::default(),
         };
         for (kind, check) in ARRAY_CHECKS {
             if let Some(w) = check(&input)

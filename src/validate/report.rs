@@ -2,9 +2,10 @@
 //! worst value that every check accumulates while it runs.
 
 use super::Tolerances;
-use crate::problem::{Problem, Task};
+use crate::problem::{Problem, Scaling, Task};
 use crate::robot::{CollisionWorld, Robot};
 use crate::trajectory::Trajectory;
+use crate::trajectory::interp::Interpolation;
 use serde::{Deserialize, Serialize};
 
 /// The checks, in report order.
@@ -19,6 +20,12 @@ pub enum CheckKind {
     Velocities,
     VelocityConsistency,
     Accelerations,
+    /// The accelerations of the controller's interpolation ([`crate::trajectory::interp`]) sampled at
+    /// 1 kHz, within the nominal limits × the acceleration scaling.
+    InterpolatedAccelerations,
+    /// The jerks of the controller's interpolation at 1 kHz (consecutive 1 ms samples' acceleration
+    /// difference over the period), within the nominal limits × the jerk scaling.
+    Jerks,
     Duration,
     SelfCollision,
     /// Only when the robot has surface points ([`crate::robot::Robot::surface`]; the Panda does).
@@ -42,6 +49,8 @@ impl CheckKind {
             CheckKind::Velocities => "velocities",
             CheckKind::VelocityConsistency => "velocity_consistency",
             CheckKind::Accelerations => "accelerations",
+            CheckKind::InterpolatedAccelerations => "interpolated_accelerations",
+            CheckKind::Jerks => "jerks",
             CheckKind::Duration => "duration",
             CheckKind::SelfCollision => "self_collision",
             CheckKind::SelfSurface => "self_surface",
@@ -60,7 +69,8 @@ impl CheckKind {
             CheckKind::EndVelocity | CheckKind::Velocities | CheckKind::VelocityConsistency => {
                 "rad/s"
             }
-            CheckKind::Accelerations => "rad/s^2",
+            CheckKind::Accelerations | CheckKind::InterpolatedAccelerations => "rad/s^2",
+            CheckKind::Jerks => "rad/s^3",
             CheckKind::Duration => "s",
             CheckKind::SelfCollision
             | CheckKind::SelfSurface
@@ -175,6 +185,13 @@ pub struct Report {
     /// The surface points the `self_surface` check used (`panda-surface-v2`; empty: no such check).
     #[serde(default)]
     pub surface_model: String,
+    /// How the controller interpolates the points, as the `interpolated_accelerations` and `jerks`
+    /// checks did (`None`: malformed input, they did not run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interpolation: Option<Interpolation>,
+    /// The problem's scaling factors the limits were multiplied by.
+    #[serde(default)]
+    pub scaling: Scaling,
 }
 
 impl Report {
@@ -366,6 +383,8 @@ impl Report {
             environment_model: robot.environment_model.clone(),
             robot_padding: robot.robot_padding(),
             surface_model: robot.surface().map(|s| s.model.clone()).unwrap_or_default(),
+            interpolation: Some(Interpolation::of(traj)),
+            scaling: problem.scaling,
         }
     }
 
@@ -397,6 +416,8 @@ impl Report {
             environment_model: robot.environment_model.clone(),
             robot_padding: robot.robot_padding(),
             surface_model: robot.surface().map(|s| s.model.clone()).unwrap_or_default(),
+            interpolation: None,
+            scaling: problem.scaling,
         }
     }
 

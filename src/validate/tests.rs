@@ -126,6 +126,8 @@ fn clean_trajectories_pass_every_check() {
             Velocities,
             VelocityConsistency,
             Accelerations,
+            InterpolatedAccelerations,
+            Jerks,
             Duration,
             SelfCollision,
             SelfSurface,
@@ -380,9 +382,15 @@ fn provided_velocities_out_of_range_trip_velocities() {
     // 2.2 rad/s on joint 3 (limit 2.175 + 1 %): out of range, and inconsistent.
     t.velocities.as_mut().unwrap()[30][2] = 2.2;
     let report = v.validate(&p, &t);
+    // The controller's quintic through the spike accelerates and jerks out of its limits too.
     assert_eq!(
         failed(&report),
-        vec![CheckKind::Velocities, CheckKind::VelocityConsistency]
+        vec![
+            CheckKind::Velocities,
+            CheckKind::VelocityConsistency,
+            CheckKind::InterpolatedAccelerations,
+            CheckKind::Jerks
+        ]
     );
     let c = report.check(CheckKind::Velocities).unwrap();
     let at = c.at.as_ref().unwrap();
@@ -419,12 +427,32 @@ fn accelerations_trip_on_a_velocity_jump() {
     goal[1] += 0.3;
     let t = bare(min_jerk_path_with(&[READY, mid, goal], 1.5, 64, 0.0).unwrap());
     let p = nominal(&r, READY, goal, Task::Unconstrained, 5.0);
-    let c = only_failure(&v, &p, &t, CheckKind::Accelerations);
+    let report = v.validate(&p, &t);
+    // Seen at the waypoints and, larger, by the controller's interpolation at 1 kHz.
+    assert_eq!(
+        failed(&report),
+        vec![
+            CheckKind::Accelerations,
+            CheckKind::InterpolatedAccelerations,
+            CheckKind::Jerks
+        ]
+    );
+    let c = report.check(CheckKind::Accelerations).unwrap().clone();
     let at = c.at.unwrap();
     assert!(at.joint == Some(0) || at.joint == Some(1));
     assert!(c.worst > c.limit);
-    // Blended corners pass.
-    let t = crate::trajectory::timing::min_jerk_path(&[READY, mid, goal], 1.5, 64).unwrap();
+    let ci = report.check(CheckKind::InterpolatedAccelerations).unwrap();
+    assert!(ci.worst > c.worst, "{} vs {}", ci.worst, c.worst);
+    // Jerk limited (averaged over a few ms, points placed for the quintic): valid.
+    let limits = crate::trajectory::timing::JointLimits::nominal(&r.limits);
+    let t = crate::trajectory::timing::min_jerk_path_limited(
+        &[READY, mid, goal],
+        1.5,
+        64,
+        f64::INFINITY,
+        &limits,
+    )
+    .unwrap();
     assert!(v.validate(&p, &t).valid, "{}", v.validate(&p, &t).summary());
 }
 

@@ -204,6 +204,7 @@ async fn pose_goals_are_reached_within_a_millimetre_and_refusals_say_why() {
             tolerances: None,
             robot_padding: None,
             segments: vec![],
+            ..Default::default()
         })
         .await
         .unwrap_err();
@@ -323,6 +324,7 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
                 pb::Task::Constrained,
                 pb::Task::Unconstrained,
             ]),
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -342,6 +344,7 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
                 pb::Task::Constrained,
                 pb::Task::Unconstrained,
             ]),
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -356,6 +359,7 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
             tolerances: None,
             robot_padding: None,
             segments: bad_span,
+            ..Default::default()
         })
         .await
         .unwrap_err();

@@ -251,6 +251,7 @@ async fn plan_happy_paths_for_both_tasks() {
                 trajectory: Some(t.clone()),
                 tolerances: None,
                 segments: vec![],
+                ..Default::default()
             })
             .await
             .unwrap()
@@ -349,6 +350,7 @@ async fn validate_happy_paths_for_both_tasks() {
             trajectory: Some(t),
             tolerances: tol,
             segments: vec![],
+            ..Default::default()
         };
     // A slow minimum-jerk line between two free configurations: valid unconstrained.
     let r = c
@@ -544,6 +546,7 @@ fn validate_with(f: impl FnOnce(&mut pb::JointTrajectory)) -> Bad {
         trajectory: Some(t),
         tolerances: None,
         segments: vec![],
+        ..Default::default()
     })
 }
 
@@ -745,6 +748,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
                 segments: vec![],
                 problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: None,
+                ..Default::default()
             }),
             "trajectory",
         ),
@@ -756,6 +760,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
                 segments: vec![],
                 problem: None,
                 trajectory: Some(line(5, 1.0)),
+                ..Default::default()
             }),
             "problem",
         ),
@@ -825,6 +830,7 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
                     ..problem(pb::Task::Unconstrained)
                 }),
                 trajectory: Some(line(5, 1.0)),
+                ..Default::default()
             }),
             "problem.task",
         ),
@@ -917,6 +923,7 @@ async fn a_message_over_the_size_limit_is_refused_by_the_transport() {
             trajectory: Some(t),
             tolerances: None,
             segments: vec![],
+            ..Default::default()
         })
         .await
         .unwrap_err();
@@ -1132,6 +1139,7 @@ async fn inline_scenes_are_planned_around_and_validated_against() {
             tolerances: None,
             robot_padding: None,
             segments: vec![],
+            ..Default::default()
         })
         .await
         .unwrap()

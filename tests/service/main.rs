@@ -12,6 +12,7 @@ mod limits;
 mod scene_sequences;
 mod scenes;
 mod sigterm_busy;
+mod timing;
 mod tls;
 mod trust;
 mod validate_bounds;

@@ -145,6 +145,7 @@ async fn a_sequence_in_a_scene_plans_around_an_object_and_refuses_a_pose_inside_
         tolerances: None,
         robot_padding: None,
         segments,
+        ..Default::default()
     };
     let v = c
         .validate(validate(spans(vec![part()])))

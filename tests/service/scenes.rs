@@ -47,6 +47,7 @@ fn validate_in(scene_id: &str, inline: Option<pb::Scene>) -> pb::ValidateRequest
         tolerances: None,
         robot_padding: None,
         segments: vec![],
+        ..Default::default()
     }
 }
 

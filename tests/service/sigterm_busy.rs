@@ -55,6 +55,7 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
             tolerances: None,
             robot_padding: None,
             segments: vec![],
+            ..Default::default()
         })
         .await
         .is_err()
@@ -86,6 +87,7 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
         }),
         robot_padding: None,
         segments: vec![],
+        ..Default::default()
     };
     let mut lc = c.clone();
     let call = tokio::spawn(async move { lc.validate(long).await });

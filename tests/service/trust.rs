@@ -62,6 +62,7 @@ async fn echoed_client_strings_are_truncated_below_the_metadata_limit() {
                 trajectory: Some(trajectory),
                 tolerances: None,
                 segments: vec![],
+                ..Default::default()
             })
             .await
             .unwrap_err();

@@ -63,6 +63,7 @@ fn request(trajectory: pb::JointTrajectory, resolution: Option<f64>) -> pb::Vali
             ..Default::default()
         }),
         segments: vec![],
+        ..Default::default()
     }
 }
 

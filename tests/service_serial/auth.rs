@@ -27,6 +27,7 @@ fn validate_request() -> pb::ValidateRequest {
         trajectory: Some(line(20, 8.0)),
         tolerances: None,
         segments: vec![],
+        ..Default::default()
     }
 }
 

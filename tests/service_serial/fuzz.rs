@@ -311,6 +311,7 @@ fn validate_request() -> pb::ValidateRequest {
         trajectory: Some(line(12, 8.0)),
         tolerances: None,
         segments: vec![],
+        ..Default::default()
     }
 }
 

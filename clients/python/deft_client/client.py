@@ -81,6 +81,11 @@ class DeftError(Exception):
         )
 
 
+# Issue 23: PlanOptions' motion fields (MoveIt's scaling factors, then the output sample period).
+MOTION_OPTIONS = ("max_velocity_scaling_factor", "max_acceleration_scaling_factor",
+                  "max_jerk_scaling_factor", "sample_period")
+
+
 def error_details(err: grpc.RpcError) -> tuple[list[tuple[str, str]], float | None]:
     """The google.rpc.BadRequest field violations and the RetryInfo delay of a failed call."""
     violations: list[tuple[str, str]] = []
@@ -384,13 +389,20 @@ class PlannerClient:
 
     @staticmethod
     def _options(samples: int | None, seed: int | None, planner: str, fallback: bool, refine: bool,
-                 strategy: str | None) -> Any:
+                 strategy: str | None, motion: dict[str, float] | None = None) -> Any:
         opts = pb.PlanOptions(fallback=fallback, refine=refine, planner=PLANNERS[planner],
                               strategy=STRATEGIES[strategy])
         if samples is not None:
             opts.samples = samples
         if seed is not None:
             opts.seed = seed
+        # Issue 23: max_velocity_scaling_factor, max_acceleration_scaling_factor,
+        # max_jerk_scaling_factor (each in (0, 1]) and sample_period (s); None: the server's.
+        for name, value in (motion or {}).items():
+            if name not in MOTION_OPTIONS:
+                raise ValueError(f"unknown motion option {name!r}: expected one of {MOTION_OPTIONS}")
+            if value is not None:
+                setattr(opts, name, float(value))
         return opts
 
     def plan(self, problem: Any, *, samples: int | None = None, seed: int | None = None,
@@ -398,10 +410,11 @@ class PlannerClient:
              strategy: str | None = None, scene: Any | None = None, scene_id: str | None = None,
              attached: Iterable[Any] = (),
              timeout: float | None = None, retry: RetryPolicy | None = None,
-             request_id: str | None = None) -> Any:
+             request_id: str | None = None, **motion: float) -> Any:
         """Plan one motion. `scene` / `scene_id` / `attached` set the problem's world (on a copy);
         the answer names the stored scene and version used (`scene_id`, `scene_version`), and for
-        a pose goal the joint goal chosen (`goal`, `pose_goal_solution`)."""
+        a pose goal the joint goal chosen (`goal`, `pose_goal_solution`). `motion`: the scaling
+        factors and `sample_period` of `MOTION_OPTIONS` (e.g. `sample_period=0.001` for libfranka)."""
         if scene is not None or scene_id or attached:
             p = pb.Problem()
             p.CopyFrom(problem)
@@ -411,7 +424,7 @@ class PlannerClient:
                 p.scene_id = scene_id
             p.attached.extend(attached)
             problem = p
-        opts = self._options(samples, seed, planner, fallback, refine, strategy)
+        opts = self._options(samples, seed, planner, fallback, refine, strategy, motion)
         req = pb.PlanRequest(problem=problem, options=opts)
         return self._call("Plan", self.planner.Plan, req, timeout, retry, request_id)
 
@@ -421,7 +434,7 @@ class PlannerClient:
                       samples: int | None = None, seed: int | None = None, planner: str = "auto",
                       fallback: bool = True, refine: bool = True, strategy: str | None = None,
                       timeout: float | None = None, retry: RetryPolicy | None = None,
-                      request_id: str | None = None) -> Any:
+                      request_id: str | None = None, **motion: float) -> Any:
         """PlanSequence: `segments` (see `segment()`) from `start`, each from where the last ended,
         at rest. The answer: the joined `trajectory`, one `segments[i]` result each (status,
         planner, report, first/last point, goal, pose_goal_solution), `failed_segment` when one
@@ -429,7 +442,7 @@ class PlannerClient:
         (`sequence_has_scenes()`); otherwise `scene`/`scene_id` raise ValueError."""
         req = pb.PlanSequenceRequest(start=list(start), segments=list(segments),
                                      options=self._options(samples, seed, planner, fallback, refine,
-                                                           strategy))
+                                                           strategy, motion))
         f = failure(failures, xi)
         if f is not None:
             req.failure.CopyFrom(f)
@@ -444,12 +457,18 @@ class PlannerClient:
 
     def validate(self, problem: Any, trajectory: Any, *, tolerances: dict[str, float] | None = None,
                  segments: Iterable[tuple[int, int, str]] = (),
-                 timeout: float | None = None, retry: RetryPolicy | None = None) -> Any:
+                 timeout: float | None = None, retry: RetryPolicy | None = None,
+                 **scaling: float) -> Any:
         """Validate a trajectory against a problem (its scene fields included: the answer names the
         stored scene version checked against); `segments` (first point, last point, task) also
         checks each span on its own (`segment_reports`)."""
         req = pb.ValidateRequest(problem=problem, trajectory=trajectory,
                                  tolerances=pb.Tolerances(**(tolerances or {})))
+        for name, value in scaling.items():
+            if name not in MOTION_OPTIONS[:3]:
+                raise ValueError(f"unknown scaling factor {name!r}: expected one of {MOTION_OPTIONS[:3]}")
+            if value is not None:
+                setattr(req, name, float(value))
         for first, last, task in segments:
             req.segments.add(first_point=first, last_point=last, task=_task(task))
         return self._call("Validate", self.planner.Validate, req, timeout, retry)

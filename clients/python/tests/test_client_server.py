@@ -218,3 +218,18 @@ def test_cell_controller_example(server, tmp_path):
 def test_cell_controller_reports_an_unreachable_server():
     r = _controller("--addr", "127.0.0.1:9", "--wait-serving", "0.5", timeout=30)
     assert r.returncode == 2 and "not SERVING" in r.stderr, r.stderr
+
+
+def test_streaming_to_a_1khz_controller_with_scaling(server):
+    """Issue 23: a 1 ms sample period at half the velocity; Validate under the same factor."""
+    p = problem(START, GOAL, max_duration=10.0)
+    with PlannerClient(server.grpc_addr, timeout=20) as c:
+        r = c.plan(p, seed=3, planner="rrt_connect", fallback=False,
+                   max_velocity_scaling_factor=0.5, sample_period=0.001)
+        assert r.status == pb.PLAN_STATUS_FOUND, r.message
+        assert r.report.interpolation == "quintic" and r.report.max_velocity_scaling_factor == 0.5
+        pts = r.trajectory.points
+        assert all(abs(q.time_from_start - k * 0.001) < 1e-9 for k, q in enumerate(pts))
+        assert c.validate(p, r.trajectory, max_velocity_scaling_factor=0.5).report.passed
+        with pytest.raises(ValueError):
+            c.plan(p, max_speed=0.5)

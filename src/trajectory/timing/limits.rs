@@ -17,9 +17,9 @@ pub struct JointLimits {
     pub qd_max: Joints,
     /// `|q̈| ≤ qdd_max` per joint, rad/s² (positive, finite).
     pub qdd_max: Joints,
-    /// `|q⃛| ≤ jerk_max` per joint, rad/s³ (positive; infinite: none). The timings of this module do
-    /// not enforce it (the time-optimal retiming is acceleration-limited); it travels with the other
-    /// limits so that one value describes what the arm may do.
+    /// `|q⃛| ≤ jerk_max` per joint, rad/s³ (positive; infinite: none). The time-optimal retiming
+    /// enforces it when finite (its moving-average window, `smooth.rs`); the minimum-jerk timings
+    /// take a duration instead ([`super::min_jerk_path_limited`] averages over the same window).
     pub jerk_max: Joints,
 }
 
@@ -52,6 +52,20 @@ impl JointLimits {
             qd_max: e.qd_max,
             qdd_max: limits.qdd_max,
             jerk_max: limits.jerk_max,
+        }
+    }
+
+    /// What a motion solving `problem` may use: [`JointLimits::for_embodiment`] times the problem's
+    /// scaling factors (velocity ranges × `scaling.velocity`, accelerations × `scaling.acceleration`,
+    /// jerks × `scaling.jerk`).
+    pub fn for_problem(problem: &crate::problem::Problem, limits: &NominalLimits) -> Self {
+        let s = problem.scaling;
+        let e = &problem.embodiment;
+        JointLimits {
+            qd_min: e.qd_min.map(|v| v * s.velocity),
+            qd_max: e.qd_max.map(|v| v * s.velocity),
+            qdd_max: limits.qdd_max.map(|a| a * s.acceleration),
+            jerk_max: limits.jerk_max.map(|j| j * s.jerk),
         }
     }
 

@@ -118,6 +118,105 @@ pub fn min_jerk_path_with(
     Ok(Trajectory::new(times, pos, Some(vel), Some(acc))?)
 }
 
+/// [`min_jerk_path_with`] made executable under `limits`' jerk limit: the minimum-jerk motion over
+/// `duration − T` averaged over the window `T` of [`super::jerk_window`] (continuous acceleration
+/// through the blends, whose curvature jumps), `duration` s in all, sampled where the controller's
+/// quintic interpolation needs points (at least `n_points`). Without a finite jerk limit (or when
+/// `duration` is not longer than the window) it is [`min_jerk_path_with`].
+pub fn min_jerk_path_limited(
+    path: &[Joints],
+    duration: f64,
+    n_points: usize,
+    max_blend: f64,
+    limits: &JointLimits,
+) -> Result<Trajectory, TimingError> {
+    let Some(w) = super::jerk_window(limits).filter(|&w| w < 0.5 * duration) else {
+        return min_jerk_path_with(path, duration, n_points, max_blend);
+    };
+    check_duration(duration)?;
+    check_samples(n_points)?;
+    if path.len() < 2 {
+        return Err(TimingError::TooFewWaypoints {
+            input: path.len(),
+            required: 2,
+        });
+    }
+    check_finite(path)?;
+    let bp = BlendedPath::new(path, max_blend)?;
+    if bp.pieces.is_empty() {
+        return stationary(&bp.start, duration, n_points);
+    }
+    let motion = MinJerkMotion::new(&bp, duration - w);
+    let averaged = super::smooth::Averaged::new(&motion, w);
+    super::smooth::sample_for_controller(&averaged, n_points, limits)
+}
+
+/// The minimum-jerk traversal of a blended path as a continuous motion: breakpoints where it crosses
+/// from one piece to the next.
+struct MinJerkMotion<'a> {
+    bp: &'a BlendedPath,
+    duration: f64,
+    breakpoints: Vec<f64>,
+}
+
+impl<'a> MinJerkMotion<'a> {
+    fn new(bp: &'a BlendedPath, duration: f64) -> Self {
+        let l = bp.length;
+        let mut breakpoints = vec![0.0];
+        for p in bp.pieces.iter().skip(1) {
+            // s(τ) is increasing on [0, 1]: bisect L·s(τ) = u0.
+            let (mut lo, mut hi) = (0.0f64, 1.0f64);
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if l * min_jerk_profile(mid).0 < p.u0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            breakpoints.push(0.5 * (lo + hi) * duration);
+        }
+        breakpoints.push(duration);
+        MinJerkMotion {
+            bp,
+            duration,
+            breakpoints,
+        }
+    }
+}
+
+impl super::smooth::Motion for MinJerkMotion<'_> {
+    fn duration(&self) -> f64 {
+        self.duration
+    }
+
+    fn eval(&self, t: f64, hint: &mut usize) -> (Joints, Joints, Joints) {
+        let d = self.duration;
+        let l = self.bp.length;
+        let (s, ds, dds) = min_jerk_profile((t / d).clamp(0.0, 1.0));
+        let (q, dq, ddq) = self.bp.eval_with_hint(l * s, hint);
+        let ud = l * ds / d;
+        let udd = l * dds / (d * d);
+        (
+            q,
+            std::array::from_fn(|j| dq[j] * ud),
+            std::array::from_fn(|j| ddq[j] * ud * ud + dq[j] * udd),
+        )
+    }
+
+    fn breakpoints(&self) -> &[f64] {
+        &self.breakpoints
+    }
+
+    fn start(&self) -> Joints {
+        self.bp.start
+    }
+
+    fn end(&self) -> Joints {
+        self.bp.end
+    }
+}
+
 /// Smallest duration at which [`min_jerk_path`] of `path` keeps every joint within its velocity range
 /// `[qd_min, qd_max]` and `|q̈| ≤ qdd_max` of `limits` (found on a dense sampling of the profile, plus 0.1 %). For two waypoints this is
 /// `max_j max(1.875·|Δ_j|/v_j, sqrt(5.7735·|Δ_j|/a_j))`. Returns 0 for a path of zero length.

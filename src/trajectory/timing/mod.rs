@@ -39,11 +39,28 @@
 //! limit of the slowest joint, so a slowed joint moves near its limit most of the way (peak ≈ 1× mean
 //! speed), where a minimum-jerk profile peaks at 1.875× its mean.
 //!
+//! # Jerk limiting (issue 23)
+//!
+//! A bang–bang profile jumps in acceleration, and a controller at 1 kHz (libfranka; ros2_control's
+//! quintic interpolation) sees each jump as a jerk spike that aborts the motion. With a finite jerk
+//! limit, the time-optimal motion is averaged over a moving window `T = max_j 2·A_j/(κ·J_j)` (κ =
+//! [`JERK_USE`]; 8 ms for the Panda's datasheet limits): velocities, accelerations and positions stay
+//! inside their ranges (averages of values inside them), the acceleration becomes continuous and the
+//! jerk at most κ of its limit, the motion `T` longer. Its points are placed where the controller's
+//! quintic through them needs them (`smooth.rs`). Why not Ruckig or TOTG + Ruckig smoothing: the
+//! community Ruckig has no intermediate waypoints, and a per-waypoint rest-to-rest Ruckig stops at
+//! every corner; TOTG's jerk is unbounded where its acceleration switches. The averaged phase-plane
+//! optimum keeps every guarantee of the phase plane (one-sided ranges, exact acceleration bounds) and
+//! costs `T − A/J` against the jerk-limited optimum of a straight move (`deft bench-timing`: median
+//! 1.005× the closed-form S-curve optimum on the straight answers, 1.007× the acceleration-limited
+//! optimum on all).
+//!
 //! # The parts
 //!
 //! One file each: the blended path (`blend.rs`), the limits a timing works under ([`JointLimits`],
-//! `limits.rs`), minimum jerk (`min_jerk.rs`), time-optimal retiming (`retime.rs`), uniform scaling
-//! (`scale.rs`) and the one-sided projection (`one_sided.rs`); everything is re-exported here.
+//! `limits.rs`), minimum jerk (`min_jerk.rs`), time-optimal retiming (`retime.rs`), jerk limiting and
+//! the controller's points (`smooth.rs`), uniform scaling (`scale.rs`) and the one-sided projection
+//! (`one_sided.rs`); everything is re-exported here.
 
 mod blend;
 mod limits;
@@ -51,6 +68,7 @@ mod min_jerk;
 mod one_sided;
 mod retime;
 mod scale;
+mod smooth;
 #[cfg(test)]
 mod tests;
 
@@ -58,11 +76,15 @@ pub use blend::BlendedPath;
 pub use limits::JointLimits;
 pub use min_jerk::{
     MIN_JERK_PEAK_RATIO, min_jerk_min_duration, min_jerk_min_duration_with, min_jerk_path,
-    min_jerk_path_with, min_jerk_rest_to_rest,
+    min_jerk_path_limited, min_jerk_path_with, min_jerk_rest_to_rest,
 };
 pub use one_sided::{monotone_window, project_one_sided};
 pub use retime::{Derivatives, RetimeOptions, retime_time_optimal};
 pub use scale::{scale_uniform, time_scale_for_limits, try_scale_uniform};
+pub use smooth::{
+    CONSISTENCY_ABS, CONSISTENCY_REL, JERK_USE, JERK_USE_INTERPOLATED, MAX_INTERPOLATION_DEVIATION,
+    MAX_POINTS, jerk_window,
+};
 
 use super::{Trajectory, TrajectoryError};
 use crate::robot::{DOF, Joints};

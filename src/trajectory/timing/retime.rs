@@ -6,6 +6,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::blend::Shape;
+use super::smooth;
 use super::{
     BlendedPath, DQ_ZERO, JointLimits, STATIONARY_DURATION, TimingError, check_duration,
     check_samples, stationary, uniform_times,
@@ -155,15 +156,22 @@ impl IntervalBounds {
 
 /// Time-optimal retiming of the path through `positions`, rest to rest, under `limits`: per-joint
 /// velocity ranges `[qd_min, qd_max]` (asymmetric and one-sided ranges honoured: a joint whose range is
-/// `[0, v]` never moves negative) and symmetric acceleration limits `qdd_max` (the jerk limit is not
-/// enforced). The path is the [`BlendedPath`] through the waypoints (endpoints exact; corners cut as
-/// documented in the [`timing`](super) module docs). Positions must already be monotone on one-sided
-/// joints ([`project_one_sided`](super::project_one_sided)), otherwise [`TimingError::WrongDirection`].
+/// `[0, v]` never moves negative), symmetric acceleration limits `qdd_max` and, when `jerk_max` is
+/// finite, the jerk limits. The path is the [`BlendedPath`] through the waypoints (endpoints exact;
+/// corners cut as documented in the [`timing`](super) module docs). Positions must already be monotone
+/// on one-sided joints ([`project_one_sided`](super::project_one_sided)), otherwise
+/// [`TimingError::WrongDirection`].
+///
+/// With a jerk limit (the robot's nominal limits have one) the phase-plane optimum is averaged over
+/// the window of [`super::jerk_window`] (the `smooth` module: continuous acceleration, jerk within
+/// [`super::JERK_USE`] of the limit, the window's few ms longer) and sampled at
+/// [`RetimeOptions::n_points`] uniform times *or more*: a segment whose controller quintic would leave
+/// the limits is split ([`super::JERK_USE_INTERPOLATED`]); the derivatives are the exact ones of the
+/// averaged motion. Without one, the optimum itself at `n_points` uniform times, its velocities and
+/// accelerations chosen by [`RetimeOptions::derivatives`].
 ///
 /// Returns [`TimingError::ExceedsMaxDuration`] with the minimal time when it exceeds
-/// [`RetimeOptions::max_duration`]. The trajectory is sampled at [`RetimeOptions::n_points`] uniform
-/// times (default: as many as `positions`); its velocities and accelerations are chosen by
-/// [`RetimeOptions::derivatives`].
+/// [`RetimeOptions::max_duration`].
 ///
 /// # Examples
 ///
@@ -185,8 +193,8 @@ impl IntervalBounds {
 ///     ..RetimeOptions::default()
 /// };
 /// let t = retime_time_optimal(&[start, goal], &limits, &opts).unwrap();
-/// assert_eq!(t.len(), 64);
-/// assert_eq!((t.positions[0], t.positions[63]), (start, goal));
+/// assert!(t.len() >= 64); // more points where the controller's quintic needs them
+/// assert_eq!((t.positions[0], *t.positions.last().unwrap()), (start, goal));
 /// // The slowed joint sets the pace: 0.5 rad at 0.2 rad/s, plus a little to speed up and stop.
 /// assert!(t.duration() > 2.5 && t.duration() < 2.7, "{}", t.duration());
 /// assert!(t.velocities.unwrap().iter().all(|v| v[0] >= 0.0 && v[0] <= 0.2));
@@ -249,11 +257,89 @@ pub fn retime_time_optimal(
             joint_alone,
         });
     }
+    // Jerk limited: the profile averaged over a short window (`smooth`), sampled where the
+    // controller's quintic interpolation needs points.
+    if let Some(w) = smooth::jerk_window(&used) {
+        if let Some(md) = max_duration
+            && total + w > md
+        {
+            let (joint, joint_alone) = slowest_joint(positions, limits);
+            return Err(TimingError::ExceedsMaxDuration {
+                required: total + w,
+                max_duration: md,
+                joint,
+                joint_alone,
+            });
+        }
+        let motion = ProfileMotion {
+            profile: &profile,
+            bp: &bp,
+            grid: &grid,
+        };
+        let averaged = smooth::Averaged::new(&motion, w);
+        return smooth::sample_for_controller(&averaged, n_out, limits);
+    }
     let t = profile.sample(&bp, &grid, n_out)?;
     Ok(match opts.derivatives {
         Derivatives::Analytic => t,
         Derivatives::FromSamples => t.with_derived_derivatives(),
     })
+}
+
+/// The time-optimal motion as a continuous [`smooth::Motion`]: breakpoints at the grid nodes (within
+/// an interval the path acceleration is constant and the joint positions are quartic in t).
+struct ProfileMotion<'a> {
+    profile: &'a Profile,
+    bp: &'a BlendedPath,
+    grid: &'a Grid,
+}
+
+impl smooth::Motion for ProfileMotion<'_> {
+    fn duration(&self) -> f64 {
+        self.profile.duration()
+    }
+
+    fn eval(&self, t: f64, hint: &mut usize) -> (Joints, Joints, Joints) {
+        let p = self.profile;
+        let (xs, accs, ts, us) = (&p.xs, &p.accs, &p.ts, &self.grid.us);
+        let m = accs.len();
+        let mut i = (*hint).min(m - 1);
+        if ts[i] > t {
+            i = ts.partition_point(|&x| x <= t).saturating_sub(1).min(m - 1);
+        }
+        while i + 1 < m && ts[i + 1] <= t {
+            i += 1;
+        }
+        *hint = i;
+        let sd0 = xs[i].sqrt();
+        let a = accs[i];
+        let tau = (t - ts[i]).clamp(0.0, ts[i + 1] - ts[i]);
+        let u = (us[i] + sd0 * tau + 0.5 * a * tau * tau).clamp(us[i], us[i + 1]);
+        let sd = (sd0 + a * tau).max(0.0);
+        let mut bh = self
+            .bp
+            .pieces
+            .partition_point(|p| p.u0 <= u)
+            .saturating_sub(1);
+        let (q, dq, ddq) = self.bp.eval_with_hint(u, &mut bh);
+        (
+            q,
+            std::array::from_fn(|j| dq[j] * sd),
+            std::array::from_fn(|j| ddq[j] * sd * sd + dq[j] * a),
+        )
+    }
+
+    fn breakpoints(&self) -> &[f64] {
+        &self.profile.ts
+    }
+
+    fn start(&self) -> Joints {
+        self.bp.start
+    }
+
+    fn end(&self) -> Joints {
+        self.bp.end
+    }
 }
 
 /// The grid: every piece subdivided, nodes at the piece boundaries. Per node u and dq/du

@@ -524,3 +524,108 @@ fn one_sided_projection_is_monotone_with_exact_endpoints() {
     assert!(p.iter().all(|q| q[0] <= before[29][0]));
     assert_ne!(p, before);
 }
+
+/// Worst acceleration and jerk of the controller's quintic at 1 kHz, as fractions of `limits`.
+fn controller_ratios(t: &Trajectory, limits: &JointLimits) -> (f64, f64) {
+    use crate::trajectory::interp::{CONTROL_PERIOD, Interpolant};
+    let ip = Interpolant::new(t);
+    let (mut wa, mut wj) = (0.0f64, 0.0f64);
+    let mut hint = 0;
+    let mut prev: Option<(f64, Joints)> = None;
+    for time in ip.control_times(CONTROL_PERIOD) {
+        let s = ip.eval_with_hint(time, &mut hint);
+        for j in 0..DOF {
+            wa = wa.max(s.acceleration[j].abs() / limits.qdd_max[j]);
+            if let Some((t0, a0)) = prev {
+                wj = wj.max(((s.acceleration[j] - a0[j]) / (time - t0)).abs() / limits.jerk_max[j]);
+            }
+        }
+        prev = Some((time, s.acceleration));
+    }
+    (wa, wj)
+}
+
+#[test]
+fn jerk_limited_retiming_is_within_every_limit_at_1khz_and_close_to_the_optimum() {
+    let r = Robot::panda().unwrap();
+    let limits = JointLimits::nominal(&r.limits);
+    let acc_only = JointLimits::new(limits.qd_min, limits.qd_max, limits.qdd_max);
+    for path in [vec![READY, [0.9, -0.4, 0.3, -2.0, 0.2, 1.9, 0.5]], zigzag()] {
+        let t = retime_time_optimal(&path, &limits, &within(None, Some(64))).unwrap();
+        assert!(t.len() >= 64);
+        assert_eq!(
+            (t.positions[0], *t.positions.last().unwrap()),
+            (path[0], path[path.len() - 1])
+        );
+        let (wa, wj) = controller_ratios(&t, &limits);
+        assert!(wa <= 1.0 + 1e-9, "acceleration at {wa} of the limit");
+        assert!(
+            wj <= JERK_USE_INTERPOLATED + 1e-9,
+            "jerk at {wj} of the limit"
+        );
+        // Rest to rest with zero acceleration at both ends.
+        let a = t.accelerations.as_ref().unwrap();
+        assert!(a[0].iter().chain(a[a.len() - 1].iter()).all(|x| *x == 0.0));
+        // The price of the jerk limit: the averaging window, a few ms.
+        let fast = retime_time_optimal(&path, &acc_only, &within(None, Some(64))).unwrap();
+        let w = jerk_window(&limits).unwrap();
+        // (The window is computed from the limits the retiming uses: 0.999 of these.)
+        assert!((t.duration() - fast.duration() - w).abs() < 2e-3 * w);
+        assert!(w < 0.01, "{w}");
+        // The acceleration-limited timing jumps: past the jerk limit at 1 kHz.
+        assert!(controller_ratios(&fast, &limits).1 > 1.0);
+    }
+}
+
+#[test]
+fn velocity_scaling_by_half_doubles_a_velocity_bound_move_and_halves_its_peak_speed() {
+    let r = Robot::panda().unwrap();
+    // Joint 1 slowed to 20 %: the move is bound by its velocity, so half the speed doubles it.
+    let mut limits = JointLimits::nominal(&r.limits);
+    (limits.qd_min[0], limits.qd_max[0]) = (-0.435, 0.435);
+    let mut goal = READY;
+    goal[0] += 2.0;
+    goal[3] += 0.3;
+    let full = retime_time_optimal(&[READY, goal], &limits, &within(None, Some(64))).unwrap();
+    let mut half = limits;
+    half.qd_min = half.qd_min.map(|v| v * 0.5);
+    half.qd_max = half.qd_max.map(|v| v * 0.5);
+    let slow = retime_time_optimal(&[READY, goal], &half, &within(None, Some(64))).unwrap();
+    let ratio = slow.duration() / full.duration();
+    assert!((ratio - 2.0).abs() < 0.02 * 2.0, "{ratio}");
+    let peak = |t: &Trajectory| {
+        t.velocities
+            .as_ref()
+            .unwrap()
+            .iter()
+            .map(|v| v[0].abs())
+            .fold(0.0, f64::max)
+    };
+    let speed = peak(&slow) / peak(&full);
+    assert!((speed - 0.5).abs() < 0.005, "{speed}");
+}
+
+#[test]
+fn a_one_millisecond_resampling_keeps_the_finite_difference_jerk_within_the_limits() {
+    let r = Robot::panda().unwrap();
+    let limits = JointLimits::nominal(&r.limits);
+    let t = retime_time_optimal(&zigzag(), &limits, &within(None, Some(64))).unwrap();
+    let s = crate::trajectory::interp::resample(&t, 1e-3).unwrap();
+    assert!(s.duration() >= t.duration() && s.duration() < t.duration() + 1e-3);
+    for (k, w) in s.times.windows(2).enumerate() {
+        assert!((w[1] - w[0] - 1e-3).abs() < 1e-12, "{k}");
+    }
+    let q = &s.positions;
+    let mut worst: f64 = 0.0;
+    for k in 0..q.len() - 3 {
+        for j in 0..DOF {
+            let d3 = q[k + 3][j] - 3.0 * q[k + 2][j] + 3.0 * q[k + 1][j] - q[k][j];
+            worst = worst.max((d3 / 1e-9).abs() / limits.jerk_max[j]);
+        }
+    }
+    assert!(worst <= 1.0, "{worst}");
+    assert!(
+        worst > 0.05,
+        "{worst}: the motion should use some of the jerk limit"
+    );
+}
