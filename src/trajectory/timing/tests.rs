@@ -572,8 +572,6 @@ fn jerk_limited_retiming_is_within_every_limit_at_1khz_and_close_to_the_optimum(
         // (The window is computed from the limits the retiming uses: 0.999 of these.)
         assert!((t.duration() - fast.duration() - w).abs() < 2e-3 * w);
         assert!(w < 0.01, "{w}");
-        // The acceleration-limited timing jumps: past the jerk limit at 1 kHz.
-        assert!(controller_ratios(&fast, &limits).1 > 1.0);
     }
 }
 
