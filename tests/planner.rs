@@ -376,8 +376,14 @@ fn best_runs_every_planner_and_returns_the_shortest_valid_answer() {
         .filter_map(|a| a.duration)
         .fold(f64::INFINITY, f64::min);
     assert_eq!(d, shortest);
-    let answered = o.attempts.iter().find(|a| a.duration == Some(d)).unwrap();
-    assert_eq!(answered.planner, o.planner);
+    // (Two planners may time the same straight path alike: the answer is one of those attempts.)
+    assert!(
+        o.attempts
+            .iter()
+            .any(|a| a.duration == Some(d) && a.planner == o.planner),
+        "{:?}",
+        o.attempts
+    );
     // A named planner runs alone, with no strategy.
     let o = rt()
         .block_on(p.plan(

@@ -82,8 +82,8 @@ pub use one_sided::{monotone_window, project_one_sided};
 pub use retime::{Derivatives, RetimeOptions, retime_time_optimal};
 pub use scale::{scale_uniform, time_scale_for_limits, try_scale_uniform};
 pub use smooth::{
-    CONSISTENCY_ABS, CONSISTENCY_REL, JERK_USE, JERK_USE_INTERPOLATED, MAX_INTERPOLATION_DEVIATION,
-    MAX_POINTS, jerk_window,
+    ACCELERATION_USE, CONSISTENCY_ABS, CONSISTENCY_REL, JERK_USE, JERK_USE_INTERPOLATED,
+    MAX_INTERPOLATION_DEVIATION, MAX_POINTS, jerk_window,
 };
 
 use super::{Trajectory, TrajectoryError};

@@ -62,7 +62,7 @@ impl Default for RetimeOptions {
     }
 }
 /// Minimal intervals per blend in the retiming grid.
-const MIN_BLEND_INTERVALS: usize = 4;
+const MIN_BLEND_INTERVALS: usize = 16;
 /// Most affine acceleration bounds per grid interval: 7 joints at each of its two ends.
 const MAX_BOUNDS: usize = 2 * DOF;
 
@@ -237,10 +237,18 @@ pub fn retime_time_optimal(
         let d = max_duration.map_or(STATIONARY_DURATION, |m| m.min(STATIONARY_DURATION));
         return stationary(&bp.start, d, n_out);
     }
+    // Jerk limited: the averaged motion leaves a little of the acceleration limit to the controller's
+    // quintic between its points (`smooth::ACCELERATION_USE`), or the points would crowd wherever the
+    // profile sits at the limit.
+    let acc_frac = if smooth::jerk_window(limits).is_some() {
+        frac * smooth::ACCELERATION_USE
+    } else {
+        frac
+    };
     let used = JointLimits {
         qd_min: std::array::from_fn(|j| limits.qd_min[j] * frac),
         qd_max: std::array::from_fn(|j| limits.qd_max[j] * frac),
-        qdd_max: std::array::from_fn(|j| limits.qdd_max[j] * frac),
+        qdd_max: std::array::from_fn(|j| limits.qdd_max[j] * acc_frac),
         jerk_max: limits.jerk_max,
     };
     let grid = Grid::new(&bp, opts.grid_intervals);

@@ -44,6 +44,10 @@ use crate::trajectory::interp::{peaks, quintic};
 /// Fraction of the jerk limit the moving average is designed for (`T = 2A/(κJ)`): the rest is left to
 /// the controller's interpolation between the points.
 pub const JERK_USE: f64 = 0.5;
+/// Fraction of the acceleration limit the time-optimal motion is planned with before it is averaged:
+/// the quintic between two points may then exceed the motion's own peak by 1 % before a segment is
+/// split (at 0.999 of the limit a jerk-limited DEFT sample needed ~8 points per 100 ms).
+pub const ACCELERATION_USE: f64 = 0.99;
 /// Fraction of the jerk limit that the quintic between two points may reach before the segment is split.
 pub const JERK_USE_INTERPOLATED: f64 = 0.9;
 /// Largest distance (rad, per joint) between a segment's quintic and the motion at the segment's middle.

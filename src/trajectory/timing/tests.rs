@@ -569,8 +569,13 @@ fn jerk_limited_retiming_is_within_every_limit_at_1khz_and_close_to_the_optimum(
         // The price of the jerk limit: the averaging window, a few ms.
         let fast = retime_time_optimal(&path, &acc_only, &within(None, Some(64))).unwrap();
         let w = jerk_window(&limits).unwrap();
-        // (The window is computed from the limits the retiming uses: 0.999 of these.)
-        assert!((t.duration() - fast.duration() - w).abs() < 2e-3 * w);
+        // (The window is computed from the limits the retiming uses, 0.999 of these; the motion under
+        // it is planned at ACCELERATION_USE of the acceleration limit: at most 1/√0.99 slower.)
+        let core = (t.duration() - 0.999 * w) / fast.duration();
+        assert!(
+            core >= 1.0 - 1e-9 && core <= 1.0 / ACCELERATION_USE.sqrt() + 1e-6,
+            "{core}"
+        );
         assert!(w < 0.01, "{w}");
     }
 }
