@@ -185,3 +185,82 @@ fn goal_pose_plans_to_the_ik_goal_and_refusals_say_why() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("goal-pose: 3 values, expected 7"));
 }
+
+/// Issue 23: `--sample-period` and the scaling factors, and the same factors for `deft validate`.
+#[test]
+fn a_sample_period_and_scaling_factors_on_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let traj = dir.path().join("t.json");
+    let out = deft()
+        .args([
+            "plan",
+            "--start",
+            START,
+            "--goal",
+            GOAL,
+            "--planner",
+            "rrt_connect",
+            "--sample-period",
+            "0.004",
+            "--max-velocity-scaling-factor",
+            "0.5",
+            "--compact",
+            "--out",
+        ])
+        .arg(&traj)
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["report"]["scaling"]["velocity"], 0.5);
+    assert_eq!(v["report"]["interpolation"], "quintic");
+    let times = v["trajectory"]["points"].as_array().unwrap();
+    for (k, p) in times.iter().enumerate() {
+        let t = p["time_from_start"].as_f64().unwrap();
+        assert!((t - 0.004 * k as f64).abs() < 1e-9, "point {k} at {t}");
+    }
+    // Valid at half the velocity, and so at full velocity too; not at a quarter.
+    let validate = |factor: &str| {
+        deft()
+            .args([
+                "validate",
+                "--start",
+                START,
+                "--goal",
+                GOAL,
+                "--max-velocity-scaling-factor",
+            ])
+            .arg(factor)
+            .arg("--trajectory")
+            .arg(&traj)
+            .output()
+            .unwrap()
+    };
+    assert_eq!(validate("0.5").status.code(), Some(0));
+    assert_eq!(validate("1").status.code(), Some(0));
+    assert_eq!(validate("0.25").status.code(), Some(1));
+    // Outside (0, 1]: exit 2 naming the flag.
+    let bad = validate("1.5");
+    assert_eq!(bad.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("--max-velocity-scaling-factor"), "{err}");
+    let bad = deft()
+        .args([
+            "plan",
+            "--start",
+            START,
+            "--goal",
+            GOAL,
+            "--sample-period",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--sample-period"));
+}

@@ -168,3 +168,63 @@ async fn a_sample_period_of_one_millisecond_streams_to_a_1khz_controller() {
     let e = c.plan(r).await.unwrap_err();
     assert_eq!(violated_fields(&e), ["options.sample_period"]);
 }
+
+#[tokio::test]
+async fn plan_sequence_resamples_the_joined_motion_and_keeps_each_segment_at_its_goal() {
+    let robot = robot();
+    let (loader, _) = ort_loader(robot.clone(), 8, 16);
+    let server = start(config(), robot, loader).await;
+    wait_serving(&server).await;
+    let mut c = planner(&server).await;
+    let segment = |goal: [f64; 7], hold: f64| pb::SequenceSegment {
+        goal: goal.to_vec(),
+        task: pb::Task::Unconstrained as i32,
+        max_duration: Some(8.0),
+        hold_seconds: hold,
+        ..Default::default()
+    };
+    let r = c
+        .plan_sequence(pb::PlanSequenceRequest {
+            start: START.to_vec(),
+            segments: vec![segment(GOAL, 0.2), segment(START, 0.0)],
+            options: Some(pb::PlanOptions {
+                planner: pb::PlannerChoice::PlannerRrtConnect as i32,
+                seed: Some(2),
+                max_velocity_scaling_factor: Some(0.5),
+                sample_period: Some(0.004),
+                ..Default::default()
+            }),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.status, pb::PlanStatus::Found as i32, "{}", r.message);
+    let report = r.report.unwrap();
+    assert!(report.passed && report.max_velocity_scaling_factor == 0.5);
+    let t = r.trajectory.unwrap();
+    for (k, p) in t.points.iter().enumerate() {
+        assert!(
+            (p.time_from_start - k as f64 * 0.004).abs() < 1e-9,
+            "point {k}"
+        );
+    }
+    let s = &r.segments;
+    assert_eq!(s.len(), 2);
+    assert_eq!(s[0].first_point, 0);
+    assert_eq!(s[1].last_point as usize, t.points.len() - 1);
+    // The hold: 0.2 s at rest between the two motions, 50 periods.
+    assert!((s[1].start_time - s[0].end_time - 0.2).abs() < 0.01);
+    for seg in s {
+        let end = &t.points[seg.last_point as usize];
+        let off = end
+            .positions
+            .iter()
+            .zip(&seg.goal)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(off < 1e-4, "segment end {off} rad from its goal");
+        assert!(end.velocities.iter().all(|v| v.abs() < 0.01), "at rest");
+        assert_eq!(end.time_from_start, seg.end_time);
+    }
+}
