@@ -34,6 +34,7 @@ pub mod service;
 pub mod telemetry;
 pub mod trajectory;
 pub mod validate;
+pub mod view;
 
 pub use embodiment::{Embodiment, EmbodimentError, JointFailure};
 pub use problem::{Problem, Task};

@@ -56,6 +56,10 @@ pub struct Args {
     /// Also write the trajectory (JSON file format) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Issue 29: also write a self-contained 3D view of the answer (arm, scene, TCP path, the report's
+    /// failed checks) here: one HTML file that opens offline.
+    #[arg(long)]
+    pub view: Option<PathBuf>,
     /// Print on one line.
     #[arg(long)]
     pub compact: bool,
@@ -116,7 +120,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         None
     };
-    let planner = Planner::new(robot, engine);
+    let planner = Planner::new(robot.clone(), engine);
     let opts = PlanOptions {
         samples: args.samples,
         seed: args.seed,
@@ -135,6 +139,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .worker_threads(1)
         .enable_all()
         .build()?;
+    let goal_view = match &goal {
+        Goal::Pose(g) => Some(deft::view::GoalPoseView {
+            pose: deft::view::pose7(&g.pose.transform()),
+            position_tolerance: g.position_tolerance,
+            orientation_tolerance: g.orientation_tolerance,
+        }),
+        Goal::Joints(_) => None,
+    };
     let gp = GoalProblem {
         goal,
         ..GoalProblem::from(problem)
@@ -173,6 +185,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     if let (Some(path), Some(t)) = (&args.out, &outcome.trajectory) {
         std::fs::write(path, serde_json::to_string_pretty(t)?)?;
+    }
+    if let (Some(path), Some(t)) = (&args.view, &outcome.trajectory) {
+        let title = format!("deft plan · {}", outcome.planner.as_str());
+        super::validate::write_view(
+            path,
+            &robot,
+            t,
+            &resolved.problem,
+            &obstacles,
+            outcome.report.as_ref(),
+            goal_view,
+            title,
+        )?;
+    } else if args.view.is_some() {
+        eprintln!(
+            "view: no trajectory to draw ({})",
+            outcome.message.as_deref().unwrap_or("no answer")
+        );
     }
     let t = outcome.timings;
     let json = serde_json::json!({

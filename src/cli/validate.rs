@@ -47,6 +47,10 @@ pub struct Args {
     /// Print the report on one line.
     #[arg(long)]
     pub compact: bool,
+    /// Issue 29: also write a self-contained 3D view of the trajectory, the scene and the report's
+    /// failed checks here (one HTML file, opens offline).
+    #[arg(long)]
+    pub view: Option<PathBuf>,
 }
 
 /// The problem, from a file and/or flags (shared by `deft validate` and `deft plan`).
@@ -264,6 +268,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let world = deft::robot::CollisionWorld::with_obstacles(&robot, &obstacles);
     let validator = Validator::with_world(world, tol)?;
     let report = validator.validate(&problem, &traj);
+    if let Some(path) = &args.view {
+        let title = format!("deft validate {}", args.trajectory.display());
+        write_view(
+            path,
+            &robot,
+            &traj,
+            &problem,
+            &obstacles,
+            Some(&report),
+            None,
+            title,
+        )?;
+    }
     let json = if args.compact {
         serde_json::to_string(&report)?
     } else {
@@ -276,4 +293,30 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         eprintln!("{}", report.summary());
         ExitCode::from(EXIT_INVALID)
     })
+}
+
+/// `--view PATH` of `deft validate` and `deft plan`: the page written, its size on stderr.
+#[allow(clippy::too_many_arguments)]
+pub fn write_view(
+    path: &Path,
+    robot: &deft::Robot,
+    trajectory: &Trajectory,
+    problem: &Problem,
+    obstacles: &deft::robot::Obstacles,
+    report: Option<&deft::validate::Report>,
+    goal_pose: Option<deft::view::GoalPoseView>,
+    title: String,
+) -> anyhow::Result<()> {
+    let input = deft::view::ViewInput {
+        robot,
+        trajectory,
+        problem: Some(problem),
+        obstacles,
+        report,
+        goal_pose,
+        title,
+    };
+    let bytes = deft::view::write_view(path, &input).map_err(|e| anyhow::anyhow!("--view: {e}"))?;
+    eprintln!("view: {} ({} kB)", path.display(), bytes / 1000);
+    Ok(())
 }
