@@ -4,7 +4,8 @@
 #   make runtime-tree   the container image's file tree in target/runtime-tree (one release build)
 #   make serve-tree     start the service from it with only the image's environment (tiny model)
 #   make test-ship      manifests, runtime tree, observability files, Python client against the tree
-#   make ci-tools       Debian's prometheus package (promtool + a real Prometheus for the tests; optional)
+#   make ci-tools       Debian's prometheus package (promtool + a real Prometheus for the tests) and
+#                       chromium (the headless-browser check of the 3D view, issue 29); optional
 
 SHIP_REQ   := clients/python/requirements.txt deploy/requirements.txt
 SHIP_STAMP := $(VENV)/.ship-installed
@@ -35,11 +36,18 @@ test-ship: runtime-tree validate-deploy
 	cd deploy && DEFT_RUNTIME_TREE=$(abspath $(TREE)) $(abspath $(PY)) -m pytest -q tests
 	cd clients/python && DEFT_RUNTIME_TREE=$(abspath $(TREE)) $(abspath $(PY)) -m pytest -q tests
 
-# promtool and prometheus from Debian (the tests skip those checks without them; an install that fails
-# is reported, not fatal). policy-rc.d keeps the package from starting its daemon.
+# promtool and prometheus from Debian (the tests skip those checks without them), and chromium (the
+# headless-browser check of the 3D view, clients/python/tests/test_view.py, skips without it): one
+# apt-get update, one install each; an install that fails is reported, not fatal. policy-rc.d keeps the
+# prometheus package from starting its daemon.
 ci-tools:
-	@if command -v prometheus >/dev/null && command -v promtool >/dev/null; then echo "prometheus: $$(command -v prometheus)"; else \
+	@want=; if command -v prometheus >/dev/null && command -v promtool >/dev/null; then echo "prometheus: $$(command -v prometheus)"; else want=prometheus; fi; \
+	  if command -v chromium >/dev/null; then echo "chromium: $$(command -v chromium)"; else want="$$want chromium"; fi; \
+	  if [ -n "$$want" ]; then \
 	  created=; if [ ! -e /usr/sbin/policy-rc.d ]; then printf '#!/bin/sh\nexit 101\n' > /usr/sbin/policy-rc.d; chmod +x /usr/sbin/policy-rc.d; created=1; fi; \
-	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus) \
-	    || echo "WARNING: could not install Debian's prometheus: the promtool and Prometheus checks will be skipped"; \
+	  apt-get update -qq || echo "WARNING: apt-get update failed"; \
+	  for p in $$want; do \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$p \
+	      || echo "WARNING: could not install Debian's $$p: the checks that need it will be skipped"; \
+	  done; \
 	  if [ -n "$$created" ]; then rm -f /usr/sbin/policy-rc.d; fi; fi
