@@ -587,3 +587,102 @@ fn scenes_are_planned_around_and_validated_against() {
         &["--scene", "cannot read"],
     );
 }
+
+/// The page's data element, parsed.
+fn view_data(html: &str) -> Value {
+    let tag = r#"id="deft-data">"#;
+    let start = html.find(tag).expect("data element") + tag.len();
+    let end = start + html[start..].find("</script>").expect("its end");
+    serde_json::from_str(&html[start..end]).expect("view data JSON")
+}
+
+#[test]
+fn view_writes_the_page_of_plan_and_validate() {
+    let f = Files::new();
+    let robot = deft::Robot::panda().unwrap();
+    let mut goal = READY;
+    goal[0] += 1.6;
+    let mid = robot
+        .tcp(&deft::robot::lerp(&READY, &goal, 0.5))
+        .translation
+        .vector;
+    let scene = f.json(
+        "scene.json",
+        &json!({"objects": [{"id": "crate", "pose": {"position": [mid.x, mid.y, mid.z],
+            "orientation": [0, 0, 0, 1]}, "box": {"size": [0.12, 0.12, 0.12]}},
+            {"id": "post", "pose": {"position": [-0.4, -0.4, 0.3], "orientation": [0, 0, 0, 1]},
+            "cylinder": {"radius": 0.03, "height": 0.6}}]}),
+    );
+    let problem = f.json("p.json", &json!({"start": READY, "goal": goal}));
+    let straight = f.trajectory(
+        "straight.json",
+        &min_jerk_rest_to_rest(&READY, &goal, 3.0, 64).unwrap(),
+    );
+    let view = f.dir.path().join("view.html");
+    let r = deft(&[
+        "validate",
+        "--trajectory",
+        s(&straight),
+        "--problem",
+        s(&problem),
+        "--scene",
+        s(&scene),
+        "--view",
+        s(&view),
+    ]);
+    assert_eq!(r.code, 1, "still the validator's exit status: {}", r.stderr);
+    assert!(r.stderr.contains("view: "), "{}", r.stderr);
+    let html = std::fs::read_to_string(&view).unwrap();
+    assert!(html.len() < 3_000_000);
+    let d = view_data(&html);
+    assert_eq!(d["objects"].as_array().unwrap().len(), 2);
+    assert_eq!(d["objects"][1]["kind"], "cylinder");
+    assert_eq!(d["times"].as_array().unwrap().len(), 64);
+    assert_eq!(d["valid"], false);
+    let c = d["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "scene_collision")
+        .unwrap();
+    assert_eq!(c["passed"], false);
+    assert_eq!(c["objects"], json!(["crate"]));
+    assert_eq!(c["links"], json!([c["at"]["link"].clone()]));
+    assert!(c["waypoint"].as_u64().unwrap() > 10);
+    // deft plan --view: the answer's page, without the crate (the arm goes around it otherwise).
+    let planned = f.dir.path().join("plan.html");
+    let r = deft(&[
+        "plan",
+        "--problem",
+        s(&problem),
+        "--scene",
+        s(&scene),
+        "--planner",
+        "rrt_connect",
+        "--compact",
+        "--view",
+        s(&planned),
+    ]);
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    let answer = r.report();
+    let d = view_data(&std::fs::read_to_string(&planned).unwrap());
+    assert_eq!(d["valid"], true);
+    assert_eq!(
+        d["times"].as_array().unwrap().len(),
+        answer["trajectory"]["points"].as_array().unwrap().len()
+    );
+    assert!(d["title"].as_str().unwrap().contains("rrt_connect"));
+    // A path that cannot be written is bad input (exit 2), naming the flag.
+    bad_input(
+        &[
+            "validate",
+            "--trajectory",
+            s(&straight),
+            "--problem",
+            s(&problem),
+            "--view",
+            "/nonexistent/dir/view.html",
+        ],
+        &["--view", "cannot write"],
+    );
+}
