@@ -169,3 +169,28 @@ def test_the_failing_scene_check_is_shown_at_its_waypoint_and_drawn(page):
     # Far from everything (the left edge, below the legend) the background shows.
     assert drawn(rows, [0, 120, 40, 400], scale) < 50
     os.environ.get("DEFT_VIEW_PNG") and shutil.copy(png, os.environ["DEFT_VIEW_PNG"])
+
+
+def test_write_view_takes_the_client_messages(tmp_path, deft_bin):
+    """A `deft.v1.Problem` (per-joint failures, an inline scene) and a `deft.v1.JointTrajectory`, as
+    the client has them, go to `deft validate --view` as its files (no browser needed)."""
+    import deft_client as dc
+
+    deft, env = deft_bin
+    goal = list(READY)
+    goal[0] += 0.4
+    n = 16
+    traj = dc.trajectory_from_json({"points": [
+        {"positions": [a + (i / (n - 1)) * (b - a) for a, b in zip(READY, goal)], "time_from_start": 0.2 * i}
+        for i in range(n)]})
+    cell = dc.scene([dc.collision_object("ball", [0.6, 0.4, 0.6], sphere=0.05)])
+    problem = dc.problem(READY, goal, failures=[{"type": "velocity_scale", "joint": 6, "factor": 0.5},
+                                                {"type": "position_range", "joint": 0, "min": -1.0, "max": 1.0}],
+                         scene=cell, max_duration=5.0)
+    out = tmp_path / "v.html"
+    report = write_view(out, traj, problem, deft=deft, env=env)
+    assert any(c["name"] == "scene_collision" for c in report["checks"])
+    html = out.read_text()
+    assert '"id":"ball"' in html and len(html) < 3_000_000
+    with pytest.raises(ValueError):
+        write_view(out, traj, dc.problem(READY, pose_goal=dc.pose_goal([0.4, 0, 0.4])), deft=deft)
