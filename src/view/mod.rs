@@ -140,7 +140,8 @@ pub struct CheckView {
 }
 
 /// Everything the page draws. States are link poses: per drawn link (the order of `links`) `[x, y, z,
-/// qx, qy, qz, qw]` flattened; the first `times.len()` states are the waypoints.
+/// qx, qy, qz, qw]` flattened, then the TCP's (what held objects hang from); the first `times.len()`
+/// states are the waypoints.
 #[derive(Debug, Clone, Serialize)]
 pub struct ViewData {
     pub title: String,
@@ -154,6 +155,8 @@ pub struct ViewData {
     pub tcp_path: Vec<f64>,
     pub floor_z: f64,
     pub objects: Vec<ObjectView>,
+    /// Objects held at the TCP: `pose` is `tcp_from_object`.
+    pub attached: Vec<ObjectView>,
     pub padding: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub task: Option<Task>,
@@ -240,11 +243,12 @@ pub fn surface_links(robot: &Robot) -> Result<Vec<(usize, LinkView)>, ViewError>
     }
 }
 
-/// The drawn links' poses at `q`, flattened.
+/// The drawn links' poses at `q`, then the TCP's, flattened.
 fn state(robot: &Robot, drawn: &[usize], q: &crate::Joints) -> Vec<f64> {
     let frames = robot.frames(q);
     drawn
         .iter()
+        .chain(std::iter::once(&robot.tcp_link()))
         .flat_map(|&l| pose7(&robot.link_pose(&frames, l)))
         .collect()
 }
@@ -290,6 +294,19 @@ impl ViewData {
             ),
             None => (Vec::new(), 0.0),
         };
+        let attached = input
+            .obstacles
+            .attached()
+            .iter()
+            .map(|a| {
+                let o = a.object();
+                ObjectView {
+                    id: o.id.clone(),
+                    pose: pose7_of(&o.pose_in_tcp),
+                    shape: ShapeView::from(&o.shape),
+                }
+            })
+            .collect();
         let constraint = input
             .problem
             .filter(|p| p.task == Task::Constrained)
@@ -340,7 +357,7 @@ impl ViewData {
                     .into_iter()
                     .filter(|n| drawn_names.contains(&n.as_str()))
                     .collect();
-                view.objects = at.object.iter().cloned().collect();
+                view.objects = at.object.iter().chain(&at.attached).cloned().collect();
             }
             checks.push(view);
         }
@@ -354,6 +371,7 @@ impl ViewData {
             tcp_path,
             floor_z: robot.floor_z,
             objects,
+            attached,
             padding,
             task: input.problem.map(|p| p.task),
             constraint,

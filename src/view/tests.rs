@@ -3,7 +3,7 @@
 use super::*;
 use crate::pose::Pose;
 use crate::robot::{CollisionWorld, Joints, READY};
-use crate::scene::{CollisionObject, Scene};
+use crate::scene::{Attached, AttachedObject, CollisionObject, Scene};
 use crate::trajectory::timing::min_jerk_rest_to_rest;
 use crate::validate::{CheckKind, Location, Tolerances, Validator};
 use std::sync::Arc;
@@ -59,6 +59,12 @@ fn states_are_the_fk_link_poses_and_the_surface_is_subsampled() {
     let total: usize = d.links.iter().map(|l| l.points_mm.len() / 3).sum();
     assert!((2000..=MAX_POINTS).contains(&total), "{total} points");
     assert_eq!(d.states.len(), 16);
+    assert!(
+        d.states.iter().all(|s| s.len() == 7 * (d.links.len() + 1)),
+        "links + TCP"
+    );
+    let tcp = pose7(&r.tcp(&t.positions[5]));
+    assert_eq!(&d.states[5][7 * d.links.len()..], &tcp);
     assert_eq!(d.times.len(), 16);
     for (k, q) in t.positions.iter().enumerate() {
         let frames = r.frames(q);
@@ -296,4 +302,50 @@ fn the_page_is_self_contained_and_small() {
     assert_eq!(v["objects"].as_array().unwrap().len(), 50);
     assert_eq!(v["objects"][0]["id"], "object-0</script>");
     assert_eq!(v["three"], THREE_VERSION);
+}
+
+#[test]
+fn held_objects_hang_from_the_tcp_and_are_highlighted_when_they_touch() {
+    let r = Robot::panda().unwrap();
+    let (p, t, mid) = sweep(&r, 32);
+    let held = AttachedObject {
+        id: "part".into(),
+        pose_in_tcp: Pose::new([0.0, 0.0, 0.05], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+        shape: Shape::Box {
+            size: [0.04, 0.04, 0.06],
+        },
+    };
+    // A thin plate just below the TCP's path halfway: the part hits it first.
+    let scene = Scene::new(
+        vec![object(
+            "plate",
+            [mid[0], mid[1], mid[2] - 0.08],
+            Shape::Box {
+                size: [0.3, 0.3, 0.01],
+            },
+        )],
+        0.0,
+    )
+    .unwrap();
+    let o = Obstacles::new(
+        Some(Arc::new(scene)),
+        Attached::new_all(vec![held]).unwrap(),
+    );
+    let world = CollisionWorld::with_obstacles(&r, &o);
+    let rep = Validator::with_world(world, Tolerances::default())
+        .unwrap()
+        .validate(&p, &t);
+    let d = ViewData::new(&input(&r, &t, &p, &o, Some(&rep))).unwrap();
+    assert_eq!(d.attached.len(), 1);
+    assert_eq!(d.attached[0].id, "part");
+    assert_eq!(d.attached[0].pose, [0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 1.0]);
+    let c = d
+        .checks
+        .iter()
+        .find(|c| c.check.name == CheckKind::SceneCollision)
+        .unwrap();
+    if let Some(a) = c.check.at.as_ref().and_then(|a| a.attached.clone()) {
+        assert!(c.objects.contains(&a), "{:?}", c.objects);
+    }
+    assert!(c.objects.contains(&"plate".to_string()), "{:?}", c);
 }
