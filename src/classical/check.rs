@@ -114,6 +114,7 @@ pub fn check_configuration<'r>(
             which,
             link: robot.links[c.floor.link].name.clone(),
             depth: -c.floor.clearance,
+            model: world.environment_model(),
         });
     }
     if let Some(contact) = c.self_contact
@@ -143,6 +144,7 @@ pub fn check_configuration<'r>(
             body,
             obstacle,
             depth: -contact.distance,
+            model: world.environment_model(),
         });
     }
     Ok(())

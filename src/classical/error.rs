@@ -61,7 +61,9 @@ pub enum ClassicalError {
         link_b: String,
         depth: f64,
     },
-    #[error("{which} is in collision with the scene: {body} overlaps {obstacle} by {depth:.4} m")]
+    #[error(
+        "{which} is in collision with the scene: {body} overlaps {obstacle} by {depth:.4} m ({model})"
+    )]
     SceneCollision {
         which: Endpoint,
         /// The robot link or attached object (`attached object `part``).
@@ -69,12 +71,17 @@ pub enum ClassicalError {
         /// The scene object (`object `table``) or the arm link an attached object touches.
         obstacle: String,
         depth: f64,
+        /// What decided it ([`crate::robot::CollisionWorld::environment_model`]: `real surface
+        /// panda-surface-v2`).
+        model: String,
     },
-    #[error("{which} is below the floor: {link} reaches {depth:.4} m below it")]
+    #[error("{which} is below the floor: {link} reaches {depth:.4} m below it ({model})")]
     BelowFloor {
         which: Endpoint,
         link: String,
         depth: f64,
+        /// What decided it, as for [`ClassicalError::SceneCollision`].
+        model: String,
     },
     #[error(
         "joint {joint} may only move {direction} (one-sided velocity range), but goal − start = {delta}"

@@ -465,8 +465,10 @@ fn describe_contact(world: &CollisionWorld<'_>, c: &crate::robot::Clearance) -> 
     let robot = world.robot();
     if c.floor.clearance < 0.0 {
         return format!(
-            "{} is {:.4} m below the floor",
-            robot.links[c.floor.link].name, -c.floor.clearance
+            "{} is {:.4} m below the floor ({})",
+            robot.links[c.floor.link].name,
+            -c.floor.clearance,
+            world.environment_model()
         );
     }
     match c.self_contact {
@@ -482,8 +484,9 @@ fn describe_contact(world: &CollisionWorld<'_>, c: &crate::robot::Clearance) -> 
             (None, Some(k)) if k.distance < 0.0 => {
                 let (body, obstacle) = world.describe(&k);
                 format!(
-                    "in collision with the scene: {body} and {obstacle} overlap by {:.4} m",
-                    -k.distance
+                    "in collision with the scene: {body} and {obstacle} overlap by {:.4} m ({})",
+                    -k.distance,
+                    world.environment_model()
                 )
             }
             _ => "a collision".into(),

@@ -30,6 +30,9 @@ pub mod select;
 pub mod sequence;
 pub mod strategy;
 
+#[cfg(test)]
+mod near_contact_tests;
+
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
 pub use goal::{Goal, GoalProblem, ResolvedGoal};
 pub use planner::{

@@ -119,9 +119,18 @@ impl Robot {
         self.closest_pair(q, false)
     }
 
-    /// The lowest environment sphere surface (covering model + robot padding) of the floor-checked
-    /// links: a lower bound of the real surface's height above the floor, less the padding.
+    /// The floor clearance at `q` the environment check decides on (the robot's
+    /// [`super::CollisionWorld`]): the lowest real surface (surface points − covering radius) of the
+    /// floor-checked links, less the robot padding; the covering spheres when the robot has no
+    /// surface points.
     pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
+        super::CollisionWorld::new(self).floor_clearance(q)
+    }
+
+    /// The lowest environment sphere surface (covering model + robot padding) of the floor-checked
+    /// links: a lower bound of the real surface's height above the floor, less the padding (the broad
+    /// phase alone; what the check decided before the real surface did).
+    pub fn covering_floor_clearance(&self, q: &Joints) -> FloorContact {
         let frames = self.frames(q);
         let mut worst = FloorContact {
             link: 0,

@@ -407,12 +407,14 @@ mod tests {
             })
             .fold(f64::INFINITY, f64::min);
         assert!((floor - brute).abs() < 1e-12, "{floor} {brute}");
-        // The covering spheres' floor clearance is a lower bound of the real surface's.
+        // The covering spheres' floor clearance is a lower bound of the real surface's, which is
+        // what the floor check decides on.
         assert!(
-            r.floor_clearance(&q).clearance <= floor,
+            r.covering_floor_clearance(&q).clearance <= floor,
             "{}",
             r.links[l].name
         );
+        assert!((r.floor_clearance(&q).clearance - floor).abs() < 1e-12);
         let (_, _, d) = c.self_pair.unwrap();
         assert!(d > 0.0 && d.is_finite());
         // A bound at or below the values prunes them.

@@ -138,6 +138,54 @@ impl PointTree {
         found.then_some(best)
     }
 
+    /// `min sdf(p) − h` over the points `p` (link frame), when it is below `below`; `None` when it is
+    /// at least `below` (then it was not computed). `sdf` must be 1-Lipschitz (a signed or unsigned
+    /// Euclidean distance, in the link frame: the caller composes the object's pose), so that a node's
+    /// `sdf(centre) − radius` is a lower bound of every point under it: branch and bound, nearer child
+    /// first, a fixed stack, no allocation. Exact (no slack): the value is the smallest point bound.
+    pub fn min_distance_below(
+        &self,
+        mut sdf: impl FnMut(&Point3<f64>) -> f64,
+        below: f64,
+    ) -> Option<f64> {
+        let mut best = below;
+        let mut found = false;
+        let mut stack = [(0u32, 0.0f64); STACK];
+        stack[0] = (0, sdf(&self.nodes[0].center) - self.nodes[0].radius);
+        let mut len = 1;
+        while len > 0 {
+            len -= 1;
+            let (i, lb) = stack[len];
+            if lb >= best {
+                continue;
+            }
+            let n = &self.nodes[i as usize];
+            if n.left == 0 {
+                for p in &self.points[n.start as usize..n.end as usize] {
+                    let d = sdf(p) - self.h;
+                    if d < best {
+                        best = d;
+                        found = true;
+                    }
+                }
+                continue;
+            }
+            let kids = [n.left, n.right];
+            let lbs = kids.map(|k| {
+                let c = &self.nodes[k as usize];
+                sdf(&c.center) - c.radius
+            });
+            let (near, far) = if lbs[0] <= lbs[1] { (0, 1) } else { (1, 0) };
+            for k in [far, near] {
+                if lbs[k] < best {
+                    stack[len] = (kids[k], lbs[k]);
+                    len += 1;
+                }
+            }
+        }
+        found.then_some(best)
+    }
+
     /// The lowest `z` of the points' `h`-balls under `world_from_link`, when it is below `below`.
     pub fn lowest_below(&self, world_from_link: &Transform, below: f64) -> Option<f64> {
         let mut best = below;
@@ -288,6 +336,25 @@ mod tests {
         }
         // Overlapping and apart clouds both met.
         assert!(signs[0] > 0 && signs[1] > 0, "{signs:?}");
+    }
+
+    #[test]
+    fn the_distance_bound_is_the_brute_force_minimum_and_prunes() {
+        let p = cloud(900, 4, 0.2);
+        let t = PointTree::new(p.clone(), 0.003).unwrap();
+        // A ball of radius 0.05 at a few places: inside the cloud, touching it, far.
+        for c in [
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(0.15, 0.05, 0.02),
+            Point3::new(0.6, -0.3, 0.4),
+        ] {
+            let sdf = |q: &Point3<f64>| (q - c).norm() - 0.05;
+            let exact = p.iter().map(sdf).fold(f64::INFINITY, f64::min) - 0.003;
+            let got = t.min_distance_below(sdf, f64::INFINITY).unwrap();
+            assert!((got - exact).abs() < 1e-12, "{got} {exact}");
+            assert_eq!(t.min_distance_below(sdf, exact), None);
+            assert!(t.min_distance_below(sdf, exact + 1e-9).is_some());
+        }
     }
 
     #[test]

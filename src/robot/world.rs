@@ -33,6 +33,65 @@ pub struct CollisionWorld<'r> {
     robot: &'r Robot,
     scene: Option<Arc<Scene>>,
     attached: Option<Arc<[Attached]>>,
+    /// The fixed links' real-surface distances to each scene object (see [`FixedDistances`]),
+    /// computed once per scene.
+    fixed: Option<Arc<FixedDistances>>,
+}
+
+/// The links that never move (on the base frame: `panda_link0`) with surface points, and each one's
+/// real-surface distance to every scene object (`min sdf(p) − h`, the scene padding included, the
+/// robot padding not): computed once per scene, since neither moves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FixedDistances {
+    /// Identifies the surface points the distances were computed from (a robot with other points
+    /// recomputes them).
+    surface: usize,
+    /// `(link, distance per object)`.
+    links: Vec<(usize, Vec<f64>)>,
+}
+
+impl FixedDistances {
+    fn compute(robot: &Robot, scene: &Scene) -> Option<FixedDistances> {
+        let surface = robot.surface()?;
+        let frames = robot.frames(&[0.0; DOF]);
+        let links = (0..robot.links.len())
+            .filter(|&l| robot.links[l].moving_frame == 0)
+            .filter_map(|l| {
+                let points = surface.links[l].as_ref()?;
+                let world_from_link = robot.link_pose(&frames, l);
+                let d = (0..scene.len())
+                    .map(|i| {
+                        let t = scene.object_from_world(i) * world_from_link;
+                        points
+                            .tree
+                            .min_distance_below(
+                                |p| scene.local_distance(i, &(t * p)),
+                                f64::INFINITY,
+                            )
+                            .unwrap_or(f64::INFINITY)
+                    })
+                    .collect();
+                Some((l, d))
+            })
+            .collect();
+        Some(FixedDistances {
+            surface: surface_id(surface),
+            links,
+        })
+    }
+
+    /// The distance of fixed link `link` to object `i`, if `link` is one of them.
+    #[inline]
+    fn get(&self, link: usize, i: usize) -> Option<f64> {
+        self.links
+            .iter()
+            .find(|(l, _)| *l == link)
+            .map(|(_, d)| d[i])
+    }
+}
+
+fn surface_id(s: &super::SurfacePoints) -> usize {
+    std::ptr::from_ref(s) as usize
 }
 
 /// The closest (or most penetrating) pair of the scene check: a robot link or an attached object
@@ -53,10 +112,20 @@ pub struct SceneContact {
 /// The part of a world beyond the robot, owned and cheap to clone (shared): a scene and the attached
 /// objects. What a request carries across tasks and threads; [`CollisionWorld::with_obstacles`] puts
 /// it around a robot.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct Obstacles {
     scene: Option<Arc<Scene>>,
     attached: Option<Arc<[Attached]>>,
+    /// The fixed links' distances to the scene, computed by the first world built around these
+    /// obstacles (shared by every clone).
+    fixed: Arc<std::sync::OnceLock<Option<Arc<FixedDistances>>>>,
+}
+
+/// Equal when the scene and the attached objects are (the cached distances follow from them).
+impl PartialEq for Obstacles {
+    fn eq(&self, other: &Self) -> bool {
+        self.scene == other.scene && self.attached == other.attached
+    }
 }
 
 impl Obstacles {
@@ -65,6 +134,7 @@ impl Obstacles {
         Obstacles {
             scene: scene.filter(|s| !s.is_empty()),
             attached: (!attached.is_empty()).then(|| attached.into()),
+            fixed: Arc::default(),
         }
     }
 
@@ -88,6 +158,7 @@ impl Obstacles {
         Obstacles {
             scene: self.scene.clone(),
             attached: (!attached.is_empty()).then(|| attached.into()),
+            fixed: self.fixed.clone(),
         }
     }
 }
@@ -155,6 +226,7 @@ impl<'r> CollisionWorld<'r> {
             robot,
             scene: None,
             attached: None,
+            fixed: None,
         }
     }
 
@@ -167,20 +239,48 @@ impl<'r> CollisionWorld<'r> {
         CollisionWorld::with_obstacles(robot, &Obstacles::new(scene, attached))
     }
 
-    /// The robot among `obstacles` (shared, not copied).
+    /// The robot among `obstacles` (shared, not copied). The fixed links' distances to the scene
+    /// are computed here the first time (then shared by every world of these obstacles).
     pub fn with_obstacles(robot: &'r Robot, obstacles: &Obstacles) -> Self {
+        let fixed = obstacles.scene.as_ref().and_then(|scene| {
+            let id = robot.surface().map(surface_id)?;
+            let cached = obstacles
+                .fixed
+                .get_or_init(|| FixedDistances::compute(robot, scene).map(Arc::new));
+            match cached {
+                Some(f) if f.surface == id => Some(f.clone()),
+                // Another robot's points: computed for this world alone.
+                _ => FixedDistances::compute(robot, scene).map(Arc::new),
+            }
+        });
         CollisionWorld {
             robot,
             scene: obstacles.scene.clone(),
             attached: obstacles.attached.clone(),
+            fixed,
         }
     }
 
     /// What this world holds beyond the robot (shared, not copied).
     pub fn obstacles(&self) -> Obstacles {
+        let cache = std::sync::OnceLock::new();
+        if self.fixed.is_some() {
+            let _ = cache.set(self.fixed.clone());
+        }
         Obstacles {
             scene: self.scene.clone(),
             attached: self.attached.clone(),
+            fixed: Arc::new(cache),
+        }
+    }
+
+    /// What the environment checks (`floor`, the scene) decide on, for messages and reports: the
+    /// real surface's points (`real surface panda-surface-v2`, covering radius h ≈ 2.2–2.5 mm; the
+    /// covering spheres only prune), or the covering spheres when the robot has no points.
+    pub fn environment_model(&self) -> String {
+        match self.robot.surface() {
+            Some(s) => format!("real surface {}", s.model),
+            None => format!("covering spheres {}", self.robot.environment_model),
         }
     }
 
@@ -526,6 +626,7 @@ impl<'w> WorldProbe<'w> {
     pub fn lowest_floor_below(&mut self, below: f64) -> Option<FloorContact> {
         let robot = self.world.robot;
         let pad = robot.robot_padding;
+        let surface = robot.surface();
         let mut best = below;
         let mut found = None;
         for &l in &robot.floor_links {
@@ -539,15 +640,29 @@ impl<'w> WorldProbe<'w> {
             if zb >= best {
                 continue;
             }
-            for s in &link.environment_spheres {
-                let z = (pose * s.center).z - s.radius - pad - robot.floor_z;
-                if z < best {
-                    best = z;
-                    found = Some(FloorContact {
-                        link: l,
-                        clearance: z,
-                    });
-                }
+            // Broad phase: the covering spheres (they contain the real surface).
+            let z_spheres = link
+                .environment_spheres
+                .iter()
+                .map(|s| (pose * s.center).z - s.radius - pad - robot.floor_z)
+                .fold(f64::INFINITY, f64::min);
+            if z_spheres >= best {
+                continue;
+            }
+            // Narrow phase: the real surface's points, when the link has them.
+            let z = match surface.and_then(|s| s.links[l].as_ref()) {
+                Some(points) => match points.tree.lowest_below(&pose, best + pad + robot.floor_z) {
+                    Some(z) => z - pad - robot.floor_z,
+                    None => continue,
+                },
+                None => z_spheres,
+            };
+            if z < best {
+                best = z;
+                found = Some(FloorContact {
+                    link: l,
+                    clearance: z,
+                });
             }
         }
         found
@@ -612,31 +727,66 @@ impl<'w> WorldProbe<'w> {
         };
         if let Some(scene) = world.scene() {
             let pad = robot.robot_padding;
+            let surface = robot.surface();
             for l in scene_links(robot) {
                 let link = &robot.links[l];
+                let contact = |i: usize| SceneContact {
+                    link: Some(l),
+                    attached: None,
+                    object: Some(i),
+                    distance: 0.0,
+                };
+                // A fixed link (the base): its distances were computed once for the scene.
+                if let Some(fixed) = &world.fixed
+                    && fixed.get(l, 0).is_some()
+                {
+                    for i in 0..scene.len() {
+                        let d = fixed.get(l, i).unwrap_or(f64::INFINITY) - pad;
+                        if offer(d, contact(i), &mut best, &mut found) {
+                            return found;
+                        }
+                    }
+                    continue;
+                }
+                let points = surface.and_then(|s| s.links[l].as_ref());
                 let b = &link.environment_bounding;
-                let bc = self.link_pose(l) * b.center;
+                let pose = self.link_pose(l);
+                let bc = pose * b.center;
                 for i in 0..scene.len() {
                     if scene.bound(i, &bc, b.radius + pad) >= best {
                         continue;
                     }
+                    // Broad phase: the covering spheres (they contain the real surface).
                     self.ensure_environment_centers(l);
                     let off = robot.environment_offsets[l];
-                    let contact = SceneContact {
-                        link: Some(l),
-                        attached: None,
-                        object: Some(i),
-                        distance: 0.0,
-                    };
+                    let mut d_spheres = f64::INFINITY;
                     for (k, s) in link.environment_spheres.iter().enumerate() {
                         let d = scene.sphere_distance(
                             i,
                             &self.environment_centers[off + k],
                             s.radius + pad,
                         );
-                        if offer(d, contact, &mut best, &mut found) {
-                            return found;
+                        d_spheres = d_spheres.min(d);
+                    }
+                    if d_spheres >= best {
+                        continue;
+                    }
+                    // Narrow phase: the real surface's points against the object's exact distance.
+                    let d = match points {
+                        Some(points) => {
+                            let t = scene.object_from_world(i) * pose;
+                            match points.tree.min_distance_below(
+                                |p| scene.local_distance(i, &(t * p)),
+                                best + pad,
+                            ) {
+                                Some(d) => d - pad,
+                                None => continue,
+                            }
                         }
+                        None => d_spheres,
+                    };
+                    if offer(d, contact(i), &mut best, &mut found) {
+                        return found;
                     }
                 }
             }

@@ -66,15 +66,30 @@ fn brute_force(w: &CollisionWorld, q: &Joints) -> Option<f64> {
     };
     let tcp = r.link_pose(&frames, r.tcp_link());
     if let Some(scene) = w.scene() {
-        // Scene objects meet the environment spheres (covering model + robot padding).
+        // Scene objects meet the real surface: every surface point's distance less its covering
+        // radius and the robot padding (the covering spheres only for a link without points).
         for l in scene_links(r) {
-            for s in &r.links[l].environment_spheres {
-                let (c, rad) = (
-                    r.link_pose(&frames, l) * s.center,
-                    s.radius + r.robot_padding(),
-                );
-                for i in 0..scene.len() {
-                    keep(scene.sphere_distance(i, &c, rad));
+            let pose = r.link_pose(&frames, l);
+            match r.surface().and_then(|s| s.links[l].as_ref()) {
+                Some(points) => {
+                    for p in points.points() {
+                        let p = pose * p;
+                        for i in 0..scene.len() {
+                            keep(
+                                scene.sphere_distance(i, &p, 0.0)
+                                    - points.covering_radius()
+                                    - r.robot_padding(),
+                            );
+                        }
+                    }
+                }
+                None => {
+                    for s in &r.links[l].environment_spheres {
+                        let (c, rad) = (pose * s.center, s.radius + r.robot_padding());
+                        for i in 0..scene.len() {
+                            keep(scene.sphere_distance(i, &c, rad));
+                        }
+                    }
                 }
             }
         }
@@ -101,11 +116,12 @@ fn brute_force(w: &CollisionWorld, q: &Joints) -> Option<f64> {
 #[test]
 fn the_scene_query_is_exact_against_brute_force() {
     let r = Robot::panda().unwrap();
-    let w = CollisionWorld::with_scene(&r, Some(Arc::new(random_scene(50, 1))), vec![]);
+    let w = CollisionWorld::with_scene(&r, Some(Arc::new(random_scene(12, 1))), vec![]);
     assert!(w.has_scene() && w.attached().is_empty());
     let (mut hits, mut free) = (0, 0);
     let mut p = w.probe();
-    for q in configurations(&r, 400, 2) {
+    // Brute force visits every surface point (270k) for every object: few configurations.
+    for q in configurations(&r, 40, 2) {
         let want = brute_force(&w, &q).unwrap();
         p.set(&q);
         let got = p.closest_scene_below(f64::INFINITY, false).unwrap();
@@ -116,14 +132,14 @@ fn the_scene_query_is_exact_against_brute_force() {
         assert!(got.link.is_some() && got.object.is_some() && got.attached.is_none());
         // The early-exit form agrees on overlap, and a bound prunes everything at or above it.
         assert_eq!(p.closest_scene_below(0.0, true).is_some(), want < 0.0);
-        assert_eq!(p.closest_scene_below(want, false), None);
+        assert_eq!(p.closest_scene_below(got.distance, false), None);
         assert_eq!(w.clearance(&q).scene, Some(got));
         let robot_free = r.is_collision_free(&q);
         assert_eq!(w.is_free(&q), robot_free && want >= 0.0);
         hits += (want < 0.0) as usize;
         free += (want >= 0.0) as usize;
     }
-    assert!(hits > 20 && free > 20, "{hits} {free}");
+    assert!(hits > 3 && free > 3, "{hits} {free}");
     // Without a scene the world is the robot alone.
     let empty = CollisionWorld::with_scene(&r, Some(Arc::new(Scene::default())), vec![]);
     assert!(!empty.has_scene());
@@ -142,9 +158,9 @@ fn attached_objects_are_checked_against_the_scene_and_the_arm() {
         },
     };
     let attached = Attached::new_all(vec![rod]).unwrap();
-    let w = CollisionWorld::with_scene(&r, Some(Arc::new(random_scene(30, 3))), attached.clone());
+    let w = CollisionWorld::with_scene(&r, Some(Arc::new(random_scene(8, 3))), attached.clone());
     let (mut on_scene, mut on_arm) = (0, 0);
-    for q in configurations(&r, 300, 4) {
+    for q in configurations(&r, 60, 4) {
         let want = brute_force(&w, &q).unwrap();
         let got = w.closest_scene_contact(&q).unwrap();
         assert!(

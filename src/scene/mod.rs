@@ -242,6 +242,19 @@ impl Scene {
         (center - p.center).norm() - radius - p.bound_radius
     }
 
+    /// `object_from_world` of object `i` (the inverse of its pose, precomputed).
+    #[inline]
+    pub fn object_from_world(&self, i: usize) -> &Transform {
+        &self.placed[i].object_from_world
+    }
+
+    /// Exact signed distance of the point `p` (in object `i`'s frame) to object `i`, padding
+    /// included (negative inside; see [`Shape::signed_distance`]). 1-Lipschitz in `p`.
+    #[inline]
+    pub fn local_distance(&self, i: usize, p: &Point3<f64>) -> f64 {
+        self.objects[i].shape.signed_distance(p) - self.padding
+    }
+
     /// Exact signed distance between the sphere (`center` in the world, `radius`) and object `i`,
     /// padding included: negative when they overlap (minus the penetration depth).
     #[inline]

@@ -515,9 +515,10 @@ fn floor_trips_below_z_0() {
     let t = min_jerk_rest_to_rest(&a, &b, 4.0, 64).unwrap();
     let p = nominal(&r, a, b, Task::Unconstrained, 5.0);
     let c = only_failure(&v, &p, &t, CheckKind::Floor);
-    // The covering model (panda-covering-v2) reaches 8.2 cm below the floor here; the tuned
-    // self-collision spheres, which the floor check used before, 7–8 cm.
-    assert!(c.worst < -0.08 && c.worst > -0.085, "{}", c.worst);
+    // The real surface (panda-surface-v2, less its covering radius) reaches 7.8 cm below the floor
+    // here; the covering model (panda-covering-v2, now the broad phase only) 8.2 cm.
+    assert!(c.worst < -0.075 && c.worst > -0.08, "{}", c.worst);
+    assert!(r.covering_floor_clearance(&b).clearance < c.worst);
     let at = c.at.unwrap();
     assert_eq!(at.waypoint, Some(63));
     assert!(at.link.is_some());
