@@ -13,13 +13,13 @@ pub fn obstacles_from(path: Option<&Path>) -> anyhow::Result<Obstacles> {
     let Some(path) = path else {
         return Ok(Obstacles::default());
     };
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("--scene: cannot read {}", path.display()))?;
-    let scene = Scene::from_json(&text).map_err(|e| match e {
+    std::fs::metadata(path).with_context(|| format!("--scene: cannot read {}", path.display()))?;
+    // Mesh objects may name an STL or OBJ file, relative to the scene file.
+    let scene = Scene::from_json_file(path).map_err(|e| match e {
         SceneFileError::Json { reason } => {
             anyhow::anyhow!("scene {}: invalid scene JSON: {reason}", path.display())
         }
-        SceneFileError::Invalid(e) => anyhow::anyhow!("scene {}: {e}", path.display()),
+        e => anyhow::anyhow!("{} {e}", path.display()),
     })?;
     Ok(Obstacles::new(Some(Arc::new(scene)), vec![]))
 }

@@ -11,11 +11,16 @@
 //! ```
 //!
 //! Unknown fields are refused; `padding` and `objects` may be left out (0, none); exactly one of
-//! `box`, `sphere`, `cylinder` per object.
+//! `box`, `sphere`, `cylinder`, `mesh` per object. A mesh is the proto's flat arrays
+//! (`{"vertices": [x0, y0, z0, x1, …], "triangles": [i0, j0, k0, …]}`) or, in a `--scene` file only
+//! ([`Scene::from_json_file`]), `{"file": "fixture.stl", "scale": 0.001}`: an STL or OBJ file, its
+//! path relative to the scene file, its coordinates times `scale` (default 1) in metres.
 
+use super::mesh::{Mesh, MeshFileError, read_mesh_file};
 use super::{AttachedObject, CollisionObject, Scene, SceneError, Shape};
 use crate::pose::{Pose, PoseJson};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -40,6 +45,22 @@ pub struct CylinderJson {
     pub height: f64,
 }
 
+/// A mesh: the proto's flat arrays, or (scene files only) a file to read them from.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshJson {
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub vertices: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub triangles: Vec<u64>,
+    /// An STL or OBJ file (relative to the scene file); read by [`Scene::from_json_file`] only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<String>,
+    /// The file's unit in metres (0.001 for millimetres); default 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f64>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CollisionObjectJson {
@@ -53,6 +74,8 @@ pub struct CollisionObjectJson {
     pub sphere: Option<SphereJson>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cylinder: Option<CylinderJson>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<MeshJson>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -68,6 +91,8 @@ pub struct AttachedObjectJson {
     pub sphere: Option<SphereJson>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cylinder: Option<CylinderJson>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<MeshJson>,
 }
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -85,7 +110,30 @@ pub(crate) fn shape_of(
     b: Option<&BoxJson>,
     s: Option<&SphereJson>,
     c: Option<&CylinderJson>,
+    m: Option<&MeshJson>,
 ) -> Result<Shape, SceneError> {
+    if let Some(m) = m {
+        if b.is_some() || s.is_some() || c.is_some() {
+            return Err(SceneError::Shape {
+                field: field.to_string(),
+                reason: "more than one shape: give one of box, sphere, cylinder, mesh".into(),
+            });
+        }
+        if m.file.is_some() || m.scale.is_some() {
+            return Err(SceneError::Shape {
+                field: format!("{field}.mesh.file"),
+                reason: "a mesh file is read only from a --scene file; send the vertices and \
+                         triangles inline"
+                    .into(),
+            });
+        }
+        let mesh =
+            Mesh::from_flat(&m.vertices, &m.triangles).map_err(|source| SceneError::Size {
+                field: field.to_string(),
+                source,
+            })?;
+        return Ok(Shape::Mesh(Arc::new(mesh)));
+    }
     let shape = match (b, s, c) {
         (Some(b), None, None) => {
             let size: [f64; 3] = b.size.as_slice().try_into().map_err(|_| SceneError::Size {
@@ -105,13 +153,13 @@ pub(crate) fn shape_of(
         (None, None, None) => {
             return Err(SceneError::Shape {
                 field: field.to_string(),
-                reason: "no shape: give one of box, sphere, cylinder".into(),
+                reason: "no shape: give one of box, sphere, cylinder, mesh".into(),
             });
         }
         _ => {
             return Err(SceneError::Shape {
                 field: field.to_string(),
-                reason: "more than one shape: give one of box, sphere, cylinder".into(),
+                reason: "more than one shape: give one of box, sphere, cylinder, mesh".into(),
             });
         }
     };
@@ -130,17 +178,44 @@ pub(crate) fn pose_of(field: String, p: Option<&PoseJson>) -> Result<Pose, Scene
     Pose::try_from(p).map_err(|source| SceneError::Pose { field, source })
 }
 
-fn shape_json(shape: &Shape) -> (Option<BoxJson>, Option<SphereJson>, Option<CylinderJson>) {
-    match *shape {
-        Shape::Box { size } => (
+/// The four optional shapes of a `oneof shape` (exactly one set for a valid object).
+pub type ShapeFields = (
+    Option<BoxJson>,
+    Option<SphereJson>,
+    Option<CylinderJson>,
+    Option<MeshJson>,
+);
+
+pub(crate) fn shape_json(shape: &Shape) -> ShapeFields {
+    match shape {
+        &Shape::Box { size } => (
             Some(BoxJson {
                 size: size.to_vec(),
             }),
             None,
             None,
+            None,
         ),
-        Shape::Sphere { radius } => (None, Some(SphereJson { radius }), None),
-        Shape::Cylinder { radius, height } => (None, None, Some(CylinderJson { radius, height })),
+        &Shape::Sphere { radius } => (None, Some(SphereJson { radius }), None, None),
+        &Shape::Cylinder { radius, height } => {
+            (None, None, Some(CylinderJson { radius, height }), None)
+        }
+        Shape::Mesh(m) => (
+            None,
+            None,
+            None,
+            Some(MeshJson {
+                vertices: m.vertices().iter().flatten().copied().collect(),
+                triangles: m
+                    .triangles()
+                    .iter()
+                    .flatten()
+                    .map(|&i| u64::from(i))
+                    .collect(),
+                file: None,
+                scale: None,
+            }),
+        ),
     }
 }
 
@@ -158,12 +233,19 @@ impl TryFrom<&SceneJson> for Scene {
                     box_,
                     sphere,
                     cylinder,
+                    mesh,
                 } = o;
                 let field = format!("objects[{i}]");
                 Ok(CollisionObject {
                     id: id.clone(),
                     pose: pose_of(format!("{field}.pose"), pose.as_ref())?,
-                    shape: shape_of(&field, box_.as_ref(), sphere.as_ref(), cylinder.as_ref())?,
+                    shape: shape_of(
+                        &field,
+                        box_.as_ref(),
+                        sphere.as_ref(),
+                        cylinder.as_ref(),
+                        mesh.as_ref(),
+                    )?,
                 })
             })
             .collect::<Result<Vec<_>, SceneError>>()?;
@@ -178,13 +260,14 @@ impl From<&Scene> for SceneJson {
                 .objects()
                 .iter()
                 .map(|o| {
-                    let (box_, sphere, cylinder) = shape_json(&o.shape);
+                    let (box_, sphere, cylinder, mesh) = shape_json(&o.shape);
                     CollisionObjectJson {
                         id: o.id.clone(),
                         pose: Some(PoseJson::from(&o.pose)),
                         box_,
                         sphere,
                         cylinder,
+                        mesh,
                     }
                 })
                 .collect(),
@@ -203,11 +286,18 @@ impl AttachedObjectJson {
             box_,
             sphere,
             cylinder,
+            mesh,
         } = self;
         Ok(AttachedObject {
             id: id.clone(),
             pose_in_tcp: pose_of(format!("{field}.pose_in_tcp"), pose_in_tcp.as_ref())?,
-            shape: shape_of(field, box_.as_ref(), sphere.as_ref(), cylinder.as_ref())?,
+            shape: shape_of(
+                field,
+                box_.as_ref(),
+                sphere.as_ref(),
+                cylinder.as_ref(),
+                mesh.as_ref(),
+            )?,
         })
     }
 }
@@ -220,6 +310,34 @@ impl Scene {
         })?;
         Ok(Scene::try_from(&j)?)
     }
+
+    /// Reads a `--scene` file: [`Scene::from_json`], with each mesh object's `file` (relative to the
+    /// scene file) read into its vertices and triangles first.
+    pub fn from_json_file(path: &std::path::Path) -> Result<Scene, SceneFileError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SceneFileError::Json {
+            reason: format!("cannot read {}: {e}", path.display()),
+        })?;
+        let mut j: SceneJson = serde_json::from_str(&text).map_err(|e| SceneFileError::Json {
+            reason: e.to_string(),
+        })?;
+        let dir = path.parent().unwrap_or(std::path::Path::new("."));
+        for (i, o) in j.objects.iter_mut().enumerate() {
+            let Some(m) = o.mesh.as_mut() else { continue };
+            let Some(file) = m.file.take() else { continue };
+            let field = format!("objects[{i}].mesh.file");
+            if !(m.vertices.is_empty() && m.triangles.is_empty()) {
+                return Err(SceneFileError::Invalid(SceneError::Shape {
+                    field,
+                    reason: "give a file or vertices and triangles, not both".into(),
+                }));
+            }
+            let (v, t) = read_mesh_file(&dir.join(&file), m.scale.take().unwrap_or(1.0))
+                .map_err(|source| SceneFileError::Mesh { field, source })?;
+            m.vertices = v;
+            m.triangles = t;
+        }
+        Ok(Scene::try_from(&j)?)
+    }
 }
 
 /// A scene file that could not be read.
@@ -229,6 +347,11 @@ pub enum SceneFileError {
     Json { reason: String },
     #[error("scene: {0}")]
     Invalid(#[from] SceneError),
+    #[error("scene: {field}: {source}")]
+    Mesh {
+        field: String,
+        source: MeshFileError,
+    },
 }
 
 #[cfg(test)]

@@ -15,13 +15,15 @@
 //! [`CollisionWorld`](crate::robot::CollisionWorld)'s.
 
 mod json;
+mod mesh;
 mod shape;
 mod store;
 
 pub use json::{
-    AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, SceneFileError, SceneJson,
-    SphereJson,
+    AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, MeshJson, SceneFileError,
+    SceneJson, ShapeFields, SphereJson,
 };
+pub use mesh::{MAX_TRIANGLES, MAX_VERTICES, Mesh, MeshFileError, read_mesh_file};
 pub use shape::{MAX_SIZE, Shape, ShapeError};
 pub use store::{MAX_STORED, SceneStore, StoreError, StoredScene, check_id};
 
@@ -196,10 +198,11 @@ impl Scene {
             .iter()
             .map(|o| {
                 let world_from_object = o.pose.transform();
+                let (center, radius) = o.shape.bounding_sphere();
                 Placed {
                     object_from_world: world_from_object.inverse(),
-                    center: Point3::from(world_from_object.translation.vector),
-                    bound_radius: o.shape.bounding_radius() + padding,
+                    center: world_from_object * center,
+                    bound_radius: radius + padding,
                 }
             })
             .collect();
@@ -357,7 +360,7 @@ mod tests {
             },
         ];
         for shape in shapes {
-            let s = Scene::new(vec![object("a", pose, shape)], 0.01).unwrap();
+            let s = Scene::new(vec![object("a", pose, shape.clone())], 0.01).unwrap();
             for k in 0..200 {
                 let x = k as f64 / 200.0;
                 let p_in_object = Point3::new(0.4 * x - 0.2, 0.3 * (1.0 - x) - 0.1, 0.25 - 0.5 * x);
@@ -390,7 +393,7 @@ mod tests {
     fn limits_name_the_field_and_carry_the_numbers() {
         let sphere = Shape::Sphere { radius: 0.1 };
         let many: Vec<_> = (0..=MAX_OBJECTS)
-            .map(|i| object(&format!("o{i}"), Pose::IDENTITY, sphere))
+            .map(|i| object(&format!("o{i}"), Pose::IDENTITY, sphere.clone()))
             .collect();
         let e = Scene::new(many, 0.0).unwrap_err();
         assert_eq!(
@@ -402,9 +405,9 @@ mod tests {
             }
         );
         let objs = vec![
-            object("a", Pose::IDENTITY, sphere),
-            object("b", Pose::IDENTITY, sphere),
-            object("a", Pose::IDENTITY, sphere),
+            object("a", Pose::IDENTITY, sphere.clone()),
+            object("b", Pose::IDENTITY, sphere.clone()),
+            object("a", Pose::IDENTITY, sphere.clone()),
         ];
         let e = Scene::new(objs, 0.0).unwrap_err();
         assert_eq!(e.field(), "objects[2].id");
@@ -413,7 +416,7 @@ mod tests {
             size: [0.1, 0.0, 0.1],
         };
         let objs = vec![
-            object("a", Pose::IDENTITY, sphere),
+            object("a", Pose::IDENTITY, sphere.clone()),
             object("b", Pose::IDENTITY, bad),
         ];
         assert_eq!(
@@ -423,7 +426,7 @@ mod tests {
         let e = Scene::new(vec![], -0.1).unwrap_err();
         assert_eq!(e.field(), "padding");
         assert!(Scene::new(vec![], f64::NAN).is_err());
-        let e = Scene::new(vec![object("", Pose::IDENTITY, sphere)], 0.0).unwrap_err();
+        let e = Scene::new(vec![object("", Pose::IDENTITY, sphere.clone())], 0.0).unwrap_err();
         assert_eq!(e.field(), "objects[0].id");
         assert_eq!(
             e.message_with_prefix("problem.scene").0,
@@ -432,7 +435,7 @@ mod tests {
         let att = |id: &str| AttachedObject {
             id: id.into(),
             pose_in_tcp: Pose::IDENTITY,
-            shape: sphere,
+            shape: sphere.clone(),
         };
         let e = Attached::new_all(vec![att("x"), att("x")]).unwrap_err();
         assert_eq!(e.field(), "attached[1].id");

@@ -1,22 +1,24 @@
-//! The three primitive shapes of a scene and their exact signed distance.
+//! The shapes of a scene and their exact signed distance: three primitives and triangle meshes.
 //!
-//! Hand-written rather than taken from a collision crate (parry3d): the only query the checker needs is
-//! the signed distance of a *point* (a sphere centre) to a box, a sphere or a cylinder, which is a
-//! closed form of a few lines each; a general GJK/EPA crate would add a second nalgebra version and
-//! compile time for no gain on that query.
+//! The primitives are closed forms of a few lines each (the only query the checker needs is the
+//! signed distance of a *point*); meshes are `parry3d-f64`'s (`mesh.rs`: BVH, exact projection).
 
+use super::mesh::Mesh;
 use nalgebra::{Point3, Vector3};
+use std::sync::Arc;
 
 /// Largest accepted size (a box's full extent, a radius, a cylinder's height), m.
 pub const MAX_SIZE: f64 = 10.0;
 
-/// A primitive shape in its own frame: a box centred at the origin with full extents `size` along x,
-/// y, z; a sphere at the origin; a cylinder centred at the origin with its axis along z.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A shape in its own frame: a box centred at the origin with full extents `size` along x, y, z; a
+/// sphere at the origin; a cylinder centred at the origin with its axis along z; a triangle mesh
+/// (checked when built, shared).
+#[derive(Debug, Clone, PartialEq)]
 pub enum Shape {
     Box { size: [f64; 3] },
     Sphere { radius: f64 },
     Cylinder { radius: f64, height: f64 },
+    Mesh(Arc<Mesh>),
 }
 
 /// A size that is not finite, not positive or not below [`MAX_SIZE`]; `field` is relative to the
@@ -27,13 +29,19 @@ pub enum ShapeError {
     Size { field: String, value: f64, max: f64 },
     #[error("{field} has {len} values, expected 3 (full extents x, y, z in metres)")]
     SizeLen { field: String, len: usize },
+    /// A mesh refused (`mesh.triangles`: too many, an index out of range; `mesh.vertices[3]`: not
+    /// finite), the numbers in `reason`.
+    #[error("{field}: {reason}")]
+    Mesh { field: String, reason: String },
 }
 
 impl ShapeError {
     /// The field the error is about, relative to the shape's owner.
     pub fn field(&self) -> &str {
         match self {
-            ShapeError::Size { field, .. } | ShapeError::SizeLen { field, .. } => field,
+            ShapeError::Size { field, .. }
+            | ShapeError::SizeLen { field, .. }
+            | ShapeError::Mesh { field, .. } => field,
         }
     }
 }
@@ -57,6 +65,7 @@ impl Shape {
             Shape::Box { .. } => "box",
             Shape::Sphere { .. } => "sphere",
             Shape::Cylinder { .. } => "cylinder",
+            Shape::Mesh(_) => "mesh",
         }
     }
 
@@ -74,6 +83,8 @@ impl Shape {
                 check_size(|| "cylinder.radius".into(), radius)?;
                 check_size(|| "cylinder.height".into(), height)
             }
+            // Checked when built (`Mesh::new`).
+            Shape::Mesh(_) => Ok(()),
         }
     }
 
@@ -81,8 +92,9 @@ impl Shape {
     /// positive outside, negative inside (minus the depth), 0 on the surface.
     #[inline]
     pub fn signed_distance(&self, p: &Point3<f64>) -> f64 {
-        match *self {
-            Shape::Box { size } => {
+        match self {
+            Shape::Mesh(m) => m.signed_distance(p),
+            &Shape::Box { size } => {
                 let q = Vector3::new(
                     p.x.abs() - 0.5 * size[0],
                     p.y.abs() - 0.5 * size[1],
@@ -91,8 +103,8 @@ impl Shape {
                 let outside = Vector3::new(q.x.max(0.0), q.y.max(0.0), q.z.max(0.0)).norm();
                 outside + q.x.max(q.y).max(q.z).min(0.0)
             }
-            Shape::Sphere { radius } => p.coords.norm() - radius,
-            Shape::Cylinder { radius, height } => {
+            &Shape::Sphere { radius } => p.coords.norm() - radius,
+            &Shape::Cylinder { radius, height } => {
                 let dr = (p.x * p.x + p.y * p.y).sqrt() - radius;
                 let dz = p.z.abs() - 0.5 * height;
                 let outside = (dr.max(0.0).powi(2) + dz.max(0.0).powi(2)).sqrt();
@@ -101,12 +113,27 @@ impl Shape {
         }
     }
 
+    /// A sphere enclosing the shape: centre (shape frame) and radius. The origin for the primitives;
+    /// a mesh's bounding-box centre.
+    pub fn bounding_sphere(&self) -> (Point3<f64>, f64) {
+        match self {
+            Shape::Mesh(m) => m.bounding_sphere(),
+            _ => (Point3::origin(), self.bounding_radius()),
+        }
+    }
+
     /// Radius of the smallest origin-centred sphere enclosing the shape.
     pub fn bounding_radius(&self) -> f64 {
-        match *self {
-            Shape::Box { size } => 0.5 * Vector3::from(size).norm(),
-            Shape::Sphere { radius } => radius,
-            Shape::Cylinder { radius, height } => (radius * radius + 0.25 * height * height).sqrt(),
+        match self {
+            &Shape::Box { size } => 0.5 * Vector3::from(size).norm(),
+            &Shape::Sphere { radius } => radius,
+            &Shape::Cylinder { radius, height } => {
+                (radius * radius + 0.25 * height * height).sqrt()
+            }
+            Shape::Mesh(m) => {
+                let (c, r) = m.bounding_sphere();
+                c.coords.norm() + r
+            }
         }
     }
 
@@ -115,11 +142,22 @@ impl Shape {
     /// `max_per_axis` per axis), each cell that meets the shape covered by the sphere through its
     /// corners. The cover is conservative: it contains the shape and lies within one cell
     /// half-diagonal of it.
+    /// A mesh is covered as its bounding box (conservative).
     pub fn cover(&self, cell: f64, max_per_axis: usize) -> Vec<(Point3<f64>, f64)> {
-        let extents = match *self {
-            Shape::Sphere { radius } => return vec![(Point3::origin(), radius)],
-            Shape::Box { size } => size,
-            Shape::Cylinder { radius, height } => [2.0 * radius, 2.0 * radius, height],
+        let extents = match self {
+            &Shape::Sphere { radius } => return vec![(Point3::origin(), radius)],
+            &Shape::Box { size } => size,
+            &Shape::Cylinder { radius, height } => [2.0 * radius, 2.0 * radius, height],
+            Shape::Mesh(m) => {
+                let (c, half) = m.bounding_box();
+                // Degenerate extents (a flat mesh) get a thin box.
+                let size = half.map(|h| (2.0 * h).max(1e-4));
+                return Shape::Box { size }
+                    .cover(cell, max_per_axis)
+                    .into_iter()
+                    .map(|(p, r)| (p + c.coords, r))
+                    .collect();
+            }
         };
         let n: [usize; 3] =
             extents.map(|e| ((e / cell).ceil() as usize).clamp(1, max_per_axis.max(1)));

@@ -10,8 +10,8 @@ use super::pb;
 use crate::pose::PoseJson;
 use crate::robot::Obstacles;
 use crate::scene::{
-    Attached, AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, Scene, SceneError,
-    SceneJson, SceneStore, Shape, SphereJson, StoredScene,
+    Attached, AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, MeshJson, Scene,
+    SceneError, SceneJson, SceneStore, Shape, ShapeFields, SphereJson, StoredScene,
 };
 use std::sync::Arc;
 
@@ -27,16 +27,17 @@ fn pose_json(p: Option<&pb::Pose>) -> Option<PoseJson> {
     )
 }
 
-/// The proto's `oneof shape` in the JSON shape (`box`, `sphere`, `cylinder`; at most one is set).
-type ShapeJson = (Option<BoxJson>, Option<SphereJson>, Option<CylinderJson>);
+/// The proto's `oneof shape` in the JSON shape (`box`, `sphere`, `cylinder`, `mesh`; at most one is
+/// set).
+type ShapeJson = ShapeFields;
 
 fn object_shape(s: Option<&pb::collision_object::Shape>) -> ShapeJson {
     use pb::collision_object::Shape as S;
     match s {
-        None => (None, None, None),
-        Some(S::Box(pb::Box { size })) => (Some(BoxJson { size: size.clone() }), None, None),
+        None => (None, None, None, None),
+        Some(S::Box(pb::Box { size })) => (Some(BoxJson { size: size.clone() }), None, None, None),
         Some(S::Sphere(pb::Sphere { radius })) => {
-            (None, Some(SphereJson { radius: *radius }), None)
+            (None, Some(SphereJson { radius: *radius }), None, None)
         }
         Some(S::Cylinder(pb::Cylinder { radius, height })) => (
             None,
@@ -44,6 +45,21 @@ fn object_shape(s: Option<&pb::collision_object::Shape>) -> ShapeJson {
             Some(CylinderJson {
                 radius: *radius,
                 height: *height,
+            }),
+            None,
+        ),
+        Some(S::Mesh(pb::Mesh {
+            vertices,
+            triangles,
+        })) => (
+            None,
+            None,
+            None,
+            Some(MeshJson {
+                vertices: vertices.clone(),
+                triangles: triangles.iter().map(|&i| u64::from(i)).collect(),
+                file: None,
+                scale: None,
             }),
         ),
     }
@@ -55,6 +71,7 @@ fn attached_shape(s: Option<&pb::attached_object::Shape>) -> ShapeJson {
         S::Box(b) => pb::collision_object::Shape::Box(b.clone()),
         S::Sphere(x) => pb::collision_object::Shape::Sphere(*x),
         S::Cylinder(c) => pb::collision_object::Shape::Cylinder(*c),
+        S::Mesh(m) => pb::collision_object::Shape::Mesh(m.clone()),
     });
     object_shape(s.as_ref())
 }
@@ -67,13 +84,14 @@ pub fn scene_json(s: &pb::Scene) -> SceneJson {
             .iter()
             .map(|o| {
                 let pb::CollisionObject { id, pose, shape } = o;
-                let (box_, sphere, cylinder) = object_shape(shape.as_ref());
+                let (box_, sphere, cylinder, mesh) = object_shape(shape.as_ref());
                 CollisionObjectJson {
                     id: id.clone(),
                     pose: pose_json(pose.as_ref()),
                     box_,
                     sphere,
                     cylinder,
+                    mesh,
                 }
             })
             .collect(),
@@ -104,13 +122,14 @@ pub fn attached(list: &[pb::AttachedObject]) -> Result<Vec<Attached>, Violations
                 pose_in_tcp,
                 shape,
             } = a;
-            let (box_, sphere, cylinder) = attached_shape(shape.as_ref());
+            let (box_, sphere, cylinder, mesh) = attached_shape(shape.as_ref());
             AttachedObjectJson {
                 id: id.clone(),
                 pose_in_tcp: pose_json(pose_in_tcp.as_ref()),
                 box_,
                 sphere,
                 cylinder,
+                mesh,
             }
             .to_object(&format!("attached[{i}]"))
         })
@@ -226,12 +245,16 @@ pub fn obstacles(
 
 fn shape_to_pb(shape: &Shape) -> pb::collision_object::Shape {
     use pb::collision_object::Shape as S;
-    match *shape {
-        Shape::Box { size } => S::Box(pb::Box {
+    match shape {
+        Shape::Mesh(m) => S::Mesh(pb::Mesh {
+            vertices: m.vertices().iter().flatten().copied().collect(),
+            triangles: m.triangles().iter().flatten().copied().collect(),
+        }),
+        &Shape::Box { size } => S::Box(pb::Box {
             size: size.to_vec(),
         }),
-        Shape::Sphere { radius } => S::Sphere(pb::Sphere { radius }),
-        Shape::Cylinder { radius, height } => S::Cylinder(pb::Cylinder { radius, height }),
+        &Shape::Sphere { radius } => S::Sphere(pb::Sphere { radius }),
+        &Shape::Cylinder { radius, height } => S::Cylinder(pb::Cylinder { radius, height }),
     }
 }
 

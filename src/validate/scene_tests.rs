@@ -53,8 +53,8 @@ fn each_shape_in_the_path_trips_the_scene_check() {
         },
     ];
     for shape in shapes {
-        let far = at("far", [-0.6, -0.6, 0.2], shape);
-        let v = validator(&r, vec![far, at("obstacle", c, shape)], vec![]);
+        let far = at("far", [-0.6, -0.6, 0.2], shape.clone());
+        let v = validator(&r, vec![far, at("obstacle", c, shape.clone())], vec![]);
         let report = v.validate(&p, &t);
         let failed: Vec<_> = report.failures().map(|c| c.name).collect();
         assert_eq!(
