@@ -9,6 +9,7 @@ mod ghz_configs;
 mod goals;
 mod grpc;
 mod limits;
+mod meshes;
 mod scene_sequences;
 mod scenes;
 mod sigterm_busy;
