@@ -253,6 +253,30 @@ fn bench_scene(c: &mut Criterion) {
     c.bench_function("scene/50 objects: is_free, one configuration", |b| {
         b.iter(|| world.is_free(black_box(&mid)))
     });
+    // Issue 22: the cost of the narrow phase (the real surface decides where a covering sphere
+    // meets an object): the same queries on the covering spheres alone.
+    let spheres_only = world.clone().covering_spheres_only();
+    c.bench_function(
+        "scene/50 objects: is_free, one configuration, covering spheres only",
+        |b| b.iter(|| spheres_only.is_free(black_box(&mid))),
+    );
+    // Every configuration of the push (64 waypoints, objects near the arm: the narrow phase runs
+    // wherever a covering sphere meets one); per configuration = the time / 64.
+    c.bench_function("scene/50 objects: is_free, 64 push waypoints", |b| {
+        b.iter(|| push.positions.iter().filter(|q| world.is_free(q)).count())
+    });
+    c.bench_function(
+        "scene/50 objects: is_free, 64 push waypoints, covering spheres only",
+        |b| {
+            b.iter(|| {
+                push.positions
+                    .iter()
+                    .filter(|q| spheres_only.is_free(q))
+                    .count()
+            })
+        },
+    );
+    bench_mesh(c, &r, &push);
     let v = Validator::with_world(world.clone(), Tolerances::default()).expect("validator");
     let report = v.validate(&cp, &push);
     assert!(report.valid && report.check(CheckKind::SceneCollision).is_some());
@@ -261,6 +285,58 @@ fn bench_scene(c: &mut Criterion) {
     });
     c.bench_function("validate/constrained_64, 50 objects is_valid", |b| {
         b.iter(|| v.is_valid(black_box(&cp), black_box(&push)))
+    });
+}
+
+/// Issue 22 target: `is_free` among a 5,000-triangle mesh ≤ 20 µs. A closed UV sphere (4,992
+/// triangles, radius 30 cm) under the hand at the push's middle waypoint, raised until the real
+/// surface is within 5 mm (the covering spheres reach into it: the narrow phase decides).
+fn bench_mesh(c: &mut Criterion, r: &Robot, push: &Trajectory) {
+    use deft::pose::Pose;
+    use deft::robot::CollisionWorld;
+    use deft::scene::{CollisionObject, Mesh, Scene, Shape};
+    let mid = push.positions[32];
+    let mesh = std::sync::Arc::new(Mesh::uv_sphere(0.3, 40, 64).expect("mesh"));
+    assert_eq!(mesh.triangles().len(), 4992);
+    let tcp = r.tcp(&mid).translation.vector;
+    let at = |dz: f64| {
+        let o = CollisionObject {
+            id: "fixture".into(),
+            pose: Pose::new([tcp.x, tcp.y, tcp.z - dz], [0.0, 0.0, 0.0, 1.0]).expect("pose"),
+            shape: Shape::Mesh(mesh.clone()),
+        };
+        std::sync::Arc::new(Scene::new(vec![o], 0.0).expect("scene"))
+    };
+    // Raise it until the covering spheres reach into it (the real surface still clear).
+    let mut dz = 0.6;
+    let world = loop {
+        let w = CollisionWorld::with_scene(r, Some(at(dz)), vec![]);
+        if !w.clone().covering_spheres_only().is_free(&mid) {
+            break w;
+        }
+        dz -= 0.0005;
+    };
+    // Then on until the real surface is within 5 mm: the narrow phase descends the point trees.
+    let world = loop {
+        let w = CollisionWorld::with_scene(r, Some(at(dz)), vec![]);
+        if w.closest_scene_contact(&mid).expect("contact").distance < 0.005 {
+            break w;
+        }
+        dz -= 0.0005;
+    };
+    let d = world.closest_scene_contact(&mid).expect("contact").distance;
+    assert!(d > 0.0 && world.is_free(&mid), "{d}");
+    eprintln!("mesh bench: real-surface clearance {d:.4} m, covering spheres overlap");
+    let spheres_only = world.clone().covering_spheres_only();
+    c.bench_function("mesh/4992 triangles, just below the hand: is_free", |b| {
+        b.iter(|| world.is_free(black_box(&mid)))
+    });
+    c.bench_function(
+        "mesh/4992 triangles, just below the hand: is_free, covering spheres only",
+        |b| b.iter(|| spheres_only.is_free(black_box(&mid))),
+    );
+    c.bench_function("mesh/4992 triangles: is_free, 64 push waypoints", |b| {
+        b.iter(|| push.positions.iter().filter(|q| world.is_free(q)).count())
     });
 }
 

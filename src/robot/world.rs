@@ -36,6 +36,9 @@ pub struct CollisionWorld<'r> {
     /// The fixed links' real-surface distances to each scene object (see [`FixedDistances`]),
     /// computed once per scene.
     fixed: Option<Arc<FixedDistances>>,
+    /// Whether the real surface decides the environment checks (the narrow phase); `false` only
+    /// for measurements ([`CollisionWorld::covering_spheres_only`]).
+    narrow: bool,
 }
 
 /// The links that never move (on the base frame: `panda_link0`) with surface points, and each one's
@@ -227,6 +230,7 @@ impl<'r> CollisionWorld<'r> {
             scene: None,
             attached: None,
             fixed: None,
+            narrow: true,
         }
     }
 
@@ -258,6 +262,7 @@ impl<'r> CollisionWorld<'r> {
             scene: obstacles.scene.clone(),
             attached: obstacles.attached.clone(),
             fixed,
+            narrow: true,
         }
     }
 
@@ -274,11 +279,29 @@ impl<'r> CollisionWorld<'r> {
         }
     }
 
+    /// This world with the environment checks on the covering spheres alone (no narrow phase: what
+    /// they decided before issue 22). For measurements: the cost of the narrow phase, and the false
+    /// refusals (configurations the real surface clears but the covering spheres refuse).
+    pub fn covering_spheres_only(mut self) -> Self {
+        self.narrow = false;
+        self
+    }
+
+    /// The surface points the environment checks decide on (`None`: the covering spheres decide).
+    #[inline]
+    fn environment_surface(&self) -> Option<&'r super::SurfacePoints> {
+        if self.narrow {
+            self.robot.surface()
+        } else {
+            None
+        }
+    }
+
     /// What the environment checks (`floor`, the scene) decide on, for messages and reports: the
     /// real surface's points (`real surface panda-surface-v2`, covering radius h ≈ 2.2–2.5 mm; the
     /// covering spheres only prune), or the covering spheres when the robot has no points.
     pub fn environment_model(&self) -> String {
-        match self.robot.surface() {
+        match self.environment_surface() {
             Some(s) => format!("real surface {}", s.model),
             None => format!("covering spheres {}", self.robot.environment_model),
         }
@@ -626,7 +649,7 @@ impl<'w> WorldProbe<'w> {
     pub fn lowest_floor_below(&mut self, below: f64) -> Option<FloorContact> {
         let robot = self.world.robot;
         let pad = robot.robot_padding;
-        let surface = robot.surface();
+        let surface = self.world.environment_surface();
         let mut best = below;
         let mut found = None;
         for &l in &robot.floor_links {
@@ -727,7 +750,7 @@ impl<'w> WorldProbe<'w> {
         };
         if let Some(scene) = world.scene() {
             let pad = robot.robot_padding;
-            let surface = robot.surface();
+            let surface = world.environment_surface();
             for l in scene_links(robot) {
                 let link = &robot.links[l];
                 let contact = |i: usize| SceneContact {
@@ -737,7 +760,7 @@ impl<'w> WorldProbe<'w> {
                     distance: 0.0,
                 };
                 // A fixed link (the base): its distances were computed once for the scene.
-                if let Some(fixed) = &world.fixed
+                if let Some(fixed) = world.fixed.as_ref().filter(|_| world.narrow)
                     && fixed.get(l, 0).is_some()
                 {
                     for i in 0..scene.len() {

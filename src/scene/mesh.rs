@@ -242,6 +242,41 @@ impl Mesh {
         })
     }
 
+    /// A closed UV sphere of `radius` about the origin with `rings` ≥ 2 latitude bands and
+    /// `segments` ≥ 3 longitude segments (`2 · segments · (rings − 1)` triangles, shared vertices):
+    /// a watertight mesh for tests, benchmarks and the scene families.
+    pub fn uv_sphere(radius: f64, rings: u32, segments: u32) -> Result<Mesh, ShapeError> {
+        let (rings, segments) = (rings.max(2), segments.max(3));
+        let mut v = vec![[0.0, 0.0, radius]];
+        for i in 1..rings {
+            let theta = std::f64::consts::PI * f64::from(i) / f64::from(rings);
+            for j in 0..segments {
+                let phi = std::f64::consts::TAU * f64::from(j) / f64::from(segments);
+                v.push([
+                    radius * theta.sin() * phi.cos(),
+                    radius * theta.sin() * phi.sin(),
+                    radius * theta.cos(),
+                ]);
+            }
+        }
+        v.push([0.0, 0.0, -radius]);
+        let south = 1 + (rings - 1) * segments;
+        let at = |i: u32, j: u32| 1 + (i - 1) * segments + (j % segments);
+        let mut t = Vec::new();
+        for j in 0..segments {
+            t.push([0, at(1, j), at(1, j + 1)]);
+            t.push([south, at(rings - 1, j + 1), at(rings - 1, j)]);
+        }
+        for i in 1..rings - 1 {
+            for j in 0..segments {
+                let (a, b, c, d) = (at(i, j), at(i, j + 1), at(i + 1, j), at(i + 1, j + 1));
+                t.push([a, c, b]);
+                t.push([b, c, d]);
+            }
+        }
+        Mesh::new(v, t)
+    }
+
     pub fn vertices(&self) -> &[[f64; 3]] {
         &self.vertices
     }
@@ -397,6 +432,16 @@ pub(crate) mod tests {
         let m = Mesh::new(v, t[2..].to_vec()).unwrap();
         assert!(!m.is_closed());
         assert!((m.signed_distance(&Point3::origin()) - 0.05).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_uv_sphere_is_closed_and_close_to_the_sphere() {
+        let m = Mesh::uv_sphere(0.1, 40, 64).unwrap();
+        assert!(m.is_closed() && m.triangles().len() == 2 * 64 * 39);
+        let d = m.signed_distance(&Point3::origin());
+        assert!(d < -0.099 && d > -0.1, "{d}");
+        let d = m.signed_distance(&Point3::new(0.0, 0.2, 0.0));
+        assert!((d - 0.1).abs() < 1e-3, "{d}");
     }
 
     #[test]
