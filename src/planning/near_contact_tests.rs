@@ -87,6 +87,7 @@ fn the_hand_five_millimetres_above_a_table_is_accepted_and_planned() {
     // The covering spheres reach into the table: they alone would refuse it.
     let covering = covering_distance(&world, &start);
     assert!(covering < 0.0, "{covering}");
+    assert!(!world.clone().covering_spheres_only().is_free(&start));
     // The real surface clears it by 5 mm less the covering radius (≤ 2.5 mm).
     let c = world.closest_scene_contact(&start).unwrap();
     assert!(c.distance > 0.002 && c.distance < 0.005, "{c:?}");

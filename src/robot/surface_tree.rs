@@ -143,15 +143,18 @@ impl PointTree {
     /// Euclidean distance, in the link frame: the caller composes the object's pose), so that a node's
     /// `sdf(centre) − radius` is a lower bound of every point under it: branch and bound, nearer child
     /// first, a fixed stack, no allocation. Exact (no slack): the value is the smallest point bound.
+    /// `sdf(p, max)` may return any value ≥ `max` where the distance is at least `max` (a search cut
+    /// short: a mesh's BVH); it must be exact below `max`.
     pub fn min_distance_below(
         &self,
-        mut sdf: impl FnMut(&Point3<f64>) -> f64,
+        mut sdf: impl FnMut(&Point3<f64>, f64) -> f64,
         below: f64,
     ) -> Option<f64> {
         let mut best = below;
         let mut found = false;
         let mut stack = [(0u32, 0.0f64); STACK];
-        stack[0] = (0, sdf(&self.nodes[0].center) - self.nodes[0].radius);
+        let root = &self.nodes[0];
+        stack[0] = (0, sdf(&root.center, below + root.radius) - root.radius);
         let mut len = 1;
         while len > 0 {
             len -= 1;
@@ -162,7 +165,7 @@ impl PointTree {
             let n = &self.nodes[i as usize];
             if n.left == 0 {
                 for p in &self.points[n.start as usize..n.end as usize] {
-                    let d = sdf(p) - self.h;
+                    let d = sdf(p, best + self.h) - self.h;
                     if d < best {
                         best = d;
                         found = true;
@@ -173,7 +176,7 @@ impl PointTree {
             let kids = [n.left, n.right];
             let lbs = kids.map(|k| {
                 let c = &self.nodes[k as usize];
-                sdf(&c.center) - c.radius
+                sdf(&c.center, best + c.radius) - c.radius
             });
             let (near, far) = if lbs[0] <= lbs[1] { (0, 1) } else { (1, 0) };
             for k in [far, near] {
@@ -348,8 +351,12 @@ mod tests {
             Point3::new(0.15, 0.05, 0.02),
             Point3::new(0.6, -0.3, 0.4),
         ] {
-            let sdf = |q: &Point3<f64>| (q - c).norm() - 0.05;
-            let exact = p.iter().map(sdf).fold(f64::INFINITY, f64::min) - 0.003;
+            let sdf = |q: &Point3<f64>, _: f64| (q - c).norm() - 0.05;
+            let exact = p
+                .iter()
+                .map(|q| sdf(q, f64::INFINITY))
+                .fold(f64::INFINITY, f64::min)
+                - 0.003;
             let got = t.min_distance_below(sdf, f64::INFINITY).unwrap();
             assert!((got - exact).abs() < 1e-12, "{got} {exact}");
             assert_eq!(t.min_distance_below(sdf, exact), None);

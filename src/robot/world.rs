@@ -68,7 +68,7 @@ impl FixedDistances {
                         points
                             .tree
                             .min_distance_below(
-                                |p| scene.local_distance(i, &(t * p)),
+                                |p, max| scene.local_distance_below(i, &(t * p), max),
                                 f64::INFINITY,
                             )
                             .unwrap_or(f64::INFINITY)
@@ -784,10 +784,11 @@ impl<'w> WorldProbe<'w> {
                     let off = robot.environment_offsets[l];
                     let mut d_spheres = f64::INFINITY;
                     for (k, s) in link.environment_spheres.iter().enumerate() {
-                        let d = scene.sphere_distance(
+                        let d = scene.sphere_distance_below(
                             i,
                             &self.environment_centers[off + k],
                             s.radius + pad,
+                            best.min(d_spheres),
                         );
                         d_spheres = d_spheres.min(d);
                     }
@@ -799,7 +800,7 @@ impl<'w> WorldProbe<'w> {
                         Some(points) => {
                             let t = scene.object_from_world(i) * pose;
                             match points.tree.min_distance_below(
-                                |p| scene.local_distance(i, &(t * p)),
+                                |p, max| scene.local_distance_below(i, &(t * p), max),
                                 best + pad,
                             ) {
                                 Some(d) => d - pad,

@@ -196,3 +196,40 @@ fn attached_objects_are_checked_against_the_scene_and_the_arm() {
     // Without the rod the hand stays clear of the block.
     assert!(CollisionWorld::with_scene(&r, Some(scene), vec![]).is_free(&READY));
 }
+
+/// A mesh object: the narrow phase (point trees against the BVH, searches cut at the running bound)
+/// agrees with brute force over every surface point, and with the same shape as a primitive.
+#[test]
+fn a_mesh_object_is_exact_against_brute_force() {
+    use crate::scene::Mesh;
+    let r = Robot::panda().unwrap();
+    let tcp = r.tcp(&READY).translation.vector;
+    let place = |shape: Shape| {
+        let o = CollisionObject {
+            id: "fixture".into(),
+            pose: Pose::new([tcp.x + 0.05, tcp.y, tcp.z - 0.12], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+            shape,
+        };
+        Arc::new(Scene::new(vec![o], 0.002).unwrap())
+    };
+    let mesh = Shape::Mesh(Arc::new(Mesh::uv_sphere(0.1, 12, 16).unwrap()));
+    let w = CollisionWorld::with_scene(&r, Some(place(mesh)), vec![]);
+    let mut qs = vec![READY];
+    let mut q = READY;
+    q[1] += 0.15;
+    qs.push(q);
+    q[1] += 0.15;
+    qs.push(q);
+    let mut signs = [0, 0];
+    for q in &qs {
+        let want = brute_force(&w, q).unwrap();
+        let got = w.closest_scene_contact(q).unwrap();
+        assert!(
+            (got.distance - want).abs() < 1e-9,
+            "{q:?}: {got:?} vs {want}"
+        );
+        assert_eq!(w.is_free(q), r.is_collision_free(q) && want >= 0.0);
+        signs[usize::from(want >= 0.0)] += 1;
+    }
+    assert!(signs[0] > 0 && signs[1] > 0, "{signs:?}");
+}

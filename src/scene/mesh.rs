@@ -300,6 +300,35 @@ impl Mesh {
         (self.center, self.half)
     }
 
+    /// [`Mesh::signed_distance`] where it is below `max`; otherwise a value ≥ `max` (a lower bound,
+    /// for a branch and bound that only needs to know the distance is at least `max`). The BVH
+    /// search is cut at `max`, which is what makes a far point cheap.
+    #[inline]
+    pub fn distance_below(&self, p: &Point3<f64>, max: f64) -> f64 {
+        if !(max.is_finite() && max > 0.0) {
+            return self.signed_distance(p);
+        }
+        let pt = PVec::new(p.x, p.y, p.z);
+        match self
+            .trimesh
+            .project_local_point_with_max_dist(pt, false, max)
+        {
+            Some(proj) => {
+                let d = (pt - proj.point).length();
+                if self.closed && proj.is_inside { -d } else { d }
+            }
+            // Farther than `max` from every triangle: outside (≥ max) unless a closed mesh holds it.
+            None => {
+                let inside_box = (0..3).all(|a| (p[a] - self.center[a]).abs() <= self.half[a]);
+                if self.closed && inside_box && self.trimesh.contains_local_point(pt) {
+                    self.signed_distance(p)
+                } else {
+                    max
+                }
+            }
+        }
+    }
+
     /// Exact Euclidean distance from `p` (mesh frame) to the mesh: signed for a closed mesh (negative
     /// inside), unsigned for an open one. 1-Lipschitz in `p`.
     #[inline]
@@ -442,6 +471,28 @@ pub(crate) mod tests {
         assert!(d < -0.099 && d > -0.1, "{d}");
         let d = m.signed_distance(&Point3::new(0.0, 0.2, 0.0));
         assert!((d - 0.1).abs() < 1e-3, "{d}");
+    }
+
+    #[test]
+    fn a_search_cut_at_max_is_exact_below_it_and_at_least_max_above() {
+        let (v, t) = box_mesh([0.3, 0.2, 0.1]);
+        let closed = Mesh::new(v.clone(), t.clone()).unwrap();
+        let open = Mesh::new(v, t[2..].to_vec()).unwrap();
+        for m in [closed, open] {
+            for k in 0..300 {
+                let s = k as f64 / 300.0;
+                let p = Point3::new(0.8 * s - 0.4, 0.1 - 0.3 * s, 0.05 * (7.0 * s).sin());
+                let exact = m.signed_distance(&p);
+                for max in [0.0, 0.01, 0.05, 0.2] {
+                    let got = m.distance_below(&p, max);
+                    if exact < max {
+                        assert!((got - exact).abs() < 1e-12, "{p:?} {max}: {got} {exact}");
+                    } else {
+                        assert!(got >= max && got <= exact + 1e-12, "{p:?} {max}: {got}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -258,6 +258,26 @@ impl Scene {
         self.objects[i].shape.signed_distance(p) - self.padding
     }
 
+    /// [`Scene::local_distance`] where it is below `max`, otherwise a value ≥ `max` (see
+    /// [`Shape::distance_below`]).
+    #[inline]
+    pub fn local_distance_below(&self, i: usize, p: &Point3<f64>, max: f64) -> f64 {
+        self.objects[i].shape.distance_below(p, max + self.padding) - self.padding
+    }
+
+    /// [`Scene::sphere_distance`] where it is below `max`, otherwise a value ≥ `max`.
+    #[inline]
+    pub fn sphere_distance_below(
+        &self,
+        i: usize,
+        center: &Point3<f64>,
+        radius: f64,
+        max: f64,
+    ) -> f64 {
+        let p = self.placed[i].object_from_world * center;
+        self.local_distance_below(i, &p, max + radius) - radius
+    }
+
     /// Exact signed distance between the sphere (`center` in the world, `radius`) and object `i`,
     /// padding included: negative when they overlap (minus the penetration depth).
     #[inline]

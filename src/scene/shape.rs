@@ -113,6 +113,16 @@ impl Shape {
         }
     }
 
+    /// [`Shape::signed_distance`] where it is below `max`, otherwise a value ≥ `max` (exact for the
+    /// primitives; a mesh's search is cut at `max`).
+    #[inline]
+    pub fn distance_below(&self, p: &Point3<f64>, max: f64) -> f64 {
+        match self {
+            Shape::Mesh(m) => m.distance_below(p, max),
+            _ => self.signed_distance(p),
+        }
+    }
+
     /// A sphere enclosing the shape: centre (shape frame) and radius. The origin for the primitives;
     /// a mesh's bounding-box centre.
     pub fn bounding_sphere(&self) -> (Point3<f64>, f64) {
