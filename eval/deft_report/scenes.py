@@ -20,9 +20,9 @@ import numpy as np
 
 from .stats import DEFAULT_BOOTSTRAP, bootstrap_rate
 
-FAMILIES = ("table", "shelf", "bins", "cage", "wall")
+FAMILIES = ("table", "shelf", "bins", "cage", "wall", "near")
 PLANNERS = ("deft", "deft_guided", "classical_service", "deft_cascade")
-KINDS = ("free", "hard", "level")
+KINDS = ("free", "hard", "level", "near")
 TASKS = ("unconstrained", "constrained")
 FAILURE_TYPES = ("angle", "velocity", "both")
 ANSWERED_BY = ("deft", "rrt_connect", "cartesian")

@@ -5,7 +5,7 @@
 
 use super::eval::{Args, git_commit, load_planner, write_meta};
 use anyhow::{Context, bail};
-use deft::eval::scene_pairs::{CERTIFY_ITERATIONS, LEVEL_HEIGHT, MAX_ATTEMPTS};
+use deft::eval::scene_pairs::{CERTIFY_ITERATIONS, LEVEL_HEIGHT, MAX_ATTEMPTS, NEAR_CLEARANCE};
 use deft::eval::scenes::{self, SceneDone, SceneEvalConfig, ScenePlanner, SceneTrial};
 use deft::eval::trial::{FIXED_S, SCALED_S};
 use std::io::Write;
@@ -144,9 +144,14 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
         "guide_max_step": args.guide_max_step,
         "steps": args.steps,
         "regimes": { "fixed": FIXED_S, "scaled": SCALED_S },
-        "pair_kinds": "table: free, level, hard, level (pair index mod 4); other families: free, hard alternating; \
-            level = constrained motion on the table top (TCP height above the top in the level range, both TCP \
-            positions above it)",
+        "pair_kinds": "table: free, level, hard, level (pair index mod 4); near: near only; other families: free, \
+            hard alternating; level = constrained motion on the table top (TCP height above the top in the level \
+            range, both TCP positions above it); near = both endpoints' real-surface clearance to the scene in the \
+            near range (a table, bins or shelf scene)",
+        "near_clearance_m": NEAR_CLEARANCE,
+        "environment_check": "covering spheres (panda-covering-v2) as the broad phase, the real surface \
+            (panda-surface-v2 points less their covering radius) decides; covering_refused: the spheres alone \
+            would refuse an endpoint",
         "level_height_above_top_m": LEVEL_HEIGHT,
         "certified": format!("every kept pair: unconstrained by RRT-Connect under xi in the scene ({CERTIFY_ITERATIONS} \
             iterations, no time limit, shortcut), constrained by the Cartesian oracle of deft eval (5 configurations); \

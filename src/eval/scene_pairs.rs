@@ -12,8 +12,16 @@
 //!   TCP height (0.12–0.40 m above the top) and level orientation, both TCP positions above the top
 //!   (`sampling::draw_constrained_pair` in the scene's world).
 //!
-//! The table family draws free, level, hard, level (pair index mod 4); the other families alternate
-//! free and hard. So half of the unconstrained pairs are hard.
+//! - `near` (the `near` family only, issue 22): a free pair whose endpoints are then each pulled into
+//!   near contact — the real surface (the surface points less their covering radius, the check's
+//!   own distance) [`NEAR_CLEARANCE`] from the closest scene object: a hand above a table, in a bin,
+//!   under a shelf board (the `near` scene is a table, bins or shelf scene). Newton steps on that
+//!   distance (finite-difference gradient) toward a target drawn in the range, locked joints held,
+//!   inside ξ; the endpoint is kept when the exact check clears it inside the range.
+//!
+//! The table family draws free, level, hard, level (pair index mod 4); the `near` family only near
+//! pairs; the other families alternate free and hard. So half of the unconstrained pairs of the five
+//! original families are hard.
 //!
 //! ## Certification
 //!
@@ -52,6 +60,9 @@ pub const CERTIFY_ITERATIONS: usize = 50_000;
 pub const MAX_ATTEMPTS: usize = 40;
 /// Level pairs: TCP height above the table top, m.
 pub const LEVEL_HEIGHT: (f64, f64) = (0.12, 0.40);
+/// Near pairs: each endpoint's real-surface clearance to the scene, m (the check's distance, the
+/// surface points less their covering radius).
+pub const NEAR_CLEARANCE: (f64, f64) = (0.002, 0.010);
 
 /// How a pair was drawn (see the module documentation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
@@ -60,12 +71,15 @@ pub enum PairKind {
     Free,
     Hard,
     Level,
+    /// Both endpoints in near contact (the `near` family).
+    Near,
 }
 
 impl PairKind {
     /// The kind of pair `index` of a scene of `family`.
     pub fn of(family: Family, index: usize) -> PairKind {
         match (family, index % 4) {
+            (Family::Near, _) => PairKind::Near,
             (Family::Table, 1 | 3) => PairKind::Level,
             (Family::Table, 2) => PairKind::Hard,
             (_, 0 | 2) => PairKind::Free,
@@ -190,6 +204,17 @@ fn draw_once(
             let p = sampling::draw_hard_unconstrained_pair(world, &e, &mut r, &config).ok()?;
             (p.start, p.goal)
         }
+        PairKind::Near => {
+            use rand::RngExt;
+            let p = sampling::draw_unconstrained_pair(world, &e, &mut r, &config).ok()?;
+            let (lo, hi) = NEAR_CLEARANCE;
+            let mut target = || r.random_range(lo + 0.001..hi - 0.001);
+            let (ts, tg) = (target(), target());
+            (
+                near_contact(world, &e, p.start, ts)?,
+                near_contact(world, &e, p.goal, tg)?,
+            )
+        }
         PairKind::Level => {
             let (top, xs, ys) = table_top(&scene.json)?;
             let config = PairConfig {
@@ -208,6 +233,58 @@ fn draw_once(
         }
     };
     Some((failure, start, goal))
+}
+
+/// The real-surface clearance of `q` to the scene (the closest scene pair's distance; infinite without
+/// a scene).
+pub fn scene_clearance(world: &CollisionWorld<'_>, q: &Joints) -> f64 {
+    world
+        .closest_scene_contact(q)
+        .map_or(f64::INFINITY, |c| c.distance)
+}
+
+/// `q` moved until its real-surface clearance to the scene is `target` (kept when it lands inside
+/// [`NEAR_CLEARANCE`] and the configuration is free): Newton steps on the clearance with a central
+/// difference gradient, each step at most 0.3 rad (max-norm), joints clamped into ξ, locked joints
+/// (a zero-width range) held. `None` when it does not land within 30 steps.
+pub fn near_contact(
+    world: &CollisionWorld<'_>,
+    e: &Embodiment,
+    mut q: Joints,
+    target: f64,
+) -> Option<Joints> {
+    const H: f64 = 1e-4;
+    for _ in 0..30 {
+        let d = scene_clearance(world, &q);
+        if !d.is_finite() {
+            return None;
+        }
+        if (NEAR_CLEARANCE.0..=NEAR_CLEARANCE.1).contains(&d) && world.is_free(&q) {
+            return Some(q);
+        }
+        let mut g = [0.0; crate::robot::DOF];
+        for (j, gj) in g.iter_mut().enumerate() {
+            if e.q_max[j] - e.q_min[j] <= 2.0 * H {
+                continue;
+            }
+            let (mut a, mut b) = (q, q);
+            a[j] = (q[j] - H).max(e.q_min[j]);
+            b[j] = (q[j] + H).min(e.q_max[j]);
+            *gj = (scene_clearance(world, &b) - scene_clearance(world, &a)) / (b[j] - a[j]);
+        }
+        let g2: f64 = g.iter().map(|x| x * x).sum();
+        if g2 < 1e-12 {
+            return None;
+        }
+        let scale = (d - target) / g2;
+        let step = g.map(|x| -scale * x);
+        let m = step.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let shrink = if m > 0.3 { 0.3 / m } else { 1.0 };
+        for j in 0..crate::robot::DOF {
+            q[j] = (q[j] + shrink * step[j]).clamp(e.q_min[j], e.q_max[j]);
+        }
+    }
+    None
 }
 
 /// Whether a trajectory valid at 10 s exists for `p10` in the validator's world (module
@@ -293,6 +370,20 @@ mod tests {
                 PairKind::Hard
             ]
         );
+    }
+
+    #[test]
+    fn a_near_pair_has_both_endpoints_in_near_contact_free_and_certified() {
+        let robot = Robot::panda().unwrap();
+        let scene = draw(2, Family::Near, 0).unwrap();
+        let p = draw_pair(&robot, &scene, 0, &FailureDistribution::default()).unwrap();
+        assert_eq!(p.kind, PairKind::Near);
+        let world = CollisionWorld::with_obstacles(&robot, &scene.obstacles);
+        for q in [&p.start, &p.goal] {
+            assert!(world.is_free(q));
+            let d = scene_clearance(&world, q);
+            assert!((NEAR_CLEARANCE.0..=NEAR_CLEARANCE.1).contains(&d), "{d}");
+        }
     }
 
     #[test]

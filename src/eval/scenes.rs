@@ -198,6 +198,20 @@ pub struct SceneTrial {
     pub samples: usize,
     /// Who answered: `deft`, `rrt_connect`, `cartesian`.
     pub answered_by: String,
+    /// Issue 22: the endpoints' real-surface clearances to the scene, m (the check's distance).
+    #[serde(default)]
+    pub start_clearance_m: f64,
+    #[serde(default)]
+    pub goal_clearance_m: f64,
+    /// Whether the covering spheres alone (the check before issue 22) would refuse an endpoint: a
+    /// false refusal, as the exact check clears every kept endpoint.
+    #[serde(default)]
+    pub covering_refused: bool,
+    /// The surface audit in the scene: the smallest real-surface distance to the scene over the
+    /// validator's configurations of an answer valid at 10 s, capped at 0.05 (at least that; `None`:
+    /// not valid at 10 s).
+    #[serde(default)]
+    pub answer_scene_clearance_m: Option<f64>,
 }
 
 /// What happened to one scene, for progress lines.
@@ -223,6 +237,13 @@ pub struct SceneSummary {
     pub attempts: usize,
     pub trials: usize,
     pub wall_time_s: f64,
+    /// Pairs an endpoint of which the covering spheres alone would refuse (issue 22: each one a
+    /// false refusal of the check before it; the exact check clears every kept endpoint).
+    pub false_refusals: usize,
+    /// Answers valid at 10 s whose real surface comes below 0 of the scene anywhere (the audit).
+    pub touching_answers: usize,
+    /// The smallest real-surface scene distance over the valid answers, m.
+    pub min_answer_scene_clearance_m: Option<f64>,
 }
 
 /// A facade answer before judging.
@@ -358,8 +379,30 @@ pub fn run(
                 &pairs,
             )?;
             let world = crate::robot::CollisionWorld::with_obstacles(robot, &scene.obstacles);
-            let v = Validator::with_world(world, Tolerances::default())
+            let covering = world.clone().covering_spheres_only();
+            let endpoints: Vec<(f64, f64, bool)> = pairs
+                .iter()
+                .map(|p| {
+                    (
+                        scene_pairs::scene_clearance(&world, &p.start),
+                        scene_pairs::scene_clearance(&world, &p.goal),
+                        !(covering.is_free(&p.start) && covering.is_free(&p.goal)),
+                    )
+                })
+                .collect();
+            let v = Validator::with_world(world.clone(), Tolerances::default())
                 .map_err(|e| EvalError::Config(e.to_string()))?;
+            let audit = |traj: &crate::trajectory::Trajectory| {
+                let mut probe = world.probe();
+                let mut best: Option<f64> = None;
+                for q in v.swept_configurations(traj) {
+                    probe.set(&q);
+                    if let Some(c) = probe.closest_scene_below(best.unwrap_or(0.05), false) {
+                        best = Some(c.distance);
+                    }
+                }
+                best.or(Some(0.05))
+            };
             let mut trials: Vec<SceneTrial> = answers
                 .par_iter()
                 .map(|a| {
@@ -367,6 +410,11 @@ pub fn run(
                     let p5 = pair.problem(FIXED_S).map_err(EvalError::Config)?;
                     let p10 = pair.problem(SCALED_S).map_err(EvalError::Config)?;
                     let j = judge(&v, &p5, &p10, a.outcome.trajectory.as_ref(), None);
+                    let (start_clearance_m, goal_clearance_m, covering_refused) = endpoints[a.pair];
+                    let answer_scene_clearance_m = match &a.outcome.trajectory {
+                        Some(t) if j.success_scaled => audit(t),
+                        _ => None,
+                    };
                     let samples = match a.planner {
                         ScenePlanner::ClassicalService => 1,
                         ScenePlanner::DeftCascade => a.outcome.samples_tried,
@@ -397,6 +445,10 @@ pub fn run(
                         duration_s: j.duration,
                         samples,
                         answered_by: a.outcome.planner.as_str().to_string(),
+                        start_clearance_m,
+                        goal_clearance_m,
+                        covering_refused,
+                        answer_scene_clearance_m,
                     })
                 })
                 .collect::<Result<_, EvalError>>()?;
@@ -406,6 +458,15 @@ pub fn run(
             summary.slots_given_up += given_up;
             summary.attempts += pairs.iter().map(|p| p.attempts).sum::<usize>();
             summary.trials += trials.len();
+            summary.false_refusals += endpoints.iter().filter(|e| e.2).count();
+            for c in trials.iter().filter_map(|t| t.answer_scene_clearance_m) {
+                summary.touching_answers += usize::from(c < 0.0);
+                summary.min_answer_scene_clearance_m = Some(
+                    summary
+                        .min_answer_scene_clearance_m
+                        .map_or(c, |m: f64| m.min(c)),
+                );
+            }
             sink(&trials)?;
             progress(&SceneDone {
                 family,
@@ -452,7 +513,7 @@ mod tests {
             parse_families("wall,table,wall").unwrap(),
             [Family::Wall, Family::Table]
         );
-        assert_eq!(parse_families("all").unwrap().len(), 5);
+        assert_eq!(parse_families("all").unwrap().len(), 6);
         assert!(parse_families("kitchen").unwrap_err().contains("kitchen"));
     }
 

@@ -1,6 +1,7 @@
 //! Seeded, procedural collision scenes for the scene benchmark, modelled on MotionBenchMaker's
 //! families: a table with objects on it, a shelf with 2–3 levels, two bins, a cage, a wall in front
-//! of the arm. Poses and sizes are drawn from each family's ranges; every object keeps out of the
+//! of the arm; and `near` (issue 22): a table, bins or shelf scene (by seed) whose benchmark pairs
+//! have both endpoints in near contact (`eval::scene_pairs`, pair kind `near`). Poses and sizes are drawn from each family's ranges; every object keeps out of the
 //! arm's base column (a cylinder of radius [`BASE_CLEARANCE`] around the base axis), so the arm's
 //! first two links never start in collision.
 //!
@@ -35,16 +36,24 @@ pub enum Family {
     Bins,
     Cage,
     Wall,
+    /// Near contact (issue 22): the scene of [`Family::near_base`], pairs of kind `near`.
+    Near,
 }
 
 impl Family {
-    pub const ALL: [Family; 5] = [
+    pub const ALL: [Family; 6] = [
         Family::Table,
         Family::Shelf,
         Family::Bins,
         Family::Cage,
         Family::Wall,
+        Family::Near,
     ];
+
+    /// The family whose scene a `near` scene of `seed` is: a table, bins or a shelf.
+    pub fn near_base(seed: u64) -> Family {
+        [Family::Table, Family::Bins, Family::Shelf][(seed % 3) as usize]
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -53,6 +62,7 @@ impl Family {
             Family::Bins => "bins",
             Family::Cage => "cage",
             Family::Wall => "wall",
+            Family::Near => "near",
         }
     }
 
@@ -178,6 +188,9 @@ impl Builder {
 
 /// Draws a scene of `family` from `seed` (the same seed, the same scene).
 pub fn draw_scene(family: Family, seed: u64) -> SceneJson {
+    if family == Family::Near {
+        return draw_scene(Family::near_base(seed), seed);
+    }
     let mut r = rng(seed);
     let mut u = |lo: f64, hi: f64| lo + (hi - lo) * r.random::<f64>();
     let mut b = Builder {
@@ -347,6 +360,8 @@ pub fn draw_scene(family: Family, seed: u64) -> SceneJson {
                 },
             );
         }
+        // Drawn as its base family above.
+        Family::Near => {}
     }
     SceneJson {
         objects: b.objects,
