@@ -10,6 +10,7 @@ from .client import (  # noqa: F401
     collision_object,
     error_details,
     failure,
+    mesh,
     pb,
     pb_grpc,
     pose,
@@ -24,3 +25,4 @@ from .client import (  # noqa: F401
     trajectory_from_json,
     trajectory_to_json,
 )
+from .meshes import read_mesh  # noqa: F401

@@ -28,6 +28,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_status import rpc_status
 
 from . import stubs
+from .meshes import read_mesh
 
 pb, pb_grpc = stubs.load()
 
@@ -198,36 +199,51 @@ def pose_goal(position: Iterable[float], orientation: Iterable[float] = (0.0, 0.
                        orientation_tolerance=orientation_tolerance, free_yaw=free_yaw)
 
 
+def mesh(vertices: Iterable[float] | None = None, triangles: Iterable[int] | None = None, *,
+         file: str | None = None, scale: float = 1.0) -> Any:
+    """A `deft.v1.Mesh`: flat `vertices` (x, y, z per vertex, m) and `triangles` (3 indices each), or
+    read from an STL / OBJ `file` (its coordinates times `scale`: 0.001 for millimetres)."""
+    if file is not None:
+        if vertices is not None or triangles is not None:
+            raise ValueError("give a file or vertices and triangles, not both")
+        vertices, triangles = read_mesh(file, scale)
+    if vertices is None or triangles is None:
+        raise ValueError("a mesh needs vertices and triangles (or a file)")
+    return pb.Mesh(vertices=list(vertices), triangles=list(triangles))
+
+
 def _shape(msg: Any, box: Iterable[float] | None, sphere: float | None,
-           cylinder: tuple[float, float] | None) -> Any:
-    given = [x is not None for x in (box, sphere, cylinder)]
+           cylinder: tuple[float, float] | None, mesh: Any | None = None) -> Any:
+    given = [x is not None for x in (box, sphere, cylinder, mesh)]
     if sum(given) != 1:
         raise ValueError("give exactly one shape: box=(x, y, z) full extents, sphere=radius, "
-                         "cylinder=(radius, height)")
+                         "cylinder=(radius, height), mesh=deft_client.mesh(...)")
     if box is not None:
         msg.box.size.extend(box)
     elif sphere is not None:
         msg.sphere.radius = sphere
-    else:
+    elif cylinder is not None:
         msg.cylinder.radius, msg.cylinder.height = cylinder
+    else:
+        msg.mesh.CopyFrom(mesh)
     return msg
 
 
 def collision_object(id: str, position: Iterable[float], orientation: Iterable[float] = (0.0, 0.0, 0.0, 1.0),
                      *, box: Iterable[float] | None = None, sphere: float | None = None,
-                     cylinder: tuple[float, float] | None = None) -> Any:
-    """A `deft.v1.CollisionObject` at a pose (base frame) with one shape."""
+                     cylinder: tuple[float, float] | None = None, mesh: Any | None = None) -> Any:
+    """A `deft.v1.CollisionObject` at a pose (base frame) with one shape (`mesh`: see `mesh()`)."""
     o = pb.CollisionObject(id=id, pose=pose(position, orientation))
-    return _shape(o, box, sphere, cylinder)
+    return _shape(o, box, sphere, cylinder, mesh)
 
 
 def attached(id: str, position_in_tcp: Iterable[float] = (0.0, 0.0, 0.0),
              orientation_in_tcp: Iterable[float] = (0.0, 0.0, 0.0, 1.0), *,
              box: Iterable[float] | None = None, sphere: float | None = None,
-             cylinder: tuple[float, float] | None = None) -> Any:
+             cylinder: tuple[float, float] | None = None, mesh: Any | None = None) -> Any:
     """A `deft.v1.AttachedObject`: a part held at the TCP (pose in the TCP frame)."""
     o = pb.AttachedObject(id=id, pose_in_tcp=pose(position_in_tcp, orientation_in_tcp))
-    return _shape(o, box, sphere, cylinder)
+    return _shape(o, box, sphere, cylinder, mesh)
 
 
 def scene(objects: Iterable[Any], padding: float = 0.0) -> Any:
