@@ -4,10 +4,16 @@
 //! post-processing, the validator) checks all of it through [`CollisionWorld::is_free`],
 //! [`Clearance`] or a [`WorldProbe`], with no parameter per kind of obstacle.
 //!
-//! Scene objects are checked against the environment spheres (the covering model of issue 18, grown
-//! by the robot padding, the floor check's spheres) of every link that has them (one private helper,
-//! `scene_links`), by exact signed distance ([`Scene::sphere_distance`]) after a
-//! bounding-sphere first pass (each link's bounding sphere against each object's). Attached objects
+//! The environment (the floor and scene objects) is decided on the real surface (issue 22): the
+//! environment spheres (the covering model of issue 18, grown by the robot padding) of every link that
+//! has them (one private helper, `scene_links`) are the broad phase — a bounding-sphere first pass,
+//! then each covering sphere's exact signed distance ([`Scene::sphere_distance_below`]) — and wherever
+//! they come below the running bound, the link's surface points decide: `min sdf(p) − h` less the
+//! paddings ([`super::PointTree::min_distance_below`], branch and bound, no allocation), a real-surface
+//! distance exact to within the points' covering radius `h`. The fixed base (`panda_link0`) is never a
+//! sphere here: its distances to the scene are computed once per scene ([`FixedDistances`]). A robot
+//! without surface points, or [`CollisionWorld::covering_spheres_only`], decides on the spheres alone.
+//! Attached objects
 //! (their sphere covers, moving with the TCP) are checked against the scene and against the arm's
 //! links that move relative to the TCP (`attached_arm_links`: every link with spheres not on the
 //! last moving frame, so not link 7, the hand or the fingers, which hold the object).

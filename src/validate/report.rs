@@ -165,14 +165,16 @@ pub struct Report {
     pub configurations_checked: usize,
     pub checks: Vec<Check>,
     pub tolerances: Tolerances,
-    /// The sphere model the environment checks (`floor`, `scene_collision`) used: the robot's covering
-    /// model (`panda-covering-v2`; `self_collision` always uses the tuned spheres).
+    /// The sphere model the environment checks (`floor`, `scene_collision`) prune with: the robot's
+    /// covering model (`panda-covering-v2`; `self_collision` always uses the tuned spheres). With
+    /// surface points (`surface_model`) those checks' values are real-surface distances (issue 22).
     #[serde(default)]
     pub environment_model: String,
     /// Metres added to every environment sphere's radius in those checks.
     #[serde(default)]
     pub robot_padding: f64,
-    /// The surface points the `self_surface` check used (`panda-surface-v2`; empty: no such check).
+    /// The surface points the `self_surface` check used, which also decide `floor` and
+    /// `scene_collision` (`panda-surface-v2`; empty: no such check, the covering spheres decide).
     #[serde(default)]
     pub surface_model: String,
 }
