@@ -587,3 +587,97 @@ fn scenes_are_planned_around_and_validated_against() {
         &["--scene", "cannot read"],
     );
 }
+
+/// `--scene` with a mesh object read from a file (issue 22): an ASCII STL cube in millimetres
+/// (`scale` 0.001) on the straight motion is planned around, the straight motion fails
+/// `scene_collision` on it, and a missing mesh file exits 2 naming the field.
+#[test]
+fn a_scene_mesh_file_is_read_planned_around_and_validated_against() {
+    let f = Files::new();
+    let robot = deft::Robot::panda().unwrap();
+    let mut goal = READY;
+    goal[0] += 1.6;
+    let mid = robot
+        .tcp(&deft::robot::lerp(&READY, &goal, 0.5))
+        .translation
+        .vector;
+    // A 120 mm cube as 12 facets, corners k = (x, y, z) bits.
+    let corner = |k: usize| [k & 1, (k >> 1) & 1, (k >> 2) & 1].map(|b| 120.0 * b as f64 - 60.0);
+    let facets = [
+        [0, 2, 1],
+        [1, 2, 3],
+        [4, 5, 6],
+        [5, 7, 6],
+        [0, 1, 4],
+        [1, 5, 4],
+        [2, 6, 3],
+        [3, 6, 7],
+        [0, 4, 2],
+        [2, 4, 6],
+        [1, 3, 5],
+        [3, 7, 5],
+    ];
+    let mut stl = String::from("solid crate\n");
+    for t in facets {
+        stl.push_str("facet normal 0 0 0\nouter loop\n");
+        for k in t {
+            let [x, y, z] = corner(k);
+            stl.push_str(&format!("vertex {x} {y} {z}\n"));
+        }
+        stl.push_str("endloop\nendfacet\n");
+    }
+    stl.push_str("endsolid crate\n");
+    std::fs::write(f.dir.path().join("crate.stl"), stl).unwrap();
+    let scene = f.json(
+        "scene.json",
+        &json!({"objects": [{"id": "crate", "pose": {"position": [mid.x, mid.y, mid.z],
+            "orientation": [0, 0, 0, 1]}, "mesh": {"file": "crate.stl", "scale": 0.001}}]}),
+    );
+    let problem = f.json("p.json", &json!({"start": READY, "goal": goal}));
+    let out = f.dir.path().join("planned.json");
+    let r = deft(&[
+        "plan",
+        "--problem",
+        s(&problem),
+        "--scene",
+        s(&scene),
+        "--planner",
+        "rrt_connect",
+        "--compact",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    let planned = r.report();
+    let c = check(&planned["report"], "scene_collision");
+    assert_eq!(c["passed"], true, "{c}");
+    let straight = f.trajectory(
+        "straight.json",
+        &min_jerk_rest_to_rest(&READY, &goal, 3.0, 64).unwrap(),
+    );
+    let r = deft(&[
+        "validate",
+        "--trajectory",
+        s(&straight),
+        "--problem",
+        s(&problem),
+        "--scene",
+        s(&scene),
+    ]);
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let rep = r.report();
+    let c = check(&rep, "scene_collision");
+    assert_eq!(
+        (&c["passed"], &c["at"]["object"]),
+        (&json!(false), &json!("crate"))
+    );
+    let missing = f.json(
+        "missing.json",
+        &json!({"objects": [{"id": "m", "pose": {"position": [0.5, 0, 0.5],
+            "orientation": [0, 0, 0, 1]}, "mesh": {"file": "nowhere.obj"}}]}),
+    );
+    bad_input(
+        &["plan", "--problem", s(&problem), "--scene", s(&missing)],
+        &["objects[0].mesh.file", "nowhere.obj"],
+    );
+}
