@@ -22,8 +22,8 @@ pub struct Contact {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FloorContact {
     pub link: usize,
-    /// Height above the floor of the lowest environment sphere surface (radius + robot padding), m;
-    /// negative below it.
+    /// Height above the floor of the lowest real surface (surface points − covering radius − robot
+    /// padding; the covering spheres' for a robot without points), m; negative below it.
     pub clearance: f64,
 }
 

@@ -207,8 +207,8 @@ fn attached_arm_links(robot: &Robot) -> impl Iterator<Item = usize> + '_ {
 pub struct Clearance {
     /// The closest checked link pair (negative distance: overlap); `None` when no pair has spheres.
     pub self_contact: Option<Contact>,
-    /// The lowest environment sphere surface (covering model + robot padding) of the floor-checked
-    /// links (`clearance` infinite when there are none).
+    /// The lowest real surface (surface points − covering radius − robot padding; the covering
+    /// spheres' without points) of the floor-checked links (`clearance` infinite when there are none).
     pub floor: FloorContact,
     /// The closest scene pair; `None` without a scene or attached objects.
     pub scene: Option<SceneContact>,
@@ -381,7 +381,7 @@ impl<'r> CollisionWorld<'r> {
         p.closest_self_below(f64::INFINITY, false)
     }
 
-    /// The lowest environment sphere surface (covering model + padding) of the floor-checked links at
+    /// The lowest real surface (less the robot padding) of the floor-checked links at
     /// `q`.
     pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
         let mut p = self.probe();
@@ -650,7 +650,7 @@ impl<'w> WorldProbe<'w> {
         }
     }
 
-    /// The lowest environment sphere surface (covering model + robot padding; height above the
+    /// The lowest real surface (covering spheres as the broad phase, robot padding; height above the
     /// floor) of the floor links if below `below`, or `None`.
     pub fn lowest_floor_below(&mut self, below: f64) -> Option<FloorContact> {
         let robot = self.world.robot;
@@ -697,7 +697,7 @@ impl<'w> WorldProbe<'w> {
         found
     }
 
-    /// The lowest environment sphere surface of the floor links (link 0 at infinite clearance when
+    /// The lowest real surface of the floor links (link 0 at infinite clearance when
     /// none has spheres).
     pub fn floor_contact(&mut self) -> FloorContact {
         self.lowest_floor_below(f64::INFINITY)
