@@ -50,6 +50,10 @@ class SceneTrial:
     duration_s: float | None
     samples: int
     answered_by: str
+    # Issue 22 (absent from older runs): the covering spheres alone would refuse an endpoint (a false
+    # refusal of the check before it), and the audit's smallest real-surface scene distance of a valid answer.
+    covering_refused: bool = False
+    answer_scene_clearance_m: float | None = None
 
     @property
     def key(self) -> tuple[str, int, int]:
@@ -88,7 +92,9 @@ def parse_scene_record(rec) -> SceneTrial:
         task=_field(rec, "task", TASKS), success_fixed=_field(rec, "success_fixed", bool),
         success_scaled=_field(rec, "success_scaled", bool), planning_time_s=_field(rec, "planning_time_s", float),
         duration_s=_field(rec, "duration_s", float), samples=_field(rec, "samples", int),
-        answered_by=_field(rec, "answered_by", ANSWERED_BY))
+        answered_by=_field(rec, "answered_by", ANSWERED_BY),
+        covering_refused=bool(rec.get("covering_refused", False)),
+        answer_scene_clearance_m=rec.get("answer_scene_clearance_m"))
     _field(rec, "failure_type", FAILURE_TYPES)
     if t.planning_time_s is None:
         raise KeyError("field 'planning_time_s': null")
@@ -236,6 +242,24 @@ def analyse_scenes(trials: list[SceneTrial], *, n_boot: int = DEFAULT_BOOTSTRAP,
         "deft_only_wins": deft_only_wins(trials) if "classical_service" in present else None,
         "guided_vs_unguided": guided_vs_unguided(trials),
         "cascade": cascade_summary(trials),
+        "near_contact": near_contact_summary(trials),
+    }
+
+
+def near_contact_summary(trials: list[SceneTrial]) -> dict:
+    """Issue 22: pairs the covering spheres alone would refuse (false refusals), per family, and valid
+    answers whose real surface touches the scene (the audit)."""
+    pairs = _by_pair(trials)
+    refused = {k for k, ts in pairs.items() if any(t.covering_refused for t in ts.values())}
+    cl = [t.answer_scene_clearance_m for t in trials if t.answer_scene_clearance_m is not None]
+    return {
+        "pairs": len(pairs),
+        "false_refusals": len(refused),
+        "false_refusals_by_family": {f: sum(1 for k in refused if k[0] == f) for f in FAMILIES
+                                     if any(k[0] == f for k in pairs)},
+        "audited_answers": len(cl),
+        "touching_answers": sum(1 for c in cl if c < 0),
+        "min_answer_scene_clearance_m": min(cl) if cl else None,
     }
 
 
@@ -286,6 +310,14 @@ def render_scenes(a: dict, meta: dict | None = None) -> str:
         lines += ["## Guided against unguided DEFT (10 s, pair by pair)", "",
                   f"{g['pairs']} pairs: guided only {g['guided_only']}, unguided only {g['unguided_only']}, "
                   f"both {g['both']}, neither {g['neither']}.", ""]
+    nc = a.get("near_contact")
+    if nc and nc["audited_answers"]:
+        fam = ", ".join(f"{f} {n}" for f, n in nc["false_refusals_by_family"].items())
+        lines += ["## Near contact (real surface)", "",
+                  f"{nc['false_refusals']} of {nc['pairs']} certified pairs have an endpoint the covering spheres "
+                  f"alone would refuse (false refusals; by family: {fam}). Valid answers audited on the real "
+                  f"surface: {nc['audited_answers']}, touching an object: {nc['touching_answers']} (smallest "
+                  f"clearance {_s(nc['min_answer_scene_clearance_m'], 5)} m).", ""]
     cs = a["cascade"]
     if cs:
         verdict = "meets" if cs["meets_target"] else "MISSES"

@@ -119,3 +119,22 @@ def test_a_repeated_trial_and_an_empty_file_are_errors(tmp_path, capsys):
     (tmp_path / "c.jsonl").write_text("{not json\n")
     assert main(["--results", str(tmp_path / "c.jsonl"), "--out", str(tmp_path / "o")]) == 2
     assert "c.jsonl:1" in capsys.readouterr().err
+
+
+def test_near_contact_false_refusals_and_the_audit_are_counted(tmp_path):
+    recs = []
+    for pair, refused in ((0, True), (1, False)):
+        for planner in ("classical_service", "deft_cascade"):
+            r = rec("near", 0, pair, planner, True, kind="near")
+            r.update(covering_refused=refused, answer_scene_clearance_m=0.004 if pair else 0.0021,
+                     start_clearance_m=0.005, goal_clearance_m=0.006)
+            recs.append(r)
+    a = analyse_scenes(load_scene_trials([write(tmp_path / "n.jsonl", recs)]), n_boot=50)
+    nc = a["near_contact"]
+    assert (nc["pairs"], nc["false_refusals"], nc["touching_answers"]) == (2, 1, 0)
+    assert nc["false_refusals_by_family"] == {"near": 1}
+    assert nc["min_answer_scene_clearance_m"] == 0.0021
+    assert "1 of 2 certified pairs" in render_scenes(a)
+    # Older lines without the fields still load.
+    old = load_scene_trials([write(tmp_path / "o.jsonl", records())])
+    assert analyse_scenes(old, n_boot=50)["near_contact"]["false_refusals"] == 0
