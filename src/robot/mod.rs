@@ -28,7 +28,10 @@ pub use surface::{
     SurfaceError, SurfacePoints,
 };
 pub use surface_tree::PointTree;
-pub use world::{Clearance, CollisionWorld, Obstacles, SceneContact, WorldProbe};
+pub use world::{
+    Clearance, CollisionWorld, FixedDistances, Obstacles, REAL_SURFACE_BELOW, SceneContact,
+    WorldProbe,
+};
 
 use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
 use serde::Deserialize;

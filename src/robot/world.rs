@@ -32,6 +32,14 @@ use crate::scene::{Attached, Scene};
 use nalgebra::Point3;
 use std::sync::Arc;
 
+/// The scene query's exact range, m: a link whose covering spheres come within this of an object gets
+/// its real-surface distance (the narrow phase); one whose spheres keep further away reports the
+/// spheres' distance, a lower bound of the real one. So a reported scene distance is exact (to within
+/// the points' covering radius) whenever the real one is below this, and at least this otherwise;
+/// the verdict (< 0) never depends on it. Exact values of far pairs would search every link against
+/// every object (validate-64 among 50 objects: 1.1 ms instead of about 0.5 ms).
+pub const REAL_SURFACE_BELOW: f64 = 0.02;
+
 /// What a configuration is checked against: the robot's own links, the floor, and optionally a scene
 /// and objects attached to the TCP. Cheap to clone (the scene is shared).
 #[derive(Debug, Clone)]
@@ -801,9 +809,11 @@ impl<'w> WorldProbe<'w> {
                     if d_spheres >= best {
                         continue;
                     }
-                    // Narrow phase: the real surface's points against the object's exact distance.
+                    // Narrow phase: the real surface's points against the object's exact distance
+                    // (only where the spheres come within REAL_SURFACE_BELOW: further, their
+                    // distance is the value, a lower bound of the real one).
                     let d = match points {
-                        Some(points) => {
+                        Some(points) if d_spheres < REAL_SURFACE_BELOW => {
                             let t = scene.object_from_world(i) * pose;
                             match points.tree.min_distance_below(
                                 |p, max| scene.local_distance_below(i, &(t * p), max),
@@ -813,7 +823,7 @@ impl<'w> WorldProbe<'w> {
                                 None => continue,
                             }
                         }
-                        None => d_spheres,
+                        _ => d_spheres,
                     };
                     if offer(d, contact(i), &mut best, &mut found) {
                         return found;

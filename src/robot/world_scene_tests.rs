@@ -3,6 +3,7 @@
 use super::*;
 use crate::pose::Pose;
 use crate::robot::READY;
+use crate::robot::REAL_SURFACE_BELOW;
 use crate::scene::{AttachedObject, CollisionObject, Shape};
 use rand::{RngExt, SeedableRng};
 
@@ -125,10 +126,18 @@ fn the_scene_query_is_exact_against_brute_force() {
         let want = brute_force(&w, &q).unwrap();
         p.set(&q);
         let got = p.closest_scene_below(f64::INFINITY, false).unwrap();
-        assert!(
-            (got.distance - want).abs() < 1e-12,
-            "{q:?}: {got:?} vs {want}"
-        );
+        // Exact below the real-surface range, a lower bound at or above it.
+        if want < REAL_SURFACE_BELOW {
+            assert!(
+                (got.distance - want).abs() < 1e-12,
+                "{q:?}: {got:?} vs {want}"
+            );
+        } else {
+            assert!(
+                got.distance <= want + 1e-12 && got.distance >= REAL_SURFACE_BELOW - 1e-12,
+                "{q:?}: {got:?} vs {want}"
+            );
+        }
         assert!(got.link.is_some() && got.object.is_some() && got.attached.is_none());
         // The early-exit form agrees on overlap, and a bound prunes everything at or above it.
         assert_eq!(p.closest_scene_below(0.0, true).is_some(), want < 0.0);
@@ -163,10 +172,14 @@ fn attached_objects_are_checked_against_the_scene_and_the_arm() {
     for q in configurations(&r, 60, 4) {
         let want = brute_force(&w, &q).unwrap();
         let got = w.closest_scene_contact(&q).unwrap();
-        assert!(
-            (got.distance - want).abs() < 1e-12,
-            "{q:?}: {got:?} vs {want}"
-        );
+        if want < REAL_SURFACE_BELOW {
+            assert!(
+                (got.distance - want).abs() < 1e-12,
+                "{q:?}: {got:?} vs {want}"
+            );
+        } else {
+            assert!(got.distance <= want + 1e-12, "{q:?}: {got:?} vs {want}");
+        }
         if got.attached.is_some() && got.distance < 0.0 {
             on_scene += got.object.is_some() as usize;
             on_arm += got.link.is_some() as usize;
@@ -224,10 +237,14 @@ fn a_mesh_object_is_exact_against_brute_force() {
     for q in &qs {
         let want = brute_force(&w, q).unwrap();
         let got = w.closest_scene_contact(q).unwrap();
-        assert!(
-            (got.distance - want).abs() < 1e-9,
-            "{q:?}: {got:?} vs {want}"
-        );
+        if want < REAL_SURFACE_BELOW {
+            assert!(
+                (got.distance - want).abs() < 1e-9,
+                "{q:?}: {got:?} vs {want}"
+            );
+        } else {
+            assert!(got.distance <= want + 1e-9, "{q:?}: {got:?} vs {want}");
+        }
         assert_eq!(w.is_free(q), r.is_collision_free(q) && want >= 0.0);
         signs[usize::from(want >= 0.0)] += 1;
     }
