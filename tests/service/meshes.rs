@@ -91,6 +91,25 @@ async fn a_mesh_is_planned_around_and_a_start_inside_it_is_refused_by_name() {
     let report = r.report.unwrap();
     let sc = report_check(&report, "scene_collision");
     assert!(sc.passed && sc.object == "fixture", "{sc:?}");
+    // The straight START → GOAL line drives through it.
+    let mut p = problem(pb::Task::Unconstrained);
+    p.scene = Some(pb::Scene {
+        objects: vec![mesh_object("fixture", mid, ball.clone())],
+        padding: 0.0,
+    });
+    let v = c
+        .validate(pb::ValidateRequest {
+            problem: Some(p),
+            trajectory: Some(line(50, 10.0)),
+            tolerances: None,
+            robot_padding: None,
+            segments: vec![],
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let sc = report_check(v.report.as_ref().unwrap(), "scene_collision");
+    assert!(!sc.passed && sc.object == "fixture", "{sc:?}");
 
     // A start inside the mesh: refused naming the link and the mesh.
     let e = c
