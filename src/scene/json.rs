@@ -387,6 +387,63 @@ mod tests {
     }
 
     #[test]
+    fn a_mesh_round_trips_and_a_file_is_read_only_from_scene_files() {
+        let text = r#"{"objects": [{"id": "tri", "pose": {"position": [0.5, 0, 0.3],
+            "orientation": [0, 0, 0, 1]}, "mesh": {"vertices": [0, 0, 0, 0.1, 0, 0, 0, 0.1, 0],
+            "triangles": [0, 1, 2]}}]}"#;
+        let s = Scene::from_json(text).unwrap();
+        assert_eq!(s.objects()[0].shape.kind(), "mesh");
+        let again = serde_json::to_string(&SceneJson::from(&s)).unwrap();
+        assert_eq!(Scene::from_json(&again).unwrap(), s);
+        // A file outside a scene file, both shapes at once, an index out of range: refused by field.
+        let err = |t: &str| match Scene::from_json(t) {
+            Err(SceneFileError::Invalid(e)) => e.field(),
+            other => panic!("{other:?}"),
+        };
+        let obj = |shape: &str| {
+            format!(
+                r#"{{"objects": [{{"id": "m", "pose": {{"position": [0, 0, 0],
+                "orientation": [0, 0, 0, 1]}}, {shape}}}]}}"#
+            )
+        };
+        assert_eq!(
+            err(&obj(r#""mesh": {"file": "a.stl"}"#)),
+            "objects[0].mesh.file"
+        );
+        assert_eq!(
+            err(&obj(
+                r#""mesh": {"vertices": [0,0,0], "triangles": [0,0,0]}, "sphere": {"radius": 1}"#
+            )),
+            "objects[0]"
+        );
+        assert_eq!(
+            err(&obj(
+                r#""mesh": {"vertices": [0,0,0,1,0,0,0,1,0], "triangles": [0,1,5]}"#
+            )),
+            "objects[0].mesh.triangles[0]"
+        );
+        // From a scene file: the path is relative to it, `scale` applied.
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("tri.obj"),
+            "v 0 0 0\nv 100 0 0\nv 0 100 0\nf 1 2 3\n",
+        )
+        .unwrap();
+        let scene = dir.path().join("scene.json");
+        std::fs::write(
+            &scene,
+            obj(r#""mesh": {"file": "tri.obj", "scale": 0.001}"#),
+        )
+        .unwrap();
+        let s = Scene::from_json_file(&scene).unwrap();
+        let Shape::Mesh(m) = &s.objects()[0].shape else {
+            panic!("not a mesh")
+        };
+        assert_eq!(m.vertices()[1], [0.1, 0.0, 0.0]);
+        assert!(!m.is_closed());
+    }
+
+    #[test]
     fn bad_files_name_the_field() {
         let err = |t: &str| match Scene::from_json(t) {
             Err(SceneFileError::Invalid(e)) => e.field(),
