@@ -4,10 +4,16 @@
 //! post-processing, the validator) checks all of it through [`CollisionWorld::is_free`],
 //! [`Clearance`] or a [`WorldProbe`], with no parameter per kind of obstacle.
 //!
-//! Scene objects are checked against the environment spheres (the covering model of issue 18, grown
-//! by the robot padding, the floor check's spheres) of every link that has them (one private helper,
-//! `scene_links`), by exact signed distance ([`Scene::sphere_distance`]) after a
-//! bounding-sphere first pass (each link's bounding sphere against each object's). Attached objects
+//! The environment (the floor and scene objects) is decided on the real surface (issue 22): the
+//! environment spheres (the covering model of issue 18, grown by the robot padding) of every link that
+//! has them (one private helper, `scene_links`) are the broad phase — a bounding-sphere first pass,
+//! then each covering sphere's exact signed distance ([`Scene::sphere_distance_below`]) — and wherever
+//! they come below the running bound, the link's surface points decide: `min sdf(p) − h` less the
+//! paddings ([`super::PointTree::min_distance_below`], branch and bound, no allocation), a real-surface
+//! distance exact to within the points' covering radius `h`. The fixed base (`panda_link0`) is never a
+//! sphere here: its distances to the scene are computed once per scene ([`FixedDistances`]). A robot
+//! without surface points, or [`CollisionWorld::covering_spheres_only`], decides on the spheres alone.
+//! Attached objects
 //! (their sphere covers, moving with the TCP) are checked against the scene and against the arm's
 //! links that move relative to the TCP (`attached_arm_links`: every link with spheres not on the
 //! last moving frame, so not link 7, the hand or the fingers, which hold the object).
@@ -26,6 +32,14 @@ use crate::scene::{Attached, Scene};
 use nalgebra::Point3;
 use std::sync::Arc;
 
+/// The scene query's exact range, m: a link whose covering spheres come within this of an object gets
+/// its real-surface distance (the narrow phase); one whose spheres keep further away reports the
+/// spheres' distance, a lower bound of the real one. So a reported scene distance is exact (to within
+/// the points' covering radius) whenever the real one is below this, and at least this otherwise;
+/// the verdict (< 0) never depends on it. Exact values of far pairs would search every link against
+/// every object (validate-64 among 50 objects: 1.1 ms instead of about 0.5 ms).
+pub const REAL_SURFACE_BELOW: f64 = 0.02;
+
 /// What a configuration is checked against: the robot's own links, the floor, and optionally a scene
 /// and objects attached to the TCP. Cheap to clone (the scene is shared).
 #[derive(Debug, Clone)]
@@ -33,6 +47,68 @@ pub struct CollisionWorld<'r> {
     robot: &'r Robot,
     scene: Option<Arc<Scene>>,
     attached: Option<Arc<[Attached]>>,
+    /// The fixed links' real-surface distances to each scene object (see [`FixedDistances`]),
+    /// computed once per scene.
+    fixed: Option<Arc<FixedDistances>>,
+    /// Whether the real surface decides the environment checks (the narrow phase); `false` only
+    /// for measurements ([`CollisionWorld::covering_spheres_only`]).
+    narrow: bool,
+}
+
+/// The links that never move (on the base frame: `panda_link0`) with surface points, and each one's
+/// real-surface distance to every scene object (`min sdf(p) − h`, the scene padding included, the
+/// robot padding not): computed once per scene, since neither moves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FixedDistances {
+    /// Identifies the surface points the distances were computed from (a robot with other points
+    /// recomputes them).
+    surface: usize,
+    /// `(link, distance per object)`.
+    links: Vec<(usize, Vec<f64>)>,
+}
+
+impl FixedDistances {
+    fn compute(robot: &Robot, scene: &Scene) -> Option<FixedDistances> {
+        let surface = robot.surface()?;
+        let frames = robot.frames(&[0.0; DOF]);
+        let links = (0..robot.links.len())
+            .filter(|&l| robot.links[l].moving_frame == 0)
+            .filter_map(|l| {
+                let points = surface.links[l].as_ref()?;
+                let world_from_link = robot.link_pose(&frames, l);
+                let d = (0..scene.len())
+                    .map(|i| {
+                        let t = scene.object_from_world(i) * world_from_link;
+                        points
+                            .tree
+                            .min_distance_below(
+                                |p, max| scene.local_distance_below(i, &(t * p), max),
+                                f64::INFINITY,
+                            )
+                            .unwrap_or(f64::INFINITY)
+                    })
+                    .collect();
+                Some((l, d))
+            })
+            .collect();
+        Some(FixedDistances {
+            surface: surface_id(surface),
+            links,
+        })
+    }
+
+    /// The distance of fixed link `link` to object `i`, if `link` is one of them.
+    #[inline]
+    fn get(&self, link: usize, i: usize) -> Option<f64> {
+        self.links
+            .iter()
+            .find(|(l, _)| *l == link)
+            .map(|(_, d)| d[i])
+    }
+}
+
+fn surface_id(s: &super::SurfacePoints) -> usize {
+    std::ptr::from_ref(s) as usize
 }
 
 /// The closest (or most penetrating) pair of the scene check: a robot link or an attached object
@@ -53,10 +129,20 @@ pub struct SceneContact {
 /// The part of a world beyond the robot, owned and cheap to clone (shared): a scene and the attached
 /// objects. What a request carries across tasks and threads; [`CollisionWorld::with_obstacles`] puts
 /// it around a robot.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct Obstacles {
     scene: Option<Arc<Scene>>,
     attached: Option<Arc<[Attached]>>,
+    /// The fixed links' distances to the scene, computed by the first world built around these
+    /// obstacles (shared by every clone).
+    fixed: Arc<std::sync::OnceLock<Option<Arc<FixedDistances>>>>,
+}
+
+/// Equal when the scene and the attached objects are (the cached distances follow from them).
+impl PartialEq for Obstacles {
+    fn eq(&self, other: &Self) -> bool {
+        self.scene == other.scene && self.attached == other.attached
+    }
 }
 
 impl Obstacles {
@@ -65,6 +151,7 @@ impl Obstacles {
         Obstacles {
             scene: scene.filter(|s| !s.is_empty()),
             attached: (!attached.is_empty()).then(|| attached.into()),
+            fixed: Arc::default(),
         }
     }
 
@@ -88,6 +175,7 @@ impl Obstacles {
         Obstacles {
             scene: self.scene.clone(),
             attached: (!attached.is_empty()).then(|| attached.into()),
+            fixed: self.fixed.clone(),
         }
     }
 }
@@ -127,8 +215,8 @@ fn attached_arm_links(robot: &Robot) -> impl Iterator<Item = usize> + '_ {
 pub struct Clearance {
     /// The closest checked link pair (negative distance: overlap); `None` when no pair has spheres.
     pub self_contact: Option<Contact>,
-    /// The lowest environment sphere surface (covering model + robot padding) of the floor-checked
-    /// links (`clearance` infinite when there are none).
+    /// The lowest real surface (surface points − covering radius − robot padding; the covering
+    /// spheres' without points) of the floor-checked links (`clearance` infinite when there are none).
     pub floor: FloorContact,
     /// The closest scene pair; `None` without a scene or attached objects.
     pub scene: Option<SceneContact>,
@@ -155,6 +243,8 @@ impl<'r> CollisionWorld<'r> {
             robot,
             scene: None,
             attached: None,
+            fixed: None,
+            narrow: true,
         }
     }
 
@@ -167,20 +257,67 @@ impl<'r> CollisionWorld<'r> {
         CollisionWorld::with_obstacles(robot, &Obstacles::new(scene, attached))
     }
 
-    /// The robot among `obstacles` (shared, not copied).
+    /// The robot among `obstacles` (shared, not copied). The fixed links' distances to the scene
+    /// are computed here the first time (then shared by every world of these obstacles).
     pub fn with_obstacles(robot: &'r Robot, obstacles: &Obstacles) -> Self {
+        let fixed = obstacles.scene.as_ref().and_then(|scene| {
+            let id = robot.surface().map(surface_id)?;
+            let cached = obstacles
+                .fixed
+                .get_or_init(|| FixedDistances::compute(robot, scene).map(Arc::new));
+            match cached {
+                Some(f) if f.surface == id => Some(f.clone()),
+                // Another robot's points: computed for this world alone.
+                _ => FixedDistances::compute(robot, scene).map(Arc::new),
+            }
+        });
         CollisionWorld {
             robot,
             scene: obstacles.scene.clone(),
             attached: obstacles.attached.clone(),
+            fixed,
+            narrow: true,
         }
     }
 
     /// What this world holds beyond the robot (shared, not copied).
     pub fn obstacles(&self) -> Obstacles {
+        let cache = std::sync::OnceLock::new();
+        if self.fixed.is_some() {
+            let _ = cache.set(self.fixed.clone());
+        }
         Obstacles {
             scene: self.scene.clone(),
             attached: self.attached.clone(),
+            fixed: Arc::new(cache),
+        }
+    }
+
+    /// This world with the environment checks on the covering spheres alone (no narrow phase: what
+    /// they decided before issue 22). For measurements: the cost of the narrow phase, and the false
+    /// refusals (configurations the real surface clears but the covering spheres refuse).
+    pub fn covering_spheres_only(mut self) -> Self {
+        self.narrow = false;
+        self
+    }
+
+    /// The surface points the environment checks decide on (`None`: the covering spheres decide).
+    #[inline]
+    fn environment_surface(&self) -> Option<&'r super::SurfacePoints> {
+        if self.narrow {
+            self.robot.surface()
+        } else {
+            None
+        }
+    }
+
+    /// What the environment checks (`floor`, the scene) decide on, for messages and reports: the
+    /// real surface's points (`real surface panda-surface-v2`, covering radius h ≈ 2.2–2.5 mm; the
+    /// covering spheres only prune), or the covering spheres when the robot has no points.
+    pub fn environment_model(&self) -> String {
+        match self.environment_surface() {
+            Some(s) => format!("real surface {}", s.model),
+            None => format!("covering spheres {}", self.robot.environment_model),
         }
     }
 
@@ -252,7 +389,7 @@ impl<'r> CollisionWorld<'r> {
         p.closest_self_below(f64::INFINITY, false)
     }
 
-    /// The lowest environment sphere surface (covering model + padding) of the floor-checked links at
+    /// The lowest real surface (less the robot padding) of the floor-checked links at
     /// `q`.
     pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
         let mut p = self.probe();
@@ -521,11 +658,12 @@ impl<'w> WorldProbe<'w> {
         }
     }
 
-    /// The lowest environment sphere surface (covering model + robot padding; height above the
+    /// The lowest real surface (covering spheres as the broad phase, robot padding; height above the
     /// floor) of the floor links if below `below`, or `None`.
     pub fn lowest_floor_below(&mut self, below: f64) -> Option<FloorContact> {
         let robot = self.world.robot;
         let pad = robot.robot_padding;
+        let surface = self.world.environment_surface();
         let mut best = below;
         let mut found = None;
         for &l in &robot.floor_links {
@@ -539,21 +677,35 @@ impl<'w> WorldProbe<'w> {
             if zb >= best {
                 continue;
             }
-            for s in &link.environment_spheres {
-                let z = (pose * s.center).z - s.radius - pad - robot.floor_z;
-                if z < best {
-                    best = z;
-                    found = Some(FloorContact {
-                        link: l,
-                        clearance: z,
-                    });
-                }
+            // Broad phase: the covering spheres (they contain the real surface).
+            let z_spheres = link
+                .environment_spheres
+                .iter()
+                .map(|s| (pose * s.center).z - s.radius - pad - robot.floor_z)
+                .fold(f64::INFINITY, f64::min);
+            if z_spheres >= best {
+                continue;
+            }
+            // Narrow phase: the real surface's points, when the link has them.
+            let z = match surface.and_then(|s| s.links[l].as_ref()) {
+                Some(points) => match points.tree.lowest_below(&pose, best + pad + robot.floor_z) {
+                    Some(z) => z - pad - robot.floor_z,
+                    None => continue,
+                },
+                None => z_spheres,
+            };
+            if z < best {
+                best = z;
+                found = Some(FloorContact {
+                    link: l,
+                    clearance: z,
+                });
             }
         }
         found
     }
 
-    /// The lowest environment sphere surface of the floor links (link 0 at infinite clearance when
+    /// The lowest real surface of the floor links (link 0 at infinite clearance when
     /// none has spheres).
     pub fn floor_contact(&mut self) -> FloorContact {
         self.lowest_floor_below(f64::INFINITY)
@@ -612,31 +764,69 @@ impl<'w> WorldProbe<'w> {
         };
         if let Some(scene) = world.scene() {
             let pad = robot.robot_padding;
+            let surface = world.environment_surface();
             for l in scene_links(robot) {
                 let link = &robot.links[l];
+                let contact = |i: usize| SceneContact {
+                    link: Some(l),
+                    attached: None,
+                    object: Some(i),
+                    distance: 0.0,
+                };
+                // A fixed link (the base): its distances were computed once for the scene.
+                if let Some(fixed) = world.fixed.as_ref().filter(|_| world.narrow)
+                    && fixed.get(l, 0).is_some()
+                {
+                    for i in 0..scene.len() {
+                        let d = fixed.get(l, i).unwrap_or(f64::INFINITY) - pad;
+                        if offer(d, contact(i), &mut best, &mut found) {
+                            return found;
+                        }
+                    }
+                    continue;
+                }
+                let points = surface.and_then(|s| s.links[l].as_ref());
                 let b = &link.environment_bounding;
-                let bc = self.link_pose(l) * b.center;
+                let pose = self.link_pose(l);
+                let bc = pose * b.center;
                 for i in 0..scene.len() {
                     if scene.bound(i, &bc, b.radius + pad) >= best {
                         continue;
                     }
+                    // Broad phase: the covering spheres (they contain the real surface).
                     self.ensure_environment_centers(l);
                     let off = robot.environment_offsets[l];
-                    let contact = SceneContact {
-                        link: Some(l),
-                        attached: None,
-                        object: Some(i),
-                        distance: 0.0,
-                    };
+                    let mut d_spheres = f64::INFINITY;
                     for (k, s) in link.environment_spheres.iter().enumerate() {
-                        let d = scene.sphere_distance(
+                        let d = scene.sphere_distance_below(
                             i,
                             &self.environment_centers[off + k],
                             s.radius + pad,
+                            best.min(d_spheres),
                         );
-                        if offer(d, contact, &mut best, &mut found) {
-                            return found;
+                        d_spheres = d_spheres.min(d);
+                    }
+                    if d_spheres >= best {
+                        continue;
+                    }
+                    // Narrow phase: the real surface's points against the object's exact distance
+                    // (only where the spheres come within REAL_SURFACE_BELOW: further, their
+                    // distance is the value, a lower bound of the real one).
+                    let d = match points {
+                        Some(points) if d_spheres < REAL_SURFACE_BELOW => {
+                            let t = scene.object_from_world(i) * pose;
+                            match points.tree.min_distance_below(
+                                |p, max| scene.local_distance_below(i, &(t * p), max),
+                                best + pad,
+                            ) {
+                                Some(d) => d - pad,
+                                None => continue,
+                            }
                         }
+                        _ => d_spheres,
+                    };
+                    if offer(d, contact(i), &mut best, &mut found) {
+                        return found;
                     }
                 }
             }

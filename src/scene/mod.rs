@@ -9,19 +9,23 @@
 //! named, versioned scenes (the service's PutScene/GetScene), optionally persisted in a directory.
 //!
 //! Distances: [`Scene::sphere_distance`] is the exact signed distance of a sphere (centre, radius) to an
-//! object (negative: penetration), padding included; [`Scene::bound`] the cheap first pass (the
-//! object's bounding sphere), a lower bound of every exact distance to that object. The robot-side
+//! object (negative: penetration), padding included, [`Scene::local_distance`] of a point in the
+//! object's frame (what the real-surface narrow phase asks, issue 22), their `_below` forms the same
+//! with a search cut at a bound (a mesh's BVH); [`Scene::bound`] the cheap first pass (the object's
+//! bounding sphere), a lower bound of every exact distance to that object. The robot-side
 //! queries (which link spheres, attached objects moving with the TCP) are the
 //! [`CollisionWorld`](crate::robot::CollisionWorld)'s.
 
 mod json;
+mod mesh;
 mod shape;
 mod store;
 
 pub use json::{
-    AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, SceneFileError, SceneJson,
-    SphereJson,
+    AttachedObjectJson, BoxJson, CollisionObjectJson, CylinderJson, MeshJson, SceneFileError,
+    SceneJson, ShapeFields, SphereJson,
 };
+pub use mesh::{MAX_TRIANGLES, MAX_VERTICES, Mesh, MeshFileError, read_mesh_file};
 pub use shape::{MAX_SIZE, Shape, ShapeError};
 pub use store::{MAX_STORED, SceneStore, StoreError, StoredScene, check_id};
 
@@ -196,10 +200,11 @@ impl Scene {
             .iter()
             .map(|o| {
                 let world_from_object = o.pose.transform();
+                let (center, radius) = o.shape.bounding_sphere();
                 Placed {
                     object_from_world: world_from_object.inverse(),
-                    center: Point3::from(world_from_object.translation.vector),
-                    bound_radius: o.shape.bounding_radius() + padding,
+                    center: world_from_object * center,
+                    bound_radius: radius + padding,
                 }
             })
             .collect();
@@ -240,6 +245,39 @@ impl Scene {
     pub fn bound(&self, i: usize, center: &Point3<f64>, radius: f64) -> f64 {
         let p = &self.placed[i];
         (center - p.center).norm() - radius - p.bound_radius
+    }
+
+    /// `object_from_world` of object `i` (the inverse of its pose, precomputed).
+    #[inline]
+    pub fn object_from_world(&self, i: usize) -> &Transform {
+        &self.placed[i].object_from_world
+    }
+
+    /// Exact signed distance of the point `p` (in object `i`'s frame) to object `i`, padding
+    /// included (negative inside; see [`Shape::signed_distance`]). 1-Lipschitz in `p`.
+    #[inline]
+    pub fn local_distance(&self, i: usize, p: &Point3<f64>) -> f64 {
+        self.objects[i].shape.signed_distance(p) - self.padding
+    }
+
+    /// [`Scene::local_distance`] where it is below `max`, otherwise a value ≥ `max` (see
+    /// [`Shape::distance_below`]).
+    #[inline]
+    pub fn local_distance_below(&self, i: usize, p: &Point3<f64>, max: f64) -> f64 {
+        self.objects[i].shape.distance_below(p, max + self.padding) - self.padding
+    }
+
+    /// [`Scene::sphere_distance`] where it is below `max`, otherwise a value ≥ `max`.
+    #[inline]
+    pub fn sphere_distance_below(
+        &self,
+        i: usize,
+        center: &Point3<f64>,
+        radius: f64,
+        max: f64,
+    ) -> f64 {
+        let p = self.placed[i].object_from_world * center;
+        self.local_distance_below(i, &p, max + radius) - radius
     }
 
     /// Exact signed distance between the sphere (`center` in the world, `radius`) and object `i`,
@@ -344,7 +382,7 @@ mod tests {
             },
         ];
         for shape in shapes {
-            let s = Scene::new(vec![object("a", pose, shape)], 0.01).unwrap();
+            let s = Scene::new(vec![object("a", pose, shape.clone())], 0.01).unwrap();
             for k in 0..200 {
                 let x = k as f64 / 200.0;
                 let p_in_object = Point3::new(0.4 * x - 0.2, 0.3 * (1.0 - x) - 0.1, 0.25 - 0.5 * x);
@@ -377,7 +415,7 @@ mod tests {
     fn limits_name_the_field_and_carry_the_numbers() {
         let sphere = Shape::Sphere { radius: 0.1 };
         let many: Vec<_> = (0..=MAX_OBJECTS)
-            .map(|i| object(&format!("o{i}"), Pose::IDENTITY, sphere))
+            .map(|i| object(&format!("o{i}"), Pose::IDENTITY, sphere.clone()))
             .collect();
         let e = Scene::new(many, 0.0).unwrap_err();
         assert_eq!(
@@ -389,9 +427,9 @@ mod tests {
             }
         );
         let objs = vec![
-            object("a", Pose::IDENTITY, sphere),
-            object("b", Pose::IDENTITY, sphere),
-            object("a", Pose::IDENTITY, sphere),
+            object("a", Pose::IDENTITY, sphere.clone()),
+            object("b", Pose::IDENTITY, sphere.clone()),
+            object("a", Pose::IDENTITY, sphere.clone()),
         ];
         let e = Scene::new(objs, 0.0).unwrap_err();
         assert_eq!(e.field(), "objects[2].id");
@@ -400,7 +438,7 @@ mod tests {
             size: [0.1, 0.0, 0.1],
         };
         let objs = vec![
-            object("a", Pose::IDENTITY, sphere),
+            object("a", Pose::IDENTITY, sphere.clone()),
             object("b", Pose::IDENTITY, bad),
         ];
         assert_eq!(
@@ -410,7 +448,7 @@ mod tests {
         let e = Scene::new(vec![], -0.1).unwrap_err();
         assert_eq!(e.field(), "padding");
         assert!(Scene::new(vec![], f64::NAN).is_err());
-        let e = Scene::new(vec![object("", Pose::IDENTITY, sphere)], 0.0).unwrap_err();
+        let e = Scene::new(vec![object("", Pose::IDENTITY, sphere.clone())], 0.0).unwrap_err();
         assert_eq!(e.field(), "objects[0].id");
         assert_eq!(
             e.message_with_prefix("problem.scene").0,
@@ -419,7 +457,7 @@ mod tests {
         let att = |id: &str| AttachedObject {
             id: id.into(),
             pose_in_tcp: Pose::IDENTITY,
-            shape: sphere,
+            shape: sphere.clone(),
         };
         let e = Attached::new_all(vec![att("x"), att("x")]).unwrap_err();
         assert_eq!(e.field(), "attached[1].id");
