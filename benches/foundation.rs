@@ -238,6 +238,12 @@ fn bench_scene(c: &mut Criterion) {
     let goal = *push.positions.last().expect("goal");
     let cp = Problem::nominal(&r, READY, goal, Task::Constrained, 5.0).expect("problem");
     let scene = std::sync::Arc::new(cluttered_scene(&r, &push, 50));
+    // Issue 22: a world from new obstacles computes the fixed base's real-surface distance to every
+    // object (once per scene; worlds of the same `Obstacles` share it).
+    c.bench_function(
+        "scene/50 objects: a world from new obstacles (the base's distances)",
+        |b| b.iter(|| CollisionWorld::with_scene(&r, Some(scene.clone()), vec![])),
+    );
     let world = CollisionWorld::with_scene(&r, Some(scene), vec![]);
     let mid = push.positions[32];
     let closest = world.closest_scene_contact(&mid).expect("contact");

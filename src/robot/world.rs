@@ -57,7 +57,8 @@ pub struct CollisionWorld<'r> {
 
 /// The links that never move (on the base frame: `panda_link0`) with surface points, and each one's
 /// real-surface distance to every scene object (`min sdf(p) − h`, the scene padding included, the
-/// robot padding not): computed once per scene, since neither moves.
+/// robot padding not): computed once per scene, since neither moves. Exact below
+/// [`REAL_SURFACE_BELOW`] + the largest robot padding; beyond, a lower bound (as the moving links').
 #[derive(Debug, Clone, PartialEq)]
 pub struct FixedDistances {
     /// Identifies the surface points the distances were computed from (a robot with other points
@@ -76,6 +77,9 @@ impl FixedDistances {
             .filter_map(|l| {
                 let points = surface.links[l].as_ref()?;
                 let world_from_link = robot.link_pose(&frames, l);
+                // Exact within the scene query's range at any robot padding; further, a lower
+                // bound (the range's edge, or the covering spheres' distance if larger).
+                let range = REAL_SURFACE_BELOW + super::MAX_ROBOT_PADDING;
                 let d = (0..scene.len())
                     .map(|i| {
                         let t = scene.object_from_world(i) * world_from_link;
@@ -83,9 +87,22 @@ impl FixedDistances {
                             .tree
                             .min_distance_below(
                                 |p, max| scene.local_distance_below(i, &(t * p), max),
-                                f64::INFINITY,
+                                range,
                             )
-                            .unwrap_or(f64::INFINITY)
+                            .unwrap_or_else(|| {
+                                let spheres = robot.links[l]
+                                    .environment_spheres
+                                    .iter()
+                                    .map(|s| {
+                                        scene.sphere_distance(
+                                            i,
+                                            &(world_from_link * s.center),
+                                            s.radius,
+                                        )
+                                    })
+                                    .fold(f64::INFINITY, f64::min);
+                                spheres.max(range)
+                            })
                     })
                     .collect();
                 Some((l, d))
