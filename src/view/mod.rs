@@ -15,8 +15,8 @@
 //! state into `<body data-status=…>` (`view-ok`, or `view-error: …` on any error or CSP violation),
 //! which is what the headless-browser test reads.
 //!
-//! Scene shapes are drawn by kind ([`ObjectView`]): a new shape (a mesh) is one more variant here and
-//! one more case of the page's `makeObject`.
+//! Scene shapes are drawn by kind ([`ShapeView`]: box, sphere, cylinder, mesh); a new shape is one
+//! more variant there and one more case of the page's `makeObject`.
 
 use crate::pose::Pose;
 use crate::problem::{Problem, Task};
@@ -77,7 +77,7 @@ pub struct ObjectView {
 }
 
 /// A shape's drawing parameters, by kind (the page's `makeObject` has one case per variant).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum ShapeView {
     /// Full extents along x, y, z, m.
@@ -92,14 +92,27 @@ pub enum ShapeView {
         radius: f64,
         height: f64,
     },
+    /// A triangle mesh in the object's frame: vertices flat x, y, z (m, 0.1 mm), triangles flat
+    /// vertex indices.
+    Mesh {
+        vertices: Vec<f64>,
+        triangles: Vec<u32>,
+    },
 }
 
 impl From<&Shape> for ShapeView {
     fn from(s: &Shape) -> Self {
-        match *s {
-            Shape::Box { size } => ShapeView::Box { size },
-            Shape::Sphere { radius } => ShapeView::Sphere { radius },
-            Shape::Cylinder { radius, height } => ShapeView::Cylinder { radius, height },
+        match s {
+            Shape::Box { size } => ShapeView::Box { size: *size },
+            Shape::Sphere { radius } => ShapeView::Sphere { radius: *radius },
+            Shape::Cylinder { radius, height } => ShapeView::Cylinder {
+                radius: *radius,
+                height: *height,
+            },
+            Shape::Mesh(m) => ShapeView::Mesh {
+                vertices: m.vertices().iter().flatten().map(|&c| r4(c)).collect(),
+                triangles: m.triangles().iter().flatten().copied().collect(),
+            },
         }
     }
 }

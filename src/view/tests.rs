@@ -127,16 +127,32 @@ fn objects_and_the_constraint_are_drawn_as_given() {
                 height: 0.6,
             },
         ),
+        object(
+            "bowl",
+            [0.0, 0.5, 0.3],
+            Shape::Mesh(Arc::new(crate::scene::Mesh::uv_sphere(0.05, 6, 8).unwrap())),
+        ),
     ]);
     let d = ViewData::new(&input(&r, &t, &p, &o, None)).unwrap();
     let ids: Vec<&str> = d.objects.iter().map(|o| o.id.as_str()).collect();
-    assert_eq!(ids, ["table", "ball", "post"]);
+    assert_eq!(ids, ["table", "ball", "post", "bowl"]);
     assert_eq!(d.objects[0].pose, [0.5, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0]);
     assert_eq!(
         d.objects[0].shape,
         ShapeView::Box {
             size: [0.4, 0.6, 0.02]
         }
+    );
+    let json = serde_json::to_value(&d.objects[3]).unwrap();
+    assert_eq!(json["kind"], "mesh");
+    let mesh = crate::scene::Mesh::uv_sphere(0.05, 6, 8).unwrap();
+    assert_eq!(
+        json["vertices"].as_array().unwrap().len(),
+        3 * mesh.vertices().len()
+    );
+    assert_eq!(
+        json["triangles"].as_array().unwrap().len(),
+        3 * mesh.triangles().len()
     );
     let json = serde_json::to_value(&d.objects[2]).unwrap();
     assert_eq!(json["kind"], "cylinder");
