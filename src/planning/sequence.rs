@@ -207,8 +207,33 @@ impl Joined {
     }
 }
 
+/// Every joint goal checked before anything is planned, the way Plan checks its goal (issue 28):
+/// inside ξ (`segments[i].goal[j]`), free of self-collision, the floor and the segment's scene and
+/// attached objects (`segments[i].goal`). A pose goal is checked when it is solved, in order.
+fn check_joint_goals(planner: &Planner, seq: &Sequence) -> Result<(), PlanError> {
+    use crate::classical::{Endpoint, RANGE_TOL, check_configuration};
+    for (i, s) in seq.segments.iter().enumerate() {
+        let Goal::Joints(q) = s.goal else { continue };
+        if let Some((joint, value, min, max)) = seq.embodiment.first_violation(&q, RANGE_TOL) {
+            return Err(PlanError::Invalid {
+                field: format!("segments[{i}].goal[{joint}]"),
+                reason: format!("{value} rad is outside ξ's range [{min}, {max}] rad"),
+            });
+        }
+        let obstacles = seq.segment_obstacles(i);
+        check_configuration(&planner.world(&obstacles), Endpoint::Goal, &q).map_err(|e| {
+            PlanError::Invalid {
+                field: format!("segments[{i}].goal"),
+                reason: e.to_string(),
+            }
+        })?;
+    }
+    Ok(())
+}
+
 /// Plan a sequence (see the module documentation). Errors are the engine's or internal ones (and a
-/// malformed sequence: no segment, too many); a segment that cannot be planned is an answer.
+/// malformed sequence: no segment, too many; a joint goal outside ξ or in collision,
+/// before any planning); a segment that cannot be planned is an answer.
 pub async fn plan_sequence(
     planner: &Planner,
     seq: &Sequence,
@@ -224,6 +249,7 @@ pub async fn plan_sequence(
             ),
         });
     }
+    check_joint_goals(planner, seq)?;
     let tolerances = Tolerances::default();
     let mut joined = Joined::new(seq.start);
     let mut segments = Vec::with_capacity(seq.segments.len());

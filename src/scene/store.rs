@@ -100,6 +100,10 @@ fn sync_dir(dir: &Path) -> Result<(), StoreError> {
         .map_err(io(dir))
 }
 
+/// How the temporary file of a write begins (then random characters): removed by
+/// [`SceneStore::open`] when a crash left one.
+pub const TMP_PREFIX: &str = ".tmp";
+
 impl SceneStore {
     /// A store in memory only.
     pub const fn in_memory() -> Self {
@@ -111,12 +115,23 @@ impl SceneStore {
     }
 
     /// A store persisted in `dir` (created when missing), loaded with every `*.json` scene file in it;
-    /// a file that cannot be read or checked is an error naming it.
+    /// a file that cannot be read or checked is an error naming it. The temporary files a write
+    /// killed mid-way left behind ([`TMP_PREFIX`]`*`: no id starts with `.`) are removed first.
     pub fn open(dir: &Path) -> Result<Self, StoreError> {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let mut scenes = BTreeMap::new();
         for entry in std::fs::read_dir(dir).map_err(io(dir))? {
-            let path = entry.map_err(io(dir))?.path();
+            let entry = entry.map_err(io(dir))?;
+            let path = entry.path();
+            let leftover = entry
+                .file_name()
+                .to_str()
+                .is_some_and(|n| n.starts_with(TMP_PREFIX));
+            if leftover && entry.file_type().map_err(io(&path))?.is_file() {
+                std::fs::remove_file(&path).map_err(io(&path))?;
+                tracing::warn!(path = %path.display(), "removed a temporary scene file left by an interrupted write");
+                continue;
+            }
             if path.extension().is_none_or(|e| e != "json") {
                 continue;
             }
@@ -190,7 +205,10 @@ impl SceneStore {
                 path: dir.display().to_string(),
                 reason: e.to_string(),
             })?;
-            let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io(dir))?;
+            let mut tmp = tempfile::Builder::new()
+                .prefix(TMP_PREFIX)
+                .tempfile_in(dir)
+                .map_err(io(dir))?;
             tmp.write_all(&text).map_err(io(dir))?;
             tmp.as_file().sync_all().map_err(io(dir))?;
             let path = dir.join(format!("{id}.json"));
@@ -317,6 +335,30 @@ mod tests {
             }
         });
         assert_eq!(store.get("cell").unwrap().version, 101);
+    }
+
+    #[test]
+    fn a_temporary_file_left_by_a_crash_is_removed_at_start_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let store = SceneStore::open(dir.path()).unwrap();
+            store.put("table", uniform(2, 0.05)).unwrap();
+        }
+        // A write killed mid-way: a torn temporary file (what `tempfile` names it).
+        let torn = dir.path().join(".tmpAb3dEf");
+        std::fs::write(&torn, vec![b'{'; 65_536]).unwrap();
+        // Not ours: kept.
+        std::fs::write(dir.path().join("notes.txt"), "keep me").unwrap();
+        std::fs::create_dir(dir.path().join(".tmpdir")).unwrap();
+        let store = SceneStore::open(dir.path()).unwrap();
+        assert!(!torn.exists(), "the torn temporary file is still there");
+        assert_eq!(store.get("table").unwrap().version, 1);
+        let mut left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        left.sort();
+        assert_eq!(left, [".tmpdir", "notes.txt", "table.json"]);
     }
 
     #[test]

@@ -199,7 +199,9 @@ impl Backend {
         let v = planner.validator_in(tolerances, obstacles)?;
         v.validate_within(problem, traj, max_configurations, stop)
             .map_err(|e| match e {
-                ValidateError::TooManyConfigurations { .. } => {
+                ValidateError::TooManyConfigurations { .. }
+                | ValidateError::TooLong { .. }
+                | ValidateError::OverBudget { .. } => {
                     ServiceError::invalid("trajectory.points", e.to_string())
                 }
                 ValidateError::Stopped {
@@ -209,7 +211,7 @@ impl Backend {
                     stage: "validating",
                 },
                 ValidateError::Stopped {
-                    reason: StopReason::Cancelled,
+                    reason: StopReason::Cancelled | StopReason::Budget,
                     ..
                 } => ServiceError::Unavailable(format!("validation cancelled: {e}")),
             })

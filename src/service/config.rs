@@ -49,10 +49,20 @@ pub struct ServeConfig {
     /// RESOURCE_EXHAUSTED with RetryInfo at once.
     #[arg(long, env = "DEFT_VALIDATE_CONCURRENCY", default_value_t = 0)]
     pub validate_concurrency: usize,
+    /// Most Plan and PlanSequence calls planning at once, every planner included (0: one per available
+    /// core); beyond it they are answered RESOURCE_EXHAUSTED with RetryInfo at once (issue 28). Raise it
+    /// for DEFT-first traffic, whose calls wait on the engine's batches rather than a core.
+    #[arg(long, env = "DEFT_MAX_PLANS_IN_FLIGHT", default_value_t = 0)]
+    pub max_plans_in_flight: usize,
     /// Most configurations (waypoints and interpolated ones) one Validate call may sweep; a longer
     /// one is refused with INVALID_ARGUMENT giving the count, before any work.
     #[arg(long, env = "DEFT_VALIDATE_MAX_CONFIGURATIONS", default_value_t = crate::validate::MAX_CONFIGURATIONS)]
     pub validate_max_configurations: usize,
+    /// CPU seconds one Validate call's configuration sweeps may spend (issue 28: a configuration
+    /// costs up to 40 times more where the arm folds into itself); a call that needs more is stopped
+    /// and refused with INVALID_ARGUMENT naming `trajectory.points`, with the counts.
+    #[arg(long, env = "DEFT_VALIDATE_WORK_BUDGET_SECONDS", default_value_t = crate::validate::WORK_BUDGET.as_secs_f64())]
+    pub validate_work_budget_seconds: f64,
     /// TLS certificate chain (PEM); with --tls-key, the server speaks TLS only.
     #[arg(long, env = "DEFT_TLS_CERT", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -136,6 +146,10 @@ pub enum ConfigError {
     StepsZero,
     #[error("--drain-seconds must be a non-negative number")]
     DrainSeconds { seconds: f64 },
+    #[error(
+        "--validate-work-budget-seconds must be a number of seconds in (0, 3600], got {seconds}"
+    )]
+    WorkBudget { seconds: f64 },
     #[error("--max-message-bytes must be at least {min}")]
     MaxMessageBytes { bytes: usize, min: usize },
     #[error("--metrics-require-token needs --auth-token-file")]
@@ -165,6 +179,11 @@ pub enum TlsError {
         path.display()
     )]
     NoKey { path: PathBuf },
+    #[error(
+        "{}: the private key is encrypted (a passphrase-protected PEM); the server needs it unencrypted (`openssl pkey -in KEY -out KEY.plain`, then keep that file private)",
+        path.display()
+    )]
+    EncryptedKey { path: PathBuf },
     #[error("{}: the private key cannot be used: {reason}", path.display())]
     BadKey { path: PathBuf, reason: String },
     #[error(
@@ -173,8 +192,73 @@ pub enum TlsError {
         cert.display()
     )]
     KeyMismatch { cert: PathBuf, key: PathBuf },
+    #[error(
+        "{}: the certificate expired on {} (valid from {} to {}; now {})",
+        path.display(),
+        super::cert_validity::format_utc(*not_after),
+        super::cert_validity::format_utc(*not_before),
+        super::cert_validity::format_utc(*not_after),
+        super::cert_validity::format_utc(*now)
+    )]
+    Expired {
+        path: PathBuf,
+        not_before: i64,
+        not_after: i64,
+        now: i64,
+    },
+    #[error(
+        "{}: the certificate is not valid yet (valid from {} to {}; now {})",
+        path.display(),
+        super::cert_validity::format_utc(*not_before),
+        super::cert_validity::format_utc(*not_after),
+        super::cert_validity::format_utc(*now)
+    )]
+    NotYetValid {
+        path: PathBuf,
+        not_before: i64,
+        not_after: i64,
+        now: i64,
+    },
     #[error("{}", chain(.0))]
     Transport(#[from] tonic::transport::Error),
+}
+
+/// A server certificate expiring within this many seconds is logged as a warning at start.
+pub const CERT_WARN_BEFORE_S: i64 = 30 * 86_400;
+
+/// Check the validity period of the first certificate of `path` at `now` (Unix seconds): an error
+/// when it has expired or is not valid yet; the period when it can be read (`None`: not readable by
+/// our small DER reader, left to the handshake).
+pub fn check_certificate_validity(
+    path: &Path,
+    chain: &[CertificateDer<'_>],
+    now: i64,
+) -> Result<Option<super::cert_validity::Validity>, TlsError> {
+    let Some(v) = chain
+        .first()
+        .and_then(|c| super::cert_validity::validity(c.as_ref()))
+    else {
+        return Ok(None);
+    };
+    let (not_before, not_after) = (v.not_before, v.not_after);
+    let path = path.to_path_buf();
+    if now > not_after {
+        return Err(TlsError::Expired {
+            path,
+            not_before,
+            not_after,
+            now,
+        });
+    }
+    if now < not_before {
+        return Err(TlsError::NotYetValid {
+            path,
+            not_before,
+            not_after,
+            now,
+        });
+    }
+    Ok(Some(v))
 }
 
 /// An error and its sources, `: `-separated (tonic's transport error says only "transport error").
@@ -219,7 +303,15 @@ pub fn read_identity(cert: &Path, key: &Path) -> Result<(Vec<u8>, Vec<u8>), TlsE
     use rustls::pki_types::pem::Error as PemError;
     let (cert_pem, chain) = read_certificates(cert)?;
     let key_pem = read_pem(key)?;
+    let encrypted = |pem: &[u8]| {
+        let text = String::from_utf8_lossy(pem);
+        text.contains("-----BEGIN ENCRYPTED PRIVATE KEY-----")
+            || text.contains("Proc-Type: 4,ENCRYPTED")
+    };
     let der = PrivateKeyDer::from_pem_slice(&key_pem).map_err(|e| match e {
+        _ if encrypted(&key_pem) => TlsError::EncryptedKey {
+            path: key.to_path_buf(),
+        },
         PemError::NoItemsFound => TlsError::NoKey {
             path: key.to_path_buf(),
         },
@@ -263,7 +355,10 @@ impl ServeConfig {
             max_message_bytes: 4 * 1024 * 1024,
             drain_seconds: 5.0,
             validate_concurrency: 0,
+            // Tests put many plans in flight at once to reach the engine's own bounds.
+            max_plans_in_flight: 256,
             validate_max_configurations: crate::validate::MAX_CONFIGURATIONS,
+            validate_work_budget_seconds: crate::validate::WORK_BUDGET.as_secs_f64(),
             tls_cert: None,
             tls_key: None,
             tls_client_ca: None,
@@ -318,6 +413,10 @@ impl ServeConfig {
         if self.steps == Some(0) {
             return Err(ConfigError::StepsZero);
         }
+        let b = self.validate_work_budget_seconds;
+        if !(b.is_finite() && b > 0.0 && b <= 3600.0) {
+            return Err(ConfigError::WorkBudget { seconds: b });
+        }
         if !(self.drain_seconds.is_finite() && self.drain_seconds >= 0.0) {
             return Err(ConfigError::DrainSeconds {
                 seconds: self.drain_seconds,
@@ -333,6 +432,24 @@ impl ServeConfig {
             return Err(ConfigError::MetricsTokenWithoutTokens);
         }
         Ok(())
+    }
+
+    /// Plan and PlanSequence calls that may plan at once: `--max-plans-in-flight`, or one per
+    /// available core.
+    pub fn plan_permits(&self) -> usize {
+        match self.max_plans_in_flight {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
+    }
+
+    /// The runtime's blocking threads (`max_blocking_threads`): one per plan and per Validate that
+    /// may run at once, and a few for the model load and scene writes. More blocking work waits in
+    /// the runtime's queue; the plans and validations beyond their permits were refused before.
+    pub fn blocking_threads(&self) -> usize {
+        self.plan_permits()
+            .saturating_add(self.validate_permits())
+            .saturating_add(4)
     }
 
     /// Validate calls that may sweep at once: `--validate-concurrency`, or one per available core.
@@ -361,6 +478,19 @@ impl ServeConfig {
             }
             return Ok(None);
         };
+        // Issue 28: an expired (or not yet valid) certificate is refused at start, not at every
+        // handshake; one that expires soon is a warning.
+        let now = super::cert_validity::now();
+        if let Some(v) = check_certificate_validity(cert, &read_certificates(cert)?.1, now)?
+            && v.not_after - now < CERT_WARN_BEFORE_S
+        {
+            tracing::warn!(
+                cert = %cert.display(),
+                not_after = %super::cert_validity::format_utc(v.not_after),
+                days_left = (v.not_after - now) as f64 / 86_400.0,
+                "the server certificate expires soon"
+            );
+        }
         let (cert, key) = read_identity(cert, key)?;
         let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(cert, key));
         if let Some(ca) = &self.tls_client_ca {

@@ -8,6 +8,7 @@
 //! | [`ServiceError::Invalid`] (malformed request) | `INVALID_ARGUMENT` | `google.rpc.BadRequest`, one field violation per bad field |
 //! | [`ServiceError::QueueFull`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
 //! | [`ServiceError::ValidatorBusy`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
+//! | [`ServiceError::PlannerBusy`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
 //! | [`ServiceError::DeadlineExceeded`] | `DEADLINE_EXCEEDED` | |
 //! | [`ServiceError::Unavailable`] (starting, draining, engine stopped, a planner not available) | `UNAVAILABLE` | |
 //! | [`ServiceError::Internal`] (backend failure) | `INTERNAL` | |
@@ -82,6 +83,9 @@ pub enum ServiceError {
     /// Every Validate permit is taken (`--validate-concurrency`): retry later.
     #[error("the validator is at capacity ({limit} at a time, all busy); retry later")]
     ValidatorBusy { limit: usize },
+    /// Every Plan / PlanSequence permit is taken (`--max-plans-in-flight`, issue 28): retry later.
+    #[error("the planner is at capacity ({limit} plans in flight, all busy); retry later")]
+    PlannerBusy { limit: usize },
     /// The request's deadline passed; its work was dropped.
     #[error("deadline exceeded while {stage}")]
     DeadlineExceeded { stage: &'static str },
@@ -121,9 +125,9 @@ impl ServiceError {
     pub fn code(&self) -> Code {
         match self {
             ServiceError::Invalid(_) => Code::InvalidArgument,
-            ServiceError::QueueFull { .. } | ServiceError::ValidatorBusy { .. } => {
-                Code::ResourceExhausted
-            }
+            ServiceError::QueueFull { .. }
+            | ServiceError::ValidatorBusy { .. }
+            | ServiceError::PlannerBusy { .. } => Code::ResourceExhausted,
             ServiceError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
             ServiceError::Unavailable(_) => Code::Unavailable,
             ServiceError::Internal(_) => Code::Internal,
@@ -165,13 +169,13 @@ impl ServiceError {
                     ErrorDetails::with_bad_request(fv),
                 )
             }
-            ServiceError::QueueFull { .. } | ServiceError::ValidatorBusy { .. } => {
-                tonic::Status::with_error_details(
-                    Code::ResourceExhausted,
-                    message,
-                    ErrorDetails::with_retry_info(Some(Duration::from_millis(100))),
-                )
-            }
+            ServiceError::QueueFull { .. }
+            | ServiceError::ValidatorBusy { .. }
+            | ServiceError::PlannerBusy { .. } => tonic::Status::with_error_details(
+                Code::ResourceExhausted,
+                message,
+                ErrorDetails::with_retry_info(Some(Duration::from_millis(100))),
+            ),
             other => tonic::Status::new(other.code(), message),
         }
     }

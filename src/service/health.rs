@@ -7,12 +7,16 @@
 //! as text-embeddings-inference's health watcher does). The overall status (`""`) and
 //! `deft.v1.Planner` always agree. A phase only moves forward: starting → serving → draining, or
 //! starting → draining.
+//!
+//! Draining also ends every open `Watch` stream (issue 28): each is told NOT_SERVING, then closed, so
+//! that a watcher does not hold the connection (and the shutdown) for the whole grace period.
 
 use super::metrics;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use tonic_health::ServingStatus;
 use tonic_health::pb::health_server::{Health, HealthServer};
-use tonic_health::server::HealthReporter;
+use tonic_health::pb::{HealthCheckRequest, HealthCheckResponse};
+use tonic_health::server::{HealthReporter, HealthService};
 
 /// The name the planner is registered under in the health service.
 pub const PLANNER_SERVICE: &str = "deft.v1.Planner";
@@ -63,6 +67,8 @@ pub struct Lifecycle {
     /// success.
     engine_ok: AtomicBool,
     reporter: HealthReporter,
+    /// Set when draining begins, after NOT_SERVING is published: ends the open `Watch` streams.
+    ending: tokio::sync::watch::Sender<bool>,
     /// Serializes publishing, so that the last status published is the current one.
     publishing: tokio::sync::Mutex<()>,
 }
@@ -70,11 +76,17 @@ pub struct Lifecycle {
 impl Lifecycle {
     /// A lifecycle in [`Phase::Starting`] and the health service (to add to the server), NOT_SERVING.
     pub async fn new() -> (Lifecycle, HealthServer<impl Health>) {
-        let (reporter, server) = tonic_health::server::health_reporter();
+        let reporter = HealthReporter::new();
+        let (ending, ended) = tokio::sync::watch::channel(false);
+        let server = HealthServer::new(EndingHealth {
+            inner: HealthService::from_health_reporter(reporter.clone()),
+            ended,
+        });
         let l = Lifecycle {
             phase: AtomicU8::new(Phase::Starting.to_u8()),
             engine_ok: AtomicBool::new(true),
             reporter,
+            ending,
             publishing: tokio::sync::Mutex::new(()),
         };
         l.publish().await;
@@ -108,6 +120,8 @@ impl Lifecycle {
     pub async fn drain(&self) {
         self.phase.store(Phase::Draining.to_u8(), Ordering::SeqCst);
         self.publish().await;
+        // Every watcher has NOT_SERVING to read: now end the streams.
+        self.ending.send_replace(true);
     }
 
     /// Whether the engine answers (see [`Lifecycle::set_engine_healthy`]).
@@ -138,6 +152,90 @@ impl Lifecycle {
         metrics::set_ready(status == ServingStatus::Serving);
         for name in ["", PLANNER_SERVICE] {
             self.reporter.set_service_status(name, status).await;
+        }
+    }
+}
+
+/// The health service: `Check` as tonic-health answers it; `Watch` streams that end when draining
+/// begins (after NOT_SERVING).
+struct EndingHealth {
+    inner: HealthService,
+    ended: tokio::sync::watch::Receiver<bool>,
+}
+
+#[tonic::async_trait]
+impl Health for EndingHealth {
+    async fn check(
+        &self,
+        request: tonic::Request<HealthCheckRequest>,
+    ) -> Result<tonic::Response<HealthCheckResponse>, tonic::Status> {
+        self.inner.check(request).await
+    }
+
+    type WatchStream = EndingWatch;
+
+    async fn watch(
+        &self,
+        request: tonic::Request<HealthCheckRequest>,
+    ) -> Result<tonic::Response<Self::WatchStream>, tonic::Status> {
+        let inner = self.inner.watch(request).await?.into_inner();
+        let mut ended = self.ended.clone();
+        Ok(tonic::Response::new(EndingWatch {
+            inner,
+            ended: Box::pin(async move {
+                // An error: the lifecycle is gone, which ends the stream too.
+                let _ = ended.wait_for(|e| *e).await;
+            }),
+            last: None,
+            done: false,
+        }))
+    }
+}
+
+/// A `Watch` stream that ends when draining begins: the statuses of tonic-health's stream, then, if
+/// the last one sent was not NOT_SERVING, NOT_SERVING, then the end.
+pub struct EndingWatch {
+    inner: tonic_health::server::WatchStream,
+    ended: std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>,
+    last: Option<i32>,
+    done: bool,
+}
+
+impl tonic::codegen::tokio_stream::Stream for EndingWatch {
+    type Item = Result<HealthCheckResponse, tonic::Status>;
+
+    fn poll_next(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Self::Item>> {
+        use std::task::Poll;
+        if self.done {
+            return Poll::Ready(None);
+        }
+        // The statuses published before the end come first (the drain publishes NOT_SERVING, then
+        // ends the streams).
+        match std::pin::Pin::new(&mut self.inner).poll_next(cx) {
+            Poll::Ready(Some(Ok(m))) => {
+                self.last = Some(m.status);
+                return Poll::Ready(Some(Ok(m)));
+            }
+            Poll::Ready(other) => {
+                self.done = true;
+                return Poll::Ready(other);
+            }
+            Poll::Pending => {}
+        }
+        if self.ended.as_mut().poll(cx).is_pending() {
+            return Poll::Pending;
+        }
+        self.done = true;
+        let not_serving = tonic_health::pb::health_check_response::ServingStatus::NotServing as i32;
+        if self.last == Some(not_serving) {
+            Poll::Ready(None)
+        } else {
+            Poll::Ready(Some(Ok(HealthCheckResponse {
+                status: not_serving,
+            })))
         }
     }
 }

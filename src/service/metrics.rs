@@ -123,6 +123,10 @@ fn describe() {
         name::SCENE_WRITES_TOTAL,
         "Successful writes to the scene store, by op (put, delete)"
     );
+    describe_counter!(
+        name::PLANS_REJECTED_TOTAL,
+        "Plan and PlanSequence calls refused because --max-plans-in-flight plans were in flight, by method"
+    );
 }
 
 /// The span of one gRPC request. It declares the fields [`record_plan`] fills in.
@@ -189,6 +193,18 @@ pub fn record_scene_write(op: Option<&'static str>, stored: usize) {
     for o in ["put", "delete"] {
         let n = u64::from(op == Some(o));
         metrics::counter!(name::SCENE_WRITES_TOTAL, "op" => o).increment(n);
+    }
+}
+
+/// Methods whose calls hold a plan permit (`--max-plans-in-flight`).
+pub const PLAN_METHODS: [&str; 2] = ["Plan", "PlanSequence"];
+
+/// `deft_plans_rejected_total{method}`: one call of `method` refused for want of a plan permit;
+/// `None` at start, which registers the counter of every method at 0.
+pub fn record_plan_rejected(method: Option<&'static str>) {
+    for m in PLAN_METHODS {
+        let n = u64::from(method == Some(m));
+        metrics::counter!(name::PLANS_REJECTED_TOTAL, "method" => m).increment(n);
     }
 }
 

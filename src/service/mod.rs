@@ -13,6 +13,7 @@ pub mod pb {
 
 pub mod auth;
 pub mod backend;
+pub mod cert_validity;
 pub mod config;
 pub mod convert;
 pub mod convert_goal;

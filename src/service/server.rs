@@ -91,6 +91,11 @@ struct State {
     validate_permits: Arc<tokio::sync::Semaphore>,
     validate_limit: usize,
     validate_max_configurations: usize,
+    /// CPU time one Validate call's sweeps may spend (`--validate-work-budget-seconds`).
+    validate_work_budget: Duration,
+    /// Plan and PlanSequence calls planning now (issue 28): one permit each, held until the answer.
+    plan_permits: Arc<tokio::sync::Semaphore>,
+    plan_limit: usize,
     /// Stored scenes (PutScene); `--scene-dir` persists them.
     scenes: Arc<SceneStore>,
 }
@@ -106,6 +111,20 @@ impl State {
             Phase::Starting => Err(starting()),
             Phase::Serving => self.backend.get().cloned().ok_or_else(starting),
         }
+    }
+
+    /// A plan permit (`--max-plans-in-flight`), or RESOURCE_EXHAUSTED with RetryInfo at once, counted
+    /// in `deft_plans_rejected_total{method}`.
+    fn plan_permit(
+        &self,
+        method: &'static str,
+    ) -> Result<tokio::sync::OwnedSemaphorePermit, ServiceError> {
+        self.plan_permits.clone().try_acquire_owned().map_err(|_| {
+            metrics::record_plan_rejected(Some(method));
+            ServiceError::PlannerBusy {
+                limit: self.plan_limit,
+            }
+        })
     }
 
     /// UNAVAILABLE while draining (the scene RPCs need no model: they answer while starting).
@@ -328,6 +347,8 @@ async fn plan_body(
         return Err(ServiceError::Invalid(v));
     };
     options.deadline = call.deadline;
+    // Every planner (classical included) runs under a plan permit, held until the answer.
+    let _permit = state.plan_permit("Plan")?;
     tracing::debug!(
         task = problem.task.name(),
         samples = options.samples,
@@ -359,6 +380,7 @@ async fn plan_sequence_body(
     let (seq, mut options) =
         convert_sequence::sequence_request(req, ctx.0, ctx.1).map_err(ServiceError::Invalid)?;
     options.deadline = call.deadline;
+    let _permit = state.plan_permit("PlanSequence")?;
     let seed = options.seed;
     let out = backend.plan_sequence(&seq, options).await?;
     let names = &state.robot.joint_names;
@@ -425,7 +447,7 @@ async fn validate_body(
         .map_err(|_| ServiceError::ValidatorBusy {
             limit: state.validate_limit,
         })?;
-    let stop = Stop::new(call.deadline);
+    let stop = Stop::new(call.deadline).with_budget(state.validate_work_budget);
     let _cancel = stop.cancel_on_drop();
     let max_configurations = state.validate_max_configurations;
     let (obstacles, stored) = (world.obstacles, world.stored);
@@ -668,6 +690,7 @@ pub async fn start(
         None => SceneStore::in_memory(),
     };
     metrics::record_scene_write(None, scenes.len());
+    metrics::record_plan_rejected(None);
     let (lifecycle, health) = Lifecycle::new().await;
     let state = Arc::new(State {
         robot,
@@ -681,6 +704,9 @@ pub async fn start(
         validate_permits: Arc::new(tokio::sync::Semaphore::new(cfg.validate_permits())),
         validate_limit: cfg.validate_permits(),
         validate_max_configurations: cfg.validate_max_configurations,
+        validate_work_budget: Duration::from_secs_f64(cfg.validate_work_budget_seconds),
+        plan_permits: Arc::new(tokio::sync::Semaphore::new(cfg.plan_permits())),
+        plan_limit: cfg.plan_permits(),
         scenes: Arc::new(scenes),
     });
     let (shutdown_tx, shutdown_rx) = watch::channel(false);

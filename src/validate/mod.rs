@@ -42,7 +42,10 @@ mod sweep;
 pub(crate) mod tests;
 mod tolerances;
 
-pub use budget::{CHECK_EVERY, CancelOnDrop, MAX_CONFIGURATIONS, Stop, StopReason, ValidateError};
+pub use budget::{
+    CHECK_EVERY, CancelOnDrop, MAX_CONFIGURATIONS, MAX_CONTROL_SAMPLES, Stop, StopReason,
+    ValidateError, WORK_BUDGET,
+};
 pub use report::{Check, CheckKind, Comparison, Location, Report, Source};
 pub use sweep::SURFACE_REPORTED_BELOW;
 pub use tolerances::{
@@ -225,8 +228,28 @@ impl<'r> Validator<'r> {
                 max: max_configurations,
             });
         }
+        let duration = traj.duration();
+        let period = crate::trajectory::interp::CONTROL_PERIOD;
+        let samples = (duration / period).ceil();
+        if samples.is_nan() || samples > MAX_CONTROL_SAMPLES as f64 {
+            return Err(ValidateError::TooLong {
+                duration_s: duration,
+                samples: if samples.is_finite() {
+                    samples as usize
+                } else {
+                    usize::MAX
+                },
+                max: MAX_CONTROL_SAMPLES,
+                max_s: MAX_CONTROL_SAMPLES as f64 * period,
+            });
+        }
         match self.run(problem, traj, false, Some(stop)) {
             (report, None) => Ok(report),
+            (report, Some(StopReason::Budget)) => Err(ValidateError::OverBudget {
+                budget_s: stop.budget().unwrap_or_default().as_secs_f64(),
+                checked: report.configurations_checked,
+                count,
+            }),
             (report, Some(reason)) => Err(ValidateError::Stopped {
                 reason,
                 checked: report.configurations_checked,

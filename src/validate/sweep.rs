@@ -12,7 +12,7 @@
 //! reports that value, unlocated.
 
 use super::Tolerances;
-use super::budget::{CHECK_EVERY, Stop, StopReason};
+use super::budget::{CHECK_EVERY, Stop, StopReason, thread_cpu_time};
 use super::report::{CheckKind, Comparison, Loc, Worst};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, interpolation_steps};
@@ -149,12 +149,20 @@ pub(super) fn sweep(
     let mut ws = Worst::new(0.0, Comparison::AtLeast);
     let mut configs = 0usize;
     let mut stopped = None;
+    // The work budget counts this thread's CPU time, reported to the stop as the sweep goes.
+    let metered = stop.filter(|s| s.budget().is_some());
+    let mut cpu = metered.map(|_| thread_cpu_time());
     for (cfg, loc) in configurations(traj, tol, max_steps) {
-        if configs % CHECK_EVERY == 0
-            && let Some(r) = stop.and_then(Stop::reason)
-        {
-            stopped = Some(r);
-            break;
+        if configs % CHECK_EVERY == 0 {
+            if let (Some(s), Some(last)) = (metered, cpu.as_mut()) {
+                let now = thread_cpu_time();
+                s.spend(now.saturating_sub(*last));
+                *last = now;
+            }
+            if let Some(r) = stop.and_then(Stop::reason) {
+                stopped = Some(r);
+                break;
+            }
         }
         probe.set(&cfg);
         configs += 1;
@@ -232,6 +240,9 @@ pub(super) fn sweep(
         {
             break;
         }
+    }
+    if let (Some(s), Some(last)) = (metered, cpu) {
+        s.spend(thread_cpu_time().saturating_sub(last));
     }
     let mut checks = vec![(CheckKind::SelfCollision, wc)];
     if surface {

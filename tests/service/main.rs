@@ -15,4 +15,5 @@ mod sigterm_busy;
 mod timing;
 mod tls;
 mod trust;
+mod trust_two;
 mod validate_bounds;

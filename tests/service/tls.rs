@@ -250,6 +250,51 @@ async fn tls_errors_say_which_file_and_what_is_wrong() {
         e.contains("garbage.pem") && e.contains("no PEM certificate"),
         "{e}"
     );
+    // Issue 28: an encrypted key says so.
+    openssl(
+        dir.path(),
+        &[
+            "pkcs8",
+            "-topk8",
+            "-in",
+            key.to_str().unwrap(),
+            "-out",
+            "encrypted.key",
+            "-v2",
+            "aes256",
+            "-passout",
+            "pass:secret",
+        ],
+    );
+    let e = start_error(cert, &dir.path().join("encrypted.key"), None).await;
+    assert!(
+        e.contains("encrypted.key") && e.contains("is encrypted") && !e.contains("no PEM"),
+        "{e}"
+    );
+    // Issue 28: the certificate's validity period (2 days from now) is checked at start.
+    let chain = deft::service::config::read_certificates(cert).unwrap().1;
+    let now = deft::service::cert_validity::now();
+    let v = deft::service::config::check_certificate_validity(cert, &chain, now)
+        .unwrap()
+        .expect("the validity period of openssl's certificate");
+    assert!(
+        v.not_before <= now && (v.not_after - now - 2 * 86_400).abs() < 600,
+        "{v:?}"
+    );
+    let fmt = deft::service::cert_validity::format_utc;
+    for (at, words) in [
+        (v.not_after + 1, "expired on"),
+        (v.not_before - 86_400, "not valid yet"),
+    ] {
+        let e = deft::service::config::check_certificate_validity(cert, &chain, at)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("server.pem") && e.contains(words), "{e}");
+        assert!(
+            e.contains(&fmt(v.not_before)) && e.contains(&fmt(v.not_after)),
+            "{e}"
+        );
+    }
     // An unreadable file.
     let e = start_error(cert, &dir.path().join("missing.key"), None).await;
     assert!(

@@ -239,3 +239,51 @@ async fn the_sweep_stops_when_the_caller_leaves_and_concurrency_is_bounded() {
     assert!(wait < Duration::from_secs(1), "{wait:?}");
     server.shutdown().await.unwrap();
 }
+
+/// Issue 28: the worst trajectory under the configuration bound — a full-range zig-zag at the finest
+/// resolution, just under the bound, the arm folding into itself all along — is stopped by the work
+/// budget (CPU time of the sweep) and refused naming `trajectory.points` with the numbers, instead
+/// of a minute of work; an hour-long trajectory's 1 kHz checks are refused before any check.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_worst_trajectory_under_the_bound_is_stopped_by_the_work_budget() {
+    let (server, mut c) = serve(|cfg| cfg.validate_work_budget_seconds = 0.3).await;
+    let l = Robot::panda().unwrap().limits;
+    let span = (0..7)
+        .map(|j| l.q_max[j] - l.q_min[j] - 0.02)
+        .fold(0.0, f64::max);
+    let per_segment = (span / 1e-3).ceil() as usize;
+    let segments = (deft::validate::MAX_CONFIGURATIONS - 1) / per_segment;
+    let count = segments * per_segment + 1;
+    assert!(
+        count <= deft::validate::MAX_CONFIGURATIONS && count > 490_000,
+        "{count}"
+    );
+    let e = c
+        .validate(request(zig_zag(segments + 1), Some(1e-3)))
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+    assert_eq!(violated_fields(&e), ["trajectory.points"]);
+    let reason = &e.get_details_bad_request().unwrap().field_violations[0].description;
+    assert!(
+        reason.contains("work budget")
+            && reason.contains("0.3 s of CPU")
+            && reason.contains(&count.to_string()),
+        "{reason}"
+    );
+    // The permit came back: a short call is answered.
+    short_call_ok_within(&mut c, Duration::from_secs(1)).await;
+    // Two points an hour and a half apart: 5.4 million controller samples, refused at once.
+    let mut t = line(2, 5400.0);
+    t.points[1].time_from_start = 5400.0;
+    let mut r = request(t, None);
+    r.problem.as_mut().unwrap().max_duration = Some(3600.0);
+    let e = c.validate(r).await.unwrap_err();
+    assert_eq!(violated_fields(&e), ["trajectory.points"], "{e:?}");
+    assert!(
+        e.message().contains("5400000 controller samples"),
+        "{}",
+        e.message()
+    );
+    server.shutdown().await.unwrap();
+}

@@ -45,6 +45,9 @@ async fn sigterm_during_load_finishes_in_flight_calls_and_exits_0() {
             "1",
             "--drain-seconds",
             "30",
+            // Four plans in flight at once, whatever the machine's cores (the default bound).
+            "--max-plans-in-flight",
+            "8",
         ])
         .arg("--log-json")
         .stdout(Stdio::piped())
