@@ -21,7 +21,7 @@ pub const MAX_CONFIGURATIONS: usize = 500_000;
 /// Most CPU time one bounded validation ([`super::Validator::validate_within`] with a [`Stop`] that
 /// has a budget) may spend on its sweeps, by default: a call that needs more is stopped (the
 /// service refuses it naming `trajectory.points`). Looked at every [`CHECK_EVERY`] configurations
-/// (at most about 20 ms apart), so a call costs at most this and one check interval of one core.
+/// (with a budget: every [`METER_EVERY`]), so a call costs at most this and one check interval.
 pub const WORK_BUDGET: Duration = Duration::from_secs(1);
 
 /// Most controller samples (1 kHz, the trajectory's duration × 1000) one bounded validation's
@@ -30,6 +30,11 @@ pub const MAX_CONTROL_SAMPLES: usize = 3_600_000;
 
 /// The sweep looks at its [`Stop`] every this many configurations (a few hundred microseconds).
 pub const CHECK_EVERY: usize = 128;
+
+/// With a work budget, the sweep reads its thread's CPU clock (a system call, under a microsecond)
+/// and looks at its [`Stop`] every this many configurations: a folded configuration can cost over a
+/// millisecond, so that [`CHECK_EVERY`] of them would overshoot the budget by a fifth of a second.
+pub const METER_EVERY: usize = 16;
 
 /// When a validation must stop: a deadline, a cancellation flag, a work budget, any of them.
 /// Cloning shares the flag and the work spent.

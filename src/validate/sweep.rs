@@ -12,7 +12,7 @@
 //! reports that value, unlocated.
 
 use super::Tolerances;
-use super::budget::{CHECK_EVERY, Stop, StopReason, thread_cpu_time};
+use super::budget::{CHECK_EVERY, METER_EVERY, Stop, StopReason, thread_cpu_time};
 use super::report::{CheckKind, Comparison, Loc, Worst};
 use crate::problem::{Problem, Task};
 use crate::robot::{CollisionWorld, interpolation_steps};
@@ -152,8 +152,13 @@ pub(super) fn sweep(
     // The work budget counts this thread's CPU time, reported to the stop as the sweep goes.
     let metered = stop.filter(|s| s.budget().is_some());
     let mut cpu = metered.map(|_| thread_cpu_time());
+    let every = if metered.is_some() {
+        METER_EVERY
+    } else {
+        CHECK_EVERY
+    };
     for (cfg, loc) in configurations(traj, tol, max_steps) {
-        if configs % CHECK_EVERY == 0 {
+        if configs % every == 0 {
             if let (Some(s), Some(last)) = (metered, cpu.as_mut()) {
                 let now = thread_cpu_time();
                 s.spend(now.saturating_sub(*last));
