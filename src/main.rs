@@ -65,7 +65,9 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // Each text once (issue 28): most errors already include their source's message.
+            let e: &(dyn std::error::Error + 'static) = e.as_ref();
+            eprintln!("error: {}", deft::service::error::error_line(e));
             ExitCode::from(cli::EXIT_BAD_INPUT)
         }
     }

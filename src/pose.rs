@@ -2,7 +2,9 @@
 //! a position in metres and a unit quaternion `x, y, z, w`, both in the robot base frame unless the
 //! field says otherwise (an attached object's `pose_in_tcp`).
 //!
-//! [`Pose::new`] is the one place that checks a pose: three finite coordinates, four finite quaternion
+//! [`Pose::new`] is the one place that checks a pose: three finite coordinates within
+//! [`MAX_POSITION`] m of the origin each (issue 28: a scene object, an attached object or a pose goal
+//! 1e308 m away is a mistake, and far coordinates lose the precision of the distances), four finite quaternion
 //! components whose norm is within [`QUATERNION_NORM_TOLERANCE`] of 1 (then normalised). Its error
 //! names the component and carries the numbers; the service prefixes the field path.
 //!
@@ -19,6 +21,9 @@
 use crate::robot::Transform;
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
+
+/// Largest accepted `|x|`, `|y|`, `|z|` of a pose's position, in metres.
+pub const MAX_POSITION: f64 = 100.0;
 
 /// Largest accepted `|‖q‖ − 1|` of a pose's quaternion.
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
@@ -38,6 +43,8 @@ pub enum PoseError {
     PositionLen { len: usize },
     #[error("position[{index}] is {value}, not a finite number")]
     PositionNotFinite { index: usize, value: f64 },
+    #[error("position[{index}] is {value} m, outside [-{MAX_POSITION}, {MAX_POSITION}] m")]
+    PositionTooFar { index: usize, value: f64 },
     #[error("orientation has {len} values, expected 4 (unit quaternion x, y, z, w)")]
     OrientationLen { len: usize },
     #[error("orientation[{index}] is {value}, not a finite number")]
@@ -54,7 +61,10 @@ impl PoseError {
     pub fn field(&self) -> String {
         match self {
             PoseError::PositionLen { .. } => "position".into(),
-            PoseError::PositionNotFinite { index, .. } => format!("position[{index}]"),
+            PoseError::PositionNotFinite { index, .. }
+            | PoseError::PositionTooFar { index, .. } => {
+                format!("position[{index}]")
+            }
             PoseError::OrientationLen { .. } | PoseError::QuaternionNorm { .. } => {
                 "orientation".into()
             }
@@ -74,6 +84,13 @@ impl Pose {
     pub fn new(position: [f64; 3], orientation: [f64; 4]) -> Result<Pose, PoseError> {
         if let Some((index, &value)) = position.iter().enumerate().find(|(_, x)| !x.is_finite()) {
             return Err(PoseError::PositionNotFinite { index, value });
+        }
+        if let Some((index, &value)) = position
+            .iter()
+            .enumerate()
+            .find(|(_, x)| x.abs() > MAX_POSITION)
+        {
+            return Err(PoseError::PositionTooFar { index, value });
         }
         if let Some((index, &value)) = orientation.iter().enumerate().find(|(_, x)| !x.is_finite())
         {
@@ -180,6 +197,21 @@ mod tests {
         let p = Pose::new([1.0, 2.0, 3.0], [0.0, 0.0, h, h]).unwrap();
         let v = p.transform() * nalgebra::Point3::from(Vector3::x());
         assert!((v.coords - Vector3::new(1.0, 3.0, 3.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn far_positions_are_refused_by_component() {
+        assert!(Pose::new([100.0, -100.0, 0.0], [0.0, 0.0, 0.0, 1.0]).is_ok());
+        let e = Pose::new([0.0, 1e308, 0.0], [0.0, 0.0, 0.0, 1.0]).unwrap_err();
+        assert_eq!(
+            e,
+            PoseError::PositionTooFar {
+                index: 1,
+                value: 1e308
+            }
+        );
+        assert_eq!(e.field(), "position[1]");
+        assert!(e.to_string().contains("[-100, 100] m"), "{e}");
     }
 
     #[test]

@@ -46,7 +46,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
             Ok(Err(e)) => {
                 // A failed connect already says the hint; a failed call does not.
-                let text = format!("{e:#}");
+                let text = {
+                    let e: &(dyn std::error::Error + 'static) = e.as_ref();
+                    deft::service::error::error_line(e)
+                };
                 let hint = args.client.hint();
                 let hint = if text.contains(hint) { "" } else { hint };
                 let why = format!("UNREACHABLE: {text}{hint}");

@@ -19,6 +19,10 @@ pub enum CardError {
     Read { path: String, reason: String },
     #[error("model card field `{field}`: {reason}")]
     Field { field: String, reason: String },
+    /// The ONNX file the card names (`onnx.file`) cannot be read (issue 28: said as such, not as a
+    /// card that cannot be read).
+    #[error("the model's ONNX file {path} (the card's `onnx.file`) {reason}")]
+    OnnxFile { path: String, reason: String },
     #[error("model card field `onnx.sha256`: the card says {card}, but {path} has sha256 {file}")]
     OnnxHash {
         path: String,
@@ -202,7 +206,14 @@ impl ModelCard {
     /// under the card's file name must not be served).
     fn check_onnx_hash(&self) -> Result<String, CardError> {
         let path = self.onnx_path();
-        let file = file_sha256(&path)?;
+        let bytes = std::fs::read(&path).map_err(|e| CardError::OnnxFile {
+            path: path.display().to_string(),
+            reason: match e.kind() {
+                std::io::ErrorKind::NotFound => "does not exist".into(),
+                _ => format!("cannot be read: {e}"),
+            },
+        })?;
+        let file = sha256_hex(&bytes);
         let Some(card) = &self.onnx.sha256 else {
             return Err(field(
                 "onnx.sha256",
@@ -634,6 +645,23 @@ mod consistency_tests {
         let p = dir.path().join("card.json");
         std::fs::write(&p, v.to_string()).unwrap();
         ModelCard::load(&p, &Robot::panda().unwrap())
+    }
+
+    #[test]
+    fn a_missing_onnx_file_is_said_to_be_missing() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("card.json");
+        std::fs::write(&p, fixture_value().to_string()).unwrap();
+        let e = ModelCard::load(&p, &Robot::panda().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("ONNX file")
+                && e.contains("tiny-denoiser.onnx")
+                && e.contains("does not exist")
+                && !e.contains("cannot read model card"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -66,6 +66,59 @@ pub fn truncate(s: &str, max: usize) -> std::borrow::Cow<'_, str> {
     format!("{}… ({} characters)", &s[..end], s.chars().count()).into()
 }
 
+/// `s` with every number longer than 20 characters (how `{}` prints 1e308, or 1e-300) written in
+/// scientific notation (`1e308`), other text untouched (issue 28: a 309-digit number in a message).
+pub fn compact_numbers(s: &str) -> std::borrow::Cow<'_, str> {
+    const LONG: usize = 20;
+    let b = s.as_bytes();
+    let is_num = |c: u8| c.is_ascii_digit() || c == b'.';
+    let mut out = String::new();
+    let (mut i, mut copied) = (0, 0);
+    while i < b.len() {
+        if !is_num(b[i]) {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i < b.len() && is_num(b[i]) {
+            i += 1;
+        }
+        // A whole number, not digits inside a word or a hash.
+        let alone = (start == 0 || !b[start - 1].is_ascii_alphanumeric())
+            && (i == b.len() || !b[i].is_ascii_alphanumeric());
+        if i - start > LONG
+            && alone
+            && let Ok(v) = s[start..i].parse::<f64>()
+        {
+            out.push_str(&s[copied..start]);
+            out.push_str(&format!("{v:e}"));
+            copied = i;
+        }
+    }
+    if copied == 0 {
+        return s.into();
+    }
+    out.push_str(&s[copied..]);
+    out.into()
+}
+
+/// An error and its sources on one line, `: `-separated, a source left out when the text so far
+/// already says it (most errors here include their source's message in their own): what `deft`
+/// prints when a command fails (issue 28: no text said twice or three times).
+pub fn error_line(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let text = s.to_string();
+        if !out.contains(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        source = s.source();
+    }
+    compact_numbers(&out).into_owned()
+}
+
 /// A client's value echoed in an error message: a prefix of [`MAX_ECHO`] bytes and its length.
 pub fn echo(s: &str) -> std::borrow::Cow<'_, str> {
     truncate(s, MAX_ECHO)
@@ -142,14 +195,15 @@ impl ServiceError {
     /// clients' metadata limit: a long reason is cut, and violations beyond the details' budget are
     /// counted in the message instead of listed (the first one always is).
     pub fn to_status(&self) -> tonic::Status {
-        let mut message = truncate(&self.to_string(), MAX_MESSAGE).into_owned();
+        let mut message = truncate(&compact_numbers(&self.to_string()), MAX_MESSAGE).into_owned();
         match self {
             ServiceError::Invalid(violations) => {
                 let mut fv: Vec<FieldViolation> = Vec::new();
                 let mut used = 0;
                 for v in violations {
                     let field = truncate(&v.field, MAX_VIOLATION_TEXT);
-                    let reason = truncate(&v.reason, MAX_VIOLATION_TEXT);
+                    let reason = compact_numbers(&v.reason);
+                    let reason = truncate(&reason, MAX_VIOLATION_TEXT);
                     used += field.len() + reason.len();
                     if !fv.is_empty() && used > MAX_DETAILS {
                         break;
@@ -279,6 +333,62 @@ mod tests {
         assert_eq!(
             s.message(),
             "invalid request: problem.goal: is in self-collision"
+        );
+    }
+
+    #[test]
+    fn huge_and_tiny_numbers_are_printed_compactly() {
+        let huge = format!("{}", 1e308);
+        assert_eq!(huge.len(), 309);
+        let e = ServiceError::invalid(
+            "problem.max_duration",
+            format!("is {huge}, must be in (0, 3600]; also {} and 0.25", 1e-300),
+        );
+        let s = e.to_status();
+        let reason = &s.get_details_bad_request().unwrap().field_violations[0].description;
+        assert_eq!(
+            reason,
+            "is 1e308, must be in (0, 3600]; also 1e-300 and 0.25"
+        );
+        assert!(s.message().contains("is 1e308, must"), "{}", s.message());
+        assert_eq!(
+            compact_numbers("3.141592653589793 rad"),
+            "3.141592653589793 rad"
+        );
+        let hash = "sha256 7d0123456789012345678901234bfe";
+        assert_eq!(compact_numbers(hash), hash);
+        assert_eq!(
+            compact_numbers("-123456789012345678901234.5"),
+            "-1.2345678901234569e23"
+        );
+    }
+
+    #[test]
+    fn an_error_line_says_each_text_once() {
+        #[derive(Debug, thiserror::Error)]
+        #[error("cannot read /x.pem: {0}")]
+        struct Read(#[source] std::io::Error);
+        #[derive(Debug, thiserror::Error)]
+        #[error("TLS: {0}")]
+        struct Tls(#[source] Read);
+        #[derive(Debug, thiserror::Error)]
+        #[error("starting")]
+        struct Start(#[source] Read);
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        assert_eq!(
+            error_line(&Tls(Read(io()))),
+            "TLS: cannot read /x.pem: no such file"
+        );
+        // A source the message does not include is kept.
+        assert_eq!(
+            error_line(&Start(Read(io()))),
+            "starting: cannot read /x.pem: no such file"
+        );
+        let e = anyhow::Error::new(Tls(Read(io()))).context("serve");
+        let e: &(dyn std::error::Error + 'static) = e.as_ref();
+        assert_eq!(
+            error_line(e),
+            "serve: TLS: cannot read /x.pem: no such file"
         );
     }
 
