@@ -149,3 +149,52 @@ fn a_different_onnx_file_under_the_cards_name_is_refused_naming_both_hashes() {
         "{last}"
     );
 }
+
+/// Issue 28: start-up errors say each text once on their last line, and a missing ONNX file is said
+/// to be missing (not "cannot read model card").
+#[test]
+fn start_up_errors_say_each_text_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let card = dir.path().join("card.json");
+    std::fs::copy(fixture("tiny-denoiser.json"), &card).unwrap();
+    let missing = dir.path().join("missing");
+    let fixture_card = fixture("tiny-denoiser.json");
+    let m = missing.to_str().unwrap();
+    let cases: [(&Path, Vec<&str>, &str, &str); 3] = [
+        (&card, vec![], "tiny-denoiser.onnx", "does not exist"),
+        (
+            &fixture_card,
+            vec!["--tls-cert", m, "--tls-key", m],
+            "missing",
+            "cannot read",
+        ),
+        (
+            &fixture_card,
+            vec!["--auth-token-file", m],
+            "missing",
+            "cannot read",
+        ),
+    ];
+    for (model, extra, name, words) in cases {
+        let out = deft()
+            .args([
+                "serve",
+                "--listen",
+                "127.0.0.1:0",
+                "--metrics-listen",
+                "off",
+            ])
+            .args(["--model", model.to_str().unwrap()])
+            .args(&extra)
+            .stdout(Stdio::null())
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{extra:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let last = stderr.lines().last().unwrap_or_default();
+        assert!(last.contains(words), "{extra:?}: {last}");
+        assert!(!last.contains("cannot read model card"), "{last}");
+        assert_eq!(last.matches(name).count(), 1, "{extra:?}: {last}");
+        assert!(last.matches("(os error").count() <= 1, "{last}");
+    }
+}

@@ -86,7 +86,27 @@ fn break_problem(rng: &mut ChaCha8Rng, p: &mut pb::Problem) -> &'static str {
         joint: j as u32,
         kind,
     };
-    match rng.random_range(0..16) {
+    match rng.random_range(0..17) {
+        16 => {
+            // Issue 28: an object far away (positions bounded to 100 m), by component.
+            let mut position = vec![0.5, 0.0, 0.3];
+            position[rng.random_range(0..3)] =
+                [1e308, -1e308, 1e10, 150.0, -100.5][rng.random_range(0..5)];
+            p.scene = Some(pb::Scene {
+                objects: vec![pb::CollisionObject {
+                    id: "far".into(),
+                    pose: Some(pb::Pose {
+                        position,
+                        orientation: vec![0.0, 0.0, 0.0, 1.0],
+                    }),
+                    shape: Some(pb::collision_object::Shape::Sphere(pb::Sphere {
+                        radius: 0.05,
+                    })),
+                }],
+                padding: 0.0,
+            });
+            "problem.scene.objects[0].pose.position["
+        }
         0 => {
             let n = wrong_len(rng, 7);
             p.start.resize(n, 0.1);
@@ -506,7 +526,22 @@ async fn send_raw(
     tonic::Status::from_header_map(&trailers).expect("a grpc-status in the trailers")
 }
 
+/// Issue 28: no number in a message longer than 20 characters (1e308 is written `1e308`).
+fn compact(s: &tonic::Status) -> Result<(), String> {
+    let longest = s
+        .message()
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .map(str::len)
+        .max()
+        .unwrap_or(0);
+    if longest > 20 {
+        return Err(format!("a {longest}-character number: {}", s.message()));
+    }
+    Ok(())
+}
+
 fn check(want: &Want, s: &tonic::Status) -> Result<(), String> {
+    compact(s)?;
     match want {
         Want::OutOfRange if s.code() == Code::OutOfRange => Ok(()),
         Want::Invalid(prefixes) if s.code() == Code::InvalidArgument => {
