@@ -209,8 +209,9 @@ impl Joined {
 
 /// Every joint goal checked before anything is planned, the way Plan checks its goal (issue 28):
 /// inside ξ (`segments[i].goal[j]`), free of self-collision, the floor and the segment's scene and
-/// attached objects (`segments[i].goal`). A pose goal is checked when it is solved, in order.
-fn check_joint_goals(planner: &Planner, seq: &Sequence) -> Result<(), PlanError> {
+/// attached objects (`segments[i].goal`). A pose goal is checked when it is solved, in order. The
+/// service calls it before [`plan_sequence`] (which, given such a goal, fails at that segment).
+pub fn check_joint_goals(planner: &Planner, seq: &Sequence) -> Result<(), PlanError> {
     use crate::classical::{Endpoint, RANGE_TOL, check_configuration};
     for (i, s) in seq.segments.iter().enumerate() {
         let Goal::Joints(q) = s.goal else { continue };
@@ -232,8 +233,7 @@ fn check_joint_goals(planner: &Planner, seq: &Sequence) -> Result<(), PlanError>
 }
 
 /// Plan a sequence (see the module documentation). Errors are the engine's or internal ones (and a
-/// malformed sequence: no segment, too many; a joint goal outside ξ or in collision,
-/// before any planning); a segment that cannot be planned is an answer.
+/// malformed sequence: no segment, too many); a segment that cannot be planned is an answer.
 pub async fn plan_sequence(
     planner: &Planner,
     seq: &Sequence,
@@ -249,7 +249,6 @@ pub async fn plan_sequence(
             ),
         });
     }
-    check_joint_goals(planner, seq)?;
     let tolerances = Tolerances::default();
     let mut joined = Joined::new(seq.start);
     let mut segments = Vec::with_capacity(seq.segments.len());

@@ -258,6 +258,8 @@ impl Backend {
     ) -> Result<SequenceOutcome, ServiceError> {
         let period = opts.sample_period;
         let (padded, opts) = self.pipeline(opts)?;
+        // Issue 28: every joint goal checked before anything is planned, as Plan's is.
+        planning::sequence::check_joint_goals(&padded, seq)?;
         let mut out = planning::sequence::plan_sequence(&padded, seq, opts.clone()).await?;
         if let (Some(p), Some(t), Some(r)) = (period, out.trajectory.as_ref(), out.report.as_ref())
         {
