@@ -17,7 +17,7 @@ echo "== engine alone"
 $B bench-engine --model "$MODEL" --max-batch 64 --intra-threads 1 --requests 256 --batches 1,8,32,64 > "$OUT/bench-engine.json"
 echo "== deft serve"
 $B serve --model "$MODEL" --listen $ADDR --metrics-listen 127.0.0.1:9191 --intra-threads 1 --max-batch 64 \
-  --queue-capacity 512 > /tmp/deft-measure-serve.log 2>&1 &
+  --queue-capacity 512 --max-plans-in-flight 64 > /tmp/deft-measure-serve.log 2>&1 &
 SP=$!
 trap 'kill -TERM $SP 2>/dev/null || true' EXIT
 for _ in $(seq 120); do $B healthcheck --addr $ADDR >/dev/null 2>&1 && break; sleep 1; done
