@@ -199,7 +199,9 @@ impl Backend {
         let v = planner.validator_in(tolerances, obstacles)?;
         v.validate_within(problem, traj, max_configurations, stop)
             .map_err(|e| match e {
-                ValidateError::TooManyConfigurations { .. } => {
+                ValidateError::TooManyConfigurations { .. }
+                | ValidateError::TooLong { .. }
+                | ValidateError::OverBudget { .. } => {
                     ServiceError::invalid("trajectory.points", e.to_string())
                 }
                 ValidateError::Stopped {
@@ -209,7 +211,7 @@ impl Backend {
                     stage: "validating",
                 },
                 ValidateError::Stopped {
-                    reason: StopReason::Cancelled,
+                    reason: StopReason::Cancelled | StopReason::Budget,
                     ..
                 } => ServiceError::Unavailable(format!("validation cancelled: {e}")),
             })
@@ -256,6 +258,8 @@ impl Backend {
     ) -> Result<SequenceOutcome, ServiceError> {
         let period = opts.sample_period;
         let (padded, opts) = self.pipeline(opts)?;
+        // Issue 28: every joint goal checked before anything is planned, as Plan's is.
+        planning::sequence::check_joint_goals(&padded, seq)?;
         let mut out = planning::sequence::plan_sequence(&padded, seq, opts.clone()).await?;
         if let (Some(p), Some(t), Some(r)) = (period, out.trajectory.as_ref(), out.report.as_ref())
         {
