@@ -118,14 +118,16 @@ impl<'m, M: Motion> Averaged<'m, M> {
         }
     }
 
-    /// `∫_{lo}^{hi} q` (lo < hi, within one smooth piece or outside `[0, D]`).
+    /// `∫_{lo}^{hi} (q − q_start)` (lo < hi, within one smooth piece or outside `[0, D]`). Relative to
+    /// the start so that a joint that never moves (a locked joint) averages to exactly its angle.
     fn integral_piece(&self, lo: f64, hi: f64, hint: &mut usize) -> Joints {
         let (c, r) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+        let q0 = self.m.start();
         let mut s = [0.0; DOF];
         for (x, w) in GAUSS {
             let (q, _, _) = self.at(c + r * x, hint);
             for j in 0..DOF {
-                s[j] += w * r * q[j];
+                s[j] += w * r * (q[j] - q0[j]);
             }
         }
         s
@@ -166,7 +168,8 @@ impl<'m, M: Motion> Averaged<'m, M> {
                 }
             }
         }
-        (s.map(|x| x / tw), v, a)
+        let q0 = self.m.start();
+        (std::array::from_fn(|j| q0[j] + s[j] / tw), v, a)
     }
 }
 

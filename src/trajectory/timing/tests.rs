@@ -632,3 +632,21 @@ fn a_one_millisecond_resampling_keeps_the_finite_difference_jerk_within_the_limi
         "{worst}: the motion should use some of the jerk limit"
     );
 }
+
+#[test]
+fn a_joint_that_does_not_move_stays_exactly_at_its_angle_through_the_average() {
+    let r = Robot::panda().unwrap();
+    let limits = JointLimits::nominal(&r.limits);
+    // Joint 7 locked at 0.785 through a multi-waypoint path (the average must not add rounding).
+    let path: Vec<Joints> = zigzag()
+        .into_iter()
+        .map(|mut q| {
+            q[6] = 0.785;
+            q
+        })
+        .collect();
+    let t = retime_time_optimal(&path, &limits, &within(None, Some(64))).unwrap();
+    assert!(t.positions.iter().all(|q| q[6] == 0.785));
+    assert!(t.velocities.unwrap().iter().all(|v| v[6] == 0.0));
+    assert!(t.accelerations.unwrap().iter().all(|a| a[6] == 0.0));
+}
