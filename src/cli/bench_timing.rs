@@ -22,7 +22,6 @@ use deft::planning::{BaselineConfig, plan_baseline};
 use deft::robot::{CollisionWorld, DOF, NominalLimits};
 use deft::sampling::{FailureDistribution, PairConfig};
 use deft::trajectory::Trajectory;
-use deft::trajectory::interp::{CONTROL_PERIOD, Interpolant};
 use deft::trajectory::timing::{self, JointLimits, RetimeOptions};
 use deft::validate::Validator;
 use deft::{Problem, Robot, Task};
@@ -99,21 +98,7 @@ fn straight_optimum(a: &deft::Joints, b: &deft::Joints, limits: &JointLimits) ->
 
 /// Worst acceleration and jerk of the controller's 1 kHz interpolation, as fractions of `limits`.
 fn worst_ratios(t: &Trajectory, limits: &NominalLimits) -> (f64, f64) {
-    let ip = Interpolant::new(t);
-    let (mut wa, mut wj) = (0.0f64, 0.0f64);
-    let mut hint = 0;
-    let mut prev: Option<(f64, deft::Joints)> = None;
-    for time in ip.control_times(CONTROL_PERIOD) {
-        let s = ip.eval_with_hint(time, &mut hint);
-        for j in 0..DOF {
-            wa = wa.max(s.acceleration[j].abs() / limits.qdd_max[j]);
-            if let Some((t0, a0)) = prev {
-                wj = wj.max(((s.acceleration[j] - a0[j]) / (time - t0)).abs() / limits.jerk_max[j]);
-            }
-        }
-        prev = Some((time, s.acceleration));
-    }
-    (wa, wj)
+    deft::trajectory::interp::worst_ratios(t, &limits.qdd_max, &limits.jerk_max)
 }
 
 fn quantiles(mut xs: Vec<f64>) -> serde_json::Value {

@@ -248,6 +248,27 @@ impl Interpolant {
     }
 }
 
+/// The worst acceleration and jerk of `t`'s controller interpolation at 1 kHz ([`CONTROL_PERIOD`]), as
+/// fractions of `qdd_max` and `jerk_max` (per joint; jerk as the validator's `jerks` check measures it):
+/// for benchmarks and tests that report how close a timing runs to the limits.
+pub fn worst_ratios(t: &Trajectory, qdd_max: &Joints, jerk_max: &Joints) -> (f64, f64) {
+    let ip = Interpolant::new(t);
+    let (mut wa, mut wj) = (0.0f64, 0.0f64);
+    let mut hint = 0;
+    let mut prev: Option<(f64, Joints)> = None;
+    for time in ip.control_times(CONTROL_PERIOD) {
+        let s = ip.eval_with_hint(time, &mut hint);
+        for j in 0..DOF {
+            wa = wa.max(s.acceleration[j].abs() / qdd_max[j]);
+            if let Some((t0, a0)) = prev {
+                wj = wj.max(((s.acceleration[j] - a0[j]) / (time - t0)).abs() / jerk_max[j]);
+            }
+        }
+        prev = Some((time, s.acceleration));
+    }
+    (wa, wj)
+}
+
 /// The interpolant at one time.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Sample {

@@ -60,6 +60,19 @@ pub fn min_jerk_rest_to_rest(
     Ok(Trajectory::new(times, pos, Some(vel), Some(acc))?)
 }
 
+/// A positive duration, at least 2 samples, at least 2 waypoints.
+fn check_path_args(path: &[Joints], duration: f64, n_points: usize) -> Result<(), TimingError> {
+    check_duration(duration)?;
+    check_samples(n_points)?;
+    if path.len() < 2 {
+        return Err(TimingError::TooFewWaypoints {
+            input: path.len(),
+            required: 2,
+        });
+    }
+    Ok(())
+}
+
 /// Minimum-jerk timing of a multi-waypoint path, rest to rest: the [`BlendedPath`] through `path`
 /// (corner radii as large as the segments allow) traversed with the quintic profile
 /// `u(t) = L·s(t/T)`. Continuous velocity, zero velocity and acceleration at both ends; sampled at
@@ -82,14 +95,7 @@ pub fn min_jerk_path_with(
     n_points: usize,
     max_blend: f64,
 ) -> Result<Trajectory, TimingError> {
-    check_duration(duration)?;
-    check_samples(n_points)?;
-    if path.len() < 2 {
-        return Err(TimingError::TooFewWaypoints {
-            input: path.len(),
-            required: 2,
-        });
-    }
+    check_path_args(path, duration, n_points)?;
     let bp = BlendedPath::new(path, max_blend)?;
     if bp.pieces.is_empty() {
         return stationary(&bp.start, duration, n_points);
@@ -133,14 +139,7 @@ pub fn min_jerk_path_limited(
     let Some(w) = super::jerk_window(limits).filter(|&w| w < 0.5 * duration) else {
         return min_jerk_path_with(path, duration, n_points, max_blend);
     };
-    check_duration(duration)?;
-    check_samples(n_points)?;
-    if path.len() < 2 {
-        return Err(TimingError::TooFewWaypoints {
-            input: path.len(),
-            required: 2,
-        });
-    }
+    check_path_args(path, duration, n_points)?;
     check_finite(path)?;
     let bp = BlendedPath::new(path, max_blend)?;
     if bp.pieces.is_empty() {

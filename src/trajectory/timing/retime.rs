@@ -480,34 +480,30 @@ impl Profile {
         self.ts[self.ts.len() - 1]
     }
 
-    /// The motion sampled at `n_out` uniform times, with its analytic velocities and accelerations:
-    /// within a grid interval the path acceleration is constant.
+    /// The motion sampled at `n_out` uniform times, with its analytic velocities and accelerations
+    /// ([`ProfileMotion`]'s: within a grid interval the path acceleration is constant).
     fn sample(
         &self,
         bp: &BlendedPath,
         grid: &Grid,
         n_out: usize,
     ) -> Result<Trajectory, TimingError> {
-        let (xs, accs, ts, us) = (&self.xs, &self.accs, &self.ts, &grid.us);
-        let m = grid.intervals();
+        use smooth::Motion;
+        let motion = ProfileMotion {
+            profile: self,
+            bp,
+            grid,
+        };
         let times = uniform_times(self.duration(), n_out);
         let mut pos = Vec::with_capacity(n_out);
         let mut vel = Vec::with_capacity(n_out);
         let mut acc = Vec::with_capacity(n_out);
-        let (mut i, mut hint) = (0usize, 0usize);
+        let mut hint = 0usize;
         for &t in &times {
-            while i + 1 < m && ts[i + 1] <= t {
-                i += 1;
-            }
-            let sd0 = xs[i].sqrt();
-            let a = accs[i];
-            let tau = (t - ts[i]).clamp(0.0, ts[i + 1] - ts[i]);
-            let u = (us[i] + sd0 * tau + 0.5 * a * tau * tau).clamp(us[i], us[i + 1]);
-            let sd = (sd0 + a * tau).max(0.0);
-            let (q, dq, ddq) = bp.eval_with_hint(u, &mut hint);
+            let (q, v, a) = motion.eval(t, &mut hint);
             pos.push(q);
-            vel.push(std::array::from_fn(|j| dq[j] * sd));
-            acc.push(std::array::from_fn(|j| ddq[j] * sd * sd + dq[j] * a));
+            vel.push(v);
+            acc.push(a);
         }
         pos[0] = bp.start;
         pos[n_out - 1] = bp.end;

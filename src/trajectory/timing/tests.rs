@@ -527,22 +527,7 @@ fn one_sided_projection_is_monotone_with_exact_endpoints() {
 
 /// Worst acceleration and jerk of the controller's quintic at 1 kHz, as fractions of `limits`.
 fn controller_ratios(t: &Trajectory, limits: &JointLimits) -> (f64, f64) {
-    use crate::trajectory::interp::{CONTROL_PERIOD, Interpolant};
-    let ip = Interpolant::new(t);
-    let (mut wa, mut wj) = (0.0f64, 0.0f64);
-    let mut hint = 0;
-    let mut prev: Option<(f64, Joints)> = None;
-    for time in ip.control_times(CONTROL_PERIOD) {
-        let s = ip.eval_with_hint(time, &mut hint);
-        for j in 0..DOF {
-            wa = wa.max(s.acceleration[j].abs() / limits.qdd_max[j]);
-            if let Some((t0, a0)) = prev {
-                wj = wj.max(((s.acceleration[j] - a0[j]) / (time - t0)).abs() / limits.jerk_max[j]);
-            }
-        }
-        prev = Some((time, s.acceleration));
-    }
-    (wa, wj)
+    crate::trajectory::interp::worst_ratios(t, &limits.qdd_max, &limits.jerk_max)
 }
 
 #[test]
