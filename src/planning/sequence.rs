@@ -98,6 +98,27 @@ pub struct SequenceOutcome {
     pub planning_time: Duration,
 }
 
+/// The problem the joined trajectory `t` of `seq` is validated against: unconstrained, from the start
+/// to its last point, within every segment's `max_duration` and hold, under `opts`' scaling factors.
+pub fn whole_problem(
+    seq: &Sequence,
+    t: &Trajectory,
+    opts: &PlanOptions,
+) -> Result<Problem, PlanError> {
+    let budget: f64 = seq
+        .segments
+        .iter()
+        .map(|s| s.max_duration + s.hold_seconds)
+        .sum();
+    let last = t.positions[t.len() - 1];
+    let mut whole = Problem::new(seq.start, last, seq.embodiment, Task::Unconstrained, budget)
+        .map_err(|e| PlanError::Internal(format!("the whole sequence's problem: {e}")))?;
+    if let Some(s) = opts.scaling {
+        whole.scaling = s;
+    }
+    Ok(whole)
+}
+
 /// Joined points of the segments planned so far.
 #[derive(Default)]
 struct Joined {
@@ -348,22 +369,9 @@ pub async fn plan_sequence(
         segments.push(out);
     }
     let trajectory = joined.trajectory();
-    let budget: f64 = seq
-        .segments
-        .iter()
-        .map(|s| s.max_duration + s.hold_seconds)
-        .sum();
     let report = match &trajectory {
         Some(t) => {
-            let last = t.positions[t.len() - 1];
-            let mut whole =
-                Problem::new(seq.start, last, seq.embodiment, Task::Unconstrained, budget)
-                    .map_err(|e| {
-                        PlanError::Internal(format!("the whole sequence's problem: {e}"))
-                    })?;
-            if let Some(s) = opts.scaling {
-                whole.scaling = s;
-            }
+            let whole = whole_problem(seq, t, &opts)?;
             let v = planner.validator_in(None, &seq.obstacles.holding(&[]))?;
             Some(v.validate(&whole, t))
         }

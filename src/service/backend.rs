@@ -261,26 +261,10 @@ impl Backend {
         // Issue 28: every joint goal checked before anything is planned, as Plan's is.
         planning::sequence::check_joint_goals(&padded, seq)?;
         let mut out = planning::sequence::plan_sequence(&padded, seq, opts.clone()).await?;
-        if let (Some(p), Some(t), Some(r)) = (period, out.trajectory.as_ref(), out.report.as_ref())
-        {
+        if let (Some(p), Some(t)) = (period, out.trajectory.as_ref()) {
             super::convert_scaling::answer_fits("options.sample_period", p, t.duration())
                 .map_err(|v| ServiceError::Invalid(vec![v]))?;
-            let last = t.positions[t.len() - 1];
-            let mut whole = Problem::new(
-                seq.start,
-                last,
-                seq.embodiment,
-                crate::Task::Unconstrained,
-                r.duration.max(1e-3) * 2.0 + 1.0,
-            )
-            .map_err(|e| ServiceError::Internal(format!("the whole sequence's problem: {e}")))?;
-            whole.max_duration = seq
-                .segments
-                .iter()
-                .map(|s| s.max_duration + s.hold_seconds)
-                .sum::<f64>()
-                .max(whole.max_duration);
-            whole.scaling = opts.scaling.unwrap_or_default();
+            let whole = planning::sequence::whole_problem(seq, t, &opts)?;
             let d0 = t.duration();
             let (t, report) = resampled(&padded, &seq.obstacles.holding(&[]), &whole, t, p)?;
             let stretch = t.duration() / d0.max(1e-12);

@@ -94,8 +94,10 @@ pub fn validity(der: &[u8]) -> Option<Validity> {
     })
 }
 
-/// A Unix time as `YYYY-MM-DD HH:MM:SS UTC` (H. Hinnant's `civil_from_days`).
-pub fn format_utc(t: i64) -> String {
+/// A Unix time as (year, month, day, hour, minute, second) in UTC (H. Hinnant's `civil_from_days`;
+/// hand-written: the crate has no date library; the certificate check and `deft loadgen`'s report
+/// timestamps are all that need dates).
+pub fn civil_utc(t: i64) -> (i64, i64, i64, i64, i64, i64) {
     let (days, secs) = (t.div_euclid(86_400), t.rem_euclid(86_400));
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
@@ -106,12 +108,13 @@ pub fn format_utc(t: i64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC",
-        secs / 3600,
-        secs % 3600 / 60,
-        secs % 60
-    )
+    (y, m, d, secs / 3600, secs % 3600 / 60, secs % 60)
+}
+
+/// A Unix time as `YYYY-MM-DD HH:MM:SS UTC`.
+pub fn format_utc(t: i64) -> String {
+    let (y, m, d, hh, mm, ss) = civil_utc(t);
+    format!("{y:04}-{m:02}-{d:02} {hh:02}:{mm:02}:{ss:02} UTC")
 }
 
 /// Now, Unix seconds.

@@ -147,21 +147,14 @@ impl Interpolant {
     pub fn new(t: &Trajectory) -> Self {
         let kind = Interpolation::of(t);
         let n = t.len();
-        let (v, a): (Vec<Joints>, Vec<Joints>) = match kind {
-            Interpolation::Quintic => (
-                t.velocities.clone().unwrap_or_default(),
-                t.accelerations.clone().unwrap_or_default(),
-            ),
-            Interpolation::Cubic => (t.velocities.clone().unwrap_or_default(), Vec::new()),
-            Interpolation::QuinticEstimated => {
-                let d = t.clone().with_derived_derivatives();
-                let v = d.velocities.unwrap_or_default();
-                let a = t
-                    .accelerations
-                    .clone()
-                    .or(d.accelerations)
-                    .unwrap_or_default();
-                (v, a)
+        // Borrowed when given (the validator builds one per trajectory it checks).
+        let derived;
+        let (v, a): (&[Joints], &[Joints]) = match (&t.velocities, &t.accelerations) {
+            (Some(v), Some(a)) => (v, a),
+            (Some(v), None) => (v, &[]),
+            (None, given) => {
+                derived = t.derived_derivatives();
+                (&derived.0, given.as_deref().unwrap_or(&derived.1))
             }
         };
         let mut segs = Vec::with_capacity(n.saturating_sub(1));

@@ -337,6 +337,14 @@ impl Trajectory {
     /// Fill velocities from the positions ([`Trajectory::central_velocities`]) and accelerations by
     /// differencing them, so that all three are consistent.
     pub fn with_derived_derivatives(mut self) -> Self {
+        let (v, a) = self.derived_derivatives();
+        self.velocities = Some(v);
+        self.accelerations = Some(a);
+        self
+    }
+
+    /// The velocities and accelerations [`Trajectory::with_derived_derivatives`] fills in.
+    pub fn derived_derivatives(&self) -> (Vec<Joints>, Vec<Joints>) {
         let v = self.central_velocities();
         let n = self.len();
         let mut a = vec![[0.0; DOF]; n];
@@ -346,9 +354,7 @@ impl Trajectory {
                 a[k][j] = (v[k + 1][j] - v[k - 1][j]) / h;
             }
         }
-        self.velocities = Some(v);
-        self.accelerations = Some(a);
-        self
+        (v, a)
     }
 }
 
