@@ -485,8 +485,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         },
         "regimes": { "fixed": FIXED_S, "scaled": SCALED_S },
         "tasks": "even pairs unconstrained, odd pairs constrained",
-        "timing_policy": "DEFT: planned with max_duration 10 s, post-processing slack capped at 5 s when the \
-            time-optimal duration allows; baseline/straight_line: minimum jerk over 5 s, stretched to 10 s when \
+        "timing_policy": "DEFT: planned with max_duration 10 s, timed jerk-limited time-optimal (no slack); baseline/straight_line: minimum jerk over 5 s, stretched to 10 s when \
             the 5 s trajectory fails only timing checks; one trajectory per trial, validated at 5 s and 10 s",
         "certified": "constrained pair solved (valid at 10 s) by the Cartesian planner with a generous budget: \
             5 configurations (baseline, 200 IK iterations, 128 waypoints, null-space gains 0.1 and 0.6) x 3 \

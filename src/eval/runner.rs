@@ -9,10 +9,9 @@
 //! The results format has one trajectory per trial, validated against both limits (only the
 //! duration check can differ). Each planner therefore plans once, under a policy that is fair to both:
 //!
-//! - **DEFT variants** plan with `max_duration` = 10 s and the post-processing's target of 5 s: the
-//!   time-optimal retiming's slack (×1.25) never stretches a trajectory that ends by 5 s past 5 s; a path
-//!   that needs more than 5 s is timed within 10 s. So a trajectory fails the fixed regime on duration
-//!   exactly when its time-optimal timing needs more than 5 s.
+//! - **DEFT variants** plan with `max_duration` = 10 s and are timed as fast as the limits allow (the
+//!   jerk-limited time optimum, no slack: issue 23). So a trajectory fails the fixed regime on duration
+//!   exactly when its jerk-limited time-optimal timing needs more than 5 s.
 //! - **baseline and straight_line** time their path with minimum jerk over 5 s, the paper's fixed
 //!   horizon. When that trajectory fails only timing checks (velocities, velocity consistency,
 //!   accelerations, end velocity), the same path is timed with minimum jerk over 10 s (the scaled
@@ -607,8 +606,8 @@ pub(crate) fn eval_runtime() -> Result<tokio::runtime::Runtime, EvalError> {
         .map_err(|e| EvalError::Runtime(e.to_string()))
 }
 
-/// The post-processing of every facade planner of the evaluation: the time-optimal retiming's slack
-/// capped at 5 s (module documentation).
+/// The post-processing of every facade planner of the evaluation: the service's own (jerk-limited
+/// time-optimal, no slack; module documentation).
 pub(crate) fn eval_post_options() -> PostOptions {
     PostOptions::default()
 }

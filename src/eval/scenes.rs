@@ -2,8 +2,7 @@
 //! ([`super::scene_pairs`]), each planner of [`ScenePlanner`] on each pair through the
 //! `planning::Planner` facade in the scene (`plan_in` with the scene's obstacles: every planner,
 //! post-processing step and validation sees it), every answer validated in the scene at 5 s and 10 s
-//! by the runner's rule ([`super::runner`]: DEFT plans within 10 s, post-processing slack capped at
-//! 5 s). One JSON line per trial ([`SceneTrial`]), scenes in order, trials in (pair, planner) order:
+//! by the runner's rule ([`super::runner`]: DEFT plans within 10 s, timed jerk-limited time-optimal). One JSON line per trial ([`SceneTrial`]), scenes in order, trials in (pair, planner) order:
 //! the file is a function of the seed and the options (planning times aside; `zero_times` writes 0).
 
 use super::runner::{
