@@ -20,24 +20,35 @@ ARG ORT_VERSION=1.31.1
 # ---- build: the release binary, dependencies cached in their own layer -------------------------------
 FROM rust:${RUST_VERSION}-slim-${DEBIAN_RELEASE} AS build
 WORKDIR /src
-# Dependencies first: the manifests, the build script and the files it and the crate embed, with
+# Dependencies first: the manifests, the service's build script and the files it and the crates embed, with
 # stand-in sources. This layer is rebuilt only when Cargo.toml, Cargo.lock, the proto or the robot
 # files change.
-COPY Cargo.toml Cargo.lock build.rs ./
+COPY Cargo.toml Cargo.lock ./
+COPY crates/core/Cargo.toml crates/core/
+COPY crates/classical/Cargo.toml crates/classical/
+COPY crates/diffusion/Cargo.toml crates/diffusion/
+COPY crates/planning/Cargo.toml crates/planning/
+COPY crates/view/Cargo.toml crates/view/
+COPY crates/service/Cargo.toml crates/service/
+COPY crates/bench/Cargo.toml crates/bench/
+COPY crates/cli/Cargo.toml crates/cli/
+COPY crates/service/build.rs crates/service/
 COPY proto/ proto/
 COPY models/panda.urdf models/panda.robot.json models/panda.surface-points.json models/
 RUN mkdir -p src benches \
  && echo 'fn main() {}' > src/main.rs \
  && touch src/lib.rs \
+ && for c in crates/*/; do mkdir -p "$c/src" && touch "$c/src/lib.rs"; done \
  && for b in $(awk '/^\[\[bench\]\]/{b=1;next} b&&/^name *=/{gsub(/"/,"",$3);print $3;b=0}' Cargo.toml); do \
       echo 'fn main() {}' > "benches/$b.rs"; done
 RUN --mount=type=cache,target=/usr/local/cargo/registry,sharing=locked \
     cargo build --release --locked --bin deft \
- && rm -rf src
+ && rm -rf src crates/*/src
 # The real sources (touched: COPY keeps the context's mtimes, which can be older than the stand-ins).
 COPY src/ src/
+COPY crates/ crates/
 RUN --mount=type=cache,target=/usr/local/cargo/registry,sharing=locked \
-    touch src/main.rs src/lib.rs \
+    touch src/main.rs src/lib.rs crates/*/src/lib.rs \
  && cargo build --release --locked --bin deft \
  && ./target/release/deft --version
 

@@ -41,12 +41,12 @@ include deploy/ship.mk
 # that same build, so a clean clone compiles the dependencies and the crate once, not twice (CI on this
 # 2-core machine: ~8 min for each build of everything).
 test: venv
-	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --release --locked
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --workspace --release --locked
 	cd models/train && ../../$(PY) -m pytest tests
 	cd eval && ../$(PY) -m pytest tests
 
 test-rust:
-	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --release --locked
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo test --workspace --release --locked
 
 test-python: venv
 	cd models/train && ../../$(PY) -m pytest tests

@@ -8,7 +8,7 @@ For the base and every overlay under deploy/k8s/overlays/:
 3. check what the schemas cannot: that the pieces agree with each other and with the service —
    probes are native gRPC on the gRPC port, DEFT_LISTEN / DEFT_METRICS_LISTEN match the container
    ports and the scrape annotations, every DEFT_* variable is a real `deft serve` flag
-   (src/service/config.rs), the termination grace covers preStop + DEFT_DRAIN_SECONDS, the liveness
+   (crates/service/src/config.rs), the termination grace covers preStop + DEFT_DRAIN_SECONDS, the liveness
    probe outlasts the drain, selectors match the pod labels, the HPA targets the Deployment and the PDB
    leaves a pod up, the pod runs as the image's non-root user (Dockerfile USER), resources are set,
    and the GPU overlay asks for a GPU and turns DEFT_CUDA on (the CPU one does neither).
@@ -49,7 +49,7 @@ def serve_env_vars() -> set[str]:
     src = (REPO / "src" / "service" / "config.rs").read_text()
     names = set(re.findall(r'env\s*=\s*"(DEFT_[A-Z0-9_]+)"', src))
     if not names:
-        raise RuntimeError("no DEFT_* variables found in src/service/config.rs")
+        raise RuntimeError("no DEFT_* variables found in crates/service/src/config.rs")
     return names
 
 

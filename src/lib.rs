@@ -1,42 +1,34 @@
 //! DEFT planning service: failure-aware joint-space trajectory planning for the Franka Panda.
 //!
-//! The crate is one library and one binary (`deft`). See `ARCHITECTURE.md` for the parts and the data
-//! flow of a request. The public API is flat and small:
+//! The workspace's crates follow the layers of `ARCHITECTURE.md`; this facade names their modules in
+//! one place, so that the integration tests, the benchmarks and library users write `deft::robot`,
+//! `deft::planning`, … whatever crate a module lives in:
 //!
-//! - [`robot`]: the Panda model from `models/panda.urdf` (FK, Jacobian, manipulability, collision);
-//! - [`embodiment`]: the failure ξ, its validation and normalization;
-//! - [`problem`]: a planning problem (start, goal, ξ, task, max duration);
-//! - [`trajectory`]: the trajectory type, derivatives, timing;
-//! - [`validate`]: THE validator (EVALUATION.md §2), used everywhere;
-//! - [`classical`]: the classical planners (RRT-Connect, straight-line Cartesian, IK, the §6 baseline);
-//! - [`sampling`]: seeds, failure and start–goal draws (the evaluation distributions);
-//! - [`data`]: the training-data generator (with the paper's tightening of ξ) and its shards;
-//! - [`diffusion`]: the model card, sampler and continuous-batching engine;
-//! - [`planning`]: what a Plan request runs (the facade `Planner`: DEFT best-of-N, post-processing,
-//!   validation, fallback) and THE timing-selection policy (`planning::select`);
-//! - [`pose`]: a pose as requests carry it (position, unit quaternion), checked once;
-//! - [`scene`]: collision scenes (boxes, spheres, cylinders; attached objects) and their exact distances;
-//! - [`telemetry`]: every metric name (engine and service);
-//! - [`eval`]: `deft eval`, the evaluation protocol (draws, planners, both regimes, ID/OOD, results).
+//! - `deft-core` ([`robot`], [`scene`], [`pose`], [`embodiment`], [`problem`], [`trajectory`],
+//!   [`validate`], [`telemetry`], [`seed`]): the Panda model, collision scenes, poses, the failure ξ,
+//!   problems, trajectories and their timing, THE validator (EVALUATION.md §2);
+//! - `deft-classical` ([`classical`]): RRT-Connect, the straight-line Cartesian planner, IK, shortcut;
+//! - `deft-diffusion` ([`diffusion`]): the model card, sampler and continuous-batching engine;
+//! - `deft-planning` ([`planning`]): what a Plan request runs (the `Planner` facade) and THE
+//!   timing-selection policy (`planning::select`);
+//! - `deft-view` ([`view`]): the 3D view of a plan;
+//! - `deft-service` ([`service`]): the gRPC service;
+//! - `deft-bench` ([`sampling`], [`data`], [`eval`]): the seeded draws, the training-data generator,
+//!   the evaluation;
+//! - `deft-cli` ([`cli`]): every `deft` subcommand.
 
-pub mod classical;
-pub mod data;
-pub mod diffusion;
-pub mod embodiment;
-pub mod eval;
-pub mod planning;
-pub mod pose;
-pub mod problem;
-pub mod robot;
-pub mod sampling;
-pub mod scene;
-pub mod service;
-pub mod telemetry;
-pub mod trajectory;
-pub mod validate;
-pub mod view;
+pub use deft_bench::{data, eval, sampling};
+pub use deft_classical as classical;
+pub use deft_cli as cli;
+pub use deft_core::{
+    embodiment, pose, problem, robot, scene, seed, telemetry, trajectory, validate,
+};
+pub use deft_diffusion as diffusion;
+pub use deft_planning as planning;
+pub use deft_service as service;
+pub use deft_view as view;
 
-pub use embodiment::{Embodiment, EmbodimentError, JointFailure};
-pub use problem::{Problem, Task};
-pub use robot::{DOF, Joints, Robot};
-pub use trajectory::Trajectory;
+pub use deft_core::embodiment::{Embodiment, EmbodimentError, JointFailure};
+pub use deft_core::problem::{Problem, Task};
+pub use deft_core::robot::{DOF, Joints, Robot};
+pub use deft_core::trajectory::Trajectory;

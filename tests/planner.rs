@@ -1,8 +1,11 @@
 //! The request-level planner: DEFT samples through the real engine (tiny fixture model), post-processed
 //! and validated, falling back to the classical planner; classical planners alone; input errors.
 
+use deft::classical::{ClassicalPlanner, IkConfig, ik};
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
+use deft::planning::{BaselineConfig, plan_baseline};
 use deft::planning::{PlanError, PlanOptions, PlannedBy, Planner, PlannerChoice, Strategy};
+use deft::robot::READY;
 use deft::validate::Validator;
 use deft::{Embodiment, JointFailure, Problem, Robot, Task};
 use std::path::Path;
@@ -548,4 +551,49 @@ fn the_facade_plans_around_the_scene_and_refuses_a_start_inside_it() {
         }
         other => panic!("{other}"),
     }
+}
+
+/// The EVALUATION.md §6 baseline (`planning::plan_baseline`) on two easy problems: RRT-Connect around
+/// an obstacle of the arm itself, the Cartesian planner on a level line; both answers valid.
+#[test]
+fn baseline_plans_pass_the_validator_on_easy_problems() {
+    use deft::validate::Validator;
+    let r = Robot::panda().unwrap();
+    let e = Embodiment::nominal(&r.limits);
+    let v = Validator::new(&r);
+    // Unconstrained: a detour is needed (the straight segment collides).
+    let pair = deft::sampling::draw_hard_unconstrained_pair(
+        &r,
+        &e,
+        &mut deft::sampling::rng(4),
+        &Default::default(),
+    )
+    .unwrap();
+    let (s, g) = (pair.start, pair.goal);
+    let p = Problem::new(s, g, e, Task::Unconstrained, 5.0).unwrap();
+    assert!(!r.motion_is_collision_free(&s, &g, 0.05));
+    let b = plan_baseline(&r, &p, &BaselineConfig::default()).unwrap();
+    assert_eq!(b.planner, ClassicalPlanner::RrtConnect);
+    assert!(b.path.len() > 2);
+    assert_eq!(b.trajectory.len(), 64);
+    let report = v.validate(&p, &b.trajectory);
+    assert!(report.valid, "{}", report.summary());
+    // Constrained: 20 cm along y at the ready pose's height.
+    let t = r.tcp(&READY);
+    let q = t.translation.vector;
+    let goal = ik::solve_level(
+        &r,
+        &e,
+        [q.x, q.y + 0.2, q.z],
+        0.0,
+        &READY,
+        &IkConfig::default(),
+    )
+    .unwrap()
+    .q;
+    let p = Problem::new(READY, goal, e, Task::Constrained, 5.0).unwrap();
+    let b = plan_baseline(&r, &p, &BaselineConfig::default()).unwrap();
+    assert_eq!(b.planner, ClassicalPlanner::Cartesian);
+    let report = v.validate(&p, &b.trajectory);
+    assert!(report.valid, "{}", report.summary());
 }

@@ -7,7 +7,7 @@ the schedule and the normalizer back exactly as the card states them.
 The card's `provenance.dataset` says how the training data was made (the `deft gen-data` command, seed,
 counts, the sha256 of its manifest and shards), never where it lay on the machine that trained the model,
 and names the training ξ shipped beside the card (`train_xi`: `write_train_xi`, format "deft-train-xi/1",
-the same bytes as the Rust writer `src/eval/train_xi.rs`), which `deft eval` fits ID/OOD on.
+the same bytes as the Rust writer `crates/bench/src/eval/train_xi.rs`), which `deft eval` fits ID/OOD on.
 
     python -m deft_train.card --card ../deft-panda.json --train-data ../../data/panda-120000-s1 \
         [--train-xi ../deft-panda.train-xi.safetensors]     # attach the training ξ to an existing card
@@ -55,7 +55,7 @@ _GEN_SAMPLE_FLAGS = (("hard_share", "--hard-share"), ("horizon", "--horizon"), (
 def encode_train_xi(xi: np.ndarray) -> bytes:
     """The "deft-train-xi/1" file of raw ξ rows [N, 28] (f32, dataset order): one safetensors tensor
     `embodiment`, metadata and entry keys sorted, compact JSON, header padded with spaces to a multiple of 8,
-    so that the same ξ give the same bytes here and in Rust (`src/eval/train_xi.rs`)."""
+    so that the same ξ give the same bytes here and in Rust (`crates/bench/src/eval/train_xi.rs`)."""
     xi = np.asarray(xi)
     if xi.ndim != 2 or xi.shape[1] != 28 or xi.dtype != np.float32:
         raise CardError(f"training ξ: array of shape {xi.shape} and dtype {xi.dtype}, expected [N, 28] float32")

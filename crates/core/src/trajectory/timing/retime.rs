@@ -1,0 +1,548 @@
+//! Time-optimal retiming (the phase-plane method of the [`timing`](super) module documentation):
+//! the grid along the blended path, the per-interval constraints, the backward (brakable) and forward
+//! (accelerate) passes, and the resampling at uniform times.
+
+// Joint-indexed loops over several parallel arrays read clearer with an index.
+#![allow(clippy::needless_range_loop)]
+
+use super::blend::Shape;
+use super::smooth;
+use super::{
+    BlendedPath, DQ_ZERO, JointLimits, STATIONARY_DURATION, TimingError, check_duration,
+    check_samples, stationary, uniform_times,
+};
+use crate::robot::{DOF, Joints};
+use crate::trajectory::Trajectory;
+
+/// Which velocities and accelerations a retimed trajectory carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Derivatives {
+    /// The exact values of the continuous time-optimal motion at the sample times.
+    Analytic,
+    /// Derived from the sampled positions ([`Trajectory::with_derived_derivatives`]: central
+    /// differences, zero at both ends). On a coarse sampling of a bang–bang profile these are what the
+    /// samples can represent, and what the validator's velocity-consistency check compares with.
+    FromSamples,
+}
+
+/// Options of [`retime_time_optimal`]: the duration bound, the output sampling, and how the path is
+/// blended and gridded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RetimeOptions {
+    /// Refuse a timing longer than this, s ([`TimingError::ExceedsMaxDuration`] with the minimal
+    /// time); it also caps the duration of a stationary path (default: none).
+    pub max_duration: Option<f64>,
+    /// Samples of the output, at uniform times (default: as many as the input positions).
+    pub n_points: Option<usize>,
+    /// Cap on the corner blend radius, rad (default: as large as the segments allow).
+    pub max_blend: f64,
+    /// Target number of grid intervals over the whole path (default 400); every blend gets at least
+    /// 4. The acceleration limits hold exactly whatever the grid; a finer grid places the switches
+    /// of the bang–bang profile more precisely (400 is within about 0.5 % of the optimum) and tracks the
+    /// velocity limit more closely inside blends.
+    pub grid_intervals: usize,
+    /// Fraction of the velocity and acceleration limits that the retiming uses (default 0.999). The
+    /// acceleration constraints hold exactly between grid nodes; the velocity constraints are
+    /// enforced at the nodes, and the margin covers their change inside a blend's intervals.
+    pub limit_fraction: f64,
+    /// Velocities and accelerations of the output (default [`Derivatives::FromSamples`]).
+    pub derivatives: Derivatives,
+}
+
+impl Default for RetimeOptions {
+    fn default() -> Self {
+        RetimeOptions {
+            max_duration: None,
+            n_points: None,
+            max_blend: f64::INFINITY,
+            grid_intervals: 400,
+            limit_fraction: 0.999,
+            derivatives: Derivatives::FromSamples,
+        }
+    }
+}
+/// Minimal intervals per blend in the retiming grid.
+const MIN_BLEND_INTERVALS: usize = 16;
+/// Most affine acceleration bounds per grid interval: 7 joints at each of its two ends.
+const MAX_BOUNDS: usize = 2 * DOF;
+
+/// The constraints of one grid interval `[u_i, u_i + h]` on `(x, a)`, `x = u̇²` at its start and `a = ü`
+/// constant over it: lower and upper bounds `α + β·x` on `a`, and a bound on `x` alone.
+///
+/// Within an interval (inside one piece) `q'` is linear in u and so is `x(u) = x + 2(u − u_i)a`, so
+/// joint j's acceleration `q'_j(u)·a + q''_j·x(u)` is linear in u: requiring it at both ends requires it
+/// everywhere. At the end it reads `(q'_j(u_i + h) + 2h·q''_j)·a + q''_j·x`, again affine in `(x, a)`.
+struct IntervalBounds {
+    /// Upper bounds `(α, β)`: `a ≤ α + β·x`; the matching lower bound is `a ≥ −α + β·x`.
+    hi: [(f64, f64); MAX_BOUNDS],
+    n: usize,
+    x_max: f64,
+}
+
+impl IntervalBounds {
+    #[inline]
+    fn new(dq0: &Joints, dq1: &Joints, ddq: &Joints, h: f64, qdd: &Joints) -> Self {
+        let mut b = IntervalBounds {
+            hi: [(0.0, 0.0); MAX_BOUNDS],
+            n: 0,
+            x_max: f64::INFINITY,
+        };
+        for end in 0..2 {
+            for j in 0..DOF {
+                let c = if end == 0 {
+                    dq0[j]
+                } else {
+                    dq1[j] + 2.0 * h * ddq[j]
+                };
+                let d = ddq[j];
+                if c.abs() > DQ_ZERO {
+                    // −Q ≤ c·a + d·x ≤ Q  ⇔  a ∈ [−Q/|c| − (d/c)x, Q/|c| − (d/c)x].
+                    let beta = -d / c;
+                    let alpha = qdd[j] / c.abs();
+                    b.hi[b.n] = (alpha, beta);
+                    b.n += 1;
+                } else if d != 0.0 {
+                    b.x_max = b.x_max.min(qdd[j] / d.abs());
+                }
+            }
+        }
+        b
+    }
+
+    /// Largest `x ∈ [0, x_cap]` from which some acceleration satisfies every bound and lands
+    /// `x + 2h·a` in `[0, next]`. `x = 0` is always feasible (every lower bound is negative there and
+    /// every upper bound positive), so the feasible set is `[0, result]`: the minimum over all
+    /// (lower, upper) pairs that bound x from above.
+    #[inline]
+    fn brakable(&self, h: f64, next: f64, x_cap: f64) -> f64 {
+        let mut x = x_cap.min(self.x_max);
+        let inv = 1.0 / (2.0 * h);
+        let n = self.n;
+        // Bound k's lower and upper are (−α_k, β_k) and (α_k, β_k). Lower k ≤ upper l reads
+        // (β_k − β_l)·x ≤ α_k + α_l: for every unordered pair the one with the larger β binds.
+        // Compare before dividing: only the few binding pairs pay for a division.
+        for k in 0..n {
+            let (ak, bk) = self.hi[k];
+            for &(al, bl) in &self.hi[k + 1..n] {
+                let slope = (bk - bl).abs();
+                if ak + al < x * slope {
+                    x = (ak + al) / slope;
+                }
+            }
+            // Lower k ≤ (next − x)/2h: (β_k + 1/2h)·x ≤ next/2h + α_k.
+            let slope = bk + inv;
+            let rhs = next * inv + ak;
+            if slope > 0.0 && rhs < x * slope {
+                x = rhs / slope;
+            }
+            // −x/2h ≤ upper k: (−1/2h − β_k)·x ≤ α_k.
+            let slope = -inv - bk;
+            if slope > 0.0 && ak < x * slope {
+                x = ak / slope;
+            }
+        }
+        x.max(0.0)
+    }
+
+    /// Largest acceleration at `x` that keeps `x + 2h·a ≤ next`.
+    #[inline]
+    fn a_max(&self, x: f64, h: f64, next: f64) -> f64 {
+        self.hi[..self.n]
+            .iter()
+            .map(|&(a, b)| a + b * x)
+            .fold((next - x) / (2.0 * h), f64::min)
+    }
+}
+
+/// Time-optimal retiming of the path through `positions`, rest to rest, under `limits`: per-joint
+/// velocity ranges `[qd_min, qd_max]` (asymmetric and one-sided ranges honoured: a joint whose range is
+/// `[0, v]` never moves negative), symmetric acceleration limits `qdd_max` and, when `jerk_max` is
+/// finite, the jerk limits. The path is the [`BlendedPath`] through the waypoints (endpoints exact;
+/// corners cut as documented in the [`timing`](super) module docs). Positions must already be monotone
+/// on one-sided joints ([`project_one_sided`](super::project_one_sided)), otherwise
+/// [`TimingError::WrongDirection`].
+///
+/// With a jerk limit (the robot's nominal limits have one) the phase-plane optimum is averaged over
+/// the window of [`super::jerk_window`] (the `smooth` module: continuous acceleration, jerk within
+/// [`super::JERK_USE`] of the limit, the window's few ms longer) and sampled at
+/// [`RetimeOptions::n_points`] uniform times *or more*: a segment whose controller quintic would leave
+/// the limits is split ([`super::JERK_USE_INTERPOLATED`]); the derivatives are the exact ones of the
+/// averaged motion. Without one, the optimum itself at `n_points` uniform times, its velocities and
+/// accelerations chosen by [`RetimeOptions::derivatives`].
+///
+/// Returns [`TimingError::ExceedsMaxDuration`] with the minimal time when it exceeds
+/// [`RetimeOptions::max_duration`].
+///
+/// # Examples
+///
+/// ```
+/// use deft_core::robot::Robot;
+/// use deft_core::trajectory::timing::{JointLimits, RetimeOptions, TimingError, retime_time_optimal};
+///
+/// let robot = Robot::panda().unwrap();
+/// let mut limits = JointLimits::nominal(&robot.limits);
+/// // Joint 1 slowed to 0.2 rad/s, and allowed to move forward only.
+/// (limits.qd_min[0], limits.qd_max[0]) = (0.0, 0.2);
+/// let start = deft_core::robot::READY;
+/// let mut goal = start;
+/// goal[0] += 0.5;
+/// goal[3] += 0.3;
+/// let opts = RetimeOptions {
+///     max_duration: Some(5.0),
+///     n_points: Some(64),
+///     ..RetimeOptions::default()
+/// };
+/// let t = retime_time_optimal(&[start, goal], &limits, &opts).unwrap();
+/// assert!(t.len() >= 64); // more points where the controller's quintic needs them
+/// assert_eq!((t.positions[0], *t.positions.last().unwrap()), (start, goal));
+/// // The slowed joint sets the pace: 0.5 rad at 0.2 rad/s, plus a little to speed up and stop.
+/// assert!(t.duration() > 2.5 && t.duration() < 2.7, "{}", t.duration());
+/// assert!(t.velocities.unwrap().iter().all(|v| v[0] >= 0.0 && v[0] <= 0.2));
+///
+/// // A bound below the minimal time is an error carrying it.
+/// let hurried = RetimeOptions { max_duration: Some(2.0), ..opts };
+/// let err = retime_time_optimal(&[start, goal], &limits, &hurried).unwrap_err();
+/// assert!(matches!(err, TimingError::ExceedsMaxDuration { joint: 0, .. }));
+/// ```
+pub fn retime_time_optimal(
+    positions: &[Joints],
+    limits: &JointLimits,
+    opts: &RetimeOptions,
+) -> Result<Trajectory, TimingError> {
+    if positions.len() < 2 {
+        return Err(TimingError::TooFewWaypoints {
+            input: positions.len(),
+            required: 2,
+        });
+    }
+    let n_out = opts.n_points.unwrap_or(positions.len());
+    check_samples(n_out)?;
+    let max_duration = opts.max_duration;
+    if let Some(d) = max_duration {
+        check_duration(d)?;
+    }
+    limits.check()?;
+    let frac = opts.limit_fraction;
+    if !(frac.is_finite() && frac > 0.0 && frac <= 1.0) {
+        return Err(TimingError::BadLimit {
+            joint: 0,
+            field: "limit_fraction",
+            value: frac,
+            reason: "must be in (0, 1]",
+        });
+    }
+    let bp = BlendedPath::new(positions, opts.max_blend)?;
+    limits.check_directions(positions)?;
+    if bp.pieces.is_empty() {
+        let d = max_duration.map_or(STATIONARY_DURATION, |m| m.min(STATIONARY_DURATION));
+        return stationary(&bp.start, d, n_out);
+    }
+    // Jerk limited: the averaged motion leaves a little of the acceleration limit to the controller's
+    // quintic between its points (`smooth::ACCELERATION_USE`), or the points would crowd wherever the
+    // profile sits at the limit.
+    let acc_frac = if smooth::jerk_window(limits).is_some() {
+        frac * smooth::ACCELERATION_USE
+    } else {
+        frac
+    };
+    let used = JointLimits {
+        qd_min: std::array::from_fn(|j| limits.qd_min[j] * frac),
+        qd_max: std::array::from_fn(|j| limits.qd_max[j] * frac),
+        qdd_max: std::array::from_fn(|j| limits.qdd_max[j] * acc_frac),
+        jerk_max: limits.jerk_max,
+    };
+    let grid = Grid::new(&bp, opts.grid_intervals);
+    let profile = Profile::fastest(&grid, &used, bp.length)?;
+    let total = profile.duration();
+    if let Some(md) = max_duration
+        && total > md
+    {
+        let (joint, joint_alone) = slowest_joint(positions, limits);
+        return Err(TimingError::ExceedsMaxDuration {
+            required: total,
+            max_duration: md,
+            joint,
+            joint_alone,
+        });
+    }
+    // Jerk limited: the profile averaged over a short window (`smooth`), sampled where the
+    // controller's quintic interpolation needs points.
+    if let Some(w) = smooth::jerk_window(&used) {
+        if let Some(md) = max_duration
+            && total + w > md
+        {
+            let (joint, joint_alone) = slowest_joint(positions, limits);
+            return Err(TimingError::ExceedsMaxDuration {
+                required: total + w,
+                max_duration: md,
+                joint,
+                joint_alone,
+            });
+        }
+        let motion = ProfileMotion {
+            profile: &profile,
+            bp: &bp,
+            grid: &grid,
+        };
+        let averaged = smooth::Averaged::new(&motion, w);
+        return smooth::sample_for_controller(&averaged, n_out, limits);
+    }
+    let t = profile.sample(&bp, &grid, n_out)?;
+    Ok(match opts.derivatives {
+        Derivatives::Analytic => t,
+        Derivatives::FromSamples => t.with_derived_derivatives(),
+    })
+}
+
+/// The time-optimal motion as a continuous [`smooth::Motion`]: breakpoints at the grid nodes (within
+/// an interval the path acceleration is constant and the joint positions are quartic in t).
+struct ProfileMotion<'a> {
+    profile: &'a Profile,
+    bp: &'a BlendedPath,
+    grid: &'a Grid,
+}
+
+impl smooth::Motion for ProfileMotion<'_> {
+    fn duration(&self) -> f64 {
+        self.profile.duration()
+    }
+
+    fn eval(&self, t: f64, hint: &mut usize) -> (Joints, Joints, Joints) {
+        let p = self.profile;
+        let (xs, accs, ts, us) = (&p.xs, &p.accs, &p.ts, &self.grid.us);
+        let m = accs.len();
+        let mut i = (*hint).min(m - 1);
+        if ts[i] > t {
+            i = ts.partition_point(|&x| x <= t).saturating_sub(1).min(m - 1);
+        }
+        while i + 1 < m && ts[i + 1] <= t {
+            i += 1;
+        }
+        *hint = i;
+        let sd0 = xs[i].sqrt();
+        let a = accs[i];
+        let tau = (t - ts[i]).clamp(0.0, ts[i + 1] - ts[i]);
+        let u = (us[i] + sd0 * tau + 0.5 * a * tau * tau).clamp(us[i], us[i + 1]);
+        let sd = (sd0 + a * tau).max(0.0);
+        let mut bh = self
+            .bp
+            .pieces
+            .partition_point(|p| p.u0 <= u)
+            .saturating_sub(1);
+        let (q, dq, ddq) = self.bp.eval_with_hint(u, &mut bh);
+        (
+            q,
+            std::array::from_fn(|j| dq[j] * sd),
+            std::array::from_fn(|j| ddq[j] * sd * sd + dq[j] * a),
+        )
+    }
+
+    fn breakpoints(&self) -> &[f64] {
+        &self.profile.ts
+    }
+
+    fn start(&self) -> Joints {
+        self.bp.start
+    }
+
+    fn end(&self) -> Joints {
+        self.bp.end
+    }
+}
+
+/// The grid: every piece subdivided, nodes at the piece boundaries. Per node u and dq/du
+/// (continuous), per interval the (constant) d²q/du² of its piece.
+struct Grid {
+    us: Vec<f64>,
+    dqs: Vec<Joints>,
+    ddqs: Vec<Joints>,
+}
+
+impl Grid {
+    fn new(bp: &BlendedPath, intervals: usize) -> Self {
+        let delta = bp.length / intervals.max(1) as f64;
+        let mut us: Vec<f64> = Vec::new();
+        let mut dqs: Vec<Joints> = Vec::new();
+        let mut ddqs: Vec<Joints> = Vec::new();
+        for p in &bp.pieces {
+            let min_n = match p.shape {
+                Shape::Blend { .. } => MIN_BLEND_INTERVALS,
+                Shape::Line { .. } => 1,
+            };
+            let n = ((p.len / delta).ceil() as usize).max(min_n);
+            let ddq = p.ddq();
+            for k in 0..n {
+                let w = p.len * k as f64 / n as f64;
+                us.push(p.u0 + w);
+                dqs.push(p.eval(w).1);
+                ddqs.push(ddq);
+            }
+        }
+        if let Some(p) = bp.pieces.last() {
+            us.push(bp.length);
+            dqs.push(p.eval(p.len).1);
+        }
+        Grid { us, dqs, ddqs }
+    }
+
+    /// Number of intervals.
+    fn intervals(&self) -> usize {
+        self.us.len() - 1
+    }
+
+    /// Length of interval `i`.
+    #[inline]
+    fn h(&self, i: usize) -> f64 {
+        self.us[i + 1] - self.us[i]
+    }
+
+    /// The acceleration constraints of interval `i`.
+    #[inline]
+    fn bounds(&self, i: usize, qdd: &Joints) -> IntervalBounds {
+        IntervalBounds::new(
+            &self.dqs[i],
+            &self.dqs[i + 1],
+            &self.ddqs[i],
+            self.h(i),
+            qdd,
+        )
+    }
+
+    /// Velocity limit per node: x = u̇² ≤ (v_j / |q'_j|)².
+    fn velocity_caps(&self, limits: &JointLimits) -> Vec<f64> {
+        self.dqs
+            .iter()
+            .map(|dq| {
+                let mut x = f64::INFINITY;
+                for j in 0..DOF {
+                    if dq[j].abs() > DQ_ZERO {
+                        let v = limits.side(j, dq[j]) / dq[j].abs();
+                        x = x.min(v * v);
+                    }
+                }
+                x
+            })
+            .collect()
+    }
+}
+
+/// The time-optimal motion on a grid: `x = u̇²` per node, the constant path acceleration per
+/// interval, and the time of every node.
+struct Profile {
+    xs: Vec<f64>,
+    accs: Vec<f64>,
+    ts: Vec<f64>,
+}
+
+impl Profile {
+    /// The fastest motion along `grid` from rest to rest within `limits` (`length`: the path's, for
+    /// the error of a path that cannot be traversed).
+    fn fastest(grid: &Grid, limits: &JointLimits, length: f64) -> Result<Self, TimingError> {
+        let m = grid.intervals();
+        let vcap = grid.velocity_caps(limits);
+        let amax = &limits.qdd_max;
+
+        // Backward pass: the largest x from which the rest of the path can be braked to rest.
+        let mut kmax = vec![0.0; m + 1];
+        for i in (0..m).rev() {
+            let h = grid.h(i);
+            kmax[i] = grid.bounds(i, amax).brakable(h, kmax[i + 1], vcap[i]);
+        }
+
+        // Forward pass: accelerate as hard as allowed, staying inside the brakable set.
+        let mut xs = vec![0.0; m + 1];
+        let mut accs = vec![0.0; m];
+        for i in 0..m {
+            let h = grid.h(i);
+            let a = grid.bounds(i, amax).a_max(xs[i], h, kmax[i + 1]);
+            let next = (xs[i] + 2.0 * h * a).max(0.0);
+            xs[i + 1] = next;
+            accs[i] = (next - xs[i]) / (2.0 * h);
+        }
+
+        // Times at the nodes.
+        let mut ts = vec![0.0; m + 1];
+        for i in 0..m {
+            let h = grid.h(i);
+            let dt = 2.0 * h / (xs[i].sqrt() + xs[i + 1].sqrt());
+            if !dt.is_finite() {
+                return Err(TimingError::Stuck {
+                    u: grid.us[i],
+                    length,
+                });
+            }
+            ts[i + 1] = ts[i] + dt;
+        }
+        Ok(Profile { xs, accs, ts })
+    }
+
+    fn duration(&self) -> f64 {
+        self.ts[self.ts.len() - 1]
+    }
+
+    /// The motion sampled at `n_out` uniform times, with its analytic velocities and accelerations
+    /// ([`ProfileMotion`]'s: within a grid interval the path acceleration is constant).
+    fn sample(
+        &self,
+        bp: &BlendedPath,
+        grid: &Grid,
+        n_out: usize,
+    ) -> Result<Trajectory, TimingError> {
+        use smooth::Motion;
+        let motion = ProfileMotion {
+            profile: self,
+            bp,
+            grid,
+        };
+        let times = uniform_times(self.duration(), n_out);
+        let mut pos = Vec::with_capacity(n_out);
+        let mut vel = Vec::with_capacity(n_out);
+        let mut acc = Vec::with_capacity(n_out);
+        let mut hint = 0usize;
+        for &t in &times {
+            let (q, v, a) = motion.eval(t, &mut hint);
+            pos.push(q);
+            vel.push(v);
+            acc.push(a);
+        }
+        pos[0] = bp.start;
+        pos[n_out - 1] = bp.end;
+        vel[0] = [0.0; DOF];
+        vel[n_out - 1] = [0.0; DOF];
+        Ok(Trajectory::new(times, pos, Some(vel), Some(acc))?)
+    }
+}
+
+/// The joint that alone needs the longest time to travel its total distance along the polyline (a
+/// trapezoidal profile at its limits), and that time: a hint for error messages.
+fn slowest_joint(path: &[Joints], limits: &JointLimits) -> (usize, f64) {
+    let mut best = (0, 0.0);
+    for j in 0..DOF {
+        let (mut up, mut down) = (0.0, 0.0);
+        for w in path.windows(2) {
+            let d = w[1][j] - w[0][j];
+            if d > 0.0 {
+                up += d;
+            } else {
+                down -= d;
+            }
+        }
+        let trapezoid = |dist: f64, v: f64, a: f64| -> f64 {
+            if dist <= 0.0 {
+                0.0
+            } else if v <= 0.0 {
+                f64::INFINITY
+            } else if dist >= v * v / a {
+                dist / v + v / a
+            } else {
+                2.0 * (dist / a).sqrt()
+            }
+        };
+        let a = limits.qdd_max[j];
+        let t = trapezoid(up, limits.qd_max[j], a) + trapezoid(down, -limits.qd_min[j], a);
+        if t > best.1 {
+            best = (j, t);
+        }
+    }
+    best
+}

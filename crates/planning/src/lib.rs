@@ -1,0 +1,42 @@
+//! What a `Plan` request runs, in one place (DESIGN.md §3):
+//!
+//! - [`Planner`] (`planner.rs`): the facade — DEFT best-of-N through the shared engine, every sample
+//!   post-processed and validated, the best one returned, the classical planner as fallback (or alone,
+//!   without a model); [`PlanOutcome`] names the answering planner ([`PlannedBy`]); [`PlanError`] is
+//!   this layer's error (mapped to gRPC status in `service::error`).
+//! - [`postprocess`]: a sampled path made an executable trajectory (clamp into ξ, exact endpoints,
+//!   one-sided projection, shortcut or refinement, time-optimal retiming).
+//! - [`refine`]: constrained waypoints projected onto the task geometry.
+//! - [`select`]: THE timing-selection policy — a path timed several ways ([`select::Candidate`]), each
+//!   validated, the best kept ([`select::better`]); used by the facade, the evaluation and the
+//!   classical baseline.
+//! - [`strategy`]: how a `PLANNER_AUTO` request combines the planners ([`Strategy`]: cascade, DEFT
+//!   first, best) and what each run produced ([`Attempt`]).
+//! - [`guide`]: [`guide::WorldGuide`], cost guidance of DEFT's samples away from the collision world.
+//! - [`goal`]: a problem whose goal is joints or a TCP pose ([`Goal`], [`GoalProblem`]), resolved into
+//!   a [`deft_core::Problem`] (pose goals by multi-seed IK; constrained tasks keep height and orientation).
+//! - [`sequence`]: sequences of motions (issue 14), each segment from where the last ended, at rest,
+//!   joined into one trajectory with the boundaries marked; the first failing segment ends it.
+//! - [`baseline`]: the EVALUATION.md §6 baseline (the classical planner for the task, minimum-jerk
+//!   timing), also the training-data generator's planner.
+
+pub mod baseline;
+pub mod goal;
+pub mod guide;
+mod planner;
+pub mod postprocess;
+pub mod refine;
+pub mod select;
+pub mod sequence;
+pub mod strategy;
+
+#[cfg(test)]
+mod near_contact_tests;
+
+pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
+pub use goal::{Goal, GoalProblem, ResolvedGoal};
+pub use planner::{
+    PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerChoice, Timings,
+    check_endpoints,
+};
+pub use strategy::{Attempt, Strategy};
