@@ -24,7 +24,6 @@ import argparse
 import base64
 import hashlib
 import json
-import math
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -102,7 +101,7 @@ def main() -> None:
         keep = r > 0
         centres, r = centres[keep], r[keep]
         worst, mean = support_excess(points, centres, r)
-        spheres[link] = [[round(float(x), 4) for x in c] + [round(float(s), 4)] for c, s in zip(centres, r)]
+        spheres[link] = [[round(float(x), 4) for x in c] + [round(float(s), 4)] for c, s in zip(centres, r, strict=True)]
         fit[link] = {
             "spheres": int(len(r)),
             "inflated_by_max_m": round(float((r - radii[keep]).max()), 4),

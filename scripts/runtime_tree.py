@@ -459,7 +459,7 @@ class Server:
         self.grpc_addr = self.metrics_addr = None
         self.stderr_path = None
 
-    def start(self) -> "Server":
+    def start(self) -> Server:
         import tempfile  # noqa: PLC0415
 
         fd, self.stderr_path = tempfile.mkstemp(prefix="deft-serve.", suffix=".log")
@@ -515,7 +515,7 @@ class Server:
         self._stderr.close()
         return self.proc.returncode
 
-    def __enter__(self) -> "Server":
+    def __enter__(self) -> Server:
         return self.start()
 
     def __exit__(self, *exc) -> None:

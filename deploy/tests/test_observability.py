@@ -22,7 +22,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 import kustomize
 import validate
-from conftest import DEPLOY, REPO
+from conftest import DEPLOY
 
 DASHBOARD = DEPLOY / "grafana" / "deft-dashboard.json"
 SCRAPE = DEPLOY / "prometheus" / "scrape-config.yaml"

@@ -36,7 +36,7 @@ def test_the_parser_agrees_with_buildkit(path):
     ours = runtime_tree.parse_dockerfile(path.read_text())
     theirs = buildkit.parse_file(str(path))
     assert [(i.cmd, i.line) for i in ours] == [(c.cmd, c.start_line) for c in theirs]
-    for i, c in zip(ours, theirs):
+    for i, c in zip(ours, theirs, strict=True):
         assert tuple(i.flags) == c.flags, (i.line, i.flags, c.flags)
         if i.cmd == "ENV":
             got = tuple(x for kv in runtime_tree.parse_env(i.raw, None) for x in kv)
@@ -104,7 +104,7 @@ def test_the_dependency_layer_has_a_valid_manifest(path, tmp_path):
     work = tmp_path / "src"
     work.mkdir()
     text_lines = path.read_text().splitlines()
-    first_cargo_line = next(n for n, l in enumerate(text_lines, 1) if "cargo build" in l)
+    first_cargo_line = next(n for n, line in enumerate(text_lines, 1) if "cargo build" in line)
     for c in build.copies:
         if c.line > first_cargo_line:
             break

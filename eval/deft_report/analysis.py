@@ -20,9 +20,16 @@ import numpy as np
 from . import DEFT_VARIANTS, FAILURE_TYPES, HEADLINE, PLANNERS, REGIME_SECONDS, REGIMES, SCOPES, TASKS, __version__
 from .loader import Trials, describe_inputs
 from .pairs import pairwise
-from .paper import (PAPER_ID_SHARE, PAPER_OVERALL_DIFF, PAPER_PER_CONDITION_UNCONSTRAINED, ROWS, Row)
-from .stats import (DEFAULT_BOOTSTRAP, benjamini_hochberg, bootstrap_paired_binary, chi2_independence,
-                    cluster_bootstrap, mann_whitney_binary, mann_whitney_u)
+from .paper import PAPER_ID_SHARE, PAPER_OVERALL_DIFF, PAPER_PER_CONDITION_UNCONSTRAINED, ROWS, Row
+from .stats import (
+    DEFAULT_BOOTSTRAP,
+    benjamini_hochberg,
+    bootstrap_paired_binary,
+    chi2_independence,
+    cluster_bootstrap,
+    mann_whitney_binary,
+    mann_whitney_u,
+)
 
 REFERENCES = ("baseline", "classical_service", "straight_line")  # planners every other planner is compared against
 K_BINS = (("1", (1,)), ("2", (2,)), ("3", (3,)), (">=4", (4, 5, 6, 7)))  # for the Mann–Whitney tests
@@ -130,7 +137,7 @@ def estimate_block(cells: Cells, mask: np.ndarray, planners, settings: Settings,
         sf, nf = aligned[(rg, sc, p)]
         out["condition_mean"] = float(np.mean(sf[nf > 0] / nf[nf > 0]))
         measured[rg][sc][p] = out
-    for (a, b, rg, sc, name, p, ref), d in zip(pairs, dd):
+    for (_, _, rg, sc, name, p, ref), d in zip(pairs, dd, strict=True):
         if d is not None:
             out = d.as_dict()
             out.update({"a": p, "b": ref})
@@ -200,7 +207,7 @@ def mann_whitney_tests(cells, planners, settings):
                             tests.append(entry)
     run = [e for e in tests if "p" in e]
     q = benjamini_hochberg([e["p"] for e in run])
-    for e, qi in zip(run, q):
+    for e, qi in zip(run, q, strict=True):
         e["q"] = float(qi)
         e["significant"] = bool(qi < settings.fdr)
     return {

@@ -313,11 +313,11 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
     metas, warnings = [], []
 
     def flush():  # convert the Python lists to arrays every CHUNK lines: bounded memory at paper scale
-        for col, dst, name in zip(cols, chunks, scalar):
+        for col, dst, name in zip(cols, chunks, scalar, strict=True):
             if col:
                 dst.append(np.asarray(col, dtype=_DTYPES[name]))
                 col.clear()
-        for col, dst, dt in zip(prov, prov_chunks, (np.int32, np.int64)):
+        for col, dst, dt in zip(prov, prov_chunks, (np.int32, np.int64), strict=True):
             if col:
                 dst.append(np.asarray(col, dtype=dt))
                 col.clear()
@@ -352,7 +352,7 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
                     unknown[key] = (cnt + 1, first)
             if n_errors:
                 continue  # the load fails anyway; only keep looking for errors
-            for col, j in zip(cols, pos):
+            for col, j in zip(cols, pos, strict=True):
                 col.append(vals[j])
             prov[0].append(fi)
             prov[1].append(ln)
@@ -373,7 +373,7 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
         raise ResultsError(f"no trials in {', '.join(str(p) for p in paths)}")
     for key, (cnt, first) in sorted(unknown.items()):
         warnings.append(f"field '{key}' is not in the format; ignored on {cnt} line(s) (first at {first})")
-    arrays = {name: np.concatenate(ch) for name, ch in zip(scalar, chunks)}
+    arrays = {name: np.concatenate(ch) for name, ch in zip(scalar, chunks, strict=True)}
     t = Trials(**arrays, file_index=np.concatenate(prov_chunks[0]), line=np.concatenate(prov_chunks[1]),
                files=[str(p) for p in paths], failed_checks=checks, metas=metas, warnings=warnings)
     _cross_check(t, max_errors)

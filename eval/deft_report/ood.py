@@ -98,7 +98,7 @@ class OODClassifier:
     quantile: float = 95.0
     ridge: float = 1e-6
 
-    def fit(self, train, heldout) -> "OODClassifier":
+    def fit(self, train, heldout) -> OODClassifier:
         """Fit μ, Σ and the neighbour set on `train`; thresholds from `heldout` (disjoint from train)."""
         tr = _as_matrix(train, "train")
         ho = _as_matrix(heldout, "heldout", tr.shape[1])
@@ -122,7 +122,7 @@ class OODClassifier:
         return self
 
     @classmethod
-    def fit_split(cls, xi, *, heldout_fraction: float = 0.1, seed: int = 0, **kw) -> "OODClassifier":
+    def fit_split(cls, xi, *, heldout_fraction: float = 0.1, seed: int = 0, **kw) -> OODClassifier:
         """Split training ξ at random into fit and held-out parts, then `fit`."""
         x = _as_matrix(xi, "xi")
         if not 0.0 < heldout_fraction < 1.0:

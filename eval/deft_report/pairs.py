@@ -59,7 +59,7 @@ class PairView:
 
     def listed(self, mask: np.ndarray) -> list[list[int]]:
         k = self.keys[mask][:MAX_LISTED]
-        return [[int(c), int(p)] for c, p in zip(k // self.base, k % self.base)]
+        return [[int(c), int(p)] for c, p in zip(k // self.base, k % self.base, strict=True)]
 
 
 def deft_only_wins(t: Trials, present) -> dict | None:

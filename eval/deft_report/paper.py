@@ -22,8 +22,8 @@ paper's do (its H.1 text reports the pooled 74.51 % vs 36.85 %, added here as th
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

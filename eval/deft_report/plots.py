@@ -30,7 +30,7 @@ def _bars(report, factor, levels, labels, title, path: Path, scope="all"):
     fig, axes = plt.subplots(1, len(REGIMES), figsize=(5.5 * len(REGIMES), 4), sharey=True)
     width = 0.8 / max(1, len(planners))
     x = np.arange(len(levels))
-    for ax, rg in zip(axes, REGIMES):
+    for ax, rg in zip(axes, REGIMES, strict=True):
         g = report["groups"][rg][scope]
         for i, p in enumerate(planners):
             ivs = [g[p][factor].get(lv) for lv in levels]
@@ -52,7 +52,7 @@ def _bars(report, factor, levels, labels, title, path: Path, scope="all"):
 def success_vs_k(report, path: Path, scope="all"):
     fig, axes = plt.subplots(1, len(REGIMES), figsize=(5.5 * len(REGIMES), 4), sharey=True)
     ks = [str(k) for k in range(1, 8)]
-    for ax, rg in zip(axes, REGIMES):
+    for ax, rg in zip(axes, REGIMES, strict=True):
         g = report["groups"][rg][scope]
         for i, p in enumerate(report["planners"]):
             ivs = [g[p]["k_failed"].get(k) for k in ks]

@@ -5,8 +5,14 @@ import json
 
 import pytest
 
-from deft_report.scenes import (SceneResultsError, analyse_scenes, load_scene_trials, main, parse_scene_record,
-                                render_scenes)
+from deft_report.scenes import (
+    SceneResultsError,
+    analyse_scenes,
+    load_scene_trials,
+    main,
+    parse_scene_record,
+    render_scenes,
+)
 
 
 def rec(family, scene, pair, planner, ok5, ok10=None, duration=None, kind="free", answered_by=None, time=0.1):

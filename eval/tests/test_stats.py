@@ -7,9 +7,19 @@ import numpy as np
 import pytest
 import scipy.stats as st
 
-from deft_report.stats import (benjamini_hochberg, bootstrap_diff, bootstrap_paired_binary, bootstrap_rate,
-                               chi2_independence, cluster_bootstrap, mann_whitney_binary, mann_whitney_u,
-                               mwu_exact_sf, percentile, rank_average)
+from deft_report.stats import (
+    benjamini_hochberg,
+    bootstrap_diff,
+    bootstrap_paired_binary,
+    bootstrap_rate,
+    chi2_independence,
+    cluster_bootstrap,
+    mann_whitney_binary,
+    mann_whitney_u,
+    mwu_exact_sf,
+    percentile,
+    rank_average,
+)
 
 # --- bootstrap -----------------------------------------------------------------------------------------
 

@@ -18,8 +18,9 @@ from __future__ import annotations
 import random
 import time
 import uuid
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import grpc
 from google.protobuf import json_format
@@ -365,7 +366,7 @@ class PlannerClient:
     def close(self) -> None:
         self.channel.close()
 
-    def __enter__(self) -> "PlannerClient":
+    def __enter__(self) -> PlannerClient:
         return self
 
     def __exit__(self, *exc) -> None:

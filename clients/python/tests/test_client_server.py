@@ -14,8 +14,17 @@ import time
 import grpc
 import pytest
 
-from deft_client import NO_RETRY, DeftError, PlannerClient, RetryPolicy, pb, problem, trajectory_from_json, trajectory_to_json
 from conftest import HERE
+from deft_client import (
+    NO_RETRY,
+    DeftError,
+    PlannerClient,
+    RetryPolicy,
+    pb,
+    problem,
+    trajectory_from_json,
+    trajectory_to_json,
+)
 
 START = [0.0, -0.6, 0.0, -2.2, 0.0, 1.6, 0.785]
 GOAL = [0.8, -0.3, 0.2, -1.8, 0.1, 1.5, 0.6]

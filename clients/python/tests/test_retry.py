@@ -6,6 +6,7 @@ from __future__ import annotations
 import random
 import time
 from concurrent import futures
+from itertools import pairwise
 
 import grpc
 import pytest
@@ -129,7 +130,7 @@ def test_the_budget_covers_every_attempt(fake):
     assert took < 0.4 + 0.15, took
     lefts = [left for _, left in planner.calls]
     assert len(lefts) >= 3 and lefts[0] <= 0.4 + 0.01 and lefts[-1] < lefts[0] - 0.2
-    assert all(b <= a + 0.01 for a, b in zip(lefts, lefts[1:])), "a later attempt got more time"
+    assert all(b <= a + 0.01 for a, b in pairwise(lefts)), "a later attempt got more time"
 
 
 def test_backoff_grows_exponentially_up_to_the_cap():

@@ -24,7 +24,6 @@ from deft_client import (
     pose_goal,
     problem,
     scene,
-    segment,
 )
 
 START = [0.0, -0.6, 0.0, -2.2, 0.0, 1.6, 0.785]

@@ -110,7 +110,7 @@ def page(tmp_path_factory, deft_bin) -> tuple[Path, dict]:
     tmp = tmp_path_factory.mktemp("view")
     goal = list(READY)
     goal[0] += 0.8
-    mid = [a + 0.5 * (b - a) for a, b in zip(READY, goal)]
+    mid = [a + 0.5 * (b - a) for a, b in zip(READY, goal, strict=True)]
     fk = subprocess.run([deft, "fk", ",".join(map(str, mid))], capture_output=True, text=True, env=env, check=True)
     c = json.loads(fk.stdout)["tcp"]["position"]
     n, dur = 64, 3.0
@@ -118,7 +118,7 @@ def page(tmp_path_factory, deft_bin) -> tuple[Path, dict]:
     for i in range(n):
         s = i / (n - 1)
         s = s * s * s * (10 - 15 * s + 6 * s * s)  # minimum jerk
-        points.append({"positions": [a + s * (b - a) for a, b in zip(READY, goal)], "time_from_start": dur * i / (n - 1)})
+        points.append({"positions": [a + s * (b - a) for a, b in zip(READY, goal, strict=True)], "time_from_start": dur * i / (n - 1)})
     scene = {"objects": [
         {"id": "board2", "pose": {"position": c, "orientation": [0, 0, 0, 1]}, "box": {"size": [0.08, 0.08, 0.08]}},
         {"id": "post", "pose": {"position": [-0.4, -0.4, 0.3], "orientation": [0, 0, 0, 1]},
@@ -181,7 +181,7 @@ def test_write_view_takes_the_client_messages(tmp_path, deft_bin):
     goal[0] += 0.4
     n = 16
     traj = dc.trajectory_from_json({"points": [
-        {"positions": [a + (i / (n - 1)) * (b - a) for a, b in zip(READY, goal)], "time_from_start": 0.2 * i}
+        {"positions": [a + (i / (n - 1)) * (b - a) for a, b in zip(READY, goal, strict=True)], "time_from_start": 0.2 * i}
         for i in range(n)]})
     cell = dc.scene([dc.collision_object("ball", [0.6, 0.4, 0.6], sphere=0.05)])
     problem = dc.problem(READY, goal, failures=[{"type": "velocity_scale", "joint": 6, "factor": 0.5},

@@ -22,11 +22,11 @@ import numpy as np
 import torch
 
 from . import set_threads
+from .dataset import synthetic_samples
 from .diffusion import DiffusionTrainer, NoiseSchedule
 from .export import example_inputs, export_onnx
 from .model import ModelConfig, TemporalUnet, count_params
 from .normalization import Normalizer
-from .dataset import synthetic_samples
 from .robot import load_robot
 from .sampler import OnnxDenoiser
 from .train import make_ema

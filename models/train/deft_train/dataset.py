@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import safetensors.numpy
@@ -71,7 +71,7 @@ class TrajectoryData:
     def __len__(self) -> int:
         return int(self.x.shape[0])
 
-    def subset(self, idx: np.ndarray) -> "TrajectoryData":
+    def subset(self, idx: np.ndarray) -> TrajectoryData:
         return TrajectoryData(self.x[idx], self.xi[idx], self.task[idx], self.seed[idx], self.horizon, self.dt)
 
 
@@ -132,7 +132,7 @@ def _check_tensor(f, file: str, name: str, dtype: str, shape: list[int | None]) 
     got_dtype, got_shape = sl.get_dtype(), list(sl.get_shape())
     if got_dtype != dtype:
         raise DatasetError(f"{file}: tensor '{name}' has dtype {got_dtype}, expected {dtype}")
-    if len(got_shape) != len(shape) or any(e is not None and g != e for g, e in zip(got_shape, shape)):
+    if len(got_shape) != len(shape) or any(e is not None and g != e for g, e in zip(got_shape, shape, strict=True)):
         want = "[" + ", ".join("M" if e is None else str(e) for e in shape) + "]"
         raise DatasetError(f"{file}: tensor '{name}' has shape {got_shape}, expected {want}")
 

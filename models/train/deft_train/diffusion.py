@@ -58,7 +58,7 @@ class NoiseSchedule:
         self.alphas_cumprod = np.cumprod(1.0 - betas)
 
     @classmethod
-    def from_card(cls, sched: dict) -> "NoiseSchedule":
+    def from_card(cls, sched: dict) -> NoiseSchedule:
         """A schedule whose table is exactly the card's `alphas_cumprod` (what other implementations use)."""
         s = cls(ScheduleConfig(name=sched["name"], num_train_timesteps=int(sched["num_train_timesteps"]),
                                beta_start=sched.get("beta_start", 1e-4), beta_end=sched.get("beta_end", 2e-2),

@@ -88,7 +88,7 @@ def check_onnx(path: str | Path, cfg: ModelConfig, opset: int) -> None:
         want = spec[kind]
         if [v.name for v in values] != [w["name"] for w in want]:
             raise ExportError(f"{path}: graph {kind} are {[v.name for v in values]}, expected {[w['name'] for w in want]}")
-        for v, w in zip(values, want):
+        for v, w in zip(values, want, strict=True):
             tt = v.type.tensor_type
             dtype = _ONNX_DTYPES.get(tt.elem_type, str(tt.elem_type))
             if dtype != w["dtype"]:

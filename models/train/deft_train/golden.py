@@ -23,12 +23,12 @@ import numpy as np
 import torch
 
 from . import REPO_ROOT, set_threads
-from .card import load_card, card_normalizer, card_schedule, sha256_file
+from .card import card_normalizer, card_schedule, load_card, sha256_file
 from .dataset import synthetic_samples
 from .diffusion import DiffusionTrainer, NoiseSchedule, ScheduleConfig, inference_stride, inference_timesteps
-from .normalization import Normalizer
 from .export import export_bundle
 from .model import ModelConfig, TemporalUnet, count_params
+from .normalization import Normalizer
 from .robot import Robot, load_robot
 from .sampler import OnnxDenoiser, sample
 
@@ -95,7 +95,6 @@ def tiny_bundle(robot: Robot, train_steps: int = TRAIN_STEPS) -> tuple[dict, Tem
 
 def draw_problem(robot: Robot, rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw (ξ, q_start, q_goal) for one sample. kinds: healthy, locked, one_sided, reduced."""
-    n = robot.n_joints
     q_min, q_max = robot.q_lo.copy(), robot.q_hi.copy()
     qd_min, qd_max = -robot.qd_max.copy(), robot.qd_max.copy()
     if kind == "locked":

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from itertools import pairwise
 
 import torch
 import torch.nn as nn
@@ -64,7 +65,7 @@ class ModelConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ModelConfig":
+    def from_dict(cls, d: dict) -> ModelConfig:
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(d) - known
         if unknown:
@@ -144,7 +145,7 @@ class TemporalUnet(nn.Module):
             nn.Linear(cfg.embodiment_hidden_dim, cfg.embodiment_embed_dim),
         )
         dims = [cfg.channels, *cfg.down_dims]
-        in_out = list(zip(dims[:-1], dims[1:]))
+        in_out = list(pairwise(dims))
         self.down = nn.ModuleList()
         for i, (ci, co) in enumerate(in_out):
             last = i == len(in_out) - 1

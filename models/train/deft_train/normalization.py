@@ -38,7 +38,7 @@ class Normalizer:
             raise ValueError(f"normalization: qd_max must be > 0 per joint (qd_max={self.qd_max})")
 
     @classmethod
-    def from_robot(cls, robot) -> "Normalizer":
+    def from_robot(cls, robot) -> Normalizer:
         return cls(robot.q_lo, robot.q_hi, robot.qd_max)
 
     @property

@@ -26,7 +26,7 @@ Noise is explicit: nothing here draws random numbers, so another implementation 
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 

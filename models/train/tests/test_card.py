@@ -9,8 +9,18 @@ import pytest
 import safetensors.numpy
 
 from deft_train import REPO_ROOT
-from deft_train.card import (TRAIN_XI_SCHEMA, CardError, attach_train_xi, build_card, dataset_provenance,
-                             encode_train_xi, gen_data_command, read_dataset_xi, write_card, write_train_xi)
+from deft_train.card import (
+    TRAIN_XI_SCHEMA,
+    CardError,
+    attach_train_xi,
+    build_card,
+    dataset_provenance,
+    encode_train_xi,
+    gen_data_command,
+    read_dataset_xi,
+    write_card,
+    write_train_xi,
+)
 from deft_train.dataset import write_synthetic_dataset
 
 SHIPPED_CARDS = ["deft-panda.json", "deft-panda-nocond.json"]
@@ -78,11 +88,12 @@ def test_dataset_provenance_has_the_command_and_no_machine_path(tmp_path, robot)
 
 
 def test_build_card_and_attach_write_no_machine_path(tmp_path, robot):
-    from test_export import _bundle
     import torch
+
     from conftest import SMALL
     from deft_train.export import export_onnx
     from deft_train.model import ModelConfig, TemporalUnet
+    from test_export import _bundle
 
     torch.manual_seed(0)
     model = TemporalUnet(ModelConfig(**SMALL)).eval()

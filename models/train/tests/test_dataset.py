@@ -4,8 +4,16 @@ import numpy as np
 import pytest
 import safetensors.numpy
 
-from deft_train.dataset import (DatasetError, iter_shards, load_dataset, read_manifest, split_indices,
-                                synthetic_samples, write_dataset, write_synthetic_dataset)
+from deft_train.dataset import (
+    DatasetError,
+    iter_shards,
+    load_dataset,
+    read_manifest,
+    split_indices,
+    synthetic_samples,
+    write_dataset,
+    write_synthetic_dataset,
+)
 from deft_train.normalization import Normalizer, clamp_bounds
 
 

@@ -61,7 +61,7 @@ def test_golden_matches_reference_sampler(golden):
             assert got[key].shape == want.shape, (case["name"], key)
             err = np.abs(got[key] - want).max()
             assert err <= 1e-5, (case["name"], key, err)
-        q, qd = got["positions"], got["velocities"]
+        q = got["positions"]
         xi = np.asarray(case["embodiment"], np.float32)
         assert np.all(q >= xi[:, None, :7] - 1e-5) and np.all(q <= xi[:, None, 7:14] + 1e-5)
         assert np.abs(q[:, 0] - np.asarray(case["q_start"])).max() < 1e-5

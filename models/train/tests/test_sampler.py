@@ -2,8 +2,15 @@ import numpy as np
 import pytest
 import torch
 
-from deft_train.diffusion import (NoiseSchedule, ScheduleConfig, clamp_torch, inference_stride, inference_timesteps,
-                                  inpaint_torch, prev_timestep)
+from deft_train.diffusion import (
+    NoiseSchedule,
+    ScheduleConfig,
+    clamp_torch,
+    inference_stride,
+    inference_timesteps,
+    inpaint_torch,
+    prev_timestep,
+)
 from deft_train.normalization import Normalizer, clamp_bounds
 from deft_train.sampler import TorchDenoiser, clamp, ddim_step, ddpm_step, inpaint, sample
 
@@ -15,7 +22,9 @@ def test_schedule_table():
     ac = SCHED.alphas_cumprod
     assert ac.shape == (100,) and np.all(np.diff(ac) < 0) and 0 < ac[-1] < 1e-3 and ac[0] > 0.99
     # squaredcos_cap_v2: ᾱ_t = f(t+1)/f(0), f(s) = cos²((s/N + 0.008)/1.008 · π/2), until the 0.999 cap bites
-    f = lambda s: np.cos((s / 100 + 0.008) / 1.008 * np.pi / 2) ** 2
+    def f(s):
+        return np.cos((s / 100 + 0.008) / 1.008 * np.pi / 2) ** 2
+
     assert np.allclose(ac[:90], f(np.arange(1, 91)) / f(0), rtol=1e-12)
     assert np.allclose(np.cumprod(1 - SCHED.betas), ac)
     lin = NoiseSchedule(ScheduleConfig(name="linear"))
@@ -150,7 +159,9 @@ def test_sampler_determinism_and_noise_dependence(robot, rng, small_model):
 def test_sampler_input_errors(robot, rng):
     _, s, g, xi = _problem(robot, rng, b=2)
     init = np.zeros((2, T, C), np.float32)
-    den = lambda x, t, e, k: x
+    def den(x, t, e, k):
+        return x
+
     with pytest.raises(ValueError, match="step_noise"):
         sample(den, s, g, xi, [0, 1], init, SCHED, steps=5, scheduler="ddpm")
     with pytest.raises(ValueError, match=r"step_noise has shape \(4, 2, 16, 14\)"):
@@ -176,7 +187,9 @@ def test_sample_raw_denormalizes(robot, rng):
 
     norm, s, g, xi = _problem(robot, rng, b=3)
     xi_raw = norm.embodiment_inv(xi)
-    den = lambda x, t, e, k: np.zeros_like(x)  # predicts the mid-range, zero velocity
+    def den(x, t, e, k):  # predicts the mid-range, zero velocity
+        return np.zeros_like(x)
+
     q, qd, x0 = sample_raw(den, norm, norm.pos_inv(s), norm.pos_inv(g), xi_raw, [0, 1, 0],
                            np.zeros((3, T, C), np.float32), SCHED, steps=5, scheduler="ddim")
     assert q.shape == (3, T, 7) and qd.shape == (3, T, 7)

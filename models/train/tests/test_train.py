@@ -4,13 +4,12 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import SMALL
 from deft_train.dataset import synthetic_samples, write_synthetic_dataset
 from deft_train.diffusion import DiffusionTrainer, NoiseSchedule
 from deft_train.model import ModelConfig, TemporalUnet, count_params
 from deft_train.normalization import Normalizer
 from deft_train.train import BatchOrder, lr_lambda, main as train_main
-
-from conftest import SMALL
 
 
 def _batch(robot, m=16, horizon=16):
