@@ -131,7 +131,8 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
     ports = {p["name"]: p["containerPort"] for p in c.get("ports", [])}
     need(set(ports) >= {"grpc", "metrics"}, f"container ports grpc and metrics expected, have {sorted(ports)}")
     grpc_port = ports.get("grpc")
-    need(_port(env.get("DEFT_LISTEN", "")) == grpc_port, f"DEFT_LISTEN={env.get('DEFT_LISTEN')} is not the grpc port {grpc_port}")
+    need(_port(env.get("DEFT_LISTEN", "")) == grpc_port,
+         f"DEFT_LISTEN={env.get('DEFT_LISTEN')} is not the grpc port {grpc_port}")
     need(_port(env.get("DEFT_METRICS_LISTEN", "")) == ports.get("metrics"),
          f"DEFT_METRICS_LISTEN={env.get('DEFT_METRICS_LISTEN')} is not the metrics port {ports.get('metrics')}")
     ann = pod["metadata"].get("annotations", {})
@@ -165,7 +166,8 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
     uid, gid = image_user()
     psc, csc = spec.get("securityContext", {}), c.get("securityContext", {})
     need(psc.get("runAsNonRoot") is True, "pod securityContext.runAsNonRoot is not true")
-    need(psc.get("runAsUser") == uid and psc.get("runAsGroup") == gid, f"pod runs as {psc.get('runAsUser')}:{psc.get('runAsGroup')}, the image's USER is {uid}:{gid}")
+    need(psc.get("runAsUser") == uid and psc.get("runAsGroup") == gid,
+         f"pod runs as {psc.get('runAsUser')}:{psc.get('runAsGroup')}, the image's USER is {uid}:{gid}")
     need(csc.get("allowPrivilegeEscalation") is False, "allowPrivilegeEscalation is not false")
     need(csc.get("readOnlyRootFilesystem") is True, "readOnlyRootFilesystem is not true")
     need("ALL" in csc.get("capabilities", {}).get("drop", []), "capabilities are not all dropped")
@@ -179,15 +181,18 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
         threads = int(env.get("DEFT_INTRA_THREADS", "0"))
         need(threads <= cpu, f"DEFT_INTRA_THREADS={threads} exceeds the CPU limit {cpu:g}")
     if "memory" in res.get("requests", {}) and "memory" in res.get("limits", {}):
-        need(_quantity(res["limits"]["memory"]) >= _quantity(res["requests"]["memory"]), "memory limit below its request")
-        need(_quantity(res["requests"]["memory"]) >= 128 * 2**20, "memory request below 128Mi (measured RSS is ~50 MiB)")
+        need(_quantity(res["limits"]["memory"]) >= _quantity(res["requests"]["memory"]),
+             "memory limit below its request")
+        need(_quantity(res["requests"]["memory"]) >= 128 * 2**20,
+             "memory request below 128Mi (measured RSS is ~50 MiB)")
     gpus = int(res.get("limits", {}).get("nvidia.com/gpu", 0))
     cuda = env.get("DEFT_CUDA", "false").lower() in ("true", "1", "yes", "on")
     if name == "gpu":
         need(gpus >= 1, "the GPU overlay asks for no nvidia.com/gpu")
         need(cuda, "the GPU overlay does not set DEFT_CUDA=true")
         need(c.get("image", "").endswith("-cuda"), f"the GPU overlay's image {c.get('image')} is not a -cuda tag")
-        need(any(t.get("key") == "nvidia.com/gpu" for t in spec.get("tolerations", [])), "no toleration for nvidia.com/gpu taints")
+        need(any(t.get("key") == "nvidia.com/gpu" for t in spec.get("tolerations", [])),
+             "no toleration for nvidia.com/gpu taints")
         need(bool(spec.get("nodeSelector") or spec.get("affinity")), "no node selection for GPU nodes")
     else:
         need(gpus == 0 and not cuda, f"{name}: GPU settings outside the gpu overlay")
@@ -198,7 +203,8 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
         need(selects(svc["spec"].get("selector")), f"Service {svc['metadata']['name']} does not select the pods")
         for sp in svc["spec"]["ports"]:
             t = sp.get("targetPort")
-            need(t in ports or t in ports.values(), f"Service {svc['metadata']['name']} targets port {t}, not a container port")
+            need(t in ports or t in ports.values(),
+                 f"Service {svc['metadata']['name']} targets port {t}, not a container port")
     headless = [s for s in by_kind.get("Service", []) if s["spec"].get("clusterIP") == "None"]
     need(len(headless) == 1, "one headless Service (clusterIP: None) expected for client-side balancing")
     for s in headless:
@@ -207,8 +213,10 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
     need(len(hpas) == 1, "one HorizontalPodAutoscaler expected")
     for h in hpas:
         ref = h["spec"]["scaleTargetRef"]
-        need(ref["kind"] == "Deployment" and ref["name"] == dep["metadata"]["name"], "the HPA does not scale the Deployment")
-        need(any(m.get("resource", {}).get("name") == "cpu" for m in h["spec"].get("metrics", [])), "the HPA does not scale on CPU")
+        need(ref["kind"] == "Deployment" and ref["name"] == dep["metadata"]["name"],
+             "the HPA does not scale the Deployment")
+        need(any(m.get("resource", {}).get("name") == "cpu" for m in h["spec"].get("metrics", [])),
+             "the HPA does not scale on CPU")
         need(h["spec"].get("minReplicas", 1) >= 2, "HPA minReplicas below 2: one pod's restart is an outage")
         need(h["spec"]["maxReplicas"] >= h["spec"].get("minReplicas", 1), "HPA maxReplicas below minReplicas")
     pdbs = by_kind.get("PodDisruptionBudget", [])

@@ -101,7 +101,8 @@ def main() -> None:
         keep = r > 0
         centres, r = centres[keep], r[keep]
         worst, mean = support_excess(points, centres, r)
-        spheres[link] = [[round(float(x), 4) for x in c] + [round(float(s), 4)] for c, s in zip(centres, r, strict=True)]
+        spheres[link] = [[round(float(x), 4) for x in c] + [round(float(s), 4)]
+                         for c, s in zip(centres, r, strict=True)]
         fit[link] = {
             "spheres": int(len(r)),
             "inflated_by_max_m": round(float((r - radii[keep]).max()), 4),

@@ -61,38 +61,59 @@ def test_the_renderer_refuses_what_it_does_not_implement(tmp_path):
         kustomize.build(tmp_path)
 
 
+def _kind(rs, kind):
+    return next(r for r in rs if r["kind"] == kind)
+
+
 def _deployment(rs):
-    return next(r for r in rs if r["kind"] == "Deployment")
+    return _kind(rs, "Deployment")
+
+
+def _pod_spec(rs):
+    return _deployment(rs)["spec"]["template"]["spec"]
 
 
 def _container(rs):
-    return _deployment(rs)["spec"]["template"]["spec"]["containers"][0]
+    return _pod_spec(rs)["containers"][0]
 
 
 def _config(rs):
-    return next(r for r in rs if r["kind"] == "ConfigMap")["data"]
+    return _kind(rs, "ConfigMap")["data"]
 
 
 BREAKAGES = {
     "an unknown field": (lambda rs: _container(rs).update(probe={"grpc": {"port": 50051}}), "Additional properties"),
-    "a port that is not a number": (lambda rs: _container(rs)["readinessProbe"]["grpc"].update(port="grpc"), "not of type 'integer'"),
-    "an HTTP readiness probe": (lambda rs: _container(rs).update(readinessProbe={"httpGet": {"port": 9090, "path": "/metrics"}}), "readinessProbe is not a native gRPC probe"),
-    "a probe on the metrics port": (lambda rs: _container(rs)["livenessProbe"]["grpc"].update(port=9090), "livenessProbe port"),
+    "a port that is not a number": (lambda rs: _container(rs)["readinessProbe"]["grpc"].update(port="grpc"),
+                                    "not of type 'integer'"),
+    "an HTTP readiness probe": (
+        lambda rs: _container(rs).update(readinessProbe={"httpGet": {"port": 9090, "path": "/metrics"}}),
+        "readinessProbe is not a native gRPC probe"),
+    "a probe on the metrics port": (lambda rs: _container(rs)["livenessProbe"]["grpc"].update(port=9090),
+                                    "livenessProbe port"),
     "no startup probe": (lambda rs: _container(rs).pop("startupProbe"), "startupProbe missing"),
-    "a grace shorter than the drain": (lambda rs: _deployment(rs)["spec"]["template"]["spec"].update(terminationGracePeriodSeconds=15), "terminationGracePeriodSeconds 15"),
+    "a grace shorter than the drain": (lambda rs: _pod_spec(rs).update(terminationGracePeriodSeconds=15),
+                                       "terminationGracePeriodSeconds 15"),
     "a longer drain": (lambda rs: _config(rs).update(DEFT_DRAIN_SECONDS="60"), "DEFT_DRAIN_SECONDS 60"),
-    "a misspelt variable": (lambda rs: _config(rs).update(DEFT_MAX_BATCHES="8"), "DEFT_MAX_BATCHES is not a `deft serve` variable"),
-    "a listener on another port": (lambda rs: _container(rs)["env"][0].update(value="0.0.0.0:50052"), "DEFT_LISTEN=0.0.0.0:50052"),
-    "root": (lambda rs: _deployment(rs)["spec"]["template"]["spec"]["securityContext"].update(runAsUser=0), "the image's USER is 10001"),
-    "a writable root filesystem": (lambda rs: _container(rs)["securityContext"].update(readOnlyRootFilesystem=False), "readOnlyRootFilesystem"),
-    "no memory limit": (lambda rs: _container(rs)["resources"]["limits"].pop("memory"), "resources.limits.memory missing"),
+    "a misspelt variable": (lambda rs: _config(rs).update(DEFT_MAX_BATCHES="8"),
+                            "DEFT_MAX_BATCHES is not a `deft serve` variable"),
+    "a listener on another port": (lambda rs: _container(rs)["env"][0].update(value="0.0.0.0:50052"),
+                                   "DEFT_LISTEN=0.0.0.0:50052"),
+    "root": (lambda rs: _pod_spec(rs)["securityContext"].update(runAsUser=0), "the image's USER is 10001"),
+    "a writable root filesystem": (lambda rs: _container(rs)["securityContext"].update(readOnlyRootFilesystem=False),
+                                   "readOnlyRootFilesystem"),
+    "no memory limit": (lambda rs: _container(rs)["resources"]["limits"].pop("memory"),
+                        "resources.limits.memory missing"),
     "half a CPU": (lambda rs: _container(rs)["resources"]["limits"].update(cpu="1500m"), "use whole CPUs"),
     "more threads than CPUs": (lambda rs: _config(rs).update(DEFT_INTRA_THREADS="8"), "DEFT_INTRA_THREADS=8 exceeds"),
     "a replicas field": (lambda rs: _deployment(rs)["spec"].update(replicas=3), "the HPA owns the count"),
-    "a Service selecting nothing": (lambda rs: next(r for r in rs if r["kind"] == "Service")["spec"].update(selector={"app": "other"}), "does not select the pods"),
-    "a PDB letting every pod go": (lambda rs: next(r for r in rs if r["kind"] == "PodDisruptionBudget")["spec"].update(maxUnavailable=2), "lets every pod go"),
-    "a GPU on the CPU overlay": (lambda rs: _container(rs)["resources"]["limits"].update({"nvidia.com/gpu": "1"}), "GPU settings outside the gpu overlay"),
-    "no scrape annotation": (lambda rs: _deployment(rs)["spec"]["template"]["metadata"]["annotations"].pop("prometheus.io/scrape"), "prometheus.io/scrape"),
+    "a Service selecting nothing": (lambda rs: _kind(rs, "Service")["spec"].update(selector={"app": "other"}),
+                                    "does not select the pods"),
+    "a PDB letting every pod go": (lambda rs: _kind(rs, "PodDisruptionBudget")["spec"].update(maxUnavailable=2),
+                                   "lets every pod go"),
+    "a GPU on the CPU overlay": (lambda rs: _container(rs)["resources"]["limits"].update({"nvidia.com/gpu": "1"}),
+                                 "GPU settings outside the gpu overlay"),
+    "no scrape annotation": (lambda rs: _deployment(rs)["spec"]["template"]["metadata"]["annotations"]
+                             .pop("prometheus.io/scrape"), "prometheus.io/scrape"),
 }
 
 

@@ -65,7 +65,8 @@ def selectors(expr: str) -> list[tuple[str, set[str], set[str]]]:
         if isinstance(node, promql_parser.AggregateExpr) and node.modifier is not None:
             groupings.append(set(node.modifier.labels))
         if isinstance(node, promql_parser.VectorSelector):
-            found.append((node.name, {m.name for m in node.matchers.matchers}, set().union(*groupings) if groupings else set()))
+            grouped_by = set().union(*groupings) if groupings else set()
+            found.append((node.name, {m.name for m in node.matchers.matchers}, grouped_by))
         return True
 
     def post(node):
@@ -136,8 +137,9 @@ def test_the_scrape_config_matches_the_pods():
     pod = dep["spec"]["template"]
     ports = {p["name"] for p in pod["spec"]["containers"][0]["ports"]}
     keep = {tuple(r["source_labels"]): r["regex"] for r in job["relabel_configs"] if r.get("action") == "keep"}
-    assert keep[("__meta_kubernetes_pod_label_app_kubernetes_io_name",)] == pod["metadata"]["labels"]["app.kubernetes.io/name"]
-    assert keep[("__meta_kubernetes_pod_annotation_prometheus_io_scrape",)] == pod["metadata"]["annotations"]["prometheus.io/scrape"]
+    labels, annotations = pod["metadata"]["labels"], pod["metadata"]["annotations"]
+    assert keep[("__meta_kubernetes_pod_label_app_kubernetes_io_name",)] == labels["app.kubernetes.io/name"]
+    assert keep[("__meta_kubernetes_pod_annotation_prometheus_io_scrape",)] == annotations["prometheus.io/scrape"]
     assert keep[("__meta_kubernetes_pod_container_port_name",)] in ports
     assert job["kubernetes_sd_configs"][0]["namespaces"]["names"] == [dep["metadata"]["namespace"]]
     targets = {r.get("target_label") for r in job["relabel_configs"]}
@@ -196,7 +198,8 @@ def test_a_real_prometheus_answers_every_dashboard_query(server, tree, tmp_path)
     (tmp_path / "prometheus.yml").write_text(yaml.safe_dump(cfg))
     port = _free_port()
     api = f"http://127.0.0.1:{port}/api/v1"
-    p = subprocess.Popen([prom, f"--config.file={tmp_path / 'prometheus.yml'}", f"--storage.tsdb.path={tmp_path / 'data'}",
+    p = subprocess.Popen([prom, f"--config.file={tmp_path / 'prometheus.yml'}",
+                          f"--storage.tsdb.path={tmp_path / 'data'}",
                           f"--web.listen-address=127.0.0.1:{port}", "--log.level=warn"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deft = str(Path(tree) / "bin" / "deft")

@@ -90,7 +90,8 @@ def test_the_build_stage_copies_what_the_crate_embeds(path):
             embedded.add(str((f.parent / rel).resolve().relative_to(REPO)))
     assert embedded, "no include_str!/include_bytes! found"
     for e in sorted(embedded):
-        assert any(e == c or e.startswith(c + "/") for c in copied), f"{e} is embedded but not copied into the build stage"
+        assert any(e == c or e.startswith(c + "/") for c in copied), \
+            f"{e} is embedded but not copied into the build stage"
     for needed in ("Cargo.toml", "Cargo.lock", "build.rs", "proto", "src"):
         assert needed in copied, needed
 
@@ -110,7 +111,8 @@ def test_the_dependency_layer_has_a_valid_manifest(path, tmp_path):
             break
         for s in c.sources:
             src = REPO / s.rstrip("/")
-            dst = work / (c.dest if c.dest not in ("./", ".") else "") / (src.name if c.dest.endswith("/") and src.is_file() else "")
+            into = work / (c.dest if c.dest not in ("./", ".") else "")
+            dst = into / (src.name if c.dest.endswith("/") and src.is_file() else "")
             if src.is_dir():
                 shutil.copytree(src, work / c.dest.rstrip("/"), dirs_exist_ok=True)
             else:

@@ -118,7 +118,8 @@ def page(tmp_path_factory, deft_bin) -> tuple[Path, dict]:
     for i in range(n):
         s = i / (n - 1)
         s = s * s * s * (10 - 15 * s + 6 * s * s)  # minimum jerk
-        points.append({"positions": [a + s * (b - a) for a, b in zip(READY, goal, strict=True)], "time_from_start": dur * i / (n - 1)})
+        points.append({"positions": [a + s * (b - a) for a, b in zip(READY, goal, strict=True)],
+                       "time_from_start": dur * i / (n - 1)})
     scene = {"objects": [
         {"id": "board2", "pose": {"position": c, "orientation": [0, 0, 0, 1]}, "box": {"size": [0.08, 0.08, 0.08]}},
         {"id": "post", "pose": {"position": [-0.4, -0.4, 0.3], "orientation": [0, 0, 0, 1]},
@@ -162,7 +163,8 @@ def test_the_failing_scene_check_is_shown_at_its_waypoint_and_drawn(page):
     boxes = json.loads(attrs["boxes"])
     w, h, rows = read_png(png)
     scale = w / W
-    for name, box in (("arm", boxes["arm"]), ("board2", boxes["objects"]["board2"]), ("post", boxes["objects"]["post"])):
+    for name in ("arm", "board2", "post"):
+        box = boxes["arm"] if name == "arm" else boxes["objects"][name]
         area = max(1, (box[2] - box[0]) * (box[3] - box[1]) * scale * scale)
         n = drawn(rows, box, scale)
         assert n > 0.1 * area, f"{name}: {n} drawn pixels in {box} ({area:.0f} px²)"
@@ -181,7 +183,8 @@ def test_write_view_takes_the_client_messages(tmp_path, deft_bin):
     goal[0] += 0.4
     n = 16
     traj = dc.trajectory_from_json({"points": [
-        {"positions": [a + (i / (n - 1)) * (b - a) for a, b in zip(READY, goal, strict=True)], "time_from_start": 0.2 * i}
+        {"positions": [a + (i / (n - 1)) * (b - a) for a, b in zip(READY, goal, strict=True)],
+         "time_from_start": 0.2 * i}
         for i in range(n)]})
     cell = dc.scene([dc.collision_object("ball", [0.6, 0.4, 0.6], sphere=0.05)])
     problem = dc.problem(READY, goal, failures=[{"type": "velocity_scale", "joint": 6, "factor": 0.5},
