@@ -347,7 +347,8 @@ def row_sentence(row: Row, entry: dict, scope: str, mwu: dict | None) -> str:
     meas = entry["measured"]
     deft = {rg: meas[rg][scope].get("deft") for rg in REGIMES}
     if deft["fixed"] is None:
-        return f"{row.label}: DEFT was not measured on this row, so nothing can be said against the paper's {row.paper_deft} %."
+        return (f"{row.label}: DEFT was not measured on this row, so nothing can be said against the paper's "
+                f"{row.paper_deft} %.")
     words = {"above": "beats", "below": "falls short of", "consistent": "is consistent with"}
     rel = {rg: _rel(deft[rg], row.paper_deft) if deft[rg] else None for rg in REGIMES}
     at = {rg: f"at {REGIME_SECONDS[rg]:g} s ({_fmt_iv(deft[rg])})" if deft[rg] else "" for rg in REGIMES}
@@ -387,7 +388,8 @@ def row_sentence(row: Row, entry: dict, scope: str, mwu: dict | None) -> str:
               f"(Mann–Whitney p = {mwu['p']:.3g}, BH q = {mwu['q']:.3g}); the paper reports near-parity "
               f"({78.33 - 73.61:+.2f} pp).")
     if row.key == "constrained" and scope == "certified":
-        s += " (The paper's constrained pairs were not certified feasible: its numbers compare with the all-pairs table.)"
+        s += (" (The paper's constrained pairs were not certified feasible: its numbers compare with the all-pairs "
+              "table.)")
     return s
 
 
@@ -437,9 +439,11 @@ def counts(t: Trials):
         "conditions": int(conds.size),
         "pairs": int(n_pairs),
         "planners": {p: int(np.sum(t.planner == i)) for i, p in enumerate(PLANNERS) if np.any(t.planner == i)},
-        "tasks_pairs": {name: int(np.unique(np.stack([t.condition[t.task == i], t.pair[t.task == i]], 1), axis=0).shape[0])
+        "tasks_pairs": {name: int(np.unique(np.stack([t.condition[t.task == i], t.pair[t.task == i]], 1),
+                                            axis=0).shape[0])
                         for i, name in enumerate(TASKS)},
-        "failure_type_conditions": {name: int(np.sum(t.failure_type[first] == i)) for i, name in enumerate(FAILURE_TYPES)},
+        "failure_type_conditions": {name: int(np.sum(t.failure_type[first] == i))
+                                    for i, name in enumerate(FAILURE_TYPES)},
         "k_failed_conditions": {str(k): int(np.sum(t.k_failed[first] == k)) for k in range(1, 8)},
         "locked_conditions": int(np.sum(t.locked[first] > 0)),
         "ood_conditions": int(np.sum(t.ood[first])),
@@ -486,7 +490,8 @@ def analyse(t: Trials, settings: Settings = Settings()) -> dict:
             "estimator": "pooled success rate (successes / trials) over the trials in a row or group; 95 % "
                          "percentile bootstrap over failure conditions (clusters); differences A − B paired by "
                          "condition (conditions where both planners have trials, resampled jointly)",
-            "regimes": {"fixed": "success_fixed (max_duration 5.0 s)", "scaled": "success_scaled (max_duration 10.0 s)"},
+            "regimes": {"fixed": "success_fixed (max_duration 5.0 s)",
+                        "scaled": "success_scaled (max_duration 10.0 s)"},
             "scopes": {"all": "every trial",
                        "certified": "drops constrained pairs with certified = false; unconstrained pairs kept"},
             "rows": {r.key: r.definition for r in ROWS},
@@ -498,7 +503,8 @@ def analyse(t: Trials, settings: Settings = Settings()) -> dict:
                     "are treated as independent, which overstates significance when pairs of a condition "
                     "correlate — the bootstrap intervals are the primary inference",
         },
-        "paper": {"overall_diff_pp": PAPER_OVERALL_DIFF, "per_condition_unconstrained": PAPER_PER_CONDITION_UNCONSTRAINED},
+        "paper": {"overall_diff_pp": PAPER_OVERALL_DIFF,
+                  "per_condition_unconstrained": PAPER_PER_CONDITION_UNCONSTRAINED},
         "headline": headline(table),
         "pairwise": pairwise(t),
         "overall": overall,

@@ -128,7 +128,8 @@ def parse_record(rec) -> tuple:
         raise _FieldError("(line)", f"expected a JSON object, got {type(rec).__name__}")
     missing = [f for f in FIELDS if f not in rec]
     if missing:
-        raise _FieldError(missing[0], "missing" + (f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""))
+        also = f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""
+        raise _FieldError(missing[0], "missing" + also)
     condition = _int(rec, "condition", 0)
     pair = _int(rec, "pair", 0)
     seed = _int(rec, "seed", 0, U64_MAX)
@@ -301,7 +302,7 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
         raise ResultsError("no results file given")
     scalar = [f for f in FIELDS if not f.startswith("failed_checks_")]
     pos = [FIELDS.index(f) for f in scalar]
-    i_planner, i_cf, i_cs = FIELDS.index("planner"), FIELDS.index("failed_checks_fixed"), FIELDS.index("failed_checks_scaled")
+    i_planner, i_cf, i_cs = (FIELDS.index(f) for f in ("planner", "failed_checks_fixed", "failed_checks_scaled"))
     cols: list[list] = [[] for _ in scalar]
     chunks: list[list[np.ndarray]] = [[] for _ in scalar]
     prov: list[list] = [[], []]  # file index, line number
@@ -367,7 +368,8 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
                 flush()
     if n_errors:
         more = f"\n  … and {n_errors - len(errors)} more" if n_errors > len(errors) else ""
-        raise ResultsError(f"{n_errors} invalid trial line(s) (docs/results-format.md):\n  " + "\n  ".join(errors) + more)
+        raise ResultsError(f"{n_errors} invalid trial line(s) (docs/results-format.md):\n  "
+                           + "\n  ".join(errors) + more)
     flush()
     if not prov_chunks[1]:
         raise ResultsError(f"no trials in {', '.join(str(p) for p in paths)}")

@@ -203,9 +203,10 @@ def guided_vs_unguided(trials: list[SceneTrial]) -> dict | None:
         return None
     g = [p["deft_guided"].success_scaled for p in pairs]
     u = [p["deft"].success_scaled for p in pairs]
-    return {"pairs": len(pairs), "guided_only": sum(a and not b for a, b in zip(g, u, strict=True)),
-            "unguided_only": sum(b and not a for a, b in zip(g, u, strict=True)), "both": sum(a and b for a, b in zip(g, u, strict=True)),
-            "neither": sum(not a and not b for a, b in zip(g, u, strict=True))}
+    gu = list(zip(g, u, strict=True))
+    return {"pairs": len(pairs), "guided_only": sum(a and not b for a, b in gu),
+            "unguided_only": sum(b and not a for a, b in gu), "both": sum(a and b for a, b in gu),
+            "neither": sum(not a and not b for a, b in gu)}
 
 
 def cascade_summary(trials: list[SceneTrial]) -> dict | None:

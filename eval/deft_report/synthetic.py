@@ -69,7 +69,8 @@ def synthetic_trials(n_conditions: int = 60, pairs: int = 10, *, planners=("deft
                 elif scaled:
                     duration, cf, cs = float(rng.uniform(5.01, 10.0)), ["duration"], []
                 else:
-                    other = [CHECKS[int(i)] for i in rng.choice(len(CHECKS), size=int(rng.integers(1, 3)), replace=False)]
+                    picked = rng.choice(len(CHECKS), size=int(rng.integers(1, 3)), replace=False)
+                    other = [CHECKS[int(i)] for i in picked]
                     if rng.random() < 0.2:
                         duration, cf, cs = None, ["no_trajectory"], ["no_trajectory"]
                     else:

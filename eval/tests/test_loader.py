@@ -143,7 +143,8 @@ def test_blank_lines_are_skipped_and_unknown_fields_warned(tmp_path):
 def test_duplicate_trial_across_shards(tmp_path):
     a = write_lines(tmp_path / "a.jsonl", [base_record(), base_record(pair=1)])
     b = write_lines(tmp_path / "b.jsonl", [base_record(pair=1)])
-    with pytest.raises(ResultsError, match=r"a.jsonl:2 and .*b.jsonl:1: condition 0, pair 1, planner deft appears twice"):
+    twice = r"a.jsonl:2 and .*b.jsonl:1: condition 0, pair 1, planner deft appears twice"
+    with pytest.raises(ResultsError, match=twice):
         load_trials([a, b])
 
 

@@ -103,7 +103,8 @@ def test_panda_failure_conditions():
 def test_normalization_maps_nominal_limits_to_unit_box():
     q_lo, q_hi, qd = panda_limits()
     nominal = np.r_[q_lo, q_hi, -qd, qd]
-    assert normalize_xi(nominal, q_lo, q_hi, qd)[0] == pytest.approx(np.r_[-np.ones(7), np.ones(7), -np.ones(7), np.ones(7)])
+    ones = np.ones(7)
+    assert normalize_xi(nominal, q_lo, q_hi, qd)[0] == pytest.approx(np.r_[-ones, ones, -ones, ones])
     with pytest.raises(ValueError, match="dimension 28"):
         normalize_xi(np.zeros(27), q_lo, q_hi, qd)
 

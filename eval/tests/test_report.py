@@ -63,7 +63,8 @@ def test_files_are_written(run):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert set(rep["plots"].values()) == {p.name for p in out.glob("*.png")}
     md = (out / "report.md").read_text()
-    assert "## Table I, side by side — all pairs" in md and "| H.1 arbitrary failures | angle failure | 48.2 % | 84.3 %" in md
+    assert "## Table I, side by side — all pairs" in md
+    assert "| H.1 arbitrary failures | angle failure | 48.2 % | 84.3 %" in md
     for fname in rep["plots"].values():
         assert f"]({fname})" in md
 
@@ -89,7 +90,10 @@ def test_table_rows_follow_their_definitions(run, records):
 def test_differences_and_counts(run, records):
     _, rep = run
     d = rep["differences"]["fixed"]["all"]["deft-baseline"]
-    assert d["diff"] == pytest.approx(_rate(records, "deft", lambda r: True)[0] - _rate(records, "baseline", lambda r: True)[0])
+    def every(r):
+        return True
+
+    assert d["diff"] == pytest.approx(_rate(records, "deft", every)[0] - _rate(records, "baseline", every)[0])
     assert d["ci_low"] < d["diff"] < d["ci_high"] and d["ci_low"] > 0  # DEFT 0.95/0.55 vs baseline 0.45/0.30
     assert set(rep["differences"]["scaled"]["certified"]) >= {"deft-baseline", "deft_refine-baseline",
                                                                "deft-straight_line", "baseline-straight_line"}
@@ -109,9 +113,11 @@ def test_group_tests_and_chi2(run, records):
     assert all(e["q"] >= e["p"] - 1e-15 for e in run_tests)
     # per planner × regime × scope: 1 (ood) + 3 (failure type pairs) + 6 (k bins pairs) + 1 (task)
     assert len(mw["tests"]) == len(PLANNERS) * 2 * 2 * 11
-    task = next(e for e in run_tests if (e["planner"], e["regime"], e["scope"], e["factor"]) == ("deft", "fixed", "all", "task"))
+    task = next(e for e in run_tests
+                if (e["planner"], e["regime"], e["scope"], e["factor"]) == ("deft", "fixed", "all", "task"))
     assert task["mean_a"] > task["mean_b"] and task["significant"]  # 0.95 vs 0.55: unconstrained is easier
-    chi = next(e for e in rep["chi2"] if (e["regime"], e["scope"], e["task"], e["label"]) == ("fixed", "all", "both", "deft vs baseline"))
+    chi = next(e for e in rep["chi2"]
+               if (e["regime"], e["scope"], e["task"], e["label"]) == ("fixed", "all", "both", "deft vs baseline"))
     k_d = sum(r["success_fixed"] for r in records if r["planner"] == "deft")
     k_b = sum(r["success_fixed"] for r in records if r["planner"] == "baseline")
     assert chi["table"] == [[k_d, 360 - k_d], [k_b, 360 - k_b]]
