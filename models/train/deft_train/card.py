@@ -214,10 +214,13 @@ def build_card(bundle: dict, onnx_path: str | Path, opset: int, name: str, defau
             "returns": "x0_hat of the last step (clamped, then inpainted)",
         },
         "conditioning": {
-            "inpaint": {"waypoints": [0, horizon - 1], "positions": "normalized start (waypoint 0) and goal (waypoint T-1)",
+            "inpaint": {"waypoints": [0, horizon - 1],
+                        "positions": "normalized start (waypoint 0) and goal (waypoint T-1)",
                         "velocities": 0.0},
-            "clamp": {"positions": "[p(q_min), p(q_max)] per joint", "velocities": "[qd_min/qd_max_nominal, qd_max/qd_max_nominal] per joint"},
-            "order": "per step: x <- clamp(inpaint(x)); x0_hat <- model(x, t, xi, tau); x0_hat <- inpaint(clamp(x0_hat)); x <- step(x, x0_hat, t -> prev(t))",
+            "clamp": {"positions": "[p(q_min), p(q_max)] per joint",
+                      "velocities": "[qd_min/qd_max_nominal, qd_max/qd_max_nominal] per joint"},
+            "order": "per step: x <- clamp(inpaint(x)); x0_hat <- model(x, t, xi, tau); "
+                     "x0_hat <- inpaint(clamp(x0_hat)); x <- step(x, x0_hat, t -> prev(t))",
             "no_conditioning": bool(mcfg.get("no_conditioning", False)),
         },
         "architecture": {"type": "ConditionalUnet1D (Chi et al., Diffusion Policy)", "params": int(bundle["params"]),
@@ -290,7 +293,8 @@ def main(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--card", required=True, help="the model card to update")
     p.add_argument("--train-data", required=True, help="the deft gen-data folder the model was trained on")
-    p.add_argument("--train-xi", default=None, help="where to write the ξ (beside the card; default <stem>.train-xi.safetensors)")
+    p.add_argument("--train-xi", default=None,
+                   help="where to write the ξ (beside the card; default <stem>.train-xi.safetensors)")
     a = p.parse_args(argv)
     card = attach_train_xi(a.card, a.train_data, a.train_xi)
     print(json.dumps({k: v for k, v in card["provenance"]["dataset"].items()

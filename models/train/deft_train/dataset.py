@@ -154,7 +154,8 @@ def read_shard(path: str | Path, horizon: int, n_joints: int, joint_names: list[
         if dt is not None and "dt" in meta and not math.isclose(float(meta["dt"]), dt, rel_tol=1e-6):
             raise DatasetError(f"{file}: metadata 'dt' is {meta['dt']}, manifest says {dt}")
         if joint_names is not None and "joint_names" in meta and meta["joint_names"].split(",") != list(joint_names):
-            raise DatasetError(f"{file}: metadata 'joint_names' is {meta['joint_names']!r}, expected {','.join(joint_names)}")
+            raise DatasetError(f"{file}: metadata 'joint_names' is {meta['joint_names']!r}, "
+                               f"expected {','.join(joint_names)}")
         if "positions" not in f.keys():
             raise DatasetError(f"{file}: missing tensor 'positions'")
         m = f.get_slice("positions").get_shape()[0]
@@ -181,7 +182,8 @@ def iter_shards(data_dir: str | Path, robot: Robot) -> Iterator[RawShard]:
     data_dir = Path(data_dir)
     man = read_manifest(data_dir)
     if list(man.joint_names) != list(robot.joint_names):
-        raise DatasetError(f"{man.path}: field 'joint_names' {man.joint_names} does not match the URDF {list(robot.joint_names)}")
+        raise DatasetError(f"{man.path}: field 'joint_names' {man.joint_names} does not match the URDF "
+                           f"{list(robot.joint_names)}")
     for s in man.shards:
         yield read_shard(data_dir / s["file"], man.horizon, robot.n_joints, man.joint_names, man.dt, s["count"])
 
@@ -293,7 +295,8 @@ def write_dataset(out_dir: str | Path, robot: Robot, samples: dict[str, np.ndarr
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = len(samples["positions"])
-    meta = {"schema": SHARD_SCHEMA, "horizon": str(horizon), "dt": repr(float(dt)), "joint_names": ",".join(robot.joint_names)}
+    meta = {"schema": SHARD_SCHEMA, "horizon": str(horizon), "dt": repr(float(dt)),
+            "joint_names": ",".join(robot.joint_names)}
     shards = []
     for k, start in enumerate(range(0, m, shard_size)):
         name = f"shard-{k:05d}.safetensors"

@@ -49,7 +49,8 @@ class NoiseSchedule:
         if self.cfg.name == "squaredcos_cap_v2":
             def abar(s):
                 return math.cos((s + 0.008) / 1.008 * math.pi / 2) ** 2
-            betas = np.array([min(1 - abar((i + 1) / n) / abar(i / n), self.cfg.max_beta) for i in range(n)], dtype=np.float64)
+            betas = np.array([min(1 - abar((i + 1) / n) / abar(i / n), self.cfg.max_beta) for i in range(n)],
+                             dtype=np.float64)
         elif self.cfg.name == "linear":
             betas = np.linspace(self.cfg.beta_start, self.cfg.beta_end, n, dtype=np.float64)
         else:
@@ -65,7 +66,8 @@ class NoiseSchedule:
                                max_beta=sched.get("max_beta", 0.999)))
         table = np.asarray(sched["alphas_cumprod"], dtype=np.float64)
         if table.shape != (s.num_train_timesteps,):
-            raise ValueError(f"schedule.alphas_cumprod has {table.shape[0]} entries, num_train_timesteps is {s.num_train_timesteps}")
+            raise ValueError(f"schedule.alphas_cumprod has {table.shape[0]} entries, "
+                             f"num_train_timesteps is {s.num_train_timesteps}")
         s.alphas_cumprod = table
         s.betas = 1.0 - table / np.concatenate([[1.0], table[:-1]])
         return s

@@ -87,7 +87,8 @@ def check_onnx(path: str | Path, cfg: ModelConfig, opset: int) -> None:
         values = [v for v in values if v.name not in init_names]
         want = spec[kind]
         if [v.name for v in values] != [w["name"] for w in want]:
-            raise ExportError(f"{path}: graph {kind} are {[v.name for v in values]}, expected {[w['name'] for w in want]}")
+            raise ExportError(f"{path}: graph {kind} are {[v.name for v in values]}, "
+                              f"expected {[w['name'] for w in want]}")
         for v, w in zip(values, want, strict=True):
             tt = v.type.tensor_type
             dtype = _ONNX_DTYPES.get(tt.elem_type, str(tt.elem_type))
@@ -95,12 +96,14 @@ def check_onnx(path: str | Path, cfg: ModelConfig, opset: int) -> None:
                 raise ExportError(f"{path}: {v.name} has dtype {dtype}, expected {w['dtype']}")
             dims = [d.dim_param if d.dim_param else d.dim_value for d in tt.shape.dim]
             if len(dims) != len(w["shape"]) or not isinstance(dims[0], str) or dims[0] == "":
-                raise ExportError(f"{path}: {v.name} has shape {dims}, expected {w['shape']} with a symbolic batch axis")
+                raise ExportError(f"{path}: {v.name} has shape {dims}, "
+                                  f"expected {w['shape']} with a symbolic batch axis")
             if dims[1:] != w["shape"][1:]:
                 raise ExportError(f"{path}: {v.name} has shape {dims}, expected {w['shape']}")
 
 
-def verify_parity(model: TemporalUnet, path: str | Path, batches=(1, 5, 16), tolerance: float = 1e-4, threads: int = 1) -> float:
+def verify_parity(model: TemporalUnet, path: str | Path, batches=(1, 5, 16), tolerance: float = 1e-4,
+                  threads: int = 1) -> float:
     """Max abs difference onnxruntime vs PyTorch over random inputs at each batch size; raises past tolerance."""
     from .sampler import OnnxDenoiser, TorchDenoiser
 
@@ -149,7 +152,8 @@ def export_bundle(bundle: dict, model: TemporalUnet, onnx_path: str | Path, card
     train_xi = None
     if data_dir is not None:
         card_path = Path(card_path)
-        xi_path = Path(train_xi_path) if train_xi_path else card_path.with_name(card_path.stem + ".train-xi.safetensors")
+        default_xi = card_path.with_name(card_path.stem + ".train-xi.safetensors")
+        xi_path = Path(train_xi_path) if train_xi_path else default_xi
         if xi_path.resolve().parent != card_path.resolve().parent:
             raise ExportError(f"{xi_path}: the training ξ must lie beside the card ({card_path.parent})")
         train_xi = write_train_xi(data_dir, xi_path)

@@ -47,7 +47,9 @@ def f32(a) -> list:
     a = np.asarray(a, dtype=np.float32)
     if a.ndim == 0:
         return float(np.format_float_positional(a, unique=True, trim="0"))
-    return [f32(v) for v in a] if a.ndim > 1 else [float(np.format_float_positional(v, unique=True, trim="0")) for v in a]
+    if a.ndim > 1:
+        return [f32(v) for v in a]
+    return [float(np.format_float_positional(v, unique=True, trim="0")) for v in a]
 
 
 def tiny_bundle(robot: Robot, train_steps: int = TRAIN_STEPS) -> tuple[dict, TemporalUnet]:
@@ -156,7 +158,8 @@ def make_case(name, scheduler, k, kinds, tasks, trace, card, denoiser, robot, se
         "name": name, "scheduler": scheduler, "steps": k, "eta": 0.0, "batch": b, "problem_kinds": kinds,
         "timesteps": ts, "prev_timesteps": [t - stride for t in ts],
         "q_start": f32(qs), "q_goal": f32(qg), "embodiment": f32(xi), "task": list(tasks),
-        "normalized": {"q_start": f32(norm.pos(qs)), "q_goal": f32(norm.pos(qg)), "embodiment": f32(norm.embodiment(xi))},
+        "normalized": {"q_start": f32(norm.pos(qs)), "q_goal": f32(norm.pos(qg)),
+                       "embodiment": f32(norm.embodiment(xi))},
         "initial_noise": f32(init),
         "step_noise": f32(step_noise) if step_noise is not None else None,
         "expected": {"x0_hat": f32(x0), "positions": f32(pos), "velocities": f32(vel)},

@@ -52,7 +52,8 @@ def heldout_problems(run_dir: Path, per_task: int, robot) -> dict[str, list[dict
     wanted = np.asarray(spec["indices"], dtype=np.int64)
     data_dir = Path(spec["data"])
     if not (data_dir / "manifest.json").is_file():
-        raise HeldoutError(f"{spec_path}: dataset {data_dir} not found (regenerate it with `deft gen-data`, see reproduce.sh)")
+        raise HeldoutError(f"{spec_path}: dataset {data_dir} not found "
+                           "(regenerate it with `deft gen-data`, see reproduce.sh)")
     out: dict[str, list[dict]] = {t: [] for t in TASKS}
     base = 0
     for shard in iter_shards(data_dir, robot):
@@ -98,7 +99,8 @@ def evaluate(args) -> dict:
     den = OnnxDenoiser(args.onnx, intra_op_threads=args.threads)
     rng = np.random.default_rng(args.seed)
     report: dict = {"onnx": str(args.onnx), "run": str(args.run), "per_task": args.per_task, "steps": steps,
-                    "scheduler": args.scheduler, "seed": args.seed, "positions_only": args.positions_only, "control": args.control, "time_scale": args.time_scale,
+                    "scheduler": args.scheduler, "seed": args.seed, "positions_only": args.positions_only,
+                    "control": args.control, "time_scale": args.time_scale,
                     "max_duration": card["horizon_s"] * args.time_scale, "tasks": {}}
     t_sample = 0.0
     with tempfile.TemporaryDirectory() as tmp:
@@ -119,14 +121,16 @@ def evaluate(args) -> dict:
                     if pos.shape[1] != horizon:
                         raise HeldoutError(f"--control: the dataset's horizon is {pos.shape[1]}, the card's {horizon}")
                 else:
-                    pos, vel, _ = sample_raw(den, norm, np.array([p["start"] for p in chunk]), np.array([p["goal"] for p in chunk]),
-                                           np.array([p["xi"] for p in chunk]), np.array([TASKS.index(task)] * b), noise0, schedule,
+                    pos, vel, _ = sample_raw(den, norm, np.array([p["start"] for p in chunk]),
+                                           np.array([p["goal"] for p in chunk]), np.array([p["xi"] for p in chunk]),
+                                           np.array([TASKS.index(task)] * b), noise0, schedule,
                                            steps=steps, scheduler=args.scheduler, step_noise=step_noise)
                 t_sample += time.perf_counter() - t0
                 for j, p in enumerate(chunk):
                     points = []
                     for k in range(horizon):
-                        pt = {"positions": pos[j, k].astype(np.float64).tolist(), "time_from_start": k * dt * args.time_scale}
+                        pt = {"positions": pos[j, k].astype(np.float64).tolist(),
+                              "time_from_start": k * dt * args.time_scale}
                         if not args.positions_only:
                             pt["velocities"] = (vel[j, k].astype(np.float64) / args.time_scale).tolist()
                         points.append(pt)
@@ -147,7 +151,8 @@ def evaluate(args) -> dict:
                     results.append({"index": p["index"], "valid": ok,
                                     "failed": [c["name"] for c in rep.get("checks", []) if not c["passed"]]
                                     + (["bad_input"] if "bad_input" in rep else [])})
-                print(f"heldout: {task} {min(b0 + b, len(probs))}/{len(probs)} valid so far {valid}", file=sys.stderr, flush=True)
+                print(f"heldout: {task} {min(b0 + b, len(probs))}/{len(probs)} valid so far {valid}",
+                      file=sys.stderr, flush=True)
             m = len(probs)
             report["tasks"][task] = {
                 "problems": m, "valid": valid, "success_rate": valid / m,
@@ -191,9 +196,12 @@ def parse_args(argv=None):
     p.add_argument("--batch", type=int, default=50)
     p.add_argument("--threads", type=int, default=1, help="ONNX Runtime intra-op threads")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--positions-only", action="store_true", help="validate positions only (velocities by finite differences)")
-    p.add_argument("--control", action="store_true", help="validate the dataset's own trajectories of the same problems")
-    p.add_argument("--time-scale", type=float, default=1.0, help="stretch the samples uniformly in time (2 = the 10 s regime)")
+    p.add_argument("--positions-only", action="store_true",
+                   help="validate positions only (velocities by finite differences)")
+    p.add_argument("--control", action="store_true",
+                   help="validate the dataset's own trajectories of the same problems")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="stretch the samples uniformly in time (2 = the 10 s regime)")
     p.add_argument("--out", default=None, help="write the JSON report here")
     args = p.parse_args(argv)
     if args.per_task < 1:
@@ -215,7 +223,8 @@ def main(argv=None) -> int:
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1))
     print(table(report))
-    print(f"overall {100 * report['success_rate']:.1f} %, sampling {1000 * report['sampling_s_per_problem']:.1f} ms/problem")
+    print(f"overall {100 * report['success_rate']:.1f} %, "
+          f"sampling {1000 * report['sampling_s_per_problem']:.1f} ms/problem")
     return 0
 
 

@@ -155,7 +155,8 @@ class TemporalUnet(nn.Module):
                 Downsample1d(co) if not last else nn.Identity(),
             ]))
         mid = cfg.down_dims[-1]
-        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cd, k, g), ConditionalResidualBlock1D(mid, mid, cd, k, g)])
+        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cd, k, g),
+                                  ConditionalResidualBlock1D(mid, mid, cd, k, g)])
         self.up = nn.ModuleList()
         # As in Chi et al.: both up levels upsample; the full-resolution skip of the first level is unused.
         for ci, co in reversed(in_out[1:]):
@@ -167,7 +168,8 @@ class TemporalUnet(nn.Module):
         start = cfg.down_dims[0]
         self.final = nn.Sequential(Conv1dBlock(start, start, k, g), nn.Conv1d(start, cfg.channels, 1))
 
-    def forward(self, sample: torch.Tensor, timestep: torch.Tensor, embodiment: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+    def forward(self, sample: torch.Tensor, timestep: torch.Tensor, embodiment: torch.Tensor,
+                task: torch.Tensor) -> torch.Tensor:
         if self.cfg.no_conditioning:
             embodiment = embodiment * 0.0
             task = task * 0.0

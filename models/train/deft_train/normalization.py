@@ -78,7 +78,8 @@ class Normalizer:
         if xi.shape[-1] != 4 * n:
             raise ValueError(f"embodiment last dimension is {xi.shape[-1]}, expected {4 * n}")
         return np.concatenate(
-            [self.pos(xi[..., :n]), self.pos(xi[..., n : 2 * n]), self.vel(xi[..., 2 * n : 3 * n]), self.vel(xi[..., 3 * n :])],
+            [self.pos(xi[..., :n]), self.pos(xi[..., n : 2 * n]),
+             self.vel(xi[..., 2 * n : 3 * n]), self.vel(xi[..., 3 * n :])],
             axis=-1,
         )
 
@@ -86,7 +87,8 @@ class Normalizer:
         e = np.asarray(e, dtype=np.float64)
         n = self.n_joints
         return np.concatenate(
-            [self.pos_inv(e[..., :n]), self.pos_inv(e[..., n : 2 * n]), self.vel_inv(e[..., 2 * n : 3 * n]), self.vel_inv(e[..., 3 * n :])],
+            [self.pos_inv(e[..., :n]), self.pos_inv(e[..., n : 2 * n]),
+             self.vel_inv(e[..., 2 * n : 3 * n]), self.vel_inv(e[..., 3 * n :])],
             axis=-1,
         )
 

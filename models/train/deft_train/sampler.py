@@ -188,6 +188,7 @@ class TorchDenoiser:
         import torch
 
         with torch.no_grad():
-            return self.model(torch.from_numpy(np.ascontiguousarray(x, np.float32)), torch.from_numpy(np.asarray(t, np.int64)),
+            return self.model(torch.from_numpy(np.ascontiguousarray(x, np.float32)),
+                              torch.from_numpy(np.asarray(t, np.int64)),
                               torch.from_numpy(np.ascontiguousarray(xi, np.float32)),
                               torch.from_numpy(np.ascontiguousarray(task, np.float32))).numpy()

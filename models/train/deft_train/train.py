@@ -38,7 +38,8 @@ from .robot import load_robot
 
 def git_commit() -> str:
     try:
-        out = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        out = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10)
         if out.returncode != 0:
             return "unknown"
         dirty = subprocess.run(["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
@@ -108,7 +109,8 @@ def to_tensors(data: TrajectoryData, n_tasks: int, device) -> dict[str, torch.Te
 
 
 @torch.no_grad()
-def evaluate(model, trainer: DiffusionTrainer, t: dict[str, torch.Tensor], seed: int, batch_size: int, max_n: int = 1024) -> float:
+def evaluate(model, trainer: DiffusionTrainer, t: dict[str, torch.Tensor], seed: int, batch_size: int,
+             max_n: int = 1024) -> float:
     """Masked x0 MSE on held-out data with fixed timesteps and noise (comparable across steps)."""
     model.eval()
     n = min(max_n, t["x"].shape[0])
@@ -132,7 +134,8 @@ def parse_args(argv=None):
     p.add_argument("--val-fraction", type=float, default=0.02, help="held-out share of the dataset")
     p.add_argument("--max-steps", type=int, default=20000)
     p.add_argument("--stop-at", type=int, default=None,
-                   help="stop after this step as if interrupted (schedule still spans --max-steps); continue with --resume")
+                   help="stop after this step as if interrupted (schedule still spans --max-steps); "
+                        "continue with --resume")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and finish cleanly) after this wall time")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -207,11 +210,13 @@ def train(args) -> dict:
             raise SystemExit(f"--resume: {ckpt_path} not found")
         ck = torch.load(ckpt_path, map_location=device, weights_only=False)
         if ck["model_config"] != mcfg.to_dict():
-            raise SystemExit(f"--resume: model config differs from the checkpoint's: {ck['model_config']} vs {mcfg.to_dict()}")
+            raise SystemExit(f"--resume: model config differs from the checkpoint's: {ck['model_config']} "
+                             f"vs {mcfg.to_dict()}")
         if ck["schedule_config"] != scfg.to_dict():
             raise SystemExit("--resume: schedule differs from the checkpoint's")
         if ck["data_count"] != len(data) or ck["seed"] != args.seed:
-            raise SystemExit(f"--resume: data size/seed differ (checkpoint {ck['data_count']}/{ck['seed']}, now {len(data)}/{args.seed})")
+            raise SystemExit(f"--resume: data size/seed differ (checkpoint {ck['data_count']}/{ck['seed']}, "
+                             f"now {len(data)}/{args.seed})")
         model.load_state_dict(ck["model"])
         ema.load_state_dict(ck["ema"])
         opt.load_state_dict(ck["optimizer"])
@@ -307,7 +312,8 @@ def train(args) -> dict:
                     "bytes": sum((Path(args.data) / sh["file"]).stat().st_size for sh in manifest.shards),
                     "generator_params": manifest.params, "generator_stats": manifest.stats, "split_seed": args.seed},
         "training": {"steps": step, "batch_size": args.batch_size, "samples_seen": seen_prev + seen, "lr": args.lr,
-                     "weight_decay": args.weight_decay, "warmup_steps": args.warmup_steps, "lr_schedule": "warmup+cosine",
+                     "weight_decay": args.weight_decay, "warmup_steps": args.warmup_steps,
+                     "lr_schedule": "warmup+cosine",
                      "ema_decay": args.ema_decay, "grad_clip": args.grad_clip, "seed": args.seed,
                      "final_train_loss": last_loss, "final_val_loss_ema": val_loss,
                      "samples_per_s_median": float(np.median(sps_all)) if sps_all else None,
@@ -319,11 +325,14 @@ def train(args) -> dict:
     }
     final = {"ema": {k: v.detach().cpu() for k, v in ema.module.state_dict().items()}, "model_config": mcfg.to_dict(),
              "schedule_config": scfg.to_dict(), "params": n_params, "robot": robot.name,
-             "joint_names": list(robot.joint_names), "normalization": {"q_lo": robot.q_lo.tolist(), "q_hi": robot.q_hi.tolist(),
-             "qd_max": robot.qd_max.tolist()}, "horizon_s": data.dt * (data.horizon - 1), "dt": data.dt,
+             "joint_names": list(robot.joint_names),
+             "normalization": {"q_lo": robot.q_lo.tolist(), "q_hi": robot.q_hi.tolist(),
+                               "qd_max": robot.qd_max.tolist()},
+             "horizon_s": data.dt * (data.horizon - 1), "dt": data.dt,
              "provenance": provenance}
     _atomic_save(final, out / "final.pt")
-    log({"event": "done", "step": step, "wall_time_s": wall, "final_train_loss": last_loss, "final_val_loss_ema": val_loss})
+    log({"event": "done", "step": step, "wall_time_s": wall, "final_train_loss": last_loss,
+         "final_val_loss_ema": val_loss})
     log_f.close()
     return final
 

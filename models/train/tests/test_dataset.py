@@ -79,8 +79,10 @@ def _dataset(tmp_path, robot, mutate=None, m=8, horizon=16):
 
 
 @pytest.mark.parametrize("mutate,msg", [
-    (lambda s: s.update(velocities=s["velocities"][:, :, :6].copy()), r"tensor 'velocities' has shape \[8, 16, 6\], expected \[8, 16, 7\]"),
-    (lambda s: s.update(embodiment=s["embodiment"].astype(np.float64)), "tensor 'embodiment' has dtype F64, expected F32"),
+    (lambda s: s.update(velocities=s["velocities"][:, :, :6].copy()),
+     r"tensor 'velocities' has shape \[8, 16, 6\], expected \[8, 16, 7\]"),
+    (lambda s: s.update(embodiment=s["embodiment"].astype(np.float64)),
+     "tensor 'embodiment' has dtype F64, expected F32"),
     (lambda s: s.update(task=s["task"].astype(np.int32)), "tensor 'task' has dtype I32, expected U8"),
     (lambda s: s.update(seed=s["seed"][:5].copy()), r"tensor 'seed' has shape \[5\], expected \[8\]"),
     (lambda s: s.pop("seed"), "missing tensor 'seed'"),

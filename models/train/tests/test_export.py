@@ -13,9 +13,11 @@ from deft_train.sampler import OnnxDenoiser, TorchDenoiser
 
 
 def _bundle(robot, model):
-    return {"ema": model.state_dict(), "model_config": model.cfg.to_dict(), "schedule_config": ScheduleConfig().to_dict(),
+    return {"ema": model.state_dict(), "model_config": model.cfg.to_dict(),
+            "schedule_config": ScheduleConfig().to_dict(),
             "params": count_params(model), "robot": robot.name, "joint_names": list(robot.joint_names),
-            "normalization": {"q_lo": robot.q_lo.tolist(), "q_hi": robot.q_hi.tolist(), "qd_max": robot.qd_max.tolist()},
+            "normalization": {"q_lo": robot.q_lo.tolist(), "q_hi": robot.q_hi.tolist(),
+                              "qd_max": robot.qd_max.tolist()},
             "horizon_s": 5.0, "dt": 5.0 / 15, "provenance": {"dataset": {"count": 0}}}
 
 
@@ -36,8 +38,10 @@ def test_onnx_contract(exported):
     assert [o.name for o in m.graph.output] == ["x0"]
     types = [i.type.tensor_type.elem_type for i in m.graph.input]
     assert types == [onnx.TensorProto.FLOAT, onnx.TensorProto.INT64, onnx.TensorProto.FLOAT, onnx.TensorProto.FLOAT]
-    dims = {i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in list(m.graph.input) + list(m.graph.output)}
-    assert dims == {"sample": ["batch", 16, 14], "timestep": ["batch"], "embodiment": ["batch", 28], "task": ["batch", 2],
+    dims = {i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim]
+            for i in list(m.graph.input) + list(m.graph.output)}
+    assert dims == {"sample": ["batch", 16, 14], "timestep": ["batch"], "embodiment": ["batch", 28],
+                    "task": ["batch", 2],
                     "x0": ["batch", 16, 14]}
     assert {o.domain: o.version for o in m.opset_import}[""] == 17
     assert sorted(p.name for p in path.parent.iterdir()) == ["m.json", "m.onnx"]  # one file, no external data

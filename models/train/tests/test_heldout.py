@@ -81,13 +81,15 @@ def test_every_sample_is_validated_with_a_report_per_check(run_dir):
         assert ("plane" in t["checks"]) == (task == "constrained")
     assert "| **valid (all checks)** |" in table(rep)
     again = evaluate(args)  # seeded: the same report twice
-    assert [r["valid"] for r in again["tasks"]["constrained"]["results"]] == [r["valid"] for r in rep["tasks"]["constrained"]["results"]]
+    valid = [r["valid"] for r in rep["tasks"]["constrained"]["results"]]
+    assert [r["valid"] for r in again["tasks"]["constrained"]["results"]] == valid
 
 
 @pytest.mark.skipif(deft_binary() is None, reason="no deft binary built (run cargo build first)")
 def test_control_validates_the_datasets_own_trajectories(run_dir):
     run, _ = run_dir
-    args = parse_args(["--run", str(run), "--onnx", str(FIXTURE), "--deft", deft_binary(), "--per-task", "3", "--control"])
+    args = parse_args(["--run", str(run), "--onnx", str(FIXTURE), "--deft", deft_binary(), "--per-task", "3",
+                       "--control"])
     rep = evaluate(args)
     assert rep["control"] is True
     for task in TASKS:

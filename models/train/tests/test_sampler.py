@@ -124,7 +124,8 @@ def test_clamp_and_inpaint_invariants_every_step(robot, rng, scheduler, k):
     rec = Recorder(np.random.default_rng(1))
     init = rng.standard_normal((b, T, C)).astype(np.float32) * 3
     noise = rng.standard_normal((k, b, T, C)).astype(np.float32)
-    out, hist = sample(rec, s, g, xi, [0, 1, 0, 1], init, SCHED, steps=k, scheduler=scheduler, step_noise=noise, trace=True)
+    out, hist = sample(rec, s, g, xi, [0, 1, 0, 1], init, SCHED, steps=k, scheduler=scheduler, step_noise=noise,
+                       trace=True)
     lo, hi = clamp_bounds(xi, T)
     assert [int(t[0]) for t in rec.timesteps] == inference_timesteps(100, k)
     for arr in rec.inputs + hist:  # the model's input and every x0_hat
@@ -153,7 +154,8 @@ def test_sampler_determinism_and_noise_dependence(robot, rng, small_model):
     # the noise of the last step (t = 0) is never used
     noise2 = noise.copy()
     noise2[-1] = 99.0
-    assert np.array_equal(a, sample(den, s, g, xi, [0, 1, 1], init, SCHED, steps=5, scheduler="ddpm", step_noise=noise2))
+    again = sample(den, s, g, xi, [0, 1, 1], init, SCHED, steps=5, scheduler="ddpm", step_noise=noise2)
+    assert np.array_equal(a, again)
 
 
 def test_sampler_input_errors(robot, rng):
@@ -178,7 +180,8 @@ def test_numpy_and_torch_inpaint_clamp_agree(robot, rng):
     _, s, g, xi = _problem(robot, rng)
     x = (3 * rng.standard_normal((4, T, C))).astype(np.float32)
     a = clamp(inpaint(x, s, g), xi)
-    b = clamp_torch(inpaint_torch(torch.from_numpy(x), torch.from_numpy(s), torch.from_numpy(g)), torch.from_numpy(xi)).numpy()
+    b = clamp_torch(inpaint_torch(torch.from_numpy(x), torch.from_numpy(s), torch.from_numpy(g)),
+                    torch.from_numpy(xi)).numpy()
     assert np.array_equal(a, b)
 
 
