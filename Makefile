@@ -2,6 +2,8 @@
 #   make serve   start the planning service with the shipped model
 #   make test    run every test (Rust unit, integration and doc tests; Python pipeline tests)
 #
+# And `make lint-python`: ruff (lint only, ruff.toml) on every Python file of the repository.
+#
 # Both install what they need themselves: a Python virtual environment (.venv) with the pipeline's
 # requirements, which also provides the ONNX Runtime shared library (PyPI wheel onnxruntime==1.31.1)
 # that the `ort` crate loads at run time (load-dynamic: nothing is downloaded at build time).
@@ -15,7 +17,7 @@ STAMP  := $(VENV)/.installed
 # No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
 PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
-.PHONY: test test-rust test-python serve venv bench fmt report scene-report lock
+.PHONY: test test-rust test-python serve venv bench fmt lint-python report scene-report lock
 
 # The pinned closure of requirements.txt (requirements.lock), without resolving again: --no-deps lets
 # it leave out triton, which torch pulls in on Linux but only torch.compile on a GPU uses.
@@ -68,3 +70,17 @@ bench: venv
 
 fmt:
 	cargo fmt --all
+
+# ruff, pinned, in the same venv. It needs none of the pipeline's requirements, so a clean clone's first
+# stage creates the bare venv (if there is none yet) and installs ruff alone: a few seconds, not the
+# venv's minutes; `make venv` later fills the same venv.
+RUFF_VERSION := 0.17.5
+RUFF_STAMP   := $(VENV)/.ruff-$(RUFF_VERSION)
+
+$(RUFF_STAMP):
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) ruff==$(RUFF_VERSION)
+	touch $@
+
+lint-python: $(RUFF_STAMP)
+	$(VENV)/bin/ruff check .
