@@ -4,11 +4,20 @@
 #   make runtime-tree   the container image's file tree in target/runtime-tree (one release build)
 #   make serve-tree     start the service from it with only the image's environment (tiny model)
 #   make test-ship      manifests, runtime tree, observability files, Python client against the tree
+#                       (the client installed from clients/python: pip install ./clients/python)
 #   make ci-tools       Debian's prometheus package (promtool + a real Prometheus for the tests) and
 #                       chromium (the headless-browser check of the 3D view, issue 29); optional
 
 SHIP_REQ   := clients/python/requirements.txt deploy/requirements.txt
 SHIP_STAMP := $(VENV)/.ship-installed
+# The Python client, installed as a package (not editable) from its folder: the build generates the
+# deft.v1 stubs from the proto (clients/python/setup.py, grpcio-tools in pip's isolated build
+# environment), so it is reinstalled whenever the proto or the client's sources change. The client
+# tests, cell_controller.py and the README commands import this installed package.
+CLIENT_DIR   := clients/python
+CLIENT_SRC   := proto/deft/v1/planner.proto $(CLIENT_DIR)/pyproject.toml $(CLIENT_DIR)/setup.py \
+                $(CLIENT_DIR)/README.md $(wildcard $(CLIENT_DIR)/src/deft_client/*.py)
+CLIENT_STAMP := $(VENV)/.client-installed
 TREE       ?= target/runtime-tree
 TREE_MODEL ?= tests/fixtures/tiny-denoiser.json
 
@@ -18,7 +27,14 @@ $(SHIP_STAMP): $(STAMP) $(SHIP_REQ)
 	$(PIP) $(addprefix -r ,$(SHIP_REQ))
 	touch $@
 
-ship-venv: $(SHIP_STAMP)
+# setuptools builds in place, in $(CLIENT_DIR)/build: removed first, so that no file of an earlier
+# build (a module since deleted) gets into the wheel.
+$(CLIENT_STAMP): $(SHIP_STAMP) $(CLIENT_SRC)
+	rm -rf $(CLIENT_DIR)/build
+	$(PIP) ./$(CLIENT_DIR)
+	touch $@
+
+ship-venv: $(SHIP_STAMP) $(CLIENT_STAMP)
 
 release:
 	cargo build --release --locked

@@ -38,9 +38,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from deft_client import (  # noqa: E402
+from deft_client import (  # the installed package: pip install ./clients/python
     DeftError,
     PlannerClient,
     RetryPolicy,

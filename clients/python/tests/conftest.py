@@ -1,12 +1,18 @@
 """Fixtures: the runtime tree (the container image's files, assembled by scripts/runtime_tree.py from
-the release build) and `deft serve` started from it with only the image's environment."""
+the release build) and `deft serve` started from it with only the image's environment.
+
+The tests use the INSTALLED client (`pip install ./clients/python`, as `make test-ship` does): the
+package's source is under src/, so nothing here puts it on sys.path; this folder's parent is on it for
+the example script cell_controller.py only."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import sys
 import tempfile
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -16,9 +22,29 @@ REPO = HERE.parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
 sys.path.insert(0, str(HERE.parent))
 
-import runtime_tree  # noqa: E402
+import runtime_tree  # noqa: E402 (scripts/ is put on sys.path just above)
 
 MODEL = REPO / "tests" / "fixtures" / "tiny-denoiser.json"
+PROTO = REPO / "proto" / "deft" / "v1" / "planner.proto"
+
+
+def _installed_client() -> Path:
+    """The installed deft_client's folder; fails when there is none or its stubs are of another proto."""
+    try:
+        import deft_client
+    except ImportError as e:
+        raise pytest.UsageError(f"deft_client is not installed ({e}): pip install ./clients/python") from None
+    pkg = Path(deft_client.__file__).resolve().parent
+    stamp = pkg / "_gen" / "PROTO_SHA256"
+    if stamp.is_file() and stamp.read_text().strip() != hashlib.sha256(PROTO.read_bytes()).hexdigest():
+        raise pytest.UsageError(f"the installed deft_client ({pkg}) was built from another {PROTO.name}: "
+                                "reinstall it (pip install ./clients/python)")
+    return pkg
+
+
+def pytest_report_header(config):
+    pkg = _installed_client()
+    return f"deft_client {metadata.version('deft-client')} from {pkg}"
 
 
 @pytest.fixture(scope="session")

@@ -3,14 +3,9 @@ vertices merged (STL is a triangle soup), OBJ faces triangulated, the unit scale
 
 from __future__ import annotations
 
-import importlib.util
 import struct
-from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-spec = importlib.util.spec_from_file_location("meshes", HERE.parent / "deft_client" / "meshes.py")
-meshes = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(meshes)
+from deft_client import meshes
 
 # A tetrahedron: 4 vertices, 4 triangles.
 V = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)]
