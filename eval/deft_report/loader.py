@@ -128,7 +128,8 @@ def parse_record(rec) -> tuple:
         raise _FieldError("(line)", f"expected a JSON object, got {type(rec).__name__}")
     missing = [f for f in FIELDS if f not in rec]
     if missing:
-        raise _FieldError(missing[0], "missing" + (f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""))
+        also = f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""
+        raise _FieldError(missing[0], "missing" + also)
     condition = _int(rec, "condition", 0)
     pair = _int(rec, "pair", 0)
     seed = _int(rec, "seed", 0, U64_MAX)
@@ -301,7 +302,7 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
         raise ResultsError("no results file given")
     scalar = [f for f in FIELDS if not f.startswith("failed_checks_")]
     pos = [FIELDS.index(f) for f in scalar]
-    i_planner, i_cf, i_cs = FIELDS.index("planner"), FIELDS.index("failed_checks_fixed"), FIELDS.index("failed_checks_scaled")
+    i_planner, i_cf, i_cs = (FIELDS.index(f) for f in ("planner", "failed_checks_fixed", "failed_checks_scaled"))
     cols: list[list] = [[] for _ in scalar]
     chunks: list[list[np.ndarray]] = [[] for _ in scalar]
     prov: list[list] = [[], []]  # file index, line number
@@ -313,11 +314,11 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
     metas, warnings = [], []
 
     def flush():  # convert the Python lists to arrays every CHUNK lines: bounded memory at paper scale
-        for col, dst, name in zip(cols, chunks, scalar):
+        for col, dst, name in zip(cols, chunks, scalar, strict=True):
             if col:
                 dst.append(np.asarray(col, dtype=_DTYPES[name]))
                 col.clear()
-        for col, dst, dt in zip(prov, prov_chunks, (np.int32, np.int64)):
+        for col, dst, dt in zip(prov, prov_chunks, (np.int32, np.int64), strict=True):
             if col:
                 dst.append(np.asarray(col, dtype=dt))
                 col.clear()
@@ -352,7 +353,7 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
                     unknown[key] = (cnt + 1, first)
             if n_errors:
                 continue  # the load fails anyway; only keep looking for errors
-            for col, j in zip(cols, pos):
+            for col, j in zip(cols, pos, strict=True):
                 col.append(vals[j])
             prov[0].append(fi)
             prov[1].append(ln)
@@ -367,13 +368,14 @@ def load_trials(paths, *, max_errors: int = 20) -> Trials:
                 flush()
     if n_errors:
         more = f"\n  … and {n_errors - len(errors)} more" if n_errors > len(errors) else ""
-        raise ResultsError(f"{n_errors} invalid trial line(s) (docs/results-format.md):\n  " + "\n  ".join(errors) + more)
+        raise ResultsError(f"{n_errors} invalid trial line(s) (docs/results-format.md):\n  "
+                           + "\n  ".join(errors) + more)
     flush()
     if not prov_chunks[1]:
         raise ResultsError(f"no trials in {', '.join(str(p) for p in paths)}")
     for key, (cnt, first) in sorted(unknown.items()):
         warnings.append(f"field '{key}' is not in the format; ignored on {cnt} line(s) (first at {first})")
-    arrays = {name: np.concatenate(ch) for name, ch in zip(scalar, chunks)}
+    arrays = {name: np.concatenate(ch) for name, ch in zip(scalar, chunks, strict=True)}
     t = Trials(**arrays, file_index=np.concatenate(prov_chunks[0]), line=np.concatenate(prov_chunks[1]),
                files=[str(p) for p in paths], failed_checks=checks, metas=metas, warnings=warnings)
     _cross_check(t, max_errors)

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import safetensors.numpy
@@ -71,7 +71,7 @@ class TrajectoryData:
     def __len__(self) -> int:
         return int(self.x.shape[0])
 
-    def subset(self, idx: np.ndarray) -> "TrajectoryData":
+    def subset(self, idx: np.ndarray) -> TrajectoryData:
         return TrajectoryData(self.x[idx], self.xi[idx], self.task[idx], self.seed[idx], self.horizon, self.dt)
 
 
@@ -132,7 +132,7 @@ def _check_tensor(f, file: str, name: str, dtype: str, shape: list[int | None]) 
     got_dtype, got_shape = sl.get_dtype(), list(sl.get_shape())
     if got_dtype != dtype:
         raise DatasetError(f"{file}: tensor '{name}' has dtype {got_dtype}, expected {dtype}")
-    if len(got_shape) != len(shape) or any(e is not None and g != e for g, e in zip(got_shape, shape)):
+    if len(got_shape) != len(shape) or any(e is not None and g != e for g, e in zip(got_shape, shape, strict=True)):
         want = "[" + ", ".join("M" if e is None else str(e) for e in shape) + "]"
         raise DatasetError(f"{file}: tensor '{name}' has shape {got_shape}, expected {want}")
 
@@ -154,7 +154,8 @@ def read_shard(path: str | Path, horizon: int, n_joints: int, joint_names: list[
         if dt is not None and "dt" in meta and not math.isclose(float(meta["dt"]), dt, rel_tol=1e-6):
             raise DatasetError(f"{file}: metadata 'dt' is {meta['dt']}, manifest says {dt}")
         if joint_names is not None and "joint_names" in meta and meta["joint_names"].split(",") != list(joint_names):
-            raise DatasetError(f"{file}: metadata 'joint_names' is {meta['joint_names']!r}, expected {','.join(joint_names)}")
+            raise DatasetError(f"{file}: metadata 'joint_names' is {meta['joint_names']!r}, "
+                               f"expected {','.join(joint_names)}")
         if "positions" not in f.keys():
             raise DatasetError(f"{file}: missing tensor 'positions'")
         m = f.get_slice("positions").get_shape()[0]
@@ -181,7 +182,8 @@ def iter_shards(data_dir: str | Path, robot: Robot) -> Iterator[RawShard]:
     data_dir = Path(data_dir)
     man = read_manifest(data_dir)
     if list(man.joint_names) != list(robot.joint_names):
-        raise DatasetError(f"{man.path}: field 'joint_names' {man.joint_names} does not match the URDF {list(robot.joint_names)}")
+        raise DatasetError(f"{man.path}: field 'joint_names' {man.joint_names} does not match the URDF "
+                           f"{list(robot.joint_names)}")
     for s in man.shards:
         yield read_shard(data_dir / s["file"], man.horizon, robot.n_joints, man.joint_names, man.dt, s["count"])
 
@@ -293,7 +295,8 @@ def write_dataset(out_dir: str | Path, robot: Robot, samples: dict[str, np.ndarr
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = len(samples["positions"])
-    meta = {"schema": SHARD_SCHEMA, "horizon": str(horizon), "dt": repr(float(dt)), "joint_names": ",".join(robot.joint_names)}
+    meta = {"schema": SHARD_SCHEMA, "horizon": str(horizon), "dt": repr(float(dt)),
+            "joint_names": ",".join(robot.joint_names)}
     shards = []
     for k, start in enumerate(range(0, m, shard_size)):
         name = f"shard-{k:05d}.safetensors"

@@ -49,7 +49,8 @@ class NoiseSchedule:
         if self.cfg.name == "squaredcos_cap_v2":
             def abar(s):
                 return math.cos((s + 0.008) / 1.008 * math.pi / 2) ** 2
-            betas = np.array([min(1 - abar((i + 1) / n) / abar(i / n), self.cfg.max_beta) for i in range(n)], dtype=np.float64)
+            betas = np.array([min(1 - abar((i + 1) / n) / abar(i / n), self.cfg.max_beta) for i in range(n)],
+                             dtype=np.float64)
         elif self.cfg.name == "linear":
             betas = np.linspace(self.cfg.beta_start, self.cfg.beta_end, n, dtype=np.float64)
         else:
@@ -58,14 +59,15 @@ class NoiseSchedule:
         self.alphas_cumprod = np.cumprod(1.0 - betas)
 
     @classmethod
-    def from_card(cls, sched: dict) -> "NoiseSchedule":
+    def from_card(cls, sched: dict) -> NoiseSchedule:
         """A schedule whose table is exactly the card's `alphas_cumprod` (what other implementations use)."""
         s = cls(ScheduleConfig(name=sched["name"], num_train_timesteps=int(sched["num_train_timesteps"]),
                                beta_start=sched.get("beta_start", 1e-4), beta_end=sched.get("beta_end", 2e-2),
                                max_beta=sched.get("max_beta", 0.999)))
         table = np.asarray(sched["alphas_cumprod"], dtype=np.float64)
         if table.shape != (s.num_train_timesteps,):
-            raise ValueError(f"schedule.alphas_cumprod has {table.shape[0]} entries, num_train_timesteps is {s.num_train_timesteps}")
+            raise ValueError(f"schedule.alphas_cumprod has {table.shape[0]} entries, "
+                             f"num_train_timesteps is {s.num_train_timesteps}")
         s.alphas_cumprod = table
         s.betas = 1.0 - table / np.concatenate([[1.0], table[:-1]])
         return s

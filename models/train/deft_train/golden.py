@@ -23,12 +23,12 @@ import numpy as np
 import torch
 
 from . import REPO_ROOT, set_threads
-from .card import load_card, card_normalizer, card_schedule, sha256_file
+from .card import card_normalizer, card_schedule, load_card, sha256_file
 from .dataset import synthetic_samples
 from .diffusion import DiffusionTrainer, NoiseSchedule, ScheduleConfig, inference_stride, inference_timesteps
-from .normalization import Normalizer
 from .export import export_bundle
 from .model import ModelConfig, TemporalUnet, count_params
+from .normalization import Normalizer
 from .robot import Robot, load_robot
 from .sampler import OnnxDenoiser, sample
 
@@ -47,7 +47,9 @@ def f32(a) -> list:
     a = np.asarray(a, dtype=np.float32)
     if a.ndim == 0:
         return float(np.format_float_positional(a, unique=True, trim="0"))
-    return [f32(v) for v in a] if a.ndim > 1 else [float(np.format_float_positional(v, unique=True, trim="0")) for v in a]
+    if a.ndim > 1:
+        return [f32(v) for v in a]
+    return [float(np.format_float_positional(v, unique=True, trim="0")) for v in a]
 
 
 def tiny_bundle(robot: Robot, train_steps: int = TRAIN_STEPS) -> tuple[dict, TemporalUnet]:
@@ -95,7 +97,6 @@ def tiny_bundle(robot: Robot, train_steps: int = TRAIN_STEPS) -> tuple[dict, Tem
 
 def draw_problem(robot: Robot, rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw (ξ, q_start, q_goal) for one sample. kinds: healthy, locked, one_sided, reduced."""
-    n = robot.n_joints
     q_min, q_max = robot.q_lo.copy(), robot.q_hi.copy()
     qd_min, qd_max = -robot.qd_max.copy(), robot.qd_max.copy()
     if kind == "locked":
@@ -157,7 +158,8 @@ def make_case(name, scheduler, k, kinds, tasks, trace, card, denoiser, robot, se
         "name": name, "scheduler": scheduler, "steps": k, "eta": 0.0, "batch": b, "problem_kinds": kinds,
         "timesteps": ts, "prev_timesteps": [t - stride for t in ts],
         "q_start": f32(qs), "q_goal": f32(qg), "embodiment": f32(xi), "task": list(tasks),
-        "normalized": {"q_start": f32(norm.pos(qs)), "q_goal": f32(norm.pos(qg)), "embodiment": f32(norm.embodiment(xi))},
+        "normalized": {"q_start": f32(norm.pos(qs)), "q_goal": f32(norm.pos(qg)),
+                       "embodiment": f32(norm.embodiment(xi))},
         "initial_noise": f32(init),
         "step_noise": f32(step_noise) if step_noise is not None else None,
         "expected": {"x0_hat": f32(x0), "positions": f32(pos), "velocities": f32(vel)},

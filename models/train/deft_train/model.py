@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from itertools import pairwise
 
 import torch
 import torch.nn as nn
@@ -64,7 +65,7 @@ class ModelConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ModelConfig":
+    def from_dict(cls, d: dict) -> ModelConfig:
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(d) - known
         if unknown:
@@ -144,7 +145,7 @@ class TemporalUnet(nn.Module):
             nn.Linear(cfg.embodiment_hidden_dim, cfg.embodiment_embed_dim),
         )
         dims = [cfg.channels, *cfg.down_dims]
-        in_out = list(zip(dims[:-1], dims[1:]))
+        in_out = list(pairwise(dims))
         self.down = nn.ModuleList()
         for i, (ci, co) in enumerate(in_out):
             last = i == len(in_out) - 1
@@ -154,7 +155,8 @@ class TemporalUnet(nn.Module):
                 Downsample1d(co) if not last else nn.Identity(),
             ]))
         mid = cfg.down_dims[-1]
-        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cd, k, g), ConditionalResidualBlock1D(mid, mid, cd, k, g)])
+        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cd, k, g),
+                                  ConditionalResidualBlock1D(mid, mid, cd, k, g)])
         self.up = nn.ModuleList()
         # As in Chi et al.: both up levels upsample; the full-resolution skip of the first level is unused.
         for ci, co in reversed(in_out[1:]):
@@ -166,7 +168,8 @@ class TemporalUnet(nn.Module):
         start = cfg.down_dims[0]
         self.final = nn.Sequential(Conv1dBlock(start, start, k, g), nn.Conv1d(start, cfg.channels, 1))
 
-    def forward(self, sample: torch.Tensor, timestep: torch.Tensor, embodiment: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+    def forward(self, sample: torch.Tensor, timestep: torch.Tensor, embodiment: torch.Tensor,
+                task: torch.Tensor) -> torch.Tensor:
         if self.cfg.no_conditioning:
             embodiment = embodiment * 0.0
             task = task * 0.0

@@ -26,7 +26,7 @@ Noise is explicit: nothing here draws random numbers, so another implementation 
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -188,6 +188,7 @@ class TorchDenoiser:
         import torch
 
         with torch.no_grad():
-            return self.model(torch.from_numpy(np.ascontiguousarray(x, np.float32)), torch.from_numpy(np.asarray(t, np.int64)),
+            return self.model(torch.from_numpy(np.ascontiguousarray(x, np.float32)),
+                              torch.from_numpy(np.asarray(t, np.int64)),
                               torch.from_numpy(np.ascontiguousarray(xi, np.float32)),
                               torch.from_numpy(np.ascontiguousarray(task, np.float32))).numpy()
