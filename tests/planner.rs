@@ -4,7 +4,7 @@
 use deft::classical::{ClassicalPlanner, IkConfig, ik};
 use deft::diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
 use deft::planning::{BaselineConfig, plan_baseline};
-use deft::planning::{PlanError, PlanOptions, PlannedBy, Planner, PlannerChoice, Strategy};
+use deft::planning::{PlanError, PlanOptions, PlannedBy, Planner, PlannerKind, Strategy};
 use deft::robot::READY;
 use deft::validate::Validator;
 use deft::{Embodiment, JointFailure, Problem, Robot, Task};
@@ -125,7 +125,7 @@ fn classical_planners_work_without_a_model() {
         .block_on(p.plan(
             problem,
             PlanOptions {
-                planner: PlannerChoice::Cartesian,
+                planner: PlannerKind::Cartesian,
                 ..Default::default()
             },
         ))
@@ -142,7 +142,7 @@ fn classical_planners_work_without_a_model() {
         .block_on(p.plan(
             problem,
             PlanOptions {
-                planner: PlannerChoice::Deft,
+                planner: PlannerKind::Deft,
                 ..Default::default()
             },
         ))
@@ -198,7 +198,7 @@ fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
             PlanOptions {
                 samples: 1,
                 seed: pair.seed,
-                planner: PlannerChoice::RrtConnect,
+                planner: PlannerKind::RrtConnect,
                 ..PlanOptions::default()
             },
         ))
@@ -392,7 +392,7 @@ fn best_runs_every_planner_and_returns_the_shortest_valid_answer() {
         .block_on(p.plan(
             problem,
             PlanOptions {
-                planner: PlannerChoice::RrtConnect,
+                planner: PlannerKind::RrtConnect,
                 strategy: Strategy::Best,
                 ..Default::default()
             },
@@ -414,7 +414,7 @@ fn per_request_steps_reach_the_engine() {
                 samples: 2,
                 seed: 11,
                 steps,
-                planner: PlannerChoice::Deft,
+                planner: PlannerKind::Deft,
                 fallback: false,
                 ..Default::default()
             },

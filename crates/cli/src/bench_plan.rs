@@ -10,7 +10,7 @@ use deft_bench::eval::draw::{draw_condition, draw_pairs};
 use deft_bench::sampling::{FailureDistribution, PairConfig};
 use deft_core::{Problem, Robot};
 use deft_diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft_planning::{PlanOptions, Planner, PlannerChoice, Strategy};
+use deft_planning::{PlanOptions, Planner, PlannerKind, Strategy};
 use deft_service::{self as service, pb};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -74,7 +74,7 @@ pub struct Args {
 #[derive(Debug, Clone, Copy)]
 struct Config {
     name: &'static str,
-    planner: PlannerChoice,
+    planner: PlannerKind,
     strategy: Strategy,
     samples: u32,
     steps: Option<u32>,
@@ -84,7 +84,7 @@ struct Config {
 fn configs(args: &Args) -> anyhow::Result<Vec<Config>> {
     let auto = |name, strategy| Config {
         name,
-        planner: PlannerChoice::Auto,
+        planner: PlannerKind::Auto,
         strategy,
         samples: args.samples,
         steps: None,
@@ -99,7 +99,7 @@ fn configs(args: &Args) -> anyhow::Result<Vec<Config>> {
                 "best" => auto("best", Strategy::Best),
                 "deft" => Config {
                     name: "deft",
-                    planner: PlannerChoice::Deft,
+                    planner: PlannerKind::Deft,
                     strategy: Strategy::DeftFirst,
                     samples: args.deft_samples,
                     steps: args.deft_steps,
@@ -265,10 +265,10 @@ fn pb_request(cfg: &Config, problem: &Problem, seed: u64) -> pb::PlanRequest {
         Strategy::Best => pb::Strategy::Best,
     };
     let planner = match cfg.planner {
-        PlannerChoice::Auto => pb::PlannerChoice::PlannerAuto,
-        PlannerChoice::Deft => pb::PlannerChoice::PlannerDeft,
-        PlannerChoice::RrtConnect => pb::PlannerChoice::PlannerRrtConnect,
-        PlannerChoice::Cartesian => pb::PlannerChoice::PlannerCartesian,
+        PlannerKind::Auto => pb::PlannerChoice::PlannerAuto,
+        PlannerKind::Deft => pb::PlannerChoice::PlannerDeft,
+        PlannerKind::RrtConnect => pb::PlannerChoice::PlannerRrtConnect,
+        PlannerKind::Cartesian => pb::PlannerChoice::PlannerCartesian,
     };
     pb::PlanRequest {
         problem: Some(problem_to_pb(problem)),

@@ -7,7 +7,7 @@ use deft_core::pose::{Pose, PoseJson};
 use deft_core::validate::Tolerances;
 use deft_diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
 use deft_planning::{Goal, GoalProblem, sequence::resolve_blocking};
-use deft_planning::{PlanError, PlanOptions, Planner, PlannerChoice, Strategy};
+use deft_planning::{PlanError, PlanOptions, Planner, PlannerKind, Strategy};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -31,7 +31,7 @@ pub struct Args {
     pub model: PathBuf,
     /// auto (by --strategy; without a model the classical planner), deft, rrt_connect, cartesian.
     #[arg(long, default_value = "auto")]
-    pub planner: PlannerChoice,
+    pub planner: PlannerKind,
     /// With --planner auto: cascade (classical first, DEFT when it fails), deft_first, best.
     #[arg(long, default_value = "cascade")]
     pub strategy: Strategy,
@@ -88,7 +88,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             deft_diffusion::engine::MAX_SAMPLES_PER_REQUEST
         );
     }
-    let wants_model = matches!(args.planner, PlannerChoice::Auto | PlannerChoice::Deft);
+    let wants_model = matches!(args.planner, PlannerKind::Auto | PlannerKind::Deft);
     let engine = if wants_model && args.model.exists() {
         let card = ModelCard::load(&args.model, &robot)?;
         let denoiser = OrtDenoiser::load(
@@ -106,7 +106,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             EngineConfig::default(),
         )?)
     } else {
-        if args.planner == PlannerChoice::Deft {
+        if args.planner == PlannerKind::Deft {
             anyhow::bail!(
                 "model: {} not found (train one with models/train/reproduce.sh)",
                 args.model.display()

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 /// Which planner a request asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum PlannerChoice {
+pub enum PlannerKind {
     /// By the request's [`Strategy`] (without a model: the classical planner for the task).
     Auto,
     Deft,
@@ -29,14 +29,14 @@ pub enum PlannerChoice {
     Cartesian,
 }
 
-impl std::str::FromStr for PlannerChoice {
+impl std::str::FromStr for PlannerKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
-            "auto" => Ok(PlannerChoice::Auto),
-            "deft" => Ok(PlannerChoice::Deft),
-            "rrt_connect" | "rrt-connect" | "rrt" => Ok(PlannerChoice::RrtConnect),
-            "cartesian" => Ok(PlannerChoice::Cartesian),
+            "auto" => Ok(PlannerKind::Auto),
+            "deft" => Ok(PlannerKind::Deft),
+            "rrt_connect" | "rrt-connect" | "rrt" => Ok(PlannerKind::RrtConnect),
+            "cartesian" => Ok(PlannerKind::Cartesian),
             other => Err(format!(
                 "unknown planner `{other}`: expected auto, deft, rrt_connect or cartesian"
             )),
@@ -90,13 +90,13 @@ pub struct PlanOptions {
     /// Cost guidance of the DEFT samples' x̂0 at every step (`None`: unguided); see
     /// [`deft_diffusion::guide`] and [`super::guide::WorldGuide`].
     pub guide: Option<Arc<dyn Guide>>,
-    /// How a [`PlannerChoice::Auto`] request combines the planners.
+    /// How a [`PlannerKind::Auto`] request combines the planners.
     pub strategy: Strategy,
     /// Refine constrained samples onto the task geometry.
     pub refine: bool,
     /// Run the classical planner when no sample is valid.
     pub fallback: bool,
-    pub planner: PlannerChoice,
+    pub planner: PlannerKind,
     pub deadline: Option<Instant>,
     /// The scaling factors every planner and the validation use (issue 23); `None`: the problem's
     /// own ([`Problem::scaling`]).
@@ -113,7 +113,7 @@ impl Default for PlanOptions {
             strategy: Strategy::Cascade,
             refine: true,
             fallback: true,
-            planner: PlannerChoice::Auto,
+            planner: PlannerKind::Auto,
             deadline: None,
             scaling: None,
         }
@@ -278,7 +278,7 @@ impl Planner {
     }
 
     /// Plan one problem: start and goal first ([`check_endpoints`]), then a named planner, or for
-    /// [`PlannerChoice::Auto`] the request's [`Strategy`]. The robot alone (no scene): see
+    /// [`PlannerKind::Auto`] the request's [`Strategy`]. The robot alone (no scene): see
     /// [`Planner::plan_in`].
     pub async fn plan(
         &self,
@@ -305,13 +305,13 @@ impl Planner {
         check_endpoints(&self.world(&obstacles), &problem)?;
         let obs = &obstacles;
         let mut outcome = match (opts.planner, opts.strategy) {
-            (PlannerChoice::Auto, Strategy::Cascade) => {
+            (PlannerKind::Auto, Strategy::Cascade) => {
                 self.plan_cascade(problem, &opts, obs).await?
             }
-            (PlannerChoice::Auto, Strategy::Best) => self.plan_best(problem, &opts, obs).await?,
+            (PlannerKind::Auto, Strategy::Best) => self.plan_best(problem, &opts, obs).await?,
             _ => self.plan_deft_first(problem, &opts, obs).await?,
         };
-        if opts.planner == PlannerChoice::Auto {
+        if opts.planner == PlannerKind::Auto {
             outcome.strategy = Some(opts.strategy);
         }
         outcome.timings.total = t0.elapsed();
@@ -327,12 +327,12 @@ impl Planner {
     ) -> Result<PlanOutcome, PlanError> {
         // `None`: DEFT.
         let classical = match opts.planner {
-            PlannerChoice::Auto if self.engine.is_none() => {
+            PlannerKind::Auto if self.engine.is_none() => {
                 Some(ClassicalPlanner::for_task(problem.task))
             }
-            PlannerChoice::Auto | PlannerChoice::Deft => None,
-            PlannerChoice::RrtConnect => Some(ClassicalPlanner::RrtConnect),
-            PlannerChoice::Cartesian => Some(ClassicalPlanner::Cartesian),
+            PlannerKind::Auto | PlannerKind::Deft => None,
+            PlannerKind::RrtConnect => Some(ClassicalPlanner::RrtConnect),
+            PlannerKind::Cartesian => Some(ClassicalPlanner::Cartesian),
         };
         let mut outcome = match classical {
             None => self.plan_deft(&problem, opts, false, obs).await?,

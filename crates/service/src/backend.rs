@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 pub use deft_core::validate::Report;
-pub use deft_planning::{PlanOutcome, PlannerChoice, Strategy, Timings};
+pub use deft_planning::{PlanOutcome, PlannerKind, Strategy, Timings};
 
 /// A Plan request's options as the service parses them: the planner's options plus `steps`.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,7 +25,7 @@ pub struct PlanOptions {
     pub steps: Option<usize>,
     pub refine: bool,
     pub fallback: bool,
-    pub planner: PlannerChoice,
+    pub planner: PlannerKind,
     /// How a `PLANNER_AUTO` request combines the planners.
     pub strategy: Strategy,
     pub deadline: Option<Instant>,
@@ -306,7 +306,7 @@ impl Backend {
                     steps: None,
                     refine: false,
                     fallback: false,
-                    planner: PlannerChoice::Deft,
+                    planner: PlannerKind::Deft,
                     robot_padding: None,
                     scaling: Scaling::FULL,
                     sample_period: None,

@@ -6,7 +6,7 @@
 //! converted message**; the caller prefixes its own path with [`nest`], so the client finally sees
 //! `problem.failure.joints.failures[1].velocity_range.min`.
 
-use super::backend::{PlanOptions, PlanOutcome, PlannerChoice, Report, Strategy};
+use super::backend::{PlanOptions, PlanOutcome, PlannerKind, Report, Strategy};
 use super::error::{Violation, echo};
 use super::pb;
 use deft_core::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
@@ -475,10 +475,10 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
             ));
         }
         let planner = match pb::PlannerChoice::try_from(planner) {
-            Ok(pb::PlannerChoice::PlannerAuto) => Some(PlannerChoice::Auto),
-            Ok(pb::PlannerChoice::PlannerDeft) => Some(PlannerChoice::Deft),
-            Ok(pb::PlannerChoice::PlannerRrtConnect) => Some(PlannerChoice::RrtConnect),
-            Ok(pb::PlannerChoice::PlannerCartesian) => Some(PlannerChoice::Cartesian),
+            Ok(pb::PlannerChoice::PlannerAuto) => Some(PlannerKind::Auto),
+            Ok(pb::PlannerChoice::PlannerDeft) => Some(PlannerKind::Deft),
+            Ok(pb::PlannerChoice::PlannerRrtConnect) => Some(PlannerKind::RrtConnect),
+            Ok(pb::PlannerChoice::PlannerCartesian) => Some(PlannerKind::Cartesian),
             Err(_) => {
                 v.push(Violation::new(
                     "planner",
@@ -510,7 +510,7 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
                 steps,
                 refine: refine.unwrap_or(true),
                 // PLANNER_DEFT is the model only: it falls back only when asked to.
-                fallback: fallback.unwrap_or(planner != PlannerChoice::Deft),
+                fallback: fallback.unwrap_or(planner != PlannerKind::Deft),
                 planner,
                 strategy,
                 deadline: None,

@@ -44,7 +44,7 @@ use deft_core::validate::Validator;
 use deft_planning::BaselineConfig;
 use deft_planning::postprocess::PostOptions;
 use deft_planning::select::{self, Candidate};
-use deft_planning::{PlanError, PlanOptions, Planner, PlannerChoice, Strategy};
+use deft_planning::{PlanError, PlanOptions, Planner, PlannerKind, Strategy};
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -463,20 +463,20 @@ pub(crate) fn facade_options_for(
                 | EvalPlanner::ClassicalService
         ),
         fallback: p == EvalPlanner::DeftService,
-        planner: PlannerChoice::Deft,
+        planner: PlannerKind::Deft,
         ..PlanOptions::default()
     };
     match p {
         EvalPlanner::DeftCascade => PlanOptions {
-            planner: PlannerChoice::Auto,
+            planner: PlannerKind::Auto,
             strategy: Strategy::Cascade,
             fallback: true,
             ..base
         },
         EvalPlanner::ClassicalService => PlanOptions {
             planner: match task {
-                Task::Unconstrained => PlannerChoice::RrtConnect,
-                Task::Constrained => PlannerChoice::Cartesian,
+                Task::Unconstrained => PlannerKind::RrtConnect,
+                Task::Constrained => PlannerKind::Cartesian,
             },
             samples: 1,
             ..base
