@@ -26,7 +26,9 @@ MAX_FILE_LINES = 700
 MAX_FN_LINES = 120
 PATH_RE = re.compile(r"\b(crate|super|self)((?:::(?:super|[A-Za-z_][A-Za-z0-9_]*))+)")
 USE_GROUP_RE = re.compile(r"\buse\s+((?:crate|super|self)(?:::(?:super|[A-Za-z_][A-Za-z0-9_]*))*)::\{")
-FN_RE = re.compile(r"^(\s*)(?:pub(?:\([^)]*\))?\s+)?(?:const\s+)?(?:async\s+)?(?:unsafe\s+)?(?:extern\s+\"C\"\s+)?fn\s+(\w+)")
+FN_RE = re.compile(
+    r"^(\s*)(?:pub(?:\([^)]*\))?\s+)?(?:const\s+)?(?:async\s+)?(?:unsafe\s+)?(?:extern\s+\"C\"\s+)?fn\s+(\w+)"
+)
 
 
 def blank_strings_and_comments(text: str) -> str:
