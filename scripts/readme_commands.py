@@ -1,16 +1,20 @@
 #!/usr/bin/env python3
-"""Run the README's command lines on this checkout, so that a documented command that stops working fails CI.
+"""Run the command lines of the README and of the docs book on this checkout, so that a documented command
+that stops working fails CI.
 
     .venv/bin/python scripts/readme_commands.py [--only NAME,...] [--list]
 
 `.ci/run` runs it after `make test-ship` (whose release build the commands reuse). Each check below names a
-command of README.md by its first words (and words it must contain); the script finds that command in the
-README's ```sh blocks (continuation lines joined, the trailing comment and `[optional]` parts dropped), so the
-command run is the one the README shows, not a copy of it. The cheap ones run as written; the long ones with
+documented command by its first words (and words it must contain); the script finds that command in the ```sh
+blocks of README.md and of the book's pages (docs/**/*.md in the order of mkdocs.yml's nav, then the pages
+not in it; not the specifications in docs/spec/ nor the generated reports under docs/results/*/), continuation
+lines joined, the trailing comment and `[optional]` parts dropped, so the command run is the one the docs
+show, not a copy of it. The first page (in that order) with a matching command wins. The cheap ones run as written; the long ones with
 small sizes (`--quick` -> `--conditions 5 --pairs 4`, `--count 100000` -> `--count 200`, `-n 2000` -> `-n 40`,
 ...). Outputs the README puts under runs/, data/, out/ or into problem.json, traj.json, report.json go under
 target/readme-check/ instead, the service's ports 50051/9090 become free ones, and `deft` is
-target/release/deft. A check whose command is gone from the README fails too: change the check with the README.
+target/release/deft. A check whose command is gone from the README and the book fails too: change the check with
+the docs. The problem file (`plan --problem`, `validate`) is the first ```json block after "The problem file".
 
 The last line is `readme: N passed, N failed`; the exit status is 0 only when nothing failed.
 """
@@ -136,11 +140,45 @@ def readme_commands(text: str) -> list[list[str]]:
     return out
 
 
-def find(commands: list[list[str]], check: Check) -> list[str] | None:
+def doc_pages(root: Path = ROOT) -> list[Path]:
+    """README.md, then the book's pages: mkdocs.yml's nav order, then the other pages under docs/ (sorted);
+    not docs/spec/ (the specifications, copied as written) nor the reports generated under docs/results/*/."""
+    docs = root / "docs"
+    pages = [p for p in sorted(docs.rglob("*.md"))
+             if not p.relative_to(docs).parts[0] == "spec"
+             and not (p.relative_to(docs).parts[0] == "results" and len(p.relative_to(docs).parts) > 2)]
+    nav = []
+    cfg = root / "mkdocs.yml"
+    if cfg.exists():  # the nav's entries end in a page path: `- Title: page.md` or `- page.md`
+        in_nav = False
+        for line in cfg.read_text().splitlines():
+            if re.match(r"^nav:\s*$", line):
+                in_nav = True
+                continue
+            if in_nav and line and not line[0].isspace():
+                break
+            m = re.search(r"(\S+\.md)[\"']?\s*$", line) if in_nav else None
+            if m and (docs / m.group(1)) in pages:
+                nav.append(docs / m.group(1))
+    ordered = nav + [p for p in pages if p not in nav]
+    return [root / "README.md"] + list(dict.fromkeys(ordered))
+
+
+def doc_commands(pages: list[Path]) -> list[tuple[list[str], str]]:
+    """Every command of the pages' ```sh blocks, as words, with the page it is on."""
+    return [(c, str(p.relative_to(ROOT))) for p in pages for c in readme_commands(p.read_text())]
+
+
+def find(commands: list[tuple[list[str], str]], check: Check) -> list[str] | None:
+    found = find_where(commands, check)
+    return found[0] if found else None
+
+
+def find_where(commands: list[tuple[list[str], str]], check: Check) -> tuple[list[str], str] | None:
     n = len(check.start)
-    for c in commands:
+    for c, page in commands:
         if c[:n] == check.start and all(w in c for w in check.contains):
-            return c
+            return c, page
     return None
 
 
@@ -190,7 +228,7 @@ def tail(s: str, n: int = 25) -> str:
 
 
 class Runner:
-    def __init__(self, commands: list[list[str]]):
+    def __init__(self, commands: list[tuple[list[str], str]]):
         self.commands = commands
         self.background: dict[str, tuple[subprocess.Popen, Path]] = {}
         self.ports = {"grpc": free_port(), "metrics": free_port()}
@@ -220,8 +258,8 @@ class Runner:
             return None, f"{check.needs} is not installed"
         words = find(self.commands, check)
         if words is None:
-            return False, f"no README command starts with `{shlex.join(check.start)}`" + (
-                f" and contains {check.contains}" if check.contains else "") + ": update the check with the README"
+            return False, f"no command of the README or the book starts with `{shlex.join(check.start)}`" + (
+                f" and contains {check.contains}" if check.contains else "") + ": update the check with the docs"
         ports = self.serve_ports if check.env.get("PORT_OF") == "make serve" else self.ports
         argv = rewrite(words, check, ports)
         env = {k: v for k, v in os.environ.items()}
@@ -318,34 +356,39 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default=None, help="comma-separated check names (background/stop pairs included)")
     ap.add_argument("--list", action="store_true", help="print each check's command as it would run, run nothing")
     a = ap.parse_args(argv)
-    commands = readme_commands((ROOT / "README.md").read_text())
+    pages = doc_pages()
+    commands = doc_commands(pages)
     checks = CHECKS if not a.only else [c for c in CHECKS if c.name in a.only.split(",")]
     runner = Runner(commands)
     if a.list:
         for c in checks:
-            w = find(commands, c)
-            print(f"{c.name:28} {shlex.join(rewrite(w, c, runner.ports)) if w else 'NOT IN THE README'}")
+            f = find_where(commands, c)
+            print(f"{c.name:28} " + (f"{shlex.join(rewrite(f[0], c, runner.ports))}    [{f[1]}]" if f
+                                      else "NOT IN THE README NOR THE BOOK"))
         return 0
     scratch = ROOT / SCRATCH
     shutil.rmtree(scratch, ignore_errors=True)
     for d in ("runs", "data", "out"):
         (scratch / d).mkdir(parents=True, exist_ok=True)
-    # The README's problem file example, for `plan --problem problem.json` and `validate`.
-    text = (ROOT / "README.md").read_text()
-    m = re.search(r"The problem file[^\n]*\n+```json\n(.*?)```", text, flags=re.S)
-    if m:
-        json.loads(m.group(1))
-        (scratch / "problem.json").write_text(m.group(1))
+    # The docs' problem file example, for `plan --problem problem.json` and `validate`: the first page that has one.
+    m = None
+    for page in pages:
+        m = re.search(r"The problem file[^\n]*\n+```json\n(.*?)```", page.read_text(), flags=re.S)
+        if m:
+            json.loads(m.group(1))
+            (scratch / "problem.json").write_text(m.group(1))
+            break
     t0 = time.time()
     try:
         if not m:
             runner.failed += 1
-            print("FAIL problem file: README.md has no ```json block after 'The problem file'", flush=True)
+            print("FAIL problem file: no page of the README or the book has a ```json block after 'The problem file'",
+                  flush=True)
         for c in checks:
             runner.run(c)
     finally:
         runner.cleanup()
-    print(f"== README commands: {time.time() - t0:.0f} s, {runner.skipped} skipped")
+    print(f"== README and book commands ({len(pages)} pages): {time.time() - t0:.0f} s, {runner.skipped} skipped")
     print(f"readme: {runner.passed} passed, {runner.failed} failed")
     return 0 if runner.failed == 0 else 1
 
