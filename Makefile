@@ -15,7 +15,7 @@ STAMP  := $(VENV)/.installed
 # No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
 PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
-.PHONY: test test-rust test-python serve venv bench fmt report scene-report lock
+.PHONY: test test-rust test-python serve venv bench fmt report scene-report lock docs
 
 # The pinned closure of requirements.txt (requirements.lock), without resolving again: --no-deps lets
 # it leave out triton, which torch pulls in on Linux but only torch.compile on a GPU uses.
@@ -68,3 +68,18 @@ bench: venv
 
 fmt:
 	cargo fmt --all
+
+# The docs book (docs/, mkdocs.yml) into target/docs-site/: MkDocs from PyPI, its closure pinned in
+# docs/requirements.txt and installed with --no-deps into the project's .venv (created bare here when
+# missing: `make test` fills it later; the shared pins are the lock's). --strict: a broken link or anchor,
+# or a page left out of the nav, fails.
+DOCS_REQ   := docs/requirements.txt
+DOCS_STAMP := $(VENV)/.docs-installed
+
+$(DOCS_STAMP): $(DOCS_REQ)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) --no-deps -r $(DOCS_REQ)
+	touch $@
+
+docs: $(DOCS_STAMP)
+	$(VENV)/bin/mkdocs build --strict --quiet --config-file mkdocs.yml --site-dir target/docs-site
