@@ -82,4 +82,4 @@ $(DOCS_STAMP): $(DOCS_REQ)
 	touch $@
 
 docs: $(DOCS_STAMP)
-	$(VENV)/bin/mkdocs build --strict --quiet --config-file mkdocs.yml --site-dir target/docs-site
+	$(VENV)/bin/mkdocs build --strict --config-file mkdocs.yml --site-dir target/docs-site
