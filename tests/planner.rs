@@ -98,7 +98,10 @@ fn deft_first_validates_the_samples_and_the_fallback_answers_when_none_is_valid(
     let report = Validator::new(&robot).validate(&problem, o.trajectory.as_ref().unwrap());
     assert!(report.valid, "{}", report.summary());
     if o.planner != PlannedBy::Deft {
-        assert_eq!(o.planner, PlannedBy::RrtConnect);
+        assert_eq!(
+            o.planner,
+            PlannedBy::Classical(ClassicalPlanner::RrtConnect)
+        );
         assert!(o.timings.fallback > std::time::Duration::ZERO);
     }
 }
@@ -114,7 +117,10 @@ fn classical_planners_work_without_a_model() {
     let o = rt
         .block_on(p.plan(problem, PlanOptions::default()))
         .unwrap();
-    assert_eq!(o.planner, PlannedBy::RrtConnect);
+    assert_eq!(
+        o.planner,
+        PlannedBy::Classical(ClassicalPlanner::RrtConnect)
+    );
     assert!(o.found);
     // Constrained: a level pose moved along the table (joints 1 and 7 together keep the yaw).
     let mut goal = START;
@@ -125,12 +131,12 @@ fn classical_planners_work_without_a_model() {
         .block_on(p.plan(
             problem,
             PlanOptions {
-                planner: PlannerKind::Cartesian,
+                planner: PlannerKind::Classical(ClassicalPlanner::Cartesian),
                 ..Default::default()
             },
         ))
         .unwrap();
-    assert_eq!(o.planner, PlannedBy::Cartesian);
+    assert_eq!(o.planner, PlannedBy::Classical(ClassicalPlanner::Cartesian));
     assert!(
         o.found,
         "{:?} {:?}",
@@ -198,7 +204,7 @@ fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
             PlanOptions {
                 samples: 1,
                 seed: pair.seed,
-                planner: PlannerKind::RrtConnect,
+                planner: PlannerKind::Classical(ClassicalPlanner::RrtConnect),
                 ..PlanOptions::default()
             },
         ))
@@ -238,14 +244,21 @@ fn the_cascade_answers_with_the_classical_planner_when_it_is_valid() {
         .unwrap();
     assert_eq!(o.strategy, Some(Strategy::Cascade));
     assert!(o.found);
-    assert_eq!(o.planner, PlannedBy::RrtConnect);
+    assert_eq!(
+        o.planner,
+        PlannedBy::Classical(ClassicalPlanner::RrtConnect)
+    );
     // The model never ran.
     assert_eq!(o.samples_tried, 0);
     assert_eq!(o.attempts.len(), 1);
     let a = &o.attempts[0];
     assert_eq!(
         (a.planner, a.valid, a.reason.as_deref()),
-        (PlannedBy::RrtConnect, true, None)
+        (
+            PlannedBy::Classical(ClassicalPlanner::RrtConnect),
+            true,
+            None
+        )
     );
     assert_eq!(a.duration, o.trajectory.as_ref().map(|t| t.duration()));
     assert!(a.planning_time > std::time::Duration::ZERO);
@@ -272,7 +285,13 @@ fn the_cascade_runs_one_deft_round_when_the_classical_answer_is_invalid() {
         .unwrap();
     assert!(!o.found);
     let planners: Vec<_> = o.attempts.iter().map(|a| a.planner).collect();
-    assert_eq!(planners, [PlannedBy::Cartesian, PlannedBy::Deft]);
+    assert_eq!(
+        planners,
+        [
+            PlannedBy::Classical(ClassicalPlanner::Cartesian),
+            PlannedBy::Deft
+        ]
+    );
     assert!(o.attempts.iter().all(|a| !a.valid && a.reason.is_some()));
     // One round of CASCADE_SAMPLES of the 5 asked for.
     assert_eq!(deft::planning::strategy::CASCADE_SAMPLES, 2);
@@ -323,7 +342,10 @@ fn the_cascade_skips_deft_when_no_trajectory_can_arrive_in_time() {
         .unwrap();
     assert!(!o.found);
     let planners: Vec<_> = o.attempts.iter().map(|a| a.planner).collect();
-    assert_eq!(planners, [PlannedBy::RrtConnect]);
+    assert_eq!(
+        planners,
+        [PlannedBy::Classical(ClassicalPlanner::RrtConnect)]
+    );
     assert_eq!(
         (o.samples_tried, o.timings.inference),
         (0, std::time::Duration::ZERO)
@@ -369,7 +391,11 @@ fn best_runs_every_planner_and_returns_the_shortest_valid_answer() {
     let planners: Vec<_> = o.attempts.iter().map(|a| a.planner).collect();
     assert_eq!(
         planners,
-        [PlannedBy::RrtConnect, PlannedBy::Deft, PlannedBy::Cartesian]
+        [
+            PlannedBy::Classical(ClassicalPlanner::RrtConnect),
+            PlannedBy::Deft,
+            PlannedBy::Classical(ClassicalPlanner::Cartesian)
+        ]
     );
     let d = o.trajectory.as_ref().unwrap().duration();
     let shortest = o
@@ -392,7 +418,7 @@ fn best_runs_every_planner_and_returns_the_shortest_valid_answer() {
         .block_on(p.plan(
             problem,
             PlanOptions {
-                planner: PlannerKind::RrtConnect,
+                planner: PlannerKind::Classical(ClassicalPlanner::RrtConnect),
                 strategy: Strategy::Best,
                 ..Default::default()
             },

@@ -8,6 +8,7 @@ use super::loadgen::problem_to_pb;
 use anyhow::{Context, bail};
 use deft_bench::eval::draw::{draw_condition, draw_pairs};
 use deft_bench::sampling::{FailureDistribution, PairConfig};
+use deft_classical::ClassicalPlanner;
 use deft_core::{Problem, Robot};
 use deft_diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
 use deft_planning::{PlanOptions, Planner, PlannerKind, Strategy};
@@ -267,8 +268,10 @@ fn pb_request(cfg: &Config, problem: &Problem, seed: u64) -> pb::PlanRequest {
     let planner = match cfg.planner {
         PlannerKind::Auto => pb::PlannerChoice::PlannerAuto,
         PlannerKind::Deft => pb::PlannerChoice::PlannerDeft,
-        PlannerKind::RrtConnect => pb::PlannerChoice::PlannerRrtConnect,
-        PlannerKind::Cartesian => pb::PlannerChoice::PlannerCartesian,
+        PlannerKind::Classical(ClassicalPlanner::RrtConnect) => {
+            pb::PlannerChoice::PlannerRrtConnect
+        }
+        PlannerKind::Classical(ClassicalPlanner::Cartesian) => pb::PlannerChoice::PlannerCartesian,
     };
     pb::PlanRequest {
         problem: Some(problem_to_pb(problem)),

@@ -118,73 +118,17 @@ pub fn resolve_preferring(
         }
         Goal::Pose(g) => g,
     };
-    let mut g = g;
-    if p.task == Task::Constrained {
-        let s = robot.tcp(&p.start);
-        let t = g.pose.transform();
-        let dz = t.translation.z - s.translation.z;
-        if dz.abs() > tolerances.plane {
-            return Err(invalid(
-                "pose_goal.pose.position",
-                format!(
-                    "the goal's height z = {:.4} m differs from the start's {:.4} m by {:.4} m: a \
-                     constrained task keeps the height within {} m",
-                    t.translation.z, s.translation.z, dz, tolerances.plane
-                ),
-            ));
-        }
-        let r = if g.free_yaw {
-            g.aligned_rotation(&s.rotation)
-        } else {
-            t.rotation
-        };
-        let dr = (r.matrix() - s.rotation.matrix()).norm();
-        if dr > tolerances.orientation {
-            return Err(invalid(
-                "pose_goal.pose.orientation",
-                format!(
-                    "the goal's orientation differs from the start's by ‖R_goal − R_start‖_F = {dr:.4}: a \
-                     constrained task keeps it within {}",
-                    tolerances.orientation
-                ),
-            ));
-        }
-        // The Cartesian line keeps the start's orientation: aim at it with free yaw fixed.
-        if g.free_yaw {
-            let pose = deft_core::pose::Pose::from_transform(
-                &deft_core::robot::Transform::from_parts(t.translation, r),
-            );
-            g = PoseGoal {
-                pose,
-                free_yaw: false,
-                ..g
-            };
-        }
-    }
+    let g = if p.task == Task::Constrained {
+        constrained_pose_goal(robot, p, g, tolerances)?
+    } else {
+        g
+    };
     // A constrained motion follows the line: its goal is where IK continuation along it from the
     // start arrives (1 cm steps), when that works; otherwise the multi-seed solution.
-    if p.task == Task::Constrained {
-        let limited = pose_goal::directional(&p.embodiment, &p.start);
-        let target = g.pose.transform();
-        if let Some(q) = pose_goal::follow_line(world, &limited, &p.start, &target, 0.01) {
-            let (dp, da) = g.errors(&robot.tcp(&q));
-            if dp <= g.position_tolerance && da <= g.orientation_tolerance {
-                let problem = Problem::new(p.start, q, p.embodiment, p.task, p.max_duration)
-                    .map_err(|e| PlanError::Internal(format!("the IK goal of a pose goal: {e}")))?;
-                let time = pose_goal::velocity_limited_time(&p.embodiment, &p.start, &q);
-                return Ok(ResolvedGoal {
-                    problem,
-                    pose_solution: Some(PoseGoalSolution {
-                        q,
-                        position_error: dp,
-                        orientation_error: da,
-                        time,
-                        solutions: 1,
-                        seeds: 1,
-                    }),
-                });
-            }
-        }
+    if p.task == Task::Constrained
+        && let Some(resolved) = follow_the_line(world, p, &g)?
+    {
+        return Ok(resolved);
     }
     let config = PoseGoalConfig::default();
     let all = pose_goal::solve_pose_goal_all(world, &p.embodiment, &p.start, &g, &config)
@@ -212,6 +156,96 @@ pub fn resolve_preferring(
         problem,
         pose_solution: Some(sol),
     })
+}
+
+/// A constrained task's pose goal checked against the start (the same height within
+/// `tolerances.plane`, the same orientation within `tolerances.orientation`, free yaw aligned to the
+/// start's) and aimed at with free yaw fixed: the Cartesian line keeps the start's orientation.
+fn constrained_pose_goal(
+    robot: &deft_core::robot::Robot,
+    p: &GoalProblem,
+    g: PoseGoal,
+    tolerances: &Tolerances,
+) -> Result<PoseGoal, PlanError> {
+    let invalid = |field: &str, reason: String| PlanError::Invalid {
+        field: field.to_string(),
+        reason,
+    };
+    let mut g = g;
+    let s = robot.tcp(&p.start);
+    let t = g.pose.transform();
+    let dz = t.translation.z - s.translation.z;
+    if dz.abs() > tolerances.plane {
+        return Err(invalid(
+            "pose_goal.pose.position",
+            format!(
+                "the goal's height z = {:.4} m differs from the start's {:.4} m by {:.4} m: a \
+                 constrained task keeps the height within {} m",
+                t.translation.z, s.translation.z, dz, tolerances.plane
+            ),
+        ));
+    }
+    let r = if g.free_yaw {
+        g.aligned_rotation(&s.rotation)
+    } else {
+        t.rotation
+    };
+    let dr = (r.matrix() - s.rotation.matrix()).norm();
+    if dr > tolerances.orientation {
+        return Err(invalid(
+            "pose_goal.pose.orientation",
+            format!(
+                "the goal's orientation differs from the start's by ‖R_goal − R_start‖_F = {dr:.4}: a \
+                 constrained task keeps it within {}",
+                tolerances.orientation
+            ),
+        ));
+    }
+    // The Cartesian line keeps the start's orientation: aim at it with free yaw fixed.
+    if g.free_yaw {
+        let pose = deft_core::pose::Pose::from_transform(&deft_core::robot::Transform::from_parts(
+            t.translation,
+            r,
+        ));
+        g = PoseGoal {
+            pose,
+            free_yaw: false,
+            ..g
+        };
+    }
+    Ok(g)
+}
+
+/// A constrained pose goal resolved by IK continuation along the line from the start (1 cm
+/// steps), when it arrives within the goal's tolerances; `None` otherwise.
+fn follow_the_line(
+    world: &CollisionWorld<'_>,
+    p: &GoalProblem,
+    g: &PoseGoal,
+) -> Result<Option<ResolvedGoal>, PlanError> {
+    let robot = world.robot();
+    let limited = pose_goal::directional(&p.embodiment, &p.start);
+    let target = g.pose.transform();
+    if let Some(q) = pose_goal::follow_line(world, &limited, &p.start, &target, 0.01) {
+        let (dp, da) = g.errors(&robot.tcp(&q));
+        if dp <= g.position_tolerance && da <= g.orientation_tolerance {
+            let problem = Problem::new(p.start, q, p.embodiment, p.task, p.max_duration)
+                .map_err(|e| PlanError::Internal(format!("the IK goal of a pose goal: {e}")))?;
+            let time = pose_goal::velocity_limited_time(&p.embodiment, &p.start, &q);
+            return Ok(Some(ResolvedGoal {
+                problem,
+                pose_solution: Some(PoseGoalSolution {
+                    q,
+                    position_error: dp,
+                    orientation_error: da,
+                    time,
+                    solutions: 1,
+                    seeds: 1,
+                }),
+            }));
+        }
+    }
+    Ok(None)
 }
 
 #[cfg(test)]

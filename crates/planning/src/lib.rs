@@ -21,8 +21,11 @@
 //!   timing), also the training-data generator's planner.
 
 pub mod baseline;
+mod error;
 pub mod goal;
 pub mod guide;
+mod kind;
+pub mod outcome;
 mod planner;
 pub mod postprocess;
 pub mod refine;
@@ -34,9 +37,9 @@ pub mod strategy;
 mod near_contact_tests;
 
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
+pub use error::{PlanError, UnknownName};
 pub use goal::{Goal, GoalProblem, ResolvedGoal};
-pub use planner::{
-    PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerKind, Timings,
-    check_endpoints,
-};
-pub use strategy::{Attempt, Strategy};
+pub use kind::{PlannedBy, PlannerKind};
+pub use outcome::{Attempt, PlanOutcome, Timings};
+pub use planner::{PlanOptions, Planner, check_endpoints};
+pub use strategy::Strategy;

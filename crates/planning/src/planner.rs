@@ -2,82 +2,23 @@
 //! engine, each post-processed and validated; the best valid one is returned with its report; when
 //! none is valid and the request allows it, the classical planner runs under ξ.
 
-use super::postprocess::PostOptions;
-use super::select::{self, Best, Candidate, Selected};
-use super::strategy::{self, Attempt, FIRST_ROUND, Strategy};
+use crate::error::{PlanError, input_error};
+use crate::kind::{PlannedBy, PlannerKind};
+use crate::outcome::{self, Attempt, PlanOutcome, Timings, combine};
+use crate::postprocess::PostOptions;
+use crate::select::{self, Best, Candidate, Selected};
+use crate::strategy::{self, FIRST_ROUND, Strategy};
+use deft_classical::ClassicalPlanner;
 use deft_classical::cartesian::{self, CartesianConfig};
 use deft_classical::rrt_connect::{self, RrtConfig};
-use deft_classical::{ClassicalError, ClassicalPlanner, Endpoint};
 use deft_core::problem::Problem;
 use deft_core::robot::{CollisionWorld, Obstacles, Robot};
 use deft_core::trajectory::Trajectory;
 use deft_core::validate::{Report, Tolerances, Validator};
 use deft_diffusion::sampler::SampleRequest;
-use deft_diffusion::{Engine, EngineError, EngineRequest, Guide};
-use serde::Serialize;
+use deft_diffusion::{Engine, EngineRequest, Guide};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// Which planner a request asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlannerKind {
-    /// By the request's [`Strategy`] (without a model: the classical planner for the task).
-    Auto,
-    Deft,
-    RrtConnect,
-    Cartesian,
-}
-
-impl std::str::FromStr for PlannerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "auto" => Ok(PlannerKind::Auto),
-            "deft" => Ok(PlannerKind::Deft),
-            "rrt_connect" | "rrt-connect" | "rrt" => Ok(PlannerKind::RrtConnect),
-            "cartesian" => Ok(PlannerKind::Cartesian),
-            other => Err(format!(
-                "unknown planner `{other}`: expected auto, deft, rrt_connect or cartesian"
-            )),
-        }
-    }
-}
-
-/// Which planner answered a request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlannedBy {
-    Deft,
-    RrtConnect,
-    Cartesian,
-}
-
-impl PlannedBy {
-    /// `deft`, `rrt_connect`, `cartesian` (the serde names; the proto's and the metrics' label).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            PlannedBy::Deft => "deft",
-            PlannedBy::RrtConnect => "rrt_connect",
-            PlannedBy::Cartesian => "cartesian",
-        }
-    }
-}
-
-impl From<ClassicalPlanner> for PlannedBy {
-    fn from(p: ClassicalPlanner) -> Self {
-        match p {
-            ClassicalPlanner::RrtConnect => PlannedBy::RrtConnect,
-            ClassicalPlanner::Cartesian => PlannedBy::Cartesian,
-        }
-    }
-}
-
-impl std::fmt::Display for PlannedBy {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
 
 /// Per-request options.
 #[derive(Debug, Clone)]
@@ -88,7 +29,7 @@ pub struct PlanOptions {
     /// Denoising steps of the DEFT samples (`None`: the engine's).
     pub steps: Option<usize>,
     /// Cost guidance of the DEFT samples' x̂0 at every step (`None`: unguided); see
-    /// [`deft_diffusion::guide`] and [`super::guide::WorldGuide`].
+    /// [`deft_diffusion::guide`] and [`crate::guide::WorldGuide`].
     pub guide: Option<Arc<dyn Guide>>,
     /// How a [`PlannerKind::Auto`] request combines the planners.
     pub strategy: Strategy,
@@ -98,7 +39,7 @@ pub struct PlanOptions {
     pub fallback: bool,
     pub planner: PlannerKind,
     pub deadline: Option<Instant>,
-    /// The scaling factors every planner and the validation use (issue 23); `None`: the problem's
+    /// The scaling factors every planner and the validation use; `None`: the problem's
     /// own ([`Problem::scaling`]).
     pub scaling: Option<deft_core::problem::Scaling>,
 }
@@ -120,55 +61,6 @@ impl Default for PlanOptions {
     }
 }
 
-/// Where the time went, per request.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct Timings {
-    /// Waiting: in the engine's queue, and for a free post-processing thread.
-    pub queue: Duration,
-    pub inference: Duration,
-    pub postprocess: Duration,
-    pub fallback: Duration,
-    pub total: Duration,
-    /// Mean batch size of the denoiser calls the request's samples took part in (0: no model ran).
-    /// `inference × samples / mean_batch` is the request's share of the batched denoiser time.
-    pub mean_batch: f64,
-}
-
-/// What a plan request produced. "No valid trajectory" is a result, not an error.
-#[derive(Debug, Clone, Serialize)]
-pub struct PlanOutcome {
-    pub found: bool,
-    /// The returned trajectory (the best valid one, or the best attempt when none is valid).
-    pub trajectory: Option<Trajectory>,
-    /// The validation report of `trajectory`.
-    pub report: Option<Report>,
-    /// The planner that answered (the fallback's when it answered).
-    pub planner: PlannedBy,
-    /// The strategy that ran (`None`: the request named a planner).
-    pub strategy: Option<Strategy>,
-    /// Every planner run, in the order they were started.
-    pub attempts: Vec<Attempt>,
-    pub samples_tried: usize,
-    pub valid_samples: usize,
-    pub seed: u64,
-    pub timings: Timings,
-    /// Why nothing valid was found, when the planner can say (e.g. its budget ran out).
-    pub message: Option<String>,
-}
-
-/// Transport-neutral planning errors (mapped to gRPC status in `service::error`).
-#[derive(Debug, Clone, thiserror::Error)]
-pub enum PlanError {
-    #[error(transparent)]
-    Engine(#[from] EngineError),
-    #[error("{field}: {reason}")]
-    Invalid { field: String, reason: String },
-    #[error("{0}")]
-    Unavailable(String),
-    #[error("internal error: {0}")]
-    Internal(String),
-}
-
 /// Wall-time budget of the RRT-Connect fallback (or less: the request's deadline).
 const RRT_BUDGET: Duration = Duration::from_secs(2);
 
@@ -182,6 +74,7 @@ const RRT_ITERATIONS: usize = 20_000;
 /// Without a model, a request runs the classical planner for its task:
 ///
 /// ```
+/// use deft_classical::ClassicalPlanner;
 /// use deft_planning::{PlanOptions, PlannedBy, Planner};
 /// use deft_core::{Problem, Robot, Task};
 /// use std::sync::Arc;
@@ -194,7 +87,7 @@ const RRT_ITERATIONS: usize = 20_000;
 /// let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
 /// let out = rt.block_on(planner.plan(problem, PlanOptions::default())).unwrap();
 /// assert!(out.found);
-/// assert_eq!(out.planner, PlannedBy::RrtConnect);
+/// assert_eq!(out.planner, PlannedBy::Classical(ClassicalPlanner::RrtConnect));
 /// let trajectory = out.trajectory.unwrap();
 /// assert_eq!(trajectory.positions[0], start);
 /// assert!(trajectory.duration() <= 5.0);
@@ -331,8 +224,7 @@ impl Planner {
                 Some(ClassicalPlanner::for_task(problem.task))
             }
             PlannerKind::Auto | PlannerKind::Deft => None,
-            PlannerKind::RrtConnect => Some(ClassicalPlanner::RrtConnect),
-            PlannerKind::Cartesian => Some(ClassicalPlanner::Cartesian),
+            PlannerKind::Classical(c) => Some(c),
         };
         let mut outcome = match classical {
             None => self.plan_deft(&problem, opts, false, obs).await?,
@@ -448,7 +340,7 @@ impl Planner {
                 .deft_round(problem, opts, first, opts.samples - first, obs)
                 .await?;
             let t = (o.timings, more.timings);
-            o = strategy::pick(o, vec![more]);
+            o = outcome::pick(o, vec![more]);
             o.timings = Timings {
                 queue: t.0.queue + t.1.queue,
                 inference: t.0.inference + t.1.inference,
@@ -701,48 +593,4 @@ pub fn check_endpoints<'r>(
             Some((field, reason)) => PlanError::Invalid { field, reason },
             None => PlanError::Internal(format!("checking the problem: {err}")),
         })
-}
-
-/// The better of `first` and `rest` ([`strategy::pick`]; ties keep `first`) with every attempt, in
-/// order, and the timings summed (the engine's from the DEFT answer, the classical planners' in
-/// `fallback`).
-fn combine(first: PlanOutcome, rest: Vec<PlanOutcome>) -> PlanOutcome {
-    let mut attempts = first.attempts.clone();
-    let mut timings = first.timings;
-    for o in &rest {
-        attempts.extend(o.attempts.iter().cloned());
-        timings.queue += o.timings.queue;
-        timings.inference += o.timings.inference;
-        timings.postprocess += o.timings.postprocess;
-        timings.fallback += o.timings.fallback;
-        if o.timings.mean_batch > 0.0 {
-            timings.mean_batch = o.timings.mean_batch;
-        }
-    }
-    let seed = first.seed;
-    let mut best = strategy::pick(first, rest);
-    best.attempts = attempts;
-    best.timings = timings;
-    best.seed = seed;
-    best
-}
-
-/// The planners' input errors (a start in collision, say) are the caller's: (field, reason).
-fn input_error(err: &ClassicalError) -> Option<(String, String)> {
-    use ClassicalError as E;
-    let endpoint = |w: &Endpoint| format!("{w}");
-    match err {
-        E::SelfCollision { which, .. }
-        | E::SurfaceContact { which, .. }
-        | E::BelowFloor { which, .. }
-        | E::SceneCollision { which, .. } => Some((endpoint(which), err.to_string())),
-        E::OutsideRange { which, joint, .. } | E::NotFinite { which, joint, .. } => {
-            Some((format!("{}[{joint}]", endpoint(which)), err.to_string()))
-        }
-        E::LockedJointMoves { joint, .. } | E::WrongDirection { joint, .. } => {
-            Some((format!("goal[{joint}]"), err.to_string()))
-        }
-        E::Embodiment(e) => Some((e.field(), err.to_string())),
-        _ => None,
-    }
 }

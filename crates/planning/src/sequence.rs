@@ -276,87 +276,7 @@ pub async fn plan_sequence(
     let mut failed = None;
     let mut start = seq.start;
     for (i, s) in seq.segments.iter().enumerate() {
-        let ts = Instant::now();
-        let first_point = joined.positions.len() - 1;
-        let start_time = joined.end_time();
-        let mut out = SegmentOutcome {
-            resolved: None,
-            outcome: None,
-            found: false,
-            first_point,
-            last_point: first_point,
-            start_time,
-            end_time: start_time,
-            message: None,
-            planning_time: Duration::ZERO,
-        };
-        let gp = GoalProblem {
-            start,
-            goal: s.goal,
-            embodiment: seq.embodiment,
-            task: s.task,
-            max_duration: s.max_duration,
-        };
-        // Look ahead: when the next motion follows a line to a pose, prefer a goal here from which
-        // that line can be planned (IK continuation reaches its end, and the Cartesian planner
-        // follows it there), among this pose goal's solutions, in the next segment's world.
-        let next_line = seq.segments.get(i + 1).and_then(|n| match n.goal {
-            Goal::Pose(g) if n.task == Task::Constrained => Some(g.pose.transform()),
-            _ => None,
-        });
-        let obstacles = seq.segment_obstacles(i);
-        let next_obstacles = seq.segment_obstacles(i + 1);
-        let next_world = planner.world(&next_obstacles);
-        let prefer = |q: &Joints| {
-            next_line.is_none_or(|t| line_plannable(&next_world, &seq.embodiment, q, &t))
-        };
-        let resolved = resolve_blocking(planner, &obstacles, &gp, &tolerances, prefer);
-        let plan = match resolved {
-            Ok(r) => {
-                out.resolved = Some(r);
-                if r.problem.goal == r.problem.start {
-                    Ok(None)
-                } else {
-                    let o = PlanOptions {
-                        seed: opts.seed.wrapping_add(i as u64),
-                        ..opts.clone()
-                    };
-                    planner
-                        .plan_in(r.problem, o, obstacles.clone())
-                        .await
-                        .map(Some)
-                }
-            }
-            Err(e) => Err(e),
-        };
-        match plan {
-            Ok(None) => out.found = true,
-            Ok(Some(o)) => {
-                out.found = o.found;
-                if !o.found {
-                    out.message = Some(format!(
-                        "segments[{i}]: no valid trajectory{}",
-                        o.message
-                            .as_deref()
-                            .map(|m| format!(": {m}"))
-                            .or_else(|| o
-                                .report
-                                .as_ref()
-                                .and_then(|r| r.checks.iter().find(|c| !c.passed))
-                                .map(|c| format!(" (first failed check: {})", c.name)))
-                            .unwrap_or_default()
-                    ));
-                } else if let Some(t) = &o.trajectory {
-                    joined.push(t);
-                }
-                out.outcome = Some(o);
-            }
-            Err(PlanError::Invalid { field, reason }) => {
-                out.message = Some(format!("segments[{i}].{field}: {reason}"));
-            }
-            Err(e) => return Err(e),
-        }
-        out.planning_time = ts.elapsed();
+        let mut out = plan_segment(planner, seq, i, start, &opts, &tolerances, &mut joined).await?;
         if !out.found {
             failed = Some(i);
             segments.push(out);
@@ -395,6 +315,103 @@ pub async fn plan_sequence(
         message,
         planning_time: t0.elapsed(),
     })
+}
+
+/// Segment `i` of `seq` from `start`: its goal resolved (looking ahead to the next segment's line),
+/// its motion planned with seed + i among the scene and its attached objects, its trajectory appended
+/// to `joined` when valid. A segment that cannot be planned is an answer (`found: false`, the
+/// message); errors are the engine's or internal ones.
+async fn plan_segment(
+    planner: &Planner,
+    seq: &Sequence,
+    i: usize,
+    start: Joints,
+    opts: &PlanOptions,
+    tolerances: &Tolerances,
+    joined: &mut Joined,
+) -> Result<SegmentOutcome, PlanError> {
+    let s = &seq.segments[i];
+    let ts = Instant::now();
+    let first_point = joined.positions.len() - 1;
+    let start_time = joined.end_time();
+    let mut out = SegmentOutcome {
+        resolved: None,
+        outcome: None,
+        found: false,
+        first_point,
+        last_point: first_point,
+        start_time,
+        end_time: start_time,
+        message: None,
+        planning_time: Duration::ZERO,
+    };
+    let gp = GoalProblem {
+        start,
+        goal: s.goal,
+        embodiment: seq.embodiment,
+        task: s.task,
+        max_duration: s.max_duration,
+    };
+    // Look ahead: when the next motion follows a line to a pose, prefer a goal here from which
+    // that line can be planned (IK continuation reaches its end, and the Cartesian planner
+    // follows it there), among this pose goal's solutions, in the next segment's world.
+    let next_line = seq.segments.get(i + 1).and_then(|n| match n.goal {
+        Goal::Pose(g) if n.task == Task::Constrained => Some(g.pose.transform()),
+        _ => None,
+    });
+    let obstacles = seq.segment_obstacles(i);
+    let next_obstacles = seq.segment_obstacles(i + 1);
+    let next_world = planner.world(&next_obstacles);
+    let prefer =
+        |q: &Joints| next_line.is_none_or(|t| line_plannable(&next_world, &seq.embodiment, q, &t));
+    let resolved = resolve_blocking(planner, &obstacles, &gp, tolerances, prefer);
+    let plan = match resolved {
+        Ok(r) => {
+            out.resolved = Some(r);
+            if r.problem.goal == r.problem.start {
+                Ok(None)
+            } else {
+                let o = PlanOptions {
+                    seed: opts.seed.wrapping_add(i as u64),
+                    ..opts.clone()
+                };
+                planner
+                    .plan_in(r.problem, o, obstacles.clone())
+                    .await
+                    .map(Some)
+            }
+        }
+        Err(e) => Err(e),
+    };
+    match plan {
+        Ok(None) => out.found = true,
+        Ok(Some(o)) => {
+            out.found = o.found;
+            if !o.found {
+                out.message = Some(format!(
+                    "segments[{i}]: no valid trajectory{}",
+                    o.message
+                        .as_deref()
+                        .map(|m| format!(": {m}"))
+                        .or_else(|| o
+                            .report
+                            .as_ref()
+                            .and_then(|r| r.checks.iter().find(|c| !c.passed))
+                            .map(|c| format!(" (first failed check: {})", c.name)))
+                        .unwrap_or_default()
+                ));
+            } else if let Some(t) = &o.trajectory {
+                joined.push(t);
+            }
+            out.outcome = Some(o);
+        }
+        Err(PlanError::Invalid { field, reason }) => {
+            out.message = Some(format!("segments[{i}].{field}: {reason}"));
+        }
+        Err(e) => return Err(e),
+    }
+    out.planning_time = ts.elapsed();
+    Ok(out)
 }
 
 /// Whether the constrained line from `q`'s TCP to `target` can be planned from `q` in `world`: IK

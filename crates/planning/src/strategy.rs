@@ -1,5 +1,6 @@
-//! How a `PLANNER_AUTO` request spends its effort ([`Strategy`]), what each planner it ran produced
-//! ([`Attempt`]) and how the attempts' answers are compared ([`pick`], by [`super::select::better`]).
+//! How a `PLANNER_AUTO` request spends its effort ([`Strategy`]) and when the cascade skips DEFT
+//! ([`unreachable_in_time`]). What each planner run produced and how the answers are compared is
+//! [`crate::outcome`] ([`crate::Attempt`], [`crate::outcome::pick`]).
 //!
 //! - [`Strategy::Cascade`] (the default): the classical planner for the task first; when its answer
 //!   is valid it is returned; otherwise DEFT (one round of at most [`CASCADE_SAMPLES`] of the
@@ -11,12 +12,10 @@
 //! - [`Strategy::Best`]: DEFT (adaptive) and both classical planners at once; the best answer (the
 //!   valid one with the shortest execution time, ties by joint-path length).
 
-use super::planner::{PlanOutcome, PlannedBy};
-use super::select::better_judged;
+use crate::error::UnknownName;
 use deft_core::problem::Problem;
 use deft_core::validate::{Tolerances, ZERO_BOUND_SLACK};
 use serde::Serialize;
-use std::time::Duration;
 
 /// DEFT samples drawn first by an adaptive request; the rest of `samples` only when none is valid.
 pub const FIRST_ROUND: usize = 2;
@@ -136,163 +135,29 @@ impl std::fmt::Display for Strategy {
 }
 
 impl std::str::FromStr for Strategy {
-    type Err = String;
+    type Err = UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "cascade" => Ok(Strategy::Cascade),
             "deft_first" | "deft-first" => Ok(Strategy::DeftFirst),
             "best" => Ok(Strategy::Best),
-            other => Err(format!(
-                "unknown strategy `{other}`: expected cascade, deft_first or best"
-            )),
+            other => Err(UnknownName {
+                what: "strategy",
+                name: other.to_string(),
+                expected: "cascade, deft_first or best",
+            }),
         }
     }
-}
-
-/// One planner run of a request.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Attempt {
-    pub planner: PlannedBy,
-    /// Whether its answer passed every check.
-    pub valid: bool,
-    /// Why not: the first failed check's name, or the planner's message when it produced no
-    /// trajectory; `None` when valid.
-    pub reason: Option<String>,
-    /// Execution time of its answer, s (`None`: no trajectory).
-    pub duration: Option<f64>,
-    /// Wall time the planner took (sampling, post-processing, validation).
-    pub planning_time: Duration,
-    /// DEFT samples drawn (0 for a classical planner).
-    pub samples: usize,
-}
-
-impl Attempt {
-    /// The attempt that produced `outcome` in `planning_time`.
-    pub fn of(outcome: &PlanOutcome, planning_time: Duration) -> Self {
-        let reason = if outcome.found {
-            None
-        } else {
-            outcome
-                .report
-                .as_ref()
-                .and_then(|r| r.failures().next().map(|c| c.name.name().to_string()))
-                .or_else(|| outcome.message.clone())
-                .or_else(|| Some("no trajectory".to_string()))
-        };
-        Attempt {
-            planner: outcome.planner,
-            valid: outcome.found,
-            reason,
-            duration: outcome.trajectory.as_ref().map(|t| t.duration()),
-            planning_time,
-            samples: outcome.samples_tried,
-        }
-    }
-}
-
-/// Whether `a`'s answer is strictly better than `b`'s by [`super::select::better`]; an answer with
-/// a trajectory beats one without.
-pub fn outcome_better(a: &PlanOutcome, b: &PlanOutcome) -> bool {
-    match (
-        a.report.as_ref().zip(a.trajectory.as_ref()),
-        b.report.as_ref().zip(b.trajectory.as_ref()),
-    ) {
-        (Some(x), Some(y)) => better_judged(x, y),
-        (Some(_), None) => true,
-        _ => false,
-    }
-}
-
-/// The better of `first` and `rest` (ties keep the earlier one), with the counts of every DEFT
-/// sample drawn.
-pub fn pick(first: PlanOutcome, rest: Vec<PlanOutcome>) -> PlanOutcome {
-    let samples_tried = first.samples_tried + rest.iter().map(|o| o.samples_tried).sum::<usize>();
-    let valid_samples = std::iter::once(&first)
-        .chain(&rest)
-        .filter(|o| o.planner == PlannedBy::Deft)
-        .map(|o| o.valid_samples)
-        .sum();
-    let mut best = first;
-    for o in rest {
-        if outcome_better(&o, &best) {
-            best = o;
-        }
-    }
-    best.samples_tried = samples_tried;
-    best.valid_samples = valid_samples;
-    best
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::Timings;
-    use crate::select::Candidate;
     use deft_core::problem::{Problem, Task};
     use deft_core::robot::Robot;
-    use deft_core::validate::Validator;
     use deft_core::{Embodiment, Joints};
 
     const START: Joints = deft_core::robot::READY;
-    const GOAL: Joints = [0.6, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5];
-
-    /// An answer of `planner`: the start–goal line timed with minimum jerk over `duration` s
-    /// (`None`: no trajectory), validated, with `samples` samples drawn.
-    fn answer(planner: PlannedBy, duration: Option<f64>, samples: usize) -> PlanOutcome {
-        let r = Robot::panda().unwrap();
-        let p = Problem::new(
-            START,
-            GOAL,
-            Embodiment::nominal(&r.limits),
-            Task::Unconstrained,
-            5.0,
-        )
-        .unwrap();
-        let trajectory =
-            duration.map(|d| Candidate::min_jerk(d).time(&r, &p, &[START, GOAL]).unwrap());
-        let report = trajectory
-            .as_ref()
-            .map(|t| Validator::new(&r).validate(&p, t));
-        PlanOutcome {
-            found: report.as_ref().is_some_and(|r| r.valid),
-            trajectory,
-            report,
-            planner,
-            strategy: None,
-            attempts: Vec::new(),
-            samples_tried: samples,
-            valid_samples: samples.min(1),
-            seed: 0,
-            timings: Timings::default(),
-            message: duration.is_none().then(|| "budget".to_string()),
-        }
-    }
-
-    #[test]
-    fn the_shortest_valid_answer_wins_and_counts_add_up() {
-        let slow = answer(PlannedBy::RrtConnect, Some(4.0), 0);
-        let fast = answer(PlannedBy::Deft, Some(3.0), 2);
-        let too_long = answer(PlannedBy::Cartesian, Some(6.0), 0);
-        let none = answer(PlannedBy::Cartesian, None, 0);
-        assert!(fast.found && slow.found && !too_long.found);
-        assert!(outcome_better(&fast, &slow) && !outcome_better(&slow, &fast));
-        // Valid beats invalid whatever the duration; any trajectory beats none.
-        assert!(outcome_better(&slow, &too_long) && !outcome_better(&too_long, &slow));
-        assert!(outcome_better(&too_long, &none) && !outcome_better(&none, &too_long));
-        let best = pick(slow.clone(), vec![none.clone(), fast, too_long]);
-        assert_eq!(
-            (best.planner, best.samples_tried, best.valid_samples),
-            (PlannedBy::Deft, 2, 1)
-        );
-        // Ties keep the first.
-        let twin = answer(PlannedBy::Deft, Some(4.0), 0);
-        assert_eq!(pick(slow, vec![twin]).planner, PlannedBy::RrtConnect);
-        // Why an attempt failed: its first failed check, or its message.
-        let a = Attempt::of(&answer(PlannedBy::Cartesian, Some(6.0), 0), Duration::ZERO);
-        assert_eq!(a.reason.as_deref(), Some("duration"));
-        let a = Attempt::of(&none, Duration::ZERO);
-        assert_eq!((a.reason.as_deref(), a.duration), (Some("budget"), None));
-    }
 
     #[test]
     fn a_goal_out_of_reach_in_time_is_named_by_its_joint() {
@@ -336,6 +201,10 @@ mod tests {
             assert_eq!(s.as_str().parse::<Strategy>(), Ok(s));
         }
         assert_eq!(Strategy::default(), Strategy::Cascade);
-        assert!("fastest".parse::<Strategy>().is_err());
+        let e = "fastest".parse::<Strategy>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown strategy `fastest`: expected cascade, deft_first or best"
+        );
     }
 }

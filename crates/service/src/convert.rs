@@ -9,6 +9,7 @@
 use super::backend::{PlanOptions, PlanOutcome, PlannerKind, Report, Strategy};
 use super::error::{Violation, echo};
 use super::pb;
+use deft_classical::ClassicalPlanner;
 use deft_core::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
 use deft_core::problem::Task;
 use deft_core::robot::{DOF, Joints, NominalLimits};
@@ -477,8 +478,12 @@ impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
         let planner = match pb::PlannerChoice::try_from(planner) {
             Ok(pb::PlannerChoice::PlannerAuto) => Some(PlannerKind::Auto),
             Ok(pb::PlannerChoice::PlannerDeft) => Some(PlannerKind::Deft),
-            Ok(pb::PlannerChoice::PlannerRrtConnect) => Some(PlannerKind::RrtConnect),
-            Ok(pb::PlannerChoice::PlannerCartesian) => Some(PlannerKind::Cartesian),
+            Ok(pb::PlannerChoice::PlannerRrtConnect) => {
+                Some(PlannerKind::Classical(ClassicalPlanner::RrtConnect))
+            }
+            Ok(pb::PlannerChoice::PlannerCartesian) => {
+                Some(PlannerKind::Classical(ClassicalPlanner::Cartesian))
+            }
             Err(_) => {
                 v.push(Violation::new(
                     "planner",

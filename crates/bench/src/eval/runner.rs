@@ -35,7 +35,7 @@ use super::surface_audit::{SURFACE_AUDIT_BELOW, SurfaceSummary};
 use super::trial::{EvalPlanner, FIXED_S, NO_TRAJECTORY, SCALED_S, Trial};
 use crate::sampling::{FailureDistribution, PairConfig, derive_seed};
 use deft_classical::cartesian::{self, CartesianConfig};
-use deft_classical::{IkConfig, RrtConfig};
+use deft_classical::{ClassicalPlanner, IkConfig, RrtConfig};
 use deft_core::embodiment::Embodiment;
 use deft_core::problem::{Problem, ProblemError, Task};
 use deft_core::robot::{Robot, SurfaceAudit, SurfacePoints};
@@ -475,8 +475,8 @@ pub(crate) fn facade_options_for(
         },
         EvalPlanner::ClassicalService => PlanOptions {
             planner: match task {
-                Task::Unconstrained => PlannerKind::RrtConnect,
-                Task::Constrained => PlannerKind::Cartesian,
+                Task::Unconstrained => PlannerKind::Classical(ClassicalPlanner::RrtConnect),
+                Task::Constrained => PlannerKind::Classical(ClassicalPlanner::Cartesian),
             },
             samples: 1,
             ..base
