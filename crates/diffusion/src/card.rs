@@ -4,6 +4,7 @@
 //! embodiment size, the tensor shapes it describes), with its ONNX file (`onnx.sha256`) or with the
 //! ONNX graph's inputs and outputs.
 
+use crate::schedule::{Schedule, Scheduler, inference_timesteps};
 use deft_core::problem::Task;
 use deft_core::robot::{DOF, Robot};
 use serde::Deserialize;
@@ -19,8 +20,8 @@ pub enum CardError {
     Read { path: String, reason: String },
     #[error("model card field `{field}`: {reason}")]
     Field { field: String, reason: String },
-    /// The ONNX file the card names (`onnx.file`) cannot be read (issue 28: said as such, not as a
-    /// card that cannot be read).
+    /// The ONNX file the card names (`onnx.file`) cannot be read (said as such, not as a card that
+    /// cannot be read).
     #[error("the model's ONNX file {path} (the card's `onnx.file`) {reason}")]
     OnnxFile { path: String, reason: String },
     #[error("model card field `onnx.sha256`: the card says {card}, but {path} has sha256 {file}")]
@@ -301,6 +302,15 @@ impl ModelCard {
         Ok(())
     }
 
+    /// The noise schedule the card describes: its ᾱ table and the inference constants.
+    pub fn noise_schedule(&self) -> Schedule {
+        Schedule {
+            alphas_cumprod: self.schedule.alphas_cumprod.clone(),
+            final_alpha_cumprod: self.inference.final_alpha_cumprod,
+            ddpm_variance_min: self.inference.ddpm_variance_min,
+        }
+    }
+
     /// Path of the ONNX file the card describes.
     pub fn onnx_path(&self) -> PathBuf {
         self.dir.join(&self.onnx.file)
@@ -321,7 +331,17 @@ impl ModelCard {
         self.task_order.iter().position(|t| t == task.name())
     }
 
+    /// Every check of [`ModelCard::load`] but the ONNX file's hash, in order: the layout, the
+    /// schedule, the card's own consistency.
     fn check(&self, robot: &Robot) -> Result<(), CardError> {
+        self.check_layout(robot)?;
+        self.check_schedule()?;
+        self.check_consistency(robot)
+    }
+
+    /// The schema, the joints and normalization limits against the URDF, the channels, the task
+    /// order, the horizon, `dt` and the prediction type.
+    fn check_layout(&self, robot: &Robot) -> Result<(), CardError> {
         if self.schema_version != CARD_SCHEMA {
             return Err(field(
                 "schema_version",
@@ -411,6 +431,11 @@ impl ModelCard {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The ᾱ table, the default steps' timesteps by the spacing rule, the default scheduler's name.
+    fn check_schedule(&self) -> Result<(), CardError> {
         let s = &self.schedule;
         if s.alphas_cumprod.len() != s.num_train_timesteps || s.num_train_timesteps == 0 {
             return Err(field(
@@ -432,11 +457,8 @@ impl ModelCard {
                 format!("entry {i} = {} is not in (0, 1]", s.alphas_cumprod[i]),
             ));
         }
-        let want = super::schedule::inference_timesteps(
-            s.num_train_timesteps,
-            self.inference.default_steps,
-        )
-        .map_err(|e| field("inference.default_steps", e.to_string()))?;
+        let want = inference_timesteps(s.num_train_timesteps, self.inference.default_steps)
+            .map_err(|e| field("inference.default_steps", e.to_string()))?;
         if want != self.inference.timesteps {
             return Err(field(
                 "inference.timesteps",
@@ -448,9 +470,9 @@ impl ModelCard {
         }
         self.inference
             .default_scheduler
-            .parse::<super::Scheduler>()
+            .parse::<Scheduler>()
             .map_err(|e| field("inference.default_scheduler", e.to_string()))?;
-        self.check_consistency(robot)
+        Ok(())
     }
 
     /// Check the ONNX graph's inputs and outputs against the card and the contract (DESIGN.md §4):
@@ -528,227 +550,6 @@ impl ModelCard {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn fixture() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny-denoiser.json")
-    }
-
-    #[test]
-    fn loads_the_fixture_card() {
-        let r = Robot::panda().unwrap();
-        let c = ModelCard::load(&fixture(), &r).unwrap();
-        assert_eq!(c.horizon, 16);
-        assert_eq!(c.channels(), 14);
-        assert_eq!(
-            c.schedule.alphas_cumprod.len(),
-            c.schedule.num_train_timesteps
-        );
-        assert!(c.onnx_path().exists());
-        assert_eq!(c.task_index(Task::Constrained), Some(1));
-    }
-
-    #[test]
-    fn refuses_a_card_that_disagrees_with_the_urdf() {
-        let r = Robot::panda().unwrap();
-        let text = std::fs::read_to_string(fixture()).unwrap();
-        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        v["normalization"]["q_hi"][3] = serde_json::json!(0.0);
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("card.json");
-        std::fs::write(&p, v.to_string()).unwrap();
-        let e = ModelCard::load(&p, &r).unwrap_err().to_string();
-        assert!(
-            e.contains("normalization.q_hi") && e.contains("joint 3"),
-            "{e}"
-        );
-
-        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        v["inference"]["timesteps"][0] = serde_json::json!(81);
-        std::fs::write(&p, v.to_string()).unwrap();
-        let e = ModelCard::load(&p, &r).unwrap_err().to_string();
-        assert!(e.contains("inference.timesteps"), "{e}");
-
-        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        v["joint_names"][0] = serde_json::json!("other_joint");
-        std::fs::write(&p, v.to_string()).unwrap();
-        assert!(
-            ModelCard::load(&p, &r)
-                .unwrap_err()
-                .to_string()
-                .contains("joint_names")
-        );
-    }
-
-    #[test]
-    fn check_io_names_the_mismatch() {
-        let r = Robot::panda().unwrap();
-        let c = ModelCard::load(&fixture(), &r).unwrap();
-        let good_in = vec![
-            (
-                "sample".to_string(),
-                "float32".to_string(),
-                vec![-1, 16, 14],
-            ),
-            ("timestep".into(), "int64".into(), vec![-1]),
-            ("embodiment".into(), "float32".into(), vec![-1, 28]),
-            ("task".into(), "float32".into(), vec![-1, 2]),
-        ];
-        let good_out = vec![("x0".to_string(), "float32".to_string(), vec![-1, 16, 14])];
-        c.check_io(&good_in, &good_out).unwrap();
-        let mut bad = good_in.clone();
-        bad[0].2 = vec![-1, 32, 14];
-        assert!(
-            c.check_io(&bad, &good_out)
-                .unwrap_err()
-                .to_string()
-                .contains("onnx.inputs.sample")
-        );
-        let mut bad = good_in.clone();
-        bad[1].1 = "int32".into();
-        assert!(
-            c.check_io(&bad, &good_out)
-                .unwrap_err()
-                .to_string()
-                .contains("element type int32")
-        );
-        let mut bad = good_in;
-        bad.remove(3);
-        assert!(
-            c.check_io(&bad, &good_out)
-                .unwrap_err()
-                .to_string()
-                .contains("no inputs `task`")
-        );
-    }
-}
-
+mod consistency_tests;
 #[cfg(test)]
-mod consistency_tests {
-    use super::*;
-
-    fn fixture_value() -> serde_json::Value {
-        let p =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny-denoiser.json");
-        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
-    }
-
-    /// Write `v` as a card next to a copy of the fixture's ONNX file (or `onnx` bytes) and load it.
-    fn load_with(v: &serde_json::Value, onnx: Option<&[u8]>) -> Result<ModelCard, CardError> {
-        let dir = tempfile::tempdir().unwrap();
-        let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures");
-        let bytes = match onnx {
-            Some(b) => b.to_vec(),
-            None => std::fs::read(fixture.join("tiny-denoiser.onnx")).unwrap(),
-        };
-        std::fs::write(dir.path().join("tiny-denoiser.onnx"), bytes).unwrap();
-        let p = dir.path().join("card.json");
-        std::fs::write(&p, v.to_string()).unwrap();
-        ModelCard::load(&p, &Robot::panda().unwrap())
-    }
-
-    #[test]
-    fn a_missing_onnx_file_is_said_to_be_missing() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("card.json");
-        std::fs::write(&p, fixture_value().to_string()).unwrap();
-        let e = ModelCard::load(&p, &Robot::panda().unwrap())
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("ONNX file")
-                && e.contains("tiny-denoiser.onnx")
-                && e.contains("does not exist")
-                && !e.contains("cannot read model card"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn the_fixture_card_carries_its_files_hash() {
-        let c = load_with(&fixture_value(), None).unwrap();
-        assert_eq!(c.onnx_file_sha256.len(), 64);
-        assert_eq!(Some(&c.onnx_file_sha256), c.onnx.sha256.as_ref());
-    }
-
-    #[test]
-    fn a_different_onnx_file_is_refused_naming_both_hashes() {
-        let v = fixture_value();
-        let card_hash = v["onnx"]["sha256"].as_str().unwrap().to_string();
-        let e = load_with(&v, Some(b"not the model")).unwrap_err();
-        let msg = e.to_string();
-        assert!(msg.contains("onnx.sha256"), "{msg}");
-        assert!(msg.contains(&card_hash), "{msg}");
-        let CardError::OnnxHash { card, file, .. } = &e else {
-            panic!("{e:?}")
-        };
-        assert_eq!(card, &card_hash);
-        assert_ne!(file, &card_hash);
-        assert!(msg.contains(file.as_str()), "{msg}");
-        // A card without a hash is refused too (the file could be anything).
-        let mut v = fixture_value();
-        v["onnx"]["sha256"] = serde_json::Value::Null;
-        let msg = load_with(&v, None).unwrap_err().to_string();
-        assert!(msg.contains("onnx.sha256"), "{msg}");
-    }
-
-    #[test]
-    fn each_unchecked_field_changed_alone_is_refused_with_both_values() {
-        type Case = (
-            &'static str,
-            fn(&mut serde_json::Value),
-            &'static str,
-            &'static str,
-            &'static str,
-        );
-        let cases: [Case; 5] = [
-            (
-                "dt",
-                |v| v["dt"] = serde_json::json!(0.25),
-                "dt",
-                "0.25",
-                "0.3333",
-            ),
-            (
-                "embodiment size",
-                |v| v["embodiment_layout"]["count"] = serde_json::json!(21),
-                "embodiment_layout.count",
-                "21",
-                "28",
-            ),
-            (
-                "embodiment input shape",
-                |v| v["onnx"]["inputs"][2]["shape"][1] = serde_json::json!(21),
-                "onnx.inputs.embodiment",
-                "21",
-                "28",
-            ),
-            (
-                "output shape",
-                |v| v["onnx"]["outputs"][0]["shape"][1] = serde_json::json!(32),
-                "onnx.outputs.x0",
-                "32",
-                "16",
-            ),
-            (
-                "robot name",
-                |v| v["robot"] = serde_json::json!("fr3"),
-                "robot",
-                "fr3",
-                "panda",
-            ),
-        ];
-        for (what, change, field, card, expected) in cases {
-            let mut v = fixture_value();
-            change(&mut v);
-            let msg = match load_with(&v, None) {
-                Ok(_) => panic!("{what}: a card with a changed {field} was accepted"),
-                Err(e) => e.to_string(),
-            };
-            for part in [field, card, expected] {
-                assert!(msg.contains(part), "{what}: {part:?} not in {msg:?}");
-            }
-        }
-    }
-}
+mod tests;

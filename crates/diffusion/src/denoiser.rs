@@ -5,13 +5,13 @@ use super::card::ModelCard;
 use ort::session::Session;
 use ort::value::TensorRef;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 /// Why the denoiser could not run.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum DenoiserError {
-    #[error("{0}")]
-    Library(String),
+    #[error(transparent)]
+    Library(LibraryError),
     #[error("cannot load the ONNX model {path}: {reason}")]
     Load { path: String, reason: String },
     #[error(transparent)]
@@ -113,32 +113,42 @@ pub fn discover_library() -> Option<PathBuf> {
     })
 }
 
-static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
+/// Why the ONNX Runtime library could not be loaded (every variant says how to install it).
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum LibraryError {
+    #[error("ONNX Runtime shared library not found. {ORT_INSTALL_HINT}")]
+    NotFound,
+    #[error("ORT_DYLIB_PATH={} does not exist. {ORT_INSTALL_HINT}", path.display())]
+    Missing { path: PathBuf },
+    #[error("cannot load ONNX Runtime from {}: {source}. {ORT_INSTALL_HINT}", path.display())]
+    Load {
+        path: PathBuf,
+        #[source]
+        source: Arc<ort::LoadDynamicError>,
+    },
+    #[error("ONNX Runtime environment: {0}")]
+    Environment(#[source] Arc<ort::Error>),
+}
+
+static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, LibraryError>> = OnceLock::new();
 
 /// Load the ONNX Runtime library once per process (from `ORT_DYLIB_PATH` or discovery) and build
 /// the environment. A missing library is an error that says how to install it, never a panic.
 pub fn environment() -> Result<ort::environment::Environment, DenoiserError> {
     ENVIRONMENT
         .get_or_init(|| {
-            let path = discover_library().ok_or_else(|| {
-                format!("ONNX Runtime shared library not found. {ORT_INSTALL_HINT}")
-            })?;
+            let path = discover_library().ok_or(LibraryError::NotFound)?;
             if !path.exists() {
-                return Err(format!(
-                    "ORT_DYLIB_PATH={} does not exist. {ORT_INSTALL_HINT}",
-                    path.display()
-                ));
+                return Err(LibraryError::Missing { path });
             }
-            let builder = ort::init_from(&path).map_err(|e| {
-                format!(
-                    "cannot load ONNX Runtime from {}: {e}. {ORT_INSTALL_HINT}",
-                    path.display()
-                )
+            let builder = ort::init_from(&path).map_err(|e| LibraryError::Load {
+                path: path.clone(),
+                source: Arc::new(e),
             })?;
             builder
                 .with_name("deft")
                 .build()
-                .map_err(|e| format!("ONNX Runtime environment: {e}"))
+                .map_err(|e| LibraryError::Environment(Arc::new(e)))
         })
         .clone()
         .map_err(DenoiserError::Library)

@@ -105,7 +105,7 @@ impl Sampler {
             },
         };
         Ok(Sampler {
-            schedule: Schedule::from_card(card),
+            schedule: card.noise_schedule(),
             scheduler,
             timesteps: inference_timesteps(n, k)?,
             stride: inference_stride(n, k)? as i64,

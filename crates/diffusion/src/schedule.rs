@@ -5,8 +5,6 @@
 //! Few-step pitfall (diffusers, January 2023): when skipping, the previous timestep is `t − stride`,
 //! never `t − 1`, and α_t is `ᾱ_t / ᾱ_prev`.
 
-use super::card::ModelCard;
-
 /// Why a step count or a scheduler name is refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ScheduleError {
@@ -85,14 +83,6 @@ pub struct Schedule {
 }
 
 impl Schedule {
-    pub fn from_card(card: &ModelCard) -> Self {
-        Schedule {
-            alphas_cumprod: card.schedule.alphas_cumprod.clone(),
-            final_alpha_cumprod: card.inference.final_alpha_cumprod,
-            ddpm_variance_min: card.inference.ddpm_variance_min,
-        }
-    }
-
     pub fn num_train_timesteps(&self) -> usize {
         self.alphas_cumprod.len()
     }

@@ -1,4 +1,4 @@
-//! Issue 22's "done means" for primitives: the environment check decides on the real surface (the
+//! Near contact with primitives: the environment check decides on the real surface (the
 //! surface points with their covering radius), the covering spheres only prune. A hand a few
 //! millimetres above a table top is accepted and planned; a millimetre of real overlap is refused
 //! naming the link and the object; the fixed base a few centimetres from a table is accepted.
@@ -59,7 +59,7 @@ fn turned(dq0: f64) -> Joints {
     q
 }
 
-/// The covering spheres alone (the broad phase's verdict before issue 22): the smallest distance of
+/// The covering spheres alone (the broad phase's verdict without the surface points): the smallest distance of
 /// any link's environment spheres to the scene.
 fn covering_distance(world: &CollisionWorld, q: &Joints) -> f64 {
     let r = world.robot();

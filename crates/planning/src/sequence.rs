@@ -1,4 +1,4 @@
-//! Sequences of motions (issue 14): each segment planned from where the last ended, at rest, with
+//! Sequences of motions: each segment planned from where the last ended, at rest, with
 //! the request's options ([`Planner::plan`], segment `i` with seed + i), the answers joined into one
 //! trajectory with the segment boundaries marked, and the whole validated again.
 //!
@@ -8,7 +8,7 @@
 //! one failed and why. A hold appends one point at the segment's goal `hold_seconds` later (at rest).
 //! A segment whose goal is its start (e.g. "release": only a hold) plans nothing.
 //!
-//! Issue 13 + 14: the sequence has a scene ([`Sequence::obstacles`]) and each segment its own attached
+//! The sequence has a scene ([`Sequence::obstacles`]) and each segment its own attached
 //! objects ([`Segment::attached`]: what the TCP holds during that motion): a segment's goal is
 //! resolved, its next line looked ahead and its motion planned among the scene and its attached
 //! objects; the joined trajectory is validated again among the scene (the attached objects are each
@@ -166,7 +166,7 @@ impl Joined {
             None => fd[i - 1],
         };
         let acc = |i: usize| t.accelerations.as_ref().map_or([0.0; 7], |a| a[i]);
-        // A jerk-limited answer (positions, velocities and accelerations, issue 23) starts and stops
+        // A jerk-limited answer (positions, velocities and accelerations) starts and stops
         // with zero acceleration and its points already satisfy the central differences: joined as it
         // is, so that the controller's quintic through it stays the planned motion.
         let subdivide = t.velocities.is_none() || t.accelerations.is_none();
@@ -228,7 +228,7 @@ impl Joined {
     }
 }
 
-/// Every joint goal checked before anything is planned, the way Plan checks its goal (issue 28):
+/// Every joint goal checked before anything is planned, the way Plan checks its goal:
 /// inside ξ (`segments[i].goal[j]`), free of self-collision, the floor and the segment's scene and
 /// attached objects (`segments[i].goal`). A pose goal is checked when it is solved, in order. The
 /// service calls it before [`plan_sequence`] (which, given such a goal, fails at that segment).

@@ -1,4 +1,4 @@
-//! Issue 29: a self-contained 3D view of a plan — one HTML file that opens offline in any browser.
+//! A self-contained 3D view of a plan — one HTML file that opens offline in any browser.
 //!
 //! [`ViewData`] is everything the page draws, computed here in Rust so that the page needs no
 //! kinematics of its own: the arm's real surface (`models/panda.surface-points.json`, subsampled on a
@@ -266,6 +266,128 @@ fn state(robot: &Robot, drawn: &[usize], q: &deft_core::Joints) -> Vec<f64> {
         .collect()
 }
 
+/// The TCP's path through `q`: `PATH_STEPS` points per segment (the last waypoint once), flat
+/// x, y, z in m.
+fn tcp_path(robot: &Robot, q: &[deft_core::Joints]) -> Vec<f64> {
+    let tcp = robot.tcp_link();
+    let mut tcp_path = Vec::new();
+    for k in 0..q.len() {
+        let steps = if k + 1 < q.len() { PATH_STEPS } else { 1 };
+        for i in 0..steps {
+            let c = if i == 0 {
+                q[k]
+            } else {
+                lerp(&q[k], &q[k + 1], i as f64 / steps as f64)
+            };
+            let p = robot.link_pose(&robot.frames(&c), tcp).translation;
+            tcp_path.extend([r4(p.x), r4(p.y), r4(p.z)]);
+        }
+    }
+    tcp_path
+}
+
+/// The scene's objects as drawn, and its padding (none without a scene).
+fn scene_objects(obstacles: &Obstacles) -> (Vec<ObjectView>, f64) {
+    match obstacles.scene() {
+        Some(s) => (
+            s.objects()
+                .iter()
+                .map(|o| ObjectView {
+                    id: o.id.clone(),
+                    pose: pose7_of(&o.pose),
+                    shape: ShapeView::from(&o.shape),
+                })
+                .collect(),
+            s.padding(),
+        ),
+        None => (Vec::new(), 0.0),
+    }
+}
+
+/// The attached objects as drawn, each posed in the TCP frame.
+fn attached_objects(obstacles: &Obstacles) -> Vec<ObjectView> {
+    obstacles
+        .attached()
+        .iter()
+        .map(|a| {
+            let o = a.object();
+            ObjectView {
+                id: o.id.clone(),
+                pose: pose7_of(&o.pose_in_tcp),
+                shape: ShapeView::from(&o.shape),
+            }
+        })
+        .collect()
+}
+
+/// A constrained problem's plane and line: the start's TCP height, its and the goal's x, y.
+fn constraint_view(robot: &Robot, p: &Problem) -> ConstraintView {
+    let s = robot.tcp(&p.start).translation;
+    let g = robot.tcp(&p.goal).translation;
+    ConstraintView {
+        z: r4(s.z),
+        a: [r4(s.x), r4(s.y)],
+        b: [r4(g.x), r4(g.y)],
+    }
+}
+
+/// Every check of `report` with where it points: the state to show (a waypoint, or a state between
+/// two appended to `states` and `state_labels`), the nearest waypoint, the drawn links and the
+/// objects it names.
+fn check_views(
+    robot: &Robot,
+    links: &[(usize, LinkView)],
+    q: &[deft_core::Joints],
+    report: Option<&Report>,
+    states: &mut Vec<Vec<f64>>,
+    state_labels: &mut Vec<String>,
+) -> Vec<CheckView> {
+    let drawn: Vec<usize> = links.iter().map(|(i, _)| *i).collect();
+    // The link a joint moves: the first drawn link hanging from the joint's child frame.
+    let moved_by: HashMap<usize, String> = drawn
+        .iter()
+        .rev()
+        .map(|&l| (robot.links[l].moving_frame, robot.links[l].name.clone()))
+        .collect();
+    let drawn_names: Vec<&str> = links.iter().map(|(_, l)| l.name.as_str()).collect();
+    let mut checks = Vec::new();
+    for c in report.map(|r| r.checks.as_slice()).unwrap_or(&[]) {
+        let mut view = CheckView {
+            check: c.clone(),
+            state: None,
+            waypoint: None,
+            links: Vec::new(),
+            objects: Vec::new(),
+        };
+        if let Some(at) = &c.at {
+            if let Some(w) = at.waypoint.filter(|&w| w < q.len()) {
+                view.state = Some(w);
+                view.waypoint = Some(w);
+            } else if let Some(k) = at.segment.filter(|&k| k + 1 < q.len()) {
+                let f = at.fraction.unwrap_or(0.0).clamp(0.0, 1.0);
+                states.push(state(robot, &drawn, &lerp(&q[k], &q[k + 1], f)));
+                state_labels.push(format!("segment {k} + {f:.2}"));
+                view.state = Some(states.len() - 1);
+                view.waypoint = Some(if f < 0.5 { k } else { k + 1 });
+            }
+            let mut names: Vec<String> = at.links.iter().flatten().cloned().collect();
+            names.extend(at.link.iter().cloned());
+            if let Some(j) = at.joint
+                && let Some(n) = moved_by.get(&(j + 1))
+            {
+                names.push(n.clone());
+            }
+            view.links = names
+                .into_iter()
+                .filter(|n| drawn_names.contains(&n.as_str()))
+                .collect();
+            view.objects = at.object.iter().chain(&at.attached).cloned().collect();
+        }
+        checks.push(view);
+    }
+    checks
+}
+
 impl ViewData {
     /// The page's data for `input`.
     pub fn new(input: &ViewInput) -> Result<ViewData, ViewError> {
@@ -279,101 +401,21 @@ impl ViewData {
         let q = &traj.positions;
         let mut states: Vec<Vec<f64>> = q.iter().map(|c| state(robot, &drawn, c)).collect();
         let mut state_labels: Vec<String> = (0..q.len()).map(|k| format!("waypoint {k}")).collect();
-        let tcp = robot.tcp_link();
-        let mut tcp_path = Vec::new();
-        for k in 0..q.len() {
-            let steps = if k + 1 < q.len() { PATH_STEPS } else { 1 };
-            for i in 0..steps {
-                let c = if i == 0 {
-                    q[k]
-                } else {
-                    lerp(&q[k], &q[k + 1], i as f64 / steps as f64)
-                };
-                let p = robot.link_pose(&robot.frames(&c), tcp).translation;
-                tcp_path.extend([r4(p.x), r4(p.y), r4(p.z)]);
-            }
-        }
-        let (objects, padding) = match input.obstacles.scene() {
-            Some(s) => (
-                s.objects()
-                    .iter()
-                    .map(|o| ObjectView {
-                        id: o.id.clone(),
-                        pose: pose7_of(&o.pose),
-                        shape: ShapeView::from(&o.shape),
-                    })
-                    .collect(),
-                s.padding(),
-            ),
-            None => (Vec::new(), 0.0),
-        };
-        let attached = input
-            .obstacles
-            .attached()
-            .iter()
-            .map(|a| {
-                let o = a.object();
-                ObjectView {
-                    id: o.id.clone(),
-                    pose: pose7_of(&o.pose_in_tcp),
-                    shape: ShapeView::from(&o.shape),
-                }
-            })
-            .collect();
+        let tcp_path = tcp_path(robot, q);
+        let (objects, padding) = scene_objects(input.obstacles);
+        let attached = attached_objects(input.obstacles);
         let constraint = input
             .problem
             .filter(|p| p.task == Task::Constrained)
-            .map(|p| {
-                let s = robot.tcp(&p.start).translation;
-                let g = robot.tcp(&p.goal).translation;
-                ConstraintView {
-                    z: r4(s.z),
-                    a: [r4(s.x), r4(s.y)],
-                    b: [r4(g.x), r4(g.y)],
-                }
-            });
-        // The link a joint moves: the first drawn link hanging from the joint's child frame.
-        let moved_by: HashMap<usize, String> = drawn
-            .iter()
-            .rev()
-            .map(|&l| (robot.links[l].moving_frame, robot.links[l].name.clone()))
-            .collect();
-        let drawn_names: Vec<&str> = links.iter().map(|(_, l)| l.name.as_str()).collect();
-        let mut checks = Vec::new();
-        for c in input.report.map(|r| r.checks.as_slice()).unwrap_or(&[]) {
-            let mut view = CheckView {
-                check: c.clone(),
-                state: None,
-                waypoint: None,
-                links: Vec::new(),
-                objects: Vec::new(),
-            };
-            if let Some(at) = &c.at {
-                if let Some(w) = at.waypoint.filter(|&w| w < q.len()) {
-                    view.state = Some(w);
-                    view.waypoint = Some(w);
-                } else if let Some(k) = at.segment.filter(|&k| k + 1 < q.len()) {
-                    let f = at.fraction.unwrap_or(0.0).clamp(0.0, 1.0);
-                    states.push(state(robot, &drawn, &lerp(&q[k], &q[k + 1], f)));
-                    state_labels.push(format!("segment {k} + {f:.2}"));
-                    view.state = Some(states.len() - 1);
-                    view.waypoint = Some(if f < 0.5 { k } else { k + 1 });
-                }
-                let mut names: Vec<String> = at.links.iter().flatten().cloned().collect();
-                names.extend(at.link.iter().cloned());
-                if let Some(j) = at.joint
-                    && let Some(n) = moved_by.get(&(j + 1))
-                {
-                    names.push(n.clone());
-                }
-                view.links = names
-                    .into_iter()
-                    .filter(|n| drawn_names.contains(&n.as_str()))
-                    .collect();
-                view.objects = at.object.iter().chain(&at.attached).cloned().collect();
-            }
-            checks.push(view);
-        }
+            .map(|p| constraint_view(robot, p));
+        let checks = check_views(
+            robot,
+            &links,
+            q,
+            input.report,
+            &mut states,
+            &mut state_labels,
+        );
         Ok(ViewData {
             title: input.title.clone(),
             three: THREE_VERSION,
