@@ -1,4 +1,4 @@
-//! Sequences of motions (issue 14): each segment planned from where the last ended, at rest, with
+//! Sequences of motions: each segment planned from where the last ended, at rest, with
 //! the request's options ([`Planner::plan`], segment `i` with seed + i), the answers joined into one
 //! trajectory with the segment boundaries marked, and the whole validated again.
 //!
@@ -8,7 +8,7 @@
 //! one failed and why. A hold appends one point at the segment's goal `hold_seconds` later (at rest).
 //! A segment whose goal is its start (e.g. "release": only a hold) plans nothing.
 //!
-//! Issue 13 + 14: the sequence has a scene ([`Sequence::obstacles`]) and each segment its own attached
+//! The sequence has a scene ([`Sequence::obstacles`]) and each segment its own attached
 //! objects ([`Segment::attached`]: what the TCP holds during that motion): a segment's goal is
 //! resolved, its next line looked ahead and its motion planned among the scene and its attached
 //! objects; the joined trajectory is validated again among the scene (the attached objects are each
@@ -166,7 +166,7 @@ impl Joined {
             None => fd[i - 1],
         };
         let acc = |i: usize| t.accelerations.as_ref().map_or([0.0; 7], |a| a[i]);
-        // A jerk-limited answer (positions, velocities and accelerations, issue 23) starts and stops
+        // A jerk-limited answer (positions, velocities and accelerations) starts and stops
         // with zero acceleration and its points already satisfy the central differences: joined as it
         // is, so that the controller's quintic through it stays the planned motion.
         let subdivide = t.velocities.is_none() || t.accelerations.is_none();
@@ -228,7 +228,7 @@ impl Joined {
     }
 }
 
-/// Every joint goal checked before anything is planned, the way Plan checks its goal (issue 28):
+/// Every joint goal checked before anything is planned, the way Plan checks its goal:
 /// inside ξ (`segments[i].goal[j]`), free of self-collision, the floor and the segment's scene and
 /// attached objects (`segments[i].goal`). A pose goal is checked when it is solved, in order. The
 /// service calls it before [`plan_sequence`] (which, given such a goal, fails at that segment).
@@ -276,87 +276,7 @@ pub async fn plan_sequence(
     let mut failed = None;
     let mut start = seq.start;
     for (i, s) in seq.segments.iter().enumerate() {
-        let ts = Instant::now();
-        let first_point = joined.positions.len() - 1;
-        let start_time = joined.end_time();
-        let mut out = SegmentOutcome {
-            resolved: None,
-            outcome: None,
-            found: false,
-            first_point,
-            last_point: first_point,
-            start_time,
-            end_time: start_time,
-            message: None,
-            planning_time: Duration::ZERO,
-        };
-        let gp = GoalProblem {
-            start,
-            goal: s.goal,
-            embodiment: seq.embodiment,
-            task: s.task,
-            max_duration: s.max_duration,
-        };
-        // Look ahead: when the next motion follows a line to a pose, prefer a goal here from which
-        // that line can be planned (IK continuation reaches its end, and the Cartesian planner
-        // follows it there), among this pose goal's solutions, in the next segment's world.
-        let next_line = seq.segments.get(i + 1).and_then(|n| match n.goal {
-            Goal::Pose(g) if n.task == Task::Constrained => Some(g.pose.transform()),
-            _ => None,
-        });
-        let obstacles = seq.segment_obstacles(i);
-        let next_obstacles = seq.segment_obstacles(i + 1);
-        let next_world = planner.world(&next_obstacles);
-        let prefer = |q: &Joints| {
-            next_line.is_none_or(|t| line_plannable(&next_world, &seq.embodiment, q, &t))
-        };
-        let resolved = resolve_blocking(planner, &obstacles, &gp, &tolerances, prefer);
-        let plan = match resolved {
-            Ok(r) => {
-                out.resolved = Some(r);
-                if r.problem.goal == r.problem.start {
-                    Ok(None)
-                } else {
-                    let o = PlanOptions {
-                        seed: opts.seed.wrapping_add(i as u64),
-                        ..opts.clone()
-                    };
-                    planner
-                        .plan_in(r.problem, o, obstacles.clone())
-                        .await
-                        .map(Some)
-                }
-            }
-            Err(e) => Err(e),
-        };
-        match plan {
-            Ok(None) => out.found = true,
-            Ok(Some(o)) => {
-                out.found = o.found;
-                if !o.found {
-                    out.message = Some(format!(
-                        "segments[{i}]: no valid trajectory{}",
-                        o.message
-                            .as_deref()
-                            .map(|m| format!(": {m}"))
-                            .or_else(|| o
-                                .report
-                                .as_ref()
-                                .and_then(|r| r.checks.iter().find(|c| !c.passed))
-                                .map(|c| format!(" (first failed check: {})", c.name)))
-                            .unwrap_or_default()
-                    ));
-                } else if let Some(t) = &o.trajectory {
-                    joined.push(t);
-                }
-                out.outcome = Some(o);
-            }
-            Err(PlanError::Invalid { field, reason }) => {
-                out.message = Some(format!("segments[{i}].{field}: {reason}"));
-            }
-            Err(e) => return Err(e),
-        }
-        out.planning_time = ts.elapsed();
+        let mut out = plan_segment(planner, seq, i, start, &opts, &tolerances, &mut joined).await?;
         if !out.found {
             failed = Some(i);
             segments.push(out);
@@ -395,6 +315,103 @@ pub async fn plan_sequence(
         message,
         planning_time: t0.elapsed(),
     })
+}
+
+/// Segment `i` of `seq` from `start`: its goal resolved (looking ahead to the next segment's line),
+/// its motion planned with seed + i among the scene and its attached objects, its trajectory appended
+/// to `joined` when valid. A segment that cannot be planned is an answer (`found: false`, the
+/// message); errors are the engine's or internal ones.
+async fn plan_segment(
+    planner: &Planner,
+    seq: &Sequence,
+    i: usize,
+    start: Joints,
+    opts: &PlanOptions,
+    tolerances: &Tolerances,
+    joined: &mut Joined,
+) -> Result<SegmentOutcome, PlanError> {
+    let s = &seq.segments[i];
+    let ts = Instant::now();
+    let first_point = joined.positions.len() - 1;
+    let start_time = joined.end_time();
+    let mut out = SegmentOutcome {
+        resolved: None,
+        outcome: None,
+        found: false,
+        first_point,
+        last_point: first_point,
+        start_time,
+        end_time: start_time,
+        message: None,
+        planning_time: Duration::ZERO,
+    };
+    let gp = GoalProblem {
+        start,
+        goal: s.goal,
+        embodiment: seq.embodiment,
+        task: s.task,
+        max_duration: s.max_duration,
+    };
+    // Look ahead: when the next motion follows a line to a pose, prefer a goal here from which
+    // that line can be planned (IK continuation reaches its end, and the Cartesian planner
+    // follows it there), among this pose goal's solutions, in the next segment's world.
+    let next_line = seq.segments.get(i + 1).and_then(|n| match n.goal {
+        Goal::Pose(g) if n.task == Task::Constrained => Some(g.pose.transform()),
+        _ => None,
+    });
+    let obstacles = seq.segment_obstacles(i);
+    let next_obstacles = seq.segment_obstacles(i + 1);
+    let next_world = planner.world(&next_obstacles);
+    let prefer =
+        |q: &Joints| next_line.is_none_or(|t| line_plannable(&next_world, &seq.embodiment, q, &t));
+    let resolved = resolve_blocking(planner, &obstacles, &gp, tolerances, prefer);
+    let plan = match resolved {
+        Ok(r) => {
+            out.resolved = Some(r);
+            if r.problem.goal == r.problem.start {
+                Ok(None)
+            } else {
+                let o = PlanOptions {
+                    seed: opts.seed.wrapping_add(i as u64),
+                    ..opts.clone()
+                };
+                planner
+                    .plan_in(r.problem, o, obstacles.clone())
+                    .await
+                    .map(Some)
+            }
+        }
+        Err(e) => Err(e),
+    };
+    match plan {
+        Ok(None) => out.found = true,
+        Ok(Some(o)) => {
+            out.found = o.found;
+            if !o.found {
+                out.message = Some(format!(
+                    "segments[{i}]: no valid trajectory{}",
+                    o.message
+                        .as_deref()
+                        .map(|m| format!(": {m}"))
+                        .or_else(|| o
+                            .report
+                            .as_ref()
+                            .and_then(|r| r.checks.iter().find(|c| !c.passed))
+                            .map(|c| format!(" (first failed check: {})", c.name)))
+                        .unwrap_or_default()
+                ));
+            } else if let Some(t) = &o.trajectory {
+                joined.push(t);
+            }
+            out.outcome = Some(o);
+        }
+        Err(PlanError::Invalid { field, reason }) => {
+            out.message = Some(format!("segments[{i}].{field}: {reason}"));
+        }
+        Err(e) => return Err(e),
+    }
+    out.planning_time = ts.elapsed();
+    Ok(out)
 }
 
 /// Whether the constrained line from `q`'s TCP to `target` can be planned from `q` in `world`: IK
