@@ -2,41 +2,22 @@
 //! [`deft_planning::Planner`] (DEFT best-of-N with post-processing and validation, fallback) and the
 //! validator, plus what the service adds around them (warm-up).
 
+use super::convert_base::nest;
 use super::error::{ServiceError, Violation};
+use super::options::RequestOptions;
 use deft_core::problem::{Problem, Scaling};
 use deft_core::robot::Obstacles;
 use deft_core::robot::Robot;
 use deft_core::trajectory::Trajectory;
-use deft_core::validate::{Stop, StopReason, Tolerances, ValidateError};
+use deft_core::validate::{Report, Stop, StopReason, Tolerances, ValidateError};
 use deft_diffusion::{Engine, ModelCard};
 use deft_planning::sequence::{Sequence, SequenceOutcome, resolve_blocking};
-use deft_planning::{self as planning, GoalProblem, PlanError, Planner, ResolvedGoal};
+use deft_planning::{
+    self as planning, GoalProblem, PlanError, PlanOutcome, Planner, PlannerKind, ResolvedGoal,
+    Strategy,
+};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-pub use deft_core::validate::Report;
-pub use deft_planning::{PlanOutcome, PlannerKind, Strategy, Timings};
-
-/// A Plan request's options as the service parses them: the planner's options plus `steps`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PlanOptions {
-    pub samples: usize,
-    pub seed: u64,
-    pub steps: Option<usize>,
-    pub refine: bool,
-    pub fallback: bool,
-    pub planner: PlannerKind,
-    /// How a `PLANNER_AUTO` request combines the planners.
-    pub strategy: Strategy,
-    pub deadline: Option<Instant>,
-    /// Metres on the covering model's spheres in every planner's and the validation's environment
-    /// checks (checked: in [0, `MAX_ROBOT_PADDING`]); `None`: the server's (its robot's) padding.
-    pub robot_padding: Option<f64>,
-    /// Issue 23: the scaling factors (the request's, or the server's default), checked.
-    pub scaling: Scaling,
-    /// Issue 23: resample the answer every this many seconds (checked); `None`: the planner's points.
-    pub sample_period: Option<f64>,
-}
 
 impl From<PlanError> for ServiceError {
     fn from(e: PlanError) -> Self {
@@ -79,8 +60,8 @@ impl Backend {
         self.planner.robot()
     }
 
-    /// The planner, on a robot with `padding` when one is given and differs from the server's (issue
-    /// 18: a per-request robot padding); a padding outside its range names `robot_padding`.
+    /// The planner, on a robot with `padding` when one is given and differs from the server's (a
+    /// per-request robot padding); a padding outside its range names `robot_padding`.
     fn planner_with_padding(
         &self,
         padding: Option<f64>,
@@ -103,9 +84,9 @@ impl Backend {
     /// service's options (destructured, so a new one cannot be forgotten); the service plans unguided.
     fn pipeline(
         &self,
-        opts: PlanOptions,
+        opts: RequestOptions,
     ) -> Result<(std::borrow::Cow<'_, Planner>, planning::PlanOptions), ServiceError> {
-        let PlanOptions {
+        let RequestOptions {
             samples,
             seed,
             steps,
@@ -139,16 +120,16 @@ impl Backend {
     pub async fn plan(
         &self,
         problem: Problem,
-        opts: PlanOptions,
+        opts: RequestOptions,
     ) -> Result<PlanOutcome, ServiceError> {
         self.plan_in(problem, opts, Obstacles::default()).await
     }
 
-    /// Plan one problem among `obstacles` (issue 13: the request's scene and attached objects).
+    /// Plan one problem among `obstacles` (the request's scene and attached objects).
     pub async fn plan_in(
         &self,
         problem: Problem,
-        opts: PlanOptions,
+        opts: RequestOptions,
         obstacles: Obstacles,
     ) -> Result<PlanOutcome, ServiceError> {
         let period = opts.sample_period;
@@ -161,9 +142,9 @@ impl Backend {
             .map_err(|e| match e {
                 // The planner's fields are the problem's (`goal`): the request's path is
                 // `problem.goal`.
-                PlanError::Invalid { field, reason } => ServiceError::Invalid(
-                    super::convert::nest("problem")(vec![Violation::new(field, reason)]),
-                ),
+                PlanError::Invalid { field, reason } => {
+                    ServiceError::Invalid(nest("problem")(vec![Violation::new(field, reason)]))
+                }
                 other => other.into(),
             })?;
         if let (Some(p), Some(t)) = (period, out.trajectory.as_ref()) {
@@ -183,8 +164,8 @@ impl Backend {
     /// most `max_configurations` configurations (refused before the sweep, naming
     /// `trajectory.points` with the count) and stopping when `stop` says so (its deadline:
     /// DEADLINE_EXCEEDED; cancelled: the caller left).
-    /// `robot_padding`: as [`PlanOptions::robot_padding`].
-    /// `obstacles`: the request's scene and attached objects (issue 13).
+    /// `robot_padding`: as [`RequestOptions::robot_padding`].
+    /// `obstacles`: the request's scene and attached objects.
     pub fn validate(
         &self,
         problem: &Problem,
@@ -217,7 +198,7 @@ impl Backend {
             })
     }
 
-    // --- issue 14: pose goals and sequences ---
+    // --- pose goals and sequences ---
 
     /// Plan a problem whose goal may be a pose: the goal resolved first among `obstacles` (a pose by
     /// IK, off the async workers; refusals name `problem.pose_goal`, a pose in collision with the
@@ -225,25 +206,24 @@ impl Backend {
     pub async fn plan_goal(
         &self,
         problem: GoalProblem,
-        opts: PlanOptions,
+        opts: RequestOptions,
         obstacles: Obstacles,
     ) -> Result<(PlanOutcome, ResolvedGoal), ServiceError> {
         // Solved with the request's robot padding, as the plan's collision checks run.
         let padded = self.planner_with_padding(opts.robot_padding)?;
-        let resolved =
-            resolve_blocking(
-                &padded,
-                &obstacles,
-                &problem,
-                &Tolerances::default(),
-                |_| true,
-            )
-            .map_err(|e| match e {
-                PlanError::Invalid { field, reason } => ServiceError::Invalid(
-                    super::convert::nest("problem")(vec![Violation::new(field, reason)]),
-                ),
-                other => other.into(),
-            })?;
+        let resolved = resolve_blocking(
+            &padded,
+            &obstacles,
+            &problem,
+            &Tolerances::default(),
+            |_| true,
+        )
+        .map_err(|e| match e {
+            PlanError::Invalid { field, reason } => {
+                ServiceError::Invalid(nest("problem")(vec![Violation::new(field, reason)]))
+            }
+            other => other.into(),
+        })?;
         let out = self.plan_in(resolved.problem, opts, obstacles).await?;
         Ok((out, resolved))
     }
@@ -254,11 +234,11 @@ impl Backend {
     pub async fn plan_sequence(
         &self,
         seq: &Sequence,
-        opts: PlanOptions,
+        opts: RequestOptions,
     ) -> Result<SequenceOutcome, ServiceError> {
         let period = opts.sample_period;
         let (padded, opts) = self.pipeline(opts)?;
-        // Issue 28: every joint goal checked before anything is planned, as Plan's is.
+        // Every joint goal checked before anything is planned, as Plan's is.
         planning::sequence::check_joint_goals(&padded, seq)?;
         let mut out = planning::sequence::plan_sequence(&padded, seq, opts.clone()).await?;
         if let (Some(p), Some(t)) = (period, out.trajectory.as_ref()) {
@@ -300,7 +280,7 @@ impl Backend {
         let out = self
             .plan(
                 problem,
-                PlanOptions {
+                RequestOptions {
                     samples: 1,
                     seed: 0,
                     steps: None,

@@ -2,371 +2,29 @@
 //!
 //! Every conversion from a proto message destructures the message completely (`let pb::X { a, b, .. }`
 //! is never used), so adding a field to the proto breaks the build here until the field is handled.
-//! Errors are lists of [`Violation`]s whose `field` is the path of the bad field **relative to the
-//! converted message**; the caller prefixes its own path with [`nest`], so the client finally sees
+//! Errors are lists of [`Violation`](crate::error::Violation)s whose `field` is the path of the bad
+//! field **relative to the converted message**; the caller prefixes its own path with
+//! [`nest`](crate::convert_base::nest), so the client finally sees
 //! `problem.failure.joints.failures[1].velocity_range.min`.
+//!
+//! This file holds the trajectory, tolerances, report and Plan answer conversions; the others are
+//! beside it: `convert_base.rs` (what every conversion uses), `convert_failure.rs` (ξ),
+//! `convert_problem.rs`, `convert_goal.rs`, `convert_pose.rs`, `convert_scene.rs`,
+//! `convert_sequence.rs`, `convert_scaling.rs`, `convert_padding.rs`, and `options.rs` (a request's
+//! options).
 
-use super::backend::{PlanOptions, PlanOutcome, PlannerKind, Report, Strategy};
-use super::error::{Violation, echo};
+use super::convert_base::{FromProto, Violations, one};
+use super::error::echo;
 use super::pb;
-use deft_core::embodiment::{Embodiment, EmbodimentError, JointFailure, XI_LEN, XiField};
-use deft_core::problem::Task;
-use deft_core::robot::{DOF, Joints, NominalLimits};
 use deft_core::trajectory::{PointJson, Trajectory, TrajectoryJson};
-use deft_core::validate::{Check, Comparison, Location, Source, Tolerances};
-use deft_planning::GoalProblem;
+use deft_core::validate::{Check, Comparison, Location, Report, Source, Tolerances};
+use deft_planning::PlanOutcome;
 
 /// Most points accepted in a trajectory (a 4 MiB message holds about 20 000 points with velocities and
 /// accelerations; 10 000 at 1 kHz is ten seconds).
 pub const MAX_POINTS: usize = 10_000;
-/// Most per-joint failure entries in one request.
-pub const MAX_FAILURES: usize = 64;
-/// Longest `max_duration` accepted, in seconds.
-pub const MAX_DURATION_LIMIT: f64 = 3600.0;
 /// Samples drawn when a request does not say.
 pub const DEFAULT_SAMPLES: usize = 8;
-
-/// Conversion errors: every bad field found (at least one).
-pub type Violations = Vec<Violation>;
-
-/// Prefix the fields of `violations` with `parent` (`nest("problem", ..)`: `start[2]` becomes
-/// `problem.start[2]`).
-pub fn nest(parent: &str) -> impl Fn(Violations) -> Violations + '_ {
-    move |vs| {
-        vs.into_iter()
-            .map(|v| Violation {
-                field: if v.field.is_empty() {
-                    parent.to_string()
-                } else if v.field.starts_with('[') {
-                    format!("{parent}{}", v.field)
-                } else {
-                    format!("{parent}.{}", v.field)
-                },
-                reason: v.reason,
-            })
-            .collect()
-    }
-}
-
-fn one(field: impl Into<String>, reason: impl Into<String>) -> Violations {
-    vec![Violation::new(field, reason)]
-}
-
-fn finite(field: &str, x: f64, out: &mut Violations) -> f64 {
-    if !x.is_finite() {
-        out.push(Violation::new(
-            field,
-            format!("is {x}, not a finite number"),
-        ));
-    }
-    x
-}
-
-/// A joint vector: exactly 7 finite values.
-pub fn joints(field: &str, v: &[f64]) -> Result<Joints, Violations> {
-    let q: Joints = v.try_into().map_err(|_| {
-        one(
-            field,
-            format!("has {} values, expected {DOF} (one per joint)", v.len()),
-        )
-    })?;
-    let bad: Violations = q
-        .iter()
-        .enumerate()
-        .filter(|(_, x)| !x.is_finite())
-        .map(|(j, x)| {
-            Violation::new(
-                format!("{field}[{j}]"),
-                format!("is {x}, not a finite number"),
-            )
-        })
-        .collect();
-    if bad.is_empty() { Ok(q) } else { Err(bad) }
-}
-
-/// The task enum (unknown values and `TASK_UNSPECIFIED` are refused).
-pub fn task(value: i32) -> Result<Task, Violations> {
-    match pb::Task::try_from(value) {
-        Ok(pb::Task::Unconstrained) => Ok(Task::Unconstrained),
-        Ok(pb::Task::Constrained) => Ok(Task::Constrained),
-        Ok(pb::Task::Unspecified) => Err(one(
-            "",
-            "is TASK_UNSPECIFIED: set TASK_UNCONSTRAINED or TASK_CONSTRAINED",
-        )),
-        Err(_) => Err(one(
-            "",
-            format!(
-                "unknown value {value}: expected TASK_UNCONSTRAINED (1) or TASK_CONSTRAINED (2)"
-            ),
-        )),
-    }
-}
-
-fn range(field: &str, r: Option<pb::Range>) -> Result<(f64, f64), Violations> {
-    let Some(pb::Range { min, max }) = r else {
-        return Err(one(field, "is not set"));
-    };
-    let mut v = Vec::new();
-    finite(&format!("{field}.min"), min, &mut v);
-    finite(&format!("{field}.max"), max, &mut v);
-    if v.is_empty() && min > max {
-        v.push(Violation::new(
-            format!("{field}.min"),
-            format!("min {min} is above max {max}"),
-        ));
-    }
-    if v.is_empty() { Ok((min, max)) } else { Err(v) }
-}
-
-/// A domain value read from a proto message and what reading it needs (the nominal limits, the joint
-/// names, the request's context), refused by field. The service's own `TryFrom`: the domain types live
-/// in the crates below, which know nothing of the proto, and the orphan rule forbids implementing std's
-/// `TryFrom<(message, context)>` for them here.
-pub trait FromProto<T>: Sized {
-    fn from_proto(value: T) -> Result<Self, Violations>;
-}
-
-impl TryFrom<pb::JointFailure> for JointFailure {
-    type Error = Violations;
-
-    fn try_from(f: pb::JointFailure) -> Result<Self, Violations> {
-        use pb::joint_failure::Kind;
-        let pb::JointFailure { joint, kind } = f;
-        let joint = joint as usize;
-        if joint >= DOF {
-            return Err(one(
-                "joint",
-                format!("is {joint}, but the robot has joints 0..{DOF}"),
-            ));
-        }
-        let mut v = Vec::new();
-        let failure = match kind {
-            None => {
-                return Err(one(
-                    "kind",
-                    "is not set: give locked_angle, position_range, velocity_range or velocity_scale",
-                ));
-            }
-            Some(Kind::LockedAngle(angle)) => JointFailure::Locked {
-                joint,
-                angle: finite("locked_angle", angle, &mut v),
-            },
-            Some(Kind::PositionRange(r)) => {
-                let (min, max) = range("position_range", Some(r))?;
-                JointFailure::PositionRange { joint, min, max }
-            }
-            Some(Kind::VelocityRange(r)) => {
-                let (min, max) = range("velocity_range", Some(r))?;
-                JointFailure::VelocityRange { joint, min, max }
-            }
-            Some(Kind::VelocityScale(factor)) => {
-                finite("velocity_scale", factor, &mut v);
-                if v.is_empty() && !(0.0..=1.0).contains(&factor) {
-                    v.push(Violation::new(
-                        "velocity_scale",
-                        format!("is {factor}, must be in [0, 1]"),
-                    ));
-                }
-                JointFailure::VelocityScale { joint, factor }
-            }
-        };
-        if v.is_empty() { Ok(failure) } else { Err(v) }
-    }
-}
-
-fn xi_index(field: XiField, joint: usize) -> usize {
-    let k = match field {
-        XiField::QMin => 0,
-        XiField::QMax => 1,
-        XiField::QdMin => 2,
-        XiField::QdMax => 3,
-    };
-    k * DOF + joint
-}
-
-/// The bound that excludes 0 from a velocity range: qd_min when it is above 0, else qd_max.
-fn zero_side(min: f64) -> XiField {
-    if min > 0.0 {
-        XiField::QdMin
-    } else {
-        XiField::QdMax
-    }
-}
-
-/// The field of a raw-ξ error, as `xi.values[k]`.
-fn xi_violation(e: &EmbodimentError) -> Violation {
-    let field = match *e {
-        EmbodimentError::WrongLength { .. } => "xi.values".to_string(),
-        EmbodimentError::NotFinite { field, joint, .. }
-        | EmbodimentError::OutsideNominal { field, joint, .. } => {
-            format!("xi.values[{}]", xi_index(field, joint))
-        }
-        EmbodimentError::MinAboveMax {
-            joint, min_field, ..
-        } => format!("xi.values[{}]", xi_index(min_field, joint)),
-        EmbodimentError::ZeroNotInVelocityRange { joint, min, .. } => {
-            format!("xi.values[{}]", xi_index(zero_side(min), joint))
-        }
-        EmbodimentError::UnknownJoint { .. } | EmbodimentError::BadScale { .. } => "xi".to_string(),
-    };
-    Violation::new(field, e.to_string())
-}
-
-/// The per-joint entry responsible for a value of ξ: the last entry on that joint that sets it.
-fn entry_field(list: &[JointFailure], joint: usize, field: XiField) -> String {
-    let found = list.iter().enumerate().rev().find_map(|(i, f)| {
-        let sub = match (*f, field) {
-            (JointFailure::Locked { joint: j, .. }, XiField::QMin | XiField::QMax)
-                if j == joint =>
-            {
-                "locked_angle"
-            }
-            (JointFailure::PositionRange { joint: j, .. }, XiField::QMin) if j == joint => {
-                "position_range.min"
-            }
-            (JointFailure::PositionRange { joint: j, .. }, XiField::QMax) if j == joint => {
-                "position_range.max"
-            }
-            (JointFailure::VelocityRange { joint: j, .. }, XiField::QdMin) if j == joint => {
-                "velocity_range.min"
-            }
-            (JointFailure::VelocityRange { joint: j, .. }, XiField::QdMax) if j == joint => {
-                "velocity_range.max"
-            }
-            (JointFailure::VelocityScale { joint: j, .. }, XiField::QdMin | XiField::QdMax)
-                if j == joint =>
-            {
-                "velocity_scale"
-            }
-            _ => return None,
-        };
-        Some(format!("joints.failures[{i}].{sub}"))
-    });
-    found.unwrap_or_else(|| "joints.failures".to_string())
-}
-
-fn joints_violation(e: &EmbodimentError, list: &[JointFailure]) -> Violation {
-    let field = match *e {
-        EmbodimentError::NotFinite { field, joint, .. }
-        | EmbodimentError::OutsideNominal { field, joint, .. } => entry_field(list, joint, field),
-        EmbodimentError::MinAboveMax {
-            joint, min_field, ..
-        } => entry_field(list, joint, min_field),
-        EmbodimentError::ZeroNotInVelocityRange { joint, min, .. } => {
-            entry_field(list, joint, zero_side(min))
-        }
-        EmbodimentError::UnknownJoint { joint } | EmbodimentError::BadScale { joint, .. } => list
-            .iter()
-            .position(|f| f.joint() == joint)
-            .map(|i| format!("joints.failures[{i}]"))
-            .unwrap_or_else(|| "joints.failures".into()),
-        EmbodimentError::WrongLength { .. } => "joints".into(),
-    };
-    Violation::new(field, e.to_string())
-}
-
-impl FromProto<(pb::Failure, &NominalLimits)> for Embodiment {
-    fn from_proto((f, limits): (pb::Failure, &NominalLimits)) -> Result<Self, Violations> {
-        use pb::failure::Spec;
-        let pb::Failure { spec } = f;
-        match spec {
-            None => Err(one(
-                "",
-                "sets neither xi nor joints (leave failure unset for the healthy robot)",
-            )),
-            Some(Spec::Xi(pb::Xi { values })) => {
-                if values.len() != XI_LEN {
-                    return Err(one(
-                        "xi.values",
-                        format!(
-                            "has {} values, expected {XI_LEN} (q_min, q_max, qd_min, qd_max for {DOF} joints)",
-                            values.len()
-                        ),
-                    ));
-                }
-                Embodiment::from_xi(&values, limits).map_err(|e| vec![xi_violation(&e)])
-            }
-            Some(Spec::Joints(pb::JointFailures { failures })) => {
-                if failures.len() > MAX_FAILURES {
-                    return Err(one(
-                        "joints.failures",
-                        format!("has {} entries, at most {MAX_FAILURES}", failures.len()),
-                    ));
-                }
-                let mut list = Vec::with_capacity(failures.len());
-                let mut v = Vec::new();
-                for (i, f) in failures.into_iter().enumerate() {
-                    match JointFailure::try_from(f) {
-                        Ok(f) => list.push(f),
-                        Err(e) => v.extend(nest(&format!("joints.failures[{i}]"))(e)),
-                    }
-                }
-                if !v.is_empty() {
-                    return Err(v);
-                }
-                Embodiment::from_failures(&list, limits)
-                    .map_err(|e| vec![joints_violation(&e, &list)])
-            }
-        }
-    }
-}
-
-/// What a [`Problem`] conversion needs besides the message.
-#[derive(Debug, Clone, Copy)]
-pub struct ProblemContext<'a> {
-    pub limits: &'a NominalLimits,
-    /// `max_duration` when the request leaves it unset (the model's horizon).
-    pub default_max_duration: f64,
-    /// The stored scenes a `scene_id` names (`convert_scene::resolve`).
-    pub scenes: &'a deft_core::scene::SceneStore,
-}
-
-/// A problem whose goal is `goal` or `pose_goal` (exactly one); `Problem::from_proto` (in
-/// `convert_goal.rs`) takes joint goals only.
-impl FromProto<(pb::Problem, ProblemContext<'_>)> for GoalProblem {
-    fn from_proto((p, ctx): (pb::Problem, ProblemContext<'_>)) -> Result<Self, Violations> {
-        let pb::Problem {
-            start,
-            goal,
-            failure,
-            task: task_value,
-            max_duration,
-            // The scene fields are the world's, converted by `convert_scene::obstacles`.
-            scene: _,
-            scene_id: _,
-            attached: _,
-            pose_goal,
-        } = p;
-        let mut v = Vec::new();
-        let start = joints("start", &start).map_err(|e| v.extend(e)).ok();
-        let goal = super::convert_goal::goal(&goal, pose_goal)
-            .map_err(|e| v.extend(e))
-            .ok();
-        let embodiment = match failure {
-            None => Some(Embodiment::nominal(ctx.limits)),
-            Some(f) => Embodiment::from_proto((f, ctx.limits))
-                .map_err(|e| v.extend(nest("failure")(e)))
-                .ok(),
-        };
-        let task = task(task_value).map_err(|e| v.extend(nest("task")(e))).ok();
-        let max_duration = max_duration.unwrap_or(ctx.default_max_duration);
-        if !(max_duration.is_finite() && max_duration > 0.0 && max_duration <= MAX_DURATION_LIMIT) {
-            v.push(Violation::new(
-                "max_duration",
-                format!(
-                    "is {max_duration}, must be a number of seconds in (0, {MAX_DURATION_LIMIT}]"
-                ),
-            ));
-        }
-        match (start, goal, embodiment, task) {
-            (Some(s), Some(g), Some(e), Some(t)) if v.is_empty() => {
-                GoalProblem::new(s, g, e, t, max_duration)
-                    .map_err(|e| one(e.field(), e.to_string()))
-            }
-            _ => Err(v),
-        }
-    }
-}
 
 impl FromProto<(pb::JointTrajectory, &[String])> for Trajectory {
     /// With the robot's joint names: `joint_names` must be empty or exactly them, in order.
@@ -411,112 +69,6 @@ impl FromProto<(pb::JointTrajectory, &[String])> for Trajectory {
                 .collect(),
         };
         Trajectory::try_from(&raw).map_err(|e| one(e.field(), e.to_string()))
-    }
-}
-
-/// Bounds for [`PlanOptions`] conversion.
-#[derive(Debug, Clone, Copy)]
-pub struct OptionsContext {
-    /// Most samples per request (the engine's limit).
-    pub max_samples: usize,
-    /// Most denoising steps (the model's training steps).
-    pub max_steps: usize,
-    /// Samples when the request does not say.
-    pub default_samples: usize,
-    /// Scaling factors when the request does not say (`deft serve --max-*-scaling-factor`).
-    pub default_scaling: deft_core::problem::Scaling,
-}
-
-impl TryFrom<(Option<pb::PlanOptions>, OptionsContext)> for PlanOptions {
-    type Error = Violations;
-
-    /// Unset options take their defaults; an unset seed is drawn here (and returned to the client).
-    fn try_from((o, ctx): (Option<pb::PlanOptions>, OptionsContext)) -> Result<Self, Violations> {
-        let pb::PlanOptions {
-            samples,
-            seed,
-            steps,
-            refine,
-            fallback,
-            planner,
-            strategy,
-            robot_padding,
-            max_velocity_scaling_factor,
-            max_acceleration_scaling_factor,
-            max_jerk_scaling_factor,
-            sample_period,
-        } = o.unwrap_or_default();
-        let mut v = Vec::new();
-        let scaling = super::convert_scaling::scaling(
-            max_velocity_scaling_factor,
-            max_acceleration_scaling_factor,
-            max_jerk_scaling_factor,
-            ctx.default_scaling,
-            &mut v,
-        );
-        let sample_period = super::convert_scaling::sample_period(sample_period, &mut v);
-        let samples = samples.map_or(ctx.default_samples, |s| s as usize);
-        if samples == 0 || samples > ctx.max_samples {
-            v.push(Violation::new(
-                "samples",
-                format!("is {samples}, must be in 1..={}", ctx.max_samples),
-            ));
-        }
-        let steps = steps.map(|s| s as usize);
-        if let Some(s) = steps
-            && (s == 0 || s > ctx.max_steps)
-        {
-            v.push(Violation::new(
-                "steps",
-                format!(
-                    "is {s}, must be in 1..={} (the model's training steps)",
-                    ctx.max_steps
-                ),
-            ));
-        }
-        let planner = match pb::PlannerChoice::try_from(planner) {
-            Ok(pb::PlannerChoice::PlannerAuto) => Some(PlannerKind::Auto),
-            Ok(pb::PlannerChoice::PlannerDeft) => Some(PlannerKind::Deft),
-            Ok(pb::PlannerChoice::PlannerRrtConnect) => Some(PlannerKind::RrtConnect),
-            Ok(pb::PlannerChoice::PlannerCartesian) => Some(PlannerKind::Cartesian),
-            Err(_) => {
-                v.push(Violation::new(
-                    "planner",
-                    format!("unknown value {planner}: expected PLANNER_AUTO (0), PLANNER_DEFT (1), PLANNER_RRT_CONNECT (2) or PLANNER_CARTESIAN (3)"),
-                ));
-                None
-            }
-        };
-        let strategy = match pb::Strategy::try_from(strategy) {
-            Ok(pb::Strategy::Unspecified | pb::Strategy::Cascade) => Some(Strategy::Cascade),
-            Ok(pb::Strategy::DeftFirst) => Some(Strategy::DeftFirst),
-            Ok(pb::Strategy::Best) => Some(Strategy::Best),
-            Err(_) => {
-                v.push(Violation::new(
-                    "strategy",
-                    format!("unknown value {strategy}: expected STRATEGY_CASCADE (1), STRATEGY_DEFT_FIRST (2) or STRATEGY_BEST (3)"),
-                ));
-                None
-            }
-        };
-        v.extend(super::convert_padding::robot_padding(robot_padding));
-        match planner.zip(strategy) {
-            Some((planner, strategy)) if v.is_empty() => Ok(PlanOptions {
-                robot_padding,
-                scaling,
-                sample_period,
-                samples,
-                seed: seed.unwrap_or_else(rand::random),
-                steps,
-                refine: refine.unwrap_or(true),
-                // PLANNER_DEFT is the model only: it falls back only when asked to.
-                fallback: fallback.unwrap_or(planner != PlannerKind::Deft),
-                planner,
-                strategy,
-                deadline: None,
-            }),
-            _ => Err(v),
-        }
     }
 }
 
@@ -711,40 +263,6 @@ pub fn report_to_pb(r: &Report) -> pb::ValidationReport {
     }
 }
 
-/// A request's required sub-message `field`, converted; "is required" when absent, its violations
-/// nested under `field` otherwise.
-pub fn required<M, T>(
-    field: &str,
-    message: Option<M>,
-    convert: impl FnOnce(M) -> Result<T, Violations>,
-    v: &mut Violations,
-) -> Option<T> {
-    match message {
-        None => {
-            v.push(Violation::new(field, "is required"));
-            None
-        }
-        Some(m) => convert(m).map_err(|e| v.extend(nest(field)(e))).ok(),
-    }
-}
-
-/// A request's optional sub-message `field`: `Some(None)` when absent, `None` when it is bad (its
-/// violations nested under `field`).
-pub fn optional<M, T>(
-    field: &str,
-    message: Option<M>,
-    convert: impl FnOnce(M) -> Result<T, Violations>,
-    v: &mut Violations,
-) -> Option<Option<T>> {
-    match message {
-        None => Some(None),
-        Some(m) => convert(m)
-            .map(Some)
-            .map_err(|e| v.extend(nest(field)(e)))
-            .ok(),
-    }
-}
-
 /// A Plan request's outcome as the response message.
 pub fn outcome_to_pb(out: PlanOutcome, names: &[String], request_id: String) -> pb::PlanResponse {
     let PlanOutcome {
@@ -804,5 +322,19 @@ pub fn attempt_to_pb(a: &deft_planning::Attempt) -> pb::PlanAttempt {
 }
 
 #[cfg(test)]
-#[path = "convert_tests.rs"]
-mod tests;
+mod tests {
+    use super::*;
+    use deft_core::Robot;
+    use deft_core::robot::DOF;
+
+    #[test]
+    fn trajectories_round_trip() {
+        let r = Robot::panda().unwrap();
+        let t = Trajectory::from_positions(vec![[0.1; DOF], [0.2; DOF], [0.3; DOF]], 0.5)
+            .unwrap()
+            .with_derived_derivatives();
+        let msg = trajectory_to_pb(&t, &r.joint_names);
+        let back = Trajectory::from_proto((msg, r.joint_names.as_slice())).unwrap();
+        assert_eq!(back, t);
+    }
+}

@@ -1,15 +1,13 @@
-//! Proto ↔ domain conversion of goals (issue 14): `goal` or `pose_goal` ([`goal`]), the
-//! [`PoseGoal`] message, the chosen [`PoseGoalSolution`], and the joint-goal-only `Problem`
-//! conversion that Validate uses (the full one, to a [`deft_planning::GoalProblem`], is in
-//! `convert.rs`).
+//! Proto ↔ domain conversion of goals: `goal` or `pose_goal` ([`goal`]), the [`PoseGoal`] message
+//! and the chosen [`PoseGoalSolution`] (the problems that hold a goal are converted in
+//! `convert_problem.rs`).
 
-use super::convert::{FromProto, ProblemContext, Violations, joints};
+use super::convert_base::{Violations, joints, nest};
 use super::convert_pose::pose;
 use super::error::Violation;
 use super::pb;
 use deft_classical::pose_goal::{PoseGoal, PoseGoalSolution};
-use deft_core::problem::Problem;
-use deft_planning::{Goal, GoalProblem};
+use deft_planning::Goal;
 
 /// A pose goal message (fields relative to it: `pose.position`, `position_tolerance`).
 pub fn pose_goal(g: pb::PoseGoal) -> Result<PoseGoal, Violations> {
@@ -42,31 +40,7 @@ pub fn goal(goal: &[f64], pose_goal_msg: Option<pb::PoseGoal>) -> Result<Goal, V
             ),
         ]),
         (false, None) => joints("goal", goal).map(Goal::Joints),
-        (true, Some(g)) => pose_goal(g)
-            .map(Goal::Pose)
-            .map_err(super::convert::nest("pose_goal")),
-    }
-}
-
-/// A problem with a joint goal (Validate checks a trajectory against its goal configuration; a pose
-/// goal is refused on `pose_goal`).
-impl FromProto<(pb::Problem, ProblemContext<'_>)> for Problem {
-    fn from_proto(x: (pb::Problem, ProblemContext<'_>)) -> Result<Self, Violations> {
-        let gp = GoalProblem::from_proto(x)?;
-        match gp.goal {
-            Goal::Joints(goal) => Ok(Problem {
-                start: gp.start,
-                goal,
-                embodiment: gp.embodiment,
-                task: gp.task,
-                max_duration: gp.max_duration,
-                scaling: deft_core::problem::Scaling::FULL,
-            }),
-            Goal::Pose(_) => Err(vec![Violation::new(
-                "pose_goal",
-                "is not accepted here: give the joint goal (a Plan answer's `goal` is the one it chose)",
-            )]),
-        }
+        (true, Some(g)) => pose_goal(g).map(Goal::Pose).map_err(nest("pose_goal")),
     }
 }
 
@@ -84,7 +58,6 @@ pub fn pose_goal_solution_to_pb(s: &PoseGoalSolution) -> pb::PoseGoalSolution {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use deft_core::Robot;
 
     fn pg(orientation: Vec<f64>, position_tolerance: f64) -> pb::PoseGoal {
         pb::PoseGoal {
@@ -115,29 +88,9 @@ mod tests {
             fields(goal(&[], Some(pg(unit.clone(), 1.0))).unwrap_err()),
             ["pose_goal.position_tolerance"]
         );
-        let Goal::Pose(g) = goal(&[], Some(pg(unit.clone(), 0.0))).unwrap() else {
+        let Goal::Pose(g) = goal(&[], Some(pg(unit, 0.0))).unwrap() else {
             panic!("a pose goal")
         };
         assert_eq!(g.position_tolerance, 1e-3);
-        let r = Robot::panda().unwrap();
-        let ctx = ProblemContext {
-            limits: &r.limits,
-            default_max_duration: 5.0,
-            scenes: &deft_core::scene::SceneStore::in_memory(),
-        };
-        let p = pb::Problem {
-            start: deft_core::robot::READY.to_vec(),
-            goal: vec![],
-            failure: None,
-            task: pb::Task::Unconstrained as i32,
-            max_duration: None,
-            pose_goal: Some(pg(unit, 0.0)),
-            ..Default::default()
-        };
-        assert!(GoalProblem::from_proto((p.clone(), ctx)).is_ok());
-        assert_eq!(
-            fields(Problem::from_proto((p, ctx)).unwrap_err()),
-            ["pose_goal"]
-        );
     }
 }

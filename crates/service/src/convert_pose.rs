@@ -1,7 +1,7 @@
-//! Proto ↔ domain conversion of [`deft_core::pose::Pose`] (beside `convert.rs`, which is near its size
-//! limit; messages that hold poses convert them through [`pose`]).
+//! Proto ↔ domain conversion of [`deft_core::pose::Pose`] (messages that hold poses convert them
+//! through [`pose`]).
 
-use super::convert::Violations;
+use super::convert_base::Violations;
 use super::error::Violation;
 use super::pb;
 use deft_core::pose::Pose;

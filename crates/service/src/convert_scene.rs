@@ -4,7 +4,7 @@
 //! ([`deft_core::scene::SceneJson`], the proto's), so that a `--scene` file and a request are checked by
 //! the same code with the same field paths (`scene.objects[3].box.size[1]`).
 
-use super::convert::Violations;
+use super::convert_base::{Violations, nest};
 use super::error::Violation;
 use super::pb;
 use deft_core::pose::PoseJson;
@@ -229,7 +229,7 @@ pub fn problem_world(
         std::mem::take(&mut p.attached),
     );
     resolve(store, scene.as_ref(), &scene_id, &attached)
-        .map_err(|e| v.extend(super::convert::nest("problem")(e)))
+        .map_err(|e| v.extend(nest("problem")(e)))
         .ok()
 }
 

@@ -1,15 +1,13 @@
 //! Proto ↔ domain conversion of sequences (issue 14): the PlanSequence request into a
 //! [`Sequence`] and options, its answer into the response, and the segments of a Validate request.
 
-use super::backend::PlanOptions;
-use super::convert::{
-    MAX_DURATION_LIMIT, OptionsContext, ProblemContext, Violations, attempt_to_pb, joints, nest,
-    report_to_pb, task, trajectory_to_pb,
-};
+use super::convert::{attempt_to_pb, report_to_pb, trajectory_to_pb};
+use super::convert_base::{FromProto, Violations, joints, nest};
 use super::convert_goal::{goal, pose_goal_solution_to_pb};
+use super::convert_problem::{MAX_DURATION_LIMIT, ProblemContext, task};
 use super::error::Violation;
+use super::options::{OptionsContext, RequestOptions};
 use super::pb;
-use crate::convert::FromProto;
 use deft_core::embodiment::Embodiment;
 use deft_core::problem::{Problem, RANGE_TOL};
 use deft_core::trajectory::Trajectory;
@@ -81,7 +79,7 @@ pub fn sequence_request(
     r: pb::PlanSequenceRequest,
     pctx: ProblemContext<'_>,
     octx: OptionsContext,
-) -> Result<(Sequence, PlanOptions), Violations> {
+) -> Result<(Sequence, RequestOptions), Violations> {
     let pb::PlanSequenceRequest {
         start,
         failure,
@@ -124,7 +122,7 @@ pub fn sequence_request(
             }
         }
     }
-    let options = PlanOptions::try_from((options, octx))
+    let options = RequestOptions::try_from((options, octx))
         .map_err(|e| v.extend(nest("options")(e)))
         .ok();
     match (start, embodiment, options, obstacles) {

@@ -15,7 +15,7 @@
 //! | [`ServiceError::Unauthenticated`] (no valid bearer token) | `UNAUTHENTICATED` | |
 //!
 //! A body that cannot be decoded never reaches a handler: the frame around the planner service
-//! ([`super::guard`]) turns tonic's INTERNAL for it into [`ServiceError::Invalid`], through this
+//! (`guard.rs`) turns tonic's INTERNAL for it into [`ServiceError::Invalid`], through this
 //! mapping too.
 
 use deft_diffusion::EngineError;

@@ -19,11 +19,11 @@
 //! | `deft_ready` | gauge (1 when SERVING) | |
 
 use super::auth::Tokens;
-use super::backend::{Strategy, Timings};
 use deft_core::telemetry as name;
 use deft_diffusion::Engine;
 use deft_diffusion::engine::EngineStats;
 use deft_planning::PlannedBy;
+use deft_planning::{Strategy, Timings};
 use metrics_exporter_prometheus::{BuildError, Matcher, PrometheusBuilder, PrometheusHandle};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};

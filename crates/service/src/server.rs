@@ -1,49 +1,30 @@
-//! The server: the `deft.v1.Planner` handlers, health, reflection, the metrics endpoint, the model
-//! loading and warm-up, and graceful shutdown.
-//!
-//! Lifecycle ([`start`], [`Lifecycle`]): bind both listeners, serve at once with health NOT_SERVING
-//! (Planner RPCs answer UNAVAILABLE), load the model on a blocking thread, run one real engine call,
-//! then SERVING. [`RunningServer::begin_shutdown`] (SIGTERM/SIGINT in `deft serve`) turns health
-//! NOT_SERVING, refuses new Planner calls with UNAVAILABLE, stops accepting connections and lets the
-//! calls in flight finish within the grace period.
+//! The server's lifecycle: [`start`] binds both listeners, serves at once with health NOT_SERVING
+//! (Planner RPCs answer UNAVAILABLE), loads the model on a blocking thread, runs one real engine
+//! call, then SERVING; health follows the engine afterwards. [`RunningServer::begin_shutdown`]
+//! (SIGTERM/SIGINT in `deft serve`) turns health NOT_SERVING, refuses new Planner calls with
+//! UNAVAILABLE, stops accepting connections and lets the calls in flight finish within the grace
+//! period. Beside the planner (`handlers/`): health, reflection, TLS and the metrics endpoint.
 
 use super::auth::{AuthError, Tokens};
-use super::backend::{Backend, PlanOptions};
+use super::backend::Backend;
 use super::config::{ConfigError, ServeConfig, TlsError};
-use super::convert::{self, OptionsContext, ProblemContext, optional, required};
-use super::convert_goal::pose_goal_solution_to_pb;
-use super::convert_padding;
-use super::convert_scene;
-use super::convert_sequence;
-use super::error::{ServiceError, code_label};
-use super::guard::{Guarded, Reached};
-use super::health::{Lifecycle, Phase};
+use super::error::ServiceError;
+use super::guard::Guarded;
+use super::handlers::PlannerService;
+use super::handlers::state::State;
+use super::health::{Lifecycle, Phase, UNHEALTHY_AFTER_FAILURES};
 use super::loader::{LoadError, Loaded, Loader};
-use super::metrics::{self, InFlight, MetricsError};
+use super::metrics::{self, MetricsError};
 use super::pb;
-use super::scenes;
-use crate::convert::FromProto;
-use deft_core::problem::Problem;
 use deft_core::robot::Robot;
 use deft_core::scene::{SceneStore, StoreError};
-use deft_core::trajectory::Trajectory;
-use deft_core::validate::{Stop, Tolerances};
-use deft_diffusion::ModelCard;
-use deft_diffusion::engine::MAX_SAMPLES_PER_REQUEST;
-use deft_planning::GoalProblem;
-use std::future::Future;
 use std::net::SocketAddr;
-use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
-use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio::task::{JoinError, JoinHandle};
-use tonic::metadata::MetadataMap;
-use tonic::{Request, Response, Status};
-use tracing::Instrument;
 
 /// Why the server could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -66,530 +47,15 @@ pub enum ServeError {
     #[error("--scene-dir: {0}")]
     Scenes(#[from] StoreError),
     #[error("loading the model: loader task: {0}")]
-    LoaderTask(JoinError),
+    LoaderTask(#[source] JoinError),
     #[error("warming up the model: {0}")]
-    WarmUp(ServiceError),
+    WarmUp(#[source] ServiceError),
     #[error("gRPC server: reflection: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
     #[error("gRPC server: {0}")]
     Transport(#[from] tonic::transport::Error),
     #[error("gRPC server: server task: {0}")]
-    Task(JoinError),
-}
-
-/// State shared by the handlers.
-struct State {
-    robot: Arc<Robot>,
-    backend: OnceLock<Arc<Backend>>,
-    lifecycle: Lifecycle,
-    in_flight: AtomicUsize,
-    next_id: AtomicU64,
-    id_prefix: u32,
-    default_samples: usize,
-    /// Issue 23: the scaling factors of requests that do not set them.
-    default_scaling: deft_core::problem::Scaling,
-    /// Validate calls sweeping now: one permit each, held by the blocking task until its sweep ends.
-    validate_permits: Arc<tokio::sync::Semaphore>,
-    validate_limit: usize,
-    validate_max_configurations: usize,
-    /// CPU time one Validate call's sweeps may spend (`--validate-work-budget-seconds`).
-    validate_work_budget: Duration,
-    /// Plan and PlanSequence calls planning now (issue 28): one permit each, held until the answer.
-    plan_permits: Arc<tokio::sync::Semaphore>,
-    plan_limit: usize,
-    /// Stored scenes (PutScene); `--scene-dir` persists them.
-    scenes: Arc<SceneStore>,
-}
-
-impl State {
-    /// The backend, or UNAVAILABLE while starting or draining.
-    fn ready(&self) -> Result<Arc<Backend>, ServiceError> {
-        let starting = || ServiceError::Unavailable("starting: the model is loading".into());
-        match self.lifecycle.phase() {
-            Phase::Draining => Err(ServiceError::Unavailable(
-                "draining: the server is shutting down".into(),
-            )),
-            Phase::Starting => Err(starting()),
-            Phase::Serving => self.backend.get().cloned().ok_or_else(starting),
-        }
-    }
-
-    /// A plan permit (`--max-plans-in-flight`), or RESOURCE_EXHAUSTED with RetryInfo at once, counted
-    /// in `deft_plans_rejected_total{method}`.
-    fn plan_permit(
-        &self,
-        method: &'static str,
-    ) -> Result<tokio::sync::OwnedSemaphorePermit, ServiceError> {
-        self.plan_permits.clone().try_acquire_owned().map_err(|_| {
-            metrics::record_plan_rejected(Some(method));
-            ServiceError::PlannerBusy {
-                limit: self.plan_limit,
-            }
-        })
-    }
-
-    /// UNAVAILABLE while draining (the scene RPCs need no model: they answer while starting).
-    fn accepting(&self) -> Result<Arc<SceneStore>, ServiceError> {
-        match self.lifecycle.phase() {
-            Phase::Draining => Err(ServiceError::Unavailable(
-                "draining: the server is shutting down".into(),
-            )),
-            _ => Ok(self.scenes.clone()),
-        }
-    }
-
-    fn request_id(&self, metadata: &MetadataMap) -> String {
-        metadata
-            .get("x-request-id")
-            .and_then(|v| v.to_str().ok())
-            .filter(|s| !s.is_empty() && s.len() <= 128)
-            .map(str::to_string)
-            .unwrap_or_else(|| {
-                format!(
-                    "{:08x}-{:08x}",
-                    self.id_prefix,
-                    self.next_id.fetch_add(1, Ordering::Relaxed)
-                )
-            })
-    }
-
-    fn problem_context(&self, card: &ModelCard) -> ProblemContext<'_> {
-        ProblemContext {
-            limits: &self.robot.limits,
-            default_max_duration: card.horizon_s,
-            scenes: &self.scenes,
-        }
-    }
-
-    fn options_context(&self, card: &ModelCard) -> OptionsContext {
-        OptionsContext {
-            max_samples: MAX_SAMPLES_PER_REQUEST,
-            max_steps: card.schedule.num_train_timesteps,
-            default_samples: self.default_samples,
-            default_scaling: self.default_scaling,
-        }
-    }
-}
-
-/// Parse a `grpc-timeout` header value: up to 8 digits and a unit (H, M, S, m, u, n).
-pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
-    if v.len() < 2 || v.len() > 9 {
-        return None;
-    }
-    let (digits, unit) = v.split_at(v.len() - 1);
-    if !digits.bytes().all(|b| b.is_ascii_digit()) {
-        return None;
-    }
-    let n: u64 = digits.parse().ok()?;
-    Some(match unit {
-        "H" => Duration::from_secs(n * 3600),
-        "M" => Duration::from_secs(n * 60),
-        "S" => Duration::from_secs(n),
-        "m" => Duration::from_millis(n),
-        "u" => Duration::from_micros(n),
-        "n" => Duration::from_nanos(n),
-        _ => return None,
-    })
-}
-
-/// The deadline of a request from its `grpc-timeout`, a little early: tonic's own timer on the same
-/// header would otherwise answer CANCELLED a moment before the engine answers DEADLINE_EXCEEDED.
-fn deadline(received: Instant, metadata: &MetadataMap) -> Option<Instant> {
-    let timeout = metadata
-        .get("grpc-timeout")
-        .and_then(|v| v.to_str().ok())
-        .and_then(parse_grpc_timeout)?;
-    let margin = (timeout / 20).min(Duration::from_millis(20));
-    Some(received + timeout.saturating_sub(margin))
-}
-
-/// Aborts the spawned task when dropped (the client left or the deadline passed): the engine sees its
-/// reply channel closed and drops the work.
-struct AbortOnDrop<T>(JoinHandle<T>);
-
-impl<T> Drop for AbortOnDrop<T> {
-    fn drop(&mut self) {
-        self.0.abort();
-    }
-}
-
-impl<T> Future for AbortOnDrop<T> {
-    type Output = Result<T, tokio::task::JoinError>;
-    fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
-        Pin::new(&mut self.0).poll(cx)
-    }
-}
-
-/// The `deft.v1.Planner` implementation.
-struct PlannerService {
-    state: Arc<State>,
-}
-
-/// Per-call facts handed to a handler body.
-#[derive(Clone)]
-struct Call {
-    id: String,
-    deadline: Option<Instant>,
-    /// The request's span (the body runs in it; the engine records the request's events in it).
-    span: tracing::Span,
-}
-
-impl PlannerService {
-    /// The frame every handler runs in: request id and span, deadline, in-flight count, panic and
-    /// cancellation safety, the one error mapping, the `x-request-id` response header. (The answer
-    /// is counted in the metrics by [`Guarded`], which also sees the answers given before a handler.)
-    async fn call<T, F, Fut>(
-        &self,
-        method: &'static str,
-        metadata: &MetadataMap,
-        extensions: &tonic::Extensions,
-        body: F,
-    ) -> Result<Response<T>, Status>
-    where
-        T: Send + 'static,
-        F: FnOnce(Arc<State>, Call) -> Fut,
-        Fut: Future<Output = Result<T, ServiceError>> + Send + 'static,
-    {
-        let received = Instant::now();
-        if let Some(r) = extensions.get::<Reached>() {
-            r.mark();
-        }
-        let state = &self.state;
-        let _in_flight = InFlight::new(&state.in_flight);
-        let id = state.request_id(metadata);
-        let span = metrics::request_span(method, &id);
-        let call = Call {
-            id: id.clone(),
-            deadline: deadline(received, metadata),
-            span: span.clone(),
-        };
-        let dl = call.deadline;
-        let task = AbortOnDrop(tokio::spawn(
-            body(state.clone(), call).instrument(span.clone()),
-        ));
-        let joined = match dl {
-            Some(d) => match tokio::time::timeout_at(d.into(), task).await {
-                Ok(j) => j,
-                Err(_) => Ok(Err(ServiceError::DeadlineExceeded { stage: "planning" })),
-            },
-            None => task.await,
-        };
-        let result = match joined {
-            Ok(r) => r,
-            Err(e) => Err(ServiceError::Internal(if e.is_panic() {
-                "the handler panicked (a bug: please report it with the request id)".into()
-            } else {
-                "the handler was cancelled".into()
-            })),
-        };
-        let elapsed = received.elapsed();
-        let code = result
-            .as_ref()
-            .map_or_else(|e| e.code(), |_| tonic::Code::Ok);
-        // Counted by the frame around the service (`guard`), with the code the client receives.
-        let _enter = span.enter();
-        let header = tonic::metadata::MetadataValue::try_from(id.as_str()).ok();
-        match result {
-            Ok(body) => {
-                tracing::info!(
-                    code = code_label(code),
-                    elapsed_ms = elapsed.as_secs_f64() * 1e3,
-                    "answered"
-                );
-                let mut resp = Response::new(body);
-                if let Some(h) = header {
-                    resp.metadata_mut().insert("x-request-id", h);
-                }
-                Ok(resp)
-            }
-            Err(e) => {
-                match code {
-                    tonic::Code::Internal => {
-                        tracing::error!(code = code_label(code), error = %e, "failed")
-                    }
-                    _ => {
-                        tracing::info!(code = code_label(code), error = %e, elapsed_ms = elapsed.as_secs_f64() * 1e3, "refused")
-                    }
-                }
-                let mut status = e.to_status();
-                if let Some(h) = header {
-                    status.metadata_mut().insert("x-request-id", h);
-                }
-                Err(status)
-            }
-        }
-    }
-}
-
-async fn plan_body(
-    state: Arc<State>,
-    call: Call,
-    req: pb::PlanRequest,
-) -> Result<pb::PlanResponse, ServiceError> {
-    let backend = state.ready()?;
-    let card = backend.card();
-    let pb::PlanRequest {
-        mut problem,
-        options,
-    } = req;
-    let mut v = Vec::new();
-    let world = convert_scene::problem_world(&state.scenes, problem.as_mut(), &mut v);
-    let problem = required(
-        "problem",
-        problem,
-        |p| GoalProblem::from_proto((p, state.problem_context(card))),
-        &mut v,
-    );
-    // Options are optional as a whole: their conversion applies the defaults to an absent message.
-    let options = PlanOptions::try_from((options, state.options_context(card)))
-        .map_err(|e| v.extend(convert::nest("options")(e)))
-        .ok();
-    let (Some(problem), Some(mut options), Some(world)) = (problem, options, world) else {
-        return Err(ServiceError::Invalid(v));
-    };
-    options.deadline = call.deadline;
-    // Every planner (classical included) runs under a plan permit, held until the answer.
-    let _permit = state.plan_permit("Plan")?;
-    tracing::debug!(
-        task = problem.task.name(),
-        samples = options.samples,
-        seed = options.seed,
-        "plan"
-    );
-    let (out, resolved) = backend.plan_goal(problem, options, world.obstacles).await?;
-    metrics::record_plan(&call.span, out.planner.as_str(), out.found, &out.timings);
-    metrics::record_answer(out.strategy, out.planner);
-    let mut resp = convert::outcome_to_pb(out, &state.robot.joint_names, call.id);
-    resp.goal = resolved.problem.goal.to_vec();
-    resp.pose_goal_solution = resolved
-        .pose_solution
-        .as_ref()
-        .map(pose_goal_solution_to_pb);
-    (resp.scene_id, resp.scene_version) = world.stored.unwrap_or_default();
-    Ok(resp)
-}
-
-/// issue 14: PlanSequence (conversions in `convert_sequence.rs`, planning in `planning::sequence`).
-async fn plan_sequence_body(
-    state: Arc<State>,
-    call: Call,
-    req: pb::PlanSequenceRequest,
-) -> Result<pb::PlanSequenceResponse, ServiceError> {
-    let backend = state.ready()?;
-    let card = backend.card();
-    let ctx = (state.problem_context(card), state.options_context(card));
-    let (seq, mut options) =
-        convert_sequence::sequence_request(req, ctx.0, ctx.1).map_err(ServiceError::Invalid)?;
-    options.deadline = call.deadline;
-    let _permit = state.plan_permit("PlanSequence")?;
-    let seed = options.seed;
-    let out = backend.plan_sequence(&seq, options).await?;
-    let names = &state.robot.joint_names;
-    Ok(convert_sequence::sequence_outcome_to_pb(
-        out, names, call.id, seed,
-    ))
-}
-
-async fn validate_body(
-    state: Arc<State>,
-    call: Call,
-    req: pb::ValidateRequest,
-) -> Result<pb::ValidateResponse, ServiceError> {
-    let backend = state.ready()?;
-    let pb::ValidateRequest {
-        mut problem,
-        trajectory,
-        tolerances,
-        robot_padding,
-        segments,
-        max_velocity_scaling_factor,
-        max_acceleration_scaling_factor,
-        max_jerk_scaling_factor,
-    } = req;
-    let mut v = Vec::new();
-    v.extend(convert_padding::robot_padding(robot_padding));
-    let scaling = super::convert_scaling::scaling(
-        max_velocity_scaling_factor,
-        max_acceleration_scaling_factor,
-        max_jerk_scaling_factor,
-        state.default_scaling,
-        &mut v,
-    );
-    let world = convert_scene::problem_world(&state.scenes, problem.as_mut(), &mut v);
-    let problem = required(
-        "problem",
-        problem,
-        |p| Problem::from_proto((p, state.problem_context(backend.card()))),
-        &mut v,
-    );
-    let names = state.robot.joint_names.as_slice();
-    let trajectory = required(
-        "trajectory",
-        trajectory,
-        |t| Trajectory::from_proto((t, names)),
-        &mut v,
-    );
-    let tolerances = optional("tolerances", tolerances, Tolerances::try_from, &mut v);
-    let (Some(mut problem), Some(trajectory), Some(tolerances), Some(world), true) =
-        (problem, trajectory, tolerances, world, v.is_empty())
-    else {
-        return Err(ServiceError::Invalid(v));
-    };
-    problem.scaling = scaling;
-    let pieces = convert_sequence::validate_segments(segments, &problem, &trajectory)
-        .map_err(ServiceError::Invalid)?;
-    // The validator is CPU work: keep it off the async workers, at most `validate_limit` at once (the
-    // blocking task holds the permit until its sweep ends), stopped at the deadline or when this
-    // future is dropped (the caller left, the deadline passed, the grace period ended).
-    let permit = state
-        .validate_permits
-        .clone()
-        .try_acquire_owned()
-        .map_err(|_| ServiceError::ValidatorBusy {
-            limit: state.validate_limit,
-        })?;
-    let stop = Stop::new(call.deadline).with_budget(state.validate_work_budget);
-    let _cancel = stop.cancel_on_drop();
-    let max_configurations = state.validate_max_configurations;
-    let (obstacles, stored) = (world.obstacles, world.stored);
-    let report = tokio::task::spawn_blocking(move || {
-        let _permit = permit;
-        let tol = tolerances.as_ref();
-        let check = |p: &Problem, t: &Trajectory, o: &deft_core::robot::Obstacles| {
-            backend.validate(p, t, tol, robot_padding, o, max_configurations, &stop)
-        };
-        let whole = check(&problem, &trajectory, &obstacles)?;
-        let parts = pieces
-            .iter()
-            .map(|(p, t, held)| match held {
-                None => check(p, t, &obstacles),
-                Some(a) => check(p, t, &obstacles.holding(a)),
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok::<_, ServiceError>((whole, parts))
-    })
-    .await
-    .map_err(|e| ServiceError::Internal(format!("validator task: {e}")))??;
-    let (scene_id, scene_version) = stored.unwrap_or_default();
-    Ok(pb::ValidateResponse {
-        report: Some(convert::report_to_pb(&report.0)),
-        request_id: call.id,
-        segment_reports: report.1.iter().map(convert::report_to_pb).collect(),
-        scene_id,
-        scene_version,
-    })
-}
-
-async fn model_info_body(
-    state: Arc<State>,
-    _call: Call,
-    req: pb::GetModelInfoRequest,
-) -> Result<pb::GetModelInfoResponse, ServiceError> {
-    let pb::GetModelInfoRequest {} = req;
-    let backend = state.ready()?;
-    let card = backend.card();
-    let engine = backend.engine();
-    let sampler = engine.sampler();
-    Ok(pb::GetModelInfoResponse {
-        card_json: serde_json::to_string_pretty(&card.raw)
-            .map_err(|e| ServiceError::Internal(format!("model card JSON: {e}")))?,
-        name: card.name.clone(),
-        schema_version: card.schema_version.clone(),
-        robot: card.robot.clone(),
-        joint_names: card.joint_names.clone(),
-        horizon: card.horizon as u32,
-        dt: card.dt,
-        horizon_s: card.horizon_s,
-        task_order: card.task_order.clone(),
-        steps: sampler.steps() as u32,
-        train_steps: card.schedule.num_train_timesteps as u32,
-        scheduler: sampler.scheduler.name().to_string(),
-        onnx_sha256: card.onnx_file_sha256.clone(),
-        max_samples: MAX_SAMPLES_PER_REQUEST as u32,
-        max_batch: engine.config().max_batch as u32,
-    })
-}
-
-#[tonic::async_trait]
-impl pb::planner_server::Planner for PlannerService {
-    async fn plan(
-        &self,
-        request: Request<pb::PlanRequest>,
-    ) -> Result<Response<pb::PlanResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        self.call("Plan", &metadata, &ext, move |s, c| plan_body(s, c, msg))
-            .await
-    }
-
-    async fn validate(
-        &self,
-        request: Request<pb::ValidateRequest>,
-    ) -> Result<Response<pb::ValidateResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        self.call("Validate", &metadata, &ext, move |s, c| {
-            validate_body(s, c, msg)
-        })
-        .await
-    }
-
-    async fn plan_sequence(
-        &self,
-        request: Request<pb::PlanSequenceRequest>,
-    ) -> Result<Response<pb::PlanSequenceResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        self.call("PlanSequence", &metadata, &ext, move |s, c| {
-            plan_sequence_body(s, c, msg)
-        })
-        .await
-    }
-
-    async fn get_model_info(
-        &self,
-        request: Request<pb::GetModelInfoRequest>,
-    ) -> Result<Response<pb::GetModelInfoResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        self.call("GetModelInfo", &metadata, &ext, move |s, c| {
-            model_info_body(s, c, msg)
-        })
-        .await
-    }
-
-    // issue 13: stored scenes (`scenes.rs`).
-    async fn put_scene(
-        &self,
-        request: Request<pb::PutSceneRequest>,
-    ) -> Result<Response<pb::PutSceneResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        let body = |s: Arc<State>, _| async move { scenes::put(s.accepting()?, msg).await };
-        self.call("PutScene", &metadata, &ext, body).await
-    }
-
-    async fn get_scene(
-        &self,
-        request: Request<pb::GetSceneRequest>,
-    ) -> Result<Response<pb::GetSceneResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        let body = |s: Arc<State>, _| async move { scenes::get(&*s.accepting()?, msg) };
-        self.call("GetScene", &metadata, &ext, body).await
-    }
-
-    async fn list_scenes(
-        &self,
-        request: Request<pb::ListScenesRequest>,
-    ) -> Result<Response<pb::ListScenesResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        let body = |s: Arc<State>, _| async move { Ok(scenes::list(&*s.accepting()?, msg)) };
-        self.call("ListScenes", &metadata, &ext, body).await
-    }
-
-    async fn delete_scene(
-        &self,
-        request: Request<pb::DeleteSceneRequest>,
-    ) -> Result<Response<pb::DeleteSceneResponse>, Status> {
-        let (metadata, ext, msg) = request.into_parts();
-        let body = |s: Arc<State>, _| async move { scenes::delete(s.accepting()?, msg).await };
-        self.call("DeleteScene", &metadata, &ext, body).await
-    }
+    Task(#[source] JoinError),
 }
 
 /// A server started by [`start`].
@@ -662,7 +128,7 @@ pub async fn start(
     loader: Loader,
 ) -> Result<RunningServer, ServeError> {
     cfg.check()?;
-    // The server's default robot padding (issue 18): on the robot every request starts from.
+    // The server's default robot padding: on the robot every request starts from.
     let robot = if cfg.robot_padding != robot.robot_padding() {
         Arc::new(robot.with_robot_padding(cfg.robot_padding).map_err(|_| {
             ConfigError::RobotPadding {
@@ -830,7 +296,7 @@ async fn load_and_warm_up(
 const PROBE_INTERVAL: Duration = Duration::from_secs(5);
 
 /// Health follows the engine until the drain: NOT_SERVING after
-/// [`super::health::UNHEALTHY_AFTER_FAILURES`] consecutive failed denoiser calls, SERVING again after
+/// [`UNHEALTHY_AFTER_FAILURES`] consecutive failed denoiser calls, SERVING again after
 /// a successful one (a request's or the probe's).
 async fn follow_engine(
     state: Arc<State>,
@@ -839,7 +305,7 @@ async fn follow_engine(
 ) {
     loop {
         let n = *failures.borrow_and_update();
-        let ok = n < super::health::UNHEALTHY_AFTER_FAILURES;
+        let ok = n < UNHEALTHY_AFTER_FAILURES;
         if ok != state.lifecycle.engine_healthy() {
             if ok {
                 tracing::info!("the engine answers again; SERVING");
@@ -917,5 +383,33 @@ async fn supervise(
 }
 
 #[cfg(test)]
-#[path = "server_tests.rs"]
-mod tests;
+mod tests {
+    use super::*;
+
+    /// The loader signals the stop, then its thread is preempted before its task completes (what a
+    /// loaded machine does): the supervisor must still report the load failure, never a clean stop.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_load_failure_is_reported_even_when_the_loader_is_slow_to_finish() {
+        for _ in 0..5 {
+            let (tx, rx) = watch::channel(false);
+            // The gRPC server notices the drain on the other worker (woken by its timer, not by
+            // the loader's thread) and ends at once.
+            let grpc_rx = rx.clone();
+            let grpc = tokio::spawn(async move {
+                while !*grpc_rx.borrow() {
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+                Ok(())
+            });
+            let loading = tokio::spawn(async move {
+                let _ = tx.send(true);
+                // Preempted between the signal and the end of the task.
+                std::thread::sleep(Duration::from_millis(200));
+                Err(ServeError::Load(LoadError::from("corrupt model")))
+            });
+            let r = supervise(grpc, None, loading, rx, Duration::from_secs(5)).await;
+            let e = r.expect_err("a failed load was reported as a clean stop");
+            assert!(e.to_string().contains("corrupt model"), "{e}");
+        }
+    }
+}
