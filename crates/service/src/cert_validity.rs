@@ -1,4 +1,4 @@
-//! The validity period of a server certificate (issue 28), read from its DER with no X.509 crate: the
+//! The validity period of a server certificate, read from its DER with no X.509 crate: the
 //! `Validity` of the `TBSCertificate` (RFC 5280 §4.1: version, serial number, signature algorithm,
 //! issuer, then validity), whose two times are `UTCTime` (`YYMMDDHHMMSSZ`, years 1950–2049) or
 //! `GeneralizedTime` (`YYYYMMDDHHMMSSZ`). Times are seconds since the Unix epoch, UTC.

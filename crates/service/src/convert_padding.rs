@@ -1,4 +1,4 @@
-//! Issue 18: the robot padding of a request (`PlanOptions.robot_padding`, `ValidateRequest.robot_padding`).
+//! The robot padding of a request (`PlanOptions.robot_padding`, `ValidateRequest.robot_padding`).
 
 use super::error::Violation;
 use deft_core::robot::MAX_ROBOT_PADDING;

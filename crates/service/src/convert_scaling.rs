@@ -1,4 +1,4 @@
-//! Issue 23: a request's scaling factors (`PlanOptions` / `ValidateRequest`
+//! A request's scaling factors (`PlanOptions` / `ValidateRequest`
 //! `max_velocity_scaling_factor`, `max_acceleration_scaling_factor`, `max_jerk_scaling_factor`) and
 //! output sample period (`PlanOptions.sample_period`).
 

@@ -212,7 +212,7 @@ pub fn resolve(
     }
 }
 
-/// Issue 13: the world of a request's problem (its scene fields taken out of the message; the rest
+/// The world of a request's problem (its scene fields taken out of the message; the rest
 /// converts as before), or `None` with the violations (`problem.scene_id`,
 /// `problem.scene.objects[3]…`) added to `v`.
 pub fn problem_world(

@@ -1,4 +1,4 @@
-//! Proto ↔ domain conversion of sequences (issue 14): the PlanSequence request into a
+//! Proto ↔ domain conversion of sequences: the PlanSequence request into a
 //! [`Sequence`] and options, its answer into the response, and the segments of a Validate request.
 
 use super::convert::{attempt_to_pb, report_to_pb, trajectory_to_pb};

@@ -67,7 +67,7 @@ pub fn truncate(s: &str, max: usize) -> std::borrow::Cow<'_, str> {
 }
 
 /// `s` with every number longer than 20 characters (how `{}` prints 1e308, or 1e-300) written in
-/// scientific notation (`1e308`), other text untouched (issue 28: a 309-digit number in a message).
+/// scientific notation (`1e308`), other text untouched (a 309-digit number in a message, say).
 pub fn compact_numbers(s: &str) -> std::borrow::Cow<'_, str> {
     const LONG: usize = 20;
     let b = s.as_bytes();
@@ -104,7 +104,7 @@ pub fn compact_numbers(s: &str) -> std::borrow::Cow<'_, str> {
 
 /// An error and its sources on one line, `: `-separated, a source left out when the text so far
 /// already says it (most errors here include their source's message in their own): what `deft`
-/// prints when a command fails (issue 28: no text said twice or three times).
+/// prints when a command fails (no text said twice or three times).
 pub fn error_line(e: &(dyn std::error::Error + 'static)) -> String {
     let mut out = e.to_string();
     let mut source = e.source();
@@ -136,7 +136,7 @@ pub enum ServiceError {
     /// Every Validate permit is taken (`--validate-concurrency`): retry later.
     #[error("the validator is at capacity ({limit} at a time, all busy); retry later")]
     ValidatorBusy { limit: usize },
-    /// Every Plan / PlanSequence permit is taken (`--max-plans-in-flight`, issue 28): retry later.
+    /// Every Plan / PlanSequence permit is taken (`--max-plans-in-flight`): retry later.
     #[error("the planner is at capacity ({limit} plans in flight, all busy); retry later")]
     PlannerBusy { limit: usize },
     /// The request's deadline passed; its work was dropped.

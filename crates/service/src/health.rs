@@ -8,7 +8,7 @@
 //! `deft.v1.Planner` always agree. A phase only moves forward: starting → serving → draining, or
 //! starting → draining.
 //!
-//! Draining also ends every open `Watch` stream (issue 28): each is told NOT_SERVING, then closed, so
+//! Draining also ends every open `Watch` stream: each is told NOT_SERVING, then closed, so
 //! that a watcher does not hold the connection (and the shutdown) for the whole grace period.
 
 use super::metrics;
