@@ -1,10 +1,8 @@
 //! `deft plan` end to end: the binary, real ONNX Runtime with the tiny fixture model, exit codes.
 
-use std::process::Command;
+mod common;
 
-fn deft() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_deft"))
-}
+use common::deft;
 
 const START: &str = "0,-0.785,0,-2.356,0,1.571,0.785";
 const GOAL: &str = "0.9,-0.4,0.3,-2.0,0.2,1.9,0.5";

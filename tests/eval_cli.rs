@@ -2,15 +2,13 @@
 //! byte-identical classical results for a fixed seed, every line in the format (Rust rules and the
 //! report's own loader), shards that concatenate into the whole run, presets, input errors.
 
+mod common;
 mod eval_support;
 
+use common::deft;
 use deft::eval::Trial;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn deft() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_deft"))
-}
+use std::process::Output;
 
 struct Setup {
     _dir: tempfile::TempDir,

@@ -3,8 +3,10 @@
 //! run (docs/results/quick-s1), which was classified against the full 120,000-trajectory training
 //! set's shards; a card's shipped ξ give the labels of the dataset they were taken from.
 
+mod common;
 mod eval_support;
 
+use common::deft_in;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -12,12 +14,6 @@ use std::process::{Command, Output};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const COMMITTED: &str = "docs/results/quick-s1/results.jsonl.gz";
-
-fn deft() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_deft"));
-    c.current_dir(ROOT);
-    c
-}
 
 fn ok(o: Output, what: &str) -> Output {
     assert!(
@@ -95,7 +91,7 @@ fn a_clean_clone_runs_the_readme_eval_without_extra_flags() {
     let out = dir.path().join("q.jsonl");
     // The README's command at a small size, nothing else but where to write.
     let o = ok(
-        deft()
+        deft_in(ROOT)
             .args([
                 "eval",
                 "--conditions",
@@ -131,7 +127,7 @@ fn labels_equal_those_of_the_full_training_set() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("l.jsonl");
     ok(
-        deft()
+        deft_in(ROOT)
             .args([
                 "eval",
                 "--conditions",
@@ -185,7 +181,7 @@ fn a_cards_shipped_xi_label_as_its_dataset() {
     std::fs::write(&card_path, card.to_string()).unwrap();
     let run = |out: &Path, extra: &[&str]| {
         ok(
-            deft()
+            deft_in(ROOT)
                 .args(["eval", "--quiet", "--conditions", "12", "--pairs", "2"])
                 .args(["--planners", "deft,baseline", "--zero-times", "--model"])
                 .arg(&card_path)
@@ -226,7 +222,7 @@ fn a_cards_shipped_xi_label_as_its_dataset() {
             .to_string()
     );
     // The fixture's own card ships no ξ: without --train-data, an error naming the option.
-    let o = deft()
+    let o = deft_in(ROOT)
         .args(["eval", "--quiet", "--planners", "baseline", "--model"])
         .arg(fixtures.join("tiny-denoiser.json"))
         .arg("--out")
@@ -241,7 +237,7 @@ fn a_cards_shipped_xi_label_as_its_dataset() {
     );
     // A shipped file that does not match its card's hash is refused.
     std::fs::write(dir.path().join("tiny.train-xi.safetensors"), b"12345678").unwrap();
-    let o = deft()
+    let o = deft_in(ROOT)
         .args(["eval", "--quiet", "--planners", "baseline", "--model"])
         .arg(&card_path)
         .arg("--out")

@@ -2,19 +2,15 @@
 //! with the reason as its last line, also while clients poll health during the startup (issue 15,
 //! item 2), and a different ONNX file under the card's name is refused naming both hashes (item 3).
 
+mod common;
+
+use common::deft_server;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-
-fn deft() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_deft"));
-    c.env_remove("DEFT_LISTEN")
-        .env_remove("DEFT_METRICS_LISTEN");
-    c
-}
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -51,7 +47,7 @@ fn model_dir(onnx: &[u8], hash: Option<&str>) -> (tempfile::TempDir, PathBuf) {
 /// Run `deft serve` on `card` while `pollers` threads run `deft healthcheck` against it in a loop;
 /// the exit code and stderr.
 fn serve_while_polling(card: &Path, pollers: usize) -> (Option<i32>, String) {
-    let mut child = deft()
+    let mut child = deft_server()
         .args([
             "serve",
             "--listen",
@@ -84,7 +80,7 @@ fn serve_while_polling(card: &Path, pollers: usize) -> (Option<i32>, String) {
                     let (addr, done) = (addr.to_string(), done.clone());
                     std::thread::spawn(move || {
                         while !done.load(Ordering::SeqCst) {
-                            let _ = deft()
+                            let _ = deft_server()
                                 .args(["healthcheck", "--addr", &addr, "--timeout", "1s"])
                                 .stdout(Stdio::null())
                                 .stderr(Stdio::null())
@@ -176,7 +172,7 @@ fn start_up_errors_say_each_text_once() {
         ),
     ];
     for (model, extra, name, words) in cases {
-        let out = deft()
+        let out = deft_server()
             .args([
                 "serve",
                 "--listen",

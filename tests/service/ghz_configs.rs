@@ -2,7 +2,7 @@
 //! protobuf JSON of that method's request (parsed with the service's own descriptors, as ghz does with
 //! reflection), and the request is accepted by a real server (Plan answers, Validate gets past parsing).
 
-use crate::support::*;
+use crate::common::*;
 use deft::service::pb;
 use prost::Message;
 use prost_reflect::{DescriptorPool, DynamicMessage};

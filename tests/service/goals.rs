@@ -3,7 +3,7 @@
 //! kinematics), refusals naming the pose and the reason, a sequence joined with its boundaries, a
 //! failing middle segment, and Validate with segments.
 
-use crate::support::*;
+use crate::common::*;
 use deft::Robot;
 use deft::service::pb;
 use tonic_types::StatusExt;
@@ -198,14 +198,7 @@ async fn pose_goals_are_reached_within_a_millimetre_and_refusals_say_why() {
     p.goal.clear();
     p.pose_goal = Some(pose_goal(pose_of(&robot, &GOAL), false));
     let e = c
-        .validate(pb::ValidateRequest {
-            problem: Some(p),
-            trajectory: Some(line(20, 8.0)),
-            tolerances: None,
-            robot_padding: None,
-            segments: vec![],
-            ..Default::default()
-        })
+        .validate(validate_request(p, line(20, 8.0)))
         .await
         .unwrap_err();
     assert_eq!(violated_fields(&e), ["problem.pose_goal"]);
@@ -315,16 +308,12 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
     whole.max_duration = Some(60.0);
     let v = c
         .validate(pb::ValidateRequest {
-            problem: Some(whole.clone()),
-            trajectory: Some(t.clone()),
-            tolerances: None,
-            robot_padding: None,
             segments: spans([
                 pb::Task::Unconstrained,
                 pb::Task::Constrained,
                 pb::Task::Unconstrained,
             ]),
-            ..Default::default()
+            ..validate_request(whole.clone(), t.clone())
         })
         .await
         .unwrap()
@@ -335,16 +324,12 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
     // The first motion is no straight constrained line: called constrained, its report says so.
     let v = c
         .validate(pb::ValidateRequest {
-            problem: Some(whole.clone()),
-            trajectory: Some(t.clone()),
-            tolerances: None,
-            robot_padding: None,
             segments: spans([
                 pb::Task::Constrained,
                 pb::Task::Constrained,
                 pb::Task::Unconstrained,
             ]),
-            ..Default::default()
+            ..validate_request(whole.clone(), t.clone())
         })
         .await
         .unwrap()
@@ -354,12 +339,8 @@ async fn sequences_are_joined_at_rest_and_a_failing_middle_segment_keeps_the_one
     bad_span[1].last_point = 100_000;
     let e = c
         .validate(pb::ValidateRequest {
-            problem: Some(whole),
-            trajectory: Some(t),
-            tolerances: None,
-            robot_padding: None,
             segments: bad_span,
-            ..Default::default()
+            ..validate_request(whole, t)
         })
         .await
         .unwrap_err();

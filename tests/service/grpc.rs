@@ -2,7 +2,7 @@
 //! ONNX Runtime), over real gRPC with the generated tonic client: health transitions, reflection,
 //! Plan/Validate/GetModelInfo, and a table of malformed requests.
 
-use crate::support::*;
+use crate::common::*;
 use deft::service::pb;
 use std::time::Duration;
 use tonic::Code;
@@ -245,14 +245,7 @@ async fn plan_happy_paths_for_both_tasks() {
         );
         // The Validate RPC agrees with the report that came with the plan.
         let again = c
-            .validate(pb::ValidateRequest {
-                robot_padding: None,
-                problem: Some(problem(task)),
-                trajectory: Some(t.clone()),
-                tolerances: None,
-                segments: vec![],
-                ..Default::default()
-            })
+            .validate(validate_request(problem(task), t.clone()))
             .await
             .unwrap()
             .into_inner()
@@ -345,12 +338,8 @@ async fn validate_happy_paths_for_both_tasks() {
     let mut c = planner(&server).await;
     let validate =
         |task: pb::Task, t: pb::JointTrajectory, tol: Option<pb::Tolerances>| pb::ValidateRequest {
-            robot_padding: None,
-            problem: Some(problem(task)),
-            trajectory: Some(t),
             tolerances: tol,
-            segments: vec![],
-            ..Default::default()
+            ..validate_request(problem(task), t)
         };
     // A slow minimum-jerk line between two free configurations: valid unconstrained.
     let r = c
@@ -540,14 +529,7 @@ fn range(min: f64, max: f64) -> pb::Range {
 fn validate_with(f: impl FnOnce(&mut pb::JointTrajectory)) -> Bad {
     let mut t = line(20, 8.0);
     f(&mut t);
-    Bad::Validate(pb::ValidateRequest {
-        robot_padding: None,
-        problem: Some(problem(pb::Task::Unconstrained)),
-        trajectory: Some(t),
-        tolerances: None,
-        segments: vec![],
-        ..Default::default()
-    })
+    Bad::Validate(validate_request(problem(pb::Task::Unconstrained), t))
 }
 
 #[tokio::test]
@@ -743,24 +725,16 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         (
             "Validate: no trajectory",
             Bad::Validate(pb::ValidateRequest {
-                robot_padding: None,
-                tolerances: None,
-                segments: vec![],
-                problem: Some(problem(pb::Task::Unconstrained)),
                 trajectory: None,
-                ..Default::default()
+                ..validate_request(problem(pb::Task::Unconstrained), line(5, 1.0))
             }),
             "trajectory",
         ),
         (
             "Validate: no problem",
             Bad::Validate(pb::ValidateRequest {
-                robot_padding: None,
-                tolerances: None,
-                segments: vec![],
                 problem: None,
-                trajectory: Some(line(5, 1.0)),
-                ..Default::default()
+                ..validate_request(problem(pb::Task::Unconstrained), line(5, 1.0))
             }),
             "problem",
         ),
@@ -821,17 +795,13 @@ async fn malformed_requests_are_invalid_argument_naming_the_field() {
         ),
         (
             "Validate: bad problem too",
-            Bad::Validate(pb::ValidateRequest {
-                robot_padding: None,
-                tolerances: None,
-                segments: vec![],
-                problem: Some(pb::Problem {
+            Bad::Validate(validate_request(
+                pb::Problem {
                     task: 0,
                     ..problem(pb::Task::Unconstrained)
-                }),
-                trajectory: Some(line(5, 1.0)),
-                ..Default::default()
-            }),
+                },
+                line(5, 1.0),
+            )),
             "problem.task",
         ),
     ];
@@ -917,14 +887,7 @@ async fn a_message_over_the_size_limit_is_refused_by_the_transport() {
         })
         .collect();
     let s = c
-        .validate(pb::ValidateRequest {
-            robot_padding: None,
-            problem: Some(problem(pb::Task::Unconstrained)),
-            trajectory: Some(t),
-            tolerances: None,
-            segments: vec![],
-            ..Default::default()
-        })
+        .validate(validate_request(problem(pb::Task::Unconstrained), t))
         .await
         .unwrap_err();
     assert_eq!(s.code(), Code::OutOfRange, "{s:?}");
@@ -994,7 +957,7 @@ async fn classical_planners_and_fallback_answer_with_results() {
     }
 }
 
-/// A request that leaves `refine` and `fallback` unset gets the full planner. On the support's
+/// A request that leaves `refine` and `fallback` unset gets the full planner. On `common`'s
 /// constrained problem (not level at one height, so nothing is valid) the tiny model's samples all
 /// fail: with both explicitly off the answer stops there, while a bare request also runs the
 /// Cartesian fallback, exactly as one with both explicitly on.
@@ -1039,7 +1002,7 @@ async fn strategies_answer_with_their_attempts() {
     let server = start(config(), robot, loader).await;
     wait_serving(&server).await;
     let mut c = planner(&server).await;
-    // Default (unset strategy): the cascade; RRT-Connect solves the support's free pair.
+    // Default (unset strategy): the cascade; RRT-Connect solves `common`'s free pair.
     let r = c
         .plan(plan_request(pb::Task::Unconstrained, 4, 1))
         .await
@@ -1133,14 +1096,7 @@ async fn inline_scenes_are_planned_around_and_validated_against() {
     let mut problem = problem(pb::Task::Unconstrained);
     problem.scene = Some(scene.clone());
     let v = c
-        .validate(pb::ValidateRequest {
-            problem: Some(problem.clone()),
-            trajectory: Some(line(50, 10.0)),
-            tolerances: None,
-            robot_padding: None,
-            segments: vec![],
-            ..Default::default()
-        })
+        .validate(validate_request(problem.clone(), line(50, 10.0)))
         .await
         .unwrap()
         .into_inner();

@@ -1,7 +1,7 @@
 //! Back-pressure and deadlines through the real server, with a slow fake denoiser so that the timing
 //! is controlled (the mechanism under test is the service and the engine, not the model).
 
-use crate::support::*;
+use crate::common::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use std::sync::atomic::Ordering;

@@ -3,7 +3,8 @@
 //! server code: twelve binaries cost CI about three minutes of compiling and linking on two cores).
 //! Tests that compare process-wide metrics exactly live in `tests/service_serial/`.
 
-mod support;
+#[path = "../common/mod.rs"]
+mod common;
 
 mod ghz_configs;
 mod goals;

@@ -3,7 +3,7 @@
 //! start inside a mesh is refused naming the link and the mesh, and the size and index limits are
 //! refused by field.
 
-use crate::support::*;
+use crate::common::*;
 use deft::service::pb;
 use tonic::Code;
 
@@ -98,14 +98,7 @@ async fn a_mesh_is_planned_around_and_a_start_inside_it_is_refused_by_name() {
         padding: 0.0,
     });
     let v = c
-        .validate(pb::ValidateRequest {
-            problem: Some(p),
-            trajectory: Some(line(50, 10.0)),
-            tolerances: None,
-            robot_padding: None,
-            segments: vec![],
-            ..Default::default()
-        })
+        .validate(validate_request(p, line(50, 10.0)))
         .await
         .unwrap()
         .into_inner();

@@ -5,7 +5,7 @@
 //! and Plan).
 
 use super::goals::{pose_goal, pose_of, violations};
-use crate::support::*;
+use crate::common::*;
 use deft::robot::CollisionWorld;
 use deft::service::pb;
 use std::sync::Arc;
@@ -140,12 +140,8 @@ async fn a_sequence_in_a_scene_plans_around_an_object_and_refuses_a_pose_inside_
             .collect()
     };
     let validate = |segments| pb::ValidateRequest {
-        problem: Some(whole.clone()),
-        trajectory: Some(t.clone()),
-        tolerances: None,
-        robot_padding: None,
         segments,
-        ..Default::default()
+        ..validate_request(whole.clone(), t.clone())
     };
     let v = c
         .validate(validate(spans(vec![part()])))

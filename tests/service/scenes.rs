@@ -4,7 +4,7 @@
 //! unknown ids and the limits, concurrent puts and plans that never see a half-written scene, and a
 //! restart on the same `--scene-dir`.
 
-use crate::support::*;
+use crate::common::*;
 use deft::service::pb;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -41,14 +41,7 @@ fn validate_in(scene_id: &str, inline: Option<pb::Scene>) -> pb::ValidateRequest
     let mut p = problem(pb::Task::Unconstrained);
     p.scene_id = scene_id.into();
     p.scene = inline;
-    pb::ValidateRequest {
-        problem: Some(p),
-        trajectory: Some(line(50, 10.0)),
-        tolerances: None,
-        robot_padding: None,
-        segments: vec![],
-        ..Default::default()
-    }
+    validate_request(p, line(50, 10.0))
 }
 
 /// The TCP position of START → GOAL at `t` (where the straight line passes).

@@ -3,7 +3,7 @@
 //! process alive past `--drain-seconds` (plus a small margin); the exit status is 0, as after any
 //! drain. (Spawns the real binary with the tiny fixture model: needs ONNX Runtime.)
 
-use crate::support::*;
+use crate::common::*;
 use deft::service::pb;
 use deft::{Robot, Trajectory};
 use std::io::{BufRead, BufReader};
@@ -49,14 +49,10 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
     // SERVING: a short Validate answers.
     let t0 = Instant::now();
     while c
-        .validate(pb::ValidateRequest {
-            problem: Some(problem(pb::Task::Unconstrained)),
-            trajectory: Some(line(50, 8.0)),
-            tolerances: None,
-            robot_padding: None,
-            segments: vec![],
-            ..Default::default()
-        })
+        .validate(validate_request(
+            problem(pb::Task::Unconstrained),
+            line(50, 8.0),
+        ))
         .await
         .is_err()
     {
@@ -79,15 +75,14 @@ async fn sigterm_exits_within_the_drain_time_while_a_long_validate_runs() {
         .collect();
     let t = Trajectory::from_positions(positions, 0.01).unwrap();
     let long = pb::ValidateRequest {
-        problem: Some(problem(pb::Task::Unconstrained)),
-        trajectory: Some(deft::service::convert::trajectory_to_pb(&t, &r.joint_names)),
         tolerances: Some(pb::Tolerances {
             interpolation_resolution: Some(1e-3),
             ..Default::default()
         }),
-        robot_padding: None,
-        segments: vec![],
-        ..Default::default()
+        ..validate_request(
+            problem(pb::Task::Unconstrained),
+            deft::service::convert::trajectory_to_pb(&t, &r.joint_names),
+        )
     };
     let mut lc = c.clone();
     let call = tokio::spawn(async move { lc.validate(long).await });

@@ -1,7 +1,7 @@
 //! Issue 23 over real gRPC: the scaling factors, the output sample period and the controller's
 //! checks (`interpolated_accelerations`, `jerks`) in Plan and Validate.
 
-use super::support::*;
+use crate::common::*;
 use deft::service::pb;
 
 const JERK_LIMITS: [f64; 7] = [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0];
@@ -74,10 +74,8 @@ async fn scaling_factors_slow_the_answer_and_are_refused_outside_zero_one() {
     // The full-speed answer is refused by a Validate at half the velocity.
     let v = c
         .validate(pb::ValidateRequest {
-            problem: Some(problem(pb::Task::Unconstrained)),
-            trajectory: Some(t1.clone()),
             max_velocity_scaling_factor: Some(0.5),
-            ..Default::default()
+            ..validate_request(problem(pb::Task::Unconstrained), t1.clone())
         })
         .await
         .unwrap()
@@ -100,10 +98,8 @@ async fn scaling_factors_slow_the_answer_and_are_refused_outside_zero_one() {
     }
     let e = c
         .validate(pb::ValidateRequest {
-            problem: Some(problem(pb::Task::Unconstrained)),
-            trajectory: Some(t1),
             max_jerk_scaling_factor: Some(-1.0),
-            ..Default::default()
+            ..validate_request(problem(pb::Task::Unconstrained), t1)
         })
         .await
         .unwrap_err();

@@ -1,7 +1,7 @@
 //! TLS and mutual TLS on the real server, with certificates made by the `openssl` command line for the
 //! test (a throw-away CA, a server certificate for localhost, a client certificate).
 
-use crate::support::*;
+use crate::common::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};

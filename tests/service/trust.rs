@@ -3,7 +3,7 @@
 //! overflow the trailer, start and goal are checked before any planner, PLANNER_DEFT is the model
 //! only, and health follows the engine.
 
-use crate::support::*;
+use crate::common::*;
 use deft::diffusion::{
     Denoiser, DenoiserBatch, DenoiserError, Engine, EngineConfig, ModelCard, Sampler,
 };
@@ -56,14 +56,10 @@ async fn echoed_client_strings_are_truncated_below_the_metadata_limit() {
             .map(|j| format!("{j}{}", "x".repeat(len - 1)))
             .collect();
         let e = c
-            .validate(pb::ValidateRequest {
-                robot_padding: None,
-                problem: Some(problem(pb::Task::Unconstrained)),
-                trajectory: Some(trajectory),
-                tolerances: None,
-                segments: vec![],
-                ..Default::default()
-            })
+            .validate(validate_request(
+                problem(pb::Task::Unconstrained),
+                trajectory,
+            ))
             .await
             .unwrap_err();
         assert_eq!(e.code(), Code::InvalidArgument, "{len}: {:?}", e.code());
@@ -159,7 +155,7 @@ async fn start_and_goal_in_collision_are_refused_before_any_planner() {
 }
 
 /// PLANNER_DEFT is the diffusion model only: with `fallback` unset nothing else runs; with
-/// `fallback` explicitly true the classical planner runs when no sample is valid. (On the support's
+/// `fallback` explicitly true the classical planner runs when no sample is valid. (On `common`'s
 /// constrained problem the tiny model finds nothing valid.)
 #[tokio::test]
 async fn planner_deft_is_the_model_only_unless_fallback_is_set() {

@@ -5,7 +5,7 @@
 //! sequence's joint goal in collision refused up front naming `segments[i].goal`; the worst
 //! trajectory under Validate's configuration bound refused by its work bound.
 
-use crate::support::*;
+use crate::common::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use deft::service::pb::planner_client::PlannerClient;

@@ -3,7 +3,7 @@
 //! the sweep stops at the deadline and when the caller leaves, and concurrent Validate work is bounded
 //! (RESOURCE_EXHAUSTED with RetryInfo beyond it). A fake denoiser: no ONNX Runtime needed.
 
-use crate::support::*;
+use crate::common::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use deft::service::pb::planner_client::PlannerClient;
@@ -55,15 +55,11 @@ fn zig_zag(n: usize) -> pb::JointTrajectory {
 
 fn request(trajectory: pb::JointTrajectory, resolution: Option<f64>) -> pb::ValidateRequest {
     pb::ValidateRequest {
-        robot_padding: None,
-        problem: Some(problem(pb::Task::Unconstrained)),
-        trajectory: Some(trajectory),
         tolerances: resolution.map(|r| pb::Tolerances {
             interpolation_resolution: Some(r),
             ..Default::default()
         }),
-        segments: vec![],
-        ..Default::default()
+        ..validate_request(problem(pb::Task::Unconstrained), trajectory)
     }
 }
 

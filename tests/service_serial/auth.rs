@@ -2,7 +2,7 @@
 //! (UNAUTHENTICATED otherwise, counted with that code), health and reflection stay open, /metrics
 //! needs a token with `--metrics-require-token`, and the client subcommands send one.
 
-use crate::support::*;
+use crate::common::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use std::process::Command;
@@ -20,15 +20,9 @@ fn with_token<T>(msg: T, token: Option<&str>) -> tonic::Request<T> {
     r
 }
 
-fn validate_request() -> pb::ValidateRequest {
-    pb::ValidateRequest {
-        robot_padding: None,
-        problem: Some(problem(pb::Task::Unconstrained)),
-        trajectory: Some(line(20, 8.0)),
-        tolerances: None,
-        segments: vec![],
-        ..Default::default()
-    }
+/// A well-formed Validate request: a 20-point line.
+fn line_validate_request() -> pb::ValidateRequest {
+    validate_request(problem(pb::Task::Unconstrained), line(20, 8.0))
 }
 
 /// GET `path` with optional headers: (status line, body).
@@ -91,7 +85,7 @@ async fn planner_calls_need_a_token_health_and_reflection_do_not() {
         ("the bare token", Some(ONE.to_string())),
     ] {
         let s = c
-            .validate(with_token(validate_request(), token.as_deref()))
+            .validate(with_token(line_validate_request(), token.as_deref()))
             .await
             .unwrap_err();
         assert_eq!(s.code(), Code::Unauthenticated, "{what}: {s:?}");
@@ -106,14 +100,14 @@ async fn planner_calls_need_a_token_health_and_reflection_do_not() {
         assert_eq!(s.code(), Code::Unauthenticated, "{what}: {s:?}");
     }
     // A malformed request without a token is refused for the token, before its body is looked at.
-    let mut bad = validate_request();
+    let mut bad = line_validate_request();
     bad.problem = None;
     let s = c.validate(with_token(bad, None)).await.unwrap_err();
     assert_eq!(s.code(), Code::Unauthenticated);
     // Either token, any case of the scheme: in.
     for auth in [format!("Bearer {ONE}"), format!("bearer {TWO}")] {
         let r = c
-            .validate(with_token(validate_request(), Some(&auth)))
+            .validate(with_token(line_validate_request(), Some(&auth)))
             .await
             .unwrap_or_else(|e| panic!("{auth}: {e:?}"));
         assert!(r.into_inner().report.is_some());

@@ -10,7 +10,7 @@
 //!
 //! One test in this binary: the metric deltas it asserts are process-wide.
 
-use crate::support::*;
+use crate::common::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use prost::Message;
@@ -324,15 +324,9 @@ fn cheap_plan(seed: u64) -> pb::PlanRequest {
     r
 }
 
-fn validate_request() -> pb::ValidateRequest {
-    pb::ValidateRequest {
-        robot_padding: None,
-        problem: Some(problem(pb::Task::Unconstrained)),
-        trajectory: Some(line(12, 8.0)),
-        tolerances: None,
-        segments: vec![],
-        ..Default::default()
-    }
+/// The Validate request every case mutates: a 12-point line.
+fn line_validate_request() -> pb::ValidateRequest {
+    validate_request(problem(pb::Task::Unconstrained), line(12, 8.0))
 }
 
 /// One structured malformed request: one or two mutations in separate parts of the request.
@@ -354,7 +348,7 @@ fn structured(rng: &mut ChaCha8Rng) -> (Case, Want) {
         }
         (Case::Plan(r), invalid(&want))
     } else {
-        let mut r = validate_request();
+        let mut r = line_validate_request();
         let mut want = Vec::new();
         match rng.random_range(0..6) {
             0 => want.push(break_problem(rng, r.problem.as_mut().unwrap())),
@@ -401,7 +395,7 @@ fn problemless(rng: &mut ChaCha8Rng) -> (&'static str, Vec<u8>) {
         r.problem = None;
         ("Plan", r.encode_to_vec())
     } else {
-        let mut r = validate_request();
+        let mut r = line_validate_request();
         r.problem = None;
         r.tolerances = Some(pb::Tolerances {
             plane: Some(0.01),
@@ -447,7 +441,7 @@ fn raw(rng: &mut ChaCha8Rng) -> (Case, Want) {
             let payload = if method == "Plan" {
                 cheap_plan(1).encode_to_vec()
             } else {
-                validate_request().encode_to_vec()
+                line_validate_request().encode_to_vec()
             };
             let mut body = frame(0, &payload);
             let cut = rng.random_range(0..body.len());

@@ -3,8 +3,8 @@
 //! run one at a time: each test holds [`serial`] for its whole run. One binary for all of them, beside
 //! `tests/service/` (which runs side by side).
 
-#[path = "../service/support/mod.rs"]
-mod support;
+#[path = "../common/mod.rs"]
+mod common;
 
 mod auth;
 mod fuzz;

@@ -1,7 +1,7 @@
 //! `/metrics` on its own port: Prometheus text that parses, with the documented names, and counters
 //! that move when requests are served.
 
-use crate::support::*;
+use crate::common::*;
 use deft::service::pb;
 
 #[tokio::test]

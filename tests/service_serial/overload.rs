@@ -5,7 +5,7 @@
 //!
 //! One test in this binary: the metric deltas it asserts are process-wide.
 
-use crate::support::*;
+use crate::common::*;
 use deft::diffusion::EngineConfig;
 use deft::service::pb;
 use std::collections::{BTreeMap, BTreeSet};

@@ -1,21 +1,14 @@
 //! The `deft serve` binary end to end: SIGTERM during load lets the calls in flight finish, then the
 //! process exits 0; `deft healthcheck` exits 0 only when SERVING. (Spawns the real binary.)
 
-use crate::support::*;
+use crate::common::*;
 use deft::service::pb;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn deft() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_deft"));
-    c.env_remove("DEFT_LISTEN")
-        .env_remove("DEFT_METRICS_LISTEN");
-    c
-}
-
 fn healthcheck(addr: &str) -> i32 {
-    deft()
+    deft_server()
         .args(["healthcheck", "--addr", addr, "--timeout", "2s"])
         .stdout(Stdio::null())
         .status()
@@ -27,7 +20,7 @@ fn healthcheck(addr: &str) -> i32 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigterm_during_load_finishes_in_flight_calls_and_exits_0() {
     let _serial = crate::serial();
-    let mut child = deft()
+    let mut child = deft_server()
         .args([
             "serve",
             "--listen",
@@ -166,7 +159,7 @@ fn healthcheck_exits_1_when_nothing_serves_and_2_on_bad_flags() {
         .unwrap()
         .port();
     assert_eq!(healthcheck(&format!("127.0.0.1:{port}")), 1);
-    let st = deft()
+    let st = deft_server()
         .args(["healthcheck", "--timeout", "soon"])
         .stderr(Stdio::null())
         .status()
@@ -177,7 +170,7 @@ fn healthcheck_exits_1_when_nothing_serves_and_2_on_bad_flags() {
 #[test]
 fn serve_refuses_a_missing_model_with_exit_2() {
     let _serial = crate::serial();
-    let out = deft()
+    let out = deft_server()
         .args([
             "serve",
             "--listen",

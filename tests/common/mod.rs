@@ -1,6 +1,7 @@
-//! Shared by the `service_*` integration tests: an in-process server on 127.0.0.1:0 with the tiny
-//! fixture model (real ONNX Runtime) or a slow fake denoiser, gRPC clients from the generated code,
-//! requests, and a small Prometheus text parser.
+//! Shared by the integration test binaries (`mod common;`; `tests/service/` and
+//! `tests/service_serial/` include it by path): the `deft` binary as a [`Command`], an in-process server
+//! on 127.0.0.1:0 with the tiny fixture model (real ONNX Runtime) or a slow fake denoiser, gRPC
+//! clients from the generated code, request builders, and a small Prometheus text parser.
 #![allow(dead_code)]
 
 use deft::diffusion::{
@@ -12,11 +13,33 @@ use deft::service::pb::planner_client::PlannerClient;
 use deft::service::{LoadError, Loaded, Loader, RunningServer, ServeConfig};
 use deft::{Embodiment, Robot};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 use tonic::transport::Channel;
+
+/// The `deft` binary built with these tests.
+pub fn deft() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_deft"))
+}
+
+/// `deft` run in `dir`.
+pub fn deft_in(dir: impl AsRef<Path>) -> Command {
+    let mut c = deft();
+    c.current_dir(dir);
+    c
+}
+
+/// `deft` without the environment's `DEFT_LISTEN` and `DEFT_METRICS_LISTEN` (a `deft serve` or
+/// `deft healthcheck` then listens or calls where its flags say, whatever the caller's shell set).
+pub fn deft_server() -> Command {
+    let mut c = deft();
+    c.env_remove("DEFT_LISTEN")
+        .env_remove("DEFT_METRICS_LISTEN");
+    c
+}
 
 pub fn card_path() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-denoiser.json")
@@ -176,6 +199,19 @@ pub fn plan_request(task: pb::Task, samples: u32, seed: u64) -> pb::PlanRequest 
 pub fn deft_first(mut r: pb::PlanRequest) -> pb::PlanRequest {
     r.options.get_or_insert_with(Default::default).strategy = pb::Strategy::DeftFirst as i32;
     r
+}
+
+/// A Validate request of `trajectory` against `problem`, every other field unset (the special cases
+/// add theirs with struct-update syntax: `pb::ValidateRequest { segments, ..validate_request(p, t) }`).
+pub fn validate_request(
+    problem: pb::Problem,
+    trajectory: pb::JointTrajectory,
+) -> pb::ValidateRequest {
+    pb::ValidateRequest {
+        problem: Some(problem),
+        trajectory: Some(trajectory),
+        ..Default::default()
+    }
 }
 
 /// A rest-to-rest minimum-jerk line from START to GOAL over `duration` s, `n` points.
