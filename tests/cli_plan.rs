@@ -184,7 +184,7 @@ fn goal_pose_plans_to_the_ik_goal_and_refusals_say_why() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("goal-pose: 3 values, expected 7"));
 }
 
-/// Issue 23: `--sample-period` and the scaling factors, and the same factors for `deft validate`.
+/// `--sample-period` and the scaling factors, and the same factors for `deft validate`.
 #[test]
 fn a_sample_period_and_scaling_factors_on_the_command_line() {
     let dir = tempfile::tempdir().unwrap();

@@ -319,7 +319,7 @@ fn presets_run_alone() {
     );
 }
 
-/// Issue 18: with --surface-audit every valid answer is bounded against the real arm's surface (the
+/// With --surface-audit every valid answer is bounded against the real arm's surface (the
 /// committed surface points), and no valid answer lets the real surfaces touch: checked link pairs and
 /// the floor keep a bound ≥ 0.
 #[test]

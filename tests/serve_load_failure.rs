@@ -1,6 +1,6 @@
 //! `deft serve` with a model that cannot load, end to end (the real binary): it always exits non-zero
-//! with the reason as its last line, also while clients poll health during the startup (issue 15,
-//! item 2), and a different ONNX file under the card's name is refused naming both hashes (item 3).
+//! with the reason as its last line, also while clients poll health during the startup, and a
+//! different ONNX file under the card's name is refused naming both hashes.
 
 mod common;
 
@@ -146,7 +146,7 @@ fn a_different_onnx_file_under_the_cards_name_is_refused_naming_both_hashes() {
     );
 }
 
-/// Issue 28: start-up errors say each text once on their last line, and a missing ONNX file is said
+/// Start-up errors say each text once on their last line, and a missing ONNX file is said
 /// to be missing (not "cannot read model card").
 #[test]
 fn start_up_errors_say_each_text_once() {

@@ -1,4 +1,4 @@
-//! Pose goals and PlanSequence (issue 14) over real gRPC against an in-process server with the tiny
+//! Pose goals and PlanSequence over real gRPC against an in-process server with the tiny
 //! fixture model (real ONNX Runtime): goals reached within 1 mm / 0.01 rad (checked by forward
 //! kinematics), refusals naming the pose and the reason, a sequence joined with its boundaries, a
 //! failing middle segment, and Validate with segments.

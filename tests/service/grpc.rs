@@ -352,7 +352,7 @@ async fn validate_happy_paths_for_both_tasks() {
     assert_eq!(r.waypoints, 50);
     assert!((r.duration - 8.0).abs() < 1e-9);
     assert!(r.configurations_checked >= 50);
-    // Issue 18: the report names the environment model and the padding (the server's default, 0).
+    // The report names the environment model and the padding (the server's default, 0).
     assert_eq!(r.environment_model, "panda-covering-v2");
     assert_eq!(r.surface_model, "panda-surface-v2");
     assert_eq!(r.robot_padding, 0.0);
@@ -1055,7 +1055,7 @@ async fn strategies_answer_with_their_attempts() {
     assert_eq!(r.samples_tried, 2, "3 steps on a 5-step server run");
 }
 
-/// Issue 13: an inline scene over real gRPC. A box on the straight START → GOAL motion: Plan goes
+/// An inline scene over real gRPC. A box on the straight START → GOAL motion: Plan goes
 /// around it (the report's scene_collision passes and names the box), Validate fails the straight
 /// line on scene_collision, a bad size and a goal inside an object are INVALID_ARGUMENT naming the
 /// field (and the link and the object).

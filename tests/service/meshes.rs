@@ -1,4 +1,4 @@
-//! Mesh collision objects (issue 22) over real gRPC: a closed mesh of a few thousand triangles on
+//! Mesh collision objects over real gRPC: a closed mesh of a few thousand triangles on
 //! the straight START → GOAL motion is planned around (the answer's `scene_collision` names it), a
 //! start inside a mesh is refused naming the link and the mesh, and the size and index limits are
 //! refused by field.

@@ -1,4 +1,4 @@
-//! PlanSequence in a scene (issues 13 + 14) over real gRPC against an in-process server with the tiny
+//! PlanSequence in a scene over real gRPC against an in-process server with the tiny
 //! fixture model: a ball where the straight joint-space motion would put the hand, a sequence that
 //! plans around it (every point of the answer checked against the scene here, the part attached in
 //! the second segment checked too), and a pose goal inside the ball refused naming it (PlanSequence

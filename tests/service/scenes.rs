@@ -1,4 +1,4 @@
-//! Stored scenes (issue 13) over real gRPC against in-process servers with the tiny fixture model
+//! Stored scenes over real gRPC against in-process servers with the tiny fixture model
 //! (real ONNX Runtime): PutScene / GetScene / ListScenes / DeleteScene with versions, Plan and
 //! Validate by `scene_id` (the answer names the version; the stored objects are avoided / checked),
 //! unknown ids and the limits, concurrent puts and plans that never see a half-written scene, and a

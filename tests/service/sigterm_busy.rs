@@ -1,4 +1,4 @@
-//! `deft serve` exits within its drain time on SIGTERM whatever is running (issue 15, item 1): a
+//! `deft serve` exits within its drain time on SIGTERM whatever is running: a
 //! Validate call sweeping tens of millions of configurations, with no deadline, does not keep the
 //! process alive past `--drain-seconds` (plus a small margin); the exit status is 0, as after any
 //! drain. (Spawns the real binary with the tiny fixture model: needs ONNX Runtime.)

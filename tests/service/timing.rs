@@ -1,4 +1,4 @@
-//! Issue 23 over real gRPC: the scaling factors, the output sample period and the controller's
+//! Timing over real gRPC: the scaling factors, the output sample period and the controller's
 //! checks (`interpolated_accelerations`, `jerks`) in Plan and Validate.
 
 use crate::common::*;

@@ -250,7 +250,7 @@ async fn tls_errors_say_which_file_and_what_is_wrong() {
         e.contains("garbage.pem") && e.contains("no PEM certificate"),
         "{e}"
     );
-    // Issue 28: an encrypted key says so.
+    // An encrypted key says so.
     openssl(
         dir.path(),
         &[
@@ -271,7 +271,7 @@ async fn tls_errors_say_which_file_and_what_is_wrong() {
         e.contains("encrypted.key") && e.contains("is encrypted") && !e.contains("no PEM"),
         "{e}"
     );
-    // Issue 28: the certificate's validity period (2 days from now) is checked at start.
+    // The certificate's validity period (2 days from now) is checked at start.
     let chain = deft::service::config::read_certificates(cert).unwrap().1;
     let now = deft::service::cert_validity::now();
     let v = deft::service::config::check_certificate_validity(cert, &chain, now)

@@ -1,4 +1,4 @@
-//! Defects an outside test found, kept closed (issue 15, items 3, 6, 7, 10, 11), each over real gRPC
+//! Defects an outside test found, kept closed, each over real gRPC
 //! against an in-process server: the served ONNX hash is the file's, echoed client strings cannot
 //! overflow the trailer, start and goal are checked before any planner, PLANNER_DEFT is the model
 //! only, and health follows the engine.

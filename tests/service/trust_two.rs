@@ -1,4 +1,4 @@
-//! Issue 28 ("trust, round two") over real gRPC against in-process servers with the fake denoiser (no
+//! Trust, round two, over real gRPC against in-process servers with the fake denoiser (no
 //! ONNX Runtime): plans beyond `--max-plans-in-flight` refused RESOURCE_EXHAUSTED with RetryInfo on
 //! every path (AUTO's classical cascade, DEFT, PlanSequence) and counted; open health `Watch` streams
 //! told NOT_SERVING and closed when the drain begins, so that they do not hold the shutdown; a

@@ -1,4 +1,4 @@
-//! Validate's work is bounded (issue 15, item 1), over real gRPC: tolerances inside their documented
+//! Validate's work is bounded, over real gRPC: tolerances inside their documented
 //! ranges, a bound on the configurations one call may sweep (refused before the sweep, with the count),
 //! the sweep stops at the deadline and when the caller leaves, and concurrent Validate work is bounded
 //! (RESOURCE_EXHAUSTED with RetryInfo beyond it). A fake denoiser: no ONNX Runtime needed.
@@ -236,7 +236,7 @@ async fn the_sweep_stops_when_the_caller_leaves_and_concurrency_is_bounded() {
     server.shutdown().await.unwrap();
 }
 
-/// Issue 28: the worst trajectory under the configuration bound — a full-range zig-zag at the finest
+/// The worst trajectory under the configuration bound — a full-range zig-zag at the finest
 /// resolution, just under the bound, the arm folding into itself all along — is stopped by the work
 /// budget (CPU time of the sweep) and refused naming `trajectory.points` with the numbers, instead
 /// of a minute of work; an hour-long trajectory's 1 kHz checks are refused before any check.

@@ -88,7 +88,7 @@ fn break_problem(rng: &mut ChaCha8Rng, p: &mut pb::Problem) -> &'static str {
     };
     match rng.random_range(0..17) {
         16 => {
-            // Issue 28: an object far away (positions bounded to 100 m), by component.
+            // An object far away (positions bounded to 100 m), by component.
             let mut position = vec![0.5, 0.0, 0.3];
             position[rng.random_range(0..3)] =
                 [1e308, -1e308, 1e10, 150.0, -100.5][rng.random_range(0..5)];
@@ -520,7 +520,7 @@ async fn send_raw(
     tonic::Status::from_header_map(&trailers).expect("a grpc-status in the trailers")
 }
 
-/// Issue 28: no number in a message longer than 20 characters (1e308 is written `1e308`).
+/// No number in a message longer than 20 characters (1e308 is written `1e308`).
 fn compact(s: &tonic::Status) -> Result<(), String> {
     let longest = s
         .message()
