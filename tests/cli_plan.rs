@@ -1,10 +1,8 @@
 //! `deft plan` end to end: the binary, real ONNX Runtime with the tiny fixture model, exit codes.
 
-use std::process::Command;
+mod common;
 
-fn deft() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_deft"))
-}
+use common::deft;
 
 const START: &str = "0,-0.785,0,-2.356,0,1.571,0.785";
 const GOAL: &str = "0.9,-0.4,0.3,-2.0,0.2,1.9,0.5";
@@ -186,7 +184,7 @@ fn goal_pose_plans_to_the_ik_goal_and_refusals_say_why() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("goal-pose: 3 values, expected 7"));
 }
 
-/// Issue 23: `--sample-period` and the scaling factors, and the same factors for `deft validate`.
+/// `--sample-period` and the scaling factors, and the same factors for `deft validate`.
 #[test]
 fn a_sample_period_and_scaling_factors_on_the_command_line() {
     let dir = tempfile::tempdir().unwrap();

@@ -2,15 +2,13 @@
 //! byte-identical classical results for a fixed seed, every line in the format (Rust rules and the
 //! report's own loader), shards that concatenate into the whole run, presets, input errors.
 
+mod common;
 mod eval_support;
 
+use common::deft;
 use deft::eval::Trial;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn deft() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_deft"))
-}
+use std::process::Output;
 
 struct Setup {
     _dir: tempfile::TempDir,
@@ -321,7 +319,7 @@ fn presets_run_alone() {
     );
 }
 
-/// Issue 18: with --surface-audit every valid answer is bounded against the real arm's surface (the
+/// With --surface-audit every valid answer is bounded against the real arm's surface (the
 /// committed surface points), and no valid answer lets the real surfaces touch: checked link pairs and
 /// the floor keep a bound ≥ 0.
 #[test]

@@ -1,11 +1,11 @@
-//! PlanSequence in a scene (issues 13 + 14) over real gRPC against an in-process server with the tiny
+//! PlanSequence in a scene over real gRPC against an in-process server with the tiny
 //! fixture model: a ball where the straight joint-space motion would put the hand, a sequence that
 //! plans around it (every point of the answer checked against the scene here, the part attached in
 //! the second segment checked too), and a pose goal inside the ball refused naming it (PlanSequence
 //! and Plan).
 
 use super::goals::{pose_goal, pose_of, violations};
-use crate::support::*;
+use crate::common::*;
 use deft::robot::CollisionWorld;
 use deft::service::pb;
 use std::sync::Arc;
@@ -140,12 +140,8 @@ async fn a_sequence_in_a_scene_plans_around_an_object_and_refuses_a_pose_inside_
             .collect()
     };
     let validate = |segments| pb::ValidateRequest {
-        problem: Some(whole.clone()),
-        trajectory: Some(t.clone()),
-        tolerances: None,
-        robot_padding: None,
         segments,
-        ..Default::default()
+        ..validate_request(whole.clone(), t.clone())
     };
     let v = c
         .validate(validate(spans(vec![part()])))
