@@ -513,11 +513,11 @@ mod tests {
         assert!((g[1] - READY[1]).abs() > 0.01);
         assert!(matches!(
             plan(&r, &boxed, &READY, &g, &CartesianConfig::default()).unwrap_err(),
-            ClassicalError::OutsideRange {
-                which: crate::Endpoint::Goal,
+            ClassicalError::Problem(deft_core::problem::ProblemError::OutsideRange {
+                field: "goal",
                 joint: 1,
                 ..
-            }
+            })
         ));
     }
 }

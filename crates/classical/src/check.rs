@@ -3,10 +3,10 @@
 
 use super::error::{ClassicalError, Endpoint};
 use deft_core::embodiment::Embodiment;
+use deft_core::problem::{check_directions, check_endpoints};
 use deft_core::robot::{CollisionWorld, DOF, Joints};
 
-/// Tolerance on start/goal lying inside ξ (the validator's position tolerance).
-pub const RANGE_TOL: f64 = 1e-6;
+pub use deft_core::problem::RANGE_TOL;
 
 /// The default edge-checking resolution (max-norm, rad): EVALUATION.md §2 checks at most 0.05 rad apart.
 pub const DEFAULT_RESOLUTION: f64 = 0.05;
@@ -33,9 +33,11 @@ pub fn directions(e: &Embodiment) -> [Direction; DOF] {
     })
 }
 
-/// Check a problem for the planners: ξ valid, start and goal finite, inside ξ (locked joints at their
-/// angle), consistent with one-sided velocity ranges, and collision free (self, floor, the world's
-/// scene and attached objects). `world`: a [`CollisionWorld`] or a bare `&Robot` (no scene).
+/// Check a problem for the planners: ξ valid, no locked joint moving, start and goal finite and
+/// inside ξ and the goal reachable under one-sided velocity ranges (the problem's own checks,
+/// [`deft_core::problem::check_endpoints`] and [`deft_core::problem::check_directions`], their error
+/// wrapped), and collision free (self, floor, the world's scene and attached objects). `world`: a
+/// [`CollisionWorld`] or a bare `&Robot` (no scene).
 pub fn check_problem<'r>(
     world: impl Into<CollisionWorld<'r>>,
     e: &Embodiment,
@@ -45,17 +47,10 @@ pub fn check_problem<'r>(
     let world = world.into();
     let robot = world.robot();
     e.validate(&robot.limits)?;
-    for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
-        if let Some((joint, &value)) = q.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(ClassicalError::NotFinite {
-                which,
-                joint,
-                value,
-            });
-        }
-    }
     for j in 0..DOF {
-        if e.is_locked(j) && (start[j] - goal[j]).abs() > RANGE_TOL {
+        // A non-finite value is the endpoint check's to name.
+        let finite = start[j].is_finite() && goal[j].is_finite();
+        if finite && e.is_locked(j) && (start[j] - goal[j]).abs() > RANGE_TOL {
             return Err(ClassicalError::LockedJointMoves {
                 joint: j,
                 angle: e.q_min[j],
@@ -64,36 +59,8 @@ pub fn check_problem<'r>(
             });
         }
     }
-    for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
-        if let Some((joint, value, min, max)) = e.first_violation(q, RANGE_TOL) {
-            return Err(ClassicalError::OutsideRange {
-                which,
-                joint,
-                value,
-                min,
-                max,
-            });
-        }
-    }
-    let dirs = directions(e);
-    for j in 0..DOF {
-        let delta = goal[j] - start[j];
-        let wrong = match dirs[j] {
-            Direction::Free => None,
-            Direction::Up => (delta < -RANGE_TOL).then_some("up (qd_min = 0)"),
-            Direction::Down => (delta > RANGE_TOL).then_some("down (qd_max = 0)"),
-            Direction::Still => {
-                (delta.abs() > RANGE_TOL).then_some("not at all (qd_min = qd_max = 0)")
-            }
-        };
-        if let Some(direction) = wrong {
-            return Err(ClassicalError::WrongDirection {
-                joint: j,
-                direction,
-                delta,
-            });
-        }
-    }
+    check_endpoints(start, goal, e)?;
+    check_directions(start, goal, e)?;
     for (which, q) in [(Endpoint::Start, start), (Endpoint::Goal, goal)] {
         check_configuration(&world, which, q)?;
     }
@@ -188,6 +155,7 @@ pub(crate) fn check_resolution(resolution: f64) -> Result<(), ClassicalError> {
 mod tests {
     use super::*;
     use deft_core::embodiment::JointFailure;
+    use deft_core::problem::ProblemError;
     use deft_core::robot::Robot;
     use deft_core::robot::{READY, interpolation_steps};
 
@@ -247,22 +215,22 @@ mod tests {
         out[5] = 3.9;
         assert!(matches!(
             check_problem(&r, &e, &READY, &out),
-            Err(ClassicalError::OutsideRange {
-                which: Endpoint::Goal,
+            Err(ClassicalError::Problem(ProblemError::OutsideRange {
+                field: "goal",
                 joint: 5,
                 value: 3.9,
                 ..
-            })
+            }))
         ));
         let err = check_problem(&r, &e, &g, &READY).unwrap_err();
         assert!(
             matches!(
                 err,
-                ClassicalError::WrongDirection {
+                ClassicalError::Problem(ProblemError::WrongDirection {
                     joint: 0,
                     delta: -0.5,
                     ..
-                }
+                })
             ),
             "{err}"
         );
@@ -294,11 +262,11 @@ mod tests {
         nan[6] = f64::NAN;
         assert!(matches!(
             check_problem(&r, &e, &nan, &g),
-            Err(ClassicalError::NotFinite {
-                which: Endpoint::Start,
+            Err(ClassicalError::Problem(ProblemError::NotFinite {
+                field: "start",
                 joint: 6,
                 ..
-            })
+            }))
         ));
         let mut bad = e;
         bad.q_min[1] = 1.0;

@@ -1,6 +1,7 @@
 //! Why a classical planner refused a problem or found no path.
 
 use deft_core::embodiment::EmbodimentError;
+use deft_core::problem::ProblemError;
 
 /// Which end of a problem an error is about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,26 +24,16 @@ impl std::fmt::Display for Endpoint {
 pub enum ClassicalError {
     #[error("invalid failure: {0}")]
     Embodiment(#[from] EmbodimentError),
-    #[error("{which}[{joint}] is {value}, not a finite number")]
-    NotFinite {
-        which: Endpoint,
-        joint: usize,
-        value: f64,
-    },
+    /// Start or goal not finite, outside ξ, or moving a one-sided joint the wrong way: the problem's
+    /// own check ([`deft_core::problem::check_endpoints`], [`deft_core::problem::check_directions`]).
+    #[error(transparent)]
+    Problem(#[from] ProblemError),
     #[error("joint {joint} is locked at {angle}, but start = {start} and goal = {goal}")]
     LockedJointMoves {
         joint: usize,
         angle: f64,
         start: f64,
         goal: f64,
-    },
-    #[error("{which}[{joint}] = {value} is outside the failure's position range [{min}, {max}]")]
-    OutsideRange {
-        which: Endpoint,
-        joint: usize,
-        value: f64,
-        min: f64,
-        max: f64,
     },
     #[error("{which} is in self-collision: {link_a} and {link_b} overlap by {depth:.4} m")]
     SelfCollision {
@@ -82,14 +73,6 @@ pub enum ClassicalError {
         depth: f64,
         /// What decided it, as for [`ClassicalError::SceneCollision`].
         model: String,
-    },
-    #[error(
-        "joint {joint} may only move {direction} (one-sided velocity range), but goal − start = {delta}"
-    )]
-    WrongDirection {
-        joint: usize,
-        direction: &'static str,
-        delta: f64,
     },
     #[error("planner option {name} = {value} is invalid: {reason}")]
     BadOption {

@@ -11,6 +11,7 @@ pub mod scene;
 pub mod seed;
 pub mod telemetry;
 pub mod trajectory;
+pub mod transform;
 pub mod validate;
 
 pub use embodiment::{Embodiment, EmbodimentError, JointFailure};

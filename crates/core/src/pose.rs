@@ -18,7 +18,7 @@
 //! ));
 //! ```
 
-use crate::robot::Transform;
+use crate::transform::Transform;
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 

@@ -190,6 +190,63 @@ impl Scaling {
 /// Tolerance on start/goal lying inside ξ (same as the validator's position tolerance).
 pub const RANGE_TOL: f64 = 1e-6;
 
+/// Start and goal finite and inside ξ's position ranges ([`RANGE_TOL`] of slack; so a locked joint
+/// has start = goal = its angle): the start first, joint by joint, each value finite before in range.
+/// [`Problem::new`] checks it, and the classical planners for the endpoints they are given.
+pub fn check_endpoints(start: &Joints, goal: &Joints, e: &Embodiment) -> Result<(), ProblemError> {
+    for (field, q) in [("start", start), ("goal", goal)] {
+        for j in 0..DOF {
+            if !q[j].is_finite() {
+                return Err(ProblemError::NotFinite {
+                    field,
+                    joint: j,
+                    value: q[j],
+                });
+            }
+            if q[j] < e.q_min[j] - RANGE_TOL || q[j] > e.q_max[j] + RANGE_TOL {
+                return Err(ProblemError::OutsideRange {
+                    field,
+                    joint: j,
+                    value: q[j],
+                    min: e.q_min[j],
+                    max: e.q_max[j],
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The goal reachable under ξ's one-sided velocity ranges: a joint with `qd_min = qd_max = 0` does not
+/// move, one with `qd_max = 0` only down, one with `qd_min = 0` only up (each within [`RANGE_TOL`]).
+pub fn check_directions(start: &Joints, goal: &Joints, e: &Embodiment) -> Result<(), ProblemError> {
+    for j in 0..DOF {
+        let delta = goal[j] - start[j];
+        if e.qd_max[j] <= 0.0 && e.qd_min[j] >= 0.0 && delta.abs() > RANGE_TOL {
+            return Err(ProblemError::WrongDirection {
+                joint: j,
+                direction: "not at all (qd_min = qd_max = 0)",
+                delta,
+            });
+        }
+        if e.qd_max[j] <= 0.0 && delta > RANGE_TOL {
+            return Err(ProblemError::WrongDirection {
+                joint: j,
+                direction: "down (qd_max = 0)",
+                delta,
+            });
+        }
+        if e.qd_min[j] >= 0.0 && delta < -RANGE_TOL {
+            return Err(ProblemError::WrongDirection {
+                joint: j,
+                direction: "up (qd_min = 0)",
+                delta,
+            });
+        }
+    }
+    Ok(())
+}
+
 impl Problem {
     /// Build and check: finite values, start and goal inside ξ (so a locked joint has start = goal =
     /// its angle), positive duration, and a goal reachable under one-sided velocity ranges.
@@ -200,47 +257,11 @@ impl Problem {
         task: Task,
         max_duration: f64,
     ) -> Result<Self, ProblemError> {
-        for (field, q) in [("start", &start), ("goal", &goal)] {
-            for j in 0..DOF {
-                if !q[j].is_finite() {
-                    return Err(ProblemError::NotFinite {
-                        field,
-                        joint: j,
-                        value: q[j],
-                    });
-                }
-                if q[j] < embodiment.q_min[j] - RANGE_TOL || q[j] > embodiment.q_max[j] + RANGE_TOL
-                {
-                    return Err(ProblemError::OutsideRange {
-                        field,
-                        joint: j,
-                        value: q[j],
-                        min: embodiment.q_min[j],
-                        max: embodiment.q_max[j],
-                    });
-                }
-            }
-        }
+        check_endpoints(&start, &goal, &embodiment)?;
         if !(max_duration.is_finite() && max_duration > 0.0) {
             return Err(ProblemError::BadDuration(max_duration));
         }
-        for j in 0..DOF {
-            let delta = goal[j] - start[j];
-            if embodiment.qd_max[j] <= 0.0 && delta > RANGE_TOL {
-                return Err(ProblemError::WrongDirection {
-                    joint: j,
-                    direction: "down (qd_max = 0)",
-                    delta,
-                });
-            }
-            if embodiment.qd_min[j] >= 0.0 && delta < -RANGE_TOL {
-                return Err(ProblemError::WrongDirection {
-                    joint: j,
-                    direction: "up (qd_min = 0)",
-                    delta,
-                });
-            }
-        }
+        check_directions(&start, &goal, &embodiment)?;
         Ok(Problem {
             start,
             goal,

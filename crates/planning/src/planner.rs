@@ -736,12 +736,8 @@ fn input_error(err: &ClassicalError) -> Option<(String, String)> {
         | E::SurfaceContact { which, .. }
         | E::BelowFloor { which, .. }
         | E::SceneCollision { which, .. } => Some((endpoint(which), err.to_string())),
-        E::OutsideRange { which, joint, .. } | E::NotFinite { which, joint, .. } => {
-            Some((format!("{}[{joint}]", endpoint(which)), err.to_string()))
-        }
-        E::LockedJointMoves { joint, .. } | E::WrongDirection { joint, .. } => {
-            Some((format!("goal[{joint}]"), err.to_string()))
-        }
+        E::Problem(e) => Some((e.field(), err.to_string())),
+        E::LockedJointMoves { joint, .. } => Some((format!("goal[{joint}]"), err.to_string())),
         E::Embodiment(e) => Some((e.field(), err.to_string())),
         _ => None,
     }

@@ -119,14 +119,6 @@ impl Robot {
         self.closest_pair(q, false)
     }
 
-    /// The floor clearance at `q` the environment check decides on (the robot's
-    /// [`super::CollisionWorld`]): the lowest real surface (surface points − covering radius) of the
-    /// floor-checked links, less the robot padding; the covering spheres when the robot has no
-    /// surface points.
-    pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
-        super::CollisionWorld::new(self).floor_clearance(q)
-    }
-
     /// The lowest environment sphere surface (covering model + robot padding) of the floor-checked
     /// links: a lower bound of the real surface's height above the floor, less the padding (the broad
     /// phase alone; what the check decided before the real surface did).
@@ -156,36 +148,6 @@ impl Robot {
         }
         worst
     }
-
-    /// Whether the real surfaces of a checked pair may touch at `q`: the surface points' bound
-    /// ([`super::SurfacePoints::closest_pair_below`]) below zero; `false` for a robot without surface
-    /// points.
-    pub fn in_surface_contact(&self, q: &Joints) -> bool {
-        let world = super::CollisionWorld::new(self);
-        let mut probe = world.probe();
-        probe.set(q);
-        probe.closest_surface_below(0.0).is_some()
-    }
-
-    /// Whether `q` is above the floor and free of self-collision: the tuned spheres apart and the real
-    /// surfaces apart (what the validator's `floor`, `self_collision` and `self_surface` checks ask).
-    /// One FK for the three (the robot's [`super::CollisionWorld`]).
-    pub fn is_collision_free(&self, q: &Joints) -> bool {
-        super::CollisionWorld::new(self).is_free(q)
-    }
-
-    /// Whether the straight joint-space motion from `a` to `b` is collision free, checked at
-    /// configurations at most `resolution` rad apart (max-norm), both ends included.
-    pub fn motion_is_collision_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
-        let steps = interpolation_steps(a, b, resolution);
-        // Check the middle first (bisection order): collisions are found earlier on average.
-        let mut order: Vec<usize> = (0..=steps).collect();
-        order.sort_by_key(|&k| bit_reverse_key(k, steps));
-        order.into_iter().all(|k| {
-            let t = k as f64 / steps as f64;
-            self.is_collision_free(&lerp(a, b, t))
-        })
-    }
 }
 
 /// Number of intervals so that consecutive configurations are at most `resolution` apart.
@@ -201,14 +163,6 @@ pub fn interpolation_steps(a: &Joints, b: &Joints, resolution: f64) -> usize {
 /// Linear interpolation between configurations.
 pub fn lerp(a: &Joints, b: &Joints, t: f64) -> Joints {
     std::array::from_fn(|j| a[j] + (b[j] - a[j]) * t)
-}
-
-/// Sort key visiting 0..=n in a coarse-to-fine order.
-fn bit_reverse_key(k: usize, n: usize) -> (u32, usize) {
-    if k == 0 || k == n {
-        return (0, k);
-    }
-    (k.trailing_zeros().wrapping_neg(), k)
 }
 
 #[cfg(test)]

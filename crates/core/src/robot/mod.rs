@@ -13,14 +13,18 @@
 //! Nothing about the robot is hard-coded outside those two files: [`Robot::panda`] parses copies of them
 //! embedded in the binary, [`Robot::from_files`] parses them from disk.
 
+mod checks;
 mod collision;
 mod kinematics;
+mod load;
+mod probe;
 mod surface;
 mod surface_tree;
 mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
+pub use probe::WorldProbe;
 pub use surface::surface_contact_configuration;
 pub use surface::{
     LinkSurface, PANDA_SURFACE_POINTS, PANDA_SURFACE_POINTS_FILE, SurfaceAudit, SurfaceClearance,
@@ -29,12 +33,10 @@ pub use surface::{
 pub use surface_tree::PointTree;
 pub use world::{
     Clearance, CollisionWorld, FixedDistances, Obstacles, REAL_SURFACE_BELOW, SceneContact,
-    WorldProbe,
 };
 
-use nalgebra::{IsometryMatrix3, Point3, Rotation3, Translation3, Unit, Vector3};
-use serde::Deserialize;
-use std::collections::HashMap;
+pub use crate::transform::Transform;
+use nalgebra::{Point3, Unit, Vector3};
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
@@ -57,10 +59,6 @@ pub const READY: Joints = [
 
 /// One value per actuated joint.
 pub type Joints = [f64; DOF];
-
-/// A rigid transform (rotation matrix + translation); the rotation-matrix form composes faster than
-/// quaternions, which matters for FK in the collision checker.
-pub type Transform = IsometryMatrix3<f64>;
 
 /// The embedded robot description (the files under `models/`).
 pub const PANDA_URDF: &str = include_str!("../../../../models/panda.urdf");
@@ -141,34 +139,6 @@ struct RevoluteJoint {
     axis_is_z: bool,
 }
 
-#[derive(Debug, Deserialize)]
-struct Extras {
-    base_link: String,
-    flange_link: String,
-    tcp_link: String,
-    joints: Vec<String>,
-    acceleration_limits: Vec<f64>,
-    jerk_limits: Vec<f64>,
-    floor: FloorSpec,
-    self_collision_pairs: Vec<(String, String)>,
-    environment: EnvironmentSpec,
-}
-
-/// The covering model's section of the extras (`scripts/fit_environment_spheres.py` writes it; its
-/// other keys are records of the fit).
-#[derive(Debug, Deserialize)]
-struct EnvironmentSpec {
-    model: String,
-    /// Per link: `[x, y, z, r]` in the link frame, m.
-    spheres: HashMap<String, Vec<[f64; 4]>>,
-}
-
-#[derive(Debug, Deserialize)]
-struct FloorSpec {
-    z: f64,
-    links: Vec<String>,
-}
-
 /// The kinematic and collision model of the arm.
 #[derive(Debug, Clone)]
 pub struct Robot {
@@ -197,19 +167,6 @@ pub struct Robot {
     environment_offsets: Vec<usize>,
     flange: usize,
     tcp: usize,
-}
-
-fn parse_err(e: impl std::fmt::Display) -> RobotError {
-    RobotError::Urdf(e.to_string())
-}
-
-fn transform_of(pose: &urdf_rs::Pose) -> Transform {
-    let [x, y, z] = pose.xyz.0;
-    let [r, p, yaw] = pose.rpy.0;
-    Transform::from_parts(
-        Translation3::new(x, y, z),
-        Rotation3::from_euler_angles(r, p, yaw),
-    )
 }
 
 impl Robot {
@@ -253,236 +210,6 @@ impl Robot {
         Self::from_strs(&read(urdf)?, &read(extras)?)
     }
 
-    /// Load from the URDF text and the extras JSON text.
-    pub fn from_strs(urdf: &str, extras: &str) -> Result<Self, RobotError> {
-        let model = urdf_rs::read_from_string(urdf).map_err(parse_err)?;
-        let extras: Extras =
-            serde_json::from_str(extras).map_err(|e| RobotError::Extras(e.to_string()))?;
-
-        // Walk the tree from the base, folding fixed joints into offsets from the last moving frame.
-        let mut children: HashMap<&str, Vec<&urdf_rs::Joint>> = HashMap::new();
-        for j in &model.joints {
-            children.entry(j.parent.link.as_str()).or_default().push(j);
-        }
-        let link_by_name: HashMap<&str, &urdf_rs::Link> =
-            model.links.iter().map(|l| (l.name.as_str(), l)).collect();
-        if !link_by_name.contains_key(extras.base_link.as_str()) {
-            return Err(RobotError::UnknownLink(extras.base_link.clone()));
-        }
-
-        let mut joints: Vec<RevoluteJoint> = Vec::new();
-        let mut joint_names = Vec::new();
-        let mut q_min = Vec::new();
-        let mut q_max = Vec::new();
-        let mut qd_max = Vec::new();
-        let mut links: Vec<Link> = Vec::new();
-        // (link name, moving frame index, moving_from_link)
-        let mut stack: Vec<(&str, usize, Transform)> =
-            vec![(extras.base_link.as_str(), 0, Transform::identity())];
-        while let Some((name, frame, offset)) = stack.pop() {
-            let urdf_link = link_by_name
-                .get(name)
-                .ok_or_else(|| RobotError::UnknownLink(name.to_string()))?;
-            let mut spheres = Vec::new();
-            for c in &urdf_link.collision {
-                if let urdf_rs::Geometry::Sphere { radius } = c.geometry {
-                    let o = transform_of(&c.origin);
-                    spheres.push(Sphere {
-                        center: Point3::from(o.translation.vector),
-                        radius,
-                    });
-                }
-            }
-            let environment_spheres: Vec<Sphere> = extras
-                .environment
-                .spheres
-                .get(name)
-                .map(|v| {
-                    v.iter()
-                        .map(|&[x, y, z, radius]| Sphere {
-                            center: Point3::new(x, y, z),
-                            radius,
-                        })
-                        .collect()
-                })
-                .unwrap_or_default();
-            if let Some(s) = environment_spheres.iter().find(|s| {
-                !(s.radius > 0.0
-                    && s.radius.is_finite()
-                    && s.center.coords.iter().all(|c| c.is_finite()))
-            }) {
-                return Err(RobotError::Environment {
-                    link: name.to_string(),
-                    reason: format!("sphere {s:?} needs a finite centre and a radius > 0"),
-                });
-            }
-            links.push(Link {
-                name: name.to_string(),
-                moving_frame: frame,
-                moving_from_link: offset,
-                bounding: bounding_sphere(&spheres),
-                spheres,
-                environment_bounding: bounding_sphere(&environment_spheres),
-                environment_spheres,
-            });
-            let kids = children.get(name).cloned().unwrap_or_default();
-            let revolute: Vec<_> = kids
-                .iter()
-                .filter(|j| matches!(j.joint_type, urdf_rs::JointType::Revolute))
-                .collect();
-            if revolute.len() > 1 {
-                return Err(RobotError::Joint {
-                    joint: revolute[1].name.clone(),
-                    reason: "the actuated joints must form one serial chain".into(),
-                });
-            }
-            for j in kids {
-                let origin = offset * transform_of(&j.origin);
-                match j.joint_type {
-                    urdf_rs::JointType::Fixed | urdf_rs::JointType::Prismatic => {
-                        // Prismatic joints (the fingers) are held at their origin: the collision model
-                        // fixes them fully open, which the URDF's finger origins already encode.
-                        stack.push((j.child.link.as_str(), frame, origin));
-                    }
-                    urdf_rs::JointType::Revolute => {
-                        if frame != joints.len() {
-                            return Err(RobotError::Joint {
-                                joint: j.name.clone(),
-                                reason: "actuated joints must form one serial chain".into(),
-                            });
-                        }
-                        let axis = Vector3::new(j.axis.xyz.0[0], j.axis.xyz.0[1], j.axis.xyz.0[2]);
-                        let axis = Unit::try_new(axis, 1e-9).ok_or_else(|| RobotError::Joint {
-                            joint: j.name.clone(),
-                            reason: "zero axis".into(),
-                        })?;
-                        let axis_is_z = (axis.into_inner() - Vector3::z()).norm() < 1e-12;
-                        joints.push(RevoluteJoint {
-                            origin,
-                            axis,
-                            axis_is_z,
-                        });
-                        joint_names.push(j.name.clone());
-                        if !(j.limit.lower < j.limit.upper) || !(j.limit.velocity > 0.0) {
-                            return Err(RobotError::Joint {
-                                joint: j.name.clone(),
-                                reason: format!(
-                                    "limits lower {} upper {} velocity {} are not a valid range",
-                                    j.limit.lower, j.limit.upper, j.limit.velocity
-                                ),
-                            });
-                        }
-                        q_min.push(j.limit.lower);
-                        q_max.push(j.limit.upper);
-                        qd_max.push(j.limit.velocity);
-                        stack.push((j.child.link.as_str(), joints.len(), Transform::identity()));
-                    }
-                    _ => {
-                        return Err(RobotError::Joint {
-                            joint: j.name.clone(),
-                            reason:
-                                "only revolute, prismatic (held) and fixed joints are supported"
-                                    .into(),
-                        });
-                    }
-                }
-            }
-        }
-        if joints.len() != DOF {
-            return Err(RobotError::JointCount {
-                found: joints.len(),
-                required: DOF,
-            });
-        }
-        if joint_names != extras.joints {
-            return Err(RobotError::Extras(format!(
-                "joint names {:?} do not match the URDF's chain {:?}",
-                extras.joints, joint_names
-            )));
-        }
-        let to_joints = |v: &[f64], what: &str| -> Result<Joints, RobotError> {
-            <Joints>::try_from(v).map_err(|_| {
-                RobotError::Extras(format!("{what}: {} values, expected {DOF}", v.len()))
-            })
-        };
-        let find = |name: &str| -> Result<usize, RobotError> {
-            links
-                .iter()
-                .position(|l| l.name == name)
-                .ok_or_else(|| RobotError::UnknownLink(name.to_string()))
-        };
-        let collision_pairs = extras
-            .self_collision_pairs
-            .iter()
-            .map(|(a, b)| Ok((find(a)?, find(b)?)))
-            .collect::<Result<Vec<_>, RobotError>>()?;
-        let floor_links = extras
-            .floor
-            .links
-            .iter()
-            .map(|l| find(l))
-            .collect::<Result<Vec<_>, _>>()?;
-        if let Some(l) = extras.environment.spheres.keys().find(|l| find(l).is_err()) {
-            return Err(RobotError::UnknownLink(l.clone()));
-        }
-        if let Some(&l) = floor_links
-            .iter()
-            .find(|&&l| links[l].environment_spheres.is_empty())
-        {
-            return Err(RobotError::Environment {
-                link: links[l].name.clone(),
-                reason: "a floor link needs environment spheres".into(),
-            });
-        }
-        let limits = NominalLimits {
-            q_min: to_joints(&q_min, "q_min")?,
-            q_max: to_joints(&q_max, "q_max")?,
-            qd_max: to_joints(&qd_max, "qd_max")?,
-            qdd_max: to_joints(&extras.acceleration_limits, "acceleration_limits")?,
-            jerk_max: to_joints(&extras.jerk_limits, "jerk_limits")?,
-        };
-        let mut sphere_offsets = Vec::with_capacity(links.len());
-        let mut total = 0;
-        for l in &links {
-            sphere_offsets.push(total);
-            total += l.spheres.len();
-        }
-        let mut environment_offsets = Vec::with_capacity(links.len());
-        let mut environment_total = 0;
-        for l in &links {
-            environment_offsets.push(environment_total);
-            environment_total += l.environment_spheres.len();
-        }
-        if total.max(environment_total) > collision::MAX_SPHERES
-            || links.len() > collision::MAX_LINKS
-        {
-            return Err(RobotError::Urdf(format!(
-                "{total} collision and {environment_total} environment spheres on {} links: the checker holds at most {} spheres on {} links",
-                links.len(),
-                collision::MAX_SPHERES,
-                collision::MAX_LINKS
-            )));
-        }
-        Ok(Robot {
-            sphere_offsets,
-            environment_offsets,
-            environment_model: extras.environment.model,
-            robot_padding: 0.0,
-            surface: None,
-            name: model.name,
-            joint_names,
-            limits,
-            joints,
-            flange: find(&extras.flange_link)?,
-            tcp: find(&extras.tcp_link)?,
-            links,
-            collision_pairs,
-            floor_links,
-            floor_z: extras.floor.z,
-        })
-    }
-
-    /// Index of a link by name.
     pub fn link_index(&self, name: &str) -> Option<usize> {
         self.links.iter().position(|l| l.name == name)
     }
@@ -524,28 +251,6 @@ impl Robot {
     pub fn within_nominal(&self, q: &Joints, tol: f64) -> bool {
         (0..DOF).all(|j| q[j] >= self.limits.q_min[j] - tol && q[j] <= self.limits.q_max[j] + tol)
     }
-}
-
-/// A sphere enclosing `spheres`: centred at their centroid, radius to the farthest surface. Derived from
-/// the spheres (rather than tabulated) so that it always encloses them.
-fn bounding_sphere(spheres: &[Sphere]) -> Sphere {
-    if spheres.is_empty() {
-        return Sphere {
-            center: Point3::origin(),
-            radius: 0.0,
-        };
-    }
-    let n = spheres.len() as f64;
-    let c = spheres
-        .iter()
-        .fold(Vector3::zeros(), |acc, s| acc + s.center.coords)
-        / n;
-    let center = Point3::from(c);
-    let radius = spheres
-        .iter()
-        .map(|s| (s.center - center).norm() + s.radius)
-        .fold(0.0, f64::max);
-    Sphere { center, radius }
 }
 
 #[cfg(test)]

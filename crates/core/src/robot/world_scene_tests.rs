@@ -2,8 +2,8 @@
 
 use super::*;
 use crate::pose::Pose;
-use crate::robot::READY;
 use crate::robot::REAL_SURFACE_BELOW;
+use crate::robot::{Joints, READY};
 use crate::scene::{AttachedObject, CollisionObject, Shape};
 use rand::{RngExt, SeedableRng};
 

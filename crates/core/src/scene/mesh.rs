@@ -15,10 +15,10 @@
 //! therefore free; close a mesh if its inside must be kept out.
 //!
 //! Limits (refused by name, with the numbers): at most [`MAX_TRIANGLES`] triangles and
-//! [`MAX_VERTICES`] vertices, every coordinate finite and within ±[`MAX_SIZE`](super::MAX_SIZE) m,
+//! [`MAX_VERTICES`] vertices, every coordinate finite and within ±[`MAX_SIZE`](MAX_SIZE) m,
 //! every index below the vertex count, at least one triangle that is not degenerate.
 
-use super::shape::ShapeError;
+use super::size::{MAX_SIZE, ShapeError};
 use nalgebra::Point3;
 use parry3d_f64::math::Vector as PVec;
 use parry3d_f64::query::PointQuery;
@@ -139,15 +139,12 @@ impl Mesh {
             return Err(mesh_error("triangles", "no triangles".into()));
         }
         for (k, p) in vertices.iter().enumerate() {
-            if let Some(x) = p
-                .iter()
-                .find(|x| !(x.is_finite() && x.abs() < super::MAX_SIZE))
-            {
+            if let Some(x) = p.iter().find(|x| !(x.is_finite() && x.abs() < MAX_SIZE)) {
                 return Err(mesh_error(
                     &format!("vertices[{k}]"),
                     format!(
                         "coordinate {x} m: must be finite and within ±{} m",
-                        super::MAX_SIZE
+                        MAX_SIZE
                     ),
                 ));
             }

@@ -19,6 +19,7 @@
 mod json;
 mod mesh;
 mod shape;
+mod size;
 mod store;
 
 pub use json::{
@@ -26,11 +27,12 @@ pub use json::{
     SceneJson, ShapeFields, SphereJson,
 };
 pub use mesh::{MAX_TRIANGLES, MAX_VERTICES, Mesh, MeshFileError, read_mesh_file};
-pub use shape::{MAX_SIZE, Shape, ShapeError};
+pub use shape::Shape;
+pub use size::{MAX_SIZE, ShapeError};
 pub use store::{MAX_STORED, SceneStore, StoreError, StoredScene, check_id};
 
 use crate::pose::{Pose, PoseError};
-use crate::robot::Transform;
+use crate::transform::Transform;
 use nalgebra::Point3;
 use std::collections::HashMap;
 

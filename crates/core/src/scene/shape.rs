@@ -4,11 +4,9 @@
 //! signed distance of a *point*); meshes are `parry3d-f64`'s (`mesh.rs`: BVH, exact projection).
 
 use super::mesh::Mesh;
+use super::size::{MAX_SIZE, ShapeError};
 use nalgebra::{Point3, Vector3};
 use std::sync::Arc;
-
-/// Largest accepted size (a box's full extent, a radius, a cylinder's height), m.
-pub const MAX_SIZE: f64 = 10.0;
 
 /// A shape in its own frame: a box centred at the origin with full extents `size` along x, y, z; a
 /// sphere at the origin; a cylinder centred at the origin with its axis along z; a triangle mesh
@@ -19,31 +17,6 @@ pub enum Shape {
     Sphere { radius: f64 },
     Cylinder { radius: f64, height: f64 },
     Mesh(Arc<Mesh>),
-}
-
-/// A size that is not finite, not positive or not below [`MAX_SIZE`]; `field` is relative to the
-/// shape's message (`box.size[1]`, `sphere.radius`, `cylinder.height`).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum ShapeError {
-    #[error("{field} is {value} m: a size must be finite, > 0 and < {max} m")]
-    Size { field: String, value: f64, max: f64 },
-    #[error("{field} has {len} values, expected 3 (full extents x, y, z in metres)")]
-    SizeLen { field: String, len: usize },
-    /// A mesh refused (`mesh.triangles`: too many, an index out of range; `mesh.vertices[3]`: not
-    /// finite), the numbers in `reason`.
-    #[error("{field}: {reason}")]
-    Mesh { field: String, reason: String },
-}
-
-impl ShapeError {
-    /// The field the error is about, relative to the shape's owner.
-    pub fn field(&self) -> &str {
-        match self {
-            ShapeError::Size { field, .. }
-            | ShapeError::SizeLen { field, .. }
-            | ShapeError::Mesh { field, .. } => field,
-        }
-    }
 }
 
 fn check_size(field: impl FnOnce() -> String, value: f64) -> Result<(), ShapeError> {

@@ -1,0 +1,281 @@
+//! The collision checks of a configuration, a segment or a path, each through a [`WorldProbe`]: a
+//! world's ([`CollisionWorld::is_free`], [`CollisionWorld::clearance`], …) and the robot's own
+//! ([`Robot::is_collision_free`], [`Robot::floor_clearance`], …: the robot alone, no scene).
+
+use super::{
+    Clearance, CollisionWorld, Contact, FloorContact, Joints, Robot, SceneContact, WorldProbe,
+    interpolation_steps, lerp,
+};
+
+impl<'r> CollisionWorld<'r> {
+    /// The closest scene pair at `q` (see [`SceneContact`]); `None` without a scene and attached
+    /// objects.
+    pub fn closest_scene_contact(&self, q: &Joints) -> Option<SceneContact> {
+        let mut p = self.probe();
+        p.set(q);
+        p.closest_scene_below(f64::INFINITY, false)
+    }
+
+    /// Scratch for checking many configurations in turn (see [`WorldProbe`]).
+    pub fn probe(&self) -> WorldProbe<'_> {
+        WorldProbe::new(self)
+    }
+
+    /// Whether `q` is free: no checked pair overlaps and every floor link is above the floor.
+    pub fn is_free(&self, q: &Joints) -> bool {
+        let mut p = self.probe();
+        p.set(q);
+        p.is_free()
+    }
+
+    /// The closest checked link pair at `q` (negative distance: overlap).
+    pub fn closest_self_contact(&self, q: &Joints) -> Option<Contact> {
+        let mut p = self.probe();
+        p.set(q);
+        p.closest_self_below(f64::INFINITY, false)
+    }
+
+    /// The lowest real surface (less the robot padding) of the floor-checked links at
+    /// `q`.
+    pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
+        let mut p = self.probe();
+        p.set(q);
+        p.floor_contact()
+    }
+
+    /// Both worst distances at `q`, from one FK.
+    pub fn clearance(&self, q: &Joints) -> Clearance {
+        let mut p = self.probe();
+        p.set(q);
+        Clearance {
+            self_contact: p.closest_self_below(f64::INFINITY, false),
+            floor: p.floor_contact(),
+            scene: p.closest_scene_below(f64::INFINITY, false),
+            surface: p.closest_surface_below(0.0),
+        }
+    }
+
+    /// Whether the straight joint-space motion from `a` to `b` is free, checked at configurations at
+    /// most `resolution` rad apart (max-norm), both ends included: the ends first, then the interior
+    /// coarse to fine (midpoint first), so that a collision is usually found after few checks.
+    /// Allocation free.
+    pub fn segment_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
+        let mut p = self.probe();
+        let mut free = |q: &Joints| {
+            p.set(q);
+            p.is_free()
+        };
+        free(a) && free(b) && interior_is_free(&mut free, a, b, resolution)
+    }
+
+    /// [`CollisionWorld::segment_is_free`] with the end points excluded (the caller knows them to be
+    /// free).
+    pub fn segment_interior_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
+        let mut p = self.probe();
+        let mut free = |q: &Joints| {
+            p.set(q);
+            p.is_free()
+        };
+        interior_is_free(&mut free, a, b, resolution)
+    }
+
+    /// The first waypoint or edge of the polyline `path` that is not free at `resolution`, as the
+    /// waypoint indices of that edge (`(i − 1, i)` for a colliding waypoint `i`, `(0, 0)` for the
+    /// first), or `None` when the whole path is free.
+    pub fn path_collision(&self, path: &[Joints], resolution: f64) -> Option<(usize, usize)> {
+        let mut p = self.probe();
+        let mut free = |q: &Joints| {
+            p.set(q);
+            p.is_free()
+        };
+        if let Some(i) = path.iter().position(|q| !free(q)) {
+            return Some((i.saturating_sub(1), i));
+        }
+        path.windows(2)
+            .position(|w| !interior_is_free(&mut free, &w[0], &w[1], resolution))
+            .map(|i| (i, i + 1))
+    }
+}
+
+/// Whether `free` holds at the interior configurations of a → b at most `resolution` apart, visited
+/// coarse to fine (midpoint first).
+fn interior_is_free(
+    free: &mut impl FnMut(&Joints) -> bool,
+    a: &Joints,
+    b: &Joints,
+    resolution: f64,
+) -> bool {
+    let steps = interpolation_steps(a, b, resolution);
+    if steps < 2 {
+        return true;
+    }
+    // k = (2m + 1) · 2^tz for decreasing tz covers 1..steps exactly once.
+    let mut tz = usize::BITS - 1 - (steps - 1).leading_zeros();
+    loop {
+        let stride = 1usize << tz;
+        let mut k = stride;
+        while k < steps {
+            if !free(&lerp(a, b, k as f64 / steps as f64)) {
+                return false;
+            }
+            k += 2 * stride;
+        }
+        if tz == 0 {
+            return true;
+        }
+        tz -= 1;
+    }
+}
+
+impl Robot {
+    /// The floor clearance at `q` the environment check decides on (the robot's
+    /// [`CollisionWorld`]): the lowest real surface (surface points − covering radius) of the
+    /// floor-checked links, less the robot padding; the covering spheres when the robot has no
+    /// surface points.
+    pub fn floor_clearance(&self, q: &Joints) -> FloorContact {
+        CollisionWorld::new(self).floor_clearance(q)
+    }
+
+    /// Whether the real surfaces of a checked pair may touch at `q`: the surface points' bound
+    /// ([`super::SurfacePoints::closest_pair_below`]) below zero; `false` for a robot without surface
+    /// points.
+    pub fn in_surface_contact(&self, q: &Joints) -> bool {
+        let world = CollisionWorld::new(self);
+        let mut probe = world.probe();
+        probe.set(q);
+        probe.closest_surface_below(0.0).is_some()
+    }
+
+    /// Whether `q` is above the floor and free of self-collision: the tuned spheres apart and the real
+    /// surfaces apart (what the validator's `floor`, `self_collision` and `self_surface` checks ask).
+    /// One FK for the three (the robot's [`CollisionWorld`]).
+    pub fn is_collision_free(&self, q: &Joints) -> bool {
+        CollisionWorld::new(self).is_free(q)
+    }
+
+    /// Whether the straight joint-space motion from `a` to `b` is collision free, checked at
+    /// configurations at most `resolution` rad apart (max-norm), both ends included.
+    pub fn motion_is_collision_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
+        let steps = interpolation_steps(a, b, resolution);
+        // Check the middle first (bisection order): collisions are found earlier on average.
+        let mut order: Vec<usize> = (0..=steps).collect();
+        order.sort_by_key(|&k| bit_reverse_key(k, steps));
+        order.into_iter().all(|k| {
+            let t = k as f64 / steps as f64;
+            self.is_collision_free(&lerp(a, b, t))
+        })
+    }
+}
+
+/// Sort key visiting 0..=n in a coarse-to-fine order.
+fn bit_reverse_key(k: usize, n: usize) -> (u32, usize) {
+    if k == 0 || k == n {
+        return (0, k);
+    }
+    (k.trailing_zeros().wrapping_neg(), k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    fn random_configurations(r: &Robot, n: usize, seed: u64) -> Vec<Joints> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn agrees_with_the_robot_checks_on_random_configurations() {
+        let r = Robot::panda().unwrap();
+        let w = CollisionWorld::new(&r);
+        let (mut free, mut self_hits, mut floor_hits) = (0, 0, 0);
+        for q in random_configurations(&r, 3000, 3) {
+            assert_eq!(w.is_free(&q), r.is_collision_free(&q), "{q:?}");
+            let c = w.closest_self_contact(&q);
+            assert_eq!(c, r.closest_self_contact(&q), "{q:?}");
+            let f = w.floor_clearance(&q);
+            assert_eq!(f, r.floor_clearance(&q), "{q:?}");
+            let both = w.clearance(&q);
+            assert_eq!((both.self_contact, both.floor), (c, f));
+            assert_eq!(both.is_free(), r.is_collision_free(&q));
+            free += w.is_free(&q) as usize;
+            self_hits += r.in_self_collision(&q) as usize;
+            floor_hits += (f.clearance < 0.0) as usize;
+        }
+        // Every outcome occurs, so the agreement means something.
+        assert!(
+            free > 0 && self_hits > 0 && floor_hits > 0,
+            "{free} {self_hits} {floor_hits}"
+        );
+    }
+
+    #[test]
+    fn a_reused_probe_agrees_with_fresh_checks() {
+        let r = Robot::panda().unwrap();
+        let w = CollisionWorld::new(&r);
+        let mut p = w.probe();
+        for q in random_configurations(&r, 500, 5) {
+            p.set(&q);
+            let tcp = p.link_pose(r.tcp_link());
+            assert!((tcp.translation.vector - r.tcp(&q).translation.vector).norm() < 1e-12);
+            assert_eq!(p.is_free(), r.is_collision_free(&q));
+            assert_eq!(
+                p.closest_self_below(f64::INFINITY, false),
+                r.closest_self_contact(&q)
+            );
+            // A bound prunes: nothing is reported at or above it.
+            let c = r.closest_self_contact(&q).unwrap();
+            assert_eq!(p.closest_self_below(c.distance, false), None);
+            assert_eq!(p.floor_contact(), r.floor_clearance(&q));
+        }
+    }
+
+    #[test]
+    fn segments_and_paths_agree_with_the_robot_checks() {
+        let r = Robot::panda().unwrap();
+        let w = CollisionWorld::new(&r);
+        let qs = random_configurations(&r, 200, 9);
+        let mut blocked = 0;
+        for ab in qs.chunks(2) {
+            let (a, b) = (&ab[0], &ab[1]);
+            let free = w.segment_is_free(a, b, 0.05);
+            assert_eq!(free, r.motion_is_collision_free(a, b, 0.05));
+            let interior = (1..interpolation_steps(a, b, 0.05)).all(|k| {
+                let s = k as f64 / interpolation_steps(a, b, 0.05) as f64;
+                r.is_collision_free(&lerp(a, b, s))
+            });
+            assert_eq!(w.segment_interior_is_free(a, b, 0.05), interior);
+            blocked += !free as usize;
+        }
+        assert!(blocked > 0 && blocked < 100, "{blocked}");
+        // Paths: the first colliding waypoint or edge, as the planners' check reports it.
+        let mut hits = 0;
+        for path in qs.chunks(4) {
+            let got = w.path_collision(path, 0.05);
+            // Brute force with the robot's own checks: the first colliding waypoint, else the first
+            // edge whose motion collides.
+            let expected = match path.iter().position(|q| !r.is_collision_free(q)) {
+                Some(i) => Some((i.saturating_sub(1), i)),
+                None => path
+                    .windows(2)
+                    .position(|e| !r.motion_is_collision_free(&e[0], &e[1], 0.05))
+                    .map(|i| (i, i + 1)),
+            };
+            assert_eq!(got, expected, "{path:?}");
+            hits += got.is_some() as usize;
+        }
+        assert!(hits > 0 && hits < 50, "{hits}");
+        let ready = crate::robot::READY;
+        let mut up = ready;
+        up[0] += 0.5;
+        let folded = [0.0, 0.0, 0.0, -3.0, 0.0, 0.2, 0.0];
+        assert_eq!(w.path_collision(&[ready, up], 0.05), None);
+        assert_eq!(w.path_collision(&[ready, up, folded], 0.05), Some((1, 2)));
+        assert_eq!(w.path_collision(&[folded, ready], 0.05), Some((0, 0)));
+    }
+}
