@@ -3,7 +3,7 @@
 //! field says otherwise (an attached object's `pose_in_tcp`).
 //!
 //! [`Pose::new`] is the one place that checks a pose: three finite coordinates within
-//! [`MAX_POSITION`] m of the origin each (issue 28: a scene object, an attached object or a pose goal
+//! [`MAX_POSITION`] m of the origin each (a scene object, an attached object or a pose goal
 //! 1e308 m away is a mistake, and far coordinates lose the precision of the distances), four finite quaternion
 //! components whose norm is within [`QUATERNION_NORM_TOLERANCE`] of 1 (then normalised). Its error
 //! names the component and carries the numbers; the service prefixes the field path.

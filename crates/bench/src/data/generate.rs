@@ -58,7 +58,7 @@ impl SceneRef {
 
     /// The collision scene (drawn again from the family and seed).
     pub fn scene(&self) -> Result<deft_core::scene::Scene, Rejection> {
-        crate::sampling::scene_families::to_scene(&draw_scene(self.family, self.seed))
+        deft_core::scene::Scene::try_from(&draw_scene(self.family, self.seed))
             .map_err(|e| Rejection::Invalid(format!("scene: {e}")))
     }
 

@@ -12,7 +12,7 @@
 //!   TCP height (0.12–0.40 m above the top) and level orientation, both TCP positions above the top
 //!   (`sampling::draw_constrained_pair` in the scene's world).
 //!
-//! - `near` (the `near` family only, issue 22): a free pair whose endpoints are then each pulled into
+//! - `near` (the `near` family only): a free pair whose endpoints are then each pulled into
 //!   near contact — the real surface (the surface points less their covering radius, the check's
 //!   own distance) [`NEAR_CLEARANCE`] from the closest scene object: a hand above a table, in a bin,
 //!   under a shelf board (the `near` scene is a table, bins or shelf scene). Newton steps on that
@@ -34,7 +34,7 @@
 
 use super::runner::{certify, oracle_candidates};
 use super::trial::{FIXED_S, SCALED_S};
-use crate::sampling::scene_families::{Family, SceneJson, ShapeJson, draw_scene, to_scene};
+use crate::sampling::scene_families::{Family, draw_scene};
 use crate::sampling::{
     self, FailureCondition, FailureDistribution, PairConfig, derive_seed, rng, sample_failure,
 };
@@ -42,6 +42,7 @@ use deft_classical::RrtConfig;
 use deft_core::embodiment::Embodiment;
 use deft_core::problem::{Problem, Task};
 use deft_core::robot::{CollisionWorld, Joints, Obstacles, Robot};
+use deft_core::scene::{Scene, SceneJson};
 use deft_core::validate::{Tolerances, Validator};
 use deft_planning::{BaselineConfig, plan_baseline, select};
 use serde::Serialize;
@@ -118,7 +119,8 @@ pub fn scene_seed(global: u64, family: Family, index: usize) -> u64 {
 pub fn draw(global: u64, family: Family, index: usize) -> Result<DrawnScene, String> {
     let seed = scene_seed(global, family, index);
     let json = draw_scene(family, seed);
-    let scene = to_scene(&json).map_err(|e| format!("{} scene {index}: {e}", family.name()))?;
+    let scene =
+        Scene::try_from(&json).map_err(|e| format!("{} scene {index}: {e}", family.name()))?;
     Ok(DrawnScene {
         family,
         index,
@@ -131,10 +133,13 @@ pub fn draw(global: u64, family: Family, index: usize) -> Result<DrawnScene, Str
 /// The table top of a table scene: height and footprint (x range, y range), m.
 fn table_top(json: &SceneJson) -> Option<(f64, (f64, f64), (f64, f64))> {
     let t = json.objects.iter().find(|o| o.id == "table")?;
-    let ShapeJson::Box { size } = t.shape else {
+    let &[sx, sy, sz] = t.box_.as_ref()?.size.as_slice() else {
         return None;
     };
-    let [x, y, z] = t.pose.position;
+    let size = [sx, sy, sz];
+    let &[x, y, z] = t.pose.as_ref()?.position.as_slice() else {
+        return None;
+    };
     Some((
         z + 0.5 * size[2],
         (x - 0.5 * size[0], x + 0.5 * size[0]),

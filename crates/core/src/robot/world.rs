@@ -4,8 +4,8 @@
 //! post-processing, the validator) checks all of it through [`CollisionWorld::is_free`],
 //! [`Clearance`] or a [`WorldProbe`], with no parameter per kind of obstacle.
 //!
-//! The environment (the floor and scene objects) is decided on the real surface (issue 22): the
-//! environment spheres (the covering model of issue 18, grown by the robot padding) of every link that
+//! The environment (the floor and scene objects) is decided on the real surface: the
+//! environment spheres (the covering model, grown by the robot padding) of every link that
 //! has them (one private helper, `scene_links`) are the broad phase — a bounding-sphere first pass,
 //! then each covering sphere's exact signed distance ([`Scene::sphere_distance_below`]) — and wherever
 //! they come below the running bound, the link's surface points decide: `min sdf(p) − h` less the
@@ -307,7 +307,7 @@ impl<'r> CollisionWorld<'r> {
     }
 
     /// This world with the environment checks on the covering spheres alone (no narrow phase: what
-    /// they decided before issue 22). For measurements: the cost of the narrow phase, and the false
+    /// the environment checks decided before the real surface did). For measurements: the cost of the narrow phase, and the false
     /// refusals (configurations the real surface clears but the covering spheres refuse).
     pub fn covering_spheres_only(mut self) -> Self {
         self.narrow = false;

@@ -1,4 +1,4 @@
-//! Triangle-mesh collision objects (issue 22): machine beds, jigs, fixtures exported from CAD.
+//! Triangle-mesh collision objects: machine beds, jigs, fixtures exported from CAD.
 //!
 //! The geometry is `parry3d-f64`'s [`TriMesh`] (its BVH and exact point projection) rather than
 //! hand-written mesh code; its math types (glam) are converted here, at the boundary, and nowhere

@@ -10,7 +10,7 @@
 //!
 //! Distances: [`Scene::sphere_distance`] is the exact signed distance of a sphere (centre, radius) to an
 //! object (negative: penetration), padding included, [`Scene::local_distance`] of a point in the
-//! object's frame (what the real-surface narrow phase asks, issue 22), their `_below` forms the same
+//! object's frame (what the real-surface narrow phase asks), their `_below` forms the same
 //! with a search cut at a bound (a mesh's BVH); [`Scene::bound`] the cheap first pass (the object's
 //! bounding sphere), a lower bound of every exact distance to that object. The robot-side
 //! queries (which link spheres, attached objects moving with the TCP) are the

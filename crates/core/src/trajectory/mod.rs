@@ -9,6 +9,15 @@ pub mod timing;
 use crate::robot::{DOF, Joints};
 use serde::{Deserialize, Serialize};
 
+/// Why a trajectory file was refused: not the JSON format, or the trajectory in it is malformed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrajectoryJsonError {
+    #[error("trajectory JSON: {reason}")]
+    Json { reason: String },
+    #[error(transparent)]
+    Invalid(#[from] TrajectoryError),
+}
+
 /// Why a trajectory is malformed. `field` is a JSON path such as `points[3].positions`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TrajectoryError {
@@ -266,10 +275,12 @@ impl Trajectory {
     }
 
     /// Parse the JSON file format.
-    pub fn from_json(text: &str) -> Result<Self, String> {
+    pub fn from_json(text: &str) -> Result<Self, TrajectoryJsonError> {
         let raw: TrajectoryJson =
-            serde_json::from_str(text).map_err(|e| format!("trajectory JSON: {e}"))?;
-        Trajectory::try_from(&raw).map_err(|e| e.to_string())
+            serde_json::from_str(text).map_err(|e| TrajectoryJsonError::Json {
+                reason: e.to_string(),
+            })?;
+        Ok(Trajectory::try_from(&raw)?)
     }
 
     /// Number of waypoints.

@@ -7,6 +7,7 @@
 
 use super::report::{Comparison, Loc, Source, Worst};
 use super::{Tolerances, ZERO_BOUND_SLACK};
+use crate::embodiment::EmbodimentError;
 use crate::problem::Problem;
 use crate::robot::{DOF, Joints, NominalLimits, Robot};
 use crate::trajectory::Trajectory;
@@ -285,21 +286,58 @@ fn end_velocity_estimates(t: &[f64], q: &[Joints]) -> (Joints, Joints) {
     (start, end)
 }
 
+/// Why the validator cannot check its input (a hand-built trajectory or problem): the field and
+/// the numbers.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputError {
+    #[error("trajectory has {n} points, at least 2 are needed")]
+    TooFewPoints { n: usize },
+    #[error("trajectory has {times} times for {n} points")]
+    TimesLen { times: usize, n: usize },
+    #[error("trajectory has {len} {name} for {n} points")]
+    ArrayLen {
+        name: &'static str,
+        len: usize,
+        n: usize,
+    },
+    #[error("points[{k}].time_from_start is {t}")]
+    TimeNotFinite { k: usize, t: f64 },
+    #[error("points[{k}].time_from_start = {t} does not increase from {previous}")]
+    TimeNotIncreasing { k: usize, t: f64, previous: f64 },
+    #[error("points[{k}].{name}[{joint}] is {value}")]
+    NotFinite {
+        k: usize,
+        name: &'static str,
+        joint: usize,
+        value: f64,
+    },
+    #[error("problem: {0}")]
+    Embodiment(#[source] EmbodimentError),
+    #[error("problem: {name}[{joint}] is {value}")]
+    EndpointNotFinite {
+        name: &'static str,
+        joint: usize,
+        value: f64,
+    },
+    #[error("problem: max_duration {0} is not a positive number")]
+    Duration(f64),
+}
+
 /// Guard against a hand-built (unchecked) trajectory or problem: the checks index and divide freely.
 pub(super) fn check_input(
     robot: &Robot,
     problem: &Problem,
     traj: &Trajectory,
-) -> Result<(), String> {
+) -> Result<(), InputError> {
     let n = traj.positions.len();
     if n < 2 {
-        return Err(format!("trajectory has {n} points, at least 2 are needed"));
+        return Err(InputError::TooFewPoints { n });
     }
     if traj.times.len() != n {
-        return Err(format!(
-            "trajectory has {} times for {n} points",
-            traj.times.len()
-        ));
+        return Err(InputError::TimesLen {
+            times: traj.times.len(),
+            n,
+        });
     }
     for (name, arr) in [
         ("velocities", &traj.velocities),
@@ -308,18 +346,23 @@ pub(super) fn check_input(
         if let Some(a) = arr
             && a.len() != n
         {
-            return Err(format!("trajectory has {} {name} for {n} points", a.len()));
+            return Err(InputError::ArrayLen {
+                name,
+                len: a.len(),
+                n,
+            });
         }
     }
     for (k, &tk) in traj.times.iter().enumerate() {
         if !tk.is_finite() {
-            return Err(format!("points[{k}].time_from_start is {tk}"));
+            return Err(InputError::TimeNotFinite { k, t: tk });
         }
         if k > 0 && tk <= traj.times[k - 1] {
-            return Err(format!(
-                "points[{k}].time_from_start = {tk} does not increase from {}",
-                traj.times[k - 1]
-            ));
+            return Err(InputError::TimeNotIncreasing {
+                k,
+                t: tk,
+                previous: traj.times[k - 1],
+            });
         }
     }
     for (name, arr) in [
@@ -328,24 +371,30 @@ pub(super) fn check_input(
     ] {
         for (k, p) in arr.into_iter().flatten().enumerate() {
             if let Some((j, x)) = p.iter().enumerate().find(|(_, x)| !x.is_finite()) {
-                return Err(format!("points[{k}].{name}[{j}] is {x}"));
+                return Err(InputError::NotFinite {
+                    k,
+                    name,
+                    joint: j,
+                    value: *x,
+                });
             }
         }
     }
     problem
         .embodiment
         .validate(&robot.limits)
-        .map_err(|e| format!("problem: {e}"))?;
+        .map_err(InputError::Embodiment)?;
     for (name, q) in [("start", &problem.start), ("goal", &problem.goal)] {
         if let Some((j, x)) = q.iter().enumerate().find(|(_, x)| !x.is_finite()) {
-            return Err(format!("problem: {name}[{j}] is {x}"));
+            return Err(InputError::EndpointNotFinite {
+                name,
+                joint: j,
+                value: *x,
+            });
         }
     }
     if !(problem.max_duration.is_finite() && problem.max_duration > 0.0) {
-        return Err(format!(
-            "problem: max_duration {} is not a positive number",
-            problem.max_duration
-        ));
+        return Err(InputError::Duration(problem.max_duration));
     }
     Ok(())
 }

@@ -12,8 +12,8 @@
 //! | `accelerations` | finite-difference accelerations at interior waypoints (change of segment velocity over the distance between segment midpoints) within the nominal limits + 1 % |
 //! | `self_collision` | smallest signed distance of the checked sphere pairs ≥ 0 at every waypoint and at interpolated configurations at most 0.05 rad apart (max-norm) |
 //! | `self_surface` | (only when the robot has surface points: the Panda's `panda-surface-v2`, `models/panda.surface-points.json`) smallest lower bound of the real surfaces' distance of the checked pairs, `d(P_a, P_b) − h_a − h_b` (stored points `P`, covering radii `h` ≈ 2.2–2.5 mm) ≥ 0, at the same configurations; exact at or below 0, within 5.3 % above, computed below [`SURFACE_REPORTED_BELOW`] = 0.01 m (a trajectory whose pairs stay further apart reports 0.01, unlocated) |
-//! | `floor` | lowest real surface of the floor-checked links (link 2 onward, hand and fingers): `min z(p) − h` over the surface points less the robot padding (issue 22; the covering spheres `panda-covering-v2` prune; the spheres alone for a robot without points) ≥ z = 0, at the same configurations |
-//! | `scene_collision` | (only when the world has a scene or attached objects; absent from the report otherwise) smallest real-surface distance of the robot's links to the scene's objects, `min sdf(p) − h` over the surface points less the robot padding and the scene padding (issue 22: exact to within the covering radius `h` below `robot::REAL_SURFACE_BELOW` = 2 cm, a lower bound above; the covering spheres, every link that has them, prune; the fixed base's distances computed once per scene), and of the attached objects' sphere covers to the scene's objects, and of the attached objects to the arm links, ≥ 0, at the same configurations; where: waypoint or segment + fraction, `link`, `object` id, `attached` id |
+//! | `floor` | lowest real surface of the floor-checked links (link 2 onward, hand and fingers): `min z(p) − h` over the surface points less the robot padding (the covering spheres `panda-covering-v2` prune; the spheres alone for a robot without points) ≥ z = 0, at the same configurations |
+//! | `scene_collision` | (only when the world has a scene or attached objects; absent from the report otherwise) smallest real-surface distance of the robot's links to the scene's objects, `min sdf(p) − h` over the surface points less the robot padding and the scene padding (exact to within the covering radius `h` below `robot::REAL_SURFACE_BELOW` = 2 cm, a lower bound above; the covering spheres, every link that has them, prune; the fixed base's distances computed once per scene), and of the attached objects' sphere covers to the scene's objects, and of the attached objects to the arm links, ≥ 0, at the same configurations; where: waypoint or segment + fraction, `link`, `object` id, `attached` id |
 //! | `duration` | time of the last waypoint ≤ max_duration (+ 0 s) |
 //! | `plane` | (constrained) `|z_tcp − z_tcp(q_s)| ≤ 0.01` m at every waypoint |
 //! | `line` | (constrained) xy distance of the TCP from the segment TCP(q_s)–TCP(q_g) ≤ 0.02 m at every waypoint |
@@ -284,7 +284,7 @@ impl<'r> Validator<'r> {
         let robot = self.robot();
         if let Err(why) = checks::check_input(robot, problem, traj) {
             return (
-                Report::input_failure(problem, traj, &self.tol, robot, why),
+                Report::input_failure(problem, traj, &self.tol, robot, why.to_string()),
                 None,
             );
         }

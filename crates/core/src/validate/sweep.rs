@@ -15,7 +15,7 @@ use super::Tolerances;
 use super::budget::{CHECK_EVERY, METER_EVERY, Stop, StopReason, thread_cpu_time};
 use super::report::{CheckKind, Comparison, Loc, Worst};
 use crate::problem::{Problem, Task};
-use crate::robot::{CollisionWorld, interpolation_steps};
+use crate::robot::{CollisionWorld, WorldProbe, interpolation_steps};
 use crate::trajectory::Trajectory;
 
 /// The `self_surface` check's reporting range, m: its worst value is computed when below this; above it
@@ -122,6 +122,194 @@ pub(super) fn configurations<'t>(
     })
 }
 
+/// The worst of each configuration check so far (self-collision, real surface, floor, scene; plane,
+/// line, orientation).
+struct Worsts {
+    self_collision: Worst,
+    surface: Worst,
+    floor: Worst,
+    scene: Worst,
+    plane: Worst,
+    line: Worst,
+    orientation: Worst,
+}
+
+/// What the sweep checks, for every configuration: whether the robot has surface points, whether
+/// the world has a scene or attached objects, whether only overlaps count (fast mode).
+#[derive(Clone, Copy)]
+struct Checked {
+    surface: bool,
+    scene: bool,
+    fast: bool,
+}
+
+impl Worsts {
+    fn new(tol: &Tolerances) -> Self {
+        Worsts {
+            self_collision: Worst::new(0.0, Comparison::AtLeast),
+            floor: Worst::new(0.0, Comparison::AtLeast),
+            surface: Worst::new(0.0, Comparison::AtLeast),
+            plane: Worst::new(tol.plane, Comparison::AtMost),
+            line: Worst::new(tol.line, Comparison::AtMost),
+            orientation: Worst::new(tol.orientation, Comparison::AtMost),
+            scene: Worst::new(0.0, Comparison::AtLeast),
+        }
+    }
+
+    /// The collision checks of the probe's configuration at `loc`, each below its running worst (in
+    /// fast mode: looking only for overlaps, distance < 0).
+    fn collisions(&mut self, probe: &mut WorldProbe, loc: Loc, checked: Checked) {
+        let fast = checked.fast;
+        let below = if fast {
+            0.0
+        } else {
+            self.self_collision.margin
+        };
+        if let Some(c) = probe.closest_self_below(below, fast) {
+            self.self_collision.at_least(
+                c.distance,
+                0.0,
+                Loc {
+                    links: Some((c.link_a, c.link_b)),
+                    ..loc
+                },
+            );
+        }
+        let below = if fast {
+            0.0
+        } else {
+            self.surface.margin.min(SURFACE_REPORTED_BELOW)
+        };
+        if checked.surface
+            && let Some(c) = probe.closest_surface_below(below)
+        {
+            self.surface.at_least(
+                c.distance,
+                0.0,
+                Loc {
+                    links: Some((c.link_a, c.link_b)),
+                    ..loc
+                },
+            );
+        }
+        let below = if fast { 0.0 } else { self.floor.margin };
+        if let Some(f) = probe.lowest_floor_below(below) {
+            self.floor.at_least(
+                f.clearance,
+                0.0,
+                Loc {
+                    link: Some(f.link),
+                    ..loc
+                },
+            );
+        }
+        let below = if fast { 0.0 } else { self.scene.margin };
+        if checked.scene
+            && let Some(c) = probe.closest_scene_below(below, fast)
+        {
+            self.scene.at_least(
+                c.distance,
+                0.0,
+                Loc {
+                    link: c.link,
+                    object: c.object,
+                    attached: c.attached,
+                    ..loc
+                },
+            );
+        }
+    }
+
+    /// The plane, line and orientation checks of the probe's TCP at a waypoint `loc`.
+    fn constraint(
+        &mut self,
+        probe: &mut WorldProbe,
+        tcp_link: usize,
+        r: &Reference,
+        tol: &Tolerances,
+        loc: Loc,
+    ) {
+        let p = probe.link_pose(tcp_link);
+        self.plane
+            .at_most((p.translation.z - r.z).abs(), tol.plane, loc);
+        self.line.at_most(
+            r.line_distance([p.translation.x, p.translation.y]),
+            tol.line,
+            loc,
+        );
+        self.orientation
+            .at_most((p.rotation.matrix() - r.rot).norm(), tol.orientation, loc);
+    }
+
+    fn all_passed(&self) -> bool {
+        self.self_collision.passed()
+            && self.surface.passed()
+            && self.floor.passed()
+            && self.scene.passed()
+            && self.plane.passed()
+            && self.line.passed()
+            && self.orientation.passed()
+    }
+
+    /// The checks in report order: self-collision, the real surface (with surface points), floor,
+    /// scene (with a scene), then plane, line, orientation (`constrained`).
+    fn into_checks(self, checked: Checked, constrained: bool) -> Vec<(CheckKind, Worst)> {
+        let mut checks = vec![(CheckKind::SelfCollision, self.self_collision)];
+        if checked.surface {
+            let mut wr = self.surface;
+            if wr.margin == f64::INFINITY && !checked.fast {
+                // No pair came within the reported range: its edge is the value, unlocated.
+                wr = Worst::unlocated(SURFACE_REPORTED_BELOW, 0.0, Comparison::AtLeast);
+            }
+            checks.push((CheckKind::SelfSurface, wr));
+        }
+        checks.push((CheckKind::Floor, self.floor));
+        if checked.scene {
+            checks.push((CheckKind::SceneCollision, self.scene));
+        }
+        if constrained {
+            checks.extend([
+                (CheckKind::Plane, self.plane),
+                (CheckKind::Line, self.line),
+                (CheckKind::Orientation, self.orientation),
+            ]);
+        }
+        checks
+    }
+}
+
+/// The work budget of a [`Stop`]: this thread's CPU time, reported to the stop as the sweep goes.
+struct Meter<'s> {
+    metered: Option<&'s Stop>,
+    cpu: Option<std::time::Duration>,
+}
+
+impl<'s> Meter<'s> {
+    fn new(stop: Option<&'s Stop>) -> Self {
+        let metered = stop.filter(|s| s.budget().is_some());
+        Meter {
+            metered,
+            cpu: metered.map(|_| thread_cpu_time()),
+        }
+    }
+
+    /// Reports the CPU time spent since the last report.
+    fn spend(&mut self) {
+        if let (Some(s), Some(last)) = (self.metered, self.cpu.as_mut()) {
+            let now = thread_cpu_time();
+            s.spend(now.saturating_sub(*last));
+            *last = now;
+        }
+    }
+
+    /// Reports the rest, at the end.
+    fn finish(self) {
+        if let (Some(s), Some(last)) = (self.metered, self.cpu) {
+            s.spend(thread_cpu_time().saturating_sub(last));
+        }
+    }
+}
+
 /// Sweep `traj` (checked input) for `problem`. A segment is checked at no more than `max_steps`
 /// configurations, so that absurd input cannot stall the validator. With `fast`, stop at the first
 /// failure; with a `stop`, also when it says so (looked at every [`CHECK_EVERY`] configurations).
@@ -138,32 +326,23 @@ pub(super) fn sweep(
     let reference = constrained.then(|| Reference::new(world, problem));
     let tcp_link = world.robot().tcp_link();
     let mut probe = world.probe();
-    let mut wc = Worst::new(0.0, Comparison::AtLeast);
-    let mut wf = Worst::new(0.0, Comparison::AtLeast);
-    let surface = world.robot().surface().is_some();
-    let mut wr = Worst::new(0.0, Comparison::AtLeast);
-    let mut wp = Worst::new(tol.plane, Comparison::AtMost);
-    let mut wl = Worst::new(tol.line, Comparison::AtMost);
-    let mut wo = Worst::new(tol.orientation, Comparison::AtMost);
-    let scene = world.has_scene();
-    let mut ws = Worst::new(0.0, Comparison::AtLeast);
+    let checked = Checked {
+        surface: world.robot().surface().is_some(),
+        scene: world.has_scene(),
+        fast,
+    };
+    let mut worst = Worsts::new(tol);
     let mut configs = 0usize;
     let mut stopped = None;
-    // The work budget counts this thread's CPU time, reported to the stop as the sweep goes.
-    let metered = stop.filter(|s| s.budget().is_some());
-    let mut cpu = metered.map(|_| thread_cpu_time());
-    let every = if metered.is_some() {
+    let mut meter = Meter::new(stop);
+    let every = if meter.metered.is_some() {
         METER_EVERY
     } else {
         CHECK_EVERY
     };
     for (cfg, loc) in configurations(traj, tol, max_steps) {
         if configs % every == 0 {
-            if let (Some(s), Some(last)) = (metered, cpu.as_mut()) {
-                let now = thread_cpu_time();
-                s.spend(now.saturating_sub(*last));
-                *last = now;
-            }
+            meter.spend();
             if let Some(r) = stop.and_then(Stop::reason) {
                 stopped = Some(r);
                 break;
@@ -171,106 +350,20 @@ pub(super) fn sweep(
         }
         probe.set(&cfg);
         configs += 1;
-        // In fast mode look only for overlaps (distance < 0).
-        let below = if fast { 0.0 } else { wc.margin };
-        if let Some(c) = probe.closest_self_below(below, fast) {
-            wc.at_least(
-                c.distance,
-                0.0,
-                Loc {
-                    links: Some((c.link_a, c.link_b)),
-                    ..loc
-                },
-            );
-        }
-        let below = if fast {
-            0.0
-        } else {
-            wr.margin.min(SURFACE_REPORTED_BELOW)
-        };
-        if surface && let Some(c) = probe.closest_surface_below(below) {
-            wr.at_least(
-                c.distance,
-                0.0,
-                Loc {
-                    links: Some((c.link_a, c.link_b)),
-                    ..loc
-                },
-            );
-        }
-        let below = if fast { 0.0 } else { wf.margin };
-        if let Some(f) = probe.lowest_floor_below(below) {
-            wf.at_least(
-                f.clearance,
-                0.0,
-                Loc {
-                    link: Some(f.link),
-                    ..loc
-                },
-            );
-        }
-        let below = if fast { 0.0 } else { ws.margin };
-        if scene && let Some(c) = probe.closest_scene_below(below, fast) {
-            ws.at_least(
-                c.distance,
-                0.0,
-                Loc {
-                    link: c.link,
-                    object: c.object,
-                    attached: c.attached,
-                    ..loc
-                },
-            );
-        }
+        worst.collisions(&mut probe, loc, checked);
         if loc.waypoint.is_some()
             && let Some(r) = &reference
         {
-            let p = probe.link_pose(tcp_link);
-            wp.at_most((p.translation.z - r.z).abs(), tol.plane, loc);
-            wl.at_most(
-                r.line_distance([p.translation.x, p.translation.y]),
-                tol.line,
-                loc,
-            );
-            wo.at_most((p.rotation.matrix() - r.rot).norm(), tol.orientation, loc);
+            worst.constraint(&mut probe, tcp_link, r, tol, loc);
         }
-        if fast
-            && !(wc.passed()
-                && wr.passed()
-                && wf.passed()
-                && ws.passed()
-                && wp.passed()
-                && wl.passed()
-                && wo.passed())
-        {
+        if fast && !worst.all_passed() {
             break;
         }
     }
-    if let (Some(s), Some(last)) = (metered, cpu) {
-        s.spend(thread_cpu_time().saturating_sub(last));
-    }
-    let mut checks = vec![(CheckKind::SelfCollision, wc)];
-    if surface {
-        if wr.margin == f64::INFINITY && !fast {
-            // No pair came within the reported range: its edge is the value, unlocated.
-            wr = Worst::unlocated(SURFACE_REPORTED_BELOW, 0.0, Comparison::AtLeast);
-        }
-        checks.push((CheckKind::SelfSurface, wr));
-    }
-    checks.push((CheckKind::Floor, wf));
-    if scene {
-        checks.push((CheckKind::SceneCollision, ws));
-    }
-    if constrained {
-        checks.extend([
-            (CheckKind::Plane, wp),
-            (CheckKind::Line, wl),
-            (CheckKind::Orientation, wo),
-        ]);
-    }
+    meter.finish();
     Sweep {
         configurations: configs,
         stopped,
-        checks,
+        checks: worst.into_checks(checked, constrained),
     }
 }
