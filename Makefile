@@ -2,7 +2,9 @@
 #   make serve   start the planning service with the shipped model
 #   make test    run every test (Rust unit, integration and doc tests; Python pipeline tests)
 #
-# And `make lint-python`: ruff (lint only, ruff.toml) on every Python file of the repository.
+# And `make lint-python`: ruff (lint only, ruff.toml) on every Python file of the repository;
+# `make lint-rust`: clippy with warnings as errors on every crate and target, and the house rules
+# (scripts/house_rules.py: file and function sizes, no import circle between a crate's files).
 #
 # Both install what they need themselves: a Python virtual environment (.venv) with the pipeline's
 # requirements, which also provides the ONNX Runtime shared library (PyPI wheel onnxruntime==1.31.1)
@@ -17,7 +19,7 @@ STAMP  := $(VENV)/.installed
 # No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
 PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
-.PHONY: test test-rust test-python serve venv bench fmt lint-python report scene-report lock docs
+.PHONY: test test-rust test-python serve venv bench fmt lint-python lint-rust report scene-report lock docs
 
 # The pinned closure of requirements.txt (requirements.lock), without resolving again: --no-deps lets
 # it leave out triton, which torch pulls in on Linux but only torch.compile on a GPU uses.
@@ -84,6 +86,11 @@ $(RUFF_STAMP):
 
 lint-python: $(RUFF_STAMP)
 	$(VENV)/bin/ruff check .
+
+# clippy in the release profile: its dependency metadata is built once per clean clone (~1.5 min here).
+lint-rust:
+	cargo clippy --workspace --all-targets --release --locked -- -D warnings
+	python3 scripts/house_rules.py
 
 # The docs book (docs/, mkdocs.yml) into target/docs-site/: MkDocs from PyPI, its closure pinned in
 # docs/requirements.txt and installed with --no-deps into the project's .venv (created bare here when

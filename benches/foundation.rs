@@ -315,7 +315,7 @@ fn bench_mesh(c: &mut Criterion, r: &Robot, push: &Trajectory) {
     };
     // Raise it until the covering spheres reach into it (the real surface still clear).
     let mut dz = 0.6;
-    let world = loop {
+    let _world = loop {
         let w = CollisionWorld::with_scene(r, Some(at(dz)), vec![]);
         if !w.clone().covering_spheres_only().is_free(&mid) {
             break w;

@@ -29,10 +29,11 @@ fn deft_dependencies(manifest: &str) -> Vec<String> {
             in_deps = t == "[dependencies]" || t == "[build-dependencies]";
             continue;
         }
-        if in_deps && let Some(name) = t.split('=').next().map(str::trim) {
-            if name.starts_with("deft-") {
-                out.push(name.to_string());
-            }
+        if in_deps
+            && let Some(name) = t.split('=').next().map(str::trim)
+            && name.starts_with("deft-")
+        {
+            out.push(name.to_string());
         }
     }
     out

@@ -332,7 +332,7 @@ async fn concurrent_puts_and_plans_never_see_a_half_written_scene() {
     for t in tasks {
         answers.extend(t.await.unwrap());
     }
-    let versions = versions.lock().unwrap();
+    let versions = versions.lock().unwrap().clone(); // no guard held across the awaits below
     assert_eq!(versions.len(), 49, "versions 1..=49, each once");
     assert_eq!(answers.len(), 32);
     for (version, object) in &answers {

@@ -3,6 +3,10 @@
 //! run one at a time: each test holds [`serial`] for its whole run. One binary for all of them, beside
 //! `tests/service/` (which runs side by side).
 
+// A std Mutex held across awaits on purpose: it serialises whole tests (the tests run on separate
+// runtimes, so no await in them can deadlock on it).
+#![allow(clippy::await_holding_lock)]
+
 #[path = "../common/mod.rs"]
 mod common;
 

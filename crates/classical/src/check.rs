@@ -241,7 +241,8 @@ mod tests {
             "{err}"
         );
         // Tuned spheres apart, real surfaces touching: refused, naming the pair.
-        let (touching, _) = deft_core::robot::surface_contact_configuration(&r);
+        let (touching, _) =
+            deft_core::robot::surface_contact_configuration(&r).expect("a touching configuration");
         let free = Embodiment::nominal(&r.limits);
         let err = check_problem(&r, &free, &READY, &touching).unwrap_err();
         assert!(

@@ -291,6 +291,9 @@ fn attempts(
     out
 }
 
+/// Converged IK solutions: (configuration, position error m, orientation error rad).
+type Solutions = Vec<(Joints, f64, f64)>;
+
 /// The converged IK solutions under `e` (unchecked for collisions) and the closest miss.
 fn search(
     robot: &Robot,
@@ -298,7 +301,7 @@ fn search(
     start: &Joints,
     goal: &PoseGoal,
     config: &PoseGoalConfig,
-) -> (Vec<(Joints, f64, f64)>, (f64, f64), usize) {
+) -> (Solutions, (f64, f64), usize) {
     let ikc = IkConfig {
         position_tolerance: config.ik.position_tolerance.min(goal.position_tolerance),
         orientation_tolerance: config
@@ -359,7 +362,7 @@ pub fn solve_pose_goal_all(
     if !found.iter().any(|(q, _, _)| world.is_free(q)) && config.retry_seeds > 0 {
         let wider = PoseGoalConfig {
             random_seeds: config.retry_seeds,
-            rng_seed: config.rng_seed ^ 0x5eed_2_0000,
+            rng_seed: config.rng_seed ^ 0x0005_eed2_0000,
             ..*config
         };
         let (again, near, more) = search(robot, &limited, start, goal, &wider);

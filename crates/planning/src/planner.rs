@@ -195,7 +195,7 @@ impl Planner {
         if let Some(s) = opts.scaling {
             problem.scaling = s;
         }
-        check_endpoints(&self.world(&obstacles), &problem)?;
+        check_endpoints(self.world(&obstacles), &problem)?;
         let obs = &obstacles;
         let mut outcome = match (opts.planner, opts.strategy) {
             (PlannerKind::Auto, Strategy::Cascade) => {

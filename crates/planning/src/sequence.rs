@@ -243,7 +243,7 @@ pub fn check_joint_goals(planner: &Planner, seq: &Sequence) -> Result<(), PlanEr
             });
         }
         let obstacles = seq.segment_obstacles(i);
-        check_configuration(&planner.world(&obstacles), Endpoint::Goal, &q).map_err(|e| {
+        check_configuration(planner.world(&obstacles), Endpoint::Goal, &q).map_err(|e| {
             PlanError::Invalid {
                 field: format!("segments[{i}].goal"),
                 reason: e.to_string(),

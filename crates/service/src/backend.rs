@@ -166,6 +166,7 @@ impl Backend {
     /// DEADLINE_EXCEEDED; cancelled: the caller left).
     /// `robot_padding`: as [`RequestOptions::robot_padding`].
     /// `obstacles`: the request's scene and attached objects.
+    #[allow(clippy::too_many_arguments)] // one per part of a Validate request, each named at the call
     pub fn validate(
         &self,
         problem: &Problem,

@@ -255,7 +255,10 @@ fn push_revolute(
         axis_is_z,
     });
     chain.joint_names.push(j.name.clone());
-    if !(j.limit.lower < j.limit.upper) || !(j.limit.velocity > 0.0) {
+    // Negated on purpose: a NaN limit fails both comparisons and is refused.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    let bad = !(j.limit.lower < j.limit.upper) || !(j.limit.velocity > 0.0);
+    if bad {
         return Err(RobotError::Joint {
             joint: j.name.clone(),
             reason: format!(

@@ -298,10 +298,11 @@ impl SurfacePoints {
 /// For tests: a seeded configuration of `robot` whose tuned spheres keep every checked pair apart and
 /// whose links are above the floor, but where the real surfaces of a checked pair may touch (bound
 /// below −2 mm), with its link poses. The tests of the checks above the robot use it (a pair the
-/// sphere check passes and the real-surface check refuses).
-pub fn surface_contact_configuration(robot: &Robot) -> (Joints, Vec<Transform>) {
+/// sphere check passes and the real-surface check refuses). `None` when the robot has no surface
+/// points or 50,000 seeded draws find none.
+pub fn surface_contact_configuration(robot: &Robot) -> Option<(Joints, Vec<Transform>)> {
     use rand::{RngExt, SeedableRng};
-    let surface = robot.surface().expect("surface points");
+    let surface = robot.surface()?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(18);
     for _ in 0..50_000 {
         let q: Joints =
@@ -314,10 +315,10 @@ pub fn surface_contact_configuration(robot: &Robot) -> (Joints, Vec<Transform>) 
             && robot.floor_clearance(&q).clearance > 0.0
             && surface.closest_pair_below(robot, &poses, -0.002).is_some()
         {
-            return (q, poses);
+            return Some((q, poses));
         }
     }
-    panic!("no configuration whose tuned spheres pass and real surfaces touch");
+    None
 }
 
 #[cfg(test)]

@@ -369,6 +369,13 @@ impl Trajectory {
     }
 }
 
+/// Serialized in the JSON file format ([`TrajectoryJson`]).
+impl Serialize for Trajectory {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        TrajectoryJson::from(self).serialize(s)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -455,12 +462,5 @@ mod tests {
             Trajectory::try_from(&raw).unwrap_err(),
             TrajectoryError::StartTimeNotZero { .. }
         ));
-    }
-}
-
-/// Serialized in the JSON file format ([`TrajectoryJson`]).
-impl Serialize for Trajectory {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        TrajectoryJson::from(self).serialize(s)
     }
 }

@@ -66,6 +66,8 @@ pub fn thread_cpu_time() -> Duration {
             tv_nsec: 0,
         };
         // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant the platform defines.
+        // No safe wrapper exists in the dependencies (std has no per-thread CPU clock).
+        #[allow(unsafe_code)]
         let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
         if rc == 0 {
             return Duration::new(

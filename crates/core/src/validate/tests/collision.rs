@@ -51,7 +51,8 @@ fn self_surface_trips_where_the_tuned_spheres_pass() {
     let r = robot();
     let v = Validator::new(&r);
     let surface = r.surface().unwrap();
-    let (q, frames) = crate::robot::surface_contact_configuration(&r);
+    let (q, frames) =
+        crate::robot::surface_contact_configuration(&r).expect("a touching configuration");
     let (a, b, d) = surface.closest_pair_below(&r, &frames, 0.0).unwrap();
     let t = Trajectory::new(vec![0.0, 1.0], vec![q, q], Some(vec![[0.0; DOF]; 2]), None).unwrap();
     let p = nominal(&r, q, q, Task::Unconstrained, 5.0);
