@@ -14,7 +14,7 @@
 //! - [`trial`]: the results line and the loader's rules;
 //! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
 //!   (`deft eval --preset drawer --instances N`), and [`pick_place`] (a part carried around a wall
-//!   in a table scene);
+//!   in a table scene), both on [`task_instance`] (the drawn instance, its error, home);
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
 pub mod draw;
@@ -25,6 +25,7 @@ pub mod runner;
 pub mod scene_pairs;
 pub mod scenes;
 pub mod surface_audit;
+pub mod task_instance;
 pub mod tasks;
 pub mod train_xi;
 pub mod trial;

@@ -16,7 +16,7 @@
 //! kept when home is free in the scene and every pose has a collision-free IK solution in its
 //! segment's world (rejected draws counted), a property of the instance, not of a planner.
 
-use super::tasks::{Instance, TaskError, home, random_inside};
+use super::task_instance::{Instance, TaskError, home, random_inside};
 use deft_classical::ik::{IkConfig, project_to_level};
 use deft_classical::pose_goal::{
     DEFAULT_ORIENTATION_TOLERANCE, DEFAULT_POSITION_TOLERANCE, PoseGoal, PoseGoalConfig,

@@ -1,5 +1,5 @@
 //! The scene benchmark (`deft eval --scenes`, issue 13 item 5): per family and scene, certified pairs
-//! ([`super::scene_pairs`]), each planner of [`ScenePlanner`] on each pair through the
+//! ([`super::scene_pairs`]), each planner of [`EvalPlanner`] on each pair through the
 //! `planning::Planner` facade in the scene (`plan_in` with the scene's obstacles: every planner,
 //! post-processing step and validation sees it), every answer validated in the scene at 5 s and 10 s
 //! by the runner's rule ([`super::runner`]: DEFT plans within 10 s, timed jerk-limited time-optimal). One JSON line per trial ([`SceneTrial`]), scenes in order, trials in (pair, planner) order:
@@ -28,69 +28,36 @@ use std::time::Instant;
 /// of 100 sweep pairs.
 pub const GUIDE_MAX_STEP: f64 = 0.4;
 
-/// The planners of the scene benchmark, in report order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ScenePlanner {
-    /// DEFT unguided: best of N with refinement and the scene-aware post-processing (shortcut,
-    /// refinement and retiming checked against the scene), no fallback (`deft_refine` of `deft eval`).
-    Deft,
-    /// `deft` with [`WorldGuide`] at the run's scale: every denoising step's x̂0 pushed out of the
-    /// scene, the arm's own links and the floor.
-    DeftGuided,
-    /// The service's classical planner for the task (RRT-Connect / Cartesian) in the scene.
-    ClassicalService,
-    /// The service's default (`STRATEGY_CASCADE`): the classical planner, DEFT (unguided) only when
-    /// its answer is invalid.
-    DeftCascade,
+/// The `deft eval pairs` arm whose facade options a scene arm runs with.
+fn facade_planner(p: EvalPlanner) -> EvalPlanner {
+    match p {
+        EvalPlanner::Deft | EvalPlanner::DeftGuided => EvalPlanner::DeftRefine,
+        other => other,
+    }
 }
 
-impl ScenePlanner {
-    pub const ALL: [ScenePlanner; 4] = [
-        ScenePlanner::Deft,
-        ScenePlanner::DeftGuided,
-        ScenePlanner::ClassicalService,
-        ScenePlanner::DeftCascade,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            ScenePlanner::Deft => "deft",
-            ScenePlanner::DeftGuided => "deft_guided",
-            ScenePlanner::ClassicalService => "classical_service",
-            ScenePlanner::DeftCascade => "deft_cascade",
-        }
-    }
-
-    /// Whether it needs the model.
-    pub fn is_deft(self) -> bool {
-        self != ScenePlanner::ClassicalService
-    }
-
-    /// The `deft eval` planner whose facade options it runs with.
-    fn facade_planner(self) -> EvalPlanner {
-        match self {
-            ScenePlanner::Deft | ScenePlanner::DeftGuided => EvalPlanner::DeftRefine,
-            ScenePlanner::ClassicalService => EvalPlanner::ClassicalService,
-            ScenePlanner::DeftCascade => EvalPlanner::DeftCascade,
-        }
-    }
+/// Where an arm comes in the scene benchmark's report order ([`EvalPlanner::SCENES`]).
+fn scene_rank(p: EvalPlanner) -> usize {
+    EvalPlanner::SCENES
+        .iter()
+        .position(|&q| q == p)
+        .unwrap_or(EvalPlanner::SCENES.len())
 }
 
 /// Parse `deft,deft_guided,…` (or `all`) in report order, repeats dropped.
-pub fn parse_scene_planners(s: &str) -> Result<Vec<ScenePlanner>, String> {
+pub fn parse_scene_planners(s: &str) -> Result<Vec<EvalPlanner>, String> {
     if s.trim() == "all" {
-        return Ok(ScenePlanner::ALL.to_vec());
+        return Ok(EvalPlanner::SCENES.to_vec());
     }
     let mut v = Vec::new();
     for t in s.split(',').map(str::trim).filter(|t| !t.is_empty()) {
-        let p = ScenePlanner::ALL
+        let p = EvalPlanner::SCENES
             .into_iter()
             .find(|p| p.name() == t)
             .ok_or_else(|| {
                 format!(
                     "unknown scene planner `{t}`: expected one of {}",
-                    ScenePlanner::ALL.map(|p| p.name()).join(", ")
+                    EvalPlanner::SCENES.map(|p| p.name()).join(", ")
                 )
             })?;
         v.push(p);
@@ -98,7 +65,7 @@ pub fn parse_scene_planners(s: &str) -> Result<Vec<ScenePlanner>, String> {
     if v.is_empty() {
         return Err("no planner given".into());
     }
-    v.sort();
+    v.sort_by_key(|&p| scene_rank(p));
     v.dedup();
     Ok(v)
 }
@@ -135,7 +102,7 @@ pub struct SceneEvalConfig {
     pub scenes: usize,
     /// Pair slots per scene.
     pub pairs: usize,
-    pub planners: Vec<ScenePlanner>,
+    pub planners: Vec<EvalPlanner>,
     /// DEFT samples per request (`deft`, `deft_guided`, the cascade's DEFT stage).
     pub best_of: usize,
     /// [`WorldGuide`]'s scale for `deft_guided`.
@@ -156,7 +123,7 @@ impl Default for SceneEvalConfig {
             families: Family::ALL.to_vec(),
             scenes: 8,
             pairs: 5,
-            planners: ScenePlanner::ALL.to_vec(),
+            planners: EvalPlanner::SCENES.to_vec(),
             best_of: 8,
             guide_scale: WorldGuide::DEFAULT_SCALE,
             guide_max_step: GUIDE_MAX_STEP,
@@ -180,7 +147,7 @@ pub struct SceneTrial {
     /// The seed of the kept attempt (its failure and pair).
     pub seed: u64,
     pub kind: PairKind,
-    pub planner: ScenePlanner,
+    pub planner: EvalPlanner,
     pub task: Task,
     pub failure_type: FailureType,
     pub k_failed: usize,
@@ -222,7 +189,7 @@ pub struct SceneDone {
     /// Slots given up (no certified draw).
     pub slots_given_up: usize,
     /// Successes at 10 s per planner on this scene.
-    pub successes: Vec<(ScenePlanner, usize)>,
+    pub successes: Vec<(EvalPlanner, usize)>,
     pub draw_s: f64,
     pub plan_s: f64,
 }
@@ -248,7 +215,7 @@ pub struct SceneSummary {
 /// A facade answer before judging.
 struct Answer {
     pair: usize,
-    planner: ScenePlanner,
+    planner: EvalPlanner,
     outcome: deft_planning::PlanOutcome,
 }
 
@@ -257,15 +224,15 @@ fn options(
     config: &SceneEvalConfig,
     robot: &Arc<Robot>,
     scene: &DrawnScene,
-    p: ScenePlanner,
+    p: EvalPlanner,
     pair: &ScenePair,
 ) -> PlanOptions {
     let samples = match p {
-        ScenePlanner::ClassicalService => 1,
+        EvalPlanner::ClassicalService => 1,
         _ => config.best_of,
     };
-    let mut o = facade_options_for(samples, p.facade_planner(), pair.seed, pair.kind.task());
-    if p == ScenePlanner::DeftGuided {
+    let mut o = facade_options_for(samples, facade_planner(p), pair.seed, pair.kind.task());
+    if p == EvalPlanner::DeftGuided {
         let mut g = WorldGuide::new(robot.clone())
             .with_obstacles(scene.obstacles.clone())
             .with_scale(config.guide_scale);
@@ -291,10 +258,8 @@ fn plan_scene(
         for (i, pair) in pairs.iter().enumerate() {
             for &p in &config.planners {
                 let planner = match p {
-                    ScenePlanner::ClassicalService => classical.clone(),
-                    _ => deft
-                        .cloned()
-                        .ok_or(EvalError::NoModel(p.facade_planner()))?,
+                    EvalPlanner::ClassicalService => classical.clone(),
+                    _ => deft.cloned().ok_or(EvalError::NoModel(facade_planner(p)))?,
                 };
                 let opts = options(config, robot, scene, p, pair);
                 let problem = pair.problem(SCALED_S).map_err(EvalError::Config)?;
@@ -348,7 +313,7 @@ pub fn run(
     }
     if let Some(p) = config.planners.iter().find(|p| p.is_deft()) {
         if deft.is_none() {
-            return Err(EvalError::NoModel(p.facade_planner()));
+            return Err(EvalError::NoModel(facade_planner(*p)));
         }
     }
     let post = eval_post_options();
@@ -415,8 +380,8 @@ pub fn run(
                         _ => None,
                     };
                     let samples = match a.planner {
-                        ScenePlanner::ClassicalService => 1,
-                        ScenePlanner::DeftCascade => a.outcome.samples_tried,
+                        EvalPlanner::ClassicalService => 1,
+                        EvalPlanner::DeftCascade => a.outcome.samples_tried,
                         _ => config.best_of,
                     };
                     Ok(SceneTrial {
@@ -451,7 +416,7 @@ pub fn run(
                     })
                 })
                 .collect::<Result<_, EvalError>>()?;
-            trials.sort_by_key(|t| (t.pair, t.planner));
+            trials.sort_by_key(|t| (t.pair, scene_rank(t.planner)));
             summary.scenes += 1;
             summary.pairs += pairs.len();
             summary.slots_given_up += given_up;
@@ -500,7 +465,7 @@ mod tests {
     fn lists_parse_in_order_and_name_the_bad_entry() {
         assert_eq!(
             parse_scene_planners("deft_cascade,deft,deft").unwrap(),
-            [ScenePlanner::Deft, ScenePlanner::DeftCascade]
+            [EvalPlanner::Deft, EvalPlanner::DeftCascade]
         );
         assert_eq!(parse_scene_planners("all").unwrap().len(), 4);
         assert!(
@@ -523,7 +488,7 @@ mod tests {
             families: vec![Family::Wall],
             scenes: 1,
             pairs: 2,
-            planners: vec![ScenePlanner::ClassicalService],
+            planners: vec![EvalPlanner::ClassicalService],
             zero_times: true,
             ..SceneEvalConfig::default()
         };
@@ -552,7 +517,7 @@ mod tests {
         );
         // A deft planner without a model is refused before anything runs.
         let with_deft = SceneEvalConfig {
-            planners: vec![ScenePlanner::DeftGuided],
+            planners: vec![EvalPlanner::DeftGuided],
             ..config
         };
         let e = run(&robot, &with_deft, None, &mut |_| {}, &mut |_| Ok(())).unwrap_err();

@@ -25,13 +25,15 @@ use deft_classical::pose_goal::{PoseGoal, PoseGoalConfig, follow_line, solve_pos
 use deft_core::embodiment::Embodiment;
 use deft_core::pose::Pose;
 use deft_core::problem::{Problem, Task};
-use deft_core::robot::{CollisionWorld, DOF, Joints, Obstacles, READY, Robot, Transform};
+use deft_core::robot::{CollisionWorld, DOF, Joints, Obstacles, Robot, Transform};
 use deft_core::validate::Validator;
 use deft_planning::sequence::{Segment, Sequence, SequenceOutcome, plan_sequence};
 use deft_planning::{Goal, PlanOptions, Planner};
 use nalgebra::{Translation3, Vector3};
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
+
+use super::task_instance::{Instance, TaskError, home, random_inside};
 
 /// A task of Table II.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -76,32 +78,6 @@ const SEGMENT_MAX_DURATION: f64 = 10.0;
 /// Draws tried per instance before giving up.
 const MAX_DRAWS: usize = 500;
 
-/// One randomised instance of a task.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Instance {
-    pub sequence: Sequence,
-    /// The handle (board) pose, `world_from_tcp`.
-    pub target: Pose,
-    /// Draws rejected before this one (a pulled/retreat pose without IK solution).
-    pub rejected: usize,
-}
-
-/// Why no instance could be drawn.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum TaskError {
-    #[error("{task}: no instance with reachable poses in {draws} draws")]
-    NoInstance { task: &'static str, draws: usize },
-    #[error("{task}: the home configuration is in collision under the failure")]
-    BadHome { task: &'static str },
-    #[error("{task}: the held part is refused: {reason}")]
-    BadPart { task: &'static str, reason: String },
-}
-
-/// Home: the ready pose clamped into ξ.
-pub fn home(e: &Embodiment) -> Joints {
-    e.clamp(&READY)
-}
-
 fn pose_goal(t: &Transform) -> PoseGoal {
     PoseGoal {
         pose: Pose::from_transform(t),
@@ -135,20 +111,6 @@ pub fn line_reachable(
     to: &Transform,
 ) -> bool {
     follow_line(world, e, q, to, 0.01).is_some()
-}
-
-/// A configuration drawn uniformly inside ξ, 5 % of each range off its bounds (a locked joint at its
-/// angle).
-pub fn random_inside(e: &Embodiment, rng: &mut rand_chacha::ChaCha8Rng) -> Joints {
-    std::array::from_fn(|j| {
-        let (lo, hi) = (e.q_min[j], e.q_max[j]);
-        let m = 0.05 * (hi - lo);
-        if hi > lo {
-            rng.random_range(lo + m..=hi - m)
-        } else {
-            lo
-        }
-    })
 }
 
 /// Draw instance `index` of a task under ξ (deterministic in `seed` and `index`).

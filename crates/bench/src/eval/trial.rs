@@ -6,11 +6,15 @@ use crate::sampling::FailureType;
 use deft_core::problem::Task;
 use serde::{Deserialize, Serialize};
 
-/// The planners of EVALUATION.md §6, in report order.
+/// The evaluation arms: the planners of EVALUATION.md §6 that `deft eval pairs` runs ([`Self::PAIRS`],
+/// in report order, the derived order) and the scene benchmark's ([`Self::SCENES`], in its report
+/// order; [`super::scenes`]). The serialised name is the `planner` of a results line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EvalPlanner {
-    /// The raw model: one sample, no refinement, no fallback.
+    /// The raw model: one sample, no refinement, no fallback. In the scene benchmark: best of N with
+    /// refinement and the scene-aware post-processing (shortcut, refinement and retiming checked
+    /// against the scene), no fallback (`deft_refine`'s options in the scene).
     Deft,
     /// Best of N samples, no refinement, no fallback.
     DeftBestOfN,
@@ -35,10 +39,14 @@ pub enum EvalPlanner {
     /// The trivial baseline: the joint-space straight line (unconstrained) or the Cartesian line
     /// (constrained), minimum-jerk timing.
     StraightLine,
+    /// The scene benchmark's `deft` with `WorldGuide` at the run's scale: every denoising step's x̂0
+    /// pushed out of the scene, the arm's own links and the floor.
+    DeftGuided,
 }
 
 impl EvalPlanner {
-    pub const ALL: [EvalPlanner; 9] = [
+    /// The arms of `deft eval pairs`, in report order.
+    pub const PAIRS: [EvalPlanner; 9] = [
         EvalPlanner::Deft,
         EvalPlanner::DeftBestOfN,
         EvalPlanner::DeftRefine,
@@ -48,6 +56,14 @@ impl EvalPlanner {
         EvalPlanner::Baseline,
         EvalPlanner::ClassicalService,
         EvalPlanner::StraightLine,
+    ];
+
+    /// The arms of the scene benchmark, in its report order.
+    pub const SCENES: [EvalPlanner; 4] = [
+        EvalPlanner::Deft,
+        EvalPlanner::DeftGuided,
+        EvalPlanner::ClassicalService,
+        EvalPlanner::DeftCascade,
     ];
 
     pub fn name(self) -> &'static str {
@@ -61,6 +77,7 @@ impl EvalPlanner {
             EvalPlanner::Baseline => "baseline",
             EvalPlanner::ClassicalService => "classical_service",
             EvalPlanner::StraightLine => "straight_line",
+            EvalPlanner::DeftGuided => "deft_guided",
         }
     }
 
@@ -74,6 +91,7 @@ impl EvalPlanner {
                 | EvalPlanner::DeftService
                 | EvalPlanner::DeftCascade
                 | EvalPlanner::DeftNocond
+                | EvalPlanner::DeftGuided
         )
     }
 
@@ -89,14 +107,15 @@ impl EvalPlanner {
 
 impl std::str::FromStr for EvalPlanner {
     type Err = String;
+    /// An arm of `deft eval pairs` by name.
     fn from_str(s: &str) -> Result<Self, String> {
-        EvalPlanner::ALL
+        EvalPlanner::PAIRS
             .into_iter()
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 format!(
                     "unknown planner `{s}`: expected one of {}",
-                    EvalPlanner::ALL.map(|p| p.name()).join(", ")
+                    EvalPlanner::PAIRS.map(|p| p.name()).join(", ")
                 )
             })
     }
@@ -111,7 +130,7 @@ impl std::fmt::Display for EvalPlanner {
 /// Parse `deft,baseline,…` (or `all`), keeping report order and dropping repeats.
 pub fn parse_planners(s: &str) -> Result<Vec<EvalPlanner>, String> {
     if s.trim() == "all" {
-        return Ok(EvalPlanner::ALL.to_vec());
+        return Ok(EvalPlanner::PAIRS.to_vec());
     }
     let mut v: Vec<EvalPlanner> = s
         .split(',')
@@ -197,6 +216,12 @@ fn checks(field: &'static str, v: &[String]) -> Result<(), TrialError> {
 impl Trial {
     /// The loader's rules for one line (`eval/deft_report/loader.py::parse_record`).
     pub fn check(&self) -> Result<(), TrialError> {
+        if !EvalPlanner::PAIRS.contains(&self.planner) {
+            return err(
+                "planner",
+                format!("`{}` is not an arm of deft eval pairs", self.planner),
+            );
+        }
         if !(1..=7).contains(&self.k_failed) {
             return err("k_failed", format!("expected 1..7, got {}", self.k_failed));
         }
