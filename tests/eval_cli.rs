@@ -446,7 +446,8 @@ fn scenes_run_certified_pairs_and_record_the_family() {
         let o = deft()
             .args([
                 "eval",
-                "--scenes",
+                "scenes",
+                "--families",
                 "wall",
                 "--scene-count",
                 "1",
@@ -504,7 +505,7 @@ fn scenes_run_certified_pairs_and_record_the_family() {
     assert_eq!(a, b);
     // Bad input names the flag.
     for (args, field) in [
-        (&["--scenes", "kitchen"][..], "scenes"),
+        (&["--scenes", "kitchen"][..], "families"),
         (
             &["--scenes", "wall", "--planners", "baseline"][..],
             "planners",

@@ -6,8 +6,6 @@ pub mod bench_plan;
 pub mod bench_timing;
 pub mod client;
 pub mod eval;
-pub mod eval_scenes;
-pub mod eval_tasks;
 pub mod fk;
 pub mod gen_data;
 pub mod healthcheck;
@@ -54,8 +52,9 @@ enum Command {
     Healthcheck(healthcheck::Args),
     /// Load-test Plan or Validate; prints a summary and writes ghz-format JSON.
     Loadgen(loadgen::Args),
-    /// Evaluate the planners (EVALUATION.md): drawn or preset failure conditions, start–goal pairs of
-    /// both tasks, every planner validated at 5 s and 10 s, ID/OOD; one JSONL line per trial.
+    /// Evaluate the planners (EVALUATION.md): `pairs` (the default: drawn or preset failure conditions,
+    /// start–goal pairs of both tasks, every planner validated at 5 s and 10 s, ID/OOD), `scenes` (the
+    /// scene benchmark) or `tasks` (the Table II tasks as sequences); one JSONL line per trial.
     Eval(eval::Args),
     /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
     /// status 0 valid, 1 invalid, 2 bad input.
@@ -64,7 +63,7 @@ enum Command {
 
 /// Parse the command line and run the subcommand: the `deft` binary's whole `main`.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(eval::legacy_argv(std::env::args_os().collect()));
     let result = match cli.command {
         Command::Fk(args) => fk::run(args),
         Command::Plan(args) => plan::run(args),

@@ -342,95 +342,10 @@ pub fn run(
                 &scene,
                 &pairs,
             )?;
-            let world = deft_core::robot::CollisionWorld::with_obstacles(robot, &scene.obstacles);
-            let covering = world.clone().covering_spheres_only();
-            let endpoints: Vec<(f64, f64, bool)> = pairs
-                .iter()
-                .map(|p| {
-                    (
-                        scene_pairs::scene_clearance(&world, &p.start),
-                        scene_pairs::scene_clearance(&world, &p.goal),
-                        !(covering.is_free(&p.start) && covering.is_free(&p.goal)),
-                    )
-                })
-                .collect();
-            let v = Validator::with_world(world.clone(), Tolerances::default())
-                .map_err(|e| EvalError::Config(e.to_string()))?;
-            let audit = |traj: &deft_core::trajectory::Trajectory| {
-                let mut probe = world.probe();
-                let mut best: Option<f64> = None;
-                for q in v.swept_configurations(traj) {
-                    probe.set(&q);
-                    if let Some(c) = probe.closest_scene_below(best.unwrap_or(0.05), false) {
-                        best = Some(c.distance);
-                    }
-                }
-                best.or(Some(0.05))
-            };
-            let mut trials: Vec<SceneTrial> = answers
-                .par_iter()
-                .map(|a| {
-                    let pair = &pairs[a.pair];
-                    let p5 = pair.problem(FIXED_S).map_err(EvalError::Config)?;
-                    let p10 = pair.problem(SCALED_S).map_err(EvalError::Config)?;
-                    let j = judge(&v, &p5, &p10, a.outcome.trajectory.as_ref(), None);
-                    let (start_clearance_m, goal_clearance_m, covering_refused) = endpoints[a.pair];
-                    let answer_scene_clearance_m = match &a.outcome.trajectory {
-                        Some(t) if j.success_scaled => audit(t),
-                        _ => None,
-                    };
-                    let samples = match a.planner {
-                        EvalPlanner::ClassicalService => 1,
-                        EvalPlanner::DeftCascade => a.outcome.samples_tried,
-                        _ => config.best_of,
-                    };
-                    Ok(SceneTrial {
-                        family,
-                        scene: s,
-                        scene_seed: scene.seed,
-                        pair: pair.index,
-                        seed: pair.seed,
-                        kind: pair.kind,
-                        planner: a.planner,
-                        task: pair.kind.task(),
-                        failure_type: pair.failure.kind,
-                        k_failed: pair.failure.k(),
-                        locked: pair.failure.locked().len(),
-                        attempts: pair.attempts,
-                        success_fixed: j.success_fixed,
-                        success_scaled: j.success_scaled,
-                        failed_checks_fixed: j.failed_fixed,
-                        failed_checks_scaled: j.failed_scaled,
-                        planning_time_s: if config.zero_times {
-                            0.0
-                        } else {
-                            request_time(&a.outcome)
-                        },
-                        duration_s: j.duration,
-                        samples,
-                        answered_by: a.outcome.planner.as_str().to_string(),
-                        start_clearance_m,
-                        goal_clearance_m,
-                        covering_refused,
-                        answer_scene_clearance_m,
-                    })
-                })
-                .collect::<Result<_, EvalError>>()?;
+            let (mut trials, endpoints) =
+                judge_scene(robot, config, family, s, &scene, &pairs, &answers)?;
             trials.sort_by_key(|t| (t.pair, scene_rank(t.planner)));
-            summary.scenes += 1;
-            summary.pairs += pairs.len();
-            summary.slots_given_up += given_up;
-            summary.attempts += pairs.iter().map(|p| p.attempts).sum::<usize>();
-            summary.trials += trials.len();
-            summary.false_refusals += endpoints.iter().filter(|e| e.2).count();
-            for c in trials.iter().filter_map(|t| t.answer_scene_clearance_m) {
-                summary.touching_answers += usize::from(c < 0.0);
-                summary.min_answer_scene_clearance_m = Some(
-                    summary
-                        .min_answer_scene_clearance_m
-                        .map_or(c, |m: f64| m.min(c)),
-                );
-            }
+            add_scene(&mut summary, &pairs, given_up, &trials, &endpoints);
             sink(&trials)?;
             progress(&SceneDone {
                 family,
@@ -455,6 +370,122 @@ pub fn run(
     }
     summary.wall_time_s = started.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+/// Per endpoint pair of a scene: the start's and the goal's real-surface clearance to the scene, m,
+/// and whether the covering spheres alone would refuse either.
+type Endpoints = Vec<(f64, f64, bool)>;
+
+/// One scene's answers judged in the scene at 5 s and 10 s (with the surface audit of each answer
+/// valid at 10 s), as trials in completion order; the endpoints' clearances.
+fn judge_scene(
+    robot: &Arc<Robot>,
+    config: &SceneEvalConfig,
+    family: Family,
+    s: usize,
+    scene: &DrawnScene,
+    pairs: &[ScenePair],
+    answers: &[Answer],
+) -> Result<(Vec<SceneTrial>, Endpoints), EvalError> {
+    let world = deft_core::robot::CollisionWorld::with_obstacles(robot, &scene.obstacles);
+    let covering = world.clone().covering_spheres_only();
+    let endpoints: Vec<(f64, f64, bool)> = pairs
+        .iter()
+        .map(|p| {
+            (
+                scene_pairs::scene_clearance(&world, &p.start),
+                scene_pairs::scene_clearance(&world, &p.goal),
+                !(covering.is_free(&p.start) && covering.is_free(&p.goal)),
+            )
+        })
+        .collect();
+    let v = Validator::with_world(world.clone(), Tolerances::default())
+        .map_err(|e| EvalError::Config(e.to_string()))?;
+    let audit = |traj: &deft_core::trajectory::Trajectory| {
+        let mut probe = world.probe();
+        let mut best: Option<f64> = None;
+        for q in v.swept_configurations(traj) {
+            probe.set(&q);
+            if let Some(c) = probe.closest_scene_below(best.unwrap_or(0.05), false) {
+                best = Some(c.distance);
+            }
+        }
+        best.or(Some(0.05))
+    };
+    let trials: Vec<SceneTrial> = answers
+        .par_iter()
+        .map(|a| {
+            let pair = &pairs[a.pair];
+            let p5 = pair.problem(FIXED_S).map_err(EvalError::Config)?;
+            let p10 = pair.problem(SCALED_S).map_err(EvalError::Config)?;
+            let j = judge(&v, &p5, &p10, a.outcome.trajectory.as_ref(), None);
+            let (start_clearance_m, goal_clearance_m, covering_refused) = endpoints[a.pair];
+            let answer_scene_clearance_m = match &a.outcome.trajectory {
+                Some(t) if j.success_scaled => audit(t),
+                _ => None,
+            };
+            let samples = match a.planner {
+                EvalPlanner::ClassicalService => 1,
+                EvalPlanner::DeftCascade => a.outcome.samples_tried,
+                _ => config.best_of,
+            };
+            Ok(SceneTrial {
+                family,
+                scene: s,
+                scene_seed: scene.seed,
+                pair: pair.index,
+                seed: pair.seed,
+                kind: pair.kind,
+                planner: a.planner,
+                task: pair.kind.task(),
+                failure_type: pair.failure.kind,
+                k_failed: pair.failure.k(),
+                locked: pair.failure.locked().len(),
+                attempts: pair.attempts,
+                success_fixed: j.success_fixed,
+                success_scaled: j.success_scaled,
+                failed_checks_fixed: j.failed_fixed,
+                failed_checks_scaled: j.failed_scaled,
+                planning_time_s: if config.zero_times {
+                    0.0
+                } else {
+                    request_time(&a.outcome)
+                },
+                duration_s: j.duration,
+                samples,
+                answered_by: a.outcome.planner.as_str().to_string(),
+                start_clearance_m,
+                goal_clearance_m,
+                covering_refused,
+                answer_scene_clearance_m,
+            })
+        })
+        .collect::<Result<_, EvalError>>()?;
+    Ok((trials, endpoints))
+}
+
+/// One scene's pairs, given-up slots, trials and endpoints added to the run's summary.
+fn add_scene(
+    summary: &mut SceneSummary,
+    pairs: &[ScenePair],
+    given_up: usize,
+    trials: &[SceneTrial],
+    endpoints: &Endpoints,
+) {
+    summary.scenes += 1;
+    summary.pairs += pairs.len();
+    summary.slots_given_up += given_up;
+    summary.attempts += pairs.iter().map(|p| p.attempts).sum::<usize>();
+    summary.trials += trials.len();
+    summary.false_refusals += endpoints.iter().filter(|e| e.2).count();
+    for c in trials.iter().filter_map(|t| t.answer_scene_clearance_m) {
+        summary.touching_answers += usize::from(c < 0.0);
+        summary.min_answer_scene_clearance_m = Some(
+            summary
+                .min_answer_scene_clearance_m
+                .map_or(c, |m: f64| m.min(c)),
+        );
+    }
 }
 
 #[cfg(test)]

@@ -1,14 +1,15 @@
-//! `deft eval --scenes FAMILIES`: the scene benchmark (`deft_bench::eval::scenes`): per family
-//! `--scene-count` scenes × `--pairs` certified pairs, each planner in the scene, one JSONL line per
+//! `deft eval scenes --families FAMILIES`: the scene benchmark (`deft_bench::eval::scenes`): per
+//! family `--scene-count` scenes × `--pairs` certified pairs, each planner in the scene, one JSONL line per
 //! trial in `--out` plus `<out>.meta.json`, a progress line per scene on stderr, the summary as JSON
 //! on stdout.
 
-use super::eval::{Args, git_commit, load_planner, write_meta};
+use super::common::{ModelArgs, git_commit, load_planner, write_meta};
 use anyhow::{Context, bail};
 use deft_bench::eval::scene_pairs::{
     CERTIFY_ITERATIONS, LEVEL_HEIGHT, MAX_ATTEMPTS, NEAR_CLEARANCE,
 };
-use deft_bench::eval::scenes::{self, SceneDone, SceneEvalConfig, ScenePlanner, SceneTrial};
+use deft_bench::eval::scenes::{self, SceneDone, SceneEvalConfig, SceneSummary, SceneTrial};
+use deft_bench::eval::trial::EvalPlanner;
 use deft_bench::eval::trial::{FIXED_S, SCALED_S};
 use std::io::Write;
 use std::path::PathBuf;
@@ -19,11 +20,63 @@ use std::time::Instant;
 /// Pairs per scene when --pairs is not given.
 const DEFAULT_SCENE_PAIRS: usize = 5;
 
-pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
-    let families = scenes::parse_families(families).map_err(|e| anyhow::anyhow!("scenes: {e}"))?;
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scene families, comma separated, or `all` (table, shelf, bins, cage, wall, near).
+    #[arg(long, default_value = "all")]
+    pub families: String,
+    /// Scenes drawn per family.
+    #[arg(long, default_value_t = 8)]
+    pub scene_count: usize,
+    /// Certified start–goal pairs per scene [default: 5].
+    #[arg(long)]
+    pub pairs: Option<usize>,
+    /// Planners, comma separated, or `all`: deft, deft_guided, classical_service, deft_cascade
+    /// [default: all four].
+    #[arg(long)]
+    pub planners: Option<String>,
+    /// Global seed: every scene and pair is a function of it and its index.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Results file (JSONL); the run's parameters go to <out>.meta.json [default: runs/scenes-s<seed>.jsonl].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub engine: ModelArgs,
+    /// Samples of the DEFT planners [default: 8].
+    #[arg(long)]
+    pub best_of: Option<usize>,
+    /// The gradient scale of deft_guided's WorldGuide.
+    #[arg(long, default_value_t = deft_planning::guide::WorldGuide::DEFAULT_SCALE)]
+    pub guide_scale: f64,
+    /// deft_guided's largest move of one joint of one waypoint per denoising step, rad.
+    #[arg(long, default_value_t = deft_bench::eval::scenes::GUIDE_MAX_STEP)]
+    pub guide_max_step: f64,
+    /// Worker threads of the classical planners and the post-processing (default: all cores).
+    #[arg(long, env = "DEFT_THREADS")]
+    pub threads: Option<usize>,
+    /// Write planning_time_s = 0, so that two runs with the same options are byte-identical.
+    #[arg(long)]
+    pub zero_times: bool,
+    /// No progress line per scene.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The checked sizes and scales of a run: families, planners, pairs per scene, samples.
+struct Checked {
+    families: Vec<deft_bench::sampling::scene_families::Family>,
+    planners: Vec<EvalPlanner>,
+    pairs: usize,
+    best_of: usize,
+}
+
+fn check(args: &Args) -> anyhow::Result<Checked> {
+    let families =
+        scenes::parse_families(&args.families).map_err(|e| anyhow::anyhow!("families: {e}"))?;
     let planners = match &args.planners {
         Some(s) => scenes::parse_scene_planners(s).map_err(|e| anyhow::anyhow!("planners: {e}"))?,
-        None => ScenePlanner::ALL.to_vec(),
+        None => EvalPlanner::SCENES.to_vec(),
     };
     let pairs = args.pairs.unwrap_or(DEFAULT_SCENE_PAIRS);
     if pairs == 0 || pairs > 10_000 {
@@ -52,16 +105,32 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
             deft_diffusion::engine::MAX_SAMPLES_PER_REQUEST
         );
     }
-    let robot = Arc::new(super::load_robot(None)?);
+    Ok(Checked {
+        families,
+        planners,
+        pairs,
+        best_of,
+    })
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let Checked {
+        families,
+        planners,
+        pairs,
+        best_of,
+    } = check(&args)?;
+    let args = &args;
+    let robot = Arc::new(crate::load_robot(None)?);
     let deft = if planners.iter().any(|p| p.is_deft()) {
-        if !args.model.exists() {
+        if !args.engine.model.exists() {
             bail!(
                 "model: {} not found (planners deft, deft_guided, deft_cascade need it)",
-                args.model.display()
+                args.engine.model.display()
             );
         }
-        let (p, _) = load_planner(&robot, &args.model, args)
-            .with_context(|| format!("model {}", args.model.display()))?;
+        let (p, _) = load_planner(&robot, &args.engine.model, &args.engine)
+            .with_context(|| format!("model {}", args.engine.model.display()))?;
         Some(p)
     } else {
         None
@@ -75,7 +144,7 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
         best_of,
         guide_scale: args.guide_scale,
         guide_max_step: args.guide_max_step,
-        max_in_flight: args.in_flight.max(1),
+        max_in_flight: args.engine.in_flight.max(1),
         zero_times: args.zero_times,
         ..SceneEvalConfig::default()
     };
@@ -133,18 +202,46 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
     let summary =
         pool.install(|| scenes::run(&robot, &config, deft.as_ref(), &mut progress, &mut sink))?;
     w.flush()?;
-    let meta = serde_json::json!({
+    let model = deft
+        .as_ref()
+        .map(|_| args.engine.model.display().to_string());
+    let checked = Checked {
+        families,
+        planners,
+        pairs,
+        best_of,
+    };
+    let meta = meta(args, &checked, model, &summary, pool.current_num_threads());
+    let mp = write_meta(&out, &meta)?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&serde_json::json!({
+            "out": out, "meta": mp, "summary": summary,
+        }))?
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The run's `<out>.meta.json` (schema `deft-eval-scenes/1`).
+fn meta(
+    args: &Args,
+    checked: &Checked,
+    model: Option<String>,
+    summary: &SceneSummary,
+    threads: usize,
+) -> serde_json::Value {
+    serde_json::json!({
         "schema": "deft-eval-scenes/1",
         "seed": args.seed,
-        "families": families.iter().map(|f| f.name()).collect::<Vec<_>>(),
+        "families": checked.families.iter().map(|f| f.name()).collect::<Vec<_>>(),
         "scenes_per_family": args.scene_count,
-        "pairs_per_scene": pairs,
-        "planners": planners.iter().map(|p| p.name()).collect::<Vec<_>>(),
-        "model": deft.as_ref().map(|_| args.model.display().to_string()),
-        "best_of": best_of,
+        "pairs_per_scene": checked.pairs,
+        "planners": checked.planners.iter().map(|p| p.name()).collect::<Vec<_>>(),
+        "model": model,
+        "best_of": checked.best_of,
         "guide_scale": args.guide_scale,
         "guide_max_step": args.guide_max_step,
-        "steps": args.steps,
+        "steps": args.engine.steps,
         "regimes": { "fixed": FIXED_S, "scaled": SCALED_S },
         "pair_kinds": "table: free, level, hard, level (pair index mod 4); near: near only; other families: free, \
             hard alternating; level = constrained motion on the table top (TCP height above the top in the level \
@@ -162,14 +259,6 @@ pub fn run(args: &Args, families: &str) -> anyhow::Result<ExitCode> {
             "the request's share of the batched denoiser time + post-processing, validation and fallback" },
         "git_commit": git_commit(),
         "summary": summary,
-        "threads": pool.current_num_threads(),
-    });
-    let mp = write_meta(&out, &meta)?;
-    println!(
-        "{}",
-        serde_json::to_string_pretty(&serde_json::json!({
-            "out": out, "meta": mp, "summary": summary,
-        }))?
-    );
-    Ok(ExitCode::SUCCESS)
+        "threads": threads,
+    })
 }

@@ -1,7 +1,8 @@
-//! `deft eval`: the evaluation of EVALUATION.md — draw failure conditions and start–goal pairs, run
+//! `deft eval pairs` (and `deft eval` without a subcommand): the evaluation of EVALUATION.md — draw failure conditions and start–goal pairs, run
 //! every planner on every pair, validate in both duration regimes, classify conditions ID/OOD, and
 //! write one JSONL line per trial (docs/results-format.md) plus `<out>.meta.json`.
 
+use super::common::{ModelArgs, git_commit, load_planner, write_meta};
 use anyhow::{Context, bail};
 use deft_bench::eval::draw::Shard;
 use deft_bench::eval::runner::{self, ConditionSource, EvalConfig, Models, Progress};
@@ -9,13 +10,9 @@ use deft_bench::eval::train_xi::TrainXiRef;
 use deft_bench::eval::trial::{self, EvalPlanner, FIXED_S, SCALED_S, Trial};
 use deft_bench::eval::{describe_distribution, ood, presets};
 use deft_bench::sampling::{FailureDistribution, PairConfig};
-use deft_diffusion::{
-    Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler, Scheduler,
-};
-use deft_planning::Planner;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 
@@ -45,9 +42,8 @@ pub struct Args {
     /// [default: runs/eval-s<seed>.jsonl, runs/preset-<names>-s<seed>.jsonl; -shard-<i>-of-<n> added].
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Model card of DEFT (the ONNX file beside it).
-    #[arg(long, env = "DEFT_MODEL", default_value = "models/deft-panda.json")]
-    pub model: PathBuf,
+    #[command(flatten)]
+    pub engine: ModelArgs,
     /// Model card of the ablation DEFT-NoConditioning (planner deft_nocond).
     #[arg(long, default_value = "models/deft-panda-nocond.json")]
     pub nocond_model: PathBuf,
@@ -71,42 +67,22 @@ pub struct Args {
     #[arg(long)]
     pub best_of: Option<usize>,
     /// Named failure conditions instead of drawn ones: comma separated, or `all` (see
-    /// `deft eval --list-presets`).
+    /// `deft eval pairs --list-presets`).
     #[arg(long)]
     pub preset: Option<String>,
     /// List the presets and exit.
     #[arg(long)]
     pub list_presets: bool,
-    /// With --preset drawer, erasing and/or pick_place: run the task as a sequence (reach, pull/wipe/
-    /// carry, retreat) on this many randomised instances instead of drawn pairs (issue 14;
-    /// `deft_bench::eval::tasks`, `deft_bench::eval::pick_place`).
-    #[arg(long, requires = "preset")]
-    pub instances: Option<usize>,
     /// Worker threads of the classical planners and the post-processing (default: all cores).
     #[arg(long, env = "DEFT_THREADS")]
     pub threads: Option<usize>,
-    /// ONNX Runtime intra-op threads of the denoiser.
-    #[arg(long, default_value_t = 1)]
-    pub intra_threads: usize,
-    /// Denoising steps (default: the model card's).
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Denoising scheduler: ddpm or ddim (default: the model card's).
-    #[arg(long)]
-    pub scheduler: Option<Scheduler>,
     /// Conditions per chunk (drawn, planned and written together).
     #[arg(long, default_value_t = 16)]
     pub chunk: usize,
-    /// DEFT requests in flight at once (the engine batches them).
-    #[arg(long, default_value_t = 128)]
-    pub in_flight: usize,
-    /// Engine batch size (samples per denoiser call).
-    #[arg(long, default_value_t = 64)]
-    pub max_batch: usize,
     /// Write planning_time_s = 0, so that two runs with the same options are byte-identical.
     #[arg(long)]
     pub zero_times: bool,
-    /// Issue 18: bound the real arm's surface distances on every valid answer (checked link pairs and
+    /// Bound the real arm's surface distances on every valid answer (checked link pairs and
     /// the floor, at the validator's configurations) with the committed surface points (or this file);
     /// the smallest bounds go into the meta file's `surface_audit` and the printed summary.
     #[arg(long, num_args = 0..=1, default_missing_value = deft_core::robot::PANDA_SURFACE_POINTS_FILE)]
@@ -114,21 +90,6 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-    /// The scene benchmark instead (issue 13): these scene families, comma separated, or `all`
-    /// (table, shelf, bins, cage, wall); --pairs is then pairs per scene [default: 5] and --planners
-    /// picks among deft, deft_guided, classical_service, deft_cascade [default: all four]. It runs
-    /// whole (no --shard, --chunk or --surface-audit).
-    #[arg(long, conflicts_with_all = ["preset", "conditions", "quick", "shard", "chunk", "surface_audit"])]
-    pub scenes: Option<String>,
-    /// With --scenes: scenes drawn per family.
-    #[arg(long, default_value_t = 8, requires = "scenes")]
-    pub scene_count: usize,
-    /// With --scenes: the gradient scale of deft_guided's WorldGuide.
-    #[arg(long, default_value_t = deft_planning::guide::WorldGuide::DEFAULT_SCALE, requires = "scenes")]
-    pub guide_scale: f64,
-    /// With --scenes: deft_guided's largest move of one joint of one waypoint per denoising step, rad.
-    #[arg(long, default_value_t = deft_bench::eval::scenes::GUIDE_MAX_STEP, requires = "scenes")]
-    pub guide_max_step: f64,
 }
 
 /// Where the training ξ of ID/OOD come from.
@@ -159,68 +120,6 @@ impl Progress for Bar {
     }
 }
 
-pub(super) fn load_planner(
-    robot: &Arc<deft_core::Robot>,
-    path: &Path,
-    args: &Args,
-) -> anyhow::Result<(Planner, ModelCard)> {
-    let card = ModelCard::load(path, robot)?;
-    let denoiser = OrtDenoiser::load(
-        &card,
-        &OrtOptions {
-            intra_threads: args.intra_threads,
-            cuda: false,
-        },
-    )?;
-    let sampler = Sampler::from_card(&card, args.steps, args.scheduler)
-        .map_err(|e| anyhow::anyhow!("steps: {e}"))?;
-    let engine = Engine::start(
-        Box::new(denoiser),
-        sampler,
-        EngineConfig {
-            max_batch: args.max_batch.max(1),
-            queue_capacity: args.in_flight.max(1) + 16,
-        },
-    )?;
-    Ok((Planner::new(robot.clone(), Some(engine)), card))
-}
-
-pub(super) fn git_commit() -> String {
-    if let Ok(c) = std::env::var("DEFT_GIT_COMMIT") {
-        return c;
-    }
-    let run = |args: &[&str]| {
-        std::process::Command::new("git")
-            .args(args)
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-    };
-    match run(&["rev-parse", "HEAD"]) {
-        Some(head) if !head.is_empty() => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
-            if dirty { format!("{head}-dirty") } else { head }
-        }
-        _ => "unknown".into(),
-    }
-}
-
-/// Write `meta` (pretty JSON) beside the results `out` as `<out>.meta.json`; its path.
-pub(super) fn write_meta(out: &Path, meta: &serde_json::Value) -> anyhow::Result<PathBuf> {
-    let mp = meta_path(out);
-    std::fs::write(&mp, serde_json::to_string_pretty(meta)? + "\n")
-        .with_context(|| format!("cannot write {}", mp.display()))?;
-    Ok(mp)
-}
-
-fn meta_path(out: &Path) -> PathBuf {
-    let mut s = out.as_os_str().to_owned();
-    s.push(".meta.json");
-    PathBuf::from(s)
-}
-
 fn default_out(args: &Args) -> PathBuf {
     let what = match &args.preset {
         Some(p) => format!("preset-{}", p.replace(',', "+").replace(' ', "")),
@@ -241,14 +140,111 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    if let Some(families) = args.scenes.clone() {
-        return super::eval_scenes::run(&args, &families);
-    }
-    if let (Some(n), Some(p)) = (args.instances, &args.preset) {
-        return super::eval_tasks::run(p, n, args.seed, args.out.clone(), args.threads);
-    }
     let out = args.out.clone().unwrap_or_else(|| default_out(&args));
-    let robot = Arc::new(super::load_robot(None)?);
+    let robot = Arc::new(crate::load_robot(None)?);
+    let (pairs, best_of) = sizes(&args)?;
+    let distribution = FailureDistribution::default();
+    let source = condition_source(&args, &robot, distribution)?;
+    let (planners, models) = load_models(&args, &robot)?;
+    let train = train_source(&args)?;
+    let mut pool = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = args.threads {
+        anyhow::ensure!(n >= 1, "--threads must be at least 1");
+        pool = pool.num_threads(n);
+    }
+    let pool = pool.build().context("cannot start the worker threads")?;
+    let classifier = pool
+        .install(|| match &train {
+            TrainSource::Dir(d) => ood::fit_dataset(d, &robot.limits),
+            TrainSource::Shipped(r) => ood::fit_train_xi(r, &robot.limits),
+        })
+        .map_err(|e| anyhow::anyhow!("train-data: {e}"))?;
+
+    let config = EvalConfig {
+        seed: args.seed,
+        source,
+        pairs,
+        shard: args.shard,
+        planners: planners.clone(),
+        best_of,
+        pair_config: PairConfig::default(),
+        chunk: args.chunk.max(1),
+        max_in_flight: args.engine.in_flight.max(1),
+        zero_times: args.zero_times,
+        surface: match &args.surface_audit {
+            Some(p) => Some(Arc::new(
+                deft_core::robot::SurfacePoints::load(&robot, p)
+                    .map_err(|e| anyhow::anyhow!("--surface-audit: {e}"))?,
+            )),
+            None => None,
+        },
+        ..EvalConfig::default()
+    };
+
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let file =
+        std::fs::File::create(&out).with_context(|| format!("cannot write {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    let bar = progress_bar(args.quiet)?;
+    let progress: Arc<dyn Progress> = Arc::new(Bar(bar.clone()));
+    let mut sink = |trials: &[Trial]| -> Result<(), runner::EvalError> {
+        for t in trials {
+            debug_assert!(t.check().is_ok(), "{:?}", t.check());
+            serde_json::to_writer(&mut w, t).map_err(std::io::Error::other)?;
+            w.write_all(b"\n")?;
+        }
+        w.flush()?;
+        Ok(())
+    };
+    let summary = pool.install(|| {
+        runner::run(
+            &robot,
+            &config,
+            &classifier,
+            &models,
+            progress.clone(),
+            &mut sink,
+        )
+    })?;
+    bar.finish_and_clear();
+    w.flush()?;
+
+    let run = Run {
+        args: &args,
+        config: &config,
+        models: &models,
+        planners: &planners,
+        train: &train,
+        distribution: &distribution,
+        thresholds: classifier.thresholds(),
+        threads: pool.current_num_threads(),
+    };
+    let mp = write_meta(&out, &meta(&run, &summary))?;
+    let range = config.condition_range();
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&serde_json::json!({
+            "out": out,
+            "meta": mp,
+            "conditions": [range.start, range.end],
+            "trials": summary.trials,
+            "pairs": summary.pairs_drawn,
+            "infeasible_constrained_conditions": summary.infeasible_constrained.len(),
+            "certified_pairs": summary.certified_pairs,
+            "constrained_pairs": summary.constrained_pairs,
+            "ood_conditions": summary.ood_conditions,
+            "wall_time_s": summary.wall_time_s,
+            "surface_audit": summary.surface,
+        }))?
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Pairs per condition and samples of the best-of planners, their defaults (`--quick`'s or not)
+/// applied and their ranges checked.
+fn sizes(args: &Args) -> anyhow::Result<(usize, usize)> {
     let pairs = args.pairs.unwrap_or(if args.quick {
         QUICK_PAIRS
     } else {
@@ -271,8 +267,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             deft_bench::eval::draw::MAX_PAIRS
         );
     }
-    let distribution = FailureDistribution::default();
-    let source = match &args.preset {
+    Ok((pairs, best_of))
+}
+
+/// The presets named by `--preset` (each checked against the robot's limits), or the drawn conditions.
+fn condition_source(
+    args: &Args,
+    robot: &deft_core::Robot,
+    distribution: FailureDistribution,
+) -> anyhow::Result<ConditionSource> {
+    Ok(match &args.preset {
         Some(list) => {
             let p = presets::parse_list(list).map_err(|e| anyhow::anyhow!("preset: {e}"))?;
             if p.is_empty() {
@@ -299,13 +303,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 distribution,
             }
         }
-    };
+    })
+}
 
-    // Planners and models.
+/// The planners to run and the models they need: named planners must have their model; by default the
+/// planners whose model is missing are dropped with a note.
+fn load_models(
+    args: &Args,
+    robot: &Arc<deft_core::Robot>,
+) -> anyhow::Result<(Vec<EvalPlanner>, Models)> {
+    let model = &args.engine.model;
     let explicit = args.planners.is_some();
     let mut planners = match &args.planners {
         Some(s) => trial::parse_planners(s).map_err(|e| anyhow::anyhow!("planners: {e}"))?,
-        None => EvalPlanner::ALL.to_vec(),
+        None => EvalPlanner::PAIRS.to_vec(),
     };
     let wants_deft = planners
         .iter()
@@ -313,26 +324,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let wants_nocond = planners.contains(&EvalPlanner::DeftNocond);
     let mut models = Models::default();
     if wants_deft {
-        if args.model.exists() {
-            let (p, _) = load_planner(&robot, &args.model, &args)
-                .with_context(|| format!("model {}", args.model.display()))?;
+        if model.exists() {
+            let (p, _) = load_planner(robot, model, &args.engine)
+                .with_context(|| format!("model {}", model.display()))?;
             models.deft = Some(p);
         } else if explicit {
             bail!(
                 "model: {} not found (planners deft, deft_best_of_n, deft_refine, deft_service, deft_cascade need it)",
-                args.model.display()
+                model.display()
             );
         } else {
             eprintln!(
                 "note: no model at {}; running the classical planners only",
-                args.model.display()
+                model.display()
             );
             planners.retain(|p| !p.is_deft() || *p == EvalPlanner::DeftNocond);
         }
     }
     if wants_nocond {
         if args.nocond_model.exists() {
-            let (p, _) = load_planner(&robot, &args.nocond_model, &args)
+            let (p, _) = load_planner(robot, &args.nocond_model, &args.engine)
                 .with_context(|| format!("nocond-model {}", args.nocond_model.display()))?;
             models.nocond = Some(p);
         } else if explicit {
@@ -351,70 +362,38 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if planners.is_empty() {
         bail!("planners: nothing to run");
     }
+    Ok((planners, models))
+}
 
-    // ID/OOD against the training ξ: a dataset folder, or by default the file the model card ships.
-    let train = match &args.train_data {
+/// ID/OOD against the training ξ: a dataset folder, or by default the file the model card ships.
+fn train_source(args: &Args) -> anyhow::Result<TrainSource> {
+    let model = &args.engine.model;
+    Ok(match &args.train_data {
         Some(d) => TrainSource::Dir(d.clone()),
         None => {
-            if !args.model.exists() {
+            if !model.exists() {
                 bail!(
                     "train-data: ID/OOD (EVALUATION.md §5) needs the training ξ: the model card {} is                      not there to name them; pass --train-data DIR (a deft gen-data folder)",
-                    args.model.display()
+                    model.display()
                 );
             }
-            match TrainXiRef::from_card_file(&args.model)
+            match TrainXiRef::from_card_file(model)
                 .map_err(|e| anyhow::anyhow!("train-data: {e}"))?
             {
                 Some(r) => TrainSource::Shipped(r),
                 None => bail!(
                     "train-data: the model card {} ships no training ξ (provenance.dataset.train_xi); \
                      pass --train-data DIR (a deft gen-data folder)",
-                    args.model.display()
+                    model.display()
                 ),
             }
         }
-    };
-    let mut pool = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = args.threads {
-        anyhow::ensure!(n >= 1, "--threads must be at least 1");
-        pool = pool.num_threads(n);
-    }
-    let pool = pool.build().context("cannot start the worker threads")?;
-    let classifier = pool
-        .install(|| match &train {
-            TrainSource::Dir(d) => ood::fit_dataset(d, &robot.limits),
-            TrainSource::Shipped(r) => ood::fit_train_xi(r, &robot.limits),
-        })
-        .map_err(|e| anyhow::anyhow!("train-data: {e}"))?;
+    })
+}
 
-    let config = EvalConfig {
-        seed: args.seed,
-        source,
-        pairs,
-        shard: args.shard,
-        planners: planners.clone(),
-        best_of,
-        pair_config: PairConfig::default(),
-        chunk: args.chunk.max(1),
-        max_in_flight: args.in_flight.max(1),
-        zero_times: args.zero_times,
-        surface: match &args.surface_audit {
-            Some(p) => Some(Arc::new(
-                deft_core::robot::SurfacePoints::load(&robot, p)
-                    .map_err(|e| anyhow::anyhow!("--surface-audit: {e}"))?,
-            )),
-            None => None,
-        },
-        ..EvalConfig::default()
-    };
-
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    let file =
-        std::fs::File::create(&out).with_context(|| format!("cannot write {}", out.display()))?;
-    let mut w = std::io::BufWriter::new(file);
-    let bar = if args.quiet {
+/// The trials bar on stderr (hidden with `--quiet`).
+fn progress_bar(quiet: bool) -> anyhow::Result<ProgressBar> {
+    Ok(if quiet {
         ProgressBar::hidden()
     } else {
         let b = ProgressBar::new(0);
@@ -426,60 +405,53 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .progress_chars("=> "),
         );
         b
-    };
-    let progress: Arc<dyn Progress> = Arc::new(Bar(bar.clone()));
-    let mut sink = |trials: &[Trial]| -> Result<(), runner::EvalError> {
-        for t in trials {
-            debug_assert!(t.check().is_ok(), "{:?}", t.check());
-            serde_json::to_writer(&mut w, t).map_err(std::io::Error::other)?;
-            w.write_all(b"\n")?;
-        }
-        w.flush()?;
-        Ok(())
-    };
-    let summary = pool.install(|| {
-        runner::run(
-            &robot,
-            &config,
-            &classifier,
-            &models,
-            progress.clone(),
-            &mut sink,
-        )
-    })?;
-    bar.finish_and_clear();
-    w.flush()?;
+    })
+}
 
-    let thresholds = classifier.thresholds();
+/// What the meta file says about a finished run besides its summary.
+struct Run<'a> {
+    args: &'a Args,
+    config: &'a EvalConfig,
+    models: &'a Models,
+    planners: &'a [EvalPlanner],
+    train: &'a TrainSource,
+    distribution: &'a FailureDistribution,
+    thresholds: deft_bench::eval::Thresholds,
+    threads: usize,
+}
+
+/// The run's `<out>.meta.json` (schema `deft-eval/1`).
+fn meta(run: &Run<'_>, summary: &runner::Summary) -> serde_json::Value {
+    let (args, config, train) = (run.args, run.config, run.train);
     let (model_name, presets_run) = match &config.source {
         ConditionSource::Presets(p) => (
-            args.model.display().to_string(),
+            args.engine.model.display().to_string(),
             Some(p.iter().map(|p| p.name).collect::<Vec<_>>()),
         ),
-        ConditionSource::Drawn { .. } => (args.model.display().to_string(), None),
+        ConditionSource::Drawn { .. } => (args.engine.model.display().to_string(), None),
     };
     let range = config.condition_range();
-    let meta = serde_json::json!({
+    serde_json::json!({
         "schema": "deft-eval/1",
         "conditions": config.total_conditions(),
-        "pairs": pairs,
+        "pairs": config.pairs,
         "seed": args.seed,
-        "model": if models.deft.is_some() { model_name } else { "none".to_string() },
-        "nocond_model": models.nocond.as_ref().map(|_| args.nocond_model.display().to_string()),
-        "planners": planners.iter().map(|p| p.name()).collect::<Vec<_>>(),
-        "thresholds": thresholds,
+        "model": if run.models.deft.is_some() { model_name } else { "none".to_string() },
+        "nocond_model": run.models.nocond.as_ref().map(|_| args.nocond_model.display().to_string()),
+        "planners": run.planners.iter().map(|p| p.name()).collect::<Vec<_>>(),
+        "thresholds": run.thresholds,
         "infeasible_constrained_conditions": summary.infeasible_constrained.len(),
-        "magnitudes": describe_distribution(&distribution),
+        "magnitudes": describe_distribution(run.distribution),
         "git_commit": git_commit(),
         "shard": { "index": config.shard.index, "count": config.shard.count,
                    "conditions": [range.start, range.end] },
         "presets": presets_run,
         "quick": args.quick,
-        "best_of": best_of,
-        "steps": args.steps,
-        "scheduler": args.scheduler.map(|s| s.name()),
+        "best_of": config.best_of,
+        "steps": args.engine.steps,
+        "scheduler": args.engine.scheduler.map(|s| s.name()),
         "train_data": train.describe(),
-        "train_xi_sha256": match &train {
+        "train_xi_sha256": match train {
             TrainSource::Shipped(r) => Some(r.sha256.clone()),
             TrainSource::Dir(_) => None,
         },
@@ -495,7 +467,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
              (inference x samples / mean batch) + post-processing and validation of its samples" },
         "infeasible_constrained": summary.infeasible_constrained,
         "pairs_not_drawn": summary.skipped,
-        "failure_distribution": distribution,
+        "failure_distribution": run.distribution,
         "pair_config": config.pair_config,
         "summary": {
             "trials": summary.trials,
@@ -505,27 +477,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "certified_pairs": summary.certified_pairs,
             "ood_conditions": summary.ood_conditions,
             "wall_time_s": summary.wall_time_s,
-            "threads": pool.current_num_threads(),
-            "intra_threads": args.intra_threads,
+            "threads": run.threads,
+            "intra_threads": args.engine.intra_threads,
         },
         "surface_audit": summary.surface,
-    });
-    let mp = write_meta(&out, &meta)?;
-    println!(
-        "{}",
-        serde_json::to_string_pretty(&serde_json::json!({
-            "out": out,
-            "meta": mp,
-            "conditions": [range.start, range.end],
-            "trials": summary.trials,
-            "pairs": summary.pairs_drawn,
-            "infeasible_constrained_conditions": summary.infeasible_constrained.len(),
-            "certified_pairs": summary.certified_pairs,
-            "constrained_pairs": summary.constrained_pairs,
-            "ood_conditions": summary.ood_conditions,
-            "wall_time_s": summary.wall_time_s,
-            "surface_audit": summary.surface,
-        }))?
-    );
-    Ok(ExitCode::SUCCESS)
+    })
 }

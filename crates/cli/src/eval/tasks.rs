@@ -1,4 +1,4 @@
-//! `deft eval --preset drawer,erasing --instances N`: the Table II tasks as sequences
+//! `deft eval tasks --preset drawer,erasing --instances N`: the Table II tasks as sequences
 //! (`deft_bench::eval::tasks`), randomised instances at the presets' failures, every segment re-validated;
 //! one JSONL line per instance in `--out` and the summary (whole-task success, success per segment,
 //! duration, planning time) as JSON on stdout. Exit 0 when every instance succeeded, 1 otherwise.
@@ -13,17 +13,39 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 
-pub fn run(
-    preset: &str,
-    instances: usize,
-    seed: u64,
-    out: Option<PathBuf>,
-    threads: Option<usize>,
-) -> anyhow::Result<ExitCode> {
+#[derive(clap::Args)]
+pub struct Args {
+    /// The tasks: drawer, erasing and/or pick_place, comma separated (see `deft eval pairs
+    /// --list-presets`).
+    #[arg(long)]
+    pub preset: String,
+    /// Randomised instances per task.
+    #[arg(long)]
+    pub instances: usize,
+    /// Global seed: every instance is a function of it and its index.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Results file (JSONL, one line per instance) [default: runs/tasks-<names>-s<seed>.jsonl].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long, env = "DEFT_THREADS")]
+    pub threads: Option<usize>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let Args {
+        preset,
+        instances,
+        seed,
+        out,
+        threads,
+    } = args;
+    let preset = preset.as_str();
     if instances == 0 || instances > 100_000 {
         bail!("instances: {instances} is not in 1..=100000");
     }
-    let robot = Arc::new(super::load_robot(None)?);
+    let robot = Arc::new(crate::load_robot(None)?);
     let list = presets::parse_list(preset).map_err(|e| anyhow::anyhow!("preset: {e}"))?;
     let mut kinds = Vec::new();
     for p in &list {
