@@ -40,7 +40,7 @@ use crate::sampling::{
 };
 use deft_classical::RrtConfig;
 use deft_core::embodiment::Embodiment;
-use deft_core::problem::{Problem, Task};
+use deft_core::problem::{Problem, ProblemError, Task};
 use deft_core::robot::{CollisionWorld, Joints, Obstacles, Robot};
 use deft_core::validate::{Tolerances, Validator};
 use deft_planning::{BaselineConfig, plan_baseline, select};
@@ -114,11 +114,24 @@ pub fn scene_seed(global: u64, family: Family, index: usize) -> u64 {
     )
 }
 
+/// A drawn scene its collision objects refuse.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{family} scene {index}: {reason}")]
+pub struct SceneDrawError {
+    pub family: &'static str,
+    pub index: usize,
+    pub reason: String,
+}
+
 /// Draws scene `index` of `family`.
-pub fn draw(global: u64, family: Family, index: usize) -> Result<DrawnScene, String> {
+pub fn draw(global: u64, family: Family, index: usize) -> Result<DrawnScene, SceneDrawError> {
     let seed = scene_seed(global, family, index);
     let json = draw_scene(family, seed);
-    let scene = to_scene(&json).map_err(|e| format!("{} scene {index}: {e}", family.name()))?;
+    let scene = to_scene(&json).map_err(|reason| SceneDrawError {
+        family: family.name(),
+        index,
+        reason,
+    })?;
     Ok(DrawnScene {
         family,
         index,
@@ -163,7 +176,7 @@ impl ScenePair {
     }
 
     /// The pair's problem with `max_duration` = `d`.
-    pub fn problem(&self, d: f64) -> Result<Problem, String> {
+    pub fn problem(&self, d: f64) -> Result<Problem, ProblemError> {
         Problem::new(
             self.start,
             self.goal,
@@ -171,7 +184,6 @@ impl ScenePair {
             self.kind.task(),
             d,
         )
-        .map_err(|e| e.to_string())
     }
 }
 

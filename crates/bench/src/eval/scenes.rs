@@ -262,7 +262,7 @@ fn plan_scene(
                     _ => deft.cloned().ok_or(EvalError::NoModel(facade_planner(p)))?,
                 };
                 let opts = options(config, robot, scene, p, pair);
-                let problem = pair.problem(SCALED_S).map_err(EvalError::Config)?;
+                let problem = pair.problem(SCALED_S)?;
                 let obstacles = scene.obstacles.clone();
                 let sem = sem.clone();
                 let what = format!(
@@ -324,7 +324,7 @@ pub fn run(
     for &family in &config.families {
         for s in 0..config.scenes {
             let t0 = Instant::now();
-            let scene = scene_pairs::draw(config.seed, family, s).map_err(EvalError::Config)?;
+            let scene = scene_pairs::draw(config.seed, family, s)?;
             let slots: Vec<Option<ScenePair>> = (0..config.pairs)
                 .into_par_iter()
                 .map(|i| scene_pairs::draw_pair(robot, &scene, i, &config.distribution))
@@ -416,8 +416,8 @@ fn judge_scene(
         .par_iter()
         .map(|a| {
             let pair = &pairs[a.pair];
-            let p5 = pair.problem(FIXED_S).map_err(EvalError::Config)?;
-            let p10 = pair.problem(SCALED_S).map_err(EvalError::Config)?;
+            let p5 = pair.problem(FIXED_S)?;
+            let p10 = pair.problem(SCALED_S)?;
             let j = judge(&v, &p5, &p10, a.outcome.trajectory.as_ref(), None);
             let (start_clearance_m, goal_clearance_m, covering_refused) = endpoints[a.pair];
             let answer_scene_clearance_m = match &a.outcome.trajectory {

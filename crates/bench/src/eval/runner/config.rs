@@ -31,6 +31,11 @@ pub enum EvalError {
         planner: EvalPlanner,
         source: PlanError,
     },
+    #[error(transparent)]
+    SceneDraw(#[from] crate::eval::scene_pairs::SceneDrawError),
+    /// A scene pair's problem the core refuses.
+    #[error(transparent)]
+    ScenePair(#[from] ProblemError),
     #[error("preset: {0}")]
     Preset(#[from] crate::eval::presets::PresetError),
     #[error("runtime: {0}")]
