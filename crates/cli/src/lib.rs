@@ -43,7 +43,7 @@ enum Command {
     /// Benchmark Plan per strategy on the evaluation's draws, in process and over gRPC: success at
     /// 5 s, execution duration, latency percentiles, Plans/s (JSON).
     BenchPlan(bench_plan::Args),
-    /// Benchmark the timing (issue 23): jerk-limited time-optimal vs the old slack and the
+    /// Benchmark the timing: jerk-limited time-optimal vs the old slack and the
     /// time-optimal references, the controller's 1 kHz accelerations and jerks (JSON).
     BenchTiming(bench_timing::Args),
     /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
@@ -80,7 +80,7 @@ pub fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            // Each text once (issue 28): most errors already include their source's message.
+            // Each text once: most errors already include their source's message.
             let e: &(dyn std::error::Error + 'static) = e.as_ref();
             eprintln!("error: {}", deft_service::error::error_line(e));
             ExitCode::from(EXIT_BAD_INPUT)

@@ -36,6 +36,7 @@ mod near_contact_tests;
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
 pub use goal::{Goal, GoalProblem, ResolvedGoal};
 pub use planner::{
-    PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerKind, Timings, check_endpoints,
+    PlanError, PlanOptions, PlanOutcome, PlannedBy, Planner, PlannerKind, Timings,
+    check_endpoints,
 };
 pub use strategy::{Attempt, Strategy};

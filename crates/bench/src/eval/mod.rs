@@ -9,12 +9,12 @@
 //! - [`train_xi`]: the training ξ shipped beside the model card, which ID/OOD is fitted on;
 //! - [`scene_pairs`]: the scene benchmark's certified start–goal pairs (free, hard, level on the
 //!   table top) in those scenes;
-//! - [`scenes`]: the scene benchmark's loop (`deft eval --scenes`: `deft`, `deft_guided`,
+//! - [`scenes`]: the scene benchmark's loop (`deft eval scenes`: `deft`, `deft_guided`,
 //!   `classical_service`, `deft_cascade` through the facade in each scene);
 //! - [`trial`]: the results line and the loader's rules;
 //! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
-//!   (`deft eval --preset drawer --instances N`), and [`pick_place`] (a part carried around a wall
-//!   in a table scene), both on [`task_instance`] (the drawn instance, its error, home);
+//!   (`deft eval tasks --preset drawer --instances N`), and [`pick_place`] (a part carried around a
+//!   wall in a table scene), both on [`task_instance`] (the drawn instance, its error, home);
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
 pub mod draw;

@@ -1,4 +1,4 @@
-//! The `pick_place` task (issue 14, once scenes exist): a part picked from a table and placed beyond
+//! The `pick_place` task: a part picked from a table and placed beyond
 //! a wall standing on it, under the paper's failure (preset `pick_place`: J4 locked at −2.59 rad).
 //!
 //! An instance is drawn from a seed: the pick pose is the level TCP pose (z-axis down) of a random

@@ -1,4 +1,4 @@
-//! The scene benchmark (`deft eval --scenes`, issue 13 item 5): per family and scene, certified pairs
+//! The scene benchmark (`deft eval scenes`): per family and scene, certified pairs
 //! ([`super::scene_pairs`]), each planner of [`EvalPlanner`] on each pair through the
 //! `planning::Planner` facade in the scene (`plan_in` with the scene's obstacles: every planner,
 //! post-processing step and validation sees it), every answer validated in the scene at 5 s and 10 s
@@ -164,12 +164,12 @@ pub struct SceneTrial {
     pub samples: usize,
     /// Who answered: `deft`, `rrt_connect`, `cartesian`.
     pub answered_by: String,
-    /// Issue 22: the endpoints' real-surface clearances to the scene, m (the check's distance).
+    /// The endpoints' real-surface clearances to the scene, m (the check's distance).
     #[serde(default)]
     pub start_clearance_m: f64,
     #[serde(default)]
     pub goal_clearance_m: f64,
-    /// Whether the covering spheres alone (the check before issue 22) would refuse an endpoint: a
+    /// Whether the covering spheres alone (the check before the exact one) would refuse an endpoint: a
     /// false refusal, as the exact check clears every kept endpoint.
     #[serde(default)]
     pub covering_refused: bool,
@@ -203,7 +203,7 @@ pub struct SceneSummary {
     pub attempts: usize,
     pub trials: usize,
     pub wall_time_s: f64,
-    /// Pairs an endpoint of which the covering spheres alone would refuse (issue 22: each one a
+    /// Pairs an endpoint of which the covering spheres alone would refuse (each one a
     /// false refusal of the check before it; the exact check clears every kept endpoint).
     pub false_refusals: usize,
     /// Answers valid at 10 s whose real surface comes below 0 of the scene anywhere (the audit).

@@ -1,8 +1,8 @@
-//! Tasks as sequences (issue 14): the paper's real-robot tasks (Table II) `drawer` and `erasing` as
+//! Tasks as sequences: the paper's real-robot tasks (Table II) `drawer` and `erasing` as
 //! [`Sequence`]s with randomised handle and board poses at the presets' failures, planned by
 //! [`plan_sequence`] and every segment re-validated on its own (a fresh [`Validator`] on the span of
 //! the joined trajectory, against a problem from the span's first to its last point with the
-//! segment's task). `deft eval --preset drawer --instances N` runs it.
+//! segment's task). `deft eval tasks --preset drawer --instances N` runs it.
 //!
 //! - **drawer** (preset `drawer`, every joint's range reduced): reach the handle (a TCP pose, hold
 //!   0.5 s: grasp), pull it 10–20 cm horizontally toward the base at the handle's height and
@@ -235,7 +235,7 @@ pub struct SegmentResult {
     pub message: Option<String>,
 }
 
-/// One instance's result (one JSONL line of `deft eval --instances`).
+/// One instance's result (one JSONL line of `deft eval tasks`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TaskResult {
     pub task: TaskKind,

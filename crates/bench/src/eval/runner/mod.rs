@@ -10,7 +10,7 @@
 //! duration check can differ). Each planner therefore plans once, under a policy that is fair to both:
 //!
 //! - **DEFT variants** plan with `max_duration` = 10 s and are timed as fast as the limits allow (the
-//!   jerk-limited time optimum, no slack: issue 23). So a trajectory fails the fixed regime on duration
+//!   jerk-limited time optimum, no slack). So a trajectory fails the fixed regime on duration
 //!   exactly when its jerk-limited time-optimal timing needs more than 5 s.
 //! - **baseline and straight_line** time their path with minimum jerk over 5 s, the paper's fixed
 //!   horizon. When that trajectory fails only timing checks (velocities, velocity consistency,
