@@ -6,8 +6,6 @@ pub mod bench_plan;
 pub mod bench_timing;
 pub mod client;
 pub mod eval;
-pub mod eval_scenes;
-pub mod eval_tasks;
 pub mod fk;
 pub mod gen_data;
 pub mod healthcheck;
@@ -45,7 +43,7 @@ enum Command {
     /// Benchmark Plan per strategy on the evaluation's draws, in process and over gRPC: success at
     /// 5 s, execution duration, latency percentiles, Plans/s (JSON).
     BenchPlan(bench_plan::Args),
-    /// Benchmark the timing (issue 23): jerk-limited time-optimal vs the old slack and the
+    /// Benchmark the timing: jerk-limited time-optimal vs the old slack and the
     /// time-optimal references, the controller's 1 kHz accelerations and jerks (JSON).
     BenchTiming(bench_timing::Args),
     /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
@@ -54,8 +52,9 @@ enum Command {
     Healthcheck(healthcheck::Args),
     /// Load-test Plan or Validate; prints a summary and writes ghz-format JSON.
     Loadgen(loadgen::Args),
-    /// Evaluate the planners (EVALUATION.md): drawn or preset failure conditions, start–goal pairs of
-    /// both tasks, every planner validated at 5 s and 10 s, ID/OOD; one JSONL line per trial.
+    /// Evaluate the planners (EVALUATION.md): `pairs` (the default: drawn or preset failure conditions,
+    /// start–goal pairs of both tasks, every planner validated at 5 s and 10 s, ID/OOD), `scenes` (the
+    /// scene benchmark) or `tasks` (the Table II tasks as sequences); one JSONL line per trial.
     Eval(eval::Args),
     /// Validate a trajectory against a problem (EVALUATION.md §2): the report as JSON on stdout; exit
     /// status 0 valid, 1 invalid, 2 bad input.
@@ -64,7 +63,7 @@ enum Command {
 
 /// Parse the command line and run the subcommand: the `deft` binary's whole `main`.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(eval::legacy_argv(std::env::args_os().collect()));
     let result = match cli.command {
         Command::Fk(args) => fk::run(args),
         Command::Plan(args) => plan::run(args),
@@ -81,7 +80,7 @@ pub fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            // Each text once (issue 28): most errors already include their source's message.
+            // Each text once: most errors already include their source's message.
             let e: &(dyn std::error::Error + 'static) = e.as_ref();
             eprintln!("error: {}", deft_service::error::error_line(e));
             ExitCode::from(EXIT_BAD_INPUT)
