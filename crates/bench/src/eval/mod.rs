@@ -15,12 +15,15 @@
 //! - [`tasks`]: the Table II tasks `drawer` and `erasing` as sequences with randomised poses
 //!   (`deft eval tasks --preset drawer --instances N`), and [`pick_place`] (a part carried around a
 //!   wall in a table scene), both on [`task_instance`] (the drawn instance, its error, home);
+//! - [`replay`]: recorded trials drawn, planned and judged again, checked against their lines
+//!   (`deft eval views`);
 //! - [`runner`]: the loop (rayon for the classical planners, one shared engine for DEFT).
 
 pub mod draw;
 pub mod ood;
 pub mod pick_place;
 pub mod presets;
+pub mod replay;
 pub mod runner;
 pub mod scene_pairs;
 pub mod scenes;

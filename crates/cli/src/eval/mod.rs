@@ -3,7 +3,8 @@
 //! - `deft eval pairs` ([`pairs`], also `deft eval` without a subcommand): failure conditions ×
 //!   start–goal pairs, every planner validated at 5 s and 10 s, ID/OOD (EVALUATION.md);
 //! - `deft eval scenes` ([`scenes`]): the scene benchmark, certified pairs in seeded scenes;
-//! - `deft eval tasks` ([`tasks`]): the Table II tasks as sequences on randomised instances.
+//! - `deft eval tasks` ([`tasks`]): the Table II tasks as sequences on randomised instances;
+//! - `deft eval views` ([`views`]): failing trials of a `pairs` run planned again and drawn (3D view).
 //!
 //! The older flat spellings `deft eval --scenes FAMILIES …` and `deft eval --preset P --instances N …`
 //! still run `scenes` and `tasks` ([`legacy_argv`]).
@@ -12,6 +13,7 @@ pub mod common;
 pub mod pairs;
 pub mod scenes;
 pub mod tasks;
+pub mod views;
 
 use std::ffi::OsString;
 use std::process::ExitCode;
@@ -37,6 +39,10 @@ pub enum EvalCommand {
     /// The Table II tasks (drawer, erasing, pick_place) as sequences on randomised instances; one
     /// JSONL line per instance; exit 0 when every instance succeeded, 1 otherwise.
     Tasks(tasks::Args),
+    /// Failing trials of a `pairs` run planned again from their seeds, checked against their lines,
+    /// and drawn: one 3D view (HTML) each and `views.json` for the report; exit 0 when every trial
+    /// reproduced, 1 otherwise.
+    Views(views::Args),
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -45,6 +51,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(EvalCommand::Pairs(a)) => pairs::run(a),
         Some(EvalCommand::Scenes(a)) => scenes::run(a),
         Some(EvalCommand::Tasks(a)) => tasks::run(a),
+        Some(EvalCommand::Views(a)) => views::run(a),
     }
 }
 
@@ -53,9 +60,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 /// FAMILIES`, and `--instances N` runs `deft eval tasks`; every other flag is kept as given.
 pub fn legacy_argv(argv: Vec<OsString>) -> Vec<OsString> {
     let is_eval = argv.get(1).is_some_and(|a| a == "eval");
-    let has_subcommand = argv
-        .get(2)
-        .is_some_and(|a| ["pairs", "scenes", "tasks", "help"].iter().any(|s| a == *s));
+    let has_subcommand = argv.get(2).is_some_and(|a| {
+        ["pairs", "scenes", "tasks", "views", "help"]
+            .iter()
+            .any(|s| a == *s)
+    });
     if !is_eval || has_subcommand {
         return argv;
     }

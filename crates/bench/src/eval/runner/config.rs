@@ -142,7 +142,7 @@ impl EvalConfig {
 
     /// Samples a trial of `p` may draw (`deft_cascade` writes those it drew, 0 when its classical
     /// stage answered).
-    pub(super) fn samples_of(&self, p: EvalPlanner) -> usize {
+    pub(crate) fn samples_of(&self, p: EvalPlanner) -> usize {
         match p {
             EvalPlanner::DeftBestOfN
             | EvalPlanner::DeftRefine

@@ -17,13 +17,13 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 /// A DEFT answer before judging.
-pub(super) struct DeftAnswer {
-    pub(super) pair: usize,
-    pub(super) planner: EvalPlanner,
-    pub(super) trajectory: Option<Trajectory>,
-    pub(super) time_s: f64,
+pub(crate) struct DeftAnswer {
+    pub(crate) pair: usize,
+    pub(crate) planner: EvalPlanner,
+    pub(crate) trajectory: Option<Trajectory>,
+    pub(crate) time_s: f64,
     /// Samples drawn, as the trial writes them.
-    pub(super) samples: usize,
+    pub(crate) samples: usize,
 }
 
 /// A judged answer of the facade loop: the judgement, the planning time, the samples written.
@@ -59,7 +59,7 @@ pub(super) fn deft_jobs(
 }
 
 /// Whether `p` runs in the facade loop ([`run_deft`]) rather than on the rayon pool.
-pub(super) fn through_facade(p: EvalPlanner) -> bool {
+pub(crate) fn through_facade(p: EvalPlanner) -> bool {
     p.is_deft() || p == EvalPlanner::ClassicalService
 }
 
@@ -140,7 +140,7 @@ pub(super) fn service_jobs(
 
 /// The given facade trials: the DEFT variants through the shared engine, `classical_service` through
 /// `classical` (the facade without a model).
-pub(super) fn run_deft(
+pub(crate) fn run_deft(
     rt: &tokio::runtime::Runtime,
     config: &EvalConfig,
     models: &Models,

@@ -71,7 +71,7 @@ pub(crate) fn judge(
 }
 
 /// The two problems of a pair: max_duration 5 s and 10 s.
-pub(super) fn problems(pair: &Pair, e: &Embodiment) -> Result<(Problem, Problem), EvalError> {
+pub(crate) fn problems(pair: &Pair, e: &Embodiment) -> Result<(Problem, Problem), EvalError> {
     let mk = |d| {
         Problem::new(pair.start, pair.goal, *e, pair.task, d).map_err(|source| EvalError::Problem {
             condition: pair.condition,
@@ -84,7 +84,7 @@ pub(super) fn problems(pair: &Pair, e: &Embodiment) -> Result<(Problem, Problem)
 
 /// A classical planner's trajectory for a pair (see the module documentation for the timing rule:
 /// [`select::first_or_slower`]) and the wall time of planning + timing.
-pub(super) fn classical_trial(
+pub(crate) fn classical_trial(
     robot: &Robot,
     v: &Validator,
     planner: EvalPlanner,

@@ -33,8 +33,11 @@ mod facade;
 mod judge;
 
 pub use config::{ConditionSource, EvalConfig, EvalError, Models, NoProgress, Progress, Summary};
-pub(crate) use facade::{eval_post_options, eval_runtime, facade_options_for, request_time};
-pub(crate) use judge::{certify, judge, oracle_candidates};
+pub(crate) use facade::{
+    DeftAnswer, eval_post_options, eval_runtime, facade_options_for, request_time, run_deft,
+    through_facade,
+};
+pub(crate) use judge::{Judged, certify, classical_trial, judge, oracle_candidates, problems};
 
 use super::draw::{self, Condition, ConditionPairs, Pair};
 use super::ood::{OodClassifier, OodScore, normalize_xi};
@@ -45,8 +48,7 @@ use deft_core::problem::Task;
 use deft_core::robot::Robot;
 use deft_core::validate::Validator;
 use deft_planning::Planner;
-use facade::{Answers, DeftAnswer, deft_jobs, refine_key, run_deft, service_jobs, through_facade};
-use judge::{Judged, classical_trial, problems};
+use facade::{Answers, deft_jobs, refine_key, service_jobs};
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -86,12 +88,7 @@ pub fn run(
 ) -> Result<Summary, EvalError> {
     let started = Instant::now();
     check_run(config, models)?;
-    let post = eval_post_options();
-    let models = Models {
-        deft: models.deft.clone().map(|p| p.with_post_options(post)),
-        nocond: models.nocond.clone().map(|p| p.with_post_options(post)),
-    };
-    let classical = Planner::new(robot.clone(), None).with_post_options(post);
+    let (models, classical) = eval_planners(robot, models);
     let rt = eval_runtime()?;
     let range = config.condition_range();
     let n_planners = config.planners.len() as u64;
@@ -130,6 +127,18 @@ pub fn run(
     }
     summary.wall_time_s = started.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+/// The planners of a run as the evaluation configures them: the models' with the evaluation's
+/// post-processing, and the facade without a model (`classical_service`).
+pub(crate) fn eval_planners(robot: &Arc<Robot>, models: &Models) -> (Models, Planner) {
+    let post = eval_post_options();
+    let models = Models {
+        deft: models.deft.clone().map(|p| p.with_post_options(post)),
+        nocond: models.nocond.clone().map(|p| p.with_post_options(post)),
+    };
+    let classical = Planner::new(robot.clone(), None).with_post_options(post);
+    (models, classical)
 }
 
 /// The run's options are usable: pairs in range, a planner, every DEFT planner's model loaded.
