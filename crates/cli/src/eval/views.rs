@@ -51,6 +51,9 @@ pub struct Args {
     /// Model card of the ablation (deft_nocond) [default: the meta file's `nocond_model`].
     #[arg(long)]
     pub nocond_model: Option<PathBuf>,
+    /// Replay and compare only: `views.json` without the pages (to check that a run reproduces).
+    #[arg(long)]
+    pub check_only: bool,
     /// ONNX Runtime intra-op threads of the denoiser.
     #[arg(long, default_value_t = 1)]
     pub intra_threads: usize,
@@ -86,7 +89,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut bytes_max = 0usize;
     for r in &replayed {
         let (file, bytes) = match (r.reproduced(), &r.trajectory) {
-            (true, Some(t)) => {
+            (true, Some(t)) if !args.check_only => {
                 let name = view_name(&r.trial);
                 let bytes = write_view(&args.out.join(&name), &robot, r, t, args.regime)?;
                 bytes_max = bytes_max.max(bytes);
