@@ -15,6 +15,7 @@ from .analysis import Cells, Settings, analyse
 from .loader import ResultsError, load_trials
 from .render import paper_table, render
 from .stats import DEFAULT_BOOTSTRAP
+from .views import DEFAULT_PER_ROW, ViewsError, load_views, row_views, views_section
 
 
 def _json_default(o):
@@ -62,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
     ap.add_argument("--min-group", type=int, default=3, metavar="M",
                     help="skip a Mann–Whitney test when a group has fewer conditions (default 3)")
+    ap.add_argument("--views", type=Path, metavar="DIR",
+                    help="a `deft eval views` folder: link its views of failing trials from each row")
+    ap.add_argument("--views-per-row", type=int, default=DEFAULT_PER_ROW, metavar="N",
+                    help=f"views linked per row and planner (default {DEFAULT_PER_ROW})")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     return ap
 
@@ -79,6 +84,15 @@ def main(argv=None) -> int:
     except ResultsError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    views = None
+    if args.views is not None:
+        try:
+            index = load_views(args.views)
+            rows = row_views(index, args.views, args.out, args.views_per_row)
+        except ViewsError as e:
+            print(f"error: views: {e}", file=sys.stderr)
+            return 2
+        views = views_section(index, rows)
     settings = Settings(n_boot=args.bootstrap, seed=args.seed, min_group=args.min_group)
     report = analyse(trials, settings)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -87,8 +101,10 @@ def main(argv=None) -> int:
         from .plots import make_plots
         plots = make_plots(trials, report, args.out)
     report["plots"] = plots
+    if views is not None:
+        report["views"] = rows
     (args.out / "report.json").write_text(json.dumps(report, indent=1, default=_json_default, allow_nan=False) + "\n")
-    (args.out / "report.md").write_text(render(report, plots))
+    (args.out / "report.md").write_text(render(report, plots, views))
     write_cells_csv(trials, args.out / "cells.csv")
     for w in report["warnings"]:
         print(f"warning: {w}", file=sys.stderr)

@@ -186,7 +186,8 @@ impl RunMeta {
 
 /// Up to `per_cell` failing trials (at `regime`, with a trajectory to look at) of each planner of
 /// `planners` per cell (task × failure type × ID/OOD: every row of the report is a union of cells,
-/// so each row finds up to `per_cell` of them); in the order of `planners`, then of `trials`.
+/// so each row finds up to `per_cell` of them), one per condition first; in the order of
+/// `planners`, then of (condition, pair).
 pub fn select(
     trials: &[Trial],
     planners: &[EvalPlanner],
@@ -195,24 +196,43 @@ pub fn select(
 ) -> Vec<Trial> {
     let mut out = Vec::new();
     for &p in planners {
-        let mut taken: HashMap<(bool, u8, bool), usize> = HashMap::new();
-        for t in trials.iter().filter(|t| t.planner == p) {
-            if !regime.failed(t) || t.duration_s.is_none() {
-                continue;
-            }
+        let failing: Vec<&Trial> = trials
+            .iter()
+            .filter(|t| t.planner == p && regime.failed(t) && t.duration_s.is_some())
+            .collect();
+        let mut cells: HashMap<(bool, u8, bool), Vec<&Trial>> = HashMap::new();
+        for t in failing {
             let key = (
                 t.task == deft_core::problem::Task::Constrained,
                 t.failure_type as u8,
                 t.ood,
             );
-            let n = taken.entry(key).or_default();
-            if *n < per_cell {
-                *n += 1;
-                out.push(t.clone());
-            }
+            cells.entry(key).or_default().push(t);
         }
+        let mut picked: Vec<&Trial> = cells
+            .into_values()
+            .flat_map(|c| spread(&c, per_cell))
+            .collect();
+        picked.sort_by_key(|t| (t.condition, t.pair));
+        out.extend(picked.into_iter().cloned());
     }
     out
+}
+
+/// Up to `n` of `trials`, one per condition first (in order), then the others.
+fn spread<'a>(trials: &[&'a Trial], n: usize) -> Vec<&'a Trial> {
+    let mut seen = std::collections::HashSet::new();
+    let (mut first, mut rest) = (Vec::new(), Vec::new());
+    for &t in trials {
+        if seen.insert(t.condition) {
+            first.push(t);
+        } else {
+            rest.push(t);
+        }
+    }
+    first.extend(rest);
+    first.truncate(n);
+    first
 }
 
 /// A trial planned and judged again.
@@ -392,3 +412,6 @@ pub fn replay(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests;
