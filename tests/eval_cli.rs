@@ -520,3 +520,138 @@ fn scenes_run_certified_pairs_and_record_the_family() {
         assert_bad_input(&dir.path().join("x.jsonl"), args, field);
     }
 }
+
+/// `deft eval views ARGS` on `results` into `out`.
+fn views(results: &Path, out: &Path, extra: &[&str]) -> Output {
+    deft()
+        .args(["eval", "views", "--results"])
+        .arg(results)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+/// `deft eval views`: failing trials of a run drawn again from their seeds, planned again with the
+/// run's model (named by its meta file), equal to their lines, one page each under 3 MB and
+/// `views.json`; bad input refused by field with exit 2.
+#[test]
+fn views_reproduce_failing_trials_and_refuse_bad_input() {
+    let s = setup();
+    let out = s.root.join("run.jsonl");
+    eval(
+        &s,
+        &out,
+        &[
+            "--model",
+            eval_support::TINY_MODEL,
+            "--conditions",
+            "3",
+            "--pairs",
+            "2",
+            "--best-of",
+            "2",
+            "--planners",
+            "deft,deft_service,straight_line",
+            "--zero-times",
+        ],
+    );
+    let recorded = trials(&out);
+    let dir = s.root.join("views");
+    // The tiny model's samples round differently in other batches: its durations agree to 1e-4 s.
+    let o = views(
+        &out,
+        &dir,
+        &[
+            "--planners",
+            "deft,straight_line",
+            "--per-row",
+            "1",
+            "--duration-tolerance",
+            "1e-4",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(summary["not_reproduced"], 0, "{summary}");
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("views.json")).unwrap()).unwrap();
+    assert_eq!(index["schema"], "deft-views/1");
+    let entries = index["views"].as_array().unwrap();
+    assert!(!entries.is_empty(), "the tiny model fails some trials");
+    assert_eq!(summary["trials"].as_u64().unwrap(), entries.len() as u64);
+    for e in entries {
+        let (c, p, planner) = (
+            e["condition"].as_u64().unwrap() as usize,
+            e["pair"].as_u64().unwrap() as usize,
+            e["planner"].as_str().unwrap(),
+        );
+        let line = recorded
+            .iter()
+            .find(|t| t.condition == c && t.pair == p && t.planner.name() == planner)
+            .unwrap();
+        assert!(!line.success_scaled, "only failing trials: {line:?}");
+        assert_eq!(
+            e["failed_checks"],
+            serde_json::json!(line.failed_checks_scaled)
+        );
+        assert_eq!(e["reproduced"], true);
+        let diff = e["duration_diff_s"].as_f64().unwrap();
+        assert!(diff <= 1e-4, "{e}");
+        if planner == "straight_line" {
+            assert_eq!(diff, 0.0, "a classical trial reproduces exactly: {e}");
+        }
+        let file = e["file"].as_str().unwrap();
+        assert_eq!(file, format!("{planner}-c{c}-p{p}.html"));
+        let html = std::fs::read_to_string(dir.join(file)).unwrap();
+        assert!(html.len() < 3_000_000, "{file}: {} bytes", html.len());
+        assert!(html.contains(&format!("condition {c} pair {p}")), "{file}");
+        assert_eq!(e["bytes"].as_u64().unwrap() as usize, html.len());
+    }
+    // One trial named: drawn whether it fails or not.
+    let named = format!("{}:{}", recorded[0].condition, recorded[0].pair);
+    let o = views(
+        &out,
+        &s.root.join("one"),
+        &["--planners", "deft", "--trials", &named],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // Bad input: exit 2, the field named.
+    let bad = |results: &Path, extra: &[&str], field: &str| {
+        let o = views(results, &s.root.join("bad"), extra);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(
+            err.contains(field),
+            "{extra:?}: `{err}` does not name {field}"
+        );
+    };
+    bad(&out, &["--per-row", "0"], "per-row");
+    bad(&out, &["--planners", "rrt"], "planners");
+    bad(&out, &["--trials", "99:0"], "trials");
+    bad(&out, &["--regime", "7"], "regime");
+    bad(&out, &["--duration-tolerance=-1"], "duration-tolerance");
+    bad(&s.root.join("absent.jsonl"), &[], "meta");
+    // A line that breaks the format, beside the run's meta file.
+    let broken = s.root.join("broken.jsonl");
+    let mut first: serde_json::Value = serde_json::to_value(&recorded[0]).unwrap();
+    first["k_failed"] = serde_json::json!(0);
+    std::fs::write(&broken, format!("{first}\n")).unwrap();
+    let meta = std::fs::read(s.root.join("run.jsonl.meta.json")).unwrap();
+    std::fs::write(s.root.join("broken.jsonl.meta.json"), &meta).unwrap();
+    bad(&broken, &[], "results line 1: field 'k_failed'");
+    // A line of another run (its seed is not the meta file's).
+    let other = s.root.join("other.jsonl");
+    let mut t = recorded[0].clone();
+    t.seed ^= 1 << 40;
+    std::fs::write(&other, serde_json::to_string(&t).unwrap() + "\n").unwrap();
+    std::fs::write(s.root.join("other.jsonl.meta.json"), &meta).unwrap();
+    bad(
+        &other,
+        &["--planners", t.planner.name(), "--trials", &named],
+        "trials[0].seed",
+    );
+}

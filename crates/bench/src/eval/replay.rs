@@ -248,6 +248,8 @@ pub struct Replayed {
     pub report: Option<Report>,
     /// What differs from the recorded line (empty: the trial reproduced).
     pub mismatches: Vec<String>,
+    /// |replayed − recorded duration|, s (both present).
+    pub duration_diff_s: Option<f64>,
 }
 
 impl Replayed {
@@ -256,8 +258,15 @@ impl Replayed {
     }
 }
 
-/// The recorded line against the condition drawn again and the new judgement.
-fn compare(t: &Trial, c: &draw::Condition, pair: &Pair, j: &Judged) -> Vec<String> {
+/// The recorded line against the condition drawn again and the new judgement (durations equal within
+/// `duration_tolerance` s; 0: exactly).
+fn compare(
+    t: &Trial,
+    c: &draw::Condition,
+    pair: &Pair,
+    j: &Judged,
+    duration_tolerance: f64,
+) -> Vec<String> {
     let mut out = Vec::new();
     let mut differ = |field: &str, recorded: String, replayed: String| {
         if recorded != replayed {
@@ -292,11 +301,17 @@ fn compare(t: &Trial, c: &draw::Condition, pair: &Pair, j: &Judged) -> Vec<Strin
         format!("{:?}", t.failed_checks_scaled),
         format!("{:?}", j.failed_scaled),
     );
-    differ(
-        "duration_s",
-        format!("{:?}", t.duration_s),
-        format!("{:?}", j.duration),
-    );
+    let close = match (t.duration_s, j.duration) {
+        (Some(a), Some(b)) => (a - b).abs() <= duration_tolerance,
+        (a, b) => a == b,
+    };
+    if !close {
+        differ(
+            "duration_s",
+            format!("{:?}", t.duration_s),
+            format!("{:?}", j.duration),
+        );
+    }
     out
 }
 
@@ -351,15 +366,42 @@ fn redraw(
     Ok((c, pair))
 }
 
+/// How a replay judges and compares.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplayOptions {
+    /// The regime each replay is validated at for its view.
+    pub regime: Regime,
+    /// Largest |replayed − recorded duration| (s) that still reproduces; 0: exactly. The denoiser's
+    /// float rounding can depend on which samples share its batch, and the engine's batches depend
+    /// on what else is in flight: some models' trials then differ in the last digits.
+    pub duration_tolerance: f64,
+}
+
+impl ReplayOptions {
+    /// Exact comparison at `regime`.
+    pub fn exact(regime: Regime) -> Self {
+        ReplayOptions {
+            regime,
+            duration_tolerance: 0.0,
+        }
+    }
+}
+
 /// Plan, judge and compare `trials` again (facade trials together through the engine, classical
-/// ones on the rayon pool), each validated at `regime` for its view.
+/// ones on the rayon pool), each validated at the options' regime for its view.
 pub fn replay(
     robot: &Arc<Robot>,
     config: &EvalConfig,
     models: &Models,
-    regime: Regime,
+    options: ReplayOptions,
     trials: &[Trial],
 ) -> Result<Vec<Replayed>, ReplayError> {
+    if !(options.duration_tolerance.is_finite() && options.duration_tolerance >= 0.0) {
+        return Err(input(
+            "duration-tolerance",
+            format!("{} is not a finite number >= 0", options.duration_tolerance),
+        ));
+    }
     let drawn: Vec<(draw::Condition, Pair)> = trials
         .iter()
         .enumerate()
@@ -396,7 +438,7 @@ pub fn replay(
                 }
             };
             let judged = runner::judge(&v, &p5, &p10, trajectory.as_ref(), None);
-            let problem = match regime {
+            let problem = match options.regime {
                 Regime::Fixed => p5,
                 Regime::Scaled => p10,
             };
@@ -407,7 +449,11 @@ pub fn replay(
                 problem,
                 trajectory,
                 report,
-                mismatches: compare(t, c, pair, &judged),
+                mismatches: compare(t, c, pair, &judged, options.duration_tolerance),
+                duration_diff_s: t
+                    .duration_s
+                    .zip(judged.duration)
+                    .map(|(a, b)| (a - b).abs()),
             })
         })
         .collect()

@@ -10,7 +10,7 @@
 
 use super::common::{ModelArgs, load_planner};
 use anyhow::{Context, bail};
-use deft_bench::eval::replay::{self, Regime, Replayed, RunMeta};
+use deft_bench::eval::replay::{self, Regime, ReplayOptions, Replayed, RunMeta};
 use deft_bench::eval::runner::Models;
 use deft_bench::eval::trial::{self, EvalPlanner, Trial};
 use std::path::{Path, PathBuf};
@@ -51,6 +51,11 @@ pub struct Args {
     /// Model card of the ablation (deft_nocond) [default: the meta file's `nocond_model`].
     #[arg(long)]
     pub nocond_model: Option<PathBuf>,
+    /// Largest |replayed − recorded duration| in seconds that still counts as reproduced (flags and
+    /// checks must be equal); 0: exactly. Some models' float rounding depends on which samples share
+    /// the engine's batch.
+    #[arg(long, default_value_t = 0.0)]
+    pub duration_tolerance: f64,
     /// Replay and compare only: `views.json` without the pages (to check that a run reproduces).
     #[arg(long)]
     pub check_only: bool,
@@ -81,7 +86,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let robot = Arc::new(crate::load_robot(None)?);
     let models = load_models(&args, &meta, &planners, &robot)?;
-    let replayed = replay::replay(&robot, &config, &models, args.regime, &chosen)
+    let options = ReplayOptions {
+        regime: args.regime,
+        duration_tolerance: args.duration_tolerance,
+    };
+    let replayed = replay::replay(&robot, &config, &models, options, &chosen)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("out: cannot create {}", args.out.display()))?;
@@ -107,6 +116,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "seconds": args.regime.seconds(),
         "planners": planners.iter().map(|p| p.name()).collect::<Vec<_>>(),
         "per_row": args.per_row,
+        "duration_tolerance_s": args.duration_tolerance,
         "reproduced": replayed.len() - not_reproduced,
         "not_reproduced": not_reproduced,
         "views": entries,
@@ -334,6 +344,7 @@ fn entry(
         "first_failure": first,
         "reproduced": r.reproduced(),
         "mismatches": r.mismatches,
+        "duration_diff_s": r.duration_diff_s,
         "file": file,
         "bytes": bytes,
     })

@@ -50,7 +50,14 @@ fn classical_run(seed: u64) -> (Arc<Robot>, EvalConfig, Vec<Trial>) {
 fn recorded_classical_trials_reproduce_and_a_changed_line_does_not() {
     let (robot, config, trials) = classical_run(11);
     assert!(trials.len() >= 12, "{}", trials.len());
-    let replayed = replay(&robot, &config, &Models::default(), Regime::Scaled, &trials).unwrap();
+    let replayed = replay(
+        &robot,
+        &config,
+        &Models::default(),
+        ReplayOptions::exact(Regime::Scaled),
+        &trials,
+    )
+    .unwrap();
     assert_eq!(replayed.len(), trials.len());
     for r in &replayed {
         assert!(r.reproduced(), "{:?}: {:?}", r.trial, r.mismatches);
@@ -62,27 +69,70 @@ fn recorded_classical_trials_reproduce_and_a_changed_line_does_not() {
         }
     }
     // A line that says another duration or other failed checks does not reproduce.
-    let mut changed = trials[0].clone();
+    let mut changed = trials
+        .iter()
+        .find(|t| t.success_fixed)
+        .expect("a trial valid at 5 s")
+        .clone();
     changed.duration_s = changed.duration_s.map(|d| d + 1e-9);
-    changed.failed_checks_fixed.push("floor".into());
-    changed.failed_checks_fixed.dedup();
+    changed.failed_checks_fixed = vec!["floor".into()];
     changed.success_fixed = false;
-    let r = replay(&robot, &config, &Models::default(), Regime::Fixed, &[changed]).unwrap();
+    let r = replay(
+        &robot,
+        &config,
+        &Models::default(),
+        ReplayOptions::exact(Regime::Fixed),
+        std::slice::from_ref(&changed),
+    )
+    .unwrap();
     assert!(!r[0].reproduced());
     assert!(
         r[0].mismatches.iter().any(|m| m.starts_with("duration_s")),
         "{:?}",
         r[0].mismatches
     );
+    // Within a duration tolerance only the checks differ.
+    let loose = ReplayOptions {
+        regime: Regime::Fixed,
+        duration_tolerance: 1e-6,
+    };
+    let r = replay(
+        &robot,
+        &config,
+        &Models::default(),
+        loose,
+        std::slice::from_ref(&changed),
+    )
+    .unwrap();
+    assert!(r[0].duration_diff_s.is_some_and(|d| d > 0.0 && d < 1e-6));
+    assert!(
+        r[0].mismatches.iter().all(|m| !m.starts_with("duration_s")) && !r[0].reproduced(),
+        "{:?}",
+        r[0].mismatches
+    );
     // A seed that is not the run's is refused by field.
     let mut wrong = trials[1].clone();
     wrong.seed ^= 1 << 40;
-    let e = replay(&robot, &config, &Models::default(), Regime::Fixed, &[wrong]).unwrap_err();
+    let e = replay(
+        &robot,
+        &config,
+        &Models::default(),
+        ReplayOptions::exact(Regime::Fixed),
+        &[wrong],
+    )
+    .unwrap_err();
     assert!(e.to_string().starts_with("trials[0].seed:"), "{e}");
     // A DEFT trial without a loaded model is the runner's error.
     let mut deft = trials[0].clone();
     deft.planner = EvalPlanner::Deft;
-    let e = replay(&robot, &config, &Models::default(), Regime::Fixed, &[deft]).unwrap_err();
+    let e = replay(
+        &robot,
+        &config,
+        &Models::default(),
+        ReplayOptions::exact(Regime::Fixed),
+        &[deft],
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("needs a model"), "{e}");
 }
 
@@ -145,7 +195,10 @@ fn meta_files_are_refused_by_field() {
     RunMeta::parse(&ok.to_string()).unwrap();
     let cases: [(&str, serde_json::Value); 5] = [
         ("meta.schema", serde_json::json!("deft-eval/0")),
-        ("meta.pair_config", serde_json::json!({"radius": [0.1, 0.2]})),
+        (
+            "meta.pair_config",
+            serde_json::json!({"radius": [0.1, 0.2]}),
+        ),
         ("meta.best_of", serde_json::json!(0)),
         ("meta.pairs", serde_json::json!(0)),
         ("meta.planners", serde_json::json!(["rrt"])),
@@ -154,7 +207,10 @@ fn meta_files_are_refused_by_field() {
         let mut m = ok.clone();
         m[field.trim_start_matches("meta.")] = v;
         let e = RunMeta::parse(&m.to_string()).unwrap_err();
-        assert!(e.to_string().starts_with(&format!("{field}:")), "{field}: {e}");
+        assert!(
+            e.to_string().starts_with(&format!("{field}:")),
+            "{field}: {e}"
+        );
     }
     let mut missing = ok.clone();
     missing.as_object_mut().unwrap().remove("seed");
