@@ -105,7 +105,7 @@ def row_views(index: dict, directory: Path, out_dir: Path, per_row: int = DEFAUL
     for row in ROWS:
         mask = row.predicate(_cells(entries)) if entries else np.zeros(0, dtype=bool)
         for p in planners:
-            mine = [e for e, m in zip(entries, mask) if m and e["planner"] == p]
+            mine = [e for e, m in zip(entries, mask, strict=True) if m and e["planner"] == p]
             linked = _spread([e for e in mine if e.get("file")], per_row)
             links = [{"text": f"c{e['condition']} p{e['pair']}",
                       "href": Path(os.path.relpath(Path(directory) / e["file"], out_dir)).as_posix(),
