@@ -57,8 +57,19 @@ test-python: venv
 	cd eval && ../$(PY) -m pytest tests
 
 # The evaluation report from `deft eval` results: make report RESULTS=runs/quick.jsonl OUT=out/report
+# With VIEWS=DIR (e.g. VIEWS=out/report/views): `deft eval views` first writes 3D views of failing
+# trials of VIEWS_PLANNERS (planned again from their seeds, checked against their lines) into DIR, and
+# report.md links them from each row. Exit 1 of `deft eval views` (a trial did not reproduce) goes on:
+# the report counts those trials.
+VIEWS_PLANNERS ?= deft_service,deft
 report: venv
+ifdef VIEWS
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo run --release --locked --quiet -- eval views --results $(RESULTS) \
+		--out $(VIEWS) --planners $(VIEWS_PLANNERS) || test $$? -eq 1
+	cd eval && ../$(PY) -m deft_report --results ../$(RESULTS) --out ../$(OUT) --paper-table --views ../$(VIEWS)
+else
 	cd eval && ../$(PY) -m deft_report --results ../$(RESULTS) --out ../$(OUT) --paper-table
+endif
 
 # The scene benchmark's report from `deft eval --scenes` results: make scene-report RESULTS=runs/scenes-s1.jsonl OUT=out/scenes
 scene-report: venv
