@@ -52,7 +52,7 @@ pub struct Args {
     pub scenes: Option<String>,
 }
 
-fn parse_task(s: &str) -> Result<TaskSelection, String> {
+fn parse_task(s: &str) -> Result<TaskSelection, deft_core::names::NameError> {
     s.parse()
 }
 

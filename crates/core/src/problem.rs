@@ -38,13 +38,15 @@ impl Task {
 }
 
 impl std::str::FromStr for Task {
-    type Err = String;
+    type Err = crate::names::NameError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "unconstrained" => Ok(Task::Unconstrained),
             "constrained" => Ok(Task::Constrained),
-            other => Err(format!(
-                "unknown task `{other}`: expected unconstrained or constrained"
+            other => Err(crate::names::NameError::unknown(
+                "task",
+                other,
+                "unconstrained or constrained",
             )),
         }
     }

@@ -1,6 +1,5 @@
 //! The planning layer's errors: [`PlanError`] (mapped to gRPC status in `service::error`), the
-//! classical planners' input errors as the caller's ([`input_error`]), and [`UnknownName`] for a
-//! planner or strategy name that is not one.
+//! classical planners' input errors as the caller's ([`input_error`]).
 
 use deft_classical::{ClassicalError, Endpoint};
 use deft_diffusion::EngineError;
@@ -16,17 +15,6 @@ pub enum PlanError {
     Unavailable(String),
     #[error("internal error: {0}")]
     Internal(String),
-}
-
-/// A name that is none of the planners or strategies (`--planner`, `--strategy`).
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown {what} `{name}`: expected {expected}")]
-pub struct UnknownName {
-    /// `planner` or `strategy`.
-    pub what: &'static str,
-    pub name: String,
-    /// The names there are.
-    pub expected: &'static str,
 }
 
 /// The planners' input errors (a start in collision, say) are the caller's: (field, reason).

@@ -4,8 +4,8 @@
 //! `auto`, `deft`, `rrt_connect`, `cartesian` — are the serde names, the metrics' labels and the
 //! proto's values.
 
-use crate::error::UnknownName;
 use deft_classical::ClassicalPlanner;
+use deft_core::names::NameError;
 use serde::{Serialize, Serializer};
 
 /// Which planner a request asks for.
@@ -36,7 +36,7 @@ impl Serialize for PlannerKind {
 }
 
 impl std::str::FromStr for PlannerKind {
-    type Err = UnknownName;
+    type Err = NameError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "auto" => Ok(PlannerKind::Auto),
@@ -45,11 +45,11 @@ impl std::str::FromStr for PlannerKind {
                 Ok(PlannerKind::Classical(ClassicalPlanner::RrtConnect))
             }
             "cartesian" => Ok(PlannerKind::Classical(ClassicalPlanner::Cartesian)),
-            other => Err(UnknownName {
-                what: "planner",
-                name: other.to_string(),
-                expected: "auto, deft, rrt_connect or cartesian",
-            }),
+            other => Err(NameError::unknown(
+                "planner",
+                other,
+                "auto, deft, rrt_connect or cartesian",
+            )),
         }
     }
 }

@@ -10,7 +10,7 @@
 //! - [`outcome`]: what a request produced ([`PlanOutcome`], every planner run as an [`Attempt`], the
 //!   [`Timings`]) and how answers are compared ([`outcome::pick`]).
 //! - Errors (`error.rs`): [`PlanError`], this layer's error (mapped to gRPC status in
-//!   `service::error`); [`UnknownName`], a planner or strategy name that is none.
+//!   `service::error`); names that are no planner or strategy are `deft_core::names::NameError`.
 //! - [`postprocess`]: a sampled path made an executable trajectory (clamp into ξ, exact endpoints,
 //!   one-sided projection, shortcut or refinement, time-optimal retiming).
 //! - [`refine`]: constrained waypoints projected onto the task geometry.
@@ -44,7 +44,7 @@ pub mod strategy;
 mod near_contact_tests;
 
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
-pub use error::{PlanError, UnknownName};
+pub use error::PlanError;
 pub use goal::{Goal, GoalProblem, ResolvedGoal};
 pub use kind::{PlannedBy, PlannerKind};
 pub use outcome::{Attempt, PlanOutcome, Timings};

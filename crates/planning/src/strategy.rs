@@ -12,7 +12,7 @@
 //! - [`Strategy::Best`]: DEFT (adaptive) and both classical planners at once; the best answer (the
 //!   valid one with the shortest execution time, ties by joint-path length).
 
-use crate::error::UnknownName;
+use deft_core::names::NameError;
 use deft_core::problem::Problem;
 use deft_core::validate::{Tolerances, ZERO_BOUND_SLACK};
 use serde::Serialize;
@@ -135,17 +135,17 @@ impl std::fmt::Display for Strategy {
 }
 
 impl std::str::FromStr for Strategy {
-    type Err = UnknownName;
+    type Err = NameError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "cascade" => Ok(Strategy::Cascade),
             "deft_first" | "deft-first" => Ok(Strategy::DeftFirst),
             "best" => Ok(Strategy::Best),
-            other => Err(UnknownName {
-                what: "strategy",
-                name: other.to_string(),
-                expected: "cascade, deft_first or best",
-            }),
+            other => Err(NameError::unknown(
+                "strategy",
+                other,
+                "cascade, deft_first or best",
+            )),
         }
     }
 }

@@ -27,6 +27,7 @@ pub use shard::{Shard, ShardError, ShardSample, read_shard, read_shard_embodimen
 pub use tighten::{TighteningConfig, tighten_to_trajectory};
 
 use crate::sampling::derive_seed;
+use deft_core::names::NameError;
 use deft_core::problem::Task;
 use deft_core::robot::{DOF, Robot};
 use rayon::prelude::*;
@@ -48,14 +49,16 @@ pub enum TaskSelection {
 }
 
 impl std::str::FromStr for TaskSelection {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = NameError;
+    fn from_str(s: &str) -> Result<Self, NameError> {
         match s {
             "unconstrained" => Ok(TaskSelection::Unconstrained),
             "constrained" => Ok(TaskSelection::Constrained),
             "both" => Ok(TaskSelection::Both),
-            other => Err(format!(
-                "unknown task `{other}`: expected unconstrained, constrained or both"
+            other => Err(NameError::unknown(
+                "task",
+                other,
+                "unconstrained, constrained or both",
             )),
         }
     }

@@ -265,10 +265,19 @@ impl Default for Shard {
     }
 }
 
+/// A shard that is not `i/n` with 0 ≤ i < n.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{given}`: expected i/n with 0 <= i < n, e.g. 0/4")]
+pub struct ShardError {
+    pub given: String,
+}
+
 impl std::str::FromStr for Shard {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("`{s}`: expected i/n with 0 <= i < n, e.g. 0/4");
+    type Err = ShardError;
+    fn from_str(s: &str) -> Result<Self, ShardError> {
+        let bad = || ShardError {
+            given: s.to_string(),
+        };
         let (i, n) = s.split_once('/').ok_or_else(bad)?;
         let index: usize = i.trim().parse().map_err(|_| bad())?;
         let count: usize = n.trim().parse().map_err(|_| bad())?;

@@ -12,6 +12,7 @@ use super::scene_pairs::{self, DrawnScene, PairKind, ScenePair};
 use super::trial::{EvalPlanner, FIXED_S, SCALED_S};
 use crate::sampling::scene_families::Family;
 use crate::sampling::{FailureDistribution, FailureType};
+use deft_core::names::NameError;
 use deft_core::problem::Task;
 use deft_core::robot::Robot;
 use deft_core::validate::{Tolerances, Validator};
@@ -45,7 +46,7 @@ fn scene_rank(p: EvalPlanner) -> usize {
 }
 
 /// Parse `deft,deft_guided,…` (or `all`) in report order, repeats dropped.
-pub fn parse_scene_planners(s: &str) -> Result<Vec<EvalPlanner>, String> {
+pub fn parse_scene_planners(s: &str) -> Result<Vec<EvalPlanner>, NameError> {
     if s.trim() == "all" {
         return Ok(EvalPlanner::SCENES.to_vec());
     }
@@ -55,15 +56,19 @@ pub fn parse_scene_planners(s: &str) -> Result<Vec<EvalPlanner>, String> {
             .into_iter()
             .find(|p| p.name() == t)
             .ok_or_else(|| {
-                format!(
-                    "unknown scene planner `{t}`: expected one of {}",
-                    EvalPlanner::SCENES.map(|p| p.name()).join(", ")
+                NameError::unknown(
+                    "scene planner",
+                    t,
+                    format!(
+                        "one of {}",
+                        EvalPlanner::SCENES.map(|p| p.name()).join(", ")
+                    ),
                 )
             })?;
         v.push(p);
     }
     if v.is_empty() {
-        return Err("no planner given".into());
+        return Err(NameError::NoneGiven { what: "planner" });
     }
     v.sort_by_key(|&p| scene_rank(p));
     v.dedup();
@@ -71,16 +76,17 @@ pub fn parse_scene_planners(s: &str) -> Result<Vec<EvalPlanner>, String> {
 }
 
 /// Parse `table,shelf` (or `all`) into families, in the order given, repeats dropped.
-pub fn parse_families(s: &str) -> Result<Vec<Family>, String> {
+pub fn parse_families(s: &str) -> Result<Vec<Family>, NameError> {
     if s.trim() == "all" {
         return Ok(Family::ALL.to_vec());
     }
     let mut v: Vec<Family> = Vec::new();
     for t in s.split(',').map(str::trim).filter(|t| !t.is_empty()) {
         let f = Family::parse(t).ok_or_else(|| {
-            format!(
-                "unknown scene family `{t}`: expected one of {} or all",
-                Family::ALL.map(|f| f.name()).join(", ")
+            NameError::unknown(
+                "scene family",
+                t,
+                format!("one of {} or all", Family::ALL.map(|f| f.name()).join(", ")),
             )
         })?;
         if !v.contains(&f) {
@@ -88,7 +94,7 @@ pub fn parse_families(s: &str) -> Result<Vec<Family>, String> {
         }
     }
     if v.is_empty() {
-        return Err("no family given".into());
+        return Err(NameError::NoneGiven { what: "family" });
     }
     Ok(v)
 }
@@ -502,6 +508,7 @@ mod tests {
         assert!(
             parse_scene_planners("deft,rrt")
                 .unwrap_err()
+                .to_string()
                 .contains("rrt")
         );
         assert_eq!(
@@ -509,7 +516,12 @@ mod tests {
             [Family::Wall, Family::Table]
         );
         assert_eq!(parse_families("all").unwrap().len(), 6);
-        assert!(parse_families("kitchen").unwrap_err().contains("kitchen"));
+        assert!(
+            parse_families("kitchen")
+                .unwrap_err()
+                .to_string()
+                .contains("kitchen")
+        );
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! applies the rules the report's loader (`eval/deft_report/loader.py`) enforces on one line.
 
 use crate::sampling::FailureType;
+use deft_core::names::NameError;
 use deft_core::problem::Task;
 use serde::{Deserialize, Serialize};
 
@@ -106,16 +107,17 @@ impl EvalPlanner {
 }
 
 impl std::str::FromStr for EvalPlanner {
-    type Err = String;
+    type Err = NameError;
     /// An arm of `deft eval pairs` by name.
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, NameError> {
         EvalPlanner::PAIRS
             .into_iter()
             .find(|p| p.name() == s)
             .ok_or_else(|| {
-                format!(
-                    "unknown planner `{s}`: expected one of {}",
-                    EvalPlanner::PAIRS.map(|p| p.name()).join(", ")
+                NameError::unknown(
+                    "planner",
+                    s,
+                    format!("one of {}", EvalPlanner::PAIRS.map(|p| p.name()).join(", ")),
                 )
             })
     }
@@ -128,7 +130,7 @@ impl std::fmt::Display for EvalPlanner {
 }
 
 /// Parse `deft,baseline,…` (or `all`), keeping report order and dropping repeats.
-pub fn parse_planners(s: &str) -> Result<Vec<EvalPlanner>, String> {
+pub fn parse_planners(s: &str) -> Result<Vec<EvalPlanner>, NameError> {
     if s.trim() == "all" {
         return Ok(EvalPlanner::PAIRS.to_vec());
     }
@@ -139,7 +141,7 @@ pub fn parse_planners(s: &str) -> Result<Vec<EvalPlanner>, String> {
         .map(str::parse)
         .collect::<Result<_, _>>()?;
     if v.is_empty() {
-        return Err("no planner given".into());
+        return Err(NameError::NoneGiven { what: "planner" });
     }
     v.sort();
     v.dedup();
@@ -428,6 +430,11 @@ mod tests {
             ]
         );
         assert!(EvalPlanner::DeftCascade.is_deft() && !EvalPlanner::ClassicalService.is_deft());
-        assert!(parse_planners("deft,rrt").unwrap_err().contains("rrt"));
+        assert!(
+            parse_planners("deft,rrt")
+                .unwrap_err()
+                .to_string()
+                .contains("rrt")
+        );
     }
 }

@@ -88,7 +88,7 @@ pub enum RobotError {
     #[error("robot padding {padding} m: must be a finite number in [0, {max}] m")]
     Padding { padding: f64, max: f64 },
     #[error("the embedded surface points: {0}")]
-    Surface(String),
+    Surface(#[source] Arc<SurfaceError>),
 }
 
 /// The largest robot padding accepted, m: beyond it the arm could not move near anything.
@@ -173,13 +173,13 @@ impl Robot {
     /// The Panda from the description embedded in the binary (`models/panda.urdf`, `models/panda.robot.json`).
     pub fn panda() -> Result<Self, RobotError> {
         // Parsed once per process (about 270k points); every Panda shares them.
-        static SURFACE: OnceLock<Result<Arc<SurfacePoints>, String>> = OnceLock::new();
+        static SURFACE: OnceLock<Result<Arc<SurfacePoints>, Arc<SurfaceError>>> = OnceLock::new();
         let robot = Self::from_strs(PANDA_URDF, PANDA_EXTRAS)?;
         let surface = SURFACE
             .get_or_init(|| {
                 SurfacePoints::from_json(&robot, PANDA_SURFACE_POINTS)
                     .map(Arc::new)
-                    .map_err(|e| e.to_string())
+                    .map_err(Arc::new)
             })
             .clone()
             .map_err(RobotError::Surface)?;
