@@ -152,37 +152,7 @@ pub fn instance(
         }) else {
             continue;
         };
-        let (zp, zq) = (pick.translation.z, place.translation.z);
-        let d = (place.translation.vector - pick.translation.vector).xy();
-        let angle = d.y.atan2(d.x);
-        let mid = 0.5 * (pick.translation.vector + place.translation.vector);
-        let width: f64 = rng.random_range(0.10..=0.20);
-        let over: f64 = rng.random_range(0.02..=0.08);
-        let top = |z: f64| z - 0.5 * PART_SIZE - TABLE_GAP;
-        let table = |id: &str, t: &Transform| {
-            let c = t.translation.vector;
-            object(
-                id,
-                Vector3::new(c.x, c.y, top(c.z) - 0.5 * TABLE_THICKNESS),
-                angle,
-                [TABLE_SIZE, TABLE_SIZE, TABLE_THICKNESS],
-            )
-        };
-        let (bottom, wall_top) = (
-            top(zp.min(zq)) - TABLE_THICKNESS,
-            zp.max(zq) + LIFT + 0.5 * PART_SIZE + over,
-        );
-        let wall = object(
-            "wall",
-            Vector3::new(mid.x, mid.y, 0.5 * (bottom + wall_top)),
-            angle,
-            [WALL_THICKNESS, width, wall_top - bottom],
-        );
-        let objects = vec![
-            table("pick_table", &pick),
-            table("place_table", &place),
-            wall,
-        ];
+        let objects = cell_objects(&pick, &place, &mut rng);
         let Ok(scene) = Scene::new(objects, 0.0) else {
             continue;
         };
@@ -208,22 +178,7 @@ pub fn instance(
         if !checks.iter().all(|(w, t)| reachable(w, t)) {
             continue;
         }
-        let seg =
-            |(t, tilt): (Transform, bool), hold_seconds: f64, attached: &[Attached]| Segment {
-                goal: Goal::Pose(pose_goal(&t, tilt)),
-                task: Task::Unconstrained,
-                max_duration: SEGMENT_MAX_DURATION,
-                hold_seconds,
-                attached: attached.to_vec(),
-            };
-        let segments = vec![
-            seg(above_pick, 0.0, &[]),
-            seg((pick, false), 0.5, &[]),
-            seg(above_pick, 0.0, &held),
-            seg(above_place, 0.0, &held),
-            seg((place, false), 0.5, &held),
-            seg(above_place, 0.0, &[]),
-        ];
+        let segments = pick_place_segments(pick, place, above_pick, above_place, &held);
         return Ok(Instance {
             sequence: Sequence {
                 start,
@@ -239,4 +194,72 @@ pub fn instance(
         task,
         draws: MAX_DRAWS,
     })
+}
+
+/// The cell around a pick and a place: a table under each (its top a gap below the part) and a wall
+/// between them, as high as the lifted part plus a drawn margin, of a drawn width (two draws of `rng`,
+/// width then margin).
+fn cell_objects(
+    pick: &Transform,
+    place: &Transform,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Vec<CollisionObject> {
+    let (zp, zq) = (pick.translation.z, place.translation.z);
+    let d = (place.translation.vector - pick.translation.vector).xy();
+    let angle = d.y.atan2(d.x);
+    let mid = 0.5 * (pick.translation.vector + place.translation.vector);
+    let width: f64 = rng.random_range(0.10..=0.20);
+    let over: f64 = rng.random_range(0.02..=0.08);
+    let top = |z: f64| z - 0.5 * PART_SIZE - TABLE_GAP;
+    let table = |id: &str, t: &Transform| {
+        let c = t.translation.vector;
+        object(
+            id,
+            Vector3::new(c.x, c.y, top(c.z) - 0.5 * TABLE_THICKNESS),
+            angle,
+            [TABLE_SIZE, TABLE_SIZE, TABLE_THICKNESS],
+        )
+    };
+    let (bottom, wall_top) = (
+        top(zp.min(zq)) - TABLE_THICKNESS,
+        zp.max(zq) + LIFT + 0.5 * PART_SIZE + over,
+    );
+    let wall = object(
+        "wall",
+        Vector3::new(mid.x, mid.y, 0.5 * (bottom + wall_top)),
+        angle,
+        [WALL_THICKNESS, width, wall_top - bottom],
+    );
+    vec![
+        table("pick_table", pick),
+        table("place_table", place),
+        wall,
+    ]
+}
+
+/// The six segments of a pick and place: above the pick, down, up holding the part, above the place,
+/// down holding it, up empty.
+fn pick_place_segments(
+    pick: Transform,
+    place: Transform,
+    above_pick: (Transform, bool),
+    above_place: (Transform, bool),
+    held: &[Attached],
+) -> Vec<Segment> {
+    let seg =
+        |(t, tilt): (Transform, bool), hold_seconds: f64, attached: &[Attached]| Segment {
+            goal: Goal::Pose(pose_goal(&t, tilt)),
+            task: Task::Unconstrained,
+            max_duration: SEGMENT_MAX_DURATION,
+            hold_seconds,
+            attached: attached.to_vec(),
+        };
+    vec![
+        seg(above_pick, 0.0, &[]),
+        seg((pick, false), 0.5, &[]),
+        seg(above_pick, 0.0, held),
+        seg(above_place, 0.0, held),
+        seg((place, false), 0.5, held),
+        seg(above_place, 0.0, &[]),
+    ]
 }
