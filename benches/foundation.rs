@@ -1,6 +1,6 @@
 //! Foundation benchmarks: FK of the TCP, one full self-collision check, validation of a 64-waypoint
 //! constrained trajectory, time-optimal retiming of a 64-point path; a configuration and the
-//! validation against a 50-object scene (issue 13: `cargo bench --bench foundation -- scene/ 50`).
+//! validation against a 50-object scene (`cargo bench --bench foundation -- scene/ 50`).
 //!
 //! `cargo bench --bench foundation -- --warm-up-time 1 --measurement-time 3`
 
@@ -73,7 +73,7 @@ fn bench(c: &mut Criterion) {
     c.bench_function("collision/floor_clearance", |b| {
         b.iter(|| r.floor_clearance(black_box(&READY)))
     });
-    // Issue 18: the floor check on the tuned spheres, as before the covering model (the same code on
+    // The floor check on the tuned spheres, as before the covering model (the same code on
     // a robot whose environment spheres are the tuned ones), and the covering model through a probe.
     let mut tuned = r.clone();
     for l in &mut tuned.links {
@@ -119,7 +119,7 @@ fn bench(c: &mut Criterion) {
         "validate/unconstrained_64 with velocities (full report)",
         |b| b.iter(|| v.validate(black_box(&up), black_box(&free))),
     );
-    // Issue 18: the same validations without the real-surface self check (`self_surface`), for its cost.
+    // The same validations without the real-surface self check (`self_surface`), for its cost.
     let tuned_only = r.with_surface(None);
     let vt = Validator::new(&tuned_only);
     c.bench_function(
@@ -184,7 +184,7 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-/// Issue 13: `n` objects (boxes, spheres, cylinders of 2–12 cm at random poses in the arm's workspace)
+/// `n` objects (boxes, spheres, cylinders of 2–12 cm at random poses in the arm's workspace)
 /// none of which touches the constrained push: a cluttered cell in which every configuration of the
 /// push is free, so that each check measures the full query rather than an early exit.
 fn cluttered_scene(r: &Robot, push: &Trajectory, n: usize) -> deft::scene::Scene {
@@ -228,7 +228,7 @@ fn cluttered_scene(r: &Robot, push: &Trajectory, n: usize) -> deft::scene::Scene
     Scene::new(objects, 0.0).expect("scene")
 }
 
-/// Issue 13 targets: one configuration against a 50-object scene ≤ 10 µs; validate-64 with 50
+/// One configuration against a 50-object scene ≤ 10 µs; validate-64 with 50
 /// objects ≤ 1 ms.
 fn bench_scene(c: &mut Criterion) {
     use deft::robot::CollisionWorld;
@@ -238,7 +238,7 @@ fn bench_scene(c: &mut Criterion) {
     let goal = *push.positions.last().expect("goal");
     let cp = Problem::nominal(&r, READY, goal, Task::Constrained, 5.0).expect("problem");
     let scene = std::sync::Arc::new(cluttered_scene(&r, &push, 50));
-    // Issue 22: a world from new obstacles computes the fixed base's real-surface distance to every
+    // A world from new obstacles computes the fixed base's real-surface distance to every
     // object (once per scene; worlds of the same `Obstacles` share it).
     c.bench_function(
         "scene/50 objects: a world from new obstacles (the base's distances)",
@@ -259,7 +259,7 @@ fn bench_scene(c: &mut Criterion) {
     c.bench_function("scene/50 objects: is_free, one configuration", |b| {
         b.iter(|| world.is_free(black_box(&mid)))
     });
-    // Issue 22: the cost of the narrow phase (the real surface decides where a covering sphere
+    // The cost of the narrow phase (the real surface decides where a covering sphere
     // meets an object): the same queries on the covering spheres alone.
     let spheres_only = world.clone().covering_spheres_only();
     c.bench_function(
@@ -294,7 +294,7 @@ fn bench_scene(c: &mut Criterion) {
     });
 }
 
-/// Issue 22 target: `is_free` among a 5,000-triangle mesh ≤ 20 µs. A closed UV sphere (4,992
+/// Target: `is_free` among a 5,000-triangle mesh ≤ 20 µs. A closed UV sphere (4,992
 /// triangles, radius 30 cm) under the hand at the push's middle waypoint, raised until the real
 /// surface is within 5 mm (the covering spheres reach into it: the narrow phase decides).
 fn bench_mesh(c: &mut Criterion, r: &Robot, push: &Trajectory) {

@@ -76,7 +76,7 @@ fn rrt_summary() {
     let panda = Robot::panda().expect("robot");
     let random = problems(&panda, 300, false, 1);
     let hard = problems(&panda, 100, true, 2);
-    // Issue 18: the same problems planned without the real-surface self check, for its cost.
+    // The same problems planned without the real-surface self check, for its cost.
     for (label, robot) in [
         ("", panda.clone()),
         (" [without self_surface]", panda.with_surface(None)),

@@ -362,7 +362,7 @@ fn malformed_failures_and_problems_exit_2_naming_the_field() {
     let a = with(&["--xi", &ok]);
     let r = deft(&a.iter().map(|x| x.as_str()).collect::<Vec<_>>());
     assert_eq!(r.code, 0, "{}", r.stderr);
-    // Issue 18: the report names the environment model and the padding; a padding out of range is
+    // The report names the environment model and the padding; a padding out of range is
     // bad input.
     assert_eq!(r.report()["environment_model"], "panda-covering-v2");
     assert_eq!(r.report()["robot_padding"], 0.0);
@@ -485,7 +485,7 @@ fn malformed_trajectories_exit_2_naming_the_field() {
     );
 }
 
-/// `--scene` (issue 13): `deft plan` goes around a box on the straight motion, `deft validate` with the
+/// `--scene`: `deft plan` goes around a box on the straight motion, `deft validate` with the
 /// same scene passes that answer and fails the straight motion on `scene_collision`; a bad scene file
 /// exits 2 naming the field.
 #[test]
@@ -588,7 +588,7 @@ fn scenes_are_planned_around_and_validated_against() {
     );
 }
 
-/// `--scene` with a mesh object read from a file (issue 22): an ASCII STL cube in millimetres
+/// `--scene` with a mesh object read from a file: an ASCII STL cube in millimetres
 /// (`scale` 0.001) on the straight motion is planned around, the straight motion fails
 /// `scene_collision` on it, and a missing mesh file exits 2 naming the field.
 #[test]

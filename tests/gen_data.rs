@@ -215,7 +215,7 @@ fn bad_options_are_refused() {
     );
 }
 
-/// Issue 15, item 4: no generated sample drives a joint against the one-sided velocity range it was
+/// No generated sample drives a joint against the one-sided velocity range it was
 /// planned under (beyond the validator's numeric slack). Before the fix 11 of 175 constrained samples
 /// of these 200 slots did (the Cartesian planner's IK and the minimum-jerk timing ignored directions).
 #[test]

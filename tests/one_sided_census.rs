@@ -1,5 +1,5 @@
-//! How many generated training samples drive a joint against its one-sided velocity range (issue 15,
-//! item 4): `DEFT_CENSUS_SLOTS` slots per task (default 2 000) through [`deft::data::generate_sample`]
+//! How many generated training samples drive a joint against its one-sided velocity range:
+//! `DEFT_CENSUS_SLOTS` slots per task (default 2 000) through [`deft::data::generate_sample`]
 //! with the default configuration and global seed 0, the same slots `deft gen-data --seed 0` draws.
 //! A sample counts when a joint whose planning range is one-sided (a bound of 0) moves the forbidden
 //! way faster than the validator's numeric slack (1e-6 rad/s). Ignored by default (a census, not a

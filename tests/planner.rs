@@ -460,7 +460,7 @@ fn per_request_steps_reach_the_engine() {
 }
 
 /// A box in the way of the base turning 1.6 rad from READY: the straight segment drives the hand
-/// through it (issue 13).
+/// through it.
 fn boxed_in(robot: &Robot) -> (Problem, deft::robot::Obstacles) {
     use deft::pose::Pose;
     use deft::scene::{CollisionObject, Scene, Shape};

@@ -1,4 +1,4 @@
-//! `deft bench-timing`: how fast and how executable the service's timing is (issue 23). On the
+//! `deft bench-timing`: how fast and how executable the service's timing is. On the
 //! evaluation's seeded draws (both tasks, 5 s), the classical planner's path is post-processed as a
 //! Plan answer is, then timed three ways:
 //!

@@ -56,14 +56,14 @@ pub struct Args {
     /// Also write the trajectory (JSON file format) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Issue 29: also write a self-contained 3D view of the answer (arm, scene, TCP path, the report's
+    /// Also write a self-contained 3D view of the answer (arm, scene, TCP path, the report's
     /// failed checks) here: one HTML file that opens offline.
     #[arg(long)]
     pub view: Option<PathBuf>,
     /// Print on one line.
     #[arg(long)]
     pub compact: bool,
-    /// Issue 23: resample the answer every this many seconds (0.001: libfranka's 1 kHz stream;
+    /// Resample the answer every this many seconds (0.001: libfranka's 1 kHz stream;
     /// 0.004: a 250 Hz ros2_control loop), in [0.0005, 1]; the answer may have at most 10000 points.
     #[arg(long)]
     pub sample_period: Option<f64>,

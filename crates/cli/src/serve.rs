@@ -61,7 +61,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("deft-serve")
-        // Bounded (issue 28): the plans and validations beyond their permits are refused, the rest
+        // Bounded: the plans and validations beyond their permits are refused, the rest
         // of the blocking work waits for a thread instead of growing the process.
         .max_blocking_threads(cfg.blocking_threads())
         .build()?;

@@ -47,7 +47,7 @@ pub struct Args {
     /// Print the report on one line.
     #[arg(long)]
     pub compact: bool,
-    /// Issue 29: also write a self-contained 3D view of the trajectory, the scene and the report's
+    /// Also write a self-contained 3D view of the trajectory, the scene and the report's
     /// failed checks here (one HTML file, opens offline).
     #[arg(long)]
     pub view: Option<PathBuf>,
@@ -89,7 +89,7 @@ pub struct ProblemArgs {
     /// "cylinder"}], "padding"}); checked against as well as the floor and the arm itself.
     #[arg(long)]
     pub scene: Option<PathBuf>,
-    /// Issue 23: the fraction of ξ's velocity ranges the motion may use, in (0, 1] (MoveIt's
+    /// The fraction of ξ's velocity ranges the motion may use, in (0, 1] (MoveIt's
     /// max_velocity_scaling_factor; overrides the problem file's `scaling.velocity`).
     #[arg(long, allow_hyphen_values = true)]
     pub max_velocity_scaling_factor: Option<f64>,
@@ -118,7 +118,7 @@ pub struct ProblemFile {
     pub failures: Option<Vec<JointFailure>>,
     pub task: Option<Task>,
     pub max_duration: Option<f64>,
-    /// Issue 23: `{"velocity", "acceleration", "jerk"}` factors in (0, 1] (missing: 1.0).
+    /// `{"velocity", "acceleration", "jerk"}` factors in (0, 1] (missing: 1.0).
     pub scaling: Option<deft_core::problem::Scaling>,
 }
 

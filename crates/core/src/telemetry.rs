@@ -42,7 +42,7 @@ pub const SCENES_STORED: &str = "deft_scenes_stored";
 /// Counter, label `op` (`put`, `delete`): successful writes to the scene store.
 pub const SCENE_WRITES_TOTAL: &str = "deft_scene_writes_total";
 /// Counter, label `method` (`Plan`, `PlanSequence`): calls refused RESOURCE_EXHAUSTED because
-/// `--max-plans-in-flight` plans were in flight (issue 28).
+/// `--max-plans-in-flight` plans were in flight.
 pub const PLANS_REJECTED_TOTAL: &str = "deft_plans_rejected_total";
 
 /// Every name above (for the tests that check the exposition).

@@ -50,7 +50,7 @@ pub struct ServeConfig {
     #[arg(long, env = "DEFT_VALIDATE_CONCURRENCY", default_value_t = 0)]
     pub validate_concurrency: usize,
     /// Most Plan and PlanSequence calls planning at once, every planner included (0: one per available
-    /// core); beyond it they are answered RESOURCE_EXHAUSTED with RetryInfo at once (issue 28). Raise it
+    /// core); beyond it they are answered RESOURCE_EXHAUSTED with RetryInfo at once. Raise it
     /// for DEFT-first traffic, whose calls wait on the engine's batches rather than a core.
     #[arg(long, env = "DEFT_MAX_PLANS_IN_FLIGHT", default_value_t = 0)]
     pub max_plans_in_flight: usize,
@@ -58,7 +58,7 @@ pub struct ServeConfig {
     /// one is refused with INVALID_ARGUMENT giving the count, before any work.
     #[arg(long, env = "DEFT_VALIDATE_MAX_CONFIGURATIONS", default_value_t = deft_core::validate::MAX_CONFIGURATIONS)]
     pub validate_max_configurations: usize,
-    /// CPU seconds one Validate call's configuration sweeps may spend (issue 28: a configuration
+    /// CPU seconds one Validate call's configuration sweeps may spend (a configuration
     /// costs up to 40 times more where the arm folds into itself); a call that needs more is stopped
     /// and refused with INVALID_ARGUMENT naming `trajectory.points`, with the counts.
     #[arg(long, env = "DEFT_VALIDATE_WORK_BUDGET_SECONDS", default_value_t = deft_core::validate::WORK_BUDGET.as_secs_f64())]
@@ -84,18 +84,18 @@ pub struct ServeConfig {
     /// Validate that does not set `robot_padding` itself, in [0, 0.1].
     #[arg(long, env = "DEFT_ROBOT_PADDING", default_value_t = 0.0)]
     pub robot_padding: f64,
-    /// Issue 23: the fraction of ξ's velocity ranges a Plan or Validate that does not set
+    /// The fraction of ξ's velocity ranges a Plan or Validate that does not set
     /// `max_velocity_scaling_factor` uses, in (0, 1] (MoveIt's default_velocity_scaling_factor).
     #[arg(long, env = "DEFT_MAX_VELOCITY_SCALING_FACTOR", default_value_t = 1.0)]
     pub max_velocity_scaling_factor: f64,
-    /// Issue 23: the same for the nominal acceleration limits, in (0, 1].
+    /// The same for the nominal acceleration limits, in (0, 1].
     #[arg(
         long,
         env = "DEFT_MAX_ACCELERATION_SCALING_FACTOR",
         default_value_t = 1.0
     )]
     pub max_acceleration_scaling_factor: f64,
-    /// Issue 23: the same for the nominal jerk limits, in (0, 1].
+    /// The same for the nominal jerk limits, in (0, 1].
     #[arg(long, env = "DEFT_MAX_JERK_SCALING_FACTOR", default_value_t = 1.0)]
     pub max_jerk_scaling_factor: f64,
     /// Directory of the stored scenes (PutScene): one `<id>.json` per scene, written atomically,
@@ -478,7 +478,7 @@ impl ServeConfig {
             }
             return Ok(None);
         };
-        // Issue 28: an expired (or not yet valid) certificate is refused at start, not at every
+        // An expired (or not yet valid) certificate is refused at start, not at every
         // handshake; one that expires soon is a warning.
         let now = super::cert_validity::now();
         if let Some(v) = check_certificate_validity(cert, &read_certificates(cert)?.1, now)?

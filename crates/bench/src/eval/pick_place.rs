@@ -230,11 +230,7 @@ fn cell_objects(
         angle,
         [WALL_THICKNESS, width, wall_top - bottom],
     );
-    vec![
-        table("pick_table", pick),
-        table("place_table", place),
-        wall,
-    ]
+    vec![table("pick_table", pick), table("place_table", place), wall]
 }
 
 /// The six segments of a pick and place: above the pick, down, up holding the part, above the place,
@@ -246,14 +242,13 @@ fn pick_place_segments(
     above_place: (Transform, bool),
     held: &[Attached],
 ) -> Vec<Segment> {
-    let seg =
-        |(t, tilt): (Transform, bool), hold_seconds: f64, attached: &[Attached]| Segment {
-            goal: Goal::Pose(pose_goal(&t, tilt)),
-            task: Task::Unconstrained,
-            max_duration: SEGMENT_MAX_DURATION,
-            hold_seconds,
-            attached: attached.to_vec(),
-        };
+    let seg = |(t, tilt): (Transform, bool), hold_seconds: f64, attached: &[Attached]| Segment {
+        goal: Goal::Pose(pose_goal(&t, tilt)),
+        task: Task::Unconstrained,
+        max_duration: SEGMENT_MAX_DURATION,
+        hold_seconds,
+        attached: attached.to_vec(),
+    };
     vec![
         seg(above_pick, 0.0, &[]),
         seg((pick, false), 0.5, &[]),

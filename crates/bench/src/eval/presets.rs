@@ -80,7 +80,7 @@ pub fn all() -> Vec<Preset> {
         },
         Preset {
             name: "pick_place",
-            description: "the pick_place task (issue 14): J4 locked at -2.59 rad, the rest nominal",
+            description: "the pick_place task: J4 locked at -2.59 rad, the rest nominal",
             failures: vec![locked(3, -2.59)],
         },
         Preset {

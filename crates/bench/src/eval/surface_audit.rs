@@ -1,4 +1,4 @@
-//! Issue 18: the real-surface audit of a run (`deft eval --surface-audit`): every valid answer's
+//! The real-surface audit of a run (`deft eval --surface-audit`): every valid answer's
 //! `robot::SurfaceAudit` folded into the run's smallest bounds, where they were, and how many answers
 //! went below zero (the meta file's `surface_audit`).
 

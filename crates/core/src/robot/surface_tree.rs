@@ -1,5 +1,5 @@
 //! A bounding-sphere tree over one link's surface points, and the lower bound of the distance between
-//! two links' real surfaces that it answers fast (issue 18's self check on the real arm).
+//! two links' real surfaces that it answers fast (the self check on the real arm).
 //!
 //! Hand-written rather than a k-d tree crate: the query is a *dual-tree* branch and bound between two
 //! point sets under a rigid transform, each point standing for an `h`-ball, pruned against a running

@@ -4,7 +4,7 @@
 //! cancellation flag and a work budget (CPU time of the validating thread, [`WORK_BUDGET`]) that the
 //! sweep looks at every [`CHECK_EVERY`] configurations.
 //!
-//! Why a work budget and not only a count (issue 28): a configuration costs 4 µs when the arm stays
+//! Why a work budget and not only a count: a configuration costs 4 µs when the arm stays
 //! clear of itself and up to 40 times more when it folds into itself (the bounding spheres stop
 //! pruning and the real-surface bound is computed); a full-range zig-zag of 498 885 configurations
 //! took 74 s under the count alone. The budget is what a call may cost, whatever its configurations.

@@ -177,7 +177,7 @@ pub struct Report {
     pub tolerances: Tolerances,
     /// The sphere model the environment checks (`floor`, `scene_collision`) prune with: the robot's
     /// covering model (`panda-covering-v2`; `self_collision` always uses the tuned spheres). With
-    /// surface points (`surface_model`) those checks' values are real-surface distances (issue 22).
+    /// surface points (`surface_model`) those checks' values are real-surface distances.
     #[serde(default)]
     pub environment_model: String,
     /// Metres added to every environment sphere's radius in those checks.

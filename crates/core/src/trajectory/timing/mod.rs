@@ -39,7 +39,7 @@
 //! limit of the slowest joint, so a slowed joint moves near its limit most of the way (peak ≈ 1× mean
 //! speed), where a minimum-jerk profile peaks at 1.875× its mean.
 //!
-//! # Jerk limiting (issue 23)
+//! # Jerk limiting
 //!
 //! A bang–bang profile jumps in acceleration, and a controller at 1 kHz (libfranka; ros2_control's
 //! quintic interpolation) sees each jump as a jerk spike that aborts the motion. With a finite jerk
