@@ -6,7 +6,7 @@
 #   make test-ship      manifests, runtime tree, observability files, Python client against the tree
 #                       (the client installed from clients/python: pip install ./clients/python)
 #   make ci-tools       Debian's prometheus package (promtool + a real Prometheus for the tests) and
-#                       chromium (the headless-browser check of the 3D view, issue 29); optional
+#                       chromium (the headless-browser check of the 3D view); optional
 
 SHIP_REQ   := clients/python/requirements.txt deploy/requirements.txt
 SHIP_STAMP := $(VENV)/.ship-installed

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Surface points of the Panda's detailed meshes, per link, in deft's link frames.
 
-Ground truth for the covering sphere model (issue 18): the `franka_panda` model inside the pinned
+Ground truth for the covering sphere model: the `franka_panda` model inside the pinned
 `pybullet` wheel from PyPI (its visual meshes with their visual origins; the collision mesh where a
 link has no visual one). The script
 

@@ -19,7 +19,7 @@ max_duration). Exit status: 0 a valid trajectory, 1 none found (or it failed the
 2 the call failed (the gRPC code is printed: DEADLINE_EXCEEDED, RESOURCE_EXHAUSTED after the retries,
 INVALID_ARGUMENT with the fields named, UNAVAILABLE, ...).
 
-`--demo drawer` (issues 13 and 14) is a whole task instead of one motion: it stores the cell (a table
+`--demo drawer` is a whole task instead of one motion: it stores the cell (a table
 and a shelf, PutScene `drawer-cell`), plans the drawer task as one PlanSequence under the paper's
 failure (J4 locked at -2.59 rad) — reach the handle pose (hold 0.5 s: grasp), pull it 10 cm along a
 line (TASK_CONSTRAINED, hold 0.5 s: release), retreat 8 cm up, back home — then re-validates the whole

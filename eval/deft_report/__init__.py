@@ -1,4 +1,4 @@
-"""DEFT evaluation report (issue 7, item 3): reads the trial JSONL of `deft eval` (docs/results-format.md)
+"""DEFT evaluation report (item 3): reads the trial JSONL of `deft eval` (docs/results-format.md)
 and writes the statistics of EVALUATION.md §7, the paper's Table I beside the measured one, and plots.
 
 Modules: loader (read and validate trials, merge shards), stats (bootstrap, Mann–Whitney U, BH, χ²),
@@ -12,7 +12,7 @@ PLANNERS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_casca
             "classical_service", "straight_line")
 DEFT_VARIANTS = ("deft", "deft_best_of_n", "deft_refine", "deft_service", "deft_cascade", "deft_nocond")
 CLASSICAL = ("baseline", "classical_service", "straight_line")
-# The headline (issue 12): what the service's DEFT-first answer adds over its strongest classical pipeline.
+# The headline: what the service's DEFT-first answer adds over its strongest classical pipeline.
 HEADLINE = ("deft_service", "classical_service")
 TASKS = ("unconstrained", "constrained")
 FAILURE_TYPES = ("angle", "velocity", "both")

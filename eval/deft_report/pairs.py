@@ -1,4 +1,4 @@
-"""Pair-by-pair comparisons (issue 12): the unit is one start–goal pair (condition, pair), every planner's
+"""Pair-by-pair comparisons: the unit is one start–goal pair (condition, pair), every planner's
 trial on it side by side. Nothing here resamples; these are counts and ratios over the pairs the planners
 share.
 

@@ -68,7 +68,7 @@ def _per_task(by_task: dict, fmt) -> str:
 
 
 def headline_section(report: dict) -> list[str]:
-    """The headline (issue 12): what the DEFT-first service adds over its strongest classical pipeline."""
+    """The headline: what the DEFT-first service adds over its strongest classical pipeline."""
     h, pw = report.get("headline"), report.get("pairwise", {})
     if h is None and not any(pw.get(k) for k in ("deft_only_wins", "duration_ratio", "cascade_losses")):
         return []

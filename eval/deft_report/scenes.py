@@ -1,4 +1,4 @@
-"""Report of a scene benchmark run (`deft eval --scenes`, issue 13): per family and planner success at 5 s
+"""Report of a scene benchmark run (`deft eval --scenes`): per family and planner success at 5 s
 and 10 s (scene-clustered bootstrap intervals), execution duration and planning latency, the same per pair
 kind, DEFT-only wins (pairs `deft` or `deft_guided` solves and `classical_service` does not), guided against
 unguided pair by pair, and the cascade's share of the certified pairs against the 99 % target.
@@ -50,7 +50,7 @@ class SceneTrial:
     duration_s: float | None
     samples: int
     answered_by: str
-    # Issue 22 (absent from older runs): the covering spheres alone would refuse an endpoint (a false
+    # Absent from older runs: the covering spheres alone would refuse an endpoint (a false
     # refusal of the check before it), and the audit's smallest real-surface scene distance of a valid answer.
     covering_refused: bool = False
     answer_scene_clearance_m: float | None = None
@@ -248,7 +248,7 @@ def analyse_scenes(trials: list[SceneTrial], *, n_boot: int = DEFAULT_BOOTSTRAP,
 
 
 def near_contact_summary(trials: list[SceneTrial]) -> dict:
-    """Issue 22: pairs the covering spheres alone would refuse (false refusals), per family, and valid
+    """Pairs the covering spheres alone would refuse (false refusals), per family, and valid
     answers whose real surface touches the scene (the audit)."""
     pairs = _by_pair(trials)
     refused = {k for k, ts in pairs.items() if any(t.covering_refused for t in ts.values())}

@@ -1,4 +1,4 @@
-"""Pair-by-pair comparisons of issue 12 (deft_report.pairs) and the headline (analysis.headline), on
+"""Pair-by-pair comparisons (deft_report.pairs) and the headline (analysis.headline), on
 hand-built trials whose answers are known."""
 
 import json

@@ -230,7 +230,7 @@ def test_cell_controller_reports_an_unreachable_server():
 
 
 def test_streaming_to_a_1khz_controller_with_scaling(server):
-    """Issue 23: a 1 ms sample period at half the velocity; Validate under the same factor."""
+    """A 1 ms sample period at half the velocity; Validate under the same factor."""
     p = problem(START, GOAL, max_duration=10.0)
     with PlannerClient(server.grpc_addr, timeout=20) as c:
         r = c.plan(p, seed=3, planner="rrt_connect", fallback=False,

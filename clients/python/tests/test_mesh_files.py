@@ -1,4 +1,4 @@
-"""Mesh files (issue 22): binary and ASCII STL and OBJ read into deft.v1.Mesh's flat arrays, shared
+"""Mesh files: binary and ASCII STL and OBJ read into deft.v1.Mesh's flat arrays, shared
 vertices merged (STL is a triangle soup), OBJ faces triangulated, the unit scaled. No server."""
 
 from __future__ import annotations

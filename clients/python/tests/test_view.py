@@ -1,4 +1,4 @@
-"""Issue 29: a generated view opened in headless Chromium (Debian's package; skipped without it).
+"""A generated view opened in headless Chromium (Debian's package; skipped without it).
 
 One trajectory sweeps the arm through a box (`board2`): `deft validate --view` (through
 `deft_client.view.write_view`) writes the page, Chromium loads it with every host unresolvable and the

@@ -83,7 +83,7 @@ class DeftError(Exception):
         )
 
 
-# Issue 23: PlanOptions' motion fields (MoveIt's scaling factors, then the output sample period).
+# PlanOptions' motion fields (MoveIt's scaling factors, then the output sample period).
 MOTION_OPTIONS = ("max_velocity_scaling_factor", "max_acceleration_scaling_factor",
                   "max_jerk_scaling_factor", "sample_period")
 
@@ -189,7 +189,7 @@ def problem(start: Iterable[float], goal: Iterable[float] | None = None, *,
     return p
 
 
-# --- poses, scenes, sequences (issues 13 and 14) ----------------------------------------------------
+# --- poses, scenes, sequences ----------------------------------------------------
 
 
 def pose(position: Iterable[float], orientation: Iterable[float] = (0.0, 0.0, 0.0, 1.0)) -> Any:
@@ -413,7 +413,7 @@ class PlannerClient:
             opts.samples = samples
         if seed is not None:
             opts.seed = seed
-        # Issue 23: max_velocity_scaling_factor, max_acceleration_scaling_factor,
+        # Max_velocity_scaling_factor, max_acceleration_scaling_factor,
         # max_jerk_scaling_factor (each in (0, 1]) and sample_period (s); None: the server's.
         for name, value in (motion or {}).items():
             if name not in MOTION_OPTIONS:

@@ -1,4 +1,4 @@
-"""Mesh files for mesh collision objects (issue 22): STL (binary or ASCII) and Wavefront OBJ, read into
+"""Mesh files for mesh collision objects: STL (binary or ASCII) and Wavefront OBJ, read into
 the flat arrays of `deft.v1.Mesh` (`vertices`: x, y, z per vertex in metres; `triangles`: three vertex
 indices per triangle). Pure Python, no dependencies.
 

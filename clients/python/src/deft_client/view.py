@@ -1,4 +1,4 @@
-"""Issue 29: a 3D view of a trajectory — one self-contained HTML file (the arm's real surface, the
+"""A 3D view of a trajectory — one self-contained HTML file (the arm's real surface, the
 scene, the TCP path, a time slider, the failed checks of the validation report).
 
 `write_view` runs `deft validate --view` on the trajectory rather than drawing the page here: the page's
