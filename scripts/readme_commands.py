@@ -1,23 +1,22 @@
 #!/usr/bin/env python3
-"""Run the command lines of the README and of the docs book on this checkout, so that a documented command
-that stops working fails CI.
+"""Run the command lines of the README and of the docs book on this checkout, so that a documented command that stops
+working fails CI.
 
     .venv/bin/python scripts/readme_commands.py [--only NAME,...] [--list]
 
 `.ci/run` runs it after `make test-ship` (whose release build the commands reuse). Each check below names a
-documented command by its first words (and words it must contain); the script finds that command in the ```sh
-blocks of README.md and of the book's pages (docs/**/*.md in the order of mkdocs.yml's nav, then the pages
-not in it; not the specifications in docs/spec/ nor the generated reports under docs/results/*/), continuation
-lines joined, the trailing comment and `[optional]` parts dropped, so the command run is the one the docs
-show, not a copy of it. The first page (in that order) with a matching command wins. The cheap ones run as
-written; the long ones with small sizes (`--quick` -> `--conditions 5 --pairs 4`, `--count 100000` ->
-`--count 200`, `-n 2000` -> `-n 40`, ...). Outputs the README puts under runs/, data/, out/ or into problem.json, traj.json, report.json go under
-target/readme-check/ instead, the service's ports 50051/9090 become free ones, and `deft` is
-target/release/deft. A check whose command is gone from the README and the book fails too: change the check with
-the docs. The problem file (`plan --problem`, `validate`) is the first ```json block after "The problem file".
+documented command by its first words (and words it must contain); the script finds that command in the ```sh blocks
+of README.md and of the book's pages (docs/**/*.md in the order of mkdocs.yml's nav, then the pages not in it; not
+the specifications in docs/spec/ nor the generated reports under docs/results/*/), continuation lines joined, the
+trailing comment and `[optional]` parts dropped, so the command run is the one the docs show, not a copy of it. The
+first page (in that order) with a matching command wins. The cheap ones run as written; the long ones with small
+sizes (`--quick` -> `--conditions 5 --pairs 4`, `--count 100000` -> `--count 200`, `-n 2000` -> `-n 40`, ...).
+Outputs the README puts under runs/, data/, out/ or into problem.json, traj.json, report.json go under
+target/readme-check/ instead, the service's ports 50051/9090 become free ones, and `deft` is target/release/deft. A
+check whose command is gone from the README and the book fails too: change the check with the docs. The problem file
+(`plan --problem`, `validate`) is the first ```json block after "The problem file".
 
-The last line is `readme: N passed, N failed`; the exit status is 0 only when nothing failed.
-"""
+The last line is `readme: N passed, N failed`; the exit status is 0 only when nothing failed."""
 
 from __future__ import annotations
 
