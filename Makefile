@@ -60,7 +60,7 @@ test-python: venv
 report: venv
 	cd eval && ../$(PY) -m deft_report --results ../$(RESULTS) --out ../$(OUT) --paper-table
 
-# The scene benchmark's report from `deft eval --scenes` results: make scene-report RESULTS=runs/scenes-s1.jsonl OUT=out/scenes
+# The scene benchmark's report from `deft eval scenes` results: make scene-report RESULTS=runs/scenes-s1.jsonl OUT=out/scenes
 scene-report: venv
 	cd eval && ../$(PY) -m deft_report.scenes --results ../$(RESULTS) --out ../$(OUT)
 

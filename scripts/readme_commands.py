@@ -85,7 +85,7 @@ CHECKS = [
     Check("make report", ["make", "report", "RESULTS=runs/quick.jsonl"], expect_file="out/quick/report.md"),
     Check("gen-data scenes", ["cargo", "run", "--release", "--", "gen-data", "--count", "200", "--scenes"],
           values={"--count": "20"}, expect_file="data/scenes-200/manifest.json"),
-    Check("eval scenes", ["cargo", "run", "--release", "--", "eval", "--scenes"],
+    Check("eval scenes", ["cargo", "run", "--release", "--", "eval", "scenes"],
           values={"--scene-count": "1", "--pairs": "2"}, expect_file="runs/scenes-s1.jsonl",
           expect_stdout="slots_given_up"),
     Check("make scene-report", ["make", "scene-report", "RESULTS=runs/scenes-s1.jsonl"],
