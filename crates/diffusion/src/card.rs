@@ -550,6 +550,4 @@ impl ModelCard {
 }
 
 #[cfg(test)]
-mod consistency_tests;
-#[cfg(test)]
 mod tests;

@@ -41,7 +41,7 @@ pub mod sequence;
 pub mod strategy;
 
 #[cfg(test)]
-mod near_contact_tests;
+mod tests;
 
 pub use baseline::{BaselineConfig, BaselineError, BaselinePlan, plan_baseline};
 pub use error::PlanError;

@@ -377,5 +377,4 @@ impl<'r> CollisionWorld<'r> {
 }
 
 #[cfg(test)]
-#[path = "world_scene_tests.rs"]
-mod scene_tests;
+mod tests;

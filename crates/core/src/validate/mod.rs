@@ -35,8 +35,6 @@
 mod budget;
 mod checks;
 mod report;
-#[cfg(test)]
-mod scene_tests;
 mod sweep;
 #[cfg(test)]
 pub(crate) mod tests;

@@ -16,6 +16,7 @@ pub use crate::robot::READY;
 mod collision;
 mod input;
 mod motion;
+mod scene;
 
 pub fn robot() -> Robot {
     Robot::panda().unwrap()

@@ -1,7 +1,7 @@
 //! The card's own consistency: its ONNX file and hash, `dt`, the embodiment size, the tensor
 //! shapes it describes, the robot name.
 
-use super::*;
+use crate::card::*;
 
 fn fixture_value() -> serde_json::Value {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny-denoiser.json");

@@ -1,5 +1,7 @@
 //! The card loader on the fixture card: loading, URDF disagreements, the ONNX graph check.
 
+mod consistency;
+
 use super::*;
 
 fn fixture() -> PathBuf {

@@ -1,12 +1,12 @@
 //! The `scene_collision` check: it trips on a crafted violation of each shape (and of an attached
 //! object), passes a clean trajectory, and is absent without a scene.
 
-use super::*;
 use crate::pose::Pose;
 use crate::problem::Task;
 use crate::robot::{Joints, READY, lerp};
 use crate::scene::{Attached, AttachedObject, CollisionObject, Scene, Shape};
 use crate::trajectory::timing::min_jerk_rest_to_rest;
+use crate::validate::*;
 use std::sync::Arc;
 
 /// READY turning joint 1 by 0.8 rad, 3 s, 64 points; the TCP position halfway.

@@ -1,0 +1,3 @@
+//! The planning crate's tests that span its modules.
+
+mod near_contact;
