@@ -19,7 +19,7 @@ STAMP  := $(VENV)/.installed
 # No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
 PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
-.PHONY: test test-rust test-python serve venv bench fmt lint-python lint-rust report scene-report lock docs
+.PHONY: test test-rust test-python serve venv bench fmt lint-python lint-rust report scene-report lock docs examples
 
 # The pinned closure of requirements.txt (requirements.lock), without resolving again: --no-deps lets
 # it leave out triton, which torch pulls in on Linux but only torch.compile on a GPU uses.
@@ -63,6 +63,13 @@ report: venv
 # The scene benchmark's report from `deft eval scenes` results: make scene-report RESULTS=runs/scenes-s1.jsonl OUT=out/scenes
 scene-report: venv
 	cd eval && ../$(PY) -m deft_report.scenes --results ../$(RESULTS) --out ../$(OUT)
+
+# The examples/ against a real server (the shipped model): the Rust client, the Python client and a
+# sequence in a stored scene. `cargo test` already built the examples; the Python ones need the
+# installed client (`make ship-venv`).
+examples: venv ship-venv
+	cargo build --release --locked --bin deft --examples
+	ORT_DYLIB_PATH="$(ORT_LIB)" PYTHON=$(PY) scripts/run_examples.sh
 
 serve: venv
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo run --release --locked -- serve
