@@ -11,7 +11,7 @@ use deft_bench::sampling::{FailureDistribution, PairConfig};
 use deft_classical::ClassicalPlanner;
 use deft_core::{Problem, Robot};
 use deft_diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft_planning::{PlanOptions, Planner, PlannerKind, Strategy};
+use deft_planning::{PlanError, PlanOptions, PlanOutcome, Planner, PlannerKind, Strategy};
 use deft_service::{self as service, pb};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -292,11 +292,7 @@ fn pb_request(cfg: &Config, problem: &Problem, seed: u64) -> pb::PlanRequest {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let robot = Arc::new(Robot::panda()?);
     let configs = configs(&args)?;
-    for m in &args.modes {
-        if !["in_process", "grpc"].contains(&m.as_str()) {
-            bail!("--modes: unknown `{m}` (in_process, grpc)");
-        }
-    }
+    check_modes(&args.modes)?;
     let problems = Arc::new(problems(&robot, args.seed, args.pairs, args.problems));
     let card = ModelCard::load(&args.model, &robot).context("--model")?;
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -307,144 +303,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let result: anyhow::Result<()> = rt.block_on(async {
             match mode.as_str() {
                 "in_process" => {
-                    let denoiser = OrtDenoiser::load(
-                        &card,
-                        &OrtOptions {
-                            intra_threads: args.intra_threads,
-                            cuda: false,
-                        },
-                    )?;
-                    let sampler = Sampler::from_card(&card, args.steps, None)?;
-                    let engine =
-                        Engine::start(Box::new(denoiser), sampler, EngineConfig::default())?;
-                    let planner = Planner::new(robot.clone(), Some(engine));
-                    for cfg in &configs {
-                        // One request first: the engine's first calls are slow.
-                        let (p, s) = problems[0];
-                        let _ = planner.plan(p, plan_options(cfg, s)).await;
-                        for &c in &args.concurrency {
-                            let (planner, problems, cfg2) =
-                                (planner.clone(), problems.clone(), *cfg);
-                            let (samples, wall) = drive(problems.len(), c, move |i| {
-                                let (planner, problems) = (planner.clone(), problems.clone());
-                                async move {
-                                    let (p, seed) = problems[i];
-                                    let t = Instant::now();
-                                    let out = planner.plan(p, plan_options(&cfg2, seed)).await;
-                                    let latency = t.elapsed();
-                                    match out {
-                                        Ok(o) => Sample {
-                                            index: i,
-                                            latency,
-                                            found: o.found,
-                                            duration: o.trajectory.map(|t| t.duration()),
-                                            planner: o.planner.to_string(),
-                                            attempts: o
-                                                .attempts
-                                                .iter()
-                                                .map(|a| {
-                                                    attempt_line(
-                                                        a.planner.as_str(),
-                                                        a.reason.as_deref(),
-                                                        a.planning_time.as_secs_f64(),
-                                                        a.samples as u32,
-                                                    )
-                                                })
-                                                .collect(),
-                                        },
-                                        Err(_) => Sample {
-                                            index: i,
-                                            latency,
-                                            found: false,
-                                            duration: None,
-                                            planner: "error".into(),
-                                            attempts: Vec::new(),
-                                        },
-                                    }
-                                }
-                            })
-                            .await;
-                            rows.push(row(mode, cfg, c, &samples, wall));
-                        }
-                    }
+                    bench_in_process(mode, &args, &robot, &card, &configs, &problems, &mut rows)
+                        .await
                 }
-                _ => {
-                    let mut cfg = service::ServeConfig::local(args.model.clone());
-                    cfg.metrics_listen = service::config::MetricsListen(None);
-                    cfg.intra_threads = args.intra_threads;
-                    cfg.steps = args.steps;
-                    let loader = service::model_loader(&cfg, robot.clone());
-                    let server = service::start(cfg, robot.clone(), loader).await?;
-                    let t0 = Instant::now();
-                    while !server.is_serving() {
-                        if t0.elapsed() > Duration::from_secs(120) {
-                            bail!("the server did not become ready in 120 s");
-                        }
-                        tokio::time::sleep(Duration::from_millis(20)).await;
-                    }
-                    let url = format!("http://{}", server.grpc_addr);
-                    let channel = tonic::transport::Endpoint::from_shared(url)?
-                        .tcp_nodelay(true)
-                        .connect()
-                        .await?;
-                    let client = pb::planner_client::PlannerClient::new(channel)
-                        .max_decoding_message_size(64 << 20);
-                    for cfg in &configs {
-                        let (p, s) = problems[0];
-                        let _ = client.clone().plan(pb_request(cfg, &p, s)).await;
-                        for &c in &args.concurrency {
-                            let (client, problems, cfg2) = (client.clone(), problems.clone(), *cfg);
-                            let (samples, wall) = drive(problems.len(), c, move |i| {
-                                let (mut client, problems) = (client.clone(), problems.clone());
-                                async move {
-                                    let (p, seed) = problems[i];
-                                    let mut req = tonic::Request::new(pb_request(&cfg2, &p, seed));
-                                    req.set_timeout(Duration::from_secs(60));
-                                    let t = Instant::now();
-                                    let out = client.plan(req).await;
-                                    let latency = t.elapsed();
-                                    match out {
-                                        Ok(r) => {
-                                            let r = r.into_inner();
-                                            Sample {
-                                                index: i,
-                                                latency,
-                                                found: r.status == pb::PlanStatus::Found as i32,
-                                                duration: r.report.map(|x| x.duration),
-                                                planner: r.planner,
-                                                attempts: r
-                                                    .attempts
-                                                    .iter()
-                                                    .map(|a| {
-                                                        attempt_line(
-                                                            &a.planner,
-                                                            (!a.valid).then_some(a.reason.as_str()),
-                                                            a.planning_seconds,
-                                                            a.samples,
-                                                        )
-                                                    })
-                                                    .collect(),
-                                            }
-                                        }
-                                        Err(s) => Sample {
-                                            index: i,
-                                            attempts: Vec::new(),
-                                            latency,
-                                            found: false,
-                                            duration: None,
-                                            planner: format!("error:{:?}", s.code()),
-                                        },
-                                    }
-                                }
-                            })
-                            .await;
-                            rows.push(row(mode, cfg, c, &samples, wall));
-                        }
-                    }
-                    server.shutdown().await?;
-                }
+                _ => bench_grpc(mode, &args, &robot, &configs, &problems, &mut rows).await,
             }
-            Ok(())
         });
         result?;
     }
@@ -463,6 +326,195 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     println!("{text}");
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--modes` names only in_process and grpc.
+fn check_modes(modes: &[String]) -> anyhow::Result<()> {
+    for m in modes {
+        if !["in_process", "grpc"].contains(&m.as_str()) {
+            bail!("--modes: unknown `{m}` (in_process, grpc)");
+        }
+    }
+    Ok(())
+}
+
+/// The problems and their pair seeds, shared by the workers.
+type Problems = Arc<Vec<(Problem, u64)>>;
+
+/// Every configuration at every concurrency through an in-process `Planner` over one engine: a row
+/// each.
+async fn bench_in_process(
+    mode: &str,
+    args: &Args,
+    robot: &Arc<Robot>,
+    card: &ModelCard,
+    configs: &[Config],
+    problems: &Problems,
+    rows: &mut Vec<serde_json::Value>,
+) -> anyhow::Result<()> {
+    let denoiser = OrtDenoiser::load(
+        card,
+        &OrtOptions {
+            intra_threads: args.intra_threads,
+            cuda: false,
+        },
+    )?;
+    let sampler = Sampler::from_card(card, args.steps, None)?;
+    let engine = Engine::start(Box::new(denoiser), sampler, EngineConfig::default())?;
+    let planner = Planner::new(robot.clone(), Some(engine));
+    for cfg in configs {
+        // One request first: the engine's first calls are slow.
+        let (p, s) = problems[0];
+        let _ = planner.plan(p, plan_options(cfg, s)).await;
+        for &c in &args.concurrency {
+            let (planner, problems, cfg2) = (planner.clone(), problems.clone(), *cfg);
+            let (samples, wall) = drive(problems.len(), c, move |i| {
+                let (planner, problems) = (planner.clone(), problems.clone());
+                async move {
+                    let (p, seed) = problems[i];
+                    let t = Instant::now();
+                    let out = planner.plan(p, plan_options(&cfg2, seed)).await;
+                    let latency = t.elapsed();
+                    in_process_sample(i, latency, out)
+                }
+            })
+            .await;
+            rows.push(row(mode, cfg, c, &samples, wall));
+        }
+    }
+    Ok(())
+}
+
+/// The sample of an in-process answer (`error` for a planning error).
+fn in_process_sample(
+    index: usize,
+    latency: Duration,
+    out: Result<PlanOutcome, PlanError>,
+) -> Sample {
+    match out {
+        Ok(o) => Sample {
+            index,
+            latency,
+            found: o.found,
+            duration: o.trajectory.map(|t| t.duration()),
+            planner: o.planner.to_string(),
+            attempts: o
+                .attempts
+                .iter()
+                .map(|a| {
+                    attempt_line(
+                        a.planner.as_str(),
+                        a.reason.as_deref(),
+                        a.planning_time.as_secs_f64(),
+                        a.samples as u32,
+                    )
+                })
+                .collect(),
+        },
+        Err(_) => Sample {
+            index,
+            latency,
+            found: false,
+            duration: None,
+            planner: "error".into(),
+            attempts: Vec::new(),
+        },
+    }
+}
+
+/// Every configuration at every concurrency over gRPC to an in-process `deft serve` on loopback: a
+/// row each.
+async fn bench_grpc(
+    mode: &str,
+    args: &Args,
+    robot: &Arc<Robot>,
+    configs: &[Config],
+    problems: &Problems,
+    rows: &mut Vec<serde_json::Value>,
+) -> anyhow::Result<()> {
+    let mut cfg = service::ServeConfig::local(args.model.clone());
+    cfg.metrics_listen = service::config::MetricsListen(None);
+    cfg.intra_threads = args.intra_threads;
+    cfg.steps = args.steps;
+    let loader = service::model_loader(&cfg, robot.clone());
+    let server = service::start(cfg, robot.clone(), loader).await?;
+    let t0 = Instant::now();
+    while !server.is_serving() {
+        if t0.elapsed() > Duration::from_secs(120) {
+            bail!("the server did not become ready in 120 s");
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let url = format!("http://{}", server.grpc_addr);
+    let channel = tonic::transport::Endpoint::from_shared(url)?
+        .tcp_nodelay(true)
+        .connect()
+        .await?;
+    let client =
+        pb::planner_client::PlannerClient::new(channel).max_decoding_message_size(64 << 20);
+    for cfg in configs {
+        let (p, s) = problems[0];
+        let _ = client.clone().plan(pb_request(cfg, &p, s)).await;
+        for &c in &args.concurrency {
+            let (client, problems, cfg2) = (client.clone(), problems.clone(), *cfg);
+            let (samples, wall) = drive(problems.len(), c, move |i| {
+                let (mut client, problems) = (client.clone(), problems.clone());
+                async move {
+                    let (p, seed) = problems[i];
+                    let mut req = tonic::Request::new(pb_request(&cfg2, &p, seed));
+                    req.set_timeout(Duration::from_secs(60));
+                    let t = Instant::now();
+                    let out = client.plan(req).await;
+                    let latency = t.elapsed();
+                    grpc_sample(i, latency, out)
+                }
+            })
+            .await;
+            rows.push(row(mode, cfg, c, &samples, wall));
+        }
+    }
+    server.shutdown().await?;
+    Ok(())
+}
+
+/// The sample of a gRPC answer (`error:<code>` for a failed call).
+fn grpc_sample(
+    index: usize,
+    latency: Duration,
+    out: Result<tonic::Response<pb::PlanResponse>, tonic::Status>,
+) -> Sample {
+    match out {
+        Ok(r) => {
+            let r = r.into_inner();
+            Sample {
+                index,
+                latency,
+                found: r.status == pb::PlanStatus::Found as i32,
+                duration: r.report.map(|x| x.duration),
+                planner: r.planner,
+                attempts: r
+                    .attempts
+                    .iter()
+                    .map(|a| {
+                        attempt_line(
+                            &a.planner,
+                            (!a.valid).then_some(a.reason.as_str()),
+                            a.planning_seconds,
+                            a.samples,
+                        )
+                    })
+                    .collect(),
+            }
+        }
+        Err(s) => Sample {
+            index,
+            attempts: Vec::new(),
+            latency,
+            found: false,
+            duration: None,
+            planner: format!("error:{:?}", s.code()),
+        },
+    }
 }
 
 fn row(

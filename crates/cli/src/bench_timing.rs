@@ -1,4 +1,4 @@
-//! `deft bench-timing`: how fast and how executable the service's timing is (issue 23). On the
+//! `deft bench-timing`: how fast and how executable the service's timing is. On the
 //! evaluation's seeded draws (both tasks, 5 s), the classical planner's path is post-processed as a
 //! Plan answer is, then timed three ways:
 //!
@@ -122,12 +122,42 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let robot = Robot::panda()?;
     let validator = Validator::new(&robot);
     let world = CollisionWorld::new(&robot);
+    let problems = draw_problems(&robot, &args);
+    let mut acc = Accumulated::default();
+    let started = Instant::now();
+    for (k, p) in problems.iter().enumerate() {
+        if k % 50 == 0 {
+            eprintln!(
+                "bench-timing: {k}/{} problems ({:.0} s)",
+                problems.len(),
+                started.elapsed().as_secs_f64()
+            );
+        }
+        time_problem(&robot, &validator, &world, p, &mut acc);
+    }
+    let summary = summary(&args, problems.len(), acc.series, &acc.rows);
+    let out = serde_json::json!({ "summary": summary, "rows": acc.rows });
+    let text = serde_json::to_string_pretty(&summary)?;
+    println!("{text}");
+    if let Some(path) = &args.out {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).ok();
+        }
+        std::fs::write(path, serde_json::to_string_pretty(&out)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The evaluation's draws: conditions 0, 1, … of `--seed`, `--pairs` pairs each, until
+/// `--problems` problems.
+fn draw_problems(robot: &Robot, args: &Args) -> Vec<Problem> {
     let dist = FailureDistribution::default();
     let mut problems: Vec<Problem> = Vec::with_capacity(args.problems);
     let mut index = 0;
     while problems.len() < args.problems && index < 100_000 {
         let c = draw_condition(&robot.limits, &dist, args.seed, index);
-        for pair in draw_pairs(&robot, &c, args.pairs, &PairConfig::default()).pairs {
+        for pair in draw_pairs(robot, &c, args.pairs, &PairConfig::default()).pairs {
             if let Ok(p) = Problem::new(
                 pair.start,
                 pair.goal,
@@ -141,81 +171,112 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         index += 1;
     }
+    problems
+}
+
+/// The per-problem numbers the summary takes quantiles of, in the order problems were timed.
+#[derive(Default)]
+struct Series {
+    ratio_before: Vec<f64>,
+    ratio_acc: Vec<f64>,
+    ratio_straight: Vec<f64>,
+    acc_now: Vec<f64>,
+    jerk_now: Vec<f64>,
+    acc_before: Vec<f64>,
+    jerk_before: Vec<f64>,
+    points: Vec<f64>,
+    micros: Vec<f64>,
+    timed: usize,
+    valid: usize,
+    before_over: usize,
+}
+
+/// What the timed problems gave: their rows and the series of the summary.
+#[derive(Default)]
+struct Accumulated {
+    rows: Vec<serde_json::Value>,
+    series: Series,
+}
+
+/// Plans `p` with the classical planner, post-processes the path as a Plan answer is and times it
+/// now, before and at the references; a row and the series' entries when every step succeeds.
+fn time_problem(
+    robot: &Robot,
+    validator: &Validator,
+    world: &CollisionWorld<'_>,
+    p: &Problem,
+    acc: &mut Accumulated,
+) {
     let post = PostOptions {
         n_points: Some(64),
         ..PostOptions::default()
     };
-    let mut rows = Vec::new();
-    let (mut ratio_before, mut ratio_acc, mut ratio_straight) =
-        (Vec::new(), Vec::new(), Vec::new());
-    let (mut acc_now, mut jerk_now, mut acc_before, mut jerk_before) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut points, mut micros) = (Vec::new(), Vec::new());
-    let (mut timed, mut valid, mut before_over) = (0usize, 0usize, 0usize);
-    let started = Instant::now();
-    for (k, p) in problems.iter().enumerate() {
-        if k % 50 == 0 {
-            eprintln!(
-                "bench-timing: {k}/{} problems ({:.0} s)",
-                problems.len(),
-                started.elapsed().as_secs_f64()
-            );
-        }
-        let Ok(plan) = plan_baseline(&world, p, &BaselineConfig::default()) else {
-            continue;
-        };
-        let path = prepare_path(&world, p, &plan.path, &post);
-        let t0 = Instant::now();
-        let Ok(now) = time_path(&world, p, &path, 64) else {
-            continue;
-        };
-        micros.push(t0.elapsed().as_secs_f64() * 1e6);
-        // The acceleration-limited optimum of the same blended path (no jerk limit).
-        let limits = JointLimits::for_problem(p, &robot.limits);
-        let acc_only = JointLimits::new(limits.qd_min, limits.qd_max, limits.qdd_max);
-        let opts = RetimeOptions {
-            n_points: Some(64),
-            ..RetimeOptions::default()
-        };
-        let Ok(t_acc) = timing::retime_time_optimal(&path, &acc_only, &opts) else {
-            continue;
-        };
-        timed += 1;
-        let d_acc = t_acc.duration();
-        let factor = (p.max_duration / d_acc).min(OLD_SLACK).max(1.0);
-        let before = timing::scale_uniform(&t_acc, factor * (1.0 - 1e-9));
-        let report = validator.validate(p, &now);
-        valid += report.valid as usize;
-        let (wa, wj) = worst_ratios(&now, &robot.limits);
-        let (ba, bj) = worst_ratios(&before, &robot.limits);
-        before_over += (ba > 1.01 || bj > 1.01) as usize;
-        acc_now.push(wa);
-        jerk_now.push(wj);
-        acc_before.push(ba);
-        jerk_before.push(bj);
-        points.push(now.len() as f64);
-        ratio_before.push(now.duration() / before.duration());
-        ratio_acc.push(now.duration() / d_acc);
-        let straight = (path.len() == 2).then(|| straight_optimum(&path[0], &path[1], &limits));
-        if let Some(s) = straight {
-            ratio_straight.push(now.duration() / s);
-        }
-        rows.push(serde_json::json!({
-            "task": p.task.name(),
-            "planner": plan.planner.to_string(),
-            "path_waypoints": path.len(),
-            "duration_now": now.duration(),
-            "duration_before": before.duration(),
-            "acc_limited_optimum": d_acc,
-            "straight_jerk_limited_optimum": straight,
-            "points": now.len(),
-            "valid": report.valid,
-            "worst_acceleration_ratio": wa,
-            "worst_jerk_ratio": wj,
-            "before_worst_acceleration_ratio": ba,
-            "before_worst_jerk_ratio": bj,
-        }));
+    let s = &mut acc.series;
+    let Ok(plan) = plan_baseline(world, p, &BaselineConfig::default()) else {
+        return;
+    };
+    let path = prepare_path(world, p, &plan.path, &post);
+    let t0 = Instant::now();
+    let Ok(now) = time_path(world, p, &path, 64) else {
+        return;
+    };
+    s.micros.push(t0.elapsed().as_secs_f64() * 1e6);
+    // The acceleration-limited optimum of the same blended path (no jerk limit).
+    let limits = JointLimits::for_problem(p, &robot.limits);
+    let acc_only = JointLimits::new(limits.qd_min, limits.qd_max, limits.qdd_max);
+    let opts = RetimeOptions {
+        n_points: Some(64),
+        ..RetimeOptions::default()
+    };
+    let Ok(t_acc) = timing::retime_time_optimal(&path, &acc_only, &opts) else {
+        return;
+    };
+    s.timed += 1;
+    let d_acc = t_acc.duration();
+    // min then max, not clamp: a NaN ratio gives the slack (clamp would pass the NaN on).
+    #[allow(clippy::manual_clamp)]
+    let factor = (p.max_duration / d_acc).min(OLD_SLACK).max(1.0);
+    let before = timing::scale_uniform(&t_acc, factor * (1.0 - 1e-9));
+    let report = validator.validate(p, &now);
+    s.valid += report.valid as usize;
+    let (wa, wj) = worst_ratios(&now, &robot.limits);
+    let (ba, bj) = worst_ratios(&before, &robot.limits);
+    s.before_over += (ba > 1.01 || bj > 1.01) as usize;
+    s.acc_now.push(wa);
+    s.jerk_now.push(wj);
+    s.acc_before.push(ba);
+    s.jerk_before.push(bj);
+    s.points.push(now.len() as f64);
+    s.ratio_before.push(now.duration() / before.duration());
+    s.ratio_acc.push(now.duration() / d_acc);
+    let straight = (path.len() == 2).then(|| straight_optimum(&path[0], &path[1], &limits));
+    if let Some(st) = straight {
+        s.ratio_straight.push(now.duration() / st);
     }
+    acc.rows.push(serde_json::json!({
+        "task": p.task.name(),
+        "planner": plan.planner.to_string(),
+        "path_waypoints": path.len(),
+        "duration_now": now.duration(),
+        "duration_before": before.duration(),
+        "acc_limited_optimum": d_acc,
+        "straight_jerk_limited_optimum": straight,
+        "points": now.len(),
+        "valid": report.valid,
+        "worst_acceleration_ratio": wa,
+        "worst_jerk_ratio": wj,
+        "before_worst_acceleration_ratio": ba,
+        "before_worst_jerk_ratio": bj,
+    }));
+}
+
+/// The summary: counts and the quantiles of each series (now over before also per task).
+fn summary(
+    args: &Args,
+    problems: usize,
+    s: Series,
+    rows: &[serde_json::Value],
+) -> serde_json::Value {
     let by_task = |task: Task| {
         let r: Vec<f64> = rows
             .iter()
@@ -227,36 +288,25 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .collect();
         quantiles(r)
     };
-    let summary = serde_json::json!({
-        "problems": problems.len(),
-        "timed": timed,
-        "valid": valid,
-        "now_over_before": quantiles(ratio_before),
+    serde_json::json!({
+        "problems": problems,
+        "timed": s.timed,
+        "valid": s.valid,
+        "now_over_before": quantiles(s.ratio_before),
         "now_over_before_unconstrained": by_task(Task::Unconstrained),
         "now_over_before_constrained": by_task(Task::Constrained),
-        "now_over_acceleration_limited_optimum": quantiles(ratio_acc),
-        "now_over_straight_jerk_limited_optimum": quantiles(ratio_straight),
-        "worst_acceleration_ratio_now": quantiles(acc_now),
-        "worst_jerk_ratio_now": quantiles(jerk_now),
-        "worst_acceleration_ratio_before": quantiles(acc_before),
-        "worst_jerk_ratio_before": quantiles(jerk_before),
-        "before_over_a_limit": before_over,
-        "points_now": quantiles(points),
-        "time_path_microseconds": quantiles(micros),
+        "now_over_acceleration_limited_optimum": quantiles(s.ratio_acc),
+        "now_over_straight_jerk_limited_optimum": quantiles(s.ratio_straight),
+        "worst_acceleration_ratio_now": quantiles(s.acc_now),
+        "worst_jerk_ratio_now": quantiles(s.jerk_now),
+        "worst_acceleration_ratio_before": quantiles(s.acc_before),
+        "worst_jerk_ratio_before": quantiles(s.jerk_before),
+        "before_over_a_limit": s.before_over,
+        "points_now": quantiles(s.points),
+        "time_path_microseconds": quantiles(s.micros),
         "seed": args.seed,
         "max_duration": args.max_duration,
-    });
-    let out = serde_json::json!({ "summary": summary, "rows": rows });
-    let text = serde_json::to_string_pretty(&summary)?;
-    println!("{text}");
-    if let Some(path) = &args.out {
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).ok();
-        }
-        std::fs::write(path, serde_json::to_string_pretty(&out)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    Ok(ExitCode::SUCCESS)
+    })
 }
 
 #[cfg(test)]

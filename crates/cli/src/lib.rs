@@ -30,6 +30,8 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+// Parsed once per process: the size of the largest arguments costs nothing.
+#[allow(clippy::large_enum_variant)]
 enum Command {
     /// Forward kinematics: joint angles in, flange and TCP poses out as JSON.
     Fk(fk::Args),

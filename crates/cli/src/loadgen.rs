@@ -6,7 +6,7 @@
 //! As in ghz, `average`, `fastest`, `slowest` and the latency distribution are over the calls that
 //! answered OK; `count` and `rps` over all calls.
 
-use super::client::{ClientArgs, parse_duration};
+use super::client::{AuthChannel, ClientArgs, parse_duration};
 use deft_core::embodiment::Embodiment;
 use deft_core::{Problem, Robot, Task, Trajectory};
 use deft_service::pb;
@@ -321,14 +321,43 @@ fn print_summary(r: &GhzReport) {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    check_args(&args)?;
+    let robot = Robot::panda()?;
+    let problem = load_problem(&args, &robot)?;
+    let requests = Requests::new(&args, &problem, &robot)?;
+    let total = match (args.total, args.duration) {
+        (Some(n), _) => Some(n),
+        (None, None) => Some(200),
+        (None, Some(_)) => None,
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let (samples, wall, reason, started) = rt.block_on(drive(&args, &requests, total))?;
+    let r = report(&args, &samples, wall, reason, started);
+    print_summary(&r);
+    if let Some(path) = &args.output {
+        std::fs::write(path, serde_json::to_string_pretty(&r)?)
+            .map_err(|e| anyhow::anyhow!("--output {}: {e}", path.display()))?;
+        println!("Report written to {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The flags no run can start with.
+fn check_args(args: &Args) -> anyhow::Result<()> {
     if args.concurrency == 0 || args.connections == 0 {
         anyhow::bail!("--concurrency and --connections must be at least 1");
     }
     if !(args.rate.is_finite() && args.rate >= 0.0) {
         anyhow::bail!("--rate must be a non-negative number");
     }
-    let robot = Robot::panda()?;
-    let problem = match &args.problem {
+    Ok(())
+}
+
+/// The problem of the calls: `--problem`'s file, or the built-in one of `--task`.
+fn load_problem(args: &Args, robot: &Robot) -> anyhow::Result<Problem> {
+    Ok(match &args.problem {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .map_err(|e| anyhow::anyhow!("--problem {}: {e}", p.display()))?;
@@ -342,139 +371,175 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 raw.max_duration,
             )?
         }
-        None => builtin_problem(&robot, args.task)?,
-    };
-    let plan_req = pb::PlanRequest {
-        problem: Some(problem_to_pb(&problem)),
-        options: Some(pb::PlanOptions {
-            samples: Some(args.samples),
+        None => builtin_problem(robot, args.task)?,
+    })
+}
+
+/// The request every call sends, one per RPC.
+#[derive(Clone)]
+struct Requests {
+    plan: pb::PlanRequest,
+    validate: pb::ValidateRequest,
+}
+
+impl Requests {
+    fn new(args: &Args, problem: &Problem, robot: &Robot) -> anyhow::Result<Self> {
+        let plan = pb::PlanRequest {
+            problem: Some(problem_to_pb(problem)),
+            options: Some(pb::PlanOptions {
+                samples: Some(args.samples),
+                ..Default::default()
+            }),
+        };
+        let validate = pb::ValidateRequest {
+            robot_padding: None,
+            problem: Some(problem_to_pb(problem)),
+            trajectory: Some(line_trajectory(problem, robot)?),
+            tolerances: None,
+            segments: vec![],
             ..Default::default()
-        }),
-    };
-    let validate_req = pb::ValidateRequest {
-        robot_padding: None,
-        problem: Some(problem_to_pb(&problem)),
-        trajectory: Some(line_trajectory(&problem, &robot)?),
-        tolerances: None,
-        segments: vec![],
-        ..Default::default()
-    };
-    let total = match (args.total, args.duration) {
-        (Some(n), _) => Some(n),
-        (None, None) => Some(200),
-        (None, Some(_)) => None,
-    };
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    let (samples, wall, reason, started) = rt.block_on(async {
-        let mut channels = Vec::new();
-        for _ in 0..args.connections {
-            channels.push(args.client.connect().await?);
-        }
-        let issued = Arc::new(AtomicUsize::new(0));
-        let end = args.duration.map(|d| Instant::now() + d);
-        // Rate limiting: a ticker hands out permits.
-        let permits = if args.rate > 0.0 {
-            let (tx, rx) = async_channel(args.concurrency);
-            let period = Duration::from_secs_f64(1.0 / args.rate);
-            tokio::spawn(async move {
-                let mut tick = tokio::time::interval(period);
-                tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
-                loop {
-                    tick.tick().await;
-                    if tx.send(()).await.is_err() {
-                        return;
-                    }
-                }
-            });
-            Some(rx)
-        } else {
-            None
         };
-        let started = SystemTime::now();
-        let t0 = Instant::now();
-        let mut workers = Vec::new();
-        for w in 0..args.concurrency {
-            let channel = channels[w % channels.len()].clone();
-            let issued = issued.clone();
-            let permits = permits.clone();
-            let plan_req = plan_req.clone();
-            let validate_req = validate_req.clone();
-            let call = args.call;
-            let timeout = args.timeout;
-            workers.push(tokio::spawn(async move {
-                let mut client = pb::planner_client::PlannerClient::new(channel)
-                    .max_decoding_message_size(64 << 20);
-                let mut out = Vec::new();
-                loop {
-                    if let Some(n) = total
-                        && issued.fetch_add(1, Ordering::SeqCst) >= n
-                    {
-                        break;
-                    }
-                    if let Some(p) = &permits
-                        && p.lock().await.recv().await.is_none()
-                    {
-                        break;
-                    }
-                    if end.is_some_and(|e| Instant::now() >= e) {
-                        break;
-                    }
-                    let t = Instant::now();
-                    let result = match call {
-                        Call::Plan => {
-                            let mut r = tonic::Request::new(plan_req.clone());
-                            r.set_timeout(timeout);
-                            client.plan(r).await.map(|_| ())
-                        }
-                        Call::Validate => {
-                            let mut r = tonic::Request::new(validate_req.clone());
-                            r.set_timeout(timeout);
-                            client.validate(r).await.map(|_| ())
-                        }
-                    };
-                    let latency = t.elapsed();
-                    out.push(match result {
-                        Ok(()) => Sample {
-                            latency,
-                            code: tonic::Code::Ok,
-                            error: None,
-                        },
-                        Err(s) => Sample {
-                            latency,
-                            code: s.code(),
-                            error: Some(format!(
-                                "rpc error: code = {} desc = {}",
-                                go_code_name(s.code()),
-                                s.message()
-                            )),
-                        },
-                    });
-                }
-                out
-            }));
-        }
-        let mut samples = Vec::new();
-        for w in workers {
-            samples.extend(w.await?);
-        }
-        let wall = t0.elapsed();
-        let reason = if end.is_some_and(|e| Instant::now() >= e) {
-            "timeout"
-        } else {
-            "normal"
-        };
-        anyhow::Ok((samples, wall, reason, started))
-    })?;
-    let r = report(&args, &samples, wall, reason, started);
-    print_summary(&r);
-    if let Some(path) = &args.output {
-        std::fs::write(path, serde_json::to_string_pretty(&r)?)
-            .map_err(|e| anyhow::anyhow!("--output {}: {e}", path.display()))?;
-        println!("Report written to {}", path.display());
+        Ok(Self { plan, validate })
     }
-    Ok(ExitCode::SUCCESS)
+}
+
+/// Rate limiting: a ticker handing out `rate` permits per second (`None` at rate 0).
+fn spawn_ticker(rate: f64, concurrency: usize) -> Option<Permits> {
+    if rate > 0.0 {
+        let (tx, rx) = async_channel(concurrency);
+        let period = Duration::from_secs_f64(1.0 / rate);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(period);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+            loop {
+                tick.tick().await;
+                if tx.send(()).await.is_err() {
+                    return;
+                }
+            }
+        });
+        Some(rx)
+    } else {
+        None
+    }
+}
+
+/// Connects, runs the workers until `total` calls, the duration's end or the ticker's end, and
+/// gathers their samples: the samples, the wall time, the end reason and the start time.
+async fn drive(
+    args: &Args,
+    requests: &Requests,
+    total: Option<usize>,
+) -> anyhow::Result<(Vec<Sample>, Duration, &'static str, SystemTime)> {
+    let mut channels = Vec::new();
+    for _ in 0..args.connections {
+        channels.push(args.client.connect().await?);
+    }
+    let issued = Arc::new(AtomicUsize::new(0));
+    let end = args.duration.map(|d| Instant::now() + d);
+    let permits = spawn_ticker(args.rate, args.concurrency);
+    let started = SystemTime::now();
+    let t0 = Instant::now();
+    let mut workers = Vec::new();
+    for w in 0..args.concurrency {
+        let channel = channels[w % channels.len()].clone();
+        let worker = Worker {
+            issued: issued.clone(),
+            permits: permits.clone(),
+            requests: requests.clone(),
+            call: args.call,
+            timeout: args.timeout,
+            total,
+            end,
+        };
+        workers.push(tokio::spawn(worker.run(channel)));
+    }
+    let mut samples = Vec::new();
+    for w in workers {
+        samples.extend(w.await?);
+    }
+    let wall = t0.elapsed();
+    let reason = if end.is_some_and(|e| Instant::now() >= e) {
+        "timeout"
+    } else {
+        "normal"
+    };
+    Ok((samples, wall, reason, started))
+}
+
+/// One worker: the shared call count and permits, and what it sends.
+struct Worker {
+    issued: Arc<AtomicUsize>,
+    permits: Option<Permits>,
+    requests: Requests,
+    call: Call,
+    timeout: Duration,
+    total: Option<usize>,
+    end: Option<Instant>,
+}
+
+impl Worker {
+    /// Calls over `channel` until the count reaches `total`, the ticker stops or the end passes;
+    /// its samples.
+    async fn run(self, channel: AuthChannel) -> Vec<Sample> {
+        let mut client =
+            pb::planner_client::PlannerClient::new(channel).max_decoding_message_size(64 << 20);
+        let mut out = Vec::new();
+        loop {
+            if let Some(n) = self.total
+                && self.issued.fetch_add(1, Ordering::SeqCst) >= n
+            {
+                break;
+            }
+            if let Some(p) = &self.permits
+                && p.lock().await.recv().await.is_none()
+            {
+                break;
+            }
+            if self.end.is_some_and(|e| Instant::now() >= e) {
+                break;
+            }
+            out.push(self.call_once(&mut client).await);
+        }
+        out
+    }
+
+    /// One timed call and its outcome.
+    async fn call_once(
+        &self,
+        client: &mut pb::planner_client::PlannerClient<AuthChannel>,
+    ) -> Sample {
+        let t = Instant::now();
+        let result = match self.call {
+            Call::Plan => {
+                let mut r = tonic::Request::new(self.requests.plan.clone());
+                r.set_timeout(self.timeout);
+                client.plan(r).await.map(|_| ())
+            }
+            Call::Validate => {
+                let mut r = tonic::Request::new(self.requests.validate.clone());
+                r.set_timeout(self.timeout);
+                client.validate(r).await.map(|_| ())
+            }
+        };
+        let latency = t.elapsed();
+        match result {
+            Ok(()) => Sample {
+                latency,
+                code: tonic::Code::Ok,
+                error: None,
+            },
+            Err(s) => Sample {
+                latency,
+                code: s.code(),
+                error: Some(format!(
+                    "rpc error: code = {} desc = {}",
+                    go_code_name(s.code()),
+                    s.message()
+                )),
+            },
+        }
+    }
 }
 
 /// A bounded channel whose receiver the workers share.

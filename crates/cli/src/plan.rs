@@ -4,9 +4,11 @@
 use super::validate::{ProblemArgs, parse_list, problem_goal_optional};
 use deft_classical::PoseGoal;
 use deft_core::pose::{Pose, PoseJson};
+use deft_core::robot::Obstacles;
 use deft_core::validate::Tolerances;
+use deft_core::{Problem, Robot};
 use deft_diffusion::{Engine, EngineConfig, ModelCard, OrtDenoiser, OrtOptions, Sampler};
-use deft_planning::{Goal, GoalProblem, sequence::resolve_blocking};
+use deft_planning::{Goal, GoalProblem, PlanOutcome, ResolvedGoal, sequence::resolve_blocking};
 use deft_planning::{PlanError, PlanOptions, Planner, PlannerKind, Strategy};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -56,14 +58,14 @@ pub struct Args {
     /// Also write the trajectory (JSON file format) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Issue 29: also write a self-contained 3D view of the answer (arm, scene, TCP path, the report's
+    /// Also write a self-contained 3D view of the answer (arm, scene, TCP path, the report's
     /// failed checks) here: one HTML file that opens offline.
     #[arg(long)]
     pub view: Option<PathBuf>,
     /// Print on one line.
     #[arg(long)]
     pub compact: bool,
-    /// Issue 23: resample the answer every this many seconds (0.001: libfranka's 1 kHz stream;
+    /// Resample the answer every this many seconds (0.001: libfranka's 1 kHz stream;
     /// 0.004: a 250 Hz ros2_control loop), in [0.0005, 1]; the answer may have at most 10000 points.
     #[arg(long)]
     pub sample_period: Option<f64>,
@@ -81,16 +83,74 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         None => Goal::Joints(problem.goal),
         Some(s) => Goal::Pose(goal_pose(s, args.free_yaw)?),
     };
-    if args.samples == 0 || args.samples > deft_diffusion::engine::MAX_SAMPLES_PER_REQUEST {
+    check_samples(args.samples)?;
+    let planner = Planner::new(robot.clone(), load_engine(&args, &robot)?);
+    let opts = plan_options(&args, &problem);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let goal_view = goal_view(&goal);
+    let gp = GoalProblem {
+        goal,
+        ..GoalProblem::from(problem)
+    };
+    let mut resolved =
+        resolve_blocking(&planner, &obstacles, &gp, &Tolerances::default(), |_| true)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    resolved.problem.scaling = problem.scaling;
+    check_sample_period(args.sample_period)?;
+    let mut outcome = match rt.block_on(planner.plan_in(resolved.problem, opts, obstacles.clone()))
+    {
+        Ok(o) => o,
+        Err(PlanError::Invalid { field, reason }) => anyhow::bail!("{field}: {reason}"),
+        Err(e) => return Err(e.into()),
+    };
+    if let Some(p) = args.sample_period {
+        resample_answer(&planner, &obstacles, &resolved.problem, p, &mut outcome)?;
+    }
+    write_files(
+        &args,
+        &robot,
+        &outcome,
+        &resolved.problem,
+        &obstacles,
+        goal_view,
+    )?;
+    let json = answer_json(&outcome, &resolved);
+    println!(
+        "{}",
+        if args.compact {
+            serde_json::to_string(&json)?
+        } else {
+            serde_json::to_string_pretty(&json)?
+        }
+    );
+    Ok(if outcome.found {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// `--samples` is in 1..=the engine's per-request maximum.
+fn check_samples(samples: usize) -> anyhow::Result<()> {
+    if samples == 0 || samples > deft_diffusion::engine::MAX_SAMPLES_PER_REQUEST {
         anyhow::bail!(
             "samples: {} is not in 1..={}",
-            args.samples,
+            samples,
             deft_diffusion::engine::MAX_SAMPLES_PER_REQUEST
         );
     }
+    Ok(())
+}
+
+/// The DEFT engine when the planner may use it and the model card exists; `None` (classical
+/// planners only) otherwise, an error when `--planner deft` asks for a missing model.
+fn load_engine(args: &Args, robot: &Robot) -> anyhow::Result<Option<Engine>> {
     let wants_model = matches!(args.planner, PlannerKind::Auto | PlannerKind::Deft);
-    let engine = if wants_model && args.model.exists() {
-        let card = ModelCard::load(&args.model, &robot)?;
+    if wants_model && args.model.exists() {
+        let card = ModelCard::load(&args.model, robot)?;
         let denoiser = OrtDenoiser::load(
             &card,
             &OrtOptions {
@@ -100,28 +160,30 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         )?;
         let sampler = Sampler::from_card(&card, args.steps, None)
             .map_err(|e| anyhow::anyhow!("steps: {e}"))?;
-        Some(Engine::start(
+        return Ok(Some(Engine::start(
             Box::new(denoiser),
             sampler,
             EngineConfig::default(),
-        )?)
-    } else {
-        if args.planner == PlannerKind::Deft {
-            anyhow::bail!(
-                "model: {} not found (train one with models/train/reproduce.sh)",
-                args.model.display()
-            );
-        }
-        if wants_model {
-            eprintln!(
-                "note: no model at {}; planning with the classical planner",
-                args.model.display()
-            );
-        }
-        None
-    };
-    let planner = Planner::new(robot.clone(), engine);
-    let opts = PlanOptions {
+        )?));
+    }
+    if args.planner == PlannerKind::Deft {
+        anyhow::bail!(
+            "model: {} not found (train one with models/train/reproduce.sh)",
+            args.model.display()
+        );
+    }
+    if wants_model {
+        eprintln!(
+            "note: no model at {}; planning with the classical planner",
+            args.model.display()
+        );
+    }
+    Ok(None)
+}
+
+/// The request's options from the flags.
+fn plan_options(args: &Args, problem: &Problem) -> PlanOptions {
+    PlanOptions {
         samples: args.samples,
         seed: args.seed,
         refine: !args.no_refine,
@@ -134,55 +196,69 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         guide: None,
         // The problem file's `scaling`, or the --max-*-scaling-factor flags.
         scaling: Some(problem.scaling),
-    };
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()?;
-    let goal_view = match &goal {
+    }
+}
+
+/// The pose goal as the 3D view draws it (`None` for a joint goal).
+fn goal_view(goal: &Goal) -> Option<deft_view::GoalPoseView> {
+    match goal {
         Goal::Pose(g) => Some(deft_view::GoalPoseView {
             pose: deft_view::pose7(&g.pose.transform()),
             position_tolerance: g.position_tolerance,
             orientation_tolerance: g.orientation_tolerance,
         }),
         Goal::Joints(_) => None,
-    };
-    let gp = GoalProblem {
-        goal,
-        ..GoalProblem::from(problem)
-    };
-    let mut resolved =
-        resolve_blocking(&planner, &obstacles, &gp, &Tolerances::default(), |_| true)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-    resolved.problem.scaling = problem.scaling;
-    if let Some(p) = args.sample_period {
+    }
+}
+
+/// `--sample-period` is a period the service accepts.
+fn check_sample_period(period: Option<f64>) -> anyhow::Result<()> {
+    if let Some(p) = period {
         let mut v = Vec::new();
         deft_service::convert_scaling::sample_period(Some(p), &mut v);
         if let Some(bad) = v.into_iter().next() {
             anyhow::bail!("--sample-period: {}", bad.reason);
         }
     }
-    let mut outcome = match rt.block_on(planner.plan_in(resolved.problem, opts, obstacles.clone()))
-    {
-        Ok(o) => o,
-        Err(PlanError::Invalid { field, reason }) => anyhow::bail!("{field}: {reason}"),
-        Err(e) => return Err(e.into()),
+    Ok(())
+}
+
+/// The answer resampled every `period` seconds, validated again (its report and `found` replaced).
+fn resample_answer(
+    planner: &Planner,
+    obstacles: &Obstacles,
+    problem: &Problem,
+    period: f64,
+    outcome: &mut PlanOutcome,
+) -> anyhow::Result<()> {
+    let Some(t) = outcome.trajectory.as_ref() else {
+        return Ok(());
     };
-    if let (Some(p), Some(t)) = (args.sample_period, outcome.trajectory.as_ref()) {
-        if let Err(bad) =
-            deft_service::convert_scaling::answer_fits("sample_period", p, t.duration())
-        {
-            anyhow::bail!("--sample-period: {}", bad.reason);
-        }
-        let r = deft_core::trajectory::interp::resample(t, p)?;
-        let report = planner
-            .validator_in(None, &obstacles)
-            .map_err(|e| anyhow::anyhow!("{e}"))?
-            .validate(&resolved.problem, &r);
-        outcome.found = report.valid;
-        outcome.trajectory = Some(r);
-        outcome.report = Some(report);
+    if let Err(bad) =
+        deft_service::convert_scaling::answer_fits("sample_period", period, t.duration())
+    {
+        anyhow::bail!("--sample-period: {}", bad.reason);
     }
+    let r = deft_core::trajectory::interp::resample(t, period)?;
+    let report = planner
+        .validator_in(None, obstacles)
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .validate(problem, &r);
+    outcome.found = report.valid;
+    outcome.trajectory = Some(r);
+    outcome.report = Some(report);
+    Ok(())
+}
+
+/// `--out` (the trajectory file) and `--view` (the 3D view of the answer).
+fn write_files(
+    args: &Args,
+    robot: &Robot,
+    outcome: &PlanOutcome,
+    problem: &Problem,
+    obstacles: &Obstacles,
+    goal_view: Option<deft_view::GoalPoseView>,
+) -> anyhow::Result<()> {
     if let (Some(path), Some(t)) = (&args.out, &outcome.trajectory) {
         std::fs::write(path, serde_json::to_string_pretty(t)?)?;
     }
@@ -190,10 +266,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let title = format!("deft plan · {}", outcome.planner.as_str());
         super::validate::write_view(
             path,
-            &robot,
+            robot,
             t,
-            &resolved.problem,
-            &obstacles,
+            problem,
+            obstacles,
             outcome.report.as_ref(),
             goal_view,
             title,
@@ -204,8 +280,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             outcome.message.as_deref().unwrap_or("no answer")
         );
     }
+    Ok(())
+}
+
+/// The answer as printed: the outcome, the goal reached, its IK solution, timings and report.
+fn answer_json(outcome: &PlanOutcome, resolved: &ResolvedGoal) -> serde_json::Value {
     let t = outcome.timings;
-    let json = serde_json::json!({
+    serde_json::json!({
         "found": outcome.found,
         "planner": outcome.planner,
         "strategy": outcome.strategy,
@@ -225,19 +306,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "timings_ms": { "queue": ms(t.queue), "inference": ms(t.inference), "postprocess": ms(t.postprocess), "fallback": ms(t.fallback), "total": ms(t.total) },
         "report": outcome.report,
         "trajectory": outcome.trajectory,
-    });
-    println!(
-        "{}",
-        if args.compact {
-            serde_json::to_string(&json)?
-        } else {
-            serde_json::to_string_pretty(&json)?
-        }
-    );
-    Ok(if outcome.found {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
     })
 }
 

@@ -230,7 +230,7 @@ pub fn read_shard(path: &Path) -> Result<Shard, ShardError> {
     let (pos_shape, pos) = tensor("positions", Dtype::F32, 4)?;
     let (vel_shape, vel) = tensor("velocities", Dtype::F32, 4)?;
     let (task_shape, tasks) = tensor("task", Dtype::U8, 1)?;
-    let has_scenes = st.names().iter().any(|n| *n == "scene_seed");
+    let has_scenes = st.names().contains(&"scene_seed");
     let scenes = if has_scenes {
         let (fs, families) = tensor("scene_family", Dtype::U8, 1)?;
         let (ss, seeds) = tensor("scene_seed", Dtype::U64, 8)?;

@@ -142,8 +142,11 @@ pub fn draw(global: u64, family: Family, index: usize) -> Result<DrawnScene, Sce
     })
 }
 
+/// The table top of a table scene: height, then the footprint's x range and y range, m.
+type TableTop = (f64, (f64, f64), (f64, f64));
+
 /// The table top of a table scene: height and footprint (x range, y range), m.
-fn table_top(json: &SceneJson) -> Option<(f64, (f64, f64), (f64, f64))> {
+fn table_top(json: &SceneJson) -> Option<TableTop> {
     let t = json.objects.iter().find(|o| o.id == "table")?;
     let &[sx, sy, sz] = t.box_.as_ref()?.size.as_slice() else {
         return None;
