@@ -153,7 +153,7 @@ impl RunMeta {
                 format!("{} is not in 1..={}", meta.pairs, draw::MAX_PAIRS),
             ));
         }
-        parse_planners(&meta.planners.join(",")).map_err(|e| input("meta.planners", e))?;
+        parse_planners(&meta.planners.join(",")).map_err(|e| input("meta.planners", e.to_string()))?;
         Ok(meta)
     }
 
@@ -174,7 +174,7 @@ impl RunMeta {
             source,
             pairs: self.pairs,
             planners: parse_planners(&self.planners.join(","))
-                .map_err(|e| input("meta.planners", e))?,
+                .map_err(|e| input("meta.planners", e.to_string()))?,
             best_of: self.best_of,
             pair_config: PairConfig::default(),
             zero_times: true,
