@@ -13,6 +13,7 @@ mod limits;
 mod meshes;
 mod scene_sequences;
 mod scenes;
+mod shared_scenes;
 mod sigterm_busy;
 mod timing;
 mod tls;

@@ -41,6 +41,15 @@ pub const READY: &str = "deft_ready";
 pub const SCENES_STORED: &str = "deft_scenes_stored";
 /// Counter, label `op` (`put`, `delete`): successful writes to the scene store.
 pub const SCENE_WRITES_TOTAL: &str = "deft_scene_writes_total";
+/// Gauge: 1 while the scene store answers (always 1 for the `memory` and `dir` stores), 0 while a
+/// shared store cannot be reached.
+pub const SCENE_STORE_UP: &str = "deft_scene_store_up";
+/// Counter, label `op` (`get`, `put`, `delete`, `list`, `probe`): shared scene store operations that
+/// failed (unreachable, no answer in time).
+pub const SCENE_STORE_ERRORS_TOTAL: &str = "deft_scene_store_errors_total";
+/// Counter, label `result` (`cached`: the replica's parsed copy was current, `fetched`: read and
+/// parsed from the shared store, or not stored): stored-scene reads of the shared store.
+pub const SCENE_LOOKUPS_TOTAL: &str = "deft_scene_lookups_total";
 /// Counter, label `method` (`Plan`, `PlanSequence`): calls refused RESOURCE_EXHAUSTED because
 /// `--max-plans-in-flight` plans were in flight (issue 28).
 pub const PLANS_REJECTED_TOTAL: &str = "deft_plans_rejected_total";
@@ -63,6 +72,9 @@ pub const ALL: &[&str] = &[
     READY,
     SCENES_STORED,
     SCENE_WRITES_TOTAL,
+    SCENE_STORE_UP,
+    SCENE_STORE_ERRORS_TOTAL,
+    SCENE_LOOKUPS_TOTAL,
     PLANS_REJECTED_TOTAL,
 ];
 
@@ -89,6 +101,8 @@ mod tests {
             PLANS_TOTAL,
             PLAN_ANSWERS_TOTAL,
             SCENE_WRITES_TOTAL,
+            SCENE_STORE_ERRORS_TOTAL,
+            SCENE_LOOKUPS_TOTAL,
         ] {
             assert!(n.ends_with("s_total"), "{n}");
         }

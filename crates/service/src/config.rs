@@ -103,6 +103,9 @@ pub struct ServeConfig {
     /// when the server stops.
     #[arg(long, env = "DEFT_SCENE_DIR")]
     pub scene_dir: Option<PathBuf>,
+    /// The scene store (`--scene-store memory | dir | redis` and the shared store's address).
+    #[command(flatten)]
+    pub scene_store: crate::scenes::config::SceneStoreFlags,
 }
 
 /// The metrics listener: an address, or off.
@@ -369,6 +372,10 @@ impl ServeConfig {
             max_acceleration_scaling_factor: 1.0,
             max_jerk_scaling_factor: 1.0,
             scene_dir: None,
+            scene_store: crate::scenes::config::SceneStoreFlags {
+                prefix: "deft".into(),
+                ..Default::default()
+            },
         }
     }
 

@@ -38,7 +38,7 @@ pub struct ProblemContext<'a> {
     /// `max_duration` when the request leaves it unset (the model's horizon).
     pub default_max_duration: f64,
     /// The stored scenes a `scene_id` names (`convert_scene::resolve`).
-    pub scenes: &'a deft_core::scene::SceneStore,
+    pub scenes: &'a dyn super::convert_scene::SceneLookup,
 }
 
 /// A problem whose goal is `goal` or `pose_goal` (exactly one); `Problem::from_proto` (in

@@ -138,6 +138,30 @@ pub fn attached(list: &[pb::AttachedObject]) -> Result<Vec<Attached>, Violations
     Attached::new_all(objects).map_err(|e| vec![Violation::new(e.field(), e.to_string())])
 }
 
+/// Where [`resolve`] finds the stored scene a `scene_id` names: a local [`SceneStore`] (tests, tools),
+/// or the one version a handler fetched from the server's store before converting ([`Fetched`]).
+pub trait SceneLookup: std::fmt::Debug + Sync {
+    /// The current version of `id`, `None` when none is stored.
+    fn lookup(&self, id: &str) -> Option<StoredScene>;
+}
+
+impl SceneLookup for SceneStore {
+    fn lookup(&self, id: &str) -> Option<StoredScene> {
+        self.get(id)
+    }
+}
+
+/// The version of the one stored scene a request names, fetched before its conversion (`None`:
+/// none named, or not stored).
+#[derive(Debug, Clone, Default)]
+pub struct Fetched(pub Option<StoredScene>);
+
+impl SceneLookup for Fetched {
+    fn lookup(&self, id: &str) -> Option<StoredScene> {
+        self.0.as_ref().filter(|s| s.id == id).cloned()
+    }
+}
+
 /// The world of a request and the stored scene version in it.
 #[derive(Debug, Clone, Default)]
 pub struct RequestWorld {
@@ -147,9 +171,9 @@ pub struct RequestWorld {
 }
 
 /// The stored scene `id` (one whole version, taken now), or the violation naming `scene_id`.
-fn stored(store: &SceneStore, id: &str) -> Result<StoredScene, Violation> {
+fn stored(store: &dyn SceneLookup, id: &str) -> Result<StoredScene, Violation> {
     deft_core::scene::check_id(id).map_err(|e| Violation::new("scene_id", e.to_string()))?;
-    store.get(id).ok_or_else(|| {
+    store.lookup(id).ok_or_else(|| {
         Violation::new(
             "scene_id",
             format!("no scene `{id}` is stored (PutScene stores one, ListScenes lists them)"),
@@ -164,7 +188,7 @@ fn stored(store: &SceneStore, id: &str) -> Result<StoredScene, Violation> {
 /// `attached[0].pose_in_tcp`, `scene_id`: an id not stored is INVALID_ARGUMENT on it); every
 /// independent field is reported.
 pub fn resolve(
-    store: &SceneStore,
+    store: &dyn SceneLookup,
     scene_msg: Option<&pb::Scene>,
     scene_id: &str,
     attached_msgs: &[pb::AttachedObject],
@@ -216,7 +240,7 @@ pub fn resolve(
 /// converts as before), or `None` with the violations (`problem.scene_id`,
 /// `problem.scene.objects[3]…`) added to `v`.
 pub fn problem_world(
-    store: &SceneStore,
+    store: &dyn SceneLookup,
     problem: Option<&mut pb::Problem>,
     v: &mut Violations,
 ) -> Option<RequestWorld> {
@@ -235,7 +259,7 @@ pub fn problem_world(
 
 /// The world of a request from its scene fields ([`resolve`] without the stored version).
 pub fn obstacles(
-    store: &SceneStore,
+    store: &dyn SceneLookup,
     scene_msg: Option<&pb::Scene>,
     scene_id: &str,
     attached_msgs: &[pb::AttachedObject],

@@ -11,6 +11,7 @@
 //! | [`ServiceError::PlannerBusy`] | `RESOURCE_EXHAUSTED` | `google.rpc.RetryInfo` |
 //! | [`ServiceError::DeadlineExceeded`] | `DEADLINE_EXCEEDED` | |
 //! | [`ServiceError::Unavailable`] (starting, draining, engine stopped, a planner not available) | `UNAVAILABLE` | |
+//! | [`ServiceError::StoreUnavailable`] (the shared scene store cannot be reached) | `UNAVAILABLE` | `google.rpc.RetryInfo` |
 //! | [`ServiceError::Internal`] (backend failure) | `INTERNAL` | |
 //! | [`ServiceError::Unauthenticated`] (no valid bearer token) | `UNAUTHENTICATED` | |
 //!
@@ -124,6 +125,10 @@ pub fn echo(s: &str) -> std::borrow::Cow<'_, str> {
     truncate(s, MAX_ECHO)
 }
 
+/// How long a client is told to wait before retrying a call the scene store could not answer (the
+/// store's probe runs every 250 ms).
+pub const STORE_RETRY: Duration = Duration::from_millis(500);
+
 /// Transport-neutral service errors.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum ServiceError {
@@ -145,6 +150,10 @@ pub enum ServiceError {
     /// The server cannot take requests now (starting up, draining, engine stopped).
     #[error("unavailable: {0}")]
     Unavailable(String),
+    /// The shared scene store cannot be reached: a request naming a stored scene, or a scene RPC,
+    /// can be retried (inline scenes are not affected).
+    #[error("unavailable: {0}")]
+    StoreUnavailable(String),
     /// A failure inside the server (backend error); never the client's fault.
     #[error("internal error: {0}")]
     Internal(String),
@@ -182,7 +191,7 @@ impl ServiceError {
             | ServiceError::ValidatorBusy { .. }
             | ServiceError::PlannerBusy { .. } => Code::ResourceExhausted,
             ServiceError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
-            ServiceError::Unavailable(_) => Code::Unavailable,
+            ServiceError::Unavailable(_) | ServiceError::StoreUnavailable(_) => Code::Unavailable,
             ServiceError::Internal(_) => Code::Internal,
             ServiceError::Unauthenticated(_) => Code::Unauthenticated,
             ServiceError::NotFound(_) => Code::NotFound,
@@ -229,6 +238,11 @@ impl ServiceError {
                 Code::ResourceExhausted,
                 message,
                 ErrorDetails::with_retry_info(Some(Duration::from_millis(100))),
+            ),
+            ServiceError::StoreUnavailable(_) => tonic::Status::with_error_details(
+                Code::Unavailable,
+                message,
+                ErrorDetails::with_retry_info(Some(STORE_RETRY)),
             ),
             other => tonic::Status::new(other.code(), message),
         }

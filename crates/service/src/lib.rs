@@ -34,6 +34,7 @@ pub mod health;
 pub mod loader;
 pub mod metrics;
 pub mod options;
+pub mod scenes;
 pub mod server;
 
 pub use auth::{AuthError, Tokens};

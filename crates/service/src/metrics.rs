@@ -123,6 +123,18 @@ fn describe() {
         name::SCENE_WRITES_TOTAL,
         "Successful writes to the scene store, by op (put, delete)"
     );
+    describe_gauge!(
+        name::SCENE_STORE_UP,
+        "1 while the scene store answers, 0 while a shared store cannot be reached"
+    );
+    describe_counter!(
+        name::SCENE_STORE_ERRORS_TOTAL,
+        "Shared scene store operations that failed (unreachable, no answer in time), by op"
+    );
+    describe_counter!(
+        name::SCENE_LOOKUPS_TOTAL,
+        "Stored-scene reads of the shared store, by result (cached: the replica's copy was current; fetched)"
+    );
     describe_counter!(
         name::PLANS_REJECTED_TOTAL,
         "Plan and PlanSequence calls refused because --max-plans-in-flight plans were in flight, by method"
@@ -193,6 +205,34 @@ pub fn record_scene_write(op: Option<&'static str>, stored: usize) {
     for o in ["put", "delete"] {
         let n = u64::from(op == Some(o));
         metrics::counter!(name::SCENE_WRITES_TOTAL, "op" => o).increment(n);
+    }
+}
+
+/// `deft_scene_store_up`: whether the scene store answers.
+pub fn record_store_up(up: bool) {
+    metrics::gauge!(name::SCENE_STORE_UP).set(if up { 1.0 } else { 0.0 });
+}
+
+/// `deft_scene_store_errors_total{op}`: one failed shared-store operation.
+pub fn record_store_error(op: &'static str) {
+    metrics::counter!(name::SCENE_STORE_ERRORS_TOTAL, "op" => op).increment(1);
+}
+
+/// `deft_scene_lookups_total{result}`: one stored-scene read of the shared store.
+pub fn record_scene_lookup(cached: bool) {
+    let result = if cached { "cached" } else { "fetched" };
+    metrics::counter!(name::SCENE_LOOKUPS_TOTAL, "result" => result).increment(1);
+}
+
+/// Registers the scene store's series at start (the up gauge at 1, the counters at 0), so that a
+/// scrape shows them before the first failure or read.
+pub fn register_scene_store() {
+    record_store_up(true);
+    for op in ["get", "put", "delete", "list", "probe"] {
+        metrics::counter!(name::SCENE_STORE_ERRORS_TOTAL, "op" => op).increment(0);
+    }
+    for result in ["cached", "fetched"] {
+        metrics::counter!(name::SCENE_LOOKUPS_TOTAL, "result" => result).increment(0);
     }
 }
 

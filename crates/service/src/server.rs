@@ -16,8 +16,9 @@ use super::health::{Lifecycle, Phase, UNHEALTHY_AFTER_FAILURES};
 use super::loader::{LoadError, Loaded, Loader};
 use super::metrics::{self, MetricsError};
 use super::pb;
+use super::scenes::config::StoreConfigError;
+use super::scenes::{Scenes, ScenesError};
 use deft_core::robot::Robot;
-use deft_core::scene::{SceneStore, StoreError};
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -45,7 +46,9 @@ pub enum ServeError {
     #[error("loading the model: {0}")]
     Load(#[from] LoadError),
     #[error("--scene-dir: {0}")]
-    Scenes(#[from] StoreError),
+    Scenes(#[from] ScenesError),
+    #[error("scene store: {0}")]
+    SceneStoreConfig(#[from] StoreConfigError),
     #[error("loading the model: loader task: {0}")]
     LoaderTask(#[source] JoinError),
     #[error("warming up the model: {0}")]
@@ -152,11 +155,9 @@ pub async fn start(
         None => None,
     };
     let metrics_addr = metrics_listener.as_ref().map(|(_, a)| *a);
-    let scenes = match &cfg.scene_dir {
-        Some(dir) => SceneStore::open(dir)?,
-        None => SceneStore::in_memory(),
-    };
-    metrics::record_scene_write(None, scenes.len());
+    let choice = cfg.scene_store.choice(cfg.scene_dir.as_deref())?;
+    let (scenes, stored) = Scenes::open(&choice).await?;
+    metrics::record_scene_write(None, stored);
     metrics::record_plan_rejected(None);
     let (lifecycle, health) = Lifecycle::new().await;
     let state = Arc::new(State {
@@ -174,7 +175,7 @@ pub async fn start(
         validate_work_budget: Duration::from_secs_f64(cfg.validate_work_budget_seconds),
         plan_permits: Arc::new(tokio::sync::Semaphore::new(cfg.plan_permits())),
         plan_limit: cfg.plan_permits(),
-        scenes: Arc::new(scenes),
+        scenes,
     });
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
 

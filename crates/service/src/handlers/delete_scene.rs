@@ -1,7 +1,7 @@
 //! DeleteScene: remove a stored scene; NOT_FOUND when none is stored under the id.
 
 use super::call::Call;
-use super::scene_store::{blocking, not_found};
+use super::scene_store::not_found;
 use super::state::State;
 use crate::error::ServiceError;
 use crate::metrics;
@@ -17,12 +17,7 @@ pub(crate) async fn delete_scene(
     let store = state.accepting()?;
     let pb::DeleteSceneRequest { id } = req;
     check_id(&id)?;
-    let key = id.clone();
-    let (removed, stored) = blocking(move || {
-        let removed = store.delete(&key)?;
-        Ok((removed, store.len()))
-    })
-    .await?;
+    let (removed, stored) = store.delete(&id).await?;
     let version = removed.ok_or_else(|| not_found(&id))?;
     metrics::record_scene_write(Some("delete"), stored);
     tracing::info!(scene = %id, version, "scene deleted");

@@ -17,7 +17,7 @@ pub(crate) async fn get_scene(
     let store = state.accepting()?;
     let pb::GetSceneRequest { id } = req;
     check_id(&id)?;
-    let s = store.get(&id).ok_or_else(|| not_found(&id))?;
+    let s = store.get(&id).await?.ok_or_else(|| not_found(&id))?;
     Ok(pb::GetSceneResponse {
         id,
         version: s.version,

@@ -16,9 +16,10 @@ pub(crate) async fn list_scenes(
     Ok(pb::ListScenesResponse {
         scenes: store
             .list()
+            .await?
             .into_iter()
             .map(|s| pb::StoredSceneInfo {
-                objects: s.scene.len() as u32,
+                objects: s.objects,
                 id: s.id,
                 version: s.version,
             })

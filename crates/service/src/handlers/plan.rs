@@ -1,6 +1,7 @@
 //! Plan: one problem (a joint or pose goal, in the request's world), planned under a plan permit.
 
 use super::call::Call;
+use super::scene_store::fetch;
 use super::state::State;
 use crate::convert::outcome_to_pb;
 use crate::convert_base::{FromProto, nest, required};
@@ -24,12 +25,15 @@ pub(crate) async fn plan(
         mut problem,
         options,
     } = req;
+    // The stored scene it names: one version, fetched now, used for the whole request.
+    let scene_id = problem.as_ref().map_or("", |p| p.scene_id.as_str());
+    let fetched = fetch(&state.scenes, scene_id).await?;
     let mut v = Vec::new();
-    let world = convert_scene::problem_world(&state.scenes, problem.as_mut(), &mut v);
+    let world = convert_scene::problem_world(&fetched, problem.as_mut(), &mut v);
     let problem = required(
         "problem",
         problem,
-        |p| GoalProblem::from_proto((p, state.problem_context(card))),
+        |p| GoalProblem::from_proto((p, state.problem_context(card, &fetched))),
         &mut v,
     );
     // Options are optional as a whole: their conversion applies the defaults to an absent message.

@@ -2,6 +2,7 @@
 //! `deft_planning::sequence`), planned under a plan permit.
 
 use super::call::Call;
+use super::scene_store::fetch;
 use super::state::State;
 use crate::convert_sequence;
 use crate::error::ServiceError;
@@ -15,7 +16,11 @@ pub(crate) async fn plan_sequence(
 ) -> Result<pb::PlanSequenceResponse, ServiceError> {
     let backend = state.ready()?;
     let card = backend.card();
-    let ctx = (state.problem_context(card), state.options_context(card));
+    let fetched = fetch(&state.scenes, &req.scene_id).await?;
+    let ctx = (
+        state.problem_context(card, &fetched),
+        state.options_context(card),
+    );
     let (seq, mut options) =
         convert_sequence::sequence_request(req, ctx.0, ctx.1).map_err(ServiceError::Invalid)?;
     options.deadline = call.deadline;

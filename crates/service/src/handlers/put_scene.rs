@@ -2,7 +2,6 @@
 //! while draining (no model needed). Refusals as `scene_store.rs` says.
 
 use super::call::Call;
-use super::scene_store::blocking;
 use super::state::State;
 use crate::convert_scene::scene;
 use crate::error::ServiceError;
@@ -31,12 +30,7 @@ pub(crate) async fn put_scene(
         return Err(ServiceError::Invalid(v));
     };
     let objects = checked.len() as u32;
-    let key = id.clone();
-    let (version, stored) = blocking(move || {
-        let version = store.put(&key, checked)?;
-        Ok((version, store.len()))
-    })
-    .await?;
+    let (version, stored) = store.put(&id, checked).await?;
     metrics::record_scene_write(Some("put"), stored);
     tracing::info!(scene = %id, version, objects, "scene stored");
     Ok(pb::PutSceneResponse {

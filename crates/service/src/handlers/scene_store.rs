@@ -1,25 +1,37 @@
 //! The stored-scene RPCs' shared pieces: PutScene, GetScene, ListScenes and DeleteScene work on the
-//! server's [`SceneStore`] (`deft serve --scene-dir`: persisted; otherwise in memory). A Plan,
-//! Validate or PlanSequence names a stored scene by `scene_id`; [`crate::convert_scene::resolve`]
-//! takes one whole version of it for the whole request.
+//! server's [`crate::scenes::Scenes`] (`--scene-store`: memory, `dir` persisted in `--scene-dir`, or a
+//! shared Redis). A Plan, Validate or PlanSequence names a stored scene by `scene_id`: the handler
+//! fetches that one version first ([`fetch`]) and [`crate::convert_scene::resolve`] uses it for the
+//! whole request.
 //!
 //! Errors: a bad id or a full store is INVALID_ARGUMENT naming `id`, a bad scene names
 //! `scene.objects[i]…` as an inline scene does, an id not stored is NOT_FOUND (GetScene,
-//! DeleteScene), a failed write INTERNAL. The writes touch the disk: they run on the blocking pool.
+//! DeleteScene), a failed local write INTERNAL, a shared store that cannot be reached UNAVAILABLE with
+//! RetryInfo.
 
+use crate::convert_scene::Fetched;
 use crate::error::ServiceError;
-use deft_core::scene::StoreError;
+use crate::scenes::{Scenes, ScenesError};
+use deft_core::scene::{StoreError, check_id};
+
+impl From<ScenesError> for ServiceError {
+    fn from(e: ScenesError) -> Self {
+        match e {
+            ScenesError::Store(StoreError::Id { .. } | StoreError::Full { .. }) => {
+                ServiceError::invalid("id", e.to_string())
+            }
+            ScenesError::Store(StoreError::Io { .. } | StoreError::File { .. })
+            | ScenesError::Corrupt { .. } => ServiceError::Internal(e.to_string()),
+            ScenesError::Unreachable { .. } => ServiceError::StoreUnavailable(format!(
+                "{e} (retry later; requests with an inline scene are not affected)"
+            )),
+        }
+    }
+}
 
 impl From<StoreError> for ServiceError {
     fn from(e: StoreError) -> Self {
-        match e {
-            StoreError::Id { .. } | StoreError::Full { .. } => {
-                ServiceError::invalid("id", e.to_string())
-            }
-            StoreError::Io { .. } | StoreError::File { .. } => {
-                ServiceError::Internal(e.to_string())
-            }
-        }
+        ScenesError::Store(e).into()
     }
 }
 
@@ -29,12 +41,12 @@ pub(crate) fn not_found(id: &str) -> ServiceError {
     ))
 }
 
-/// A store write on the blocking pool (it may fsync).
-pub(crate) async fn blocking<T: Send + 'static>(
-    f: impl FnOnce() -> Result<T, StoreError> + Send + 'static,
-) -> Result<T, ServiceError> {
-    tokio::task::spawn_blocking(f)
-        .await
-        .map_err(|e| ServiceError::Internal(format!("scene store task: {e}")))?
-        .map_err(ServiceError::from)
+/// The stored scene a request names (`scene_id`; empty: none), one whole version taken now, for
+/// [`crate::convert_scene::resolve`]. An id that is not a valid id, or not stored, is left to the
+/// resolution to refuse by name; a store that cannot be reached is UNAVAILABLE.
+pub(crate) async fn fetch(scenes: &Scenes, scene_id: &str) -> Result<Fetched, ServiceError> {
+    if scene_id.is_empty() || check_id(scene_id).is_err() {
+        return Ok(Fetched::default());
+    }
+    Ok(Fetched(scenes.get(scene_id).await?))
 }

@@ -4,12 +4,13 @@
 
 use crate::backend::Backend;
 use crate::convert_problem::ProblemContext;
+use crate::convert_scene::SceneLookup;
 use crate::error::ServiceError;
 use crate::health::{Lifecycle, Phase};
 use crate::metrics;
 use crate::options::OptionsContext;
+use crate::scenes::Scenes;
 use deft_core::robot::Robot;
-use deft_core::scene::SceneStore;
 use deft_diffusion::ModelCard;
 use deft_diffusion::engine::MAX_SAMPLES_PER_REQUEST;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -37,8 +38,8 @@ pub(crate) struct State {
     /// Plan and PlanSequence calls planning now: one permit each, held until the answer.
     pub(crate) plan_permits: Arc<tokio::sync::Semaphore>,
     pub(crate) plan_limit: usize,
-    /// Stored scenes (PutScene); `--scene-dir` persists them.
-    pub(crate) scenes: Arc<SceneStore>,
+    /// Stored scenes (PutScene): `--scene-store` memory, dir (`--scene-dir`) or shared (Redis).
+    pub(crate) scenes: Scenes,
 }
 
 impl State {
@@ -69,7 +70,7 @@ impl State {
     }
 
     /// UNAVAILABLE while draining (the scene RPCs need no model: they answer while starting).
-    pub(crate) fn accepting(&self) -> Result<Arc<SceneStore>, ServiceError> {
+    pub(crate) fn accepting(&self) -> Result<Scenes, ServiceError> {
         match self.lifecycle.phase() {
             Phase::Draining => Err(ServiceError::Unavailable(
                 "draining: the server is shutting down".into(),
@@ -93,11 +94,17 @@ impl State {
             })
     }
 
-    pub(crate) fn problem_context(&self, card: &ModelCard) -> ProblemContext<'_> {
+    /// The conversion's context; `scenes`: the stored scene the request names, fetched before
+    /// (`scene_store::fetch`).
+    pub(crate) fn problem_context<'a>(
+        &'a self,
+        card: &ModelCard,
+        scenes: &'a dyn SceneLookup,
+    ) -> ProblemContext<'a> {
         ProblemContext {
             limits: &self.robot.limits,
             default_max_duration: card.horizon_s,
-            scenes: &self.scenes,
+            scenes,
         }
     }
 

@@ -2,6 +2,7 @@
 //! world, on the blocking pool under a validate permit, within the deadline and the work budget.
 
 use super::call::Call;
+use super::scene_store::fetch;
 use super::state::State;
 use crate::convert::report_to_pb;
 use crate::convert_base::{FromProto, optional, required};
@@ -41,11 +42,13 @@ pub(crate) async fn validate(
         state.default_scaling,
         &mut v,
     );
-    let world = convert_scene::problem_world(&state.scenes, problem.as_mut(), &mut v);
+    let scene_id = problem.as_ref().map_or("", |p| p.scene_id.as_str());
+    let fetched = fetch(&state.scenes, scene_id).await?;
+    let world = convert_scene::problem_world(&fetched, problem.as_mut(), &mut v);
     let problem = required(
         "problem",
         problem,
-        |p| Problem::from_proto((p, state.problem_context(backend.card()))),
+        |p| Problem::from_proto((p, state.problem_context(backend.card(), &fetched))),
         &mut v,
     );
     let names = state.robot.joint_names.as_slice();
