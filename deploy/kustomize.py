@@ -83,15 +83,12 @@ def merge_patch(base, patch, key: str | None = None):
             mk = "containerPort" if all("containerPort" in i for i in items) else "port"
         if mk in (None, "__unknown__") or not all(isinstance(i, dict) and mk in i for i in base + patch):
             return copy.deepcopy(patch)  # no merge key: the patch's list replaces the base's
-        out = copy.deepcopy(base)
-        for item in patch:
-            for i, existing in enumerate(out):
-                if existing[mk] == item[mk]:
-                    out[i] = merge_patch(existing, item)
-                    break
-            else:
-                out.append(copy.deepcopy(item))
-        return out
+        # As `kubectl kustomize` orders them: the patch's items (merged into the base's of the same key)
+        # in the patch's order, then the base's items the patch does not name.
+        by_key = {i[mk]: i for i in base}
+        named = {i[mk] for i in patch}
+        out = [merge_patch(by_key[i[mk]], i) if i[mk] in by_key else copy.deepcopy(i) for i in patch]
+        return out + [copy.deepcopy(i) for i in base if i[mk] not in named]
     return copy.deepcopy(patch)
 
 

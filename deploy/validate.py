@@ -11,7 +11,12 @@ For the base and every overlay under deploy/k8s/overlays/:
    (crates/service/src/config.rs), the termination grace covers preStop + DEFT_DRAIN_SECONDS, the liveness
    probe outlasts the drain, selectors match the pod labels, the HPA targets the Deployment and the PDB
    leaves a pod up, the pod runs as the image's non-root user (Dockerfile USER), resources are set,
-   and the GPU overlay asks for a GPU and turns DEFT_CUDA on (the CPU one does neither).
+   and the GPU overlay asks for a GPU and turns DEFT_CUDA on (the CPU one does neither); the shared
+   scene store overlays (`redis`, `redis-external`) run `--scene-store redis` with the URL from a Secret
+   or literal without credentials, the password a file of a mounted Secret, and the Redis StatefulSet,
+   when rendered, keeps acknowledged writes (append-only, fsync always), takes its password from the
+   same Secret, runs one pod (one primary: the compare-and-set of a write is that primary's) on a
+   volume, behind a Service.
 
   python deploy/validate.py            # every overlay; exit 1 with the problems listed
   python deploy/validate.py --print    # also print the rendered manifests
@@ -44,12 +49,19 @@ def targets() -> dict[str, Path]:
     return out
 
 
+SERVE_CONFIG = [REPO / "crates" / "service" / "src" / "config.rs",
+                REPO / "crates" / "service" / "src" / "scenes" / "config.rs"]
+# The variables a pod may take from a Secret (everything else is a literal or the ConfigMap's).
+SECRET_ENV = {"DEFT_SCENE_STORE_URL"}
+STORE_SECRET_MOUNT_HINT = "a Secret volume mounted read-only"
+
+
 def serve_env_vars() -> set[str]:
     """The DEFT_* variables `deft serve` reads (clap `env = "..."` in its configuration)."""
-    src = (REPO / "src" / "service" / "config.rs").read_text()
+    src = "".join(p.read_text() for p in SERVE_CONFIG)
     names = set(re.findall(r'env\s*=\s*"(DEFT_[A-Z0-9_]+)"', src))
     if not names:
-        raise RuntimeError("no DEFT_* variables found in crates/service/src/config.rs")
+        raise RuntimeError(f"no DEFT_* variables found in {', '.join(map(str, SERVE_CONFIG))}")
     return names
 
 
@@ -121,7 +133,13 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
         ref = ef.get("configMapRef", {}).get("name")
         need(ref in configmaps, f"envFrom names ConfigMap {ref}, which is not rendered")
         env.update(configmaps.get(ref, {}))
+    secret_env: dict[str, dict] = {}
     for e in c.get("env", []):
+        ref = e.get("valueFrom", {}).get("secretKeyRef")
+        if e["name"] in SECRET_ENV and ref:
+            secret_env[e["name"]] = ref
+            env[e["name"]] = ""
+            continue
         need("value" in e, f"env {e['name']}: only literal values are expected")
         env[e["name"]] = e.get("value", "")
     known = serve_env_vars()
@@ -199,8 +217,13 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
     if name != "base":
         need("/" in c.get("image", "") and ":" in c.get("image", "").rsplit("/", 1)[-1],
              f"image {c.get('image')!r} is not a registry reference with a tag")
+    errs += scene_store_errors(name, by_kind, spec, c, env, secret_env)
+    store_labels = [s["spec"]["template"]["metadata"].get("labels", {}) for s in by_kind.get("StatefulSet", [])]
     for svc in by_kind.get("Service", []):
-        need(selects(svc["spec"].get("selector")), f"Service {svc['metadata']['name']} does not select the pods")
+        sel = svc["spec"].get("selector")
+        if sel and any(all(lb.get(k) == v for k, v in sel.items()) for lb in store_labels):
+            continue  # the scene store's Service (scene_store_errors checks it)
+        need(selects(sel), f"Service {svc['metadata']['name']} does not select the pods")
         for sp in svc["spec"]["ports"]:
             t = sp.get("targetPort")
             need(t in ports or t in ports.values(),
@@ -228,6 +251,93 @@ def policy_errors(name: str, resources: list[dict]) -> list[str]:
     for r in resources:
         ns = r["metadata"].get("namespace")
         need(name == "base" or ns, f"{r['kind']}/{r['metadata']['name']} has no namespace")
+    return errs
+
+
+def _flag(args: list[str], flag: str) -> str | None:
+    """The value after `flag` in a container's args (None: not given)."""
+    for i, a in enumerate(args[:-1]):
+        if a == flag:
+            return str(args[i + 1])
+    return None
+
+
+def _mounted_secret(spec: dict, c: dict, path: str) -> str | None:
+    """The Secret whose read-only volume mount holds `path`, or None."""
+    secrets = {v["name"]: v["secret"].get("secretName") for v in spec.get("volumes", []) if "secret" in v}
+    for m in c.get("volumeMounts", []):
+        if m["name"] in secrets and m.get("readOnly") and path.startswith(m["mountPath"].rstrip("/") + "/"):
+            return secrets[m["name"]]
+    return None
+
+
+def scene_store_errors(name: str, by_kind: dict, spec: dict, c: dict, env: dict, secret_env: dict) -> list[str]:
+    """The shared scene store's wiring (`--scene-store redis`) and, when rendered, its StatefulSet."""
+    errs: list[str] = []
+
+    def need(cond, msg):
+        if not cond:
+            errs.append(msg)
+
+    shared = env.get("DEFT_SCENE_STORE") == "redis"
+    stores = by_kind.get("StatefulSet", [])
+    if "redis" in name:
+        need(shared, f"{name}: DEFT_SCENE_STORE is not redis")
+    if not shared:
+        need(not stores, f"{name}: a scene store StatefulSet but DEFT_SCENE_STORE is not redis")
+        for k in ("DEFT_SCENE_STORE_URL", "DEFT_SCENE_STORE_PASSWORD_FILE", "DEFT_SCENE_STORE_CA"):
+            need(k not in env, f"{k} is set but DEFT_SCENE_STORE is not redis")
+        return errs
+    need("DEFT_SCENE_DIR" not in env, "DEFT_SCENE_DIR does not go with the shared store")
+    url = env.get("DEFT_SCENE_STORE_URL")
+    need(url is not None, "DEFT_SCENE_STORE=redis without DEFT_SCENE_STORE_URL")
+    ref = secret_env.get("DEFT_SCENE_STORE_URL")
+    if url:
+        need(re.match(r"rediss?://[^@/]+(/\d+)?$", url) is not None,
+             f"DEFT_SCENE_STORE_URL={url}: not redis[s]://host:port[/db] without credentials")
+    pw = env.get("DEFT_SCENE_STORE_PASSWORD_FILE")
+    need(pw is not None, "the scene store has no password (DEFT_SCENE_STORE_PASSWORD_FILE)")
+    secret = _mounted_secret(spec, c, pw) if pw else None
+    if pw:
+        need(secret is not None, f"DEFT_SCENE_STORE_PASSWORD_FILE={pw} is not in {STORE_SECRET_MOUNT_HINT}")
+    if ref and secret:
+        need(ref.get("name") == secret,
+             f"the store's URL comes from Secret {ref.get('name')}, its password from {secret}")
+    ca = env.get("DEFT_SCENE_STORE_CA")
+    if ca:
+        need(_mounted_secret(spec, c, ca) is not None, f"DEFT_SCENE_STORE_CA={ca} is not in {STORE_SECRET_MOUNT_HINT}")
+    need(len(stores) <= 1, f"{len(stores)} scene store StatefulSets, one expected")
+    for st in stores:
+        sname = st["metadata"]["name"]
+        need(st["spec"].get("replicas", 1) == 1,
+             f"StatefulSet {sname}: {st['spec'].get('replicas')} replicas (one primary holds the versions)")
+        pod = st["spec"]["template"]
+        rc = pod["spec"]["containers"][0]
+        args = [str(a) for a in rc.get("args", [])]
+        need(_flag(args, "--appendonly") == "yes" and _flag(args, "--appendfsync") == "always",
+             f"StatefulSet {sname}: not --appendonly yes --appendfsync always (an acknowledged PutScene could be lost)")
+        pw_var = re.fullmatch(r"\$\((\w+)\)", _flag(args, "--requirepass") or "")
+        src = next((e.get("valueFrom", {}).get("secretKeyRef", {}) for e in rc.get("env", [])
+                    if pw_var and e["name"] == pw_var.group(1)), {})
+        need(bool(pw_var) and src.get("name") == secret,
+             f"StatefulSet {sname}: --requirepass is not taken from the Secret the pods mount ({secret})")
+        claims = {t["metadata"]["name"] for t in st["spec"].get("volumeClaimTemplates", [])}
+        data = _flag(args, "--dir")
+        need(any(m["name"] in claims and m["mountPath"] == data for m in rc.get("volumeMounts", [])),
+             f"StatefulSet {sname}: --dir {data} is not a persistent volume claim")
+        need(pod["spec"].get("securityContext", {}).get("runAsNonRoot") is True,
+             f"StatefulSet {sname}: runAsNonRoot is not true")
+        for kind in ("requests", "limits"):
+            for what in ("cpu", "memory"):
+                need(what in rc.get("resources", {}).get(kind, {}),
+                     f"StatefulSet {sname}: resources.{kind}.{what} missing")
+        labels = pod["metadata"].get("labels", {})
+        svcs = [s for s in by_kind.get("Service", [])
+                if s["spec"].get("selector") and all(labels.get(k) == v for k, v in s["spec"]["selector"].items())]
+        need(any(p.get("port") == 6379 for s in svcs for p in s["spec"]["ports"]),
+             f"StatefulSet {sname}: no Service on port 6379 selects it")
+        need(st["spec"].get("serviceName") in {s["metadata"]["name"] for s in svcs},
+             f"StatefulSet {sname}: serviceName is not its Service")
     return errs
 
 

@@ -18,7 +18,7 @@ TARGETS = validate.targets()
 
 
 def test_there_are_cpu_and_gpu_overlays():
-    assert {"base", "cpu", "gpu"} <= set(TARGETS)
+    assert {"base", "cpu", "gpu", "redis", "redis-external"} <= set(TARGETS)
 
 
 def test_every_target_validates(capsys):
@@ -49,8 +49,9 @@ def test_strategic_merge_of_lists():
              "tolerations": [{"key": "k2"}]}
     got = kustomize.merge_patch(base, patch)
     a = got["containers"][0]
-    assert a["image"] == "x" and a["env"] == [{"name": "A", "value": "3"}, {"name": "B", "value": "2"}]
-    assert [p["containerPort"] for p in a["ports"]] == [1, 2]
+    # kubectl's order: the patch's items (merged), then the base's the patch does not name.
+    assert a["image"] == "x" and a["env"] == [{"name": "B", "value": "2"}, {"name": "A", "value": "3"}]
+    assert [p["containerPort"] for p in a["ports"]] == [2, 1]
     assert got["containers"][1] == {"name": "b"}
     assert got["tolerations"] == [{"key": "k2"}], "lists without a merge key are replaced"
 
@@ -150,3 +151,62 @@ def test_overlays_change_only_what_they_say():
         assert _container(rs)["envFrom"][0]["configMapRef"]["name"] == cm and cm.startswith("deft-config-")
     assert _config(gpu)["DEFT_MAX_BATCH"] == "256" and _config(cpu)["DEFT_MAX_BATCH"] == "64"
     assert next(r for r in gpu if r["kind"] == "HorizontalPodAutoscaler")["spec"]["maxReplicas"] == 4
+
+
+def _store(rs):
+    return next(r for r in rs if r["kind"] == "StatefulSet")
+
+
+def _store_args(rs):
+    return _store(rs)["spec"]["template"]["spec"]["containers"][0]["args"]
+
+
+def _env(rs, name):
+    return next(e for e in _container(rs)["env"] if e["name"] == name)
+
+
+def _literal_url(rs, url):
+    e = _env(rs, "DEFT_SCENE_STORE_URL")
+    e.pop("valueFrom")
+    e["value"] = url
+
+
+def _drop_arg(args, flag):
+    i = args.index(flag)
+    del args[i:i + 2]
+
+
+STORE_BREAKAGES = {
+    "no fsync per write": (lambda rs: _drop_arg(_store_args(rs), "--appendfsync"), "appendfsync always"),
+    "two Redis primaries": (lambda rs: _store(rs)["spec"].update(replicas=2), "one primary"),
+    "a password in the URL": (lambda rs: _literal_url(rs, "redis://:hunter2@deft-redis:6379"), "without credentials"),
+    "the password file not mounted": (lambda rs: _container(rs)["volumeMounts"].clear(),
+                                      "DEFT_SCENE_STORE_PASSWORD_FILE"),
+    "no password for Redis": (lambda rs: _drop_arg(_store_args(rs), "--requirepass"), "--requirepass"),
+    "the store forgotten": (lambda rs: _container(rs)["env"].remove(_env(rs, "DEFT_SCENE_STORE")),
+                            "DEFT_SCENE_STORE is not redis"),
+    "no data volume": (lambda rs: _store(rs)["spec"].pop("volumeClaimTemplates"), "persistent volume claim"),
+}
+
+
+@pytest.mark.parametrize("what", sorted(STORE_BREAKAGES))
+def test_the_validator_catches_a_broken_scene_store(what):
+    breaks, message = STORE_BREAKAGES[what]
+    rs = kustomize.build(TARGETS["redis"])
+    assert not validate.schema_errors(rs) and not validate.policy_errors("redis", rs)
+    broken = copy.deepcopy(rs)
+    breaks(broken)
+    errs = validate.policy_errors("redis", broken)
+    assert any(message in e for e in errs), errs
+
+
+def test_the_store_overlays_share_one_secret_and_the_external_one_runs_no_redis():
+    inside, outside = (kustomize.build(TARGETS[n]) for n in ("redis", "redis-external"))
+    assert not any(r["kind"] == "StatefulSet" for r in outside)
+    assert not validate.policy_errors("redis-external", outside)
+    for rs in (inside, outside):
+        assert _env(rs, "DEFT_SCENE_STORE")["value"] == "redis"
+        assert _env(rs, "DEFT_SCENE_STORE_URL")["valueFrom"]["secretKeyRef"]["name"] == "deft-scene-store"
+    # The CPU overlay keeps the default (memory) store and nothing of the shared one.
+    cpu = kustomize.build(TARGETS["cpu"])
+    assert not any(e["name"].startswith("DEFT_SCENE_STORE") for e in _container(cpu)["env"])
