@@ -10,6 +10,14 @@ groups:
           severity: critical
         annotations:
           summary: No DEFT pod is SERVING; cell controllers cannot plan.
+      - alert: DeftSceneStoreDown
+        expr: |
+          min(deft_scene_store_up{job="deft"}) == 0
+        for: 1m
+        labels:
+          severity: critical
+        annotations:
+          summary: A DEFT pod cannot reach the shared scene store; Plan/Validate with a scene_id and the scene RPCs answer UNAVAILABLE (inline scenes are served).
       - alert: DeftQueueFull
         expr: |
           sum(rate(deft_requests_total{job="deft",method="Plan",code="RESOURCE_EXHAUSTED"}[5m]))
