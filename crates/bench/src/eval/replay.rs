@@ -153,7 +153,8 @@ impl RunMeta {
                 format!("{} is not in 1..={}", meta.pairs, draw::MAX_PAIRS),
             ));
         }
-        parse_planners(&meta.planners.join(",")).map_err(|e| input("meta.planners", e.to_string()))?;
+        parse_planners(&meta.planners.join(","))
+            .map_err(|e| input("meta.planners", e.to_string()))?;
         Ok(meta)
     }
 
