@@ -85,14 +85,14 @@ def test_the_build_stage_copies_what_the_crate_embeds(path):
     build = next(s for s in runtime_tree.stages(path.read_text()) if s.name == "build")
     copied = {src.rstrip("/") for c in build.copies for src in c.sources}
     embedded = set()
-    for f in (REPO / "src").rglob("*.rs"):
+    for f in [*(REPO / "src").rglob("*.rs"), *(REPO / "crates").rglob("*.rs")]:
         for rel in re.findall(r'include_(?:str|bytes)!\("([^"]+)"\)', f.read_text()):
             embedded.add(str((f.parent / rel).resolve().relative_to(REPO)))
     assert embedded, "no include_str!/include_bytes! found"
     for e in sorted(embedded):
         assert any(e == c or e.startswith(c + "/") for c in copied), \
             f"{e} is embedded but not copied into the build stage"
-    for needed in ("Cargo.toml", "Cargo.lock", "build.rs", "proto", "src"):
+    for needed in ("Cargo.toml", "Cargo.lock", "crates/service/build.rs", "proto", "src", "crates"):
         assert needed in copied, needed
 
 
@@ -154,7 +154,7 @@ def test_the_image_configuration_is_by_deft_variables():
     st = runtime_tree.stages((REPO / "Dockerfile").read_text())[-1]
     env = dict(st.env)
     known = set(re.findall(r'env\s*=\s*"(DEFT_[A-Z0-9_]+)"', "\n".join(
-        p.read_text() for p in (REPO / "src").rglob("*.rs"))))
+        p.read_text() for p in [*(REPO / "src").rglob("*.rs"), *(REPO / "crates").rglob("*.rs")])))
     for k in env:
         if k.startswith("DEFT_"):
             assert k in known, f"{k} is read by no `deft` flag"
