@@ -45,7 +45,7 @@ def test_train_xi_file_layout_round_trips(tmp_path):
     header = json.loads(b[8:8 + n])
     assert header["__metadata__"]["schema"] == TRAIN_XI_SCHEMA and header["__metadata__"]["count"] == "3"
     assert header["embodiment"] == {"data_offsets": [0, xi.nbytes], "dtype": "F32", "shape": [3, 28]}
-    # Compact, sorted keys: the bytes the Rust writer makes (tests/eval_ood.rs compares them).
+    # Compact, sorted keys: the bytes the Rust writer makes (tests/suite/eval_ood.rs compares them).
     assert b[8:8 + n].rstrip(b" ") == json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
     p = tmp_path / "x.safetensors"
     p.write_bytes(b)

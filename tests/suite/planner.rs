@@ -447,7 +447,7 @@ fn per_request_steps_reach_the_engine() {
         ))
     };
     // The engine runs 5 steps; 5 given is the same as unset; other steps run (the samples
-    // themselves are compared in tests/engine.rs: post-processing may straighten them alike).
+    // themselves are compared in tests/suite/engine.rs: post-processing may straighten them alike).
     let base = run(None).unwrap().trajectory.unwrap();
     assert_eq!(run(Some(5)).unwrap().trajectory.unwrap(), base);
     for k in [2, 50] {

@@ -2,8 +2,8 @@
 //! byte-identical classical results for a fixed seed, every line in the format (Rust rules and the
 //! report's own loader), shards that concatenate into the whole run, presets, input errors.
 
-mod common;
-mod eval_support;
+use crate::common;
+use crate::eval_support;
 
 use common::deft;
 use deft::eval::Trial;

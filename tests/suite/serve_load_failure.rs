@@ -2,7 +2,7 @@
 //! with the reason as its last line, also while clients poll health during the startup, and a
 //! different ONNX file under the card's name is refused naming both hashes.
 
-mod common;
+use crate::common;
 
 use common::deft_server;
 use std::io::{BufRead, BufReader, Read};

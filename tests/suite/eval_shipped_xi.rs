@@ -3,8 +3,8 @@
 //! run (docs/results/quick-s1), which was classified against the full 120,000-trajectory training
 //! set's shards; a card's shipped ξ give the labels of the dataset they were taken from.
 
-mod common;
-mod eval_support;
+use crate::common;
+use crate::eval_support;
 
 use common::deft_in;
 use serde_json::Value;

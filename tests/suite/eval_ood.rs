@@ -2,7 +2,7 @@
 //! `eval/deft_report/ood.py` on synthetic data (distances, thresholds, flags, normalization), and
 //! reads a dataset's ξ as written; the training-ξ file shipped beside a card gives the same classifier.
 
-mod eval_support;
+use crate::eval_support;
 
 use deft::eval::ood::{self, OodClassifier, Points, normalize_raw_xi};
 use deft::eval::train_xi::{self, TrainXiRef};

@@ -1,6 +1,6 @@
 //! `deft plan` end to end: the binary, real ONNX Runtime with the tiny fixture model, exit codes.
 
-mod common;
+use crate::common;
 
 use common::deft;
 
