@@ -19,7 +19,7 @@ STAMP  := $(VENV)/.installed
 # No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
 PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
-.PHONY: test test-rust test-python serve venv bench fmt lint-python lint-rust report scene-report lock docs examples
+.PHONY: test test-rust test-python serve venv bench fmt lint-python lint-python-deps lint-rust report scene-report lock docs docs-deps examples
 
 # The pinned closure of requirements.txt (requirements.lock), without resolving again: --no-deps lets
 # it leave out triton, which torch pulls in on Linux but only torch.compile on a GPU uses.
@@ -86,7 +86,7 @@ serve: venv
 	ORT_DYLIB_PATH="$(ORT_LIB)" cargo run --release --locked -- serve
 
 bench: venv
-	ORT_DYLIB_PATH="$(ORT_LIB)" cargo bench --locked
+	ORT_DYLIB_PATH="$(ORT_LIB)" cargo bench --locked --features bench
 
 fmt:
 	cargo fmt --all
@@ -102,12 +102,14 @@ $(RUFF_STAMP):
 	$(PIP) ruff==$(RUFF_VERSION)
 	touch $@
 
+lint-python-deps: $(RUFF_STAMP)
+
 lint-python: $(RUFF_STAMP)
 	$(VENV)/bin/ruff check .
 
 # clippy in the release profile: its dependency metadata is built once per clean clone (~1.5 min here).
 lint-rust:
-	cargo clippy --workspace --all-targets --release --locked -- -D warnings
+	cargo clippy --workspace --all-targets --features deft/bench --release --locked -- -D warnings
 	python3 scripts/house_rules.py
 
 # The docs book (docs/, mkdocs.yml) into target/docs-site/: MkDocs from PyPI, its closure pinned in
@@ -121,6 +123,8 @@ $(DOCS_STAMP): $(DOCS_REQ)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) --no-deps -r $(DOCS_REQ)
 	touch $@
+
+docs-deps: $(DOCS_STAMP)
 
 docs: $(DOCS_STAMP)
 	$(VENV)/bin/mkdocs build --strict --config-file mkdocs.yml --site-dir target/docs-site

@@ -1,8 +1,8 @@
 //! Foundation benchmarks: FK of the TCP, one full self-collision check, validation of a 64-waypoint
 //! constrained trajectory, time-optimal retiming of a 64-point path; a configuration and the
-//! validation against a 50-object scene (`cargo bench --bench foundation -- scene/ 50`).
+//! validation against a 50-object scene (`cargo bench --features bench --bench foundation -- scene/ 50`).
 //!
-//! `cargo bench --bench foundation -- --warm-up-time 1 --measurement-time 3`
+//! `cargo bench --features bench --bench foundation -- --warm-up-time 1 --measurement-time 3`
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use deft::embodiment::{Embodiment, JointFailure};

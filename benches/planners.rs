@@ -4,7 +4,7 @@
 //!
 //! Besides criterion's estimates (which average over a cycle of problems), the bench prints the
 //! median and p95 over the problem set, each problem timed alone: the figure to compare with VAMP's
-//! per-problem medians. `cargo bench --bench planners`.
+//! per-problem medians. `cargo bench --features bench --bench planners`.
 
 use criterion::{Criterion, criterion_group};
 use deft::classical::{CartesianConfig, RrtConfig, cartesian, distance, path_length, rrt_connect};
