@@ -92,6 +92,8 @@ fn bench(c: &mut Criterion) {
         |b| b.iter(|| tuned.floor_clearance(black_box(&low))),
     );
 
+    bench_lanes(c, &r);
+
     let v = Validator::new(&r);
     let push = constrained_push(&r);
     let goal = *push.positions.last().expect("goal");
@@ -187,6 +189,37 @@ fn bench(c: &mut Criterion) {
 /// `n` objects (boxes, spheres, cylinders of 2–12 cm at random poses in the arm's workspace)
 /// none of which touches the constrained push: a cluttered cell in which every configuration of the
 /// push is free, so that each check measures the full query rather than an early exit.
+/// The batched check against the scalar one: 64 random configurations (about 83 % free, as the
+/// samplers draw them), and one long edge checked to the end (free, 60 configurations at 0.05 rad).
+fn bench_lanes(c: &mut Criterion, r: &Robot) {
+    use deft::robot::CollisionWorld;
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let qs: Vec<deft::Joints> = (0..64)
+        .map(|_| std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j])))
+        .collect();
+    let w = CollisionWorld::new(r);
+    c.bench_function(
+        "lanes/64 random configurations, one at a time (scalar)",
+        |b| b.iter(|| qs.iter().filter(|q| w.is_free(black_box(q))).count()),
+    );
+    c.bench_function("lanes/64 random configurations, free_flags (lanes)", |b| {
+        b.iter(|| w.free_flags(black_box(&qs)).iter().filter(|f| **f).count())
+    });
+    let mut far = READY;
+    far[0] += 2.9;
+    far[3] += 0.5;
+    let reference = w.clone().one_at_a_time();
+    assert!(w.segment_is_free(&READY, &far, 0.05));
+    c.bench_function(
+        "lanes/free edge of 59 configurations, one at a time (scalar)",
+        |b| b.iter(|| reference.segment_interior_is_free(black_box(&READY), black_box(&far), 0.05)),
+    );
+    c.bench_function("lanes/free edge of 59 configurations (lanes)", |b| {
+        b.iter(|| w.segment_interior_is_free(black_box(&READY), black_box(&far), 0.05))
+    });
+}
+
 fn cluttered_scene(r: &Robot, push: &Trajectory, n: usize) -> deft::scene::Scene {
     use deft::pose::Pose;
     use deft::robot::CollisionWorld;

@@ -3,8 +3,8 @@
 //! ([`Robot::is_collision_free`], [`Robot::floor_clearance`], …: the robot alone, no scene).
 
 use super::{
-    Clearance, CollisionWorld, Contact, FloorContact, Joints, Robot, SceneContact, WorldProbe,
-    interpolation_steps, lerp,
+    Clearance, CollisionWorld, Contact, FloorContact, Joints, LANES, Robot, SceneContact,
+    WorldProbe, interpolation_steps, lerp,
 };
 
 impl<'r> CollisionWorld<'r> {
@@ -57,9 +57,16 @@ impl<'r> CollisionWorld<'r> {
 
     /// Whether the straight joint-space motion from `a` to `b` is free, checked at configurations at
     /// most `resolution` rad apart (max-norm), both ends included: the ends first, then the interior
-    /// coarse to fine (midpoint first), so that a collision is usually found after few checks.
-    /// Allocation free.
+    /// coarse to fine (midpoint first), [`LANES`] configurations at a time
+    /// ([`CollisionWorld::free_flags`]), stopping at the first batch with a collision. Allocation free.
     pub fn segment_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
+        let mut p = self.probe();
+        segment_lanes_free(&mut p, a, b, resolution, true)
+    }
+
+    /// [`CollisionWorld::segment_is_free`] one configuration at a time on the scalar check (the
+    /// reference the lanes are tested and benchmarked against).
+    pub fn segment_is_free_scalar(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
         let mut p = self.probe();
         let mut free = |q: &Joints| {
             p.set(q);
@@ -72,29 +79,136 @@ impl<'r> CollisionWorld<'r> {
     /// free).
     pub fn segment_interior_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
         let mut p = self.probe();
-        let mut free = |q: &Joints| {
-            p.set(q);
-            p.is_free()
-        };
-        interior_is_free(&mut free, a, b, resolution)
+        segment_lanes_free(&mut p, a, b, resolution, false)
+    }
+
+    /// Whether each of `qs` is free: [`CollisionWorld::is_free`]'s verdict of each, the robot's layers
+    /// decided [`LANES`] configurations at a time in `f32` lanes, the rest (undecided lanes, the scene)
+    /// by the scalar check.
+    pub fn free_flags(&self, qs: &[Joints]) -> Vec<bool> {
+        let mut p = self.probe();
+        let mut out = Vec::with_capacity(qs.len());
+        for chunk in qs.chunks(LANES) {
+            let m = lanes_check(&mut p, chunk, false);
+            out.extend((0..chunk.len()).map(|k| m & (1 << k) != 0));
+        }
+        out
     }
 
     /// The first waypoint or edge of the polyline `path` that is not free at `resolution`, as the
     /// waypoint indices of that edge (`(i − 1, i)` for a colliding waypoint `i`, `(0, 0)` for the
-    /// first), or `None` when the whole path is free.
+    /// first), or `None` when the whole path is free. Waypoints and edges [`LANES`] configurations at a
+    /// time.
     pub fn path_collision(&self, path: &[Joints], resolution: f64) -> Option<(usize, usize)> {
         let mut p = self.probe();
-        let mut free = |q: &Joints| {
+        for (c, chunk) in path.chunks(LANES).enumerate() {
+            let m = lanes_check(&mut p, chunk, false);
+            let full = (1u32 << chunk.len()) - 1;
+            if m != full {
+                let i = c * LANES + (!m).trailing_zeros() as usize;
+                return Some((i.saturating_sub(1), i));
+            }
+        }
+        path.windows(2)
+            .position(|w| !segment_lanes_free(&mut p, &w[0], &w[1], resolution, false))
+            .map(|i| (i, i + 1))
+    }
+}
+
+/// The lanes' verdicts of `qs` (at most [`LANES`]) completed by the scalar check: the free mask, or with
+/// `stop`, `0` as soon as one configuration is known not to be free (the other bits then unset).
+fn lanes_check(p: &mut WorldProbe, qs: &[Joints], stop: bool) -> u32 {
+    let world = p.world();
+    let robot = world.robot();
+    let Some(model) = robot.lanes().filter(|_| world.lanes) else {
+        let mut m = 0;
+        for (k, q) in qs.iter().enumerate() {
+            p.set(q);
+            if p.is_free() {
+                m |= 1 << k;
+            } else if stop {
+                return 0;
+            }
+        }
+        return m;
+    };
+    let v = model.decide(
+        qs,
+        robot.robot_padding(),
+        world.environment_surface().is_some(),
+    );
+    if stop && v.colliding != 0 {
+        return 0;
+    }
+    let mut m = 0;
+    for (k, q) in qs.iter().enumerate() {
+        let bit = 1u32 << k;
+        if v.colliding & bit != 0 {
+            continue;
+        }
+        let free = if v.free & bit != 0 {
+            !world.has_scene() || {
+                p.set(q);
+                p.closest_scene_below(0.0, true).is_none()
+            }
+        } else {
             p.set(q);
             p.is_free()
         };
-        if let Some(i) = path.iter().position(|q| !free(q)) {
-            return Some((i.saturating_sub(1), i));
+        if free {
+            m |= bit;
+        } else if stop {
+            return 0;
         }
-        path.windows(2)
-            .position(|w| !interior_is_free(&mut free, &w[0], &w[1], resolution))
-            .map(|i| (i, i + 1))
     }
+    m
+}
+
+/// Whether every checked configuration of a → b is free: with `ends`, `a` and `b` first, then the
+/// interior at most `resolution` apart coarse to fine, [`LANES`] at a time, stopping at the first
+/// batch that is not all free.
+fn segment_lanes_free(
+    p: &mut WorldProbe,
+    a: &Joints,
+    b: &Joints,
+    resolution: f64,
+    ends: bool,
+) -> bool {
+    let mut batch = [[0.0; super::DOF]; LANES];
+    let mut n = 0;
+    if ends {
+        batch[0] = *a;
+        batch[1] = *b;
+        n = 2;
+    }
+    let steps = interpolation_steps(a, b, resolution);
+    for k in coarse_to_fine(steps) {
+        batch[n] = lerp(a, b, k as f64 / steps as f64);
+        n += 1;
+        if n == LANES {
+            if lanes_check(p, &batch, true) == 0 {
+                return false;
+            }
+            n = 0;
+        }
+    }
+    n == 0 || lanes_check(p, &batch[..n], true) != 0
+}
+
+/// The interior indices 1..steps, coarse to fine (midpoint first): k = (2m + 1) · 2^tz for decreasing
+/// tz covers each exactly once.
+fn coarse_to_fine(steps: usize) -> impl Iterator<Item = usize> {
+    let top = if steps < 2 {
+        None
+    } else {
+        Some(usize::BITS - 1 - (steps - 1).leading_zeros())
+    };
+    top.into_iter().flat_map(move |top| {
+        (0..=top).rev().flat_map(move |tz| {
+            let stride = 1usize << tz;
+            (stride..steps).step_by(2 * stride)
+        })
+    })
 }
 
 /// Whether `free` holds at the interior configurations of a → b at most `resolution` apart, visited

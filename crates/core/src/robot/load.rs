@@ -101,6 +101,7 @@ impl Robot {
             environment_model: extras.environment.model,
             robot_padding: 0.0,
             surface: None,
+            lanes: Default::default(),
             name: model.name,
             joint_names,
             limits,

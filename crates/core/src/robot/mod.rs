@@ -16,6 +16,7 @@
 mod checks;
 mod collision;
 mod kinematics;
+mod lanes;
 mod load;
 mod probe;
 mod surface;
@@ -24,6 +25,7 @@ mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
+pub use lanes::{LANES, MARGIN as LANE_MARGIN};
 pub use probe::WorldProbe;
 pub use surface::surface_contact_configuration;
 pub use surface::{
@@ -161,6 +163,9 @@ pub struct Robot {
     /// validator's `self_surface` check bounds the checked pairs' real distances with. `None` for a
     /// robot loaded from files (the check is then absent), set with [`Robot::with_surface`].
     surface: Option<Arc<SurfacePoints>>,
+    /// The kinematics and spheres in `f32` lanes ([`lanes::LaneModel`]), built on first use; reset by
+    /// [`Robot::with_surface`] (the surface cuts depend on the points).
+    lanes: Arc<OnceLock<Option<lanes::LaneModel>>>,
     /// Start of each link's spheres in the checker's flat sphere buffer.
     sphere_offsets: Vec<usize>,
     /// Start of each link's environment spheres in the checker's flat buffer of those.
@@ -186,6 +191,13 @@ impl Robot {
         Ok(robot.with_surface(Some(surface)))
     }
 
+    /// The lane model of this robot (`None`: the scalar path decides everything).
+    pub(crate) fn lanes(&self) -> Option<&lanes::LaneModel> {
+        self.lanes
+            .get_or_init(|| lanes::LaneModel::new(self))
+            .as_ref()
+    }
+
     /// The real surface's points the `self_surface` check uses, if this robot has them.
     pub fn surface(&self) -> Option<&SurfacePoints> {
         self.surface.as_deref()
@@ -195,6 +207,7 @@ impl Robot {
     pub fn with_surface(&self, surface: Option<Arc<SurfacePoints>>) -> Robot {
         Robot {
             surface,
+            lanes: Arc::default(),
             ..self.clone()
         }
     }

@@ -51,6 +51,11 @@ impl<'w> WorldProbe<'w> {
         }
     }
 
+    /// The world this probe checks in.
+    pub(super) fn world(&self) -> &'w CollisionWorld<'w> {
+        self.world
+    }
+
     /// Move to configuration `q` (one FK; everything else is computed on demand).
     #[inline]
     pub fn set(&mut self, q: &Joints) {

@@ -76,6 +76,15 @@ impl PointTree {
         (self.nodes[0].center, self.nodes[0].radius)
     }
 
+    /// The nodes, root first: centre (link frame), radius (including `h`), left and right child
+    /// (`0, 0` for a leaf), and the range of [`PointTree::points`] under it. For the lanes' descent
+    /// (`robot/lanes.rs`), which mirrors the queries here.
+    pub fn nodes(&self) -> impl Iterator<Item = (Point3<f64>, f64, u32, u32, u32, u32)> + '_ {
+        self.nodes
+            .iter()
+            .map(|n| (n.center, n.radius, n.left, n.right, n.start, n.end))
+    }
+
     /// `b = min |p_a − a_from_b·p_b| − h_a − h_b` over the points of `self` (frame a) and `other`
     /// (frame b), when it is below `below`; `None` when it is at least `below` (then it was not
     /// computed). Exact when `b ≤ 0`; a positive value `v` has `b ≤ v ≤ b / (1 − RELATIVE_SLACK)`

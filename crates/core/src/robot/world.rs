@@ -49,6 +49,9 @@ pub struct CollisionWorld<'r> {
     /// Whether the real surface decides the environment checks (the narrow phase); `false` only
     /// for measurements ([`CollisionWorld::covering_spheres_only`]).
     pub(super) narrow: bool,
+    /// Whether segments and batches are decided in `f32` lanes first ([`super::LANES`] at a time);
+    /// `false` for measurements and the reference ([`CollisionWorld::one_at_a_time`]).
+    pub(super) lanes: bool,
 }
 
 /// The links that never move (on the base frame: `panda_link0`) with surface points, and each one's
@@ -258,6 +261,7 @@ impl<'r> CollisionWorld<'r> {
             attached: None,
             fixed: None,
             narrow: true,
+            lanes: true,
         }
     }
 
@@ -290,6 +294,7 @@ impl<'r> CollisionWorld<'r> {
             attached: obstacles.attached.clone(),
             fixed,
             narrow: true,
+            lanes: true,
         }
     }
 
@@ -311,6 +316,13 @@ impl<'r> CollisionWorld<'r> {
     /// refusals (configurations the real surface clears but the covering spheres refuse).
     pub fn covering_spheres_only(mut self) -> Self {
         self.narrow = false;
+        self
+    }
+
+    /// This world checking segments and batches one configuration at a time on the scalar check alone:
+    /// the reference the lanes are measured against (same verdicts, tested).
+    pub fn one_at_a_time(mut self) -> Self {
+        self.lanes = false;
         self
     }
 
