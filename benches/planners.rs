@@ -9,6 +9,7 @@
 use criterion::{Criterion, criterion_group};
 use deft::classical::{CartesianConfig, RrtConfig, cartesian, distance, path_length, rrt_connect};
 use deft::data::{self, GenConfig, TaskSelection};
+use deft::robot::CollisionWorld;
 use deft::sampling::{self, PairConfig};
 use deft::{Embodiment, Joints, Robot};
 use std::hint::black_box;
@@ -76,22 +77,35 @@ fn rrt_summary() {
     let panda = Robot::panda().expect("robot");
     let random = problems(&panda, 300, false, 1);
     let hard = problems(&panda, 100, true, 2);
-    // The same problems planned without the real-surface self check, for its cost.
-    for (label, robot) in [
-        ("", panda.clone()),
-        (" [without self_surface]", panda.with_surface(None)),
+    // The same problems planned without the real-surface self check, for its cost; and each checked
+    // one configuration at a time (the scalar reference), for the lanes' gain.
+    for (label, robot, lanes) in [
+        ("", panda.clone(), true),
+        (" [one at a time]", panda.clone(), false),
+        (" [without self_surface]", panda.with_surface(None), true),
+        (
+            " [without self_surface, one at a time]",
+            panda.with_surface(None),
+            false,
+        ),
     ] {
-        rrt_summary_for(label, &robot, &random, &hard);
+        rrt_summary_for(label, &robot, lanes, &random, &hard);
     }
 }
 
 fn rrt_summary_for(
     label: &str,
     robot: &Robot,
+    lanes: bool,
     random: &[(Joints, Joints)],
     hard: &[(Joints, Joints)],
 ) {
     println!("-- planners{label}");
+    let world = if lanes {
+        CollisionWorld::new(robot)
+    } else {
+        CollisionWorld::new(robot).one_at_a_time()
+    };
     let robot = robot.clone();
     let e = Embodiment::nominal(&robot.limits);
     let cfg = RrtConfig {
@@ -101,7 +115,7 @@ fn rrt_summary_for(
     report("rrt_connect/random", random.len(), 3, |i| {
         let (s, g) = &random[i];
         rrt_connect::plan(
-            &robot,
+            &world,
             &e,
             s,
             g,
@@ -129,7 +143,7 @@ fn rrt_summary_for(
             |i| {
                 let (s, g) = &hard[i];
                 rrt_connect::plan(
-                    &robot,
+                    &world,
                     &e,
                     s,
                     g,
@@ -146,7 +160,7 @@ fn rrt_summary_for(
             .enumerate()
             .filter_map(|(i, (s, g))| {
                 let p = rrt_connect::plan(
-                    &robot,
+                    &world,
                     &e,
                     s,
                     g,
@@ -170,7 +184,7 @@ fn rrt_summary_for(
         .enumerate()
         .filter_map(|(i, (s, g))| {
             rrt_connect::plan(
-                &robot,
+                &world,
                 &e,
                 s,
                 g,
@@ -196,7 +210,7 @@ fn rrt_summary_for(
     let ccfg = CartesianConfig::default();
     report("cartesian/64-waypoints", constrained.len(), 3, |i| {
         let (s, g) = &constrained[i];
-        cartesian::plan(&robot, &e, s, g, &ccfg).is_ok()
+        cartesian::plan(&world, &e, s, g, &ccfg).is_ok()
     });
     // The cost of one collision check, for scale.
     let qs: Vec<Joints> = random.iter().map(|p| p.0).collect();

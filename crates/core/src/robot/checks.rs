@@ -82,6 +82,24 @@ impl<'r> CollisionWorld<'r> {
         segment_lanes_free(&mut p, a, b, resolution, false)
     }
 
+    /// The configurations of `qs` (at most [`LANES`]) the lanes prove free of the floor and of
+    /// self-collision (tuned spheres and real surface): bit k for `qs[k]`. Only the scene is left to
+    /// check for those; the others may or may not be free. `0` when lanes are off for this world.
+    pub fn robot_free_lanes(&self, qs: &[Joints]) -> u32 {
+        match self.robot.lanes().filter(|_| self.lanes) {
+            Some(model) if !qs.is_empty() && qs.len() <= LANES => {
+                model
+                    .decide(
+                        qs,
+                        self.robot.robot_padding(),
+                        self.environment_surface().is_some(),
+                    )
+                    .free
+            }
+            _ => 0,
+        }
+    }
+
     /// Whether each of `qs` is free: [`CollisionWorld::is_free`]'s verdict of each, the robot's layers
     /// decided [`LANES`] configurations at a time in `f32` lanes, the rest (undecided lanes, the scene)
     /// by the scalar check.

@@ -15,7 +15,7 @@ use super::Tolerances;
 use super::budget::{CHECK_EVERY, METER_EVERY, Stop, StopReason, thread_cpu_time};
 use super::report::{CheckKind, Comparison, Loc, Worst};
 use crate::problem::{Problem, Task};
-use crate::robot::{CollisionWorld, WorldProbe, interpolation_steps};
+use crate::robot::{CollisionWorld, DOF, Joints, LANES, WorldProbe, interpolation_steps};
 use crate::trajectory::Trajectory;
 
 /// The `self_surface` check's reporting range, m: its worst value is computed when below this; above it
@@ -203,6 +203,12 @@ impl Worsts {
                 },
             );
         }
+        self.scene_collision(probe, loc, checked);
+    }
+
+    /// The scene check of the probe's configuration at `loc` (see [`Worsts::collisions`]).
+    fn scene_collision(&mut self, probe: &mut WorldProbe, loc: Loc, checked: Checked) {
+        let fast = checked.fast;
         let below = if fast { 0.0 } else { self.scene.margin };
         if checked.scene
             && let Some(c) = probe.closest_scene_below(below, fast)
@@ -340,24 +346,48 @@ pub(super) fn sweep(
     } else {
         CHECK_EVERY
     };
-    for (cfg, loc) in configurations(traj, tol, max_steps) {
-        if configs % every == 0 {
-            meter.spend();
-            if let Some(r) = stop.and_then(Stop::reason) {
-                stopped = Some(r);
-                break;
-            }
+    // In fast mode only overlaps count: a configuration the lanes prove free of the floor and of
+    // self-collision skips those scalar checks (the same verdict, proven in f32 beyond a margin).
+    let mut batch = [([0.0; DOF], Loc::default()); LANES];
+    let mut all = configurations(traj, tol, max_steps).fuse();
+    'sweep: loop {
+        let mut n = 0;
+        for item in all.by_ref().take(LANES) {
+            batch[n] = item;
+            n += 1;
         }
-        probe.set(&cfg);
-        configs += 1;
-        worst.collisions(&mut probe, loc, checked);
-        if loc.waypoint.is_some()
-            && let Some(r) = &reference
-        {
-            worst.constraint(&mut probe, tcp_link, r, tol, loc);
-        }
-        if fast && !worst.all_passed() {
+        if n == 0 {
             break;
+        }
+        let lanes_free = if fast {
+            let qs: [Joints; LANES] = std::array::from_fn(|k| batch[k.min(n - 1)].0);
+            world.robot_free_lanes(&qs[..n])
+        } else {
+            0
+        };
+        for (k, (cfg, loc)) in batch[..n].iter().enumerate() {
+            if configs % every == 0 {
+                meter.spend();
+                if let Some(r) = stop.and_then(Stop::reason) {
+                    stopped = Some(r);
+                    break 'sweep;
+                }
+            }
+            probe.set(cfg);
+            configs += 1;
+            if lanes_free & (1 << k) != 0 {
+                worst.scene_collision(&mut probe, *loc, checked);
+            } else {
+                worst.collisions(&mut probe, *loc, checked);
+            }
+            if loc.waypoint.is_some()
+                && let Some(r) = &reference
+            {
+                worst.constraint(&mut probe, tcp_link, r, tol, *loc);
+            }
+            if fast && !worst.all_passed() {
+                break 'sweep;
+            }
         }
     }
     meter.finish();
