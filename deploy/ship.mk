@@ -7,7 +7,8 @@
 #                       (the client installed from clients/python: pip install ./clients/python)
 #   make ci-tools       Debian's prometheus package (promtool + a real Prometheus for the tests),
 #                       chromium (the headless-browser check of the 3D view) and redis-server (the
-#                       shared scene store's tests, tests/service/shared_scenes.rs); optional
+#                       shared scene store's tests, tests/service/shared_scenes.rs), buildah and
+#                       debootstrap (the container image, deploy/image.mk); optional
 
 SHIP_REQ   := clients/python/requirements.txt deploy/requirements.txt
 SHIP_STAMP := $(VENV)/.ship-installed
@@ -56,12 +57,15 @@ test-ship: runtime-tree validate-deploy
 # promtool and prometheus from Debian (the tests skip those checks without them), chromium (the
 # headless-browser check of the 3D view, clients/python/tests/test_view.py, skips without it) and
 # redis-server 7 (the shared scene store's tests start their own; they skip loudly without it, fail
-# under DEFT_REQUIRE_REDIS=1 as in CI): one apt-get update, one install each; an install that fails is
-# reported, not fatal. policy-rc.d keeps the packages from starting their daemons.
+# under DEFT_REQUIRE_REDIS=1 as in CI), buildah and debootstrap (`make image` / `make test-image`
+# without a container engine: deploy/image.mk): one apt-get update, one install each; an install that
+# fails is reported, not fatal. policy-rc.d keeps the packages from starting their daemons.
 ci-tools:
 	@want=; if command -v prometheus >/dev/null && command -v promtool >/dev/null; then echo "prometheus: $$(command -v prometheus)"; else want=prometheus; fi; \
 	  if command -v chromium >/dev/null; then echo "chromium: $$(command -v chromium)"; else want="$$want chromium"; fi; \
 	  if command -v redis-server >/dev/null; then echo "redis-server: $$(command -v redis-server)"; else want="$$want redis-server"; fi; \
+	  if command -v buildah >/dev/null; then echo "buildah: $$(command -v buildah)"; else want="$$want buildah"; fi; \
+	  if command -v debootstrap >/dev/null; then echo "debootstrap: $$(command -v debootstrap)"; else want="$$want debootstrap"; fi; \
 	  if [ -n "$$want" ]; then \
 	  created=; if [ ! -e /usr/sbin/policy-rc.d ]; then printf '#!/bin/sh\nexit 101\n' > /usr/sbin/policy-rc.d; chmod +x /usr/sbin/policy-rc.d; created=1; fi; \
 	  apt-get update -qq || echo "WARNING: apt-get update failed"; \
