@@ -40,6 +40,8 @@ ORT_LIB = $(shell $(PY) -c "import onnxruntime, glob, os; print(sorted(glob.glob
 
 # Container tree, Python client, deployment manifests (make runtime-tree / serve-tree / test-ship).
 include deploy/ship.mk
+# The container image, built and run for real (make image / test-image / image-clean).
+include deploy/image.mk
 
 # The tests build the release profile: the runtime tree, `make serve` and the README-commands check use
 # that same build, so a clean clone compiles the dependencies and the crate once, not twice (CI on this

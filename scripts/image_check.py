@@ -133,9 +133,9 @@ def read_config(inspect: dict) -> ImageConfig:
             raise CheckFailed(f"HEALTHCHECK test {h['Test']!r}: expected CMD or CMD-SHELL")
         if not test:
             raise CheckFailed("HEALTHCHECK CMD has no command")
-        ns = 1e-9  # Docker keeps the durations in nanoseconds; 0 = Docker's defaults
-        hc = Healthcheck(test, (h.get("Interval") or 30e9) * ns, (h.get("Timeout") or 30e9) * ns,
-                         (h.get("StartPeriod") or 0) * ns, int(h.get("Retries") or 3))
+        ns = 1e9  # Docker keeps the durations in nanoseconds; 0 = Docker's defaults
+        hc = Healthcheck(test, (h.get("Interval") or 30e9) / ns, (h.get("Timeout") or 30e9) / ns,
+                         (h.get("StartPeriod") or 0) / ns, int(h.get("Retries") or 3))
     argv = list(c.get("Entrypoint") or []) + list(c.get("Cmd") or [])
     if not argv:
         raise CheckFailed("the image has neither ENTRYPOINT nor CMD")
@@ -523,12 +523,19 @@ def check_all(bases: str, cache: Path) -> dict[str, float]:
 
     print("== layers", flush=True)
     lays = layers(insp)
+    base = cfg_base(insp)
+    need(base is not None, "the image's history names no base image")
+    base_lays = layers(inspect(base))
+    own = runtime_layer_lines(derived)
+    need(len(lays) == len(base_lays) + len(own), f"{len(lays)} layers: expected the base's {len(base_lays)} + one "
+         f"per RUN/COPY line of the runtime stage ({len(own)})")
+    need(manifest_digests(insp)[: len(base_lays)] == manifest_digests(inspect(base)),
+         f"the image's first {len(base_lays)} layers are not its base's ({base})")
     total = sum(s for s, _ in lays)
-    for s, by in lays:
-        print(f"  {s / 1e6:8.1f} MB  {by[:100]}")
-    print(f"  {total / 1e6:8.1f} MB  total, {len(lays)} layers")
-    base_layers = len(layers(inspect(cfg_base(insp)))) if cfg_base(insp) else 0
-    ok(f"{len(lays) - base_layers} layers on the {base_layers}-layer base: the runtime stage's RUN and COPY lines")
+    for (s, _), line in zip(lays, [f"{base} ({by})" for _, by in base_lays] + own, strict=True):
+        print(f"  {human(s):>9}  {line[:110]}")
+    print(f"  {human(total):>9}  total, {len(lays)} layers")
+    ok(f"{len(base_lays)} base layer(s) ({base}), then one per RUN/COPY line of the runtime stage")
 
     print("== broken: a COPY of a missing file, a wrong ENTRYPOINT", flush=True)
     t0 = time.monotonic()
@@ -549,7 +556,8 @@ def check_all(bases: str, cache: Path) -> dict[str, float]:
     bad = subprocess.run(["buildah", "from", "--pull=never", bld.tag], capture_output=True, text=True, check=True)
     name = bad.stdout.strip()
     try:
-        subprocess.run(["buildah", "config", "--entrypoint", json.dumps(wrong), name], check=True)
+        subprocess.run(["buildah", "config", "--entrypoint", json.dumps(wrong), name], check=True,
+                       capture_output=True)
         subprocess.run(["buildah", "commit", "--quiet", "--format", "docker", name, bad_tag], check=True,
                        capture_output=True)
     finally:
@@ -566,6 +574,28 @@ def check_all(bases: str, cache: Path) -> dict[str, float]:
         subprocess.run(["buildah", "rmi", bad_tag], capture_output=True)
     t["broken"] = time.monotonic() - t0
     return t
+
+
+def human(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.1f} kB"
+
+
+def runtime_layer_lines(text: str) -> list[str]:
+    """The runtime stage's RUN and COPY lines (each makes one layer), as written."""
+    lines = text.splitlines()
+    _, stages = image.split_stages(text)
+    first = len(lines) - len(stages[-1].text.splitlines())  # the runtime stage's first line, 0-based
+    out = []
+    for ins in runtime_tree.parse_dockerfile(text):
+        if ins.line - 1 >= first and ins.cmd in ("RUN", "COPY", "ADD"):
+            out.append(re.sub(r"\s+", " ", " ".join([ins.cmd, *ins.flags, ins.raw])))
+    return out
+
+
+def manifest_digests(insp: dict) -> list[str]:
+    manifest = insp.get("Manifest")
+    manifest = json.loads(manifest) if isinstance(manifest, str) else manifest or {}
+    return [lay["digest"] for lay in manifest.get("layers") or []]
 
 
 def cfg_base(insp: dict) -> str | None:
