@@ -467,11 +467,13 @@ def debian_rootfs_tar(suite: str, cache: Path, timings: dict) -> Path:
     timings["debootstrap"] = time.monotonic() - t0
     t0 = time.monotonic()
     slim_rootfs(root)
+    timings["slim"] = time.monotonic() - t0
+    t0 = time.monotonic()
     tmp = tar.with_suffix(".partial")
     run(["tar", "--numeric-owner", "--xattrs", "-C", str(root), "-cf", str(tmp), "."])
     tmp.rename(tar)
     shutil.rmtree(root)
-    timings["slim+tar"] = time.monotonic() - t0
+    timings["cache tar"] = time.monotonic() - t0
     return tar
 
 
@@ -511,7 +513,7 @@ def _standin_from_containerfile(name: str, key: str, containerfile: str, context
     WORK.mkdir(parents=True, exist_ok=True)
     cf = WORK / f"Containerfile.standin-{name.rsplit('/', 1)[1].split(':')[0]}"
     cf.write_text(containerfile)
-    argv = ["buildah", "bud", "--isolation", "chroot", "--pull=never", "--layers", "--format", "docker",
+    argv = ["buildah", "bud", "--isolation", "chroot", "--pull=never", "--layers", "--force-rm", "--format", "docker",
             "--label", f"deft.standin={label}", "--label", f"deft.standin.key={key}", "-f", str(cf), "-t", name]
     if ignore is not None:
         ig = WORK / f"{cf.name}.ignore"
@@ -694,7 +696,8 @@ def build(mode: str = "full", engine: str = "auto", bases: str = "auto", tag: st
     if engine == "buildah":
         # chroot isolation: no OCI runtime needed (crun cannot set rlimits in some sandboxes, CI's included);
         # docker format: OCI image configs have no HEALTHCHECK, buildah would drop it.
-        argv = ["buildah", "bud", "--isolation", "chroot", "--layers", "--format", "docker"]
+        # --force-rm: a failed build leaves no working container behind.
+        argv = ["buildah", "bud", "--isolation", "chroot", "--layers", "--force-rm", "--format", "docker"]
         refs = base_images(text, build_args)
         if bases == "standin":
             t0 = time.monotonic()
@@ -727,22 +730,46 @@ def build(mode: str = "full", engine: str = "auto", bases: str = "auto", tag: st
     return Build(tag, engine, bases, mode, dockerfile, context, timings)
 
 
+def _first_layer(ref: str) -> str | None:
+    r = subprocess.run(["buildah", "inspect", "--type", "image", ref], capture_output=True, text=True)
+    if r.returncode != 0:
+        return None
+    m = json.loads(r.stdout).get("Manifest")
+    layers = (json.loads(m) if isinstance(m, str) else m or {}).get("layers") or []
+    return layers[0]["digest"] if layers else None
+
+
 def clean(cache: Path) -> None:
-    """This script's containers and images (names under localhost/deft-standin/, localhost/deft:) and the cache."""
+    """This script's containers and images (names under localhost/deft-standin/, localhost/deft:), their
+    layer cache (the unnamed images on the same first layer) and the stand-in cache; nobody else's."""
+    mine = (STANDIN_PREFIX + "/", "localhost/deft:")
     if shutil.which("buildah"):
-        ctrs = json.loads(run(["buildah", "containers", "--json"], capture=True).stdout or "null") or []
+        imgs = json.loads(run(["buildah", "images", "--all", "--json"], capture=True).stdout or "null") or []
+        named = [n for im in imgs for n in im.get("names") or [] if n.startswith(mine)]
+        firsts = {f for f in map(_first_layer, named) if f}
+        cached = [im["id"] for im in imgs if not im.get("names") and _first_layer(im["id"]) in firsts]
+        ids = {im["id"] for im in imgs if any(n.startswith(mine) for n in im.get("names") or [])} | set(cached)
+        ctrs = json.loads(run(["buildah", "containers", "--all", "--json"], capture=True).stdout or "null") or []
         for c in ctrs:
-            if c.get("imagename", "").startswith((STANDIN_PREFIX + "/", "localhost/deft:")):
+            if c.get("imagename", "").startswith(mine) or any(c.get("imageid", "").startswith(i) for i in ids):
                 subprocess.run(["buildah", "rm", c["id"]], capture_output=True)
-        imgs = json.loads(run(["buildah", "images", "--json"], capture=True).stdout or "null") or []
-        for im in imgs:
-            mine = [n for n in im.get("names") or [] if n.startswith((STANDIN_PREFIX + "/", "localhost/deft:"))]
-            if mine:
-                subprocess.run(["buildah", "rmi", "-f", *mine], capture_output=True)
-        subprocess.run(["buildah", "rmi", "--prune"], capture_output=True)  # their dangling layer cache
+        if named:
+            subprocess.run(["buildah", "rmi", "-f", *named], capture_output=True)
+        def exists(i: str) -> bool:
+            return subprocess.run(["buildah", "inspect", "--type", "image", i], capture_output=True).returncode == 0
+
+        left = [i for i in cached if exists(i)]  # `rmi` of a child also removes its unnamed parents
+        for _ in range(len(left) + 1):  # each the parent of the next: children first, one pass at a time
+            for i in left:
+                subprocess.run(["buildah", "rmi", i], capture_output=True)
+            left = [i for i in left if exists(i)]
+            if not left:
+                break
+        log(f"removed {len(named)} images, {len(cached) - len(left)} cached layers"
+            + (f" ({len(left)} still in use)" if left else ""))
     shutil.rmtree(cache, ignore_errors=True)
     shutil.rmtree(WORK, ignore_errors=True)
-    log(f"removed this script's images and containers, {cache} and {WORK}")
+    log(f"removed {cache} and {WORK}")
 
 
 def main(argv: list[str] | None = None) -> int:
