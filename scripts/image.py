@@ -44,6 +44,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -444,6 +445,20 @@ def slim_rootfs(root: Path) -> None:
         (root / f).unlink(missing_ok=True)
 
 
+def scratch_dir(cache: Path) -> Path:
+    """Where debootstrap writes its throwaway tree: memory (/dev/shm) when it has room, else the cache.
+    dpkg's ~200 MB of writes and the deletions of the slimming then wait for no disk (on a machine busy
+    compiling, ~20 s of the stand-in's time)."""
+    shm = Path("/dev/shm")
+    try:
+        st = os.statvfs(shm)
+        if st.f_bavail * st.f_frsize > 2 << 30 and os.access(shm, os.W_OK):
+            return shm
+    except OSError:
+        pass
+    return cache
+
+
 def debian_rootfs_tar(suite: str, cache: Path, timings: dict) -> Path:
     key = _key("debian", suite, DEBIAN_MIRROR, *SLIM_EXCLUDES, *SLIM_INCLUDES)
     tar = cache / f"debian-{suite}-minbase-slim-{key}.tar"
@@ -453,27 +468,25 @@ def debian_rootfs_tar(suite: str, cache: Path, timings: dict) -> Path:
     if not shutil.which("debootstrap"):
         raise ImageError("debootstrap is not installed (make ci-tools)")
     cache.mkdir(parents=True, exist_ok=True)
-    root = cache / f"rootfs-{suite}.tmp"
-    if root.exists():
-        shutil.rmtree(root)
+    root = Path(tempfile.mkdtemp(prefix=f"deft-rootfs-{suite}.", dir=scratch_dir(cache)))
     t0 = time.monotonic()
     log(f"stand-in debian:{suite}: debootstrap --variant=minbase {suite} {DEBIAN_MIRROR}")
     # DPKG_FORCE=unsafe-io: dpkg without an fsync per unpacked file (a throwaway tree; ~25 s less here).
     env = {**os.environ, "DPKG_FORCE": "unsafe-io"}
-    r = subprocess.run(["debootstrap", "--variant=minbase", suite, str(root), DEBIAN_MIRROR], env=env,
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        raise ImageError(f"debootstrap failed ({r.returncode}):\n{(r.stdout + r.stderr)[-3000:]}")
-    timings["debootstrap"] = time.monotonic() - t0
-    t0 = time.monotonic()
-    slim_rootfs(root)
-    timings["slim"] = time.monotonic() - t0
-    t0 = time.monotonic()
-    tmp = tar.with_suffix(".partial")
-    run(["tar", "--numeric-owner", "--xattrs", "-C", str(root), "-cf", str(tmp), "."])
-    tmp.rename(tar)
-    shutil.rmtree(root)
-    timings["cache tar"] = time.monotonic() - t0
+    try:
+        r = subprocess.run(["debootstrap", "--variant=minbase", suite, str(root), DEBIAN_MIRROR], env=env,
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            raise ImageError(f"debootstrap into {root} failed ({r.returncode}):\n{(r.stdout + r.stderr)[-3000:]}")
+        timings["debootstrap"] = time.monotonic() - t0
+        t0 = time.monotonic()
+        slim_rootfs(root)
+        tmp = tar.with_suffix(".partial")
+        run(["tar", "--numeric-owner", "--xattrs", "-C", str(root), "-cf", str(tmp), "."])
+        tmp.rename(tar)
+        timings["slim+tar"] = time.monotonic() - t0
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
     return tar
 
 
