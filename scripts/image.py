@@ -691,6 +691,14 @@ def prepare(mode: str, build_args: dict[str, str], target_dir: str | None, ort_s
     return df, ctx
 
 
+def host_certs() -> list[str]:
+    """This machine's CA certificates for the RUN steps (pip download, cargo's crates.io): where a
+    TLS-inspecting proxy stands between the build and PyPI (as here), only the host trusts its CA. A
+    volume, so in no layer of any image."""
+    certs = Path("/etc/ssl/certs")
+    return ["--volume", f"{certs}:{certs}:ro"] if certs.is_dir() else []
+
+
 def build(mode: str = "full", engine: str = "auto", bases: str = "auto", tag: str | None = None,
           build_args: dict[str, str] | None = None, cache: Path = DEFAULT_CACHE, target: str | None = None,
           target_dir: str | None = None, ort_site: str | None = None, labels: dict[str, str] | None = None,
@@ -710,7 +718,8 @@ def build(mode: str = "full", engine: str = "auto", bases: str = "auto", tag: st
         # chroot isolation: no OCI runtime needed (crun cannot set rlimits in some sandboxes, CI's included);
         # docker format: OCI image configs have no HEALTHCHECK, buildah would drop it.
         # --force-rm: a failed build leaves no working container behind.
-        argv = ["buildah", "bud", "--isolation", "chroot", "--layers", "--force-rm", "--format", "docker"]
+        argv = ["buildah", "bud", "--isolation", "chroot", "--layers", "--force-rm", "--format", "docker",
+                *host_certs()]
         refs = base_images(text, build_args)
         if bases == "standin":
             t0 = time.monotonic()
@@ -743,24 +752,17 @@ def build(mode: str = "full", engine: str = "auto", bases: str = "auto", tag: st
     return Build(tag, engine, bases, mode, dockerfile, context, timings)
 
 
-def _first_layer(ref: str) -> str | None:
-    r = subprocess.run(["buildah", "inspect", "--type", "image", ref], capture_output=True, text=True)
-    if r.returncode != 0:
-        return None
-    m = json.loads(r.stdout).get("Manifest")
-    layers = (json.loads(m) if isinstance(m, str) else m or {}).get("layers") or []
-    return layers[0]["digest"] if layers else None
-
-
 def clean(cache: Path) -> None:
     """This script's containers and images (names under localhost/deft-standin/, localhost/deft:), their
-    layer cache (the unnamed images on the same first layer) and the stand-in cache; nobody else's."""
+    layer cache and the stand-in cache; nobody else's."""
     mine = (STANDIN_PREFIX + "/", "localhost/deft:")
     if shutil.which("buildah"):
         imgs = json.loads(run(["buildah", "images", "--all", "--json"], capture=True).stdout or "null") or []
         named = [n for im in imgs for n in im.get("names") or [] if n.startswith(mine)]
-        firsts = {f for f in map(_first_layer, named) if f}
-        cached = [im["id"] for im in imgs if not im.get("names") and _first_layer(im["id"]) in firsts]
+        # The layer cache of their builds: unnamed images with this script's labels (every stage of a build
+        # gets the --label flags; what is built on a stand-in inherits its deft.standin).
+        cached = [im["id"] for im in imgs if not im.get("names")
+                  and {"deft.standin", "deft.image.from"} & set(image_labels(im["id"]) or {})]
         ids = {im["id"] for im in imgs if any(n.startswith(mine) for n in im.get("names") or [])} | set(cached)
         ctrs = json.loads(run(["buildah", "containers", "--all", "--json"], capture=True).stdout or "null") or []
         for c in ctrs:
