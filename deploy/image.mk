@@ -22,13 +22,13 @@ IMAGE_TAG    ?=
 
 .PHONY: image test-image image-clean
 
-# Prebuilt: the host's release binary (checked newer than every input of the Dockerfile's build stage,
-# not rebuilt here: `make release` first; CI's test-ship stage did) and the venv's onnxruntime.
-image: $(if $(filter prebuilt,$(IMAGE_FROM)),venv)
+# Prebuilt: the host's release binary (`release`: a no-op after CI's test-ship stage; scripts/image.py
+# checks it newer than every input cargo recorded for it) and the venv's onnxruntime.
+image: $(if $(filter prebuilt,$(IMAGE_FROM)),release venv)
 	$(PYTHON) scripts/image.py build --from $(IMAGE_FROM) --engine $(IMAGE_ENGINE) --bases $(IMAGE_BASES) \
 		--cache $(IMAGE_CACHE) $(if $(IMAGE_TAG),--tag $(IMAGE_TAG))
 
-test-image: ship-venv
+test-image: release ship-venv
 	$(PY) scripts/image_check.py --bases $(IMAGE_BASES) --cache $(IMAGE_CACHE)
 
 image-clean:

@@ -23,7 +23,7 @@ build only (CONTAINERS_REGISTRIES_CONF), with --pull=never: nothing is looked up
 
 Prebuilt (--from prebuilt): the Dockerfile with only the stages the runtime stage copies from (`build`,
 `ort`) replaced by stages that COPY the same files from the host — target/release/deft (checked newer than
-every file the real build stage copies) and the .venv's libonnxruntime of the Dockerfile's ORT_VERSION
+every input cargo recorded in target/release/deft.d) and the .venv's libonnxruntime of the Dockerfile's ORT_VERSION
 (checked against the version and the sha256 its wheel's RECORD lists) — in a staging context under
 target/image/ (.dockerignore keeps target/ out of the real one). The runtime stage is the Dockerfile's,
 byte for byte (checked here and by deploy/tests/test_image.py). The host is Debian bookworm, the runtime
@@ -289,19 +289,37 @@ def newer_inputs(binary: Path, inputs: list[Path]) -> list[Path]:
     t = binary.stat().st_mtime
     newer = []
     for p in inputs:
+        if not p.exists():
+            raise ImageError(f"{p}, an input of {binary.name}, does not exist: run make release")
         files = [f for f in p.rglob("*") if f.is_file()] if p.is_dir() else [p]
         newer.extend(f for f in files if f.stat().st_mtime > t)
     return sorted(newer)
 
 
+def dep_info_inputs(dep_file: Path) -> list[Path]:
+    """The inputs cargo lists in a binary's dep-info file (target/release/deft.d, Makefile syntax: `out: in
+    in ...`, spaces in paths escaped): every source file, included file and build-script input."""
+    text = dep_file.read_text().replace("\\\n", " ")
+    _, sep, deps = text.partition(": ")
+    if not sep:
+        raise ImageError(f"{dep_file}: not a dep-info file")
+    return [Path(d.replace("\\ ", " ")) for d in re.split(r"(?<!\\)\s+", deps.strip()) if d]
+
+
 def check_prebuilt_binary(binary: Path, text: str) -> None:
+    """The host binary is this tree's build: no input newer than it. The inputs are those cargo recorded for
+    it (`deft.d` beside it) when it is there — exact, so a changed test file or README under crates/ does
+    not count —, else every file the Dockerfile's build stage copies (a superset)."""
     if not binary.is_file():
         raise ImageError(f"{binary} does not exist: build it first (make release; CI's test-ship stage does)")
-    newer = newer_inputs(binary, build_inputs(text))
+    dep = binary.with_name(binary.name + ".d")
+    inputs = dep_info_inputs(dep) if dep.is_file() else build_inputs(text)
+    newer = newer_inputs(binary, inputs)
     if newer:
-        shown = ", ".join(str(p.relative_to(REPO)) for p in newer[:5])
-        raise ImageError(f"{binary} is older than {len(newer)} of the build stage's inputs ({shown}...): "
-                         "it is not this tree's build; run make release")
+        shown = ", ".join(str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p) for p in newer[:5])
+        raise ImageError(f"{binary} is older than {len(newer)} of its inputs ({shown}"
+                         f"{', ...' if len(newer) > 5 else ''}; from {dep.name if dep.is_file() else 'the build stage'}"
+                         "): it is not this tree's build; run make release")
 
 
 def wheel_record_sha256(site: Path, dist: str, rel: str) -> tuple[str, str]:

@@ -170,6 +170,36 @@ def test_a_binary_older_than_a_build_input_is_stale(tmp_path):
     assert image.newer_inputs(binary, [src]) == [src / "a.rs"]
 
 
+def test_cargos_dep_info_names_the_binarys_inputs(tmp_path):
+    (tmp_path / "a b").mkdir()
+    dep = tmp_path / "deft.d"
+    dep.write_text(f"{tmp_path}/deft: {tmp_path}/src/main.rs {tmp_path}/a\\ b/x.rs \\\n {tmp_path}/m.json\n")
+    assert image.dep_info_inputs(dep) == [tmp_path / "src/main.rs", tmp_path / "a b/x.rs", tmp_path / "m.json"]
+    (tmp_path / "junk.d").write_text("no rule here")
+    with pytest.raises(image.ImageError, match="not a dep-info file"):
+        image.dep_info_inputs(tmp_path / "junk.d")
+
+
+def test_the_prebuilt_binary_must_be_newer_than_the_inputs_cargo_recorded(tmp_path):
+    text = (REPO / "Dockerfile").read_text()
+    binary = tmp_path / "deft"
+    with pytest.raises(image.ImageError, match="does not exist: build it first"):
+        image.check_prebuilt_binary(binary, text)
+    src, unrelated = tmp_path / "main.rs", tmp_path / "tests.rs"
+    for f in (src, unrelated, binary):
+        f.write_text("")
+    old = time.time() - 100
+    os.utime(src, (old, old))
+    (tmp_path / "deft.d").write_text(f"{binary}: {src}\n")
+    image.check_prebuilt_binary(binary, text)  # tests.rs is newer, but no input of the binary
+    os.utime(src, (old + 200, old + 200))
+    with pytest.raises(image.ImageError, match="older than 1 of its inputs .*main.rs; from deft.d"):
+        image.check_prebuilt_binary(binary, text)
+    src.unlink()
+    with pytest.raises(image.ImageError, match="main.rs, an input of deft, does not exist"):
+        image.check_prebuilt_binary(binary, text)
+
+
 def test_the_build_inputs_are_the_build_stages_context_copies():
     inputs = {str(p.relative_to(REPO)) for p in image.build_inputs((REPO / "Dockerfile").read_text())}
     assert {"Cargo.toml", "Cargo.lock", "src", "crates", "proto", "crates/service/build.rs"} <= inputs
