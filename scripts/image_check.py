@@ -461,9 +461,11 @@ def serve_command(ref: str) -> list[str]:
     """This script's `serve` in a network namespace of its own when this machine allows one (root): the
     image's default ports (0.0.0.0:50051, :9090) then clash with nothing else here."""
     me = [sys.executable, str(Path(__file__).resolve()), "serve", ref]
-    if shutil.which("unshare") and subprocess.run(["unshare", "--net", "true"], capture_output=True).returncode == 0:
+    if (shutil.which("unshare") and shutil.which("ip")
+            and subprocess.run(["unshare", "--net", "true"], capture_output=True).returncode == 0):
         return ["unshare", "--net", "--", *me, "--lo-up"]
-    print("  !!  no network namespace (unshare --net fails): serving on this machine's network", flush=True)
+    print("  !!  no network namespace (unshare --net or ip missing or refused): serving on this machine's "
+          "network, on the image's ports", flush=True)
     return me
 
 
