@@ -818,8 +818,10 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--build-arg", action="append", default=[], metavar="NAME=VALUE")
         p.add_argument("--target-dir", help="cargo target directory (default: CARGO_TARGET_DIR or target)")
         p.add_argument("--ort-site", help="site-packages folder holding the onnxruntime wheel's files")
-    for p in (b, sub.add_parser("standins", help="make or reuse the stand-in bases"),
-              sub.add_parser("clean", help="remove this script's images, containers and cache")):
+    st = sub.add_parser("standins", help="make or reuse the stand-in bases")
+    st.add_argument("--runtime-only", action="store_true",
+                    help="only the runtime stage's base (all a prebuilt image needs): CI makes it in the background")
+    for p in (b, st, sub.add_parser("clean", help="remove this script's images, containers and cache")):
         p.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     o = ap.parse_args(argv)
     try:
@@ -829,7 +831,10 @@ def main(argv: list[str] | None = None) -> int:
                   end="")
         elif o.what == "standins":
             timings: dict = {}
-            made = standins(base_images(DOCKERFILE.read_text()), o.cache, timings)
+            refs = base_images(DOCKERFILE.read_text())
+            if o.runtime_only:
+                refs = [runtime_tree.stages(DOCKERFILE.read_text())[-1].base]
+            made = standins(refs, o.cache, timings)
             for ref, name in made.items():
                 print(f"{ref} -> {name}")
         elif o.what == "clean":
