@@ -305,6 +305,18 @@ fn bench_scene(c: &mut Criterion) {
         b.iter(|| push.positions.iter().filter(|q| world.is_free(q)).count())
     });
     c.bench_function(
+        "scene/50 objects: free_flags, 64 push waypoints (lanes)",
+        |b| {
+            b.iter(|| {
+                world
+                    .free_flags(black_box(&push.positions))
+                    .iter()
+                    .filter(|f| **f)
+                    .count()
+            })
+        },
+    );
+    c.bench_function(
         "scene/50 objects: is_free, 64 push waypoints, covering spheres only",
         |b| {
             b.iter(|| {

@@ -93,6 +93,7 @@ impl<'r> CollisionWorld<'r> {
                         qs,
                         self.robot.robot_padding(),
                         self.environment_surface().is_some(),
+                        None,
                     )
                     .free
             }
@@ -150,10 +151,18 @@ fn lanes_check(p: &mut WorldProbe, qs: &[Joints], stop: bool) -> u32 {
         }
         return m;
     };
+    let scene = world.lanes_scene(f64::from(super::LANE_MARGIN)).map(
+        |(scene, fixed_links, fixed_clear)| super::lanes::SceneLanes {
+            scene,
+            fixed_links,
+            fixed_clear,
+        },
+    );
     let v = model.decide(
         qs,
         robot.robot_padding(),
         world.environment_surface().is_some(),
+        scene,
     );
     if stop && v.colliding != 0 {
         return 0;
@@ -165,7 +174,7 @@ fn lanes_check(p: &mut WorldProbe, qs: &[Joints], stop: bool) -> u32 {
             continue;
         }
         let free = if v.free & bit != 0 {
-            !world.has_scene() || {
+            !world.has_scene() || v.scene_clear & bit != 0 || {
                 p.set(q);
                 p.closest_scene_below(0.0, true).is_none()
             }

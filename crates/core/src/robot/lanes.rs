@@ -112,6 +112,19 @@ pub(crate) struct LaneVerdict {
     pub free: u32,
     /// Colliding with the floor or itself: not free whatever the scene.
     pub colliding: u32,
+    /// Clear of the scene asked about ([`SceneLanes`]): every scene link's covering bound apart from
+    /// every object's bounding box beyond the margin, so the scalar scene query would prune every pair
+    /// (`0` when no scene was asked about).
+    pub scene_clear: u32,
+}
+
+/// The scene pass of [`LaneModel::decide`]: the scene (no attached objects), the links its query
+/// takes from the cached fixed distances (bit per link) and whether those are all clear.
+#[derive(Clone, Copy)]
+pub(crate) struct SceneLanes<'a> {
+    pub scene: &'a crate::scene::Scene,
+    pub fixed_links: u32,
+    pub fixed_clear: bool,
 }
 
 /// Moving frames of eight configurations: rotation row-major, translation.
@@ -331,7 +344,13 @@ impl LaneModel {
     /// Decide up to [`LANES`] configurations (see the module's layers). `padding` is the robot padding
     /// the floor check adds; `floor_surface` whether the floor check's narrow phase (the real surface)
     /// is on.
-    pub(crate) fn decide(&self, qs: &[Joints], padding: f64, floor_surface: bool) -> LaneVerdict {
+    pub(crate) fn decide(
+        &self,
+        qs: &[Joints],
+        padding: f64,
+        floor_surface: bool,
+        scene: Option<SceneLanes>,
+    ) -> LaneVerdict {
         debug_assert!(!qs.is_empty() && qs.len() <= LANES);
         let valid = if qs.len() >= LANES {
             u32::MAX >> (32 - LANES)
@@ -353,10 +372,75 @@ impl LaneModel {
             self.pairs_layer(&frames, valid, scratch, &mut colliding, &mut undecided);
         });
         colliding &= valid;
+        let free = valid & !colliding & !undecided;
+        let scene_clear = match scene {
+            Some(sl) if sl.fixed_clear && free != 0 => {
+                self.scene_layer(&frames, padding, &sl, free)
+            }
+            _ => 0,
+        };
         LaneVerdict {
-            free: valid & !colliding & !undecided,
+            free,
             colliding,
+            scene_clear,
         }
+    }
+
+    /// The lanes of `open` whose scene links (those with covering spheres, but the fixed ones) keep
+    /// their covering bound (robot padding included) apart beyond the margin from every object's
+    /// bounding box in its frame (scene padding included). The box holds the object, so the scalar
+    /// query's covering spheres are then apart from it too and it prunes every pair.
+    fn scene_layer(
+        &self,
+        frames: &[LaneFrame; DOF + 1],
+        padding: f64,
+        sl: &SceneLanes,
+        open: u32,
+    ) -> u32 {
+        let mut clear = open;
+        let zero = f32x8::splat(0.0);
+        // The links' bounding centres in the world, once.
+        let mut centers = [[zero; 3]; MAX_LINKS];
+        for (l, link) in self.links.iter().enumerate().take(MAX_LINKS) {
+            if let Some(b) = link.env.bound {
+                centers[l] = frames[link.frame].apply(&b.c);
+            }
+        }
+        let grow = (padding + sl.scene.padding()) as f32 + MARGIN;
+        for i in 0..sl.scene.len() {
+            let t = sl.scene.object_from_world(i);
+            let (center, half) = sl.scene.objects()[i].shape.bounding_box();
+            let r = t.rotation.matrix();
+            // object_from_world, shifted to the box centre.
+            let rot: [f32; 9] = std::array::from_fn(|k| r[(k / 3, k % 3)] as f32);
+            let tr: [f32; 3] =
+                std::array::from_fn(|k| (t.translation.vector[k] - center[k]) as f32);
+            for (l, link) in self.links.iter().enumerate().take(MAX_LINKS) {
+                let Some(b) = link.env.bound else { continue };
+                if l < 32 && sl.fixed_links & (1 << l) != 0 {
+                    continue;
+                }
+                let c = &centers[l];
+                let mut out2 = zero;
+                for k in 0..3 {
+                    let q = f32x8::splat(rot[3 * k]).mul_add(
+                        c[0],
+                        f32x8::splat(rot[3 * k + 1]).mul_add(
+                            c[1],
+                            f32x8::splat(rot[3 * k + 2]).mul_add(c[2], f32x8::splat(tr[k])),
+                        ),
+                    );
+                    let o = (q.abs() - f32x8::splat(half[k] as f32)).max(zero);
+                    out2 = o.mul_add(o, out2);
+                }
+                let reach = b.r + grow;
+                clear &= out2.simd_gt(f32x8::splat(reach * reach)).to_bitmask();
+                if clear == 0 {
+                    return 0;
+                }
+            }
+        }
+        clear
     }
 
     /// The checked pairs: tuned spheres, then the real surface (see the module's layers).

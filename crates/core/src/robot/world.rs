@@ -319,6 +319,25 @@ impl<'r> CollisionWorld<'r> {
         self
     }
 
+    /// For the lanes' scene pass (no attached objects): the links whose scene distances are the cached
+    /// fixed ones (bit per link, as the scene query takes them) and whether those are all beyond
+    /// `margin` (with the robot padding). `None` without a scene or with attached objects.
+    pub(super) fn lanes_scene(&self, margin: f64) -> Option<(&Scene, u32, bool)> {
+        let scene = self.scene.as_deref().filter(|_| self.attached.is_none())?;
+        let pad = self.robot.robot_padding;
+        let (mut fixed_links, mut clear) = (0u32, true);
+        if let Some(fixed) = self.fixed.as_ref().filter(|_| self.narrow) {
+            for l in scene_links(self.robot) {
+                if fixed.get(l, 0).is_some() && l < 32 {
+                    fixed_links |= 1 << l;
+                    clear &= (0..scene.len())
+                        .all(|i| fixed.get(l, i).unwrap_or(f64::INFINITY) - pad > margin);
+                }
+            }
+        }
+        Some((scene, fixed_links, clear))
+    }
+
     /// This world checking segments and batches one configuration at a time on the scalar check alone:
     /// the reference the lanes are measured against (same verdicts, tested).
     pub fn one_at_a_time(mut self) -> Self {

@@ -105,6 +105,18 @@ impl Shape {
         }
     }
 
+    /// A box enclosing the shape in its frame: centre and half extents (a mesh's bounding box).
+    pub fn bounding_box(&self) -> (Point3<f64>, [f64; 3]) {
+        match self {
+            &Shape::Box { size } => (Point3::origin(), size.map(|s| 0.5 * s)),
+            &Shape::Sphere { radius } => (Point3::origin(), [radius; 3]),
+            &Shape::Cylinder { radius, height } => {
+                (Point3::origin(), [radius, radius, 0.5 * height])
+            }
+            Shape::Mesh(m) => m.bounding_box(),
+        }
+    }
+
     /// Radius of the smallest origin-centred sphere enclosing the shape.
     pub fn bounding_radius(&self) -> f64 {
         match self {

@@ -95,7 +95,12 @@ fn assert_lanes_agree(w: &CollisionWorld, qs: &[Joints]) -> (usize, usize, usize
     let model = r.lanes().unwrap();
     let (mut free, mut colliding, mut undecided) = (0, 0, 0);
     for chunk in qs.chunks(LANES) {
-        let v = model.decide(chunk, r.robot_padding(), w.environment_surface().is_some());
+        let v = model.decide(
+            chunk,
+            r.robot_padding(),
+            w.environment_surface().is_some(),
+            None,
+        );
         assert_eq!(v.free & v.colliding, 0);
         for (k, q) in chunk.iter().enumerate() {
             let bit = 1 << k;
@@ -232,4 +237,48 @@ fn segments_and_paths_are_decided_as_one_configuration_at_a_time() {
             assert_eq!(w.path_collision(&path, 0.05), want);
         }
     }
+}
+
+#[test]
+fn the_scene_pass_clears_only_what_the_scalar_query_finds_free() {
+    let r = Robot::panda().unwrap();
+    let w = CollisionWorld::with_scene(&r, Some(boxes_scene()), vec![]);
+    let model = r.lanes().unwrap();
+    let (scene, fixed_links, fixed_clear) = w.lanes_scene(f64::from(MARGIN)).unwrap();
+    assert!(fixed_clear, "the base is clear of the boxes");
+    let sl = SceneLanes {
+        scene,
+        fixed_links,
+        fixed_clear,
+    };
+    let mut qs = configurations(&r, 4000, 40);
+    qs.extend(near_contact(&w, 60, 41));
+    let (mut cleared, mut robot_free) = (0, 0);
+    for chunk in qs.chunks(LANES) {
+        let v = model.decide(chunk, 0.0, true, Some(sl));
+        assert_eq!(
+            v.scene_clear & !v.free,
+            0,
+            "cleared lanes are robot-free lanes"
+        );
+        for (k, q) in chunk.iter().enumerate() {
+            if v.scene_clear & (1 << k) != 0 {
+                let mut p = w.probe();
+                p.set(q);
+                assert!(p.closest_scene_below(0.0, true).is_none(), "{q:?}");
+                cleared += 1;
+            }
+            robot_free += (v.free >> k) as usize & 1;
+        }
+    }
+    eprintln!(
+        "scene pass: {cleared} of {robot_free} robot-free configurations cleared without the scalar query"
+    );
+    assert!(cleared > 0 && cleared < robot_free);
+    // Attached objects: no scene pass (the scalar query decides them).
+    assert!(
+        CollisionWorld::with_scene(&r, Some(boxes_scene()), rod())
+            .lanes_scene(1e-4)
+            .is_none()
+    );
 }
