@@ -206,10 +206,10 @@ impl Search<'_> {
             }
             q
         };
-        if !self.world.is_free(&new)
-            || !self
-                .world
-                .segment_interior_is_free(&near, &new, self.config.resolution)
+        // `new` and the edge to it in one batched pass (`near` is in the tree: free).
+        if !self
+            .world
+            .segment_to_is_free(&near, &new, self.config.resolution)
         {
             return Extend::Trapped;
         }

@@ -136,12 +136,10 @@ fn random_shortcut<R: Rng + ?Sized>(
     if (v - u) - distance(&a, &b) < MIN_GAIN * total {
         return false;
     }
-    if !world.is_free(&a) || !world.is_free(&b) {
-        return false;
-    }
-    // The pieces kept of the cut segments are checked again: at their own discretization the
-    // interpolated points differ from the ones checked on the whole segment.
-    if !segment_interior_free(world, &a, &b, resolution)
+    // The cut's ends and interior in one batched pass; then the pieces kept of the cut segments,
+    // checked again: at their own discretization the interpolated points differ from the ones
+    // checked on the whole segment.
+    if !world.segment_is_free(&a, &b, resolution)
         || !segment_interior_free(world, &path[ia], &a, resolution)
         || !segment_interior_free(world, &b, &path[ib + 1], resolution)
     {

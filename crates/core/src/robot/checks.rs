@@ -61,7 +61,7 @@ impl<'r> CollisionWorld<'r> {
     /// ([`CollisionWorld::free_flags`]), stopping at the first batch with a collision. Allocation free.
     pub fn segment_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
         let mut p = self.probe();
-        segment_lanes_free(&mut p, a, b, resolution, true)
+        segment_lanes_free(&mut p, a, b, resolution, Ends::Both)
     }
 
     /// [`CollisionWorld::segment_is_free`] one configuration at a time on the scalar check (the
@@ -75,11 +75,18 @@ impl<'r> CollisionWorld<'r> {
         free(a) && free(b) && interior_is_free(&mut free, a, b, resolution)
     }
 
+    /// [`CollisionWorld::segment_is_free`] without `a` (the caller knows it to be free): `b` and the
+    /// interior in one batched pass (a tree's extension from `a` to a new `b`).
+    pub fn segment_to_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
+        let mut p = self.probe();
+        segment_lanes_free(&mut p, a, b, resolution, Ends::B)
+    }
+
     /// [`CollisionWorld::segment_is_free`] with the end points excluded (the caller knows them to be
     /// free).
     pub fn segment_interior_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
         let mut p = self.probe();
-        segment_lanes_free(&mut p, a, b, resolution, false)
+        segment_lanes_free(&mut p, a, b, resolution, Ends::None)
     }
 
     /// The configurations of `qs` (at most [`LANES`]) the lanes prove free of the floor and of
@@ -129,7 +136,7 @@ impl<'r> CollisionWorld<'r> {
             }
         }
         path.windows(2)
-            .position(|w| !segment_lanes_free(&mut p, &w[0], &w[1], resolution, false))
+            .position(|w| !segment_lanes_free(&mut p, &w[0], &w[1], resolution, Ends::None))
             .map(|i| (i, i + 1))
     }
 }
@@ -191,22 +198,33 @@ fn lanes_check(p: &mut WorldProbe, qs: &[Joints], stop: bool) -> u32 {
     m
 }
 
-/// Whether every checked configuration of a → b is free: with `ends`, `a` and `b` first, then the
-/// interior at most `resolution` apart coarse to fine, [`LANES`] at a time, stopping at the first
-/// batch that is not all free.
+/// Which end points of a segment are checked besides its interior.
+#[derive(Clone, Copy)]
+enum Ends {
+    Both,
+    B,
+    None,
+}
+
+/// Whether every checked configuration of a → b is free: the `ends` asked for first, then the interior
+/// at most `resolution` apart coarse to fine, [`LANES`] at a time, stopping at the first batch that is
+/// not all free.
 fn segment_lanes_free(
     p: &mut WorldProbe,
     a: &Joints,
     b: &Joints,
     resolution: f64,
-    ends: bool,
+    ends: Ends,
 ) -> bool {
     let mut batch = [[0.0; super::DOF]; LANES];
     let mut n = 0;
-    if ends {
-        batch[0] = *a;
-        batch[1] = *b;
-        n = 2;
+    if matches!(ends, Ends::Both) {
+        batch[n] = *a;
+        n += 1;
+    }
+    if matches!(ends, Ends::Both | Ends::B) {
+        batch[n] = *b;
+        n += 1;
     }
     let steps = interpolation_steps(a, b, resolution);
     for k in coarse_to_fine(steps) {

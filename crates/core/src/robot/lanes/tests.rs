@@ -213,6 +213,7 @@ fn segments_and_paths_are_decided_as_one_configuration_at_a_time() {
                     brute,
                     "{a:?} → {b:?}"
                 );
+                assert_eq!(w.segment_to_is_free(a, b, 0.05), brute && w.is_free(b));
                 if lanes {
                     free += 1;
                 } else {
