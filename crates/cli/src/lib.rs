@@ -3,6 +3,7 @@
 
 pub mod bench_engine;
 pub mod bench_plan;
+pub mod bench_rrt;
 pub mod bench_timing;
 pub mod client;
 pub mod eval;
@@ -48,6 +49,9 @@ enum Command {
     /// Benchmark the timing: jerk-limited time-optimal vs the old slack and the
     /// time-optimal references, the controller's 1 kHz accelerations and jerks (JSON).
     BenchTiming(bench_timing::Args),
+    /// Benchmark RRT-Connect per problem (each timed alone) on the vectorized and the scalar collision
+    /// checks, on a problem-set file or drawn problems; can write the set for VAMP (JSON).
+    BenchRrt(bench_rrt::Args),
     /// Run the gRPC planning service (deft.v1.Planner, health, reflection, Prometheus metrics).
     Serve(serve::Args),
     /// Ask a server's health service; exit 0 only when SERVING (for container health checks).
@@ -73,6 +77,7 @@ pub fn main() -> ExitCode {
         Command::BenchEngine(args) => bench_engine::run(args),
         Command::BenchPlan(args) => bench_plan::run(args),
         Command::BenchTiming(args) => bench_timing::run(args),
+        Command::BenchRrt(args) => bench_rrt::run(args),
         Command::Serve(args) => serve::run(args),
         Command::Healthcheck(args) => healthcheck::run(args),
         Command::Loadgen(args) => loadgen::run(args),
