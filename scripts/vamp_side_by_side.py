@@ -52,6 +52,7 @@ import statistics
 import subprocess
 import sys
 import tarfile
+import threading
 import time
 from pathlib import Path
 
@@ -195,21 +196,43 @@ def build_vamp(venv: Path, deps: Path | None) -> dict:
 # ---- the VAMP worker (runs under the venv's python) ----
 
 def vamp_worker(set_path: Path, out_path: Path, repeats: int) -> None:
+    """Plans the set with VAMP twice: among the set's boxes as they are (VAMP has no floor), and with a
+    floor box added whose top is 1 mm below VAMP's lowest sphere at the zero configuration (its fixed
+    base: a floor at z = 0 would collide with it), the nearest VAMP comes to deft's floor at z = 0."""
     import numpy as np
     import vamp
 
     problem_set = json.loads(set_path.read_text())
     module, planner, settings, simp = vamp.configure_robot_and_planner_with_kwargs("panda", "rrtc")
     rng = module.halton()
-    env = vamp.Environment()
+    boxes = []
     for o in (problem_set.get("scene") or {}).get("objects", []):
         if "box" not in o or (o.get("pose") or {}).get("orientation", [0, 0, 0, 1]) != [0, 0, 0, 1]:
             sys.exit(f"object {o.get('id')}: only axis-aligned boxes are given to VAMP")
-        half = [s / 2 for s in o["box"]["size"]]
-        env.add_cuboid(vamp.Cuboid(o["pose"]["position"], [0.0, 0.0, 0.0], half))
+        boxes.append((o["pose"]["position"], [s / 2 for s in o["box"]["size"]]))
+    floor_top = min(sp.z - sp.r for sp in module.fk([0.0] * 7)) - 0.001
     lo, hi = np.asarray(module.lower_bounds()), np.asarray(module.upper_bounds())
     pairs = [(np.asarray(p["start"], dtype=np.float32), np.asarray(p["goal"], dtype=np.float32))
              for p in problem_set["problems"]]
+    out = {"vamp_version": VAMP_VERSION, "robot": "panda", "planner": "rrtc", "sampler": "halton",
+           "settings": {k: getattr(settings, k) for k in ("range", "max_iterations", "max_samples", "balance")},
+           "resolution": module.resolution(), "n_spheres": module.n_spheres(), "floor_top": floor_top,
+           "lower_bounds": lo.tolist(), "upper_bounds": hi.tolist(), "repeats": repeats, "envs": {}}
+    paths = {}
+    for name, floor in (("as_shipped", False), ("floor", True)):
+        env = vamp.Environment()
+        for center, half in boxes + ([([0.0, 0.0, floor_top - 0.5], [3.0, 3.0, 0.5])] if floor else []):
+            env.add_cuboid(vamp.Cuboid(center, [0.0, 0.0, 0.0], half))
+        rows, env_paths = vamp_plan_all(module, planner, settings, simp, rng, env, pairs, repeats, (lo, hi))
+        out["envs"][name] = rows
+        paths[f"vamp_{name}_plan"], paths[f"vamp_{name}_simplified"] = env_paths
+    out_path.write_text(json.dumps(out, indent=1) + "\n")
+    out_path.with_suffix(".paths.json").write_text(json.dumps(paths) + "\n")
+
+
+def vamp_plan_all(module, planner, settings, simp, rng, env, pairs, repeats, bounds):
+    """Each pair planned `repeats` times (the Halton sampler reset each time): per problem the medians."""
+    import numpy as np
 
     def plan_once(s, g):
         rng.reset()
@@ -220,26 +243,25 @@ def vamp_worker(set_path: Path, out_path: Path, repeats: int) -> None:
         return r, t1 - t0, simple
 
     plan_once(*pairs[0])  # warm-up
-    rows = []
+    lo, hi = bounds
+    rows, raw, simplified = [], [], []
     for s, g in pairs:
         inside = bool(np.all((s >= lo) & (s <= hi)) and np.all((g >= lo) & (g <= hi)))
         valid = bool(module.validate(s, env) and module.validate(g, env))
-        plan_ns, wall_ns, total_ns, solved = [], [], [], False
+        plan_ns, wall_ns, total_ns = [], [], []
         for _ in range(repeats):
             r, wall, simple = plan_once(s, g)
-            solved = bool(r.solved)
             plan_ns.append(r.nanoseconds)
             wall_ns.append(wall)
             total_ns.append(r.nanoseconds + (simple.nanoseconds if simple is not None else 0))
+        solved = bool(r.solved)
         rows.append({"inside_limits": inside, "valid": valid, "solved": solved,
                      "direct": solved and len(r.path) == 2, "iterations": int(r.iterations),
                      "plan_ms": statistics.median(plan_ns) / 1e6, "wall_ms": statistics.median(wall_ns) / 1e6,
                      "plan_simplify_ms": statistics.median(total_ns) / 1e6})
-    out = {"vamp_version": VAMP_VERSION, "robot": "panda", "planner": "rrtc", "sampler": "halton",
-           "settings": {k: getattr(settings, k) for k in ("range", "max_iterations", "max_samples", "balance")},
-           "resolution": module.resolution(), "n_spheres": module.n_spheres(),
-           "lower_bounds": lo.tolist(), "upper_bounds": hi.tolist(), "repeats": repeats, "problems": rows}
-    out_path.write_text(json.dumps(out, indent=1) + "\n")
+        raw.append(r.path.numpy().tolist() if solved else None)
+        simplified.append(simple.path.numpy().tolist() if solved else None)
+    return rows, (raw, simplified)
 
 
 # ---- the orchestrator ----
@@ -254,12 +276,17 @@ def summary(name: str, times: list[float], successes: int, n: int) -> dict:
             "successes": successes, "problems": n}
 
 
+VAMP_ENVS = {"as_shipped": "VAMP", "floor": "VAMP + floor box"}
+
+
 def vamp_rows(v: dict) -> list[dict]:
-    ps = v["problems"]
-    n, ok = len(ps), sum(p["solved"] for p in ps)
-    return [summary("VAMP rrtc (plan)", [p["plan_ms"] for p in ps], ok, n),
-            summary("VAMP rrtc (plan + simplify)", [p["plan_simplify_ms"] for p in ps], ok, n),
-            summary("VAMP rrtc (plan, wall time of the Python call)", [p["wall_ms"] for p in ps], ok, n)]
+    rows = []
+    for env, label in VAMP_ENVS.items():
+        ps = v["envs"][env]
+        n, ok = len(ps), sum(p["solved"] for p in ps)
+        rows += [summary(f"{label} (plan)", [p["plan_ms"] for p in ps], ok, n),
+                 summary(f"{label} (plan + simplify)", [p["plan_simplify_ms"] for p in ps], ok, n)]
+    return rows
 
 
 DEFT_NAMES = {
@@ -274,6 +301,20 @@ def deft_rows(d: dict) -> list[dict]:
         name = DEFT_NAMES.get(base, base) + (" (search only)" if v["name"].endswith("_search_only") else "")
         rows.append(summary(name, v["times_ms"], v["successes"], v["problems"]))
     return rows
+
+
+def both_searched(d: dict, ps: list[dict]) -> list[dict]:
+    """Medians over the problems neither deft (lanes) nor VAMP + floor box solved by the straight segment."""
+    lanes = {x["name"]: x for x in d["variants"]}
+    deft_direct = set(lanes["lanes"]["direct_indices"])
+    both = [i for i, p in enumerate(ps) if not p["direct"] and i not in deft_direct]
+    if not both:
+        return []
+    pick = [("VAMP + floor box (plan)", [ps[i]["plan_ms"] for i in both]),
+            ("VAMP + floor box (plan + simplify)", [ps[i]["plan_simplify_ms"] for i in both]),
+            ("deft lanes", [lanes["lanes"]["times_ms"][i] for i in both]),
+            ("deft lanes (search only)", [lanes["lanes_search_only"]["times_ms"][i] for i in both])]
+    return [summary(name, t, 0, len(both)) for name, t in pick]
 
 
 def run_set(name: str, deft: Path, out: Path, args: argparse.Namespace, draw: str, scene: dict | None) -> dict:
@@ -293,28 +334,59 @@ def run_set(name: str, deft: Path, out: Path, args: argparse.Namespace, draw: st
     vamp_out = out / f"{name}.vamp.json"
     subprocess.run([args.venv / "bin" / "python", __file__, "--vamp-worker", set_path, vamp_out,
                     "--repeats", str(args.repeats)], check=True)
+    checked = subprocess.run([deft, "bench-rrt", "--problems", set_path, "--without-surface", "--check-paths",
+                              vamp_out.with_suffix(".paths.json")], check=True, capture_output=True, text=True)
     d, v = json.loads(deft_out.read_text()), json.loads(vamp_out.read_text())
-    ps = v["problems"]
+    envs = v["envs"]
     return {"set": name, "draw": draw, "scene_objects": d["scene_objects"], "rows": vamp_rows(v) + deft_rows(d),
-            "outside_vamp_limits": sum(not p["inside_limits"] for p in ps),
-            "invalid_for_vamp": sum(not p["valid"] for p in ps),
-            "vamp_direct": sum(p["direct"] for p in ps),
-            "deft_direct": next(x["direct"] for x in d["variants"] if x["name"] == "lanes"),
+            "both_searched": both_searched(d, envs["floor"]),
+            "vamp_paths_by_deft": json.loads(checked.stdout)["path_checks"],
+            "outside_vamp_limits": sum(not p["inside_limits"] for p in envs["as_shipped"]),
+            "invalid_for_vamp": {e: sum(not p["valid"] for p in ps) for e, ps in envs.items()},
+            "direct": {"deft": next(x["direct"] for x in d["variants"] if x["name"] == "lanes"),
+                       **{f"vamp_{e}": sum(p["direct"] for p in ps) for e, ps in envs.items()}},
+            "vamp_wall_ms_median": {e: percentile([p["wall_ms"] for p in ps], 0.5) for e, ps in envs.items()},
             "throughput": d["throughput"]}
 
 
 def table(results: list[dict]) -> str:
-    lines = ["| set | planner | median | p95 | solved | median ÷ VAMP | p95 ÷ VAMP |", "|---|---|---|---|---|---|---|"]
+    lines = ["| set | planner | median | p95 | solved | median ÷ VAMP+floor | p95 ÷ VAMP+floor | median ÷ VAMP |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in results:
         rows = {x["name"]: x for x in r["rows"]}
-        plan, full = rows["VAMP rrtc (plan)"], rows["VAMP rrtc (plan + simplify)"]
         for x in r["rows"]:
-            ref = plan if "search only" in x["name"] else full
-            ratio = ("" if x["name"].startswith("VAMP") else
-                     f"{x['median_ms'] / ref['median_ms']:.1f}× | {x['p95_ms'] / ref['p95_ms']:.1f}×")
+            kind = "plan" if "search only" in x["name"] else "plan + simplify"
+            floor, bare = rows[f"VAMP + floor box ({kind})"], rows[f"VAMP ({kind})"]
+            ratio = " | | " if x["name"].startswith("VAMP") else (
+                f"{x['median_ms'] / floor['median_ms']:.1f}× | {x['p95_ms'] / floor['p95_ms']:.1f}× | "
+                f"{x['median_ms'] / bare['median_ms']:.1f}×")
             lines.append(f"| {r['set']} | {x['name']} | {x['median_ms']:.3f} ms | {x['p95_ms']:.3f} ms | "
-                         f"{x['successes']}/{x['problems']} | {ratio or ' | '} |")
+                         f"{x['successes']}/{x['problems']} | {ratio} |")
     return "\n".join(lines)
+
+
+def notes(r: dict) -> list[str]:
+    inv = r["invalid_for_vamp"]
+    lines = [f"{r['set']}: {r['scene_objects']} boxes; starts/goals outside VAMP's joint box: "
+             f"{r['outside_vamp_limits']}; problems invalid for VAMP: {inv['as_shipped']} (as shipped), "
+             f"{inv['floor']} (with the floor box); solved by the straight segment: " +
+             ", ".join(f"{k} {n}" for k, n in r["direct"].items()) +
+             "; VAMP's wall time around the Python call (median): " +
+             ", ".join(f"{k} {ms:.3f} ms" for k, ms in r["vamp_wall_ms_median"].items())]
+    if r["both_searched"]:
+        n = r["both_searched"][0]["problems"]
+        lines.append(f"  the {n} problems that neither deft nor VAMP + floor box solved by the straight segment: " +
+                     "; ".join(f"{x['name']} {x['median_ms']:.3f} / {x['p95_ms']:.3f} ms" for x in r["both_searched"])
+                     + " (median / p95)")
+    for c in r["vamp_paths_by_deft"]:
+        if c["label"].endswith("_without_surface"):
+            continue  # in summary.json: the same paths on deft's covering spheres
+        lines.append(f"  {c['label']} paths checked by deft ({c['checks']}, floor, 0.05 rad): {c['colliding']} of "
+                     f"{c['paths']} collide, {c['outside_limits']} leave the nominal limits")
+    for t in r["throughput"]:
+        lines.append(f"  deft {t['name']}: {t['ns_per_check']:.0f} ns per configuration check amortized "
+                     f"({t['checks_per_s'] / 1e6:.2f} M/s, {t['free']}/{t['configurations']} free)")
+    return lines
 
 
 def main() -> None:
@@ -337,29 +409,43 @@ def main() -> None:
     build = build_vamp(args.venv, args.deps)
     args.out.mkdir(parents=True, exist_ok=True)
     load_before = Path("/proc/loadavg").read_text().split()[:3]
+    sampled, stop = [], threading.Event()
+    sampler = threading.Thread(target=sample_load, args=(sampled, stop), daemon=True)
+    sampler.start()
     sets = {"hard": ("hard", None), "random": ("random", None), "boxes": ("hard", BOXES)}
+    t0 = time.monotonic()
     results = [run_set(name, args.deft, args.out, args, *sets[name]) for name in args.sets.split(",")]
+    seconds = time.monotonic() - t0
+    stop.set()
+    sampler.join()
     load_after = Path("/proc/loadavg").read_text().split()[:3]
+    load_during = f"{min(sampled):.2f}–{max(sampled):.2f}" if sampled else "n/a"
     report = {"machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-                          "load_before": load_before, "load_after": load_after},
+                          "load_before": load_before, "load_after": load_after, "load_1min_during": sampled,
+                          "run_seconds": round(seconds, 1)},
               "vamp_build": build, "count": args.count, "seed": args.seed, "repeats": args.repeats,
               "sets": results}
     (args.out / "summary.json").write_text(json.dumps(report, indent=1) + "\n")
-    print(table(results))
-    print()
-    for r in results:
-        print(f"{r['set']}: {r['scene_objects']} boxes; problems outside VAMP's joint box {r['outside_vamp_limits']}, "
-              f"invalid in VAMP's sphere model {r['invalid_for_vamp']}; solved by the straight segment: "
-              f"VAMP {r['vamp_direct']}, deft {r['deft_direct']}")
-        for t in r["throughput"]:
-            print(f"  deft {t['name']}: {t['ns_per_check']:.0f} ns per configuration check "
-                  f"({t['checks_per_s'] / 1e6:.2f} M/s, {t['free']}/{t['configurations']} free)")
-    print(f"\nload average (1, 5, 15 min) before {' '.join(load_before)}, after {' '.join(load_after)}; "
-          f"{os.cpu_count()} cores, {cpu_model()}")
-    print("Caveats: VAMP's joint box is compiled in and wider than deft's nominal limits; VAMP checks its own "
-          "sphere model (no floor, no real surface) at its own edge resolution; deft's default plan includes "
-          "shortcut smoothing (compared with VAMP plan + simplify), its search only with VAMP's plan.")
+    text = "\n".join([table(results), "", *[line for r in results for line in notes(r)], "",
+                      f"load average (1, 5, 15 min) before {' '.join(load_before)}, after {' '.join(load_after)}; "
+                      f"1-min load sampled during the run ({seconds:.0f} s) {load_during}; {os.cpu_count()} cores, "
+                      f"{cpu_model()}", CAVEATS])
+    (args.out / "table.md").write_text(text + "\n")
+    print(text)
     print(f"Files: {args.out}")
+
+
+CAVEATS = (
+    "Caveats: VAMP's joint box is compiled in and wider than deft's nominal limits (the problems are drawn inside "
+    "the nominal ones); VAMP checks its own spheres (no real surface) at its own edge resolution (1/32), and has no "
+    "floor: 'VAMP + floor box' adds a box whose top is just under VAMP's fixed base sphere (about 3 cm below deft's "
+    "floor at z = 0). deft's default plan includes its shortcut smoothing (set beside VAMP plan + simplify), its "
+    "search alone beside VAMP's plan alone. VAMP's times are its planner's own nanoseconds (C++ only).")
+
+
+def sample_load(out: list[float], stop: threading.Event) -> None:
+    while not stop.wait(5.0):
+        out.append(float(Path("/proc/loadavg").read_text().split()[0]))
 
 
 def cpu_model() -> str:

@@ -77,6 +77,11 @@ pub struct Args {
     /// Draw (and `--write`) only: plan nothing.
     #[arg(long)]
     pub write_only: bool,
+    /// Instead of planning, check another planner's paths with deft's checks in the set's world
+    /// (lanes, real surface, nominal limits, 0.05 rad): a JSON object `{"label": [path or null per
+    /// problem], …}`, a path a list of 7-float waypoints.
+    #[arg(long, conflicts_with = "write_only")]
+    pub check_paths: Option<PathBuf>,
     /// Also write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -216,6 +221,8 @@ pub struct VariantReport {
     pub successes: usize,
     /// Problems the straight segment solved (no trees grown).
     pub direct: usize,
+    /// Their indices.
+    pub direct_indices: Vec<usize>,
     pub median_ms: f64,
     pub p95_ms: f64,
     pub mean_ms: f64,
@@ -291,14 +298,16 @@ pub fn run_variant(
     };
     let _ = plan(0); // lane model, caches
     let (mut times, mut failures) = (Vec::with_capacity(pairs.len()), Vec::new());
-    let (mut successes, mut direct) = (0, 0);
+    let (mut successes, mut direct) = (0, Vec::new());
     for i in 0..pairs.len() {
         let (t, r) = timed(repeats, || plan(i));
         times.push(ms(t));
         match r {
             Ok(p) => {
                 successes += 1;
-                direct += p.stats.direct as usize;
+                if p.stats.direct {
+                    direct.push(i);
+                }
             }
             Err(err) if failures.len() < 20 => failures.push((i, err.to_string())),
             Err(_) => {}
@@ -312,7 +321,8 @@ pub fn run_variant(
         smoothing,
         problems: pairs.len(),
         successes,
-        direct,
+        direct: direct.len(),
+        direct_indices: direct,
         median_ms: percentile(&sorted, 0.5),
         p95_ms: percentile(&sorted, 0.95),
         mean_ms: sorted.iter().sum::<f64>() / sorted.len() as f64,
@@ -334,6 +344,65 @@ pub fn throughput(name: &str, world: &CollisionWorld, qs: &[Joints], repeats: us
         ns_per_check: ns,
         checks_per_s: 1e9 / ns,
     }
+}
+
+/// Another planner's paths as deft's checks see them.
+#[derive(Debug, Clone, Serialize)]
+pub struct PathCheck {
+    pub label: String,
+    /// What decided (the world's environment model, and whether the real-surface self check ran).
+    pub checks: String,
+    /// Paths given (problems without one left out).
+    pub paths: usize,
+    /// Paths with a colliding waypoint or edge (`path_collision` at 0.05 rad).
+    pub colliding: usize,
+    /// Paths with a waypoint outside the nominal limits (beyond `RANGE_TOL`).
+    pub outside_limits: usize,
+    /// Problem indices of the colliding paths (the first 20).
+    pub colliding_indices: Vec<usize>,
+}
+
+type PathsJson = std::collections::BTreeMap<String, Vec<Option<Vec<Vec<f64>>>>>;
+
+/// Checks the paths of `file` (see `--check-paths`) in `world`.
+pub fn check_paths(world: &CollisionWorld, file: &Path) -> anyhow::Result<Vec<PathCheck>> {
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("--check-paths: cannot read {}", file.display()))?;
+    let all: PathsJson = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("--check-paths {}: {e}", file.display()))?;
+    let e = Embodiment::nominal(&world.robot().limits);
+    let tol = deft_classical::RANGE_TOL;
+    let outside = |q: &Joints| (0..DOF).any(|j| q[j] < e.q_min[j] - tol || q[j] > e.q_max[j] + tol);
+    let mut out = Vec::new();
+    for (label, paths) in &all {
+        let surface = world.robot().surface().is_some();
+        let mut c = PathCheck {
+            label: label.clone(),
+            checks: format!("{}; self_surface {surface}", world.environment_model()),
+            paths: 0,
+            colliding: 0,
+            outside_limits: 0,
+            colliding_indices: Vec::new(),
+        };
+        for (i, p) in paths.iter().enumerate() {
+            let Some(p) = p else { continue };
+            let qs = p
+                .iter()
+                .enumerate()
+                .map(|(k, q)| joints(&format!("--check-paths {label}[{i}][{k}]"), q))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            c.paths += 1;
+            c.outside_limits += qs.iter().any(outside) as usize;
+            if deft_classical::path_collision(world, &qs, deft_classical::DEFAULT_RESOLUTION).is_some() {
+                c.colliding += 1;
+                if c.colliding_indices.len() < 20 {
+                    c.colliding_indices.push(i);
+                }
+            }
+        }
+        out.push(c);
+    }
+    Ok(out)
 }
 
 /// The worlds compared: `(name, robot, scalar)`.
@@ -393,6 +462,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let obstacles = Obstacles::new(problems.scene.clone().map(Arc::new), vec![]);
+    if let Some(file) = &args.check_paths {
+        let mut checks = check_paths(&CollisionWorld::with_obstacles(&robot, &obstacles), file)?;
+        if args.without_surface {
+            let bare = robot.with_surface(None);
+            let mut more = check_paths(&CollisionWorld::with_obstacles(&bare, &obstacles), file)?;
+            more.iter_mut().for_each(|c| c.label += "_without_surface");
+            checks.extend(more);
+        }
+        let out = serde_json::json!({ "problems": problems.pairs.len(), "path_checks": checks });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(ExitCode::SUCCESS);
+    }
     let e = Embodiment::nominal(&robot.limits);
     let mut rng = sampling::rng(args.seed ^ 0x7468_726f_7567_6870);
     let qs: Vec<Joints> = (0..args.throughput)
