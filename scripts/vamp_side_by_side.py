@@ -334,13 +334,20 @@ def run_set(name: str, deft: Path, out: Path, args: argparse.Namespace, draw: st
     vamp_out = out / f"{name}.vamp.json"
     subprocess.run([args.venv / "bin" / "python", __file__, "--vamp-worker", set_path, vamp_out,
                     "--repeats", str(args.repeats)], check=True)
-    checked = subprocess.run([deft, "bench-rrt", "--problems", set_path, "--without-surface", "--check-paths",
-                              vamp_out.with_suffix(".paths.json")], check=True, capture_output=True, text=True)
     d, v = json.loads(deft_out.read_text()), json.loads(vamp_out.read_text())
+    check = [deft, "bench-rrt", "--problems", set_path, "--check-paths", vamp_out.with_suffix(".paths.json")]
+    checked = json.loads(subprocess.run(check + ["--without-surface"], check=True, capture_output=True,
+                                        text=True).stdout)["path_checks"]
+    # The same paths with deft's floor lowered to VAMP's floor box: what the robot models alone make of them.
+    at_vamp_floor = json.loads(subprocess.run(check + ["--floor-z", str(v["floor_top"])], check=True,
+                                              capture_output=True, text=True).stdout)["path_checks"]
+    for c in at_vamp_floor:
+        c["label"] += "_deft_floor_at_vamp_floor"
+    checked += [c for c in at_vamp_floor if c["label"].startswith("vamp_floor_")]
     envs = v["envs"]
     return {"set": name, "draw": draw, "scene_objects": d["scene_objects"], "rows": vamp_rows(v) + deft_rows(d),
             "both_searched": both_searched(d, envs["floor"]),
-            "vamp_paths_by_deft": json.loads(checked.stdout)["path_checks"],
+            "vamp_paths_by_deft": checked, "vamp_floor_top": v["floor_top"],
             "outside_vamp_limits": sum(not p["inside_limits"] for p in envs["as_shipped"]),
             "invalid_for_vamp": {e: sum(not p["valid"] for p in ps) for e, ps in envs.items()},
             "direct": {"deft": next(x["direct"] for x in d["variants"] if x["name"] == "lanes"),
@@ -381,8 +388,11 @@ def notes(r: dict) -> list[str]:
     for c in r["vamp_paths_by_deft"]:
         if c["label"].endswith("_without_surface"):
             continue  # in summary.json: the same paths on deft's covering spheres
-        lines.append(f"  {c['label']} paths checked by deft ({c['checks']}, floor, 0.05 rad): {c['colliding']} of "
-                     f"{c['paths']} collide, {c['outside_limits']} leave the nominal limits")
+        floor = f"floor at z = {r['vamp_floor_top']:.3f}" if c["label"].endswith("_at_vamp_floor") else "floor at z = 0"
+        lines.append(f"  {c['label']} paths checked by deft ({c['checks']}, {floor}, 0.05 rad): {c['colliding']} of "
+                     f"{c['paths']} collide (at the first colliding configuration: " +
+                     (", ".join(f"{k} {n}" for k, n in c["failing_checks"].items()) or "-") +
+                     f"), {c['outside_limits']} leave the nominal limits")
     for t in r["throughput"]:
         lines.append(f"  deft {t['name']}: {t['ns_per_check']:.0f} ns per configuration check amortized "
                      f"({t['checks_per_s'] / 1e6:.2f} M/s, {t['free']}/{t['configurations']} free)")

@@ -16,8 +16,8 @@
 
 use anyhow::{Context, bail};
 use deft_bench::sampling::{self, PairConfig};
-use deft_classical::{RrtConfig, ShortcutConfig, rrt_connect};
-use deft_core::robot::{CollisionWorld, DOF, Joints, Obstacles};
+use deft_classical::{DEFAULT_RESOLUTION, RrtConfig, ShortcutConfig, rrt_connect};
+use deft_core::robot::{CollisionWorld, DOF, Joints, Obstacles, interpolation_steps, lerp};
 use deft_core::scene::{Scene, SceneJson};
 use deft_core::{Embodiment, Robot};
 use serde::{Deserialize, Serialize};
@@ -82,6 +82,10 @@ pub struct Args {
     /// problem], …}`, a path a list of 7-float waypoints.
     #[arg(long, conflicts_with = "write_only")]
     pub check_paths: Option<PathBuf>,
+    /// The floor's height, m (default: the robot's, z = 0), for the draws, the plans and the checks:
+    /// to set deft's floor where another planner's is.
+    #[arg(long, allow_negative_numbers = true)]
+    pub floor_z: Option<f64>,
     /// Also write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -360,6 +364,41 @@ pub struct PathCheck {
     pub outside_limits: usize,
     /// Problem indices of the colliding paths (the first 20).
     pub colliding_indices: Vec<usize>,
+    /// What fails at each colliding path's first colliding configuration (waypoints first, then the
+    /// edges at 0.05 rad): `floor`, `self_collision` (the tuned spheres), `self_surface`, `scene`.
+    pub failing_checks: std::collections::BTreeMap<&'static str, usize>,
+}
+
+/// The first configuration of `path` that is not free: a waypoint, else an edge's interior point.
+fn first_collision(world: &CollisionWorld, path: &[Joints], resolution: f64) -> Option<Joints> {
+    if let Some(q) = path.iter().find(|q| !world.is_free(q)) {
+        return Some(*q);
+    }
+    path.windows(2).find_map(|w| {
+        let steps = interpolation_steps(&w[0], &w[1], resolution);
+        (1..steps)
+            .map(|k| lerp(&w[0], &w[1], k as f64 / steps as f64))
+            .find(|q| !world.is_free(q))
+    })
+}
+
+/// The checks that fail at `q`.
+fn failing_checks(world: &CollisionWorld, q: &Joints) -> Vec<&'static str> {
+    let c = world.clearance(q);
+    let mut out = Vec::new();
+    if c.floor.clearance < 0.0 {
+        out.push("floor");
+    }
+    if c.self_contact.is_some_and(|x| x.distance < 0.0) {
+        out.push("self_collision");
+    }
+    if c.surface.is_some() {
+        out.push("self_surface");
+    }
+    if c.scene.is_some_and(|x| x.distance < 0.0) {
+        out.push("scene");
+    }
+    out
 }
 
 type PathsJson = std::collections::BTreeMap<String, Vec<Option<Vec<Vec<f64>>>>>;
@@ -383,6 +422,7 @@ pub fn check_paths(world: &CollisionWorld, file: &Path) -> anyhow::Result<Vec<Pa
             colliding: 0,
             outside_limits: 0,
             colliding_indices: Vec::new(),
+            failing_checks: Default::default(),
         };
         for (i, p) in paths.iter().enumerate() {
             let Some(p) = p else { continue };
@@ -393,8 +433,12 @@ pub fn check_paths(world: &CollisionWorld, file: &Path) -> anyhow::Result<Vec<Pa
                 .collect::<anyhow::Result<Vec<_>>>()?;
             c.paths += 1;
             c.outside_limits += qs.iter().any(outside) as usize;
-            if deft_classical::path_collision(world, &qs, deft_classical::DEFAULT_RESOLUTION).is_some() {
+            if deft_classical::path_collision(world, &qs, DEFAULT_RESOLUTION).is_some() {
                 c.colliding += 1;
+                let q = first_collision(world, &qs, DEFAULT_RESOLUTION);
+                for name in q.map(|q| failing_checks(world, &q)).unwrap_or_default() {
+                    *c.failing_checks.entry(name).or_default() += 1;
+                }
                 if c.colliding_indices.len() < 20 {
                     c.colliding_indices.push(i);
                 }
@@ -450,7 +494,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.repeats == 0 {
         bail!("--repeats: 0, plan each problem at least once");
     }
-    let robot = Robot::panda()?;
+    let mut robot = Robot::panda()?;
+    if let Some(z) = args.floor_z {
+        if !z.is_finite() {
+            bail!("--floor-z: {z} is not a finite number");
+        }
+        robot.floor_z = z; // a fresh robot: its lane model is built from it on first use
+    }
     let problems = load(&args, &robot)?;
     if let Some(path) = &args.write {
         let text = serde_json::to_string_pretty(&problem_set(&problems))?;
