@@ -291,6 +291,7 @@ def vamp_rows(v: dict) -> list[dict]:
 
 DEFT_NAMES = {
     "lanes": "deft lanes", "scalar": "deft scalar", "lanes_without_surface": "deft lanes without surface",
+    "lanes_vamp_floor": "deft lanes, floor at VAMP's",
 }
 
 
@@ -335,6 +336,14 @@ def run_set(name: str, deft: Path, out: Path, args: argparse.Namespace, draw: st
     subprocess.run([args.venv / "bin" / "python", __file__, "--vamp-worker", set_path, vamp_out,
                     "--repeats", str(args.repeats)], check=True)
     d, v = json.loads(deft_out.read_text()), json.loads(vamp_out.read_text())
+    # deft again with its floor where VAMP's floor box is (lanes only): the same problem as VAMP + floor box.
+    log(f"[{name}] deft bench-rrt, floor at z = {v['floor_top']:.3f}")
+    low = json.loads(subprocess.run([deft, "bench-rrt", "--problems", set_path, "--repeats", str(args.repeats),
+                                     "--search-only", "--throughput", "0", "--floor-z", str(v["floor_top"])],
+                                    check=True, capture_output=True, text=True).stdout)
+    for x in low["variants"]:
+        x["name"] = x["name"].replace("lanes", "lanes_vamp_floor")
+    d["variants"] += low["variants"]
     check = [deft, "bench-rrt", "--problems", set_path, "--check-paths", vamp_out.with_suffix(".paths.json")]
     checked = json.loads(subprocess.run(check + ["--without-surface"], check=True, capture_output=True,
                                         text=True).stdout)["path_checks"]

@@ -562,3 +562,74 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use deft_core::robot::READY;
+
+    fn temp(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("deft-bench-rrt-{}-{name}", std::process::id()))
+    }
+
+    #[test]
+    fn a_bad_problem_set_names_the_field() {
+        let set: ProblemSet = serde_json::from_str(
+            r#"{"problems": [{"start": [0,0,0,-1,0,1,0], "goal": [0,0,0,-1,0,1,0]},
+                             {"start": [0,0,0,-1,0,1,0], "goal": [0,0,0,-1,0,1]}]}"#,
+        )
+        .unwrap();
+        let e = problems_of(&set).err().unwrap().to_string();
+        assert_eq!(e, "problems[1].goal: 6 values, expected 7");
+        let set: ProblemSet = serde_json::from_str(
+            r#"{"problems": [{"start": [0,0,0,-1,0,1,0], "goal": [0,0,0,-1,0,1,0]}],
+                "scene": {"objects": [{"id": "b", "box": {"size": [1, 1]}}]}}"#,
+        )
+        .unwrap();
+        let e = problems_of(&set).err().unwrap().to_string();
+        assert!(e.starts_with("scene.objects[0]"), "{e}");
+        assert!(serde_json::from_str::<ProblemSet>(r#"{"problems": [], "extra": 1}"#).is_err());
+    }
+
+    #[test]
+    fn drawn_hard_problems_collide_straight_and_survive_the_file() {
+        let robot = Robot::panda().unwrap();
+        let pairs = draw_problems(&robot, &Obstacles::default(), Draw::Hard, 3, 7).unwrap();
+        let world = CollisionWorld::new(&robot);
+        for (s, g) in &pairs {
+            assert!(world.is_free(s) && world.is_free(g));
+            assert!(!world.segment_is_free(s, g, DEFAULT_RESOLUTION));
+        }
+        let problems = Problems {
+            pairs: pairs.clone(),
+            scene: None,
+            drawn: None,
+        };
+        let path = temp("set.json");
+        std::fs::write(&path, serde_json::to_string(&problem_set(&problems)).unwrap()).unwrap();
+        let back = read_problems(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(back.pairs, pairs);
+        let r = run_variant("lanes", &world, &pairs, 1, true);
+        assert_eq!((r.problems, r.successes, r.direct), (3, 3, 0));
+        assert_eq!(r.times_ms.len(), 3);
+    }
+
+    #[test]
+    fn another_planners_paths_are_checked_and_the_failing_check_named() {
+        let path = temp("paths.json");
+        let mut up = READY;
+        up[0] += 0.3;
+        let paths = serde_json::json!({"a": [[READY.to_vec(), up.to_vec()], null]});
+        std::fs::write(&path, paths.to_string()).unwrap();
+        let robot = Robot::panda().unwrap();
+        let c = check_paths(&CollisionWorld::new(&robot), &path).unwrap();
+        assert_eq!((c[0].paths, c[0].colliding, c[0].outside_limits), (1, 0, 0));
+        let mut high = Robot::panda().unwrap();
+        high.floor_z = 2.0; // above the whole arm
+        let c = check_paths(&CollisionWorld::new(&high), &path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!((c[0].colliding, c[0].colliding_indices.clone()), (1, vec![0]));
+        assert_eq!(c[0].failing_checks.get("floor"), Some(&1));
+    }
+}
