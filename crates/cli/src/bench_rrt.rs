@@ -456,7 +456,11 @@ fn variants(args: &Args, robot: &Robot) -> Vec<(String, Robot, bool)> {
         v.push(("scalar".to_string(), robot.clone(), true));
     }
     if args.without_surface {
-        v.push(("lanes_without_surface".to_string(), robot.with_surface(None), false));
+        v.push((
+            "lanes_without_surface".to_string(),
+            robot.with_surface(None),
+            false,
+        ));
     }
     v
 }
@@ -473,7 +477,8 @@ fn load(args: &Args, robot: &Robot) -> anyhow::Result<Problems> {
     }
     let scene = match &args.scene {
         Some(p) => Some(
-            Scene::from_json_file(p).map_err(|e| anyhow::anyhow!("--scene {}: {e}", p.display()))?,
+            Scene::from_json_file(p)
+                .map_err(|e| anyhow::anyhow!("--scene {}: {e}", p.display()))?,
         ),
         None => None,
     };
@@ -506,7 +511,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let text = serde_json::to_string_pretty(&problem_set(&problems))?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("--write: cannot write {}", path.display()))?;
-        eprintln!("wrote {} problems to {}", problems.pairs.len(), path.display());
+        eprintln!(
+            "wrote {} problems to {}",
+            problems.pairs.len(),
+            path.display()
+        );
     }
     if args.write_only {
         return Ok(ExitCode::SUCCESS);
@@ -535,10 +544,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         if scalar {
             world = world.one_at_a_time();
         }
-        reports.push(run_variant(&name, &world, &problems.pairs, args.repeats, true));
+        reports.push(run_variant(
+            &name,
+            &world,
+            &problems.pairs,
+            args.repeats,
+            true,
+        ));
         if args.search_only {
             let n = format!("{name}_search_only");
-            reports.push(run_variant(&n, &world, &problems.pairs, args.repeats, false));
+            reports.push(run_variant(
+                &n,
+                &world,
+                &problems.pairs,
+                args.repeats,
+                false,
+            ));
         }
         if !qs.is_empty() {
             rates.push(throughput(&name, &world, &qs, args.repeats));
@@ -606,7 +627,11 @@ mod tests {
             drawn: None,
         };
         let path = temp("set.json");
-        std::fs::write(&path, serde_json::to_string(&problem_set(&problems)).unwrap()).unwrap();
+        std::fs::write(
+            &path,
+            serde_json::to_string(&problem_set(&problems)).unwrap(),
+        )
+        .unwrap();
         let back = read_problems(&path).unwrap();
         std::fs::remove_file(&path).unwrap();
         assert_eq!(back.pairs, pairs);
@@ -629,7 +654,10 @@ mod tests {
         high.floor_z = 2.0; // above the whole arm
         let c = check_paths(&CollisionWorld::new(&high), &path).unwrap();
         std::fs::remove_file(&path).unwrap();
-        assert_eq!((c[0].colliding, c[0].colliding_indices.clone()), (1, vec![0]));
+        assert_eq!(
+            (c[0].colliding, c[0].colliding_indices.clone()),
+            (1, vec![0])
+        );
         assert_eq!(c[0].failing_checks.get("floor"), Some(&1));
     }
 }
