@@ -72,6 +72,8 @@ CHECKS = [
     Check("bench-timing", ["cargo", "run", "--release", "--", "bench-timing"],
           values={"--problems": "20"}, expect_file="runs/bench-timing.json",
           expect_stdout="now_over_before"),
+    Check("bench-rrt", ["cargo", "run", "--release", "--", "bench-rrt"], values={"--count": "6"},
+          append=["--repeats", "1", "--throughput", "64"], expect_file="runs/hard.json", expect_stdout="median_ms"),
     Check("bench-engine", ["cargo", "run", "--release", "--", "bench-engine"],
           append=["--requests", "16", "--batches", "1,8"], expect_stdout="ceiling"),
     Check("bench-plan", ["cargo", "run", "--release", "--", "bench-plan"],

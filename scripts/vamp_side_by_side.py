@@ -190,7 +190,12 @@ def build_vamp(venv: Path, deps: Path | None) -> dict:
     seconds = time.monotonic() - t0
     log(f"VAMP built in {seconds:.0f} s")
     return {"built": True, "seconds": round(seconds, 1), "apt_installed": apt,
-            "deps": {k: str(v) for k, v in found.items()}}
+            "deps": {k: shown(v) for k, v in found.items()}}
+
+
+def shown(path: Path) -> str:
+    """`path` relative to the repository when inside it (for the report)."""
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 # ---- the VAMP worker (runs under the venv's python) ----
@@ -451,7 +456,7 @@ def main() -> None:
                       f"{cpu_model()}", CAVEATS])
     (args.out / "table.md").write_text(text + "\n")
     print(text)
-    print(f"Files: {args.out}")
+    print(f"Files: {shown(args.out.resolve())}")
 
 
 CAVEATS = (
