@@ -16,10 +16,8 @@ PY     := $(VENV)/bin/python
 REQ    := models/train/requirements.txt
 LOCK   := models/train/requirements.lock
 STAMP  := $(VENV)/.installed
-# No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more). No
-# byte-compiling at install: Python compiles what it imports on first import; pip would compile every
-# module of the 5 GB venv (torch, scipy, sympy, ...), CPU that CI's clippy runs beside.
-PIP    := $(PY) -m pip install --quiet --no-cache-dir --no-compile --disable-pip-version-check
+# No pip cache: a fresh CI machine's disk would otherwise hold every wheel twice (~3 GB more).
+PIP    := $(PY) -m pip install --quiet --no-cache-dir --disable-pip-version-check
 
 .PHONY: test test-rust test-python serve venv bench fmt lint-python lint-python-deps lint-rust report scene-report lock docs docs-deps examples
 
