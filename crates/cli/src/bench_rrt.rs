@@ -257,19 +257,20 @@ fn ms(d: Duration) -> f64 {
 
 /// The median of `repeats` timings of `f`, and its (last) result.
 fn timed<T>(repeats: usize, mut f: impl FnMut() -> T) -> (Duration, T) {
-    let mut times = Vec::with_capacity(repeats);
-    let mut last = None;
-    for _ in 0..repeats.max(1) {
+    let mut run = || {
         let t = Instant::now();
         let r = f();
-        times.push(t.elapsed());
-        last = Some(r);
+        (t.elapsed(), r)
+    };
+    let (first, mut last) = run();
+    let mut times = vec![first];
+    for _ in 1..repeats {
+        let (t, r) = run();
+        times.push(t);
+        last = r;
     }
     times.sort();
-    let Some(r) = last else {
-        unreachable!("at least one repeat")
-    };
-    (times[times.len() / 2], r)
+    (times[times.len() / 2], last)
 }
 
 /// Plans every problem in `world`, each `repeats` times (after one untimed warm-up plan).

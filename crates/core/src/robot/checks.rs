@@ -2,6 +2,7 @@
 //! world's ([`CollisionWorld::is_free`], [`CollisionWorld::clearance`], …) and the robot's own
 //! ([`Robot::is_collision_free`], [`Robot::floor_clearance`], …: the robot alone, no scene).
 
+use super::lanes::LaneVerdict;
 use super::{
     Clearance, CollisionWorld, Contact, FloorContact, Joints, LANES, Robot, SceneContact,
     WorldProbe, interpolation_steps, lerp,
@@ -64,17 +65,6 @@ impl<'r> CollisionWorld<'r> {
         segment_lanes_free(&mut p, a, b, resolution, Ends::Both)
     }
 
-    /// [`CollisionWorld::segment_is_free`] one configuration at a time on the scalar check (the
-    /// reference the lanes are tested and benchmarked against).
-    pub fn segment_is_free_scalar(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
-        let mut p = self.probe();
-        let mut free = |q: &Joints| {
-            p.set(q);
-            p.is_free()
-        };
-        free(a) && free(b) && interior_is_free(&mut free, a, b, resolution)
-    }
-
     /// [`CollisionWorld::segment_is_free`] without `a` (the caller knows it to be free): `b` and the
     /// interior in one batched pass (a tree's extension from `a` to a new `b`).
     pub fn segment_to_is_free(&self, a: &Joints, b: &Joints, resolution: f64) -> bool {
@@ -93,19 +83,27 @@ impl<'r> CollisionWorld<'r> {
     /// self-collision (tuned spheres and real surface): bit k for `qs[k]`. Only the scene is left to
     /// check for those; the others may or may not be free. `0` when lanes are off for this world.
     pub fn robot_free_lanes(&self, qs: &[Joints]) -> u32 {
-        match self.robot.lanes().filter(|_| self.lanes) {
-            Some(model) if !qs.is_empty() && qs.len() <= LANES => {
-                model
-                    .decide(
-                        qs,
-                        self.robot.robot_padding(),
-                        self.environment_surface().is_some(),
-                        None,
-                    )
-                    .free
-            }
-            _ => 0,
+        if qs.is_empty() || qs.len() > LANES {
+            return 0;
         }
+        self.decide_lanes(qs, false).map_or(0, |v| v.free)
+    }
+
+    /// The lanes' verdict of `qs` (1 to [`LANES`] configurations), with the scene pass when
+    /// `with_scene`; `None` when lanes are off for this world or its robot has no lane model.
+    fn decide_lanes(&self, qs: &[Joints], with_scene: bool) -> Option<LaneVerdict> {
+        let model = self.robot.lanes().filter(|_| self.lanes)?;
+        let scene = if with_scene {
+            self.lanes_scene(f64::from(super::LANE_MARGIN))
+        } else {
+            None
+        };
+        Some(model.decide(
+            qs,
+            self.robot.robot_padding(),
+            self.environment_surface().is_some(),
+            scene,
+        ))
     }
 
     /// Whether each of `qs` is free: [`CollisionWorld::is_free`]'s verdict of each, the robot's layers
@@ -145,8 +143,7 @@ impl<'r> CollisionWorld<'r> {
 /// `stop`, `0` as soon as one configuration is known not to be free (the other bits then unset).
 fn lanes_check(p: &mut WorldProbe, qs: &[Joints], stop: bool) -> u32 {
     let world = p.world();
-    let robot = world.robot();
-    let Some(model) = robot.lanes().filter(|_| world.lanes) else {
+    let Some(v) = world.decide_lanes(qs, true) else {
         let mut m = 0;
         for (k, q) in qs.iter().enumerate() {
             p.set(q);
@@ -158,19 +155,6 @@ fn lanes_check(p: &mut WorldProbe, qs: &[Joints], stop: bool) -> u32 {
         }
         return m;
     };
-    let scene = world.lanes_scene(f64::from(super::LANE_MARGIN)).map(
-        |(scene, fixed_links, fixed_clear)| super::lanes::SceneLanes {
-            scene,
-            fixed_links,
-            fixed_clear,
-        },
-    );
-    let v = model.decide(
-        qs,
-        robot.robot_padding(),
-        world.environment_surface().is_some(),
-        scene,
-    );
     if stop && v.colliding != 0 {
         return 0;
     }
@@ -254,36 +238,6 @@ fn coarse_to_fine(steps: usize) -> impl Iterator<Item = usize> {
             (stride..steps).step_by(2 * stride)
         })
     })
-}
-
-/// Whether `free` holds at the interior configurations of a → b at most `resolution` apart, visited
-/// coarse to fine (midpoint first).
-fn interior_is_free(
-    free: &mut impl FnMut(&Joints) -> bool,
-    a: &Joints,
-    b: &Joints,
-    resolution: f64,
-) -> bool {
-    let steps = interpolation_steps(a, b, resolution);
-    if steps < 2 {
-        return true;
-    }
-    // k = (2m + 1) · 2^tz for decreasing tz covers 1..steps exactly once.
-    let mut tz = usize::BITS - 1 - (steps - 1).leading_zeros();
-    loop {
-        let stride = 1usize << tz;
-        let mut k = stride;
-        while k < steps {
-            if !free(&lerp(a, b, k as f64 / steps as f64)) {
-                return false;
-            }
-            k += 2 * stride;
-        }
-        if tz == 0 {
-            return true;
-        }
-        tz -= 1;
-    }
 }
 
 impl Robot {

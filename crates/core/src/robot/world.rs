@@ -319,10 +319,10 @@ impl<'r> CollisionWorld<'r> {
         self
     }
 
-    /// For the lanes' scene pass (no attached objects): the links whose scene distances are the cached
-    /// fixed ones (bit per link, as the scene query takes them) and whether those are all beyond
-    /// `margin` (with the robot padding). `None` without a scene or with attached objects.
-    pub(super) fn lanes_scene(&self, margin: f64) -> Option<(&Scene, u32, bool)> {
+    /// For the lanes' scene pass (no attached objects): the scene, the links whose scene distances are
+    /// the cached fixed ones (bit per link, as the scene query takes them) and whether those are all
+    /// beyond `margin` (with the robot padding). `None` without a scene or with attached objects.
+    pub(super) fn lanes_scene(&self, margin: f64) -> Option<super::lanes::SceneLanes<'_>> {
         let scene = self.scene.as_deref().filter(|_| self.attached.is_none())?;
         let pad = self.robot.robot_padding;
         let (mut fixed_links, mut clear) = (0u32, true);
@@ -335,7 +335,11 @@ impl<'r> CollisionWorld<'r> {
                 }
             }
         }
-        Some((scene, fixed_links, clear))
+        Some(super::lanes::SceneLanes {
+            scene,
+            fixed_links,
+            fixed_clear: clear,
+        })
     }
 
     /// This world checking segments and batches one configuration at a time on the scalar check alone:

@@ -249,13 +249,6 @@ impl Scene {
         (center - p.center).norm() - radius - p.bound_radius
     }
 
-    /// Object `i`'s bounding sphere in the world, padding included: what [`Scene::bound`] measures from.
-    #[inline]
-    pub fn bounding(&self, i: usize) -> (Point3<f64>, f64) {
-        let p = &self.placed[i];
-        (p.center, p.bound_radius)
-    }
-
     /// `object_from_world` of object `i` (the inverse of its pose, precomputed).
     #[inline]
     pub fn object_from_world(&self, i: usize) -> &Transform {

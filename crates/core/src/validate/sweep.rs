@@ -360,7 +360,7 @@ pub(super) fn sweep(
             break;
         }
         let lanes_free = if fast {
-            let qs: [Joints; LANES] = std::array::from_fn(|k| batch[k.min(n - 1)].0);
+            let qs: [Joints; LANES] = std::array::from_fn(|k| batch[k].0);
             world.robot_free_lanes(&qs[..n])
         } else {
             0

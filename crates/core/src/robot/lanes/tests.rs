@@ -205,7 +205,12 @@ fn segments_and_paths_are_decided_as_one_configuration_at_a_time() {
             let b_near = lerp(&READY, b, 0.1);
             for (a, b) in [(a, b), (&READY, &b_near)] {
                 let lanes = w.segment_is_free(a, b, 0.05);
-                assert_eq!(lanes, w.segment_is_free_scalar(a, b, 0.05), "{a:?} → {b:?}");
+                let reference = w.clone().one_at_a_time();
+                assert_eq!(
+                    lanes,
+                    reference.segment_is_free(a, b, 0.05),
+                    "{a:?} → {b:?}"
+                );
                 let steps = interpolation_steps(a, b, 0.05);
                 let brute = (1..steps).all(|k| w.is_free(&lerp(a, b, k as f64 / steps as f64)));
                 assert_eq!(
@@ -245,13 +250,8 @@ fn the_scene_pass_clears_only_what_the_scalar_query_finds_free() {
     let r = Robot::panda().unwrap();
     let w = CollisionWorld::with_scene(&r, Some(boxes_scene()), vec![]);
     let model = r.lanes().unwrap();
-    let (scene, fixed_links, fixed_clear) = w.lanes_scene(f64::from(MARGIN)).unwrap();
-    assert!(fixed_clear, "the base is clear of the boxes");
-    let sl = SceneLanes {
-        scene,
-        fixed_links,
-        fixed_clear,
-    };
+    let sl = w.lanes_scene(f64::from(MARGIN)).unwrap();
+    assert!(sl.fixed_clear, "the base is clear of the boxes");
     let mut qs = configurations(&r, 4000, 40);
     qs.extend(near_contact(&w, 60, 41));
     let (mut cleared, mut robot_free) = (0, 0);
