@@ -20,7 +20,6 @@
 
 use super::auth::Tokens;
 use deft_core::telemetry as name;
-use deft_diffusion::Engine;
 use deft_diffusion::engine::EngineStats;
 use deft_planning::PlannedBy;
 use deft_planning::{Strategy, Timings};
@@ -253,30 +252,38 @@ pub fn set_ready(ready: bool) {
     metrics::gauge!(name::READY).set(if ready { 1.0 } else { 0.0 });
 }
 
-/// Counts a call as in flight (and publishes `deft_requests_in_flight`) while it lives.
+/// Counts a call as in flight while it lives. The gauge `deft_requests_in_flight` is published from
+/// the count at scrape time ([`publish_in_flight`]): setting it here, on every change, let two calls
+/// ending together write their values in the wrong order and leave a stale 1 behind.
 pub struct InFlight<'a>(&'a AtomicUsize);
 
 impl<'a> InFlight<'a> {
     pub fn new(count: &'a AtomicUsize) -> Self {
-        let n = count.fetch_add(1, Ordering::SeqCst) + 1;
-        metrics::gauge!(name::REQUESTS_IN_FLIGHT).set(n as f64);
+        count.fetch_add(1, Ordering::SeqCst);
         InFlight(count)
     }
 }
 
 impl Drop for InFlight<'_> {
     fn drop(&mut self) {
-        let n = self.0.fetch_sub(1, Ordering::SeqCst).saturating_sub(1);
-        metrics::gauge!(name::REQUESTS_IN_FLIGHT).set(n as f64);
+        self.0.fetch_sub(1, Ordering::SeqCst);
     }
 }
 
+/// `deft_requests_in_flight` from the live count (called by the `/metrics` handler).
+pub fn publish_in_flight(count: &AtomicUsize) {
+    metrics::gauge!(name::REQUESTS_IN_FLIGHT).set(count.load(Ordering::SeqCst) as f64);
+}
+
 /// The engine's counters as gauges (published at scrape time).
-fn publish_engine_gauges(s: &EngineStats) {
+pub fn publish_engine_gauges(s: &EngineStats) {
     metrics::gauge!(name::ENGINE_ACTIVE_SAMPLES)
         .set(s.active_samples.load(Ordering::Relaxed) as f64);
     metrics::gauge!(name::ENGINE_DROPPED_REQUESTS).set(s.dropped.load(Ordering::Relaxed) as f64);
     metrics::gauge!(name::ENGINE_BATCHES).set(s.batches.load(Ordering::Relaxed) as f64);
+    // The engine sets it on each change too; two changes racing can publish in the wrong order, so
+    // each scrape states the live count.
+    metrics::gauge!(name::QUEUE_DEPTH).set(s.queued.load(Ordering::SeqCst) as f64);
 }
 
 /// Serve `GET /metrics` on `listener` until `shutdown` turns true. `engine` gives the engine once it
@@ -285,12 +292,12 @@ fn publish_engine_gauges(s: &EngineStats) {
 pub fn spawn_endpoint<F>(
     listener: tokio::net::TcpListener,
     handle: PrometheusHandle,
-    engine: F,
+    publish_gauges: F,
     tokens: Option<Arc<Tokens>>,
     mut shutdown: watch::Receiver<bool>,
 ) -> JoinHandle<std::io::Result<()>>
 where
-    F: Fn() -> Option<Engine> + Clone + Send + Sync + 'static,
+    F: Fn() + Clone + Send + Sync + 'static,
 {
     use axum::http::{StatusCode, header};
     use axum::response::IntoResponse;
@@ -298,7 +305,7 @@ where
         "/metrics",
         axum::routing::get(move |headers: axum::http::HeaderMap| {
             let handle = handle.clone();
-            let engine = engine.clone();
+            let publish_gauges = publish_gauges.clone();
             let tokens = tokens.clone();
             async move {
                 if let Some(t) = &tokens {
@@ -312,9 +319,7 @@ where
                             .into_response();
                     }
                 }
-                if let Some(e) = engine() {
-                    publish_engine_gauges(e.stats());
-                }
+                publish_gauges();
                 handle.run_upkeep();
                 (
                     [(

@@ -195,8 +195,20 @@ pub async fn start(
     let metrics_tokens = tokens.clone().filter(|_| cfg.metrics_require_token);
     let metrics_task = metrics_listener.zip(prometheus).map(|((l, _), handle)| {
         let s = state.clone();
-        let engine = move || s.backend.get().map(|b| b.engine().clone());
-        metrics::spawn_endpoint(l, handle, engine, metrics_tokens, shutdown_rx.clone())
+        // The gauges read from live state, published at each scrape.
+        let publish_gauges = move || {
+            if let Some(b) = s.backend.get() {
+                metrics::publish_engine_gauges(b.engine().stats());
+            }
+            metrics::publish_in_flight(&s.in_flight);
+        };
+        metrics::spawn_endpoint(
+            l,
+            handle,
+            publish_gauges,
+            metrics_tokens,
+            shutdown_rx.clone(),
+        )
     });
     let loading = tokio::spawn(load_and_warm_up(state.clone(), loader, shutdown_tx.clone()));
     let drain = Duration::from_secs_f64(cfg.drain_seconds);
