@@ -6,7 +6,6 @@
 #[path = "../common/mod.rs"]
 mod common;
 
-mod ghz_configs;
 mod goals;
 mod grpc;
 mod limits;

@@ -450,8 +450,8 @@ async fn bench_grpc(
         .tcp_nodelay(true)
         .connect()
         .await?;
-    let client =
-        pb::planner_client::PlannerClient::new(channel).max_decoding_message_size(64 << 20);
+    let client = pb::planner_client::PlannerClient::new(super::client::without_token(channel))
+        .max_decoding_message_size(64 << 20);
     for cfg in configs {
         let (p, s) = problems[0];
         let _ = client.clone().plan(pb_request(cfg, &p, s)).await;

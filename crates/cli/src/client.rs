@@ -23,6 +23,12 @@ impl tonic::service::Interceptor for Bearer {
 /// A connection that sends the bearer token, if any, on every call.
 pub type AuthChannel = InterceptedService<Channel, Bearer>;
 
+/// A connection without a token, of the same type: every client of the CLI is a
+/// `PlannerClient<AuthChannel>`, so that tonic's client stack is compiled for one type only.
+pub fn without_token(channel: Channel) -> AuthChannel {
+    InterceptedService::new(channel, Bearer(None))
+}
+
 #[derive(clap::Args, Clone, Debug)]
 pub struct ClientArgs {
     /// Server address: host:port or a URL (http://, https://).

@@ -96,14 +96,14 @@ impl RunningServer {
     }
 
     /// Wait until the server has stopped (after a shutdown, or a failure to load the model).
-    pub async fn wait(self) -> Result<(), ServeError> {
-        self.task.await.unwrap_or_else(|e| Err(ServeError::Task(e)))
+    pub fn wait(self) -> BoxFuture<Result<(), ServeError>> {
+        Box::pin(async move { self.task.await.unwrap_or_else(|e| Err(ServeError::Task(e))) })
     }
 
     /// Shut down and wait.
-    pub async fn shutdown(self) -> Result<(), ServeError> {
+    pub fn shutdown(self) -> BoxFuture<Result<(), ServeError>> {
         self.begin_shutdown();
-        self.wait().await
+        self.wait()
     }
 
     /// Whether the model is loaded and warmed up and the server not draining.
@@ -124,8 +124,23 @@ async fn bind(addr: SocketAddr) -> Result<(TcpListener, SocketAddr), ServeError>
     Ok((listener, local))
 }
 
+/// A boxed future: what the entry points other crates await return. An `async fn`'s state machine is
+/// compiled again in every crate that polls it (release builds share no generic instances between
+/// crates), and `start`'s holds the whole server: tonic, h2, hyper and axum were compiled once more in
+/// the CLI, the evaluation and each test binary (~40 s of CPU in a clean build). Behind a box they are
+/// compiled here only; the cost is one allocation per server start.
+pub type BoxFuture<T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send + 'static>>;
+
 /// Start serving: bind, answer health checks at once, load and warm up the model in the background.
-pub async fn start(
+pub fn start(
+    cfg: ServeConfig,
+    robot: Arc<Robot>,
+    loader: Loader,
+) -> BoxFuture<Result<RunningServer, ServeError>> {
+    Box::pin(start_boxed(cfg, robot, loader))
+}
+
+async fn start_boxed(
     cfg: ServeConfig,
     robot: Arc<Robot>,
     loader: Loader,
