@@ -196,6 +196,12 @@ pub(super) fn sample_for_controller<M: Motion>(
     let last = pts.len() - 1;
     pts[0] = (0.0, f.m.start(), [0.0; DOF], [0.0; DOF]);
     pts[last] = (total, f.m.end(), [0.0; DOF], [0.0; DOF]);
+    // Per segment, once computed: whether its quintic breaks a limit or leaves the motion, and the
+    // motion's point at its middle (where a split puts the new point). A segment that is not split
+    // keeps both for the next round: its ends, so its quintic and its middle, are unchanged, and
+    // only the new halves are evaluated again (the same answer as checking every segment every
+    // round, at a fraction of the averaged motion's evaluations).
+    let mut checked: Vec<Option<(bool, Point)>> = vec![None; pts.len() - 1];
     for _ in 0..MAX_ROUNDS {
         let n = pts.len();
         let mut bad = vec![false; n - 1];
@@ -215,42 +221,49 @@ pub(super) fn sample_for_controller<M: Motion>(
             }
         }
         // Every segment's quintic: peaks and deviation at the middle.
-        let mut mids: Vec<Option<Point>> = vec![None; n - 1];
         let mut hint = 0;
         for k in 0..n - 1 {
-            let (t0, q0, v0, a0) = pts[k];
-            let (t1, q1, v1, a1) = pts[k + 1];
-            let h = t1 - t0;
-            let mid = point(0.5 * (t0 + t1), &mut hint);
-            for j in 0..DOF {
-                let c = quintic(q0[j], v0[j], a0[j], q1[j], v1[j], a1[j], h);
-                let (pa, pj) = peaks(&c, h);
-                let x = 0.5 * h;
-                let qm = c[0] + x * (c[1] + x * (c[2] + x * (c[3] + x * (c[4] + x * c[5]))));
-                if pa > limits.qdd_max[j]
-                    || pj > JERK_USE_INTERPOLATED * limits.jerk_max[j]
-                    || (qm - mid.1[j]).abs() > MAX_INTERPOLATION_DEVIATION
-                {
-                    bad[k] = true;
+            let (quintic_bad, _) = *checked[k].get_or_insert_with(|| {
+                let (t0, q0, v0, a0) = pts[k];
+                let (t1, q1, v1, a1) = pts[k + 1];
+                let h = t1 - t0;
+                let mid = point(0.5 * (t0 + t1), &mut hint);
+                let mut out = false;
+                for j in 0..DOF {
+                    let c = quintic(q0[j], v0[j], a0[j], q1[j], v1[j], a1[j], h);
+                    let (pa, pj) = peaks(&c, h);
+                    let x = 0.5 * h;
+                    let qm = c[0] + x * (c[1] + x * (c[2] + x * (c[3] + x * (c[4] + x * c[5]))));
+                    if pa > limits.qdd_max[j]
+                        || pj > JERK_USE_INTERPOLATED * limits.jerk_max[j]
+                        || (qm - mid.1[j]).abs() > MAX_INTERPOLATION_DEVIATION
+                    {
+                        out = true;
+                    }
                 }
-            }
-            mids[k] = Some(mid);
+                (out, mid)
+            });
+            bad[k] |= quintic_bad;
         }
         let splits = bad.iter().filter(|&&b| b).count();
         if splits == 0 || n + splits > MAX_POINTS {
             break;
         }
         let mut next = Vec::with_capacity(n + splits);
+        let mut next_checked = Vec::with_capacity(n - 1 + splits);
         for k in 0..n - 1 {
             next.push(pts[k]);
-            if bad[k]
-                && let Some(m) = mids[k]
-            {
-                next.push(m);
+            match checked[k] {
+                Some((_, mid)) if bad[k] => {
+                    next.push(mid);
+                    next_checked.extend([None, None]);
+                }
+                c => next_checked.push(c),
             }
         }
         next.push(pts[n - 1]);
         pts = next;
+        checked = next_checked;
     }
     // Joints with a one-sided velocity range: the average of a monotone motion is monotone, exactly
     // so after rounding too (the quadrature's last bits).
