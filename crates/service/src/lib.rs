@@ -41,4 +41,4 @@ pub use auth::{AuthError, Tokens};
 pub use config::{ConfigError, ServeConfig, TlsError};
 pub use error::{ServiceError, Violation};
 pub use loader::{LoadError, Loaded, Loader, model_loader};
-pub use server::{RunningServer, ServeError, ShutdownHandle, start};
+pub use server::{BoxFuture, RunningServer, ServeError, ShutdownHandle, start};

@@ -324,11 +324,9 @@ impl smooth::Motion for ProfileMotion<'_> {
         let tau = (t - ts[i]).clamp(0.0, ts[i + 1] - ts[i]);
         let u = (us[i] + sd0 * tau + 0.5 * a * tau * tau).clamp(us[i], us[i + 1]);
         let sd = (sd0 + a * tau).max(0.0);
-        let mut bh = self
-            .bp
-            .pieces
-            .partition_point(|p| p.u0 <= u)
-            .saturating_sub(1);
+        // The interval's piece as the hint (u may sit on the next piece's first node: the lookup
+        // moves on; any hint gives the same piece).
+        let mut bh = self.grid.piece[i];
         let (q, dq, ddq) = self.bp.eval_with_hint(u, &mut bh);
         (
             q,
@@ -351,11 +349,12 @@ impl smooth::Motion for ProfileMotion<'_> {
 }
 
 /// The grid: every piece subdivided, nodes at the piece boundaries. Per node u and dq/du
-/// (continuous), per interval the (constant) d²q/du² of its piece.
+/// (continuous), per interval the (constant) d²q/du² of its piece and the piece's index.
 struct Grid {
     us: Vec<f64>,
     dqs: Vec<Joints>,
     ddqs: Vec<Joints>,
+    piece: Vec<usize>,
 }
 
 impl Grid {
@@ -364,7 +363,8 @@ impl Grid {
         let mut us: Vec<f64> = Vec::new();
         let mut dqs: Vec<Joints> = Vec::new();
         let mut ddqs: Vec<Joints> = Vec::new();
-        for p in &bp.pieces {
+        let mut piece: Vec<usize> = Vec::new();
+        for (pi, p) in bp.pieces.iter().enumerate() {
             let min_n = match p.shape {
                 Shape::Blend { .. } => MIN_BLEND_INTERVALS,
                 Shape::Line { .. } => 1,
@@ -376,13 +376,19 @@ impl Grid {
                 us.push(p.u0 + w);
                 dqs.push(p.eval(w).1);
                 ddqs.push(ddq);
+                piece.push(pi);
             }
         }
         if let Some(p) = bp.pieces.last() {
             us.push(bp.length);
             dqs.push(p.eval(p.len).1);
         }
-        Grid { us, dqs, ddqs }
+        Grid {
+            us,
+            dqs,
+            ddqs,
+            piece,
+        }
     }
 
     /// Number of intervals.
