@@ -46,6 +46,20 @@ impl Piece {
         }
     }
 
+    /// q alone at local parameter `w` (the same arithmetic as [`Piece::eval`]'s q, bit for bit: the
+    /// jerk-limited averaging integrates positions only, at most of its evaluations).
+    #[inline]
+    pub(super) fn position(&self, w: f64) -> Joints {
+        let lambda = (w / self.len).clamp(0.0, 1.0);
+        match &self.shape {
+            Shape::Line { a, b } => std::array::from_fn(|j| a[j] + (b[j] - a[j]) * lambda),
+            Shape::Blend { p0, v, p2 } => {
+                let (m, l) = (1.0 - lambda, lambda);
+                std::array::from_fn(|j| v[j] + m * m * (p0[j] - v[j]) + l * l * (p2[j] - v[j]))
+            }
+        }
+    }
+
     /// Second derivative on this piece (constant on every piece).
     #[inline]
     pub(super) fn ddq(&self) -> Joints {
@@ -204,6 +218,18 @@ impl BlendedPath {
         *hint = i;
         let p = &self.pieces[i];
         p.eval(u - p.u0)
+    }
+
+    /// q alone at `u`, as [`BlendedPath::eval_with_hint`] computes it.
+    pub(super) fn position_with_hint(&self, u: f64, hint: &mut usize) -> Joints {
+        if self.pieces.is_empty() {
+            return self.start;
+        }
+        let u = u.clamp(0.0, self.length);
+        let i = self.locate(u, *hint);
+        *hint = i;
+        let p = &self.pieces[i];
+        p.position(u - p.u0)
     }
 
     /// q, dq/du and d²q/du² at `u` (clamped to [0, length]).

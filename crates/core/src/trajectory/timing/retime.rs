@@ -302,12 +302,10 @@ struct ProfileMotion<'a> {
     grid: &'a Grid,
 }
 
-impl smooth::Motion for ProfileMotion<'_> {
-    fn duration(&self) -> f64 {
-        self.profile.duration()
-    }
-
-    fn eval(&self, t: f64, hint: &mut usize) -> (Joints, Joints, Joints) {
+impl ProfileMotion<'_> {
+    /// At time `t`: the grid interval, the path parameter u, u̇ and ü.
+    #[inline]
+    fn at(&self, t: f64, hint: &mut usize) -> (usize, f64, f64, f64) {
         let p = self.profile;
         let (xs, accs, ts, us) = (&p.xs, &p.accs, &p.ts, &self.grid.us);
         let m = accs.len();
@@ -324,6 +322,17 @@ impl smooth::Motion for ProfileMotion<'_> {
         let tau = (t - ts[i]).clamp(0.0, ts[i + 1] - ts[i]);
         let u = (us[i] + sd0 * tau + 0.5 * a * tau * tau).clamp(us[i], us[i + 1]);
         let sd = (sd0 + a * tau).max(0.0);
+        (i, u, sd, a)
+    }
+}
+
+impl smooth::Motion for ProfileMotion<'_> {
+    fn duration(&self) -> f64 {
+        self.profile.duration()
+    }
+
+    fn eval(&self, t: f64, hint: &mut usize) -> (Joints, Joints, Joints) {
+        let (i, u, sd, a) = self.at(t, hint);
         // The interval's piece as the hint (u may sit on the next piece's first node: the lookup
         // moves on; any hint gives the same piece).
         let mut bh = self.grid.piece[i];
@@ -333,6 +342,12 @@ impl smooth::Motion for ProfileMotion<'_> {
             std::array::from_fn(|j| dq[j] * sd),
             std::array::from_fn(|j| ddq[j] * sd * sd + dq[j] * a),
         )
+    }
+
+    fn position(&self, t: f64, hint: &mut usize) -> Joints {
+        let (i, u, _, _) = self.at(t, hint);
+        let mut bh = self.grid.piece[i];
+        self.bp.position_with_hint(u, &mut bh)
     }
 
     fn breakpoints(&self) -> &[f64] {
@@ -551,4 +566,54 @@ fn slowest_joint(path: &[Joints], limits: &JointLimits) -> (usize, f64) {
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{READY, Robot};
+    use smooth::Motion;
+
+    /// The averaging integrates `position`, the samples use `eval`: both must give the same q, bit for
+    /// bit, or the jerk-limited timing would change with the shortcut.
+    #[test]
+    fn position_is_evals_q_bit_for_bit() {
+        let robot = Robot::panda().unwrap();
+        let limits = JointLimits::nominal(&robot.limits);
+        // A zig-zag path: lines and blends of several sizes.
+        let path: Vec<Joints> = (0..12)
+            .map(|k| {
+                let mut q = READY;
+                let s = k as f64 / 11.0;
+                q[0] += 0.8 * s;
+                q[1] += 0.3 * (7.0 * s).sin();
+                q[3] += if k % 2 == 0 { 0.2 } else { -0.1 } * s;
+                q
+            })
+            .collect();
+        let bp = BlendedPath::new(&path, f64::INFINITY).unwrap();
+        let grid = Grid::new(&bp, 400);
+        let profile = Profile::fastest(&grid, &limits, bp.length).unwrap();
+        let motion = ProfileMotion {
+            profile: &profile,
+            bp: &bp,
+            grid: &grid,
+        };
+        let d = motion.duration();
+        let (mut h_eval, mut h_pos) = (0, 0);
+        for k in 0..=2000 {
+            let t = d * k as f64 / 2000.0;
+            let q = motion.eval(t, &mut h_eval).0;
+            assert_eq!(motion.position(t, &mut h_pos), q, "t = {t}");
+            // Whatever the hint.
+            assert_eq!(motion.position(t, &mut (2000 - k)), q, "t = {t}");
+            let mut hint = 7;
+            let u = bp.length * k as f64 / 2000.0;
+            assert_eq!(bp.position_with_hint(u, &mut hint), bp.eval(u).0, "u = {u}");
+        }
+        // The grid nodes themselves, where u sits on a piece boundary.
+        for &t in &profile.ts {
+            assert_eq!(motion.position(t, &mut 0), motion.eval(t, &mut 0).0);
+        }
+    }
 }

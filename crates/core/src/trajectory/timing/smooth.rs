@@ -75,6 +75,10 @@ pub(super) trait Motion {
     fn duration(&self) -> f64;
     /// Position, velocity and acceleration at `t ∈ [0, duration]`; `hint` speeds up nearby calls.
     fn eval(&self, t: f64, hint: &mut usize) -> (Joints, Joints, Joints);
+    /// The position alone, bit for bit `eval`'s (a motion can skip its derivatives).
+    fn position(&self, t: f64, hint: &mut usize) -> Joints {
+        self.eval(t, hint).0
+    }
     /// Sorted times in `[0, duration]` (both included) between which the motion is smooth.
     fn breakpoints(&self) -> &[f64];
     fn start(&self) -> Joints;
@@ -118,6 +122,18 @@ impl<'m, M: Motion> Averaged<'m, M> {
         }
     }
 
+    /// The original's position at `t`, held at its ends outside `[0, D]` ([`Averaged::at`]'s q).
+    fn position_at(&self, t: f64, hint: &mut usize) -> Joints {
+        let d = self.m.duration();
+        if t <= 0.0 {
+            self.m.start()
+        } else if t >= d {
+            self.m.end()
+        } else {
+            self.m.position(t, hint)
+        }
+    }
+
     /// `∫_{lo}^{hi} (q − q_start)` (lo < hi, within one smooth piece or outside `[0, D]`). Relative to
     /// the start so that a joint that never moves (a locked joint) averages to exactly its angle.
     fn integral_piece(&self, lo: f64, hi: f64, hint: &mut usize) -> Joints {
@@ -125,7 +141,7 @@ impl<'m, M: Motion> Averaged<'m, M> {
         let q0 = self.m.start();
         let mut s = [0.0; DOF];
         for (x, w) in GAUSS {
-            let (q, _, _) = self.at(c + r * x, hint);
+            let q = self.position_at(c + r * x, hint);
             for j in 0..DOF {
                 s[j] += w * r * (q[j] - q0[j]);
             }
