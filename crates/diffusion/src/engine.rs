@@ -270,11 +270,7 @@ impl Engine {
         };
         self.stats.queued.fetch_add(1, Ordering::Relaxed);
         match self.tx.try_send(job) {
-            Ok(()) => {
-                metrics::gauge!(telemetry::QUEUE_DEPTH)
-                    .set(self.stats.queued.load(Ordering::Relaxed) as f64);
-                Ok(rx)
-            }
+            Ok(()) => Ok(rx),
             Err(e) => {
                 self.stats.queued.fetch_sub(1, Ordering::Relaxed);
                 Err(match e {
@@ -360,9 +356,9 @@ impl Worker {
 
     /// Take a job off the channel into the admitted set (or answer it at once if it is stale).
     fn accept(&mut self, job: Job) {
+        // `deft_queue_depth` is this count, published by whoever renders the metrics (the service's
+        // scrape): set here on every change, two changes racing could publish in the wrong order.
         self.stats.queued.fetch_sub(1, Ordering::Relaxed);
-        metrics::gauge!(telemetry::QUEUE_DEPTH)
-            .set(self.stats.queued.load(Ordering::Relaxed) as f64);
         let span = &job.req.span;
         if job.reply.is_closed() {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);

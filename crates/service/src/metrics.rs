@@ -281,8 +281,6 @@ pub fn publish_engine_gauges(s: &EngineStats) {
         .set(s.active_samples.load(Ordering::Relaxed) as f64);
     metrics::gauge!(name::ENGINE_DROPPED_REQUESTS).set(s.dropped.load(Ordering::Relaxed) as f64);
     metrics::gauge!(name::ENGINE_BATCHES).set(s.batches.load(Ordering::Relaxed) as f64);
-    // The engine sets it on each change too; two changes racing can publish in the wrong order, so
-    // each scrape states the live count.
     metrics::gauge!(name::QUEUE_DEPTH).set(s.queued.load(Ordering::SeqCst) as f64);
 }
 

@@ -26,19 +26,18 @@ impl Piece {
     /// q, dq/du, d²q/du² at local parameter `w ∈ [0, len]`.
     #[inline]
     pub(super) fn eval(&self, w: f64) -> (Joints, Joints, Joints) {
-        let lambda = (w / self.len).clamp(0.0, 1.0);
+        let q = self.position(w);
         match &self.shape {
             Shape::Line { a, b } => (
-                std::array::from_fn(|j| a[j] + (b[j] - a[j]) * lambda),
+                q,
                 std::array::from_fn(|j| (b[j] - a[j]) / self.len),
                 [0.0; DOF],
             ),
             Shape::Blend { p0, v, p2 } => {
                 let r = 0.5 * self.len;
-                let (m, l) = (1.0 - lambda, lambda);
+                let (m, l) = self.weights(w);
                 (
-                    // Written around the corner so that a joint with p0 = v = p2 stays exactly there.
-                    std::array::from_fn(|j| v[j] + m * m * (p0[j] - v[j]) + l * l * (p2[j] - v[j])),
+                    q,
                     std::array::from_fn(|j| (m * (v[j] - p0[j]) + l * (p2[j] - v[j])) / r),
                     std::array::from_fn(|j| (p0[j] - v[j] + (p2[j] - v[j])) / (2.0 * r * r)),
                 )
@@ -46,15 +45,22 @@ impl Piece {
         }
     }
 
-    /// q alone at local parameter `w` (the same arithmetic as [`Piece::eval`]'s q, bit for bit: the
-    /// jerk-limited averaging integrates positions only, at most of its evaluations).
+    /// `(1 − λ, λ)`, λ = w / len clamped to [0, 1].
+    #[inline]
+    fn weights(&self, w: f64) -> (f64, f64) {
+        let lambda = (w / self.len).clamp(0.0, 1.0);
+        (1.0 - lambda, lambda)
+    }
+
+    /// q alone at local parameter `w` ([`Piece::eval`]'s q: the jerk-limited averaging integrates
+    /// positions only, at most of its evaluations).
     #[inline]
     pub(super) fn position(&self, w: f64) -> Joints {
-        let lambda = (w / self.len).clamp(0.0, 1.0);
+        let (m, l) = self.weights(w);
         match &self.shape {
-            Shape::Line { a, b } => std::array::from_fn(|j| a[j] + (b[j] - a[j]) * lambda),
+            Shape::Line { a, b } => std::array::from_fn(|j| a[j] + (b[j] - a[j]) * l),
+            // Written around the corner so that a joint with p0 = v = p2 stays exactly there.
             Shape::Blend { p0, v, p2 } => {
-                let (m, l) = (1.0 - lambda, lambda);
                 std::array::from_fn(|j| v[j] + m * m * (p0[j] - v[j]) + l * l * (p2[j] - v[j]))
             }
         }
@@ -210,26 +216,30 @@ impl BlendedPath {
 
     /// q, dq/du and d²q/du² at `u` (clamped to [0, length]); `hint` is updated to the piece used.
     pub fn eval_with_hint(&self, u: f64, hint: &mut usize) -> (Joints, Joints, Joints) {
+        match self.piece_at(u, hint) {
+            Some((p, w)) => p.eval(w),
+            None => (self.start, [0.0; DOF], [0.0; DOF]),
+        }
+    }
+
+    /// The piece at `u` (clamped to [0, length]) and the local parameter on it; `None` for a path
+    /// without pieces.
+    #[inline]
+    fn piece_at(&self, u: f64, hint: &mut usize) -> Option<(&Piece, f64)> {
         if self.pieces.is_empty() {
-            return (self.start, [0.0; DOF], [0.0; DOF]);
+            return None;
         }
         let u = u.clamp(0.0, self.length);
         let i = self.locate(u, *hint);
         *hint = i;
         let p = &self.pieces[i];
-        p.eval(u - p.u0)
+        Some((p, u - p.u0))
     }
 
     /// q alone at `u`, as [`BlendedPath::eval_with_hint`] computes it.
     pub(super) fn position_with_hint(&self, u: f64, hint: &mut usize) -> Joints {
-        if self.pieces.is_empty() {
-            return self.start;
-        }
-        let u = u.clamp(0.0, self.length);
-        let i = self.locate(u, *hint);
-        *hint = i;
-        let p = &self.pieces[i];
-        p.position(u - p.u0)
+        self.piece_at(u, hint)
+            .map_or(self.start, |(p, w)| p.position(w))
     }
 
     /// q, dq/du and d²q/du² at `u` (clamped to [0, length]).
