@@ -191,6 +191,17 @@ pub fn select_best(
     let mut best = Best::default();
     for (index, c) in candidates.iter().enumerate() {
         if let Ok(trajectory) = c.time(validator.world(), problem, path) {
+            // A valid best with a strictly shorter duration outranks this timing whatever its report
+            // says ([`better`]: validity, failures, then duration), so its validation is skipped: the
+            // same answer, one sweep fewer (the time-optimal timing is usually valid and shorter than
+            // minimum jerk over `max_duration`).
+            if best
+                .best
+                .as_ref()
+                .is_some_and(|b| b.report.valid && b.trajectory.duration() < trajectory.duration())
+            {
+                continue;
+            }
             let report = validator.validate(problem, &trajectory);
             best.offer(Selected {
                 trajectory,
@@ -412,6 +423,49 @@ mod tests {
         let s = select_best(&v, &p, &path, &kinds).unwrap();
         assert_eq!(s.index, 1);
         assert!(s.report.valid && s.trajectory.duration() < 3.0);
+    }
+
+    #[test]
+    fn skipping_outranked_validations_picks_what_validating_all_would() {
+        let r = Robot::panda().unwrap();
+        let v = Validator::new(&r);
+        let p = problem(&r, 5.0);
+        let mid = deft_core::robot::lerp(&START, &GOAL, 0.5);
+        let detour = std::array::from_fn(|j| mid[j] + if j == 1 { -0.3 } else { 0.0 });
+        // Every candidate validated, the best kept as `Best` keeps it: the rule without the skip.
+        let all = |path: &[Joints], cs: &[Candidate]| {
+            let mut best = Best::default();
+            for (index, c) in cs.iter().enumerate() {
+                if let Ok(trajectory) = c.time(v.world(), &p, path) {
+                    let report = v.validate(&p, &trajectory);
+                    best.offer(Selected {
+                        trajectory,
+                        report,
+                        index,
+                    });
+                }
+            }
+            best.into_best()
+        };
+        let optimal = Candidate::TimeOptimal(PostOptions::default());
+        let lists = [
+            vec![optimal, Candidate::min_jerk(5.0)],
+            vec![Candidate::min_jerk(5.0), optimal],
+            vec![Candidate::min_jerk(3.0), Candidate::min_jerk(4.0), optimal],
+            vec![
+                Candidate::min_jerk(0.2),
+                Candidate::min_jerk(3.0),
+                Candidate::min_jerk(6.0),
+            ],
+            vec![Candidate::min_jerk(3.0), Candidate::min_jerk(3.0)],
+        ];
+        for path in [&[START, GOAL][..], &[START, detour, GOAL][..]] {
+            for cs in &lists {
+                let (a, b) = (select_best(&v, &p, path, cs), all(path, cs));
+                assert_eq!(a.as_ref().map(|s| s.index), b.as_ref().map(|s| s.index));
+                assert_eq!(a, b);
+            }
+        }
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! world's ([`CollisionWorld::is_free`], [`CollisionWorld::clearance`], …) and the robot's own
 //! ([`Robot::is_collision_free`], [`Robot::floor_clearance`], …: the robot alone, no scene).
 
-use super::lanes::LaneVerdict;
+use super::lanes::{Beyond, Gaps, LaneVerdict};
 use super::{
     Clearance, CollisionWorld, Contact, FloorContact, Joints, LANES, Robot, SceneContact,
     WorldProbe, interpolation_steps, lerp,
@@ -87,6 +87,24 @@ impl<'r> CollisionWorld<'r> {
             return 0;
         }
         self.decide_lanes(qs, false).map_or(0, |v| v.free)
+    }
+
+    /// The configurations of `qs` (at most [`LANES`]) the lanes prove beyond each of `gaps`: the
+    /// tuned-sphere self distance, the real-surface self bound and the floor clearance (see
+    /// [`super::lanes::Beyond`]); all `0` when lanes are off for this world.
+    pub(crate) fn robot_beyond_lanes(&self, qs: &[Joints], gaps: Gaps) -> Beyond {
+        if qs.is_empty() || qs.len() > LANES {
+            return Beyond::default();
+        }
+        match self.robot.lanes().filter(|_| self.lanes) {
+            Some(model) => model.beyond(
+                qs,
+                self.robot.robot_padding(),
+                self.environment_surface().is_some(),
+                gaps,
+            ),
+            None => Beyond::default(),
+        }
     }
 
     /// The lanes' verdict of `qs` (1 to [`LANES`] configurations), with the scene pass when

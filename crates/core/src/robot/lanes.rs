@@ -118,6 +118,42 @@ pub(crate) struct LaneVerdict {
     pub scene_clear: u32,
 }
 
+/// The thresholds of the validator's report sweep ([`LaneModel::beyond`]), m: its running worst of the
+/// tuned-sphere self distance, of the real-surface self bound (capped at its reporting range) and of the
+/// floor clearance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Gaps {
+    pub self_spheres: f64,
+    pub surface: f64,
+    pub floor: f64,
+}
+
+/// The configurations the lanes prove at or beyond each threshold of [`Gaps`] by more than [`MARGIN`]:
+/// bit k for configuration k. The scalar query of that check, asked for a value below the threshold,
+/// would find none for them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(crate) struct Beyond {
+    pub self_spheres: u32,
+    pub surface: u32,
+    pub floor: u32,
+}
+
+/// A threshold as the lanes use it: `None` when it is too large (or not finite) to prove in `f32`.
+fn lane_gap(g: f64) -> Option<f32> {
+    (g.is_finite() && g.abs() < 1e3).then_some(g as f32)
+}
+
+/// Lanes where `d² > (r + MARGIN)²`, for any `r` (every lane when `r + MARGIN ≤ 0`: a distance is
+/// never negative).
+#[inline]
+fn apart_by(d2: f32x8, r: f32) -> u32 {
+    if r + MARGIN <= 0.0 {
+        u32::MAX
+    } else {
+        apart(d2, r)
+    }
+}
+
 /// The scene pass of [`LaneModel::decide`]: the scene (no attached objects), the links its query
 /// takes from the cached fixed distances (bit per link) and whether those are all clear.
 #[derive(Clone, Copy)]
@@ -386,6 +422,129 @@ impl LaneModel {
         }
     }
 
+    /// Which of up to [`LANES`] configurations are beyond each of `gaps` ([`Beyond`]): what the
+    /// validator's report sweep may skip, a running worst being something a configuration beyond it
+    /// cannot change. `padding` and `floor_surface` as for [`LaneModel::decide`].
+    pub(crate) fn beyond(
+        &self,
+        qs: &[Joints],
+        padding: f64,
+        floor_surface: bool,
+        gaps: Gaps,
+    ) -> Beyond {
+        debug_assert!(!qs.is_empty() && qs.len() <= LANES);
+        let valid = if qs.len() >= LANES {
+            u32::MAX >> (32 - LANES)
+        } else {
+            (1u32 << qs.len()) - 1
+        };
+        let frames = self.frames(qs);
+        let floor = lane_gap(gaps.floor)
+            .map_or(0, |g| self.floor_beyond(&frames, padding, floor_surface, g));
+        let (self_spheres, surface) = SCRATCH.with_borrow_mut(|scratch| {
+            scratch.fit(self);
+            self.pairs_beyond(&frames, valid, scratch, gaps)
+        });
+        Beyond {
+            self_spheres: self_spheres & valid,
+            surface: surface & valid,
+            floor: floor & valid,
+        }
+    }
+
+    /// The lanes whose floor links all keep their clearance (the real surface's point balls when
+    /// `floor_surface` and the link has points, else its covering spheres, as the scalar check
+    /// measures it) above `gap` beyond the margin.
+    fn floor_beyond(
+        &self,
+        frames: &[LaneFrame; DOF + 1],
+        padding: f64,
+        floor_surface: bool,
+        gap: f32,
+    ) -> u32 {
+        let all = u32::MAX >> (32 - LANES);
+        let base = self.floor_z + padding as f32 + gap;
+        let above = |z: f32x8| z.simd_gt(f32x8::splat(MARGIN)).to_bitmask();
+        let mut ok = all;
+        for &l in &self.floor {
+            let link = &self.links[l];
+            let Some(bound) = link.env.bound else {
+                continue;
+            };
+            let f = &frames[link.frame];
+            let open = ok & !above(f.apply_z(&bound.c) - f32x8::splat(bound.r + base));
+            if open == 0 {
+                continue;
+            }
+            let proven = if floor_surface && !link.tree.nodes.is_empty() {
+                tree_above(f, &link.tree, base).0
+            } else {
+                let env = &self.env[link.env.start..link.env.start + link.env.len];
+                env.iter().fold(all, |m, b| {
+                    m & above(f.apply_z(&b.c) - f32x8::splat(b.r + base))
+                })
+            };
+            ok &= !open | proven;
+            if ok == 0 {
+                break;
+            }
+        }
+        ok
+    }
+
+    /// The lanes whose checked pairs keep every tuned sphere pair apart beyond `gaps.self_spheres`,
+    /// and those whose pairs with points keep every point-ball pair apart beyond `gaps.surface`.
+    fn pairs_beyond(
+        &self,
+        frames: &[LaneFrame; DOF + 1],
+        valid: u32,
+        scratch: &mut Scratch,
+        gaps: Gaps,
+    ) -> (u32, u32) {
+        let mut tuned_ok = lane_gap(gaps.self_spheres).map_or(0, |_| valid);
+        let mut surface_ok = lane_gap(gaps.surface).map_or(0, |_| valid);
+        let (gs, gt) = (gaps.self_spheres as f32, gaps.surface as f32);
+        let mut tuned_done = [false; MAX_LINKS];
+        let tuned_w = &mut scratch.tuned;
+        for &(a, b) in &self.pairs {
+            if tuned_ok == 0 && surface_ok == 0 {
+                break;
+            }
+            let (la, lb) = (&self.links[a], &self.links[b]);
+            let (fa, fb) = (&frames[la.frame], &frames[lb.frame]);
+            if tuned_ok != 0
+                && let (Some(ba), Some(bb)) = (la.tuned.bound, lb.tuned.bound)
+            {
+                let d2 = dist2(&fa.apply(&ba.c), &fb.apply(&bb.c));
+                let open = tuned_ok & !apart_by(d2, ba.r + bb.r + gs);
+                if open != 0 {
+                    for (l, f) in [(a, fa), (b, fb)] {
+                        if !tuned_done[l] {
+                            let run = self.links[l].tuned;
+                            for k in run.start..run.start + run.len {
+                                tuned_w[k] = f.apply(&self.tuned[k].c);
+                            }
+                            tuned_done[l] = true;
+                        }
+                    }
+                    let mut all_apart = u32::MAX;
+                    for i in la.tuned.start..la.tuned.start + la.tuned.len {
+                        for k in lb.tuned.start..lb.tuned.start + lb.tuned.len {
+                            let d2 = dist2(&tuned_w[i], &tuned_w[k]);
+                            all_apart &= apart_by(d2, self.tuned[i].r + self.tuned[k].r + gs);
+                        }
+                    }
+                    tuned_ok &= !open | all_apart;
+                }
+            }
+            if surface_ok != 0 && !la.tree.nodes.is_empty() && !lb.tree.nodes.is_empty() {
+                let (apart, _) = trees_apart(fa, &la.tree, fb, &lb.tree, surface_ok, gt);
+                surface_ok &= apart;
+            }
+        }
+        (tuned_ok, surface_ok)
+    }
+
     /// The lanes of `open` whose scene links (those with covering spheres, but the fixed ones) keep
     /// their covering bound (robot padding included) apart beyond the margin from every object's
     /// bounding box in its frame (scene padding included). The box holds the object, so the scalar
@@ -493,7 +652,7 @@ impl LaneModel {
             if open == 0 || la.tree.nodes.is_empty() || lb.tree.nodes.is_empty() {
                 continue;
             }
-            let (apart, contact) = trees_apart(fa, &la.tree, fb, &lb.tree, open);
+            let (apart, contact) = trees_apart(fa, &la.tree, fb, &lb.tree, open, 0.0);
             *colliding |= contact & open;
             *undecided |= open & !apart & !contact;
         }
@@ -559,11 +718,19 @@ impl Scratch {
     }
 }
 
-/// Whether the point balls of surfaces `a` (frames `fa`) and `b` (frames `fb`) are apart, per lane of
-/// `open`: `(apart, contact)`, the lanes where every pair is apart beyond the margin and those where
-/// some pair overlaps beyond it (the rest: within the margin). Node pairs are split (the larger node)
-/// while some lane has them within the margin; leaf pairs compare their points.
-fn trees_apart(fa: &LaneFrame, a: &Surface, fb: &LaneFrame, b: &Surface, open: u32) -> (u32, u32) {
+/// Whether the point balls of surfaces `a` (frames `fa`) and `b` (frames `fb`) are apart by more than
+/// `gap`, per lane of `open`: `(apart, contact)`, the lanes where every pair is apart beyond `gap` and
+/// the margin and those where some pair overlaps beyond the margin (the rest: within the margin of
+/// `gap`, or of contact). Node pairs are split (the larger node) while some lane has them within the
+/// margin; leaf pairs compare their points.
+fn trees_apart(
+    fa: &LaneFrame,
+    a: &Surface,
+    fb: &LaneFrame,
+    b: &Surface,
+    open: u32,
+    gap: f32,
+) -> (u32, u32) {
     // In `a`'s moving frame: its nodes and points need no transform, `b`'s one each.
     let rel = fa.relative(fb);
     let splat = |c: &[f32; 3]| c.map(f32x8::splat);
@@ -581,13 +748,13 @@ fn trees_apart(fa: &LaneFrame, a: &Surface, fb: &LaneFrame, b: &Surface, open: u
         }
         let (na, nb) = (&a.nodes[ia as usize], &b.nodes[ib as usize]);
         let d2 = dist2(&splat(&na.ball.c), &rel.apply(&nb.ball.c));
-        let close = mask & !apart(d2, na.ball.r + nb.ball.r);
+        let close = mask & !apart_by(d2, na.ball.r + nb.ball.r + gap);
         if close == 0 {
             continue;
         }
         let (leaf_a, leaf_b) = (na.left == 0, nb.left == 0);
         if leaf_a && leaf_b {
-            let (all_apart, overlap) = leaf_pair(&rel, a, na, b, nb, h);
+            let (all_apart, overlap) = leaf_pair(&rel, a, na, b, nb, h, gap);
             contact |= overlap & close;
             proven &= !(close & !all_apart);
             if proven == 0 {
@@ -612,8 +779,9 @@ fn trees_apart(fa: &LaneFrame, a: &Surface, fb: &LaneFrame, b: &Surface, open: u
     (proven, contact)
 }
 
-/// Two leaves' points (`b`'s seen from `a` through `rel`): the lanes where every pair is apart beyond the margin (`|p − q| > h + MARGIN`)
-/// and those where some pair overlaps beyond it.
+/// Two leaves' points (`b`'s seen from `a` through `rel`): the lanes where every pair is apart beyond
+/// `gap` and the margin (`|p − q| > h + gap + MARGIN`) and those where some pair overlaps beyond the
+/// margin.
 fn leaf_pair(
     rel: &LaneFrame,
     a: &Surface,
@@ -621,6 +789,7 @@ fn leaf_pair(
     b: &Surface,
     nb: &Node,
     h: f32,
+    gap: f32,
 ) -> (u32, u32) {
     let pb = &b.points[nb.start as usize..nb.end as usize];
     if pb.len() > LEAF_MAX {
@@ -635,7 +804,7 @@ fn leaf_pair(
         let wp = p.map(f32x8::splat);
         for w in &wb[..pb.len()] {
             let d2 = dist2(&wp, w);
-            all_apart &= apart(d2, h);
+            all_apart &= apart_by(d2, h + gap);
             overlap |= overlapping(d2, h);
         }
     }

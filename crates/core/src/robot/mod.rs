@@ -25,6 +25,7 @@ mod world;
 
 pub use collision::{Contact, FloorContact, interpolation_steps, lerp};
 pub use kinematics::{Frames, MatrixPose, rotation_vector};
+pub(crate) use lanes::{Beyond, Gaps};
 pub use lanes::{LANES, MARGIN as LANE_MARGIN};
 pub use probe::WorldProbe;
 pub use surface::surface_contact_configuration;

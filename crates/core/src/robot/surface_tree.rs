@@ -199,21 +199,26 @@ impl PointTree {
     }
 
     /// The lowest `z` of the points' `h`-balls under `world_from_link`, when it is below `below`.
+    /// Branch and bound, lower child first, so that the running minimum tightens early and prunes the
+    /// rest; only the transform's z row is applied ([`ZRow`]: bit for bit the `z` of the full product).
     pub fn lowest_below(&self, world_from_link: &Transform, below: f64) -> Option<f64> {
+        let z_of = ZRow::of(world_from_link);
         let mut best = below;
         let mut found = false;
-        let lower = |n: &Node| (world_from_link * n.center).z - n.radius;
-        let mut stack = [0u32; STACK];
+        let lower = |n: &Node| z_of.z(&n.center) - n.radius;
+        let mut stack = [(0u32, 0.0f64); STACK];
+        stack[0] = (0, lower(&self.nodes[0]));
         let mut len = 1;
         while len > 0 {
             len -= 1;
-            let n = &self.nodes[stack[len] as usize];
-            if lower(n) >= best {
+            let (i, lb) = stack[len];
+            if lb >= best {
                 continue;
             }
+            let n = &self.nodes[i as usize];
             if n.left == 0 {
                 for p in &self.points[n.start as usize..n.end as usize] {
-                    let z = (world_from_link * p).z - self.h;
+                    let z = z_of.z(p) - self.h;
                     if z < best {
                         best = z;
                         found = true;
@@ -221,12 +226,41 @@ impl PointTree {
                 }
                 continue;
             }
-            for child in [n.right, n.left] {
-                stack[len] = child;
-                len += 1;
+            let kids = [n.left, n.right];
+            let lbs = kids.map(|k| lower(&self.nodes[k as usize]));
+            let (near, far) = if lbs[0] <= lbs[1] { (0, 1) } else { (1, 0) };
+            for k in [far, near] {
+                if lbs[k] < best {
+                    stack[len] = (kids[k], lbs[k]);
+                    len += 1;
+                }
             }
         }
         found.then_some(best)
+    }
+}
+
+/// The z row of a rigid transform: a point's world height without the x and y rows. The products and
+/// sums are nalgebra's own order for `(t * p).z` (rotation column by column, then the translation), so
+/// the result is the same float (tested bit for bit).
+#[derive(Debug, Clone, Copy)]
+struct ZRow {
+    r: [f64; 3],
+    t: f64,
+}
+
+impl ZRow {
+    fn of(t: &Transform) -> Self {
+        let m = t.rotation.matrix();
+        ZRow {
+            r: [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+            t: t.translation.vector.z,
+        }
+    }
+
+    #[inline]
+    fn z(&self, p: &Point3<f64>) -> f64 {
+        self.r[0] * p.x + self.r[1] * p.y + self.r[2] * p.z + self.t
     }
 }
 
@@ -304,6 +338,52 @@ mod tests {
             }
         }
         d2.sqrt() - ha - hb
+    }
+
+    fn random_pose(rng: &mut rand_chacha::ChaCha8Rng) -> Transform {
+        let axis = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        Transform::from_parts(
+            Translation3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ),
+            Rotation3::new(axis * rng.random_range(0.0..3.0)),
+        )
+    }
+
+    #[test]
+    fn the_z_row_is_the_full_products_z_bit_for_bit() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(41);
+        for _ in 0..2000 {
+            let t = random_pose(&mut rng);
+            let z = ZRow::of(&t);
+            for p in cloud(50, rng.random(), 0.3) {
+                assert_eq!(z.z(&p).to_bits(), (t * p).z.to_bits(), "{t:?} {p:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_lowest_point_is_the_brute_force_minimum_below_the_threshold() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(43);
+        let h = 0.001;
+        for k in 0..200 {
+            let pts = cloud(300 + 7 * k, k as u64, 0.1);
+            let tree = PointTree::new(pts.clone(), h).unwrap();
+            let t = random_pose(&mut rng);
+            let brute = pts
+                .iter()
+                .map(|p| (t * p).z - h)
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(tree.lowest_below(&t, f64::INFINITY), Some(brute));
+            assert_eq!(tree.lowest_below(&t, brute + 1e-9), Some(brute));
+            assert_eq!(tree.lowest_below(&t, brute), None);
+        }
     }
 
     #[test]

@@ -15,7 +15,9 @@ use super::Tolerances;
 use super::budget::{CHECK_EVERY, METER_EVERY, Stop, StopReason, thread_cpu_time};
 use super::report::{CheckKind, Comparison, Loc, Worst};
 use crate::problem::{Problem, Task};
-use crate::robot::{CollisionWorld, DOF, Joints, LANES, WorldProbe, interpolation_steps};
+use crate::robot::{
+    Beyond, CollisionWorld, DOF, Gaps, Joints, LANES, WorldProbe, interpolation_steps,
+};
 use crate::trajectory::Trajectory;
 
 /// The `self_surface` check's reporting range, m: its worst value is computed when below this; above it
@@ -134,6 +136,24 @@ struct Worsts {
     orientation: Worst,
 }
 
+/// The robot checks the lanes proved a configuration beyond (see [`Worsts::collisions`]).
+#[derive(Clone, Copy, Default)]
+struct Skipped {
+    self_spheres: bool,
+    surface: bool,
+    floor: bool,
+}
+
+impl Skipped {
+    fn lane(b: &Beyond, k: usize) -> Self {
+        Skipped {
+            self_spheres: b.self_spheres & (1 << k) != 0,
+            surface: b.surface & (1 << k) != 0,
+            floor: b.floor & (1 << k) != 0,
+        }
+    }
+}
+
 /// What the sweep checks, for every configuration: whether the robot has surface points, whether
 /// the world has a scene or attached objects, whether only overlaps count (fast mode).
 #[derive(Clone, Copy)]
@@ -156,16 +176,30 @@ impl Worsts {
         }
     }
 
+    /// The running worsts as the lanes' thresholds ([`CollisionWorld::robot_beyond_lanes`]): what each
+    /// robot check of [`Worsts::collisions`] asks below.
+    fn gaps(&self) -> Gaps {
+        Gaps {
+            self_spheres: self.self_collision.margin,
+            surface: self.surface.margin.min(SURFACE_REPORTED_BELOW),
+            floor: self.floor.margin,
+        }
+    }
+
     /// The collision checks of the probe's configuration at `loc`, each below its running worst (in
-    /// fast mode: looking only for overlaps, distance < 0).
-    fn collisions(&mut self, probe: &mut WorldProbe, loc: Loc, checked: Checked) {
+    /// fast mode: looking only for overlaps, distance < 0). A robot check whose bit is set in `skip`
+    /// is not asked: the lanes proved this configuration beyond its running worst (the query would
+    /// find nothing below it).
+    fn collisions(&mut self, probe: &mut WorldProbe, loc: Loc, checked: Checked, skip: Skipped) {
         let fast = checked.fast;
         let below = if fast {
             0.0
         } else {
             self.self_collision.margin
         };
-        if let Some(c) = probe.closest_self_below(below, fast) {
+        if !skip.self_spheres
+            && let Some(c) = probe.closest_self_below(below, fast)
+        {
             self.self_collision.at_least(
                 c.distance,
                 0.0,
@@ -181,6 +215,7 @@ impl Worsts {
             self.surface.margin.min(SURFACE_REPORTED_BELOW)
         };
         if checked.surface
+            && !skip.surface
             && let Some(c) = probe.closest_surface_below(below)
         {
             self.surface.at_least(
@@ -193,7 +228,9 @@ impl Worsts {
             );
         }
         let below = if fast { 0.0 } else { self.floor.margin };
-        if let Some(f) = probe.lowest_floor_below(below) {
+        if !skip.floor
+            && let Some(f) = probe.lowest_floor_below(below)
+        {
             self.floor.at_least(
                 f.clearance,
                 0.0,
@@ -347,7 +384,10 @@ pub(super) fn sweep(
         CHECK_EVERY
     };
     // In fast mode only overlaps count: a configuration the lanes prove free of the floor and of
-    // self-collision skips those scalar checks (the same verdict, proven in f32 beyond a margin).
+    // self-collision skips those scalar checks (the same verdict, proven in f32 beyond a margin). In
+    // the full report, a configuration the lanes prove beyond a robot check's running worst skips that
+    // check: a running worst only falls, and only a value below it changes it, so the report (worst
+    // values and where they are) is the same as asking every configuration.
     let mut batch = [([0.0; DOF], Loc::default()); LANES];
     let mut all = configurations(traj, tol, max_steps).fuse();
     'sweep: loop {
@@ -359,11 +399,11 @@ pub(super) fn sweep(
         if n == 0 {
             break;
         }
-        let lanes_free = if fast {
-            let qs: [Joints; LANES] = std::array::from_fn(|k| batch[k].0);
-            world.robot_free_lanes(&qs[..n])
+        let qs: [Joints; LANES] = std::array::from_fn(|k| batch[k].0);
+        let (lanes_free, beyond) = if fast {
+            (world.robot_free_lanes(&qs[..n]), Beyond::default())
         } else {
-            0
+            (0, world.robot_beyond_lanes(&qs[..n], worst.gaps()))
         };
         for (k, (cfg, loc)) in batch[..n].iter().enumerate() {
             if configs % every == 0 {
@@ -378,7 +418,7 @@ pub(super) fn sweep(
             if lanes_free & (1 << k) != 0 {
                 worst.scene_collision(&mut probe, *loc, checked);
             } else {
-                worst.collisions(&mut probe, *loc, checked);
+                worst.collisions(&mut probe, *loc, checked, Skipped::lane(&beyond, k));
             }
             if loc.waypoint.is_some()
                 && let Some(r) = &reference

@@ -283,3 +283,117 @@ fn the_scene_pass_clears_only_what_the_scalar_query_finds_free() {
             .is_none()
     );
 }
+
+/// The scalar queries of the report sweep at `gaps` for `q`: whether each finds nothing below its gap.
+fn scalar_finds_nothing(w: &CollisionWorld, q: &Joints, gaps: Gaps) -> (bool, bool, bool) {
+    let mut p = w.probe();
+    p.set(q);
+    (
+        p.closest_self_below(gaps.self_spheres, false).is_none(),
+        p.closest_surface_below(gaps.surface).is_none(),
+        p.lowest_floor_below(gaps.floor).is_none(),
+    )
+}
+
+#[test]
+fn beyond_proves_only_what_the_scalar_queries_would_not_find() {
+    let r = Robot::panda().unwrap();
+    let padded = r.with_robot_padding(0.01).unwrap();
+    let worlds = [
+        CollisionWorld::new(&r),
+        CollisionWorld::new(&padded),
+        CollisionWorld::new(&r).covering_spheres_only(),
+    ];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(77);
+    for w in &worlds {
+        let model = w.robot().lanes().unwrap();
+        let mut qs = configurations(w.robot(), 1200, 78);
+        qs.extend(near_contact(w, 40, 79));
+        let (mut proven, mut asked) = ([0usize; 3], 0usize);
+        for chunk in qs.chunks(LANES) {
+            // Each configuration's own values, then gaps around them: below (provable), at, above.
+            let mut p = w.probe();
+            let truth: Vec<[f64; 3]> = chunk
+                .iter()
+                .map(|q| {
+                    p.set(q);
+                    [
+                        p.closest_self_below(f64::INFINITY, false)
+                            .map_or(f64::INFINITY, |c| c.distance),
+                        p.closest_surface_below(0.01).map_or(0.01, |c| c.distance),
+                        p.floor_contact().clearance,
+                    ]
+                })
+                .collect();
+            for shift in [-0.02, -0.005, -1e-3, -1e-4, 0.0, 1e-4, 0.01] {
+                let k = rng.random_range(0..chunk.len());
+                let base = truth[k];
+                let gaps = Gaps {
+                    self_spheres: base[0] + shift,
+                    surface: (base[1] + shift).min(0.01),
+                    floor: base[2] + shift,
+                };
+                let b = model.beyond(
+                    chunk,
+                    w.robot().robot_padding(),
+                    w.environment_surface().is_some(),
+                    gaps,
+                );
+                assert_eq!(
+                    (b.self_spheres | b.surface | b.floor) >> chunk.len(),
+                    0,
+                    "bits past the batch"
+                );
+                for (i, q) in chunk.iter().enumerate() {
+                    let (s, t, f) = scalar_finds_nothing(w, q, gaps);
+                    let bit = 1 << i;
+                    assert!(
+                        b.self_spheres & bit == 0 || s,
+                        "tuned: proven beyond {gaps:?} at {q:?}"
+                    );
+                    assert!(
+                        b.surface & bit == 0 || t,
+                        "surface: proven beyond {gaps:?} at {q:?}"
+                    );
+                    assert!(
+                        b.floor & bit == 0 || f,
+                        "floor: proven beyond {gaps:?} at {q:?}"
+                    );
+                    if i == k && shift <= -1e-3 {
+                        asked += 1;
+                        proven[0] += (b.self_spheres & bit != 0) as usize;
+                        proven[1] += (b.surface & bit != 0) as usize;
+                        proven[2] += (b.floor & bit != 0) as usize;
+                    }
+                }
+            }
+        }
+        // 1 mm or more under a configuration's own value, the lanes nearly always prove it.
+        for (name, n) in ["tuned", "surface", "floor"].iter().zip(proven) {
+            assert!(n * 10 >= asked * 9, "{name}: {n} of {asked} proven");
+        }
+    }
+    // Gaps too large for f32 prove nothing; so does a world without lanes.
+    let w = CollisionWorld::new(&r);
+    let qs = configurations(&r, 8, 80);
+    let inf = Gaps {
+        self_spheres: f64::INFINITY,
+        surface: f64::INFINITY,
+        floor: f64::INFINITY,
+    };
+    assert_eq!(w.robot_beyond_lanes(&qs, inf), Beyond::default());
+    let low = Gaps {
+        self_spheres: -1.0,
+        surface: -1.0,
+        floor: -1.0,
+    };
+    assert_eq!(
+        w.clone().one_at_a_time().robot_beyond_lanes(&qs, low),
+        Beyond::default()
+    );
+    assert_eq!(
+        w.robot_beyond_lanes(&qs, low).floor,
+        0xff,
+        "everything is above 1 m below the floor"
+    );
+}

@@ -142,3 +142,51 @@ fn collision_worst_matches_the_robot_checker() {
     let f = report.check(CheckKind::Floor).unwrap();
     assert!(f.worst > 0.0);
 }
+
+/// The full report skips a robot check wherever the lanes prove a configuration beyond its running
+/// worst; the report must be the one that asks every configuration (the scalar reference world):
+/// every worst value, limit and location, on motions that collide, graze and stay clear.
+#[test]
+fn the_report_with_lane_skips_is_the_reference_report() {
+    use rand::{RngExt, SeedableRng};
+    let r = robot();
+    let padded = r.with_robot_padding(0.01).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(91);
+    let mut random = |r: &Robot| -> Joints {
+        std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]))
+    };
+    let (mut motions, mut failing) = (0, 0);
+    for robot in [&r, &padded] {
+        let worlds = [
+            CollisionWorld::new(robot),
+            CollisionWorld::new(robot).covering_spheres_only(),
+        ];
+        for w in &worlds {
+            let fast = Validator::with_world(w.clone(), Tolerances::default()).unwrap();
+            let reference =
+                Validator::with_world(w.clone().one_at_a_time(), Tolerances::default()).unwrap();
+            for k in 0..60 {
+                // Long random motions (most collide), short ones from READY (most are clear).
+                let a = if k % 2 == 0 { random(robot) } else { READY };
+                let far = random(robot);
+                let b = if k % 2 == 0 {
+                    far
+                } else {
+                    crate::robot::lerp(&READY, &far, 0.3)
+                };
+                let t = min_jerk_rest_to_rest(&a, &b, 4.0, 64).unwrap();
+                let p = nominal(robot, a, b, Task::Unconstrained, 5.0);
+                let got = fast.validate(&p, &t);
+                assert_eq!(got, reference.validate(&p, &t), "{a:?} → {b:?}");
+                motions += 1;
+                failing += !got.valid as usize;
+            }
+            let (p, t) = clean_constrained(robot);
+            assert_eq!(fast.validate(&p, &t), reference.validate(&p, &t));
+        }
+    }
+    assert!(
+        failing > 20 && failing + 20 < motions,
+        "{failing} of {motions} failing"
+    );
+}
