@@ -160,7 +160,8 @@ def io_spec(horizon: int, n_joints: int, n_tasks: int) -> dict:
 
 def build_card(bundle: dict, onnx_path: str | Path, opset: int, name: str, default_steps: int = 25,
                default_scheduler: str = "ddpm", export_info: dict | None = None,
-               data_dir: str | Path | None = None, train_xi: dict | None = None) -> dict:
+               data_dir: str | Path | None = None, train_xi: dict | None = None,
+               guidance_scale: float = 1.0) -> dict:
     mcfg = bundle["model_config"]
     scfg = ScheduleConfig(**bundle["schedule_config"])
     schedule = NoiseSchedule(scfg)
@@ -222,6 +223,9 @@ def build_card(bundle: dict, onnx_path: str | Path, opset: int, name: str, defau
             "order": "per step: x <- clamp(inpaint(x)); x0_hat <- model(x, t, xi, tau); "
                      "x0_hat <- inpaint(clamp(x0_hat)); x <- step(x, x0_hat, t -> prev(t))",
             "no_conditioning": bool(mcfg.get("no_conditioning", False)),
+            "guidance_scale": float(guidance_scale),
+            "guidance": "x0 = x0(0, 0) + w * (x0(xi, tau) - x0(0, 0)) inside the graph (one pass over the doubled "
+                        "batch); w = 1: the conditional model alone",
         },
         "architecture": {"type": "ConditionalUnet1D (Chi et al., Diffusion Policy)", "params": int(bundle["params"]),
                          "config": dict(mcfg)},

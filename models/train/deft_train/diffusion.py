@@ -166,3 +166,126 @@ class DiffusionTrainer:
         pred = model(xt, t, xi, task_onehot)
         mask = loss_mask(horizon, c, x0.device)
         return ((pred - x0) ** 2 * mask).sum() / (mask.sum() * b)
+
+    def loss_terms(self, model, x0, xi, task_onehot, generator: torch.Generator | None = None,
+                   geometry: GeometryLoss | None = None,
+                   weights: GeometryWeights | None = None) -> dict[str, torch.Tensor]:
+        """The training objective with the geometry terms and conditioning dropout: `loss` (what is
+        minimized) and its parts (`mse`, `constraint`, `floor`, and the worst raw errors, for the log).
+
+        With all weights 0 it is [`loss`]'s objective, drawn from the generator in the same order
+        (t, then ε); the dropout mask is drawn after them, only when dropout is on.
+        """
+        w = weights or GeometryWeights()
+        b, horizon, c = x0.shape
+        t = torch.randint(0, self.schedule.num_train_timesteps, (b,), device=x0.device, generator=generator)
+        eps = torch.randn(x0.shape, device=x0.device, generator=generator)
+        xi_in, task_in = xi, task_onehot
+        keep = torch.ones(b, device=x0.device)
+        if w.cond_dropout > 0:
+            drop = torch.rand(b, device=x0.device, generator=generator) < w.cond_dropout
+            keep = (~drop).float()
+            xi_in, task_in = xi * keep[:, None], task_onehot * keep[:, None]
+        xt = self.noisy_input(x0, xi, t, eps)  # clamping always uses the real ξ (the sampler does)
+        pred = model(xt, t, xi_in, task_in)
+        mask = loss_mask(horizon, c, x0.device)
+        mse = ((pred - x0) ** 2 * mask).sum() / (mask.sum() * b)
+        out = {"mse": mse, "loss": mse}
+        if geometry is not None and (w.constraint > 0 or w.floor > 0):
+            constrained = task_onehot[:, 1] * keep  # a dropped sample does not know its task
+            g = geometry.terms(pred, x0, constrained)
+            # Weighted by ᾱ_t: what the sampler returns is the low-noise prediction, and at high noise the
+            # exact geometry is not recoverable (its gradient there is mostly noise).
+            at = self.sqrt_ac[t] ** 2
+            n_c = constrained.sum().clamp_min(1.0)
+            out["constraint"] = (g["constraint"] * at).sum() / n_c
+            out["floor"] = (g["floor"] * at).mean()
+            out["loss"] = mse + w.constraint * out["constraint"] + w.floor * out["floor"]
+            sel = constrained > 0
+            for k in ("plane_m", "line_m", "orientation"):
+                out[k] = g[k][sel].median() if bool(sel.any()) else torch.tensor(float("nan"))
+        return out
+
+
+# --- geometry-aware terms (differentiable FK of the predicted x0) --------------------------------
+
+@dataclass
+class GeometryWeights:
+    """Weights of the terms added to the x0 MSE. 0 turns a term off (the original recipe)."""
+
+    constraint: float = 0.0  # constrained samples: (plane/ε_p)² + (line/ε_line)² + (orientation/ε_R)²
+    floor: float = 0.0  # all samples: (floor penetration of a link's covering sphere / 1 cm)²
+    cond_dropout: float = 0.0  # share of samples trained with ξ and τ zeroed (the unconditional branch)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class GeometryLoss:
+    """The task geometry of the validator (`crates/core/src/validate`, EVALUATION.md §2) as soft terms.
+
+    On the predicted x0's positions (denormalized), waypoints 1..T−2: for constrained samples the TCP
+    height off the start's (ε_p = 1 cm), the in-plane distance from the start–goal segment (ε_line = 2 cm)
+    and ‖R − R_start‖_F (ε_R = 0.1), each divided by its tolerance and squared; for every sample the depth
+    by which a floor link's covering sphere, shrunk by its mean excess over the real surface, goes below
+    the floor, per cm, squared. Start and goal poses come from the target's (inpainted) endpoints.
+    """
+
+    PLANE_TOL, LINE_TOL, ORIENT_TOL, FLOOR_SCALE = 0.01, 0.02, 0.1, 0.01
+
+    def __init__(self, robot, device: torch.device | str = "cpu"):
+        from .kinematics import Kinematics, RobotExtras
+
+        ex = RobotExtras.load(robot)
+        self.floor_links = [ln for ln in ex.floor_links if ln in ex.spheres]
+        self.kin = Kinematics(robot, [ex.tcp_link, *self.floor_links])
+        self.floor_z = ex.floor_z
+        dev = torch.device(device)
+        centres, radii, owner = [], [], []
+        for i, ln in enumerate(self.floor_links):
+            s = ex.spheres[ln]
+            shrink = ex.mean_excess.get(ln, 0.0)
+            centres.append(s[:, :3])
+            radii.append(np.maximum(s[:, 3] - shrink, 0.0))
+            owner += [i + 1] * len(s)  # index into the FK output (0 is the TCP)
+        self.centres = torch.tensor(np.concatenate(centres), dtype=torch.float32, device=dev)  # [S, 3]
+        self.radii = torch.tensor(np.concatenate(radii), dtype=torch.float32, device=dev)  # [S]
+        self.owner = torch.tensor(owner, dtype=torch.long, device=dev)
+        self.q_lo = torch.tensor(robot.q_lo, dtype=torch.float32, device=dev)
+        self.q_span = torch.tensor(robot.q_hi - robot.q_lo, dtype=torch.float32, device=dev)
+
+    def denormalize(self, p: torch.Tensor) -> torch.Tensor:
+        return self.q_lo + (p + 1.0) * 0.5 * self.q_span
+
+    def terms(self, pred: torch.Tensor, x0: torch.Tensor, constrained: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-sample terms [B]: `constraint` (0 for unconstrained samples), `floor`; and the raw worst
+        errors (no gradient) for the log."""
+        n = pred.shape[-1] // 2
+        q = self.denormalize(pred[:, 1:-1, :n])  # [B, T-2, N]
+        poses = self.kin.forward(q)  # [B, T-2, L, 4, 4]
+        ends = self.kin.forward(self.denormalize(torch.stack([x0[:, 0, :n], x0[:, -1, :n]], dim=1)))[:, :, 0]
+        s_pose, g_pose = ends[:, 0], ends[:, 1]  # [B, 4, 4]
+        tcp = poses[:, :, 0]
+        p = tcp[..., :3, 3]
+        dz = p[..., 2] - s_pose[:, None, 2, 3]
+        a, b = s_pose[:, :2, 3], g_pose[:, :2, 3]
+        dvec = (b - a)[:, None, :]
+        e = p[..., :2] - a[:, None, :]
+        l2 = (dvec * dvec).sum(-1).clamp_min(1e-12)
+        u = ((e * dvec).sum(-1) / l2).clamp(0.0, 1.0)
+        line = (e - u[..., None] * dvec).pow(2).sum(-1).add(1e-12).sqrt()
+        orient = (tcp[..., :3, :3] - s_pose[:, None, :3, :3]).pow(2).sum((-1, -2))
+        c = (dz / self.PLANE_TOL).pow(2) + (line / self.LINE_TOL).pow(2) + orient / self.ORIENT_TOL**2
+        constraint = c.mean(-1) * constrained
+        # floor: sphere centres in the world, [B, T-2, S, 3]
+        zrow = poses[:, :, :, 2, :][:, :, self.owner]  # the z rows of the sphere's link frames, [B, T-2, S, 4]
+        z = (zrow[..., :3] * self.centres).sum(-1) + zrow[..., 3]
+        pen = torch.relu(self.floor_z + self.radii - z) / self.FLOOR_SCALE
+        floor = pen.pow(2).amax(-1).mean(-1)
+        with torch.no_grad():
+            worst = {
+                "plane_m": dz.abs().amax(-1),
+                "line_m": line.amax(-1),
+                "orientation": orient.sqrt().amax(-1),
+            }
+        return {"constraint": constraint, "floor": floor, **worst}

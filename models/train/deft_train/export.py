@@ -25,7 +25,7 @@ import torch
 
 from . import REPO_ROOT, set_threads
 from .card import build_card, io_spec, load_card, write_card, write_train_xi
-from .model import ModelConfig, TemporalUnet
+from .model import GuidedUnet, ModelConfig, TemporalUnet
 
 INPUT_NAMES = ["sample", "timestep", "embodiment", "task"]
 OUTPUT_NAMES = ["x0"]
@@ -138,11 +138,17 @@ def load_bundle(path: str | Path) -> tuple[dict, TemporalUnet]:
 def export_bundle(bundle: dict, model: TemporalUnet, onnx_path: str | Path, card_path: str | Path, name: str,
                   opset: int = 17, default_steps: int = 25, default_scheduler: str = "ddpm",
                   tolerance: float = 1e-4, data_dir: str | Path | None = None,
-                  train_xi_path: str | Path | None = None) -> dict:
+                  train_xi_path: str | Path | None = None, guidance_scale: float = 1.0) -> dict:
     import onnx
     import onnxruntime
 
     t0 = time.time()
+    if guidance_scale != 1.0:
+        if not (0.0 <= guidance_scale <= 10.0):
+            raise ExportError(f"guidance scale must be in [0, 10], got {guidance_scale}")
+        if model.cfg.no_conditioning:
+            raise ExportError("guidance needs a conditioned model; this one is DEFT-NoConditioning")
+        model = GuidedUnet(model, guidance_scale).eval()
     export_onnx(model, onnx_path, opset)
     err = verify_parity(model, onnx_path, tolerance=tolerance)
     info = {"exporter": "torch.onnx (TorchScript)" if opset == 17 else "torch.onnx (dynamo)", "opset": opset,
@@ -157,7 +163,8 @@ def export_bundle(bundle: dict, model: TemporalUnet, onnx_path: str | Path, card
         if xi_path.resolve().parent != card_path.resolve().parent:
             raise ExportError(f"{xi_path}: the training ξ must lie beside the card ({card_path.parent})")
         train_xi = write_train_xi(data_dir, xi_path)
-    card = build_card(bundle, onnx_path, opset, name, default_steps, default_scheduler, info, data_dir, train_xi)
+    card = build_card(bundle, onnx_path, opset, name, default_steps, default_scheduler, info, data_dir, train_xi,
+                      guidance_scale)
     write_card(card, card_path)
     load_card(card_path)  # round-trip check
     return card
@@ -174,6 +181,9 @@ def main(argv=None):
     p.add_argument("--default-steps", type=int, default=25, help="K written into the card")
     p.add_argument("--default-scheduler", default="ddpm", choices=["ddpm", "ddim"])
     p.add_argument("--tolerance", type=float, default=1e-4)
+    p.add_argument("--guidance-scale", type=float, default=1.0,
+                   help="classifier-free guidance w inside the graph (1 = the conditional model as trained, "
+                        "0 = its unconditional branch); needs a model trained with --cond-dropout")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--train-data", default=None, help="the deft gen-data folder the model was trained on: its ξ go "
                    "beside the card (ID/OOD of deft eval), its hashes into the card")
@@ -184,7 +194,7 @@ def main(argv=None):
     card_path = Path(a.card) if a.card else onnx_path.with_suffix(".json")
     bundle, model = load_bundle(a.checkpoint)
     card = export_bundle(bundle, model, onnx_path, card_path, a.name or onnx_path.stem, a.opset, a.default_steps,
-                         a.default_scheduler, a.tolerance, a.train_data, a.train_xi)
+                         a.default_scheduler, a.tolerance, a.train_data, a.train_xi, a.guidance_scale)
     print(json.dumps({"onnx": str(onnx_path), "card": str(card_path), "bytes": card["onnx"]["bytes"],
                       "params": card["architecture"]["params"],
                       "parity_max_abs_err": card["provenance"]["export"]["parity_max_abs_err"]}))

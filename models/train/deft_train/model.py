@@ -189,5 +189,28 @@ class TemporalUnet(nn.Module):
         return self.final(x).transpose(1, 2)
 
 
+class GuidedUnet(nn.Module):
+    """Classifier-free guidance inside the graph (Ho & Salimans 2022), so the exported contract is unchanged.
+
+    x0 = x0(∅) + w · (x0(ξ, τ) − x0(∅)), where ∅ is ξ and τ zeroed (the inputs a model trained with
+    conditioning dropout saw for its unconditional share). w = 1 is the conditional model (exported
+    without this wrapper), w = 0 the unconditional one, w > 1 pushes further along what ξ and τ change.
+    One forward pass over the doubled batch.
+    """
+
+    def __init__(self, model: TemporalUnet, scale: float):
+        super().__init__()
+        self.model = model
+        self.cfg = model.cfg
+        self.scale = float(scale)
+
+    def forward(self, sample, timestep, embodiment, task):
+        b = sample.shape[0]
+        out = self.model(torch.cat([sample, sample]), torch.cat([timestep, timestep]),
+                         torch.cat([embodiment, embodiment * 0.0]), torch.cat([task, task * 0.0]))
+        cond, uncond = out[:b], out[b:]
+        return uncond + self.scale * (cond - uncond)
+
+
 def count_params(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from . import REPO_ROOT, set_threads
 from .dataset import TrajectoryData, load_dataset, split_indices
-from .diffusion import DiffusionTrainer, NoiseSchedule, ScheduleConfig
+from .diffusion import DiffusionTrainer, GeometryLoss, GeometryWeights, NoiseSchedule, ScheduleConfig
 from .model import ModelConfig, TemporalUnet, count_params
 from .robot import load_robot
 
@@ -148,6 +148,15 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default min(2, cores))")
     p.add_argument("--no-conditioning", action="store_true", help="ablation DEFT-NoConditioning: ξ and τ zeroed")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--init-onnx", default=None,
+                   help="start from the weights of an exported model (its card beside it): fine-tuning a "
+                        "shipped model; the model options must match its card")
+    p.add_argument("--constraint-weight", type=float, default=0.0,
+                   help="weight of the constrained samples' plane/line/orientation term through FK (0 = off)")
+    p.add_argument("--floor-weight", type=float, default=0.0,
+                   help="weight of the floor-penetration term through FK (0 = off)")
+    p.add_argument("--cond-dropout", type=float, default=0.0,
+                   help="share of samples trained with xi and the task zeroed (classifier-free guidance)")
     p.add_argument("--log-every", type=int, default=50)
     p.add_argument("--val-every", type=int, default=1000)
     p.add_argument("--ckpt-every", type=int, default=1000)
@@ -195,9 +204,26 @@ def train(args) -> dict:
                        embodiment_embed_dim=args.embodiment_embed_dim, embodiment_hidden_dim=args.embodiment_hidden_dim,
                        no_conditioning=args.no_conditioning)
     scfg = ScheduleConfig(name=args.schedule, num_train_timesteps=args.num_train_timesteps)
+    for name in ("constraint_weight", "floor_weight"):
+        if not getattr(args, name) >= 0:
+            raise SystemExit(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
+    if not 0.0 <= args.cond_dropout < 1.0:
+        raise SystemExit(f"--cond-dropout: must be in [0, 1), got {args.cond_dropout}")
+    weights = GeometryWeights(constraint=args.constraint_weight, floor=args.floor_weight,
+                              cond_dropout=args.cond_dropout)
+    geometry = GeometryLoss(robot, device) if (weights.constraint > 0 or weights.floor > 0) else None
     schedule = NoiseSchedule(scfg)
     torch.manual_seed(args.seed)
     model = TemporalUnet(mcfg).to(device)
+    init = None
+    if args.init_onnx and not args.resume:
+        from .init_onnx import model_from_onnx
+
+        start_model, init = model_from_onnx(args.init_onnx)
+        if start_model.cfg.to_dict() != mcfg.to_dict():
+            raise SystemExit(f"--init-onnx: the model options {mcfg.to_dict()} differ from the card's "
+                             f"{start_model.cfg.to_dict()}")
+        model.load_state_dict(start_model.state_dict())
     ema = make_ema(model, args.ema_decay)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay, betas=(0.95, 0.999))
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(args.warmup_steps, args.max_steps))
@@ -223,6 +249,10 @@ def train(args) -> dict:
         sched.load_state_dict(ck["lr_scheduler"])
         step, elapsed_prev, seen_prev = ck["step"], ck["elapsed_s"], ck["samples_seen"]
         history = ck.get("history", [])
+        init = ck.get("init")
+        if ck.get("objective", GeometryWeights().to_dict()) != weights.to_dict():
+            raise SystemExit(f"--resume: objective differs from the checkpoint's: {ck.get('objective')} vs "
+                             f"{weights.to_dict()}")
     tt = to_tensors(train_data, mcfg.n_tasks, device)
     vt = to_tensors(val_data, mcfg.n_tasks, device) if len(val_data) else None
     order = BatchOrder(len(train_data), args.seed)
@@ -243,11 +273,13 @@ def train(args) -> dict:
             "lr_scheduler": sched.state_dict(), "step": step, "elapsed_s": elapsed_prev + (time.time() - t0),
             "samples_seen": seen_prev + seen, "model_config": mcfg.to_dict(), "schedule_config": scfg.to_dict(),
             "data_count": len(data), "seed": args.seed, "history": history,
+            "objective": weights.to_dict(), "init": init,
         }, ckpt_path)
 
     t0 = time.time()
     seen = 0
     window_loss, window_n, window_t = 0.0, 0, time.time()
+    window_parts: dict[str, list[float]] = {}
     last_loss = float("nan")
     val_loss = float("nan")
     bar = tqdm(total=args.max_steps, initial=step, disable=args.no_progress, dynamic_ncols=True, desc="train")
@@ -256,7 +288,12 @@ def train(args) -> dict:
     while step < args.max_steps:
         idx = torch.from_numpy(order.batch(step, args.batch_size)).to(device)
         g = torch.Generator(device=device).manual_seed(int(np.random.default_rng([args.seed, step, 1]).integers(2**62)))
-        loss = trainer.loss(model, tt["x"][idx], tt["xi"][idx], tt["task"][idx], generator=g)
+        terms = trainer.loss_terms(model, tt["x"][idx], tt["xi"][idx], tt["task"][idx], generator=g,
+                                   geometry=geometry, weights=weights)
+        loss = terms["loss"]
+        for k, v in terms.items():
+            if k != "loss":
+                window_parts.setdefault(k, []).append(float(v.detach()))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if args.grad_clip > 0:
@@ -275,9 +312,12 @@ def train(args) -> dict:
             last_loss = window_loss / window_n
             sps = window_n * args.batch_size / max(1e-9, now - window_t)
             bar.set_postfix(loss=f"{last_loss:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}", sps=f"{sps:.0f}")
+            parts = {k: float(np.nanmedian(v)) if k.endswith(("_m", "orientation")) else float(np.mean(v))
+                     for k, v in window_parts.items()} if len(window_parts) > 1 else {}
             log({"event": "train", "step": step, "loss": last_loss, "lr": sched.get_last_lr()[0], "samples_per_s": sps,
-                 "elapsed_s": elapsed_prev + now - t0})
+                 "elapsed_s": elapsed_prev + now - t0, **parts})
             window_loss, window_n, window_t = 0.0, 0, time.time()
+            window_parts = {}
         if vt is not None and (step % args.val_every == 0 or step == args.max_steps):
             tv = time.time()
             val_loss = evaluate(ema.module, trainer, vt, args.seed + 7, args.batch_size)
@@ -319,7 +359,8 @@ def train(args) -> dict:
                      "samples_per_s_median": float(np.median(sps_all)) if sps_all else None,
                      "wall_time_s": wall, "device": str(device),
                      "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name(),
-                     "threads": threads, "no_conditioning": args.no_conditioning},
+                     "threads": threads, "no_conditioning": args.no_conditioning,
+                     "objective": {"x0_mse": 1.0, **weights.to_dict()}, "init": init},
         "git_commit": git_commit(),
         "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
     }
