@@ -20,6 +20,10 @@ use nalgebra::Point3;
 /// microseconds).
 pub const RELATIVE_SLACK: f64 = 0.05;
 
+/// What a node's lower bound in [`PointTree::lowest_below`] gives away for the rounding of its few
+/// products and sums (about 1e-16 m at the arm's scale), m.
+const BOUND_SLACK: f64 = 1e-12;
+
 /// Points per leaf: 16 points on a 2 mm grid are a patch about 8 mm across.
 const LEAF: usize = 16;
 /// The traversal's stack: depth-first, two entries pushed per split, so it never holds more than the
@@ -28,9 +32,13 @@ const STACK: usize = 64;
 
 #[derive(Debug, Clone, Copy)]
 struct Node {
+    /// The centre of the points' bounding box (link frame).
     center: Point3<f64>,
     /// Farthest point under the node from `center`, plus `h`.
     radius: f64,
+    /// Half the bounding box's extent per axis (no `h`): a tighter bound than the ball along a
+    /// direction where the patch is thin ([`PointTree::lowest_below`]).
+    half: [f64; 3],
     start: u32,
     end: u32,
     /// Child indices (`0`: a leaf; the root is node 0, never a child).
@@ -201,11 +209,21 @@ impl PointTree {
     /// The lowest `z` of the points' `h`-balls under `world_from_link`, when it is below `below`.
     /// Branch and bound, lower child first, so that the running minimum tightens early and prunes the
     /// rest; only the transform's z row is applied ([`ZRow`]: bit for bit the `z` of the full product).
+    /// A node's bound is the higher of its ball's bottom and its box's lowest corner (less
+    /// [`BOUND_SLACK`] for rounding): both are below every point under it, and the box is much tighter
+    /// on a flat patch seen edge-on. Pruning never changes the answer, only the work.
     pub fn lowest_below(&self, world_from_link: &Transform, below: f64) -> Option<f64> {
         let z_of = ZRow::of(world_from_link);
+        let reach = z_of.r.map(f64::abs);
+        let h = self.h;
         let mut best = below;
         let mut found = false;
-        let lower = |n: &Node| z_of.z(&n.center) - n.radius;
+        let lower = |n: &Node| {
+            let zc = z_of.z(&n.center);
+            let boxed =
+                zc - (reach[0] * n.half[0] + reach[1] * n.half[1] + reach[2] * n.half[2]) - h;
+            (zc - n.radius).max(boxed) - BOUND_SLACK
+        };
         let mut stack = [(0u32, 0.0f64); STACK];
         stack[0] = (0, lower(&self.nodes[0]));
         let mut len = 1;
@@ -282,6 +300,11 @@ fn build(points: &mut [Point3<f64>], offset: usize, nodes: &mut Vec<Node>, h: f6
     nodes.push(Node {
         center,
         radius,
+        half: [
+            0.5 * (hi.x - lo.x),
+            0.5 * (hi.y - lo.y),
+            0.5 * (hi.z - lo.z),
+        ],
         start: offset as u32,
         end: (offset + points.len()) as u32,
         left: 0,
@@ -384,6 +407,29 @@ mod tests {
             assert_eq!(tree.lowest_below(&t, brute + 1e-9), Some(brute));
             assert_eq!(tree.lowest_below(&t, brute), None);
         }
+    }
+
+    #[test]
+    fn the_lowest_point_of_each_real_link_surface_is_the_brute_force_minimum() {
+        let robot = crate::robot::Robot::panda().unwrap();
+        let surface = robot.surface().unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(44);
+        let mut links = 0;
+        for link in surface.links.iter().flatten() {
+            let (tree, h) = (&link.tree, link.tree.covering_radius());
+            links += 1;
+            for _ in 0..100 {
+                let t = random_pose(&mut rng);
+                let brute = tree
+                    .points()
+                    .iter()
+                    .map(|p| (t * p).z - h)
+                    .fold(f64::INFINITY, f64::min);
+                assert_eq!(tree.lowest_below(&t, f64::INFINITY), Some(brute));
+                assert_eq!(tree.lowest_below(&t, brute), None);
+            }
+        }
+        assert!(links >= 9, "{links} links with points");
     }
 
     #[test]
