@@ -150,7 +150,7 @@ def parse_args(argv=None):
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--init-onnx", default=None,
                    help="start from the weights of an exported model (its card beside it): fine-tuning a "
-                        "shipped model; the model options must match its card")
+                        "shipped model; its card's architecture replaces the model options")
     p.add_argument("--constraint-weight", type=float, default=0.0,
                    help="weight of the constrained samples' plane/line/orientation term through FK (0 = off)")
     p.add_argument("--floor-weight", type=float, default=0.0,
@@ -214,15 +214,21 @@ def train(args) -> dict:
     geometry = GeometryLoss(robot, device) if (weights.constraint > 0 or weights.floor > 0) else None
     schedule = NoiseSchedule(scfg)
     torch.manual_seed(args.seed)
-    model = TemporalUnet(mcfg).to(device)
-    init = None
-    if args.init_onnx and not args.resume:
+    init, start_model = None, None
+    if args.init_onnx:
+        # The architecture is the card's (the model options are ignored); on --resume the checkpoint
+        # holds the weights, but its config is checked against the same card.
         from .init_onnx import model_from_onnx
 
         start_model, init = model_from_onnx(args.init_onnx)
-        if start_model.cfg.to_dict() != mcfg.to_dict():
-            raise SystemExit(f"--init-onnx: the model options {mcfg.to_dict()} differ from the card's "
-                             f"{start_model.cfg.to_dict()}")
+        if (start_model.cfg.horizon, start_model.cfg.n_joints) != (mcfg.horizon, mcfg.n_joints):
+            raise SystemExit(f"--init-onnx: the model's horizon/joints {start_model.cfg.horizon}/"
+                             f"{start_model.cfg.n_joints} differ from the data's {mcfg.horizon}/{mcfg.n_joints}")
+        if start_model.cfg.no_conditioning != mcfg.no_conditioning:
+            raise SystemExit("--init-onnx: --no-conditioning differs from the card's")
+        mcfg = start_model.cfg
+    model = TemporalUnet(mcfg).to(device)
+    if start_model is not None and not args.resume:
         model.load_state_dict(start_model.state_dict())
     ema = make_ema(model, args.ema_decay)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay, betas=(0.95, 0.999))
