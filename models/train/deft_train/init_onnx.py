@@ -1,9 +1,10 @@
 """Torch weights back from an exported ONNX denoiser, to continue training a shipped model.
 
 `torch.onnx.export` keeps every parameter's name except GroupNorm's affine weight and bias, which it
-folds into the `Mul`/`Add` after an InstanceNorm as unnamed initializers (`onnx::Mul_N`, `onnx::Add_N`, in
-graph order). The graph order is the modules' order in `TemporalUnet`, so they are assigned in turn, and
-the result is checked against onnxruntime on seeded inputs before it is used.
+folds into the `Mul`/`Add` after each InstanceNorm as unnamed initializers (`onnx::Mul_N`, `onnx::Add_N`;
+equal tensors may share one, as an untrained model's ones and zeros do). The graph's nodes run in the
+modules' order in `TemporalUnet`, so the Mul and Add nodes fed by such initializers are assigned to the
+GroupNorms in turn, and the result is checked against onnxruntime on seeded inputs before it is used.
 """
 
 from __future__ import annotations
@@ -19,10 +20,6 @@ from .model import ModelConfig, TemporalUnet
 
 class InitError(ValueError):
     """The ONNX file does not hold this model's weights; the message says which part differs."""
-
-
-def _suffix(name: str) -> int:
-    return int(name.rsplit("_", 1)[-1])
 
 
 def model_from_onnx(onnx_path: str | Path, card_path: str | Path | None = None,
@@ -41,7 +38,8 @@ def model_from_onnx(onnx_path: str | Path, card_path: str | Path | None = None,
     cfg = ModelConfig.from_dict(card["architecture"]["config"])
     model = TemporalUnet(cfg)
     sd = model.state_dict()
-    inits = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(onnx_path)).graph.initializer}
+    graph = onnx.load(str(onnx_path)).graph
+    inits = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
     new: dict[str, torch.Tensor] = {}
     for k, v in sd.items():
         if k in inits:
@@ -50,8 +48,19 @@ def model_from_onnx(onnx_path: str | Path, card_path: str | Path | None = None,
             new[k] = torch.from_numpy(inits[k].copy())
     norm_w = [k for k in sd if k not in new and k.endswith(".weight")]
     norm_b = [k for k in sd if k not in new and k.endswith(".bias")]
-    muls = sorted((n for n in inits if n.startswith("onnx::Mul_")), key=_suffix)
-    adds = sorted((n for n in inits if n.startswith("onnx::Add_")), key=_suffix)
+    # A shared initializer reaches its other users through Identity nodes.
+    alias = {n.output[0]: n.input[0] for n in graph.node if n.op_type == "Identity"}
+
+    def resolve(name: str) -> str:
+        while name in alias:
+            name = alias[name]
+        return name
+
+    def fed(op: str) -> list[str]:
+        return [resolve(i) for node in graph.node if node.op_type == op for i in node.input
+                if i.startswith(f"onnx::{op}_") and resolve(i) in inits]
+
+    muls, adds = fed("Mul"), fed("Add")
     if len(muls) != len(norm_w) or len(adds) != len(norm_b):
         raise InitError(f"{onnx_path}: {len(muls)}/{len(adds)} folded norm scales/shifts for "
                         f"{len(norm_w)}/{len(norm_b)} GroupNorm weights/biases")

@@ -134,3 +134,35 @@ def test_train_cli_resume_is_exact(tmp_path, robot, capsys):
     # a resume with another model size is refused
     with pytest.raises(SystemExit, match="model config differs"):
         train_main(_train_args(data, tmp_path / "b", "--resume", "--kernel-size", "5"))
+
+
+def test_fine_tuning_from_onnx_with_the_geometry_terms_resumes_exactly(tmp_path, robot, small_model):
+    from deft_train.export import export_bundle
+    from test_export import _bundle
+
+    export_bundle(_bundle(robot, small_model), small_model, tmp_path / "start.onnx", tmp_path / "start.json", "start")
+    data = write_synthetic_dataset(tmp_path / "ds", robot, 120, horizon=16, seed=2)
+    recipe = ("--init-onnx", str(tmp_path / "start.onnx"), "--constraint-weight", "2e-5", "--floor-weight", "2e-4",
+              "--cond-dropout", "0.25")
+    # No step: the exported weights come back as they were (EMA included).
+    train_main(_train_args(data, tmp_path / "zero", *recipe, "--max-steps", "0"))
+    f0 = torch.load(tmp_path / "zero" / "final.pt", weights_only=False)
+    for k, v in small_model.state_dict().items():
+        assert torch.allclose(f0["ema"][k], v, atol=1e-6), k
+    train_main(_train_args(data, tmp_path / "a", *recipe))
+    train_main(_train_args(data, tmp_path / "b", *recipe, "--stop-at", "3"))
+    train_main(_train_args(data, tmp_path / "b", *recipe, "--resume"))
+    fa = torch.load(tmp_path / "a" / "final.pt", weights_only=False)
+    fb = torch.load(tmp_path / "b" / "final.pt", weights_only=False)
+    for k in fa["ema"]:
+        assert torch.allclose(fa["ema"][k], fb["ema"][k], atol=1e-6), k
+        assert not torch.equal(fa["ema"][k], f0["ema"][k]) or k.endswith("num_batches_tracked")
+    tr = fa["provenance"]["training"]
+    assert tr["objective"] == {"x0_mse": 1.0, "constraint": 2e-5, "floor": 2e-4, "cond_dropout": 0.25}
+    assert tr["init"]["onnx"] == "start.onnx" and tr["init"]["max_abs_error"] <= 1e-4
+    logged = [json.loads(line) for line in (tmp_path / "a" / "train_log.jsonl").read_text().splitlines()]
+    parts = [e for e in logged if e["event"] == "train"]
+    assert all({"mse", "constraint", "floor"} <= set(e) for e in parts)
+    # another objective on resume is refused
+    with pytest.raises(SystemExit, match="objective differs"):
+        train_main(_train_args(data, tmp_path / "b", "--init-onnx", str(tmp_path / "start.onnx"), "--resume"))
