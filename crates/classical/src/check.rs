@@ -74,6 +74,11 @@ pub fn check_configuration<'r>(
     q: &Joints,
 ) -> Result<(), ClassicalError> {
     let world = world.into();
+    // A free configuration passes (the same verdict as the clearance's below: `Clearance::is_free`),
+    // without its full distances: those are computed only to name what a refused one touches.
+    if world.is_free(q) {
+        return Ok(());
+    }
     let robot = world.robot();
     let c = world.clearance(q);
     if c.floor.clearance < 0.0 {
@@ -177,6 +182,42 @@ mod tests {
                 r.motion_is_collision_free(&x, &y, 0.05)
             );
         }
+    }
+
+    #[test]
+    fn a_configuration_passes_exactly_when_its_clearance_is_free() {
+        use deft_core::pose::Pose;
+        use deft_core::scene::{CollisionObject, Scene, Shape};
+        use rand::{RngExt, SeedableRng};
+        let r = Robot::panda().unwrap();
+        let table = CollisionObject {
+            id: "table".into(),
+            pose: Pose::new([0.55, 0.0, 0.1], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+            shape: Shape::Box {
+                size: [0.5, 0.8, 0.2],
+            },
+        };
+        let scene = std::sync::Arc::new(Scene::new(vec![table], 0.005).unwrap());
+        let worlds = [
+            CollisionWorld::new(&r),
+            CollisionWorld::with_scene(&r, Some(scene), vec![]),
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let (mut ok, mut refused) = (0, 0);
+        for w in &worlds {
+            for _ in 0..1500 {
+                let q: Joints =
+                    std::array::from_fn(|j| rng.random_range(r.limits.q_min[j]..r.limits.q_max[j]));
+                let passed = check_configuration(w.clone(), Endpoint::Start, &q).is_ok();
+                assert_eq!(passed, w.clearance(&q).is_free(), "{q:?}");
+                if passed {
+                    ok += 1;
+                } else {
+                    refused += 1;
+                }
+            }
+        }
+        assert!(ok > 300 && refused > 300, "{ok} passed, {refused} refused");
     }
 
     #[test]
