@@ -463,11 +463,14 @@ impl Profile {
         let vcap = grid.velocity_caps(limits);
         let amax = &limits.qdd_max;
 
+        // Each interval's acceleration bounds, once for both passes (a pure function of the grid).
+        let bounds: Vec<IntervalBounds> = (0..m).map(|i| grid.bounds(i, amax)).collect();
+
         // Backward pass: the largest x from which the rest of the path can be braked to rest.
         let mut kmax = vec![0.0; m + 1];
         for i in (0..m).rev() {
             let h = grid.h(i);
-            kmax[i] = grid.bounds(i, amax).brakable(h, kmax[i + 1], vcap[i]);
+            kmax[i] = bounds[i].brakable(h, kmax[i + 1], vcap[i]);
         }
 
         // Forward pass: accelerate as hard as allowed, staying inside the brakable set.
@@ -475,7 +478,7 @@ impl Profile {
         let mut accs = vec![0.0; m];
         for i in 0..m {
             let h = grid.h(i);
-            let a = grid.bounds(i, amax).a_max(xs[i], h, kmax[i + 1]);
+            let a = bounds[i].a_max(xs[i], h, kmax[i + 1]);
             let next = (xs[i] + 2.0 * h * a).max(0.0);
             xs[i + 1] = next;
             accs[i] = (next - xs[i]) / (2.0 * h);
