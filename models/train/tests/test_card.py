@@ -23,7 +23,7 @@ from deft_train.card import (
 )
 from deft_train.dataset import write_synthetic_dataset
 
-SHIPPED_CARDS = ["deft-panda.json", "deft-panda-nocond.json"]
+SHIPPED_CARDS = ["deft-panda.json", "deft-panda-guidance0.json", "deft-panda-nocond.json"]
 
 
 def _strings(x):
@@ -131,7 +131,15 @@ def test_shipped_cards_name_their_training_data_by_command_and_hash(name):
     assert stored.shape == (120000, 28) == (xi["count"], 28)
 
 
-def test_both_shipped_cards_share_one_training_set():
-    a, b = (json.loads((REPO_ROOT / "models" / n).read_text())["provenance"]["dataset"] for n in SHIPPED_CARDS)
-    assert a["train_xi"] == b["train_xi"] and a["shards_sha256"] == b["shards_sha256"]
-    assert Path(a["train_xi"]["file"]).name == a["train_xi"]["file"]
+def test_each_shipped_card_names_the_training_set_it_was_trained_on():
+    deft, guided, nocond = (json.loads((REPO_ROOT / "models" / n).read_text())["provenance"]["dataset"]
+                            for n in SHIPPED_CARDS)
+    # The model and its guidance-0 export are one network: one training set, one ξ file.
+    assert deft["train_xi"] == guided["train_xi"] and deft["shards_sha256"] == guided["shards_sha256"]
+    # The NoConditioning ablation was trained on the same command's output before the generator's timing
+    # changed: other shards, and its own ξ file beside its card (ID/OOD of its own training set).
+    assert nocond["shards_sha256"] != deft["shards_sha256"]
+    assert nocond["train_xi"]["file"] == "deft-panda-nocond.train-xi.safetensors"
+    assert nocond["train_xi"]["sha256"] != deft["train_xi"]["sha256"]
+    for ds in (deft, nocond):
+        assert Path(ds["train_xi"]["file"]).name == ds["train_xi"]["file"]
