@@ -215,6 +215,16 @@ fn dist2(a: &[f32x8; 3], b: &[f32x8; 3]) -> f32x8 {
     dx.mul_add(dx, dy.mul_add(dy, dz * dz))
 }
 
+/// The bits of the first `n` lanes (`n ≤ LANES`).
+#[inline]
+fn lanes_mask(n: usize) -> u32 {
+    if n >= LANES {
+        u32::MAX >> (32 - LANES)
+    } else {
+        (1u32 << n) - 1
+    }
+}
+
 /// Lanes where `d² > (r + MARGIN)²`: apart beyond the margin.
 #[inline]
 fn apart(d2: f32x8, r: f32) -> u32 {
@@ -352,11 +362,7 @@ impl LaneModel {
         scene: Option<SceneLanes>,
     ) -> LaneVerdict {
         debug_assert!(!qs.is_empty() && qs.len() <= LANES);
-        let valid = if qs.len() >= LANES {
-            u32::MAX >> (32 - LANES)
-        } else {
-            (1u32 << qs.len()) - 1
-        };
+        let valid = lanes_mask(qs.len());
         let frames = self.frames(qs);
         let mut colliding = 0u32;
         let mut undecided = 0u32;

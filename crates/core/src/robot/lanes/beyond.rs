@@ -3,7 +3,10 @@
 //! same layers as [`LaneModel::decide`], asked against a threshold instead of contact.
 
 use super::trees::{apart_by, tree_above, trees_apart};
-use super::{DOF, Joints, LANES, LaneFrame, LaneModel, MARGIN, MAX_LINKS, SCRATCH, Scratch, dist2};
+use super::{
+    DOF, Joints, LANES, LaneFrame, LaneModel, MARGIN, MAX_LINKS, SCRATCH, Scratch, dist2,
+    lanes_mask,
+};
 use wide::f32x8;
 
 /// The thresholds of the validator's report sweep ([`LaneModel::beyond`]), m: its running worst of the
@@ -43,11 +46,7 @@ impl LaneModel {
         gaps: Gaps,
     ) -> Beyond {
         debug_assert!(!qs.is_empty() && qs.len() <= LANES);
-        let valid = if qs.len() >= LANES {
-            u32::MAX >> (32 - LANES)
-        } else {
-            (1u32 << qs.len()) - 1
-        };
+        let valid = lanes_mask(qs.len());
         let frames = self.frames(qs);
         let floor = lane_gap(gaps.floor)
             .map_or(0, |g| self.floor_beyond(&frames, padding, floor_surface, g));
