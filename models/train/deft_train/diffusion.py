@@ -157,29 +157,24 @@ class DiffusionTrainer:
 
     def loss(self, model, x0, xi, task_onehot, generator: torch.Generator | None = None,
              t: torch.Tensor | None = None, eps: torch.Tensor | None = None) -> torch.Tensor:
+        """The masked x0 MSE alone ([`loss_terms`] without geometry or dropout)."""
+        return self.loss_terms(model, x0, xi, task_onehot, generator, t=t, eps=eps)["loss"]
+
+    def loss_terms(self, model, x0, xi, task_onehot, generator: torch.Generator | None = None,
+                   geometry: GeometryLoss | None = None, weights: GeometryWeights | None = None,
+                   t: torch.Tensor | None = None, eps: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """The training objective with the geometry terms and conditioning dropout: `loss` (what is
+        minimized) and its parts (`mse`, `constraint`, `floor`, and the worst raw errors, for the log).
+
+        `t` and `ε` are drawn from the generator in that order unless given; the dropout mask after
+        them, only when dropout is on.
+        """
+        w = weights or GeometryWeights()
         b, horizon, c = x0.shape
         if t is None:
             t = torch.randint(0, self.schedule.num_train_timesteps, (b,), device=x0.device, generator=generator)
         if eps is None:
             eps = torch.randn(x0.shape, device=x0.device, generator=generator)
-        xt = self.noisy_input(x0, xi, t, eps)
-        pred = model(xt, t, xi, task_onehot)
-        mask = loss_mask(horizon, c, x0.device)
-        return ((pred - x0) ** 2 * mask).sum() / (mask.sum() * b)
-
-    def loss_terms(self, model, x0, xi, task_onehot, generator: torch.Generator | None = None,
-                   geometry: GeometryLoss | None = None,
-                   weights: GeometryWeights | None = None) -> dict[str, torch.Tensor]:
-        """The training objective with the geometry terms and conditioning dropout: `loss` (what is
-        minimized) and its parts (`mse`, `constraint`, `floor`, and the worst raw errors, for the log).
-
-        With all weights 0 it is [`loss`]'s objective, drawn from the generator in the same order
-        (t, then ε); the dropout mask is drawn after them, only when dropout is on.
-        """
-        w = weights or GeometryWeights()
-        b, horizon, c = x0.shape
-        t = torch.randint(0, self.schedule.num_train_timesteps, (b,), device=x0.device, generator=generator)
-        eps = torch.randn(x0.shape, device=x0.device, generator=generator)
         xi_in, task_in = xi, task_onehot
         keep = torch.ones(b, device=x0.device)
         if w.cond_dropout > 0:

@@ -79,7 +79,6 @@ class Kinematics:
             if not chain:
                 raise ValueError(f"{robot.urdf_path}: link {link} has no joint above it")
             self.chains.append(list(reversed(chain)))
-        self._cache: dict[tuple, list[torch.Tensor]] = {}
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         """q [..., N] (rad) -> [..., L, 4, 4] poses of `links` in the base frame."""

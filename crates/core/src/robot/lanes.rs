@@ -449,6 +449,23 @@ impl LaneModel {
         clear
     }
 
+    /// The world centres of link `l`'s tuned spheres (frames `f`) into `out`, once per batch (`done`).
+    fn tuned_centres(
+        &self,
+        l: usize,
+        f: &LaneFrame,
+        done: &mut [bool; MAX_LINKS],
+        out: &mut [[f32x8; 3]],
+    ) {
+        if !done[l] {
+            let run = self.links[l].tuned;
+            for k in run.start..run.start + run.len {
+                out[k] = f.apply(&self.tuned[k].c);
+            }
+            done[l] = true;
+        }
+    }
+
     /// The checked pairs: tuned spheres, then the real surface (see the module's layers).
     fn pairs_layer(
         &self,
@@ -473,13 +490,7 @@ impl LaneModel {
                 let d2 = dist2(&fa.apply(&ba.c), &fb.apply(&bb.c));
                 if apart(d2, ba.r + bb.r) & open != open {
                     for (l, f) in [(a, fa), (b, fb)] {
-                        if !tuned_done[l] {
-                            let run = self.links[l].tuned;
-                            for k in run.start..run.start + run.len {
-                                tuned_w[k] = f.apply(&self.tuned[k].c);
-                            }
-                            tuned_done[l] = true;
-                        }
+                        self.tuned_centres(l, f, &mut tuned_done, tuned_w);
                     }
                     let (mut all_apart, mut any_overlap) = (u32::MAX, 0u32);
                     for i in la.tuned.start..la.tuned.start + la.tuned.len {

@@ -192,13 +192,18 @@ impl Worsts {
     /// find nothing below it).
     fn collisions(&mut self, probe: &mut WorldProbe, loc: Loc, checked: Checked, skip: Skipped) {
         let fast = checked.fast;
+        // Each check updates only its own worst, so the three thresholds can be read at once.
         let below = if fast {
-            0.0
+            Gaps {
+                self_spheres: 0.0,
+                surface: 0.0,
+                floor: 0.0,
+            }
         } else {
-            self.self_collision.margin
+            self.gaps()
         };
         if !skip.self_spheres
-            && let Some(c) = probe.closest_self_below(below, fast)
+            && let Some(c) = probe.closest_self_below(below.self_spheres, fast)
         {
             self.self_collision.at_least(
                 c.distance,
@@ -209,14 +214,9 @@ impl Worsts {
                 },
             );
         }
-        let below = if fast {
-            0.0
-        } else {
-            self.surface.margin.min(SURFACE_REPORTED_BELOW)
-        };
         if checked.surface
             && !skip.surface
-            && let Some(c) = probe.closest_surface_below(below)
+            && let Some(c) = probe.closest_surface_below(below.surface)
         {
             self.surface.at_least(
                 c.distance,
@@ -227,9 +227,8 @@ impl Worsts {
                 },
             );
         }
-        let below = if fast { 0.0 } else { self.floor.margin };
         if !skip.floor
-            && let Some(f) = probe.lowest_floor_below(below)
+            && let Some(f) = probe.lowest_floor_below(below.floor)
         {
             self.floor.at_least(
                 f.clearance,

@@ -128,13 +128,7 @@ impl LaneModel {
                 let open = tuned_ok & !apart_by(d2, ba.r + bb.r + gs);
                 if open != 0 {
                     for (l, f) in [(a, fa), (b, fb)] {
-                        if !tuned_done[l] {
-                            let run = self.links[l].tuned;
-                            for k in run.start..run.start + run.len {
-                                tuned_w[k] = f.apply(&self.tuned[k].c);
-                            }
-                            tuned_done[l] = true;
-                        }
+                        self.tuned_centres(l, f, &mut tuned_done, tuned_w);
                     }
                     let mut all_apart = u32::MAX;
                     for i in la.tuned.start..la.tuned.start + la.tuned.len {
