@@ -366,6 +366,52 @@ mod tests {
         }
     }
 
+    /// Every checked pair, every sphere pair, no bounding sphere and no skip: the reference for
+    /// `closest_self_below`'s pruning. The same arithmetic per sphere pair, so equal means bit for bit.
+    fn brute_force_self_below(r: &Robot, q: &Joints, below: f64) -> Option<Contact> {
+        let frames = r.frames(q);
+        let mut found: Option<Contact> = None;
+        for &(a, b) in &r.collision_pairs {
+            let (pa, pb) = (r.link_pose(&frames, a), r.link_pose(&frames, b));
+            let mut d_min = f64::INFINITY;
+            for s1 in &r.links[a].spheres {
+                for s2 in &r.links[b].spheres {
+                    let d = (pa * s1.center - pb * s2.center).norm() - s1.radius - s2.radius;
+                    d_min = d_min.min(d);
+                }
+            }
+            if d_min < found.map_or(below, |c| c.distance) {
+                found = Some(Contact {
+                    link_a: a,
+                    link_b: b,
+                    distance: d_min,
+                });
+            }
+        }
+        found
+    }
+
+    #[test]
+    fn the_pruned_self_query_is_the_brute_force_minimum_at_every_bound() {
+        let r = Robot::panda().unwrap();
+        let w = CollisionWorld::new(&r);
+        let mut p = w.probe();
+        let mut reported = 0;
+        for q in random_configurations(&r, 400, 17) {
+            p.set(&q);
+            let all = brute_force_self_below(&r, &q, f64::INFINITY).unwrap();
+            let d = all.distance;
+            // Around the answer (where a skip would go wrong first), and a spread of bounds.
+            for below in [f64::INFINITY, d + 1e-6, d + 1e-15, d, d - 1e-15, d - 1e-3, 0.0, 0.05] {
+                let got = p.closest_self_below(below, false);
+                assert_eq!(got, brute_force_self_below(&r, &q, below), "q {q:?}, below {below}");
+                reported += usize::from(got.is_some());
+            }
+        }
+        // Both outcomes occur, so the agreement means something.
+        assert!(reported > 400 && reported < 3200, "{reported}");
+    }
+
     #[test]
     fn segments_and_paths_agree_with_the_robot_checks() {
         let r = Robot::panda().unwrap();

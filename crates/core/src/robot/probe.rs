@@ -10,6 +10,10 @@ use super::{
 use crate::transform::Transform;
 use nalgebra::Point3;
 
+/// Margin (m) of the squared-distance skip in [`WorldProbe::closest_self_below`]: far above the
+/// rounding of a distance (~1e-16 m at arm scale), far below any distance the checks compare.
+const PRUNE_SLACK: f64 = 1e-9;
+
 /// Per-call scratch of a [`CollisionWorld`] for one configuration at a time: [`WorldProbe::set`] runs
 /// the FK; link poses and sphere centres are computed on first use (generation stamps instead of
 /// clearing, fixed-size buffers, no allocation).
@@ -121,6 +125,14 @@ impl<'w> WorldProbe<'w> {
             let mut d_min = f64::INFINITY;
             for (c1, s1) in ca.iter().zip(&la.spheres) {
                 for (c2, s2) in cb.iter().zip(&lb.spheres) {
+                    // A sphere pair that cannot come under the lower of `best` and this link pair's
+                    // minimum so far is skipped on its squared distance (no square root). The reach
+                    // keeps PRUNE_SLACK above that value, so a skipped pair's rounded distance is
+                    // above it too: the answer is bit for bit the unpruned one's.
+                    let reach = best.min(d_min) + s1.radius + s2.radius + PRUNE_SLACK;
+                    if reach <= 0.0 || (c1 - c2).norm_squared() >= reach * reach {
+                        continue;
+                    }
                     let d = (c1 - c2).norm() - s1.radius - s2.radius;
                     d_min = d_min.min(d);
                 }
