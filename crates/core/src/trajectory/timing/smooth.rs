@@ -158,30 +158,29 @@ impl<'m, M: Motion> Averaged<'m, M> {
         let (q_hi, v_hi, _) = self.at(hi, hint);
         let v: Joints = std::array::from_fn(|j| (q_hi[j] - q_lo[j]) / tw);
         let a: Joints = std::array::from_fn(|j| (v_hi[j] - v_lo[j]) / tw);
-        // ∫ over [lo, hi], split at 0, D and the breakpoints inside.
+        // ∫ over [lo, hi], split at 0, D and the breakpoints inside, in ascending order: 0 comes
+        // before every breakpoint and D after (they lie in [0, D]), so the cuts need no sorting and
+        // no buffer (an equal cut, a zero-width piece, is skipped).
         let d = self.m.duration();
         let bps = self.m.breakpoints();
-        let mut cuts: Vec<f64> = Vec::with_capacity(8);
-        cuts.push(lo);
-        for &x in [0.0, d].iter() {
-            if x > lo && x < hi {
-                cuts.push(x);
-            }
-        }
         let first = bps.partition_point(|&b| b <= lo);
-        for &b in bps[first..].iter().take_while(|&&b| b < hi) {
-            cuts.push(b);
-        }
-        cuts.push(hi);
-        cuts.sort_by(f64::total_cmp);
+        let inside = |x: f64| x > lo && x < hi;
+        let cuts = inside(0.0)
+            .then_some(0.0)
+            .into_iter()
+            .chain(bps[first..].iter().copied().take_while(|&b| b < hi))
+            .chain(inside(d).then_some(d))
+            .chain(std::iter::once(hi));
         let mut s = [0.0; DOF];
         let mut h1 = h0;
-        for w in cuts.windows(2) {
-            if w[1] > w[0] {
-                let p = self.integral_piece(w[0], w[1], &mut h1);
+        let mut prev = lo;
+        for cut in cuts {
+            if cut > prev {
+                let p = self.integral_piece(prev, cut, &mut h1);
                 for j in 0..DOF {
                     s[j] += p[j];
                 }
+                prev = cut;
             }
         }
         let q0 = self.m.start();
