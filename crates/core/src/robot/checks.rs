@@ -402,9 +402,22 @@ mod tests {
             let all = brute_force_self_below(&r, &q, f64::INFINITY).unwrap();
             let d = all.distance;
             // Around the answer (where a skip would go wrong first), and a spread of bounds.
-            for below in [f64::INFINITY, d + 1e-6, d + 1e-15, d, d - 1e-15, d - 1e-3, 0.0, 0.05] {
+            for below in [
+                f64::INFINITY,
+                d + 1e-6,
+                d + 1e-15,
+                d,
+                d - 1e-15,
+                d - 1e-3,
+                0.0,
+                0.05,
+            ] {
                 let got = p.closest_self_below(below, false);
-                assert_eq!(got, brute_force_self_below(&r, &q, below), "q {q:?}, below {below}");
+                assert_eq!(
+                    got,
+                    brute_force_self_below(&r, &q, below),
+                    "q {q:?}, below {below}"
+                );
                 reported += usize::from(got.is_some());
             }
         }

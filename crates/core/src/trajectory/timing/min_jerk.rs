@@ -185,6 +185,10 @@ impl<'a> MinJerkMotion<'a> {
 }
 
 impl super::smooth::Motion for MinJerkMotion<'_> {
+    /// Degree 10 per path piece (a quintic time law through a quadratic piece): five points, within
+    /// rounding for intervals no longer than the window.
+    const QUADRATURE: &'static [(f64, f64)] = &super::smooth::GAUSS_5;
+
     fn duration(&self) -> f64 {
         self.duration
     }

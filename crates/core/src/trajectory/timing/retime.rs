@@ -327,6 +327,10 @@ impl ProfileMotion<'_> {
 }
 
 impl smooth::Motion for ProfileMotion<'_> {
+    /// Within a grid interval u(t) is quadratic and q(u) is at most quadratic (one path piece), so
+    /// q(t) is a quartic: three points are exact.
+    const QUADRATURE: &'static [(f64, f64)] = &smooth::GAUSS_3;
+
     fn duration(&self) -> f64 {
         self.profile.duration()
     }
@@ -618,5 +622,73 @@ mod tests {
         for &t in &profile.ts {
             assert_eq!(motion.position(t, &mut 0), motion.eval(t, &mut 0).0);
         }
+    }
+
+    /// The averaging integrates the time-optimal motion with three Gauss points per grid interval
+    /// (`ProfileMotion::QUADRATURE`): exact because q(t) is a quartic there. The five-point rule
+    /// (exact to degree 9) must agree to rounding on every interval and on parts of intervals.
+    #[test]
+    fn three_gauss_points_integrate_a_grid_interval_exactly() {
+        let robot = Robot::panda().unwrap();
+        let limits = JointLimits::nominal(&robot.limits);
+        let path: Vec<Joints> = (0..9)
+            .map(|k| {
+                let mut q = READY;
+                let s = k as f64 / 8.0;
+                q[0] += 1.1 * s;
+                q[2] -= 0.4 * (5.0 * s).sin();
+                q[5] += if k % 2 == 0 { 0.3 } else { -0.2 } * s;
+                q
+            })
+            .collect();
+        let bp = BlendedPath::new(&path, f64::INFINITY).unwrap();
+        let grid = Grid::new(&bp, 300);
+        let profile = Profile::fastest(&grid, &limits, bp.length).unwrap();
+        let motion = ProfileMotion {
+            profile: &profile,
+            bp: &bp,
+            grid: &grid,
+        };
+        let integral = |rule: &[(f64, f64)], lo: f64, hi: f64| -> Joints {
+            let (c, r) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+            let mut s = [0.0; DOF];
+            for &(x, w) in rule {
+                let q = motion.position(c + r * x, &mut 0);
+                for j in 0..DOF {
+                    s[j] += w * r * (q[j] - READY[j]);
+                }
+            }
+            s
+        };
+        let mut worst: f64 = 0.0;
+        for w in profile.ts.windows(2) {
+            let (lo, hi) = (w[0], w[1]);
+            for (a, b) in [
+                (lo, hi),
+                (lo, lo + 0.3 * (hi - lo)),
+                (lo + 0.4 * (hi - lo), hi),
+            ] {
+                let (i3, i5) = (
+                    integral(&smooth::GAUSS_3, a, b),
+                    integral(&smooth::GAUSS_5, a, b),
+                );
+                for j in 0..DOF {
+                    // Relative to the interval's length times the largest excursion (~1 rad).
+                    worst = worst.max((i3[j] - i5[j]).abs() / (b - a));
+                }
+            }
+        }
+        assert!(worst < 1e-13, "three vs five points: {worst:e} rad");
+        // Over the whole motion (hundreds of grid nodes, where the path acceleration jumps) the
+        // rules differ: the agreement above is the polynomial, not a test that cannot tell.
+        let (a, b) = (0.0, motion.duration());
+        let (i3, i5) = (
+            integral(&smooth::GAUSS_3, a, b),
+            integral(&smooth::GAUSS_5, a, b),
+        );
+        let across = (0..DOF)
+            .map(|j| (i3[j] - i5[j]).abs() / (b - a))
+            .fold(0.0, f64::max);
+        assert!(across > 1e-11, "across grid nodes: {across:e} rad");
     }
 }

@@ -21,9 +21,10 @@
 //! Against a jerk-limited time optimum (Ruckig, rest to rest) the window costs `T − A/J` (a few ms per
 //! motion); against the acceleration-limited optimum `T`.
 //!
-//! The position integral is Gauss–Legendre on the pieces of the original between its breakpoints
-//! (where its acceleration may jump): exact for the time-optimal profile (quartic in t per grid interval)
-//! and within rounding for minimum jerk (degree 10 per path piece, intervals ≤ T).
+//! The position integral is Gauss–Legendre on the pieces of the original between its breakpoints, with
+//! the motion's own rule (`Motion::QUADRATURE`; the breakpoints are where its acceleration may jump):
+//! three points, exact for the time-optimal profile (quartic in t per grid interval), and five points
+//! within rounding for minimum jerk (degree 10 per path piece, intervals ≤ T).
 //!
 //! # The points
 //!
@@ -62,12 +63,20 @@ pub const MAX_POINTS: usize = 4096;
 const MAX_ROUNDS: usize = 16;
 
 /// Gauss–Legendre nodes and weights on [−1, 1], 5 points (exact to degree 9).
-const GAUSS: [(f64, f64); 5] = [
+pub(super) const GAUSS_5: [(f64, f64); 5] = [
     (0.0, 0.568_888_888_888_888_9),
     (-0.538_469_310_105_683_1, 0.478_628_670_499_366_5),
     (0.538_469_310_105_683_1, 0.478_628_670_499_366_5),
     (-0.906_179_845_938_664, 0.236_926_885_056_189_1),
     (0.906_179_845_938_664, 0.236_926_885_056_189_1),
+];
+
+/// Gauss–Legendre nodes and weights on [−1, 1], 3 points (exact to degree 5): ±√(3/5) weighted 5/9,
+/// 0 weighted 8/9.
+pub(super) const GAUSS_3: [(f64, f64); 3] = [
+    (0.0, 0.888_888_888_888_888_9),
+    (-0.774_596_669_241_483_4, 0.555_555_555_555_555_6),
+    (0.774_596_669_241_483_4, 0.555_555_555_555_555_6),
 ];
 
 /// A continuous rest-to-rest motion on `[0, duration]`.
@@ -81,6 +90,10 @@ pub(super) trait Motion {
     }
     /// Sorted times in `[0, duration]` (both included) between which the motion is smooth.
     fn breakpoints(&self) -> &[f64];
+    /// The Gauss–Legendre rule the averaging integrates one smooth piece with: the fewest points that
+    /// are exact for the motion's positions between two breakpoints (every point is a position
+    /// evaluation, most of the averaging's cost).
+    const QUADRATURE: &'static [(f64, f64)];
     fn start(&self) -> Joints;
     fn end(&self) -> Joints;
 }
@@ -140,7 +153,7 @@ impl<'m, M: Motion> Averaged<'m, M> {
         let (c, r) = (0.5 * (lo + hi), 0.5 * (hi - lo));
         let q0 = self.m.start();
         let mut s = [0.0; DOF];
-        for (x, w) in GAUSS {
+        for &(x, w) in M::QUADRATURE {
             let q = self.position_at(c + r * x, hint);
             for j in 0..DOF {
                 s[j] += w * r * (q[j] - q0[j]);
