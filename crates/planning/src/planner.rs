@@ -103,6 +103,11 @@ pub struct Planner {
 
 impl Planner {
     pub fn new(robot: Arc<Robot>, engine: Option<Engine>) -> Self {
+        // The floor's hull trees are built once per process (a few hundred ms), here rather than in
+        // the first request.
+        if let Some(surface) = robot.surface() {
+            surface.prepare_floor(&robot);
+        }
         Planner {
             robot,
             engine,

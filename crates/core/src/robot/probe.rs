@@ -234,7 +234,10 @@ impl<'w> WorldProbe<'w> {
             }
             // Narrow phase: the real surface's points, when the link has them.
             let z = match surface.and_then(|s| s.links[l].as_ref()) {
-                Some(points) => match points.tree.lowest_below(&pose, best + pad + robot.floor_z) {
+                Some(points) => match points
+                    .lowest_tree()
+                    .lowest_below(&pose, best + pad + robot.floor_z)
+                {
                     Some(z) => z - pad - robot.floor_z,
                     None => continue,
                 },

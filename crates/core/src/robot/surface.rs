@@ -15,6 +15,7 @@ use base64::Engine as _;
 use nalgebra::Point3;
 use serde::Deserialize;
 use std::collections::HashMap;
+use std::sync::OnceLock;
 
 /// The committed surface points of the Panda, for tests and measurements (the path; [`PANDA_SURFACE_POINTS`] is its text).
 pub const PANDA_SURFACE_POINTS_FILE: &str = "models/panda.surface-points.json";
@@ -57,9 +58,31 @@ struct File {
 pub struct LinkSurface {
     pub link: usize,
     pub tree: PointTree,
+    /// The tree of the points' convex hull vertices, built on first use ([`LinkSurface::lowest_tree`]).
+    hull: OnceLock<Option<PointTree>>,
 }
 
 impl LinkSurface {
+    /// The link's points in a tree, and the tree its lowest-point queries use (the floor).
+    pub fn new(link: usize, tree: PointTree) -> Self {
+        LinkSurface {
+            link,
+            tree,
+            hull: OnceLock::new(),
+        }
+    }
+
+    /// The tree for [`PointTree::lowest_below`]: the hull vertices' ([`PointTree::hull_tree`]: the same
+    /// lowest point from about a tenth of the points), or the full tree where the hull is not trusted.
+    /// The hull is built on the first call (tens of ms a link); [`SurfacePoints::prepare_floor`] builds
+    /// them ahead.
+    pub fn lowest_tree(&self) -> &PointTree {
+        self.hull
+            .get_or_init(|| self.tree.hull_tree())
+            .as_ref()
+            .unwrap_or(&self.tree)
+    }
+
     /// The points (link frame, m), in the tree's order.
     pub fn points(&self) -> &[Point3<f64>] {
         self.tree.points()
@@ -148,7 +171,7 @@ impl SurfacePoints {
                 .collect();
             let tree = PointTree::new(points, l.covering_radius_m)
                 .ok_or_else(|| bad("no points".into()))?;
-            links[link] = Some(LinkSurface { link, tree });
+            links[link] = Some(LinkSurface::new(link, tree));
         }
         Ok(SurfacePoints {
             model: file.model,
@@ -272,6 +295,16 @@ impl SurfacePoints {
         sa.tree.bound_below(&sb.tree, &a_from_b, below)
     }
 
+    /// Builds the floor links' hull trees now ([`LinkSurface::lowest_tree`]), so that no request pays
+    /// for them (a server calls it at start).
+    pub fn prepare_floor(&self, robot: &Robot) {
+        for &l in &robot.floor_links {
+            if let Some(s) = &self.links[l] {
+                s.lowest_tree();
+            }
+        }
+    }
+
     /// The floor link with the lowest real surface below `below` (height above `robot.floor_z`).
     pub fn lowest_below(
         &self,
@@ -284,7 +317,7 @@ impl SurfacePoints {
         for &l in &robot.floor_links {
             let Some(s) = &self.links[l] else { continue };
             if let Some(z) = s
-                .tree
+                .lowest_tree()
                 .lowest_below(&world_from_link[l], best + robot.floor_z)
             {
                 best = z - robot.floor_z;

@@ -213,7 +213,11 @@ impl PointTree {
     /// [`BOUND_SLACK`] for rounding): both are below every point under it, and the box is much tighter
     /// on a flat patch seen edge-on. Pruning never changes the answer, only the work.
     pub fn lowest_below(&self, world_from_link: &Transform, below: f64) -> Option<f64> {
-        let z_of = ZRow::of(world_from_link);
+        self.lowest_along(ZRow::of(world_from_link), below)
+    }
+
+    /// [`PointTree::lowest_below`] along any row: the lowest `z_of.z(p) − h` below `below`.
+    fn lowest_along(&self, z_of: ZRow, below: f64) -> Option<f64> {
         let reach = z_of.r.map(f64::abs);
         let h = self.h;
         let mut best = below;
@@ -256,6 +260,87 @@ impl PointTree {
         }
         found.then_some(best)
     }
+}
+
+/// How far outside its convex hull's faces a point may lie for [`PointTree::hull_tree`] to accept the
+/// hull, m: the faces' normals are rounded products (about 1e-16 m here), so this is rounding with room.
+pub const HULL_TOLERANCE: f64 = 1e-9;
+
+impl PointTree {
+    /// The tree of this tree's convex hull vertices (same `h`), for [`PointTree::lowest_below`]: a
+    /// linear function's minimum over a point set is at a vertex of its hull, so both trees give the
+    /// same lowest point, and the hull keeps about a tenth of a link's points (a flat patch keeps only
+    /// its rim). `None` when the hull is not to be trusted.
+    ///
+    /// The hull is `parry3d`'s quickhull (a well-kept library rather than our own), which can come back
+    /// wrong on inputs with many coplanar points (this repository's points are on a 0.1 mm lattice: one
+    /// Panda link's hull left points 8.6 cm outside it). So it is checked: the faces must close a
+    /// surface (every edge shared by two faces, opposite ways), and every face's farthest point along its
+    /// outward normal, found by this tree ([`PointTree::lowest_along`], cheap because it prunes at the
+    /// face), must lie within [`HULL_TOLERANCE`] of the face. The vertices are a subset of the points, so
+    /// the hull's lowest point is never below the points' and at most the tolerance above it. A hull
+    /// that fails the check, or that `parry3d` refuses, gives `None` and the caller keeps the full tree.
+    pub fn hull_tree(&self) -> Option<PointTree> {
+        use parry3d_f64::math::Vector3;
+        let pts: Vec<Vector3> = self
+            .points
+            .iter()
+            .map(|p| Vector3::new(p.x, p.y, p.z))
+            .collect();
+        let (vertices, faces) = parry3d_f64::transformation::try_convex_hull(&pts).ok()?;
+        self.holds(&vertices, &faces).then(|| {
+            let vertices = vertices
+                .iter()
+                .map(|v| Point3::new(v.x, v.y, v.z))
+                .collect();
+            PointTree::new(vertices, self.h)
+        })?
+    }
+
+    /// Whether `faces` over `vertices` (outward, counter-clockwise) close a surface that every point of
+    /// this tree lies inside, within [`HULL_TOLERANCE`] (see [`PointTree::hull_tree`]).
+    fn holds(&self, vertices: &[parry3d_f64::math::Vector3], faces: &[[u32; 3]]) -> bool {
+        if vertices.len() < 4 || faces.is_empty() || !closed(faces) {
+            return false;
+        }
+        for f in faces {
+            let [a, b, c] = f.map(|i| vertices.get(i as usize).copied());
+            let (Some(a), Some(b), Some(c)) = (a, b, c) else {
+                return false;
+            };
+            let n = (b - a).cross(c - a);
+            let len = n.length();
+            if !(len.is_finite() && len > 0.0) {
+                return false;
+            }
+            let n = n / len;
+            // The farthest point along n is the lowest along −n; outside means −n·p < −n·a − tolerance.
+            let down = ZRow {
+                r: [-n.x, -n.y, -n.z],
+                t: 0.0,
+            };
+            let limit = -(n.x * a.x + n.y * a.y + n.z * a.z) - HULL_TOLERANCE - self.h;
+            if self.lowest_along(down, limit).is_some() {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+/// Whether oriented triangles close a surface: every directed edge once, and its reverse once (with
+/// every point inside every face, the surface then bounds the hull: no face missing).
+fn closed(faces: &[[u32; 3]]) -> bool {
+    let mut edges: std::collections::HashSet<(u32, u32)> =
+        std::collections::HashSet::with_capacity(3 * faces.len());
+    for f in faces {
+        for k in 0..3 {
+            if !edges.insert((f[k], f[(k + 1) % 3])) {
+                return false;
+            }
+        }
+    }
+    edges.iter().all(|&(a, b)| edges.contains(&(b, a)))
 }
 
 /// The z row of a rigid transform: a point's world height without the x and y rows. The products and
@@ -430,6 +515,84 @@ mod tests {
             }
         }
         assert!(links >= 9, "{links} links with points");
+    }
+
+    /// The floor's queries run on the hull vertices' tree: on every real link whose hull passed the
+    /// check, the lowest point is every point's lowest (bit for bit here: the vertices are points), and
+    /// the hull keeps a small part of the points.
+    #[test]
+    fn the_hull_trees_lowest_point_is_every_points_lowest() {
+        let robot = crate::robot::Robot::panda().unwrap();
+        let surface = robot.surface().unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(46);
+        let (mut hulls, mut links, mut kept, mut all) = (0, 0, 0, 0);
+        for link in surface.links.iter().flatten() {
+            links += 1;
+            let Some(hull) = link.tree.hull_tree() else {
+                continue;
+            };
+            hulls += 1;
+            let (tree, h) = (&link.tree, link.tree.covering_radius());
+            assert_eq!(hull.covering_radius(), h);
+            (kept, all) = (kept + hull.points().len(), all + tree.points().len());
+            for _ in 0..300 {
+                let t = random_pose(&mut rng);
+                let brute = tree
+                    .points()
+                    .iter()
+                    .map(|p| (t * p).z - h)
+                    .fold(f64::INFINITY, f64::min);
+                assert_eq!(
+                    hull.lowest_below(&t, f64::INFINITY),
+                    Some(brute),
+                    "link {}",
+                    link.link
+                );
+                assert_eq!(hull.lowest_below(&t, brute), None);
+            }
+        }
+        // Measured: 10 of the 11 links (parry's hull of panda_link7 leaves points outside).
+        assert!(hulls >= 9, "{hulls} of {links} links kept a hull");
+        assert!(10 * kept < all, "the hulls keep {kept} of {all} points");
+    }
+
+    /// The hull check refuses a hull with a face missing, or with a point outside it.
+    #[test]
+    fn a_hull_that_misses_a_point_or_a_face_is_refused() {
+        use parry3d_f64::math::Vector3 as V;
+        // A box's surface on a 1 mm lattice (coplanar points everywhere, as the real links have).
+        let mut pts = Vec::new();
+        for i in 0..=20 {
+            for j in 0..=10 {
+                for k in 0..=6 {
+                    if i % 20 == 0 || j % 10 == 0 || k % 6 == 0 {
+                        pts.push(Point3::new(i as f64, j as f64, k as f64) * 1e-3);
+                    }
+                }
+            }
+        }
+        let tree = PointTree::new(pts.clone(), 0.001).unwrap();
+        let hull = tree.hull_tree().expect("a box's hull");
+        assert!(
+            hull.points().len() < pts.len() / 10,
+            "{} vertices",
+            hull.points().len()
+        );
+        let vs: Vec<V> = pts.iter().map(|p| V::new(p.x, p.y, p.z)).collect();
+        let (v, f) = parry3d_f64::transformation::try_convex_hull(&vs).unwrap();
+        assert!(tree.holds(&v, &f));
+        assert!(!tree.holds(&v, &f[1..]), "a face missing");
+        // The far corner moved 0.1 mm in: the corner point lies outside the hull.
+        let far = v
+            .iter()
+            .position(|p| p.x > 0.019 && p.y > 0.009 && p.z > 0.005)
+            .unwrap();
+        let mut moved = v.clone();
+        moved[far] -= V::new(1e-4, 1e-4, 1e-4);
+        assert!(!tree.holds(&moved, &f), "a point outside");
+        // Inward faces (clockwise) have every point outside.
+        let flipped: Vec<[u32; 3]> = f.iter().map(|t| [t[0], t[2], t[1]]).collect();
+        assert!(!tree.holds(&v, &flipped));
     }
 
     #[test]
