@@ -298,11 +298,14 @@ impl SurfacePoints {
     /// Builds the floor links' hull trees now ([`LinkSurface::lowest_tree`]), so that no request pays
     /// for them (a server calls it at start).
     pub fn prepare_floor(&self, robot: &Robot) {
-        for &l in &robot.floor_links {
-            if let Some(s) = &self.links[l] {
-                s.lowest_tree();
+        // One thread a link: the links are independent, and a process waits for this once.
+        std::thread::scope(|scope| {
+            for &l in &robot.floor_links {
+                if let Some(s) = &self.links[l] {
+                    scope.spawn(|| s.lowest_tree());
+                }
             }
-        }
+        });
     }
 
     /// The floor link with the lowest real surface below `below` (height above `robot.floor_z`).
