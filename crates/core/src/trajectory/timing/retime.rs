@@ -77,6 +77,9 @@ struct IntervalBounds {
     hi: [(f64, f64); MAX_BOUNDS],
     n: usize,
     x_max: f64,
+    /// Every β is zero (a straight piece: no path curvature), so no pair of bounds limits x
+    /// ([`IntervalBounds::brakable`]).
+    flat: bool,
 }
 
 impl IntervalBounds {
@@ -86,6 +89,7 @@ impl IntervalBounds {
             hi: [(0.0, 0.0); MAX_BOUNDS],
             n: 0,
             x_max: f64::INFINITY,
+            flat: ddq.iter().all(|&d| d == 0.0),
         };
         for end in 0..2 {
             for j in 0..DOF {
@@ -94,6 +98,11 @@ impl IntervalBounds {
                 } else {
                     dq1[j] + 2.0 * h * ddq[j]
                 };
+                if end == 1 && c == dq0[j] {
+                    // The same bound as the first end's (a straight piece's interior): a copy
+                    // changes neither pass.
+                    continue;
+                }
                 let d = ddq[j];
                 if c.abs() > DQ_ZERO {
                     // −Q ≤ c·a + d·x ≤ Q  ⇔  a ∈ [−Q/|c| − (d/c)x, Q/|c| − (d/c)x].
@@ -120,10 +129,12 @@ impl IntervalBounds {
         let n = self.n;
         // Bound k's lower and upper are (−α_k, β_k) and (α_k, β_k). Lower k ≤ upper l reads
         // (β_k − β_l)·x ≤ α_k + α_l: for every unordered pair the one with the larger β binds.
-        // Compare before dividing: only the few binding pairs pay for a division.
+        // Compare before dividing: only the few binding pairs pay for a division. On a flat interval
+        // every slope is zero and no pair binds (α > 0), so the pairs are skipped.
         for k in 0..n {
             let (ak, bk) = self.hi[k];
-            for &(al, bl) in &self.hi[k + 1..n] {
+            let others: &[(f64, f64)] = if self.flat { &[] } else { &self.hi[k + 1..n] };
+            for &(al, bl) in others {
                 let slope = (bk - bl).abs();
                 if ak + al < x * slope {
                     x = (ak + al) / slope;
