@@ -77,8 +77,7 @@ struct IntervalBounds {
     hi: [(f64, f64); MAX_BOUNDS],
     n: usize,
     x_max: f64,
-    /// Every β is zero (a straight piece: no path curvature), so no pair of bounds limits x
-    /// ([`IntervalBounds::brakable`]).
+    /// Every β is zero (a straight piece): no pair of bounds limits x ([`IntervalBounds::brakable`]).
     flat: bool,
 }
 
@@ -99,9 +98,7 @@ impl IntervalBounds {
                     dq1[j] + 2.0 * h * ddq[j]
                 };
                 if end == 1 && c == dq0[j] {
-                    // The same bound as the first end's (a straight piece's interior): a copy
-                    // changes neither pass.
-                    continue;
+                    continue; // The first end's bound again (a straight interior): changes nothing.
                 }
                 let d = ddq[j];
                 if c.abs() > DQ_ZERO {
@@ -671,18 +668,14 @@ mod tests {
             }
             s
         };
+        let rules: [&[(f64, f64)]; 2] = [&smooth::GAUSS_3, &smooth::GAUSS_5];
+        let both = |a, b| rules.map(|rule| integral(rule, a, b));
         let mut worst: f64 = 0.0;
         for w in profile.ts.windows(2) {
             let (lo, hi) = (w[0], w[1]);
-            for (a, b) in [
-                (lo, hi),
-                (lo, lo + 0.3 * (hi - lo)),
-                (lo + 0.4 * (hi - lo), hi),
-            ] {
-                let (i3, i5) = (
-                    integral(&smooth::GAUSS_3, a, b),
-                    integral(&smooth::GAUSS_5, a, b),
-                );
+            for (x, y) in [(0.0, 1.0), (0.0, 0.3), (0.4, 1.0)] {
+                let (a, b) = (lo + x * (hi - lo), lo + y * (hi - lo));
+                let [i3, i5] = both(a, b);
                 for j in 0..DOF {
                     // Relative to the interval's length times the largest excursion (~1 rad).
                     worst = worst.max((i3[j] - i5[j]).abs() / (b - a));
@@ -693,13 +686,8 @@ mod tests {
         // Over the whole motion (hundreds of grid nodes, where the path acceleration jumps) the
         // rules differ: the agreement above is the polynomial, not a test that cannot tell.
         let (a, b) = (0.0, motion.duration());
-        let (i3, i5) = (
-            integral(&smooth::GAUSS_3, a, b),
-            integral(&smooth::GAUSS_5, a, b),
-        );
-        let across = (0..DOF)
-            .map(|j| (i3[j] - i5[j]).abs() / (b - a))
-            .fold(0.0, f64::max);
+        let [i3, i5] = both(a, b);
+        let across = (0..DOF).map(|j| (i3[j] - i5[j]).abs()).fold(0.0, f64::max) / (b - a);
         assert!(across > 1e-11, "across grid nodes: {across:e} rad");
     }
 }
