@@ -448,6 +448,14 @@ mod tests {
         d2.sqrt() - ha - hb
     }
 
+    /// The lowest `z − h` of `points` under `t`, by brute force.
+    fn brute_lowest(points: &[Point3<f64>], t: &Transform, h: f64) -> f64 {
+        points
+            .iter()
+            .map(|p| (t * p).z - h)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     fn random_pose(rng: &mut rand_chacha::ChaCha8Rng) -> Transform {
         let axis = Vector3::new(
             rng.random_range(-1.0..1.0),
@@ -484,10 +492,7 @@ mod tests {
             let pts = cloud(300 + 7 * k, k as u64, 0.1);
             let tree = PointTree::new(pts.clone(), h).unwrap();
             let t = random_pose(&mut rng);
-            let brute = pts
-                .iter()
-                .map(|p| (t * p).z - h)
-                .fold(f64::INFINITY, f64::min);
+            let brute = brute_lowest(&pts, &t, h);
             assert_eq!(tree.lowest_below(&t, f64::INFINITY), Some(brute));
             assert_eq!(tree.lowest_below(&t, brute + 1e-9), Some(brute));
             assert_eq!(tree.lowest_below(&t, brute), None);
@@ -505,11 +510,7 @@ mod tests {
             links += 1;
             for _ in 0..100 {
                 let t = random_pose(&mut rng);
-                let brute = tree
-                    .points()
-                    .iter()
-                    .map(|p| (t * p).z - h)
-                    .fold(f64::INFINITY, f64::min);
+                let brute = brute_lowest(tree.points(), &t, h);
                 assert_eq!(tree.lowest_below(&t, f64::INFINITY), Some(brute));
                 assert_eq!(tree.lowest_below(&t, brute), None);
             }
@@ -537,11 +538,7 @@ mod tests {
             (kept, all) = (kept + hull.points().len(), all + tree.points().len());
             for _ in 0..300 {
                 let t = random_pose(&mut rng);
-                let brute = tree
-                    .points()
-                    .iter()
-                    .map(|p| (t * p).z - h)
-                    .fold(f64::INFINITY, f64::min);
+                let brute = brute_lowest(tree.points(), &t, h);
                 assert_eq!(
                     hull.lowest_below(&t, f64::INFINITY),
                     Some(brute),
