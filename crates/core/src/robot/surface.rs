@@ -298,10 +298,13 @@ impl SurfacePoints {
     /// Builds the floor links' hull trees now ([`LinkSurface::lowest_tree`]), so that no request pays
     /// for them (a server calls it at start).
     pub fn prepare_floor(&self, robot: &Robot) {
-        // One thread a link: the links are independent, and a process waits for this once.
+        // One thread a link: the links are independent, and a process waits for this once (later
+        // calls find every hull built and spawn nothing).
         std::thread::scope(|scope| {
             for &l in &robot.floor_links {
-                if let Some(s) = &self.links[l] {
+                if let Some(s) = &self.links[l]
+                    && s.hull.get().is_none()
+                {
                     scope.spawn(|| s.lowest_tree());
                 }
             }

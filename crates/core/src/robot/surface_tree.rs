@@ -288,13 +288,11 @@ impl PointTree {
             .map(|p| Vector3::new(p.x, p.y, p.z))
             .collect();
         let (vertices, faces) = parry3d_f64::transformation::try_convex_hull(&pts).ok()?;
-        self.holds(&vertices, &faces).then(|| {
-            let vertices = vertices
-                .iter()
-                .map(|v| Point3::new(v.x, v.y, v.z))
-                .collect();
-            PointTree::new(vertices, self.h)
-        })?
+        if !self.holds(&vertices, &faces) {
+            return None;
+        }
+        let vertices = vertices.iter().map(|v| Point3::new(v.x, v.y, v.z));
+        PointTree::new(vertices.collect(), self.h)
     }
 
     /// Whether `faces` over `vertices` (outward, counter-clockwise) close a surface that every point of
