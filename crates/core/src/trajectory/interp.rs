@@ -201,6 +201,24 @@ impl Interpolant {
     /// from segment `hint` (monotone sampling is O(1)); `hint` is updated. Also returns the segment
     /// and the fraction along it.
     pub fn eval_with_hint(&self, t: f64, hint: &mut usize) -> Sample {
+        let (k, tau, fraction) = self.locate(t, hint);
+        let mut s = Sample {
+            segment: k,
+            fraction,
+            ..Sample::default()
+        };
+        for j in 0..DOF {
+            let [q, v, a, _] = eval(&self.segs[k][j], tau);
+            s.position[j] = q;
+            s.velocity[j] = v;
+            s.acceleration[j] = a;
+        }
+        s
+    }
+
+    /// [`Interpolant::eval_with_hint`]'s search: the segment holding `t` (clamped to the span), the
+    /// offset `τ` into it and the fraction along it; `hint` is updated.
+    pub fn locate(&self, t: f64, hint: &mut usize) -> (usize, f64, f64) {
         let m = self.segs.len();
         let t = t.clamp(self.times[0], self.times[m]);
         let mut k = (*hint).min(m - 1);
@@ -217,18 +235,36 @@ impl Interpolant {
         *hint = k;
         let h = self.times[k + 1] - self.times[k];
         let tau = t - self.times[k];
-        let mut s = Sample {
-            segment: k,
-            fraction: (tau / h).clamp(0.0, 1.0),
-            ..Sample::default()
-        };
+        (k, tau, (tau / h).clamp(0.0, 1.0))
+    }
+
+    /// The acceleration alone at `τ` into segment `k`: bit for bit [`Interpolant::eval_with_hint`]'s.
+    #[inline]
+    pub fn acceleration_at(&self, k: usize, tau: f64) -> Joints {
+        std::array::from_fn(|j| {
+            let c = &self.segs[k][j];
+            2.0 * c[2] + tau * (6.0 * c[3] + tau * (12.0 * c[4] + tau * 20.0 * c[5]))
+        })
+    }
+
+    /// What samples of segment `k` can show, per joint, as computed in `f64`: a bound on the
+    /// `|acceleration|` of any sample in it, and on `|Δa / Δt|` between two samples in it at least
+    /// `dt_min` apart. The exact peaks ([`peaks`]: the mean value theorem bounds the difference
+    /// quotient by the largest jerk) plus the rounding of the samples' Horner sums (a few ulps of the
+    /// sum of their terms' magnitudes, taken generously), so a sample never exceeds its bound.
+    pub fn sample_bounds(&self, k: usize, dt_min: f64) -> (Joints, Joints) {
+        let h = self.times[k + 1] - self.times[k];
+        let (mut a, mut jk) = ([0.0; DOF], [0.0; DOF]);
         for j in 0..DOF {
-            let [q, v, a, _] = eval(&self.segs[k][j], tau);
-            s.position[j] = q;
-            s.velocity[j] = v;
-            s.acceleration[j] = a;
+            let c = &self.segs[k][j];
+            let (pa, pj) = peaks(c, h);
+            let terms = (2.0 * c[2]).abs()
+                + h * ((6.0 * c[3]).abs() + h * ((12.0 * c[4]).abs() + h * (20.0 * c[5]).abs()));
+            let round = 64.0 * f64::EPSILON * terms;
+            a[j] = pa * (1.0 + 1e-9) + round + 1e-12;
+            jk[j] = pj * (1.0 + 1e-9) + 2.0 * round / dt_min + 1e-9;
         }
-        s
+        (a, jk)
     }
 
     /// The sample times at the control rate: `0, period, 2·period, …` and the last point's time.

@@ -216,7 +216,71 @@ pub(super) fn accelerations(i: &Input) -> Worst {
 /// scaling; the jerk — the difference of consecutive samples' accelerations over their time step, what
 /// a 1 kHz controller sees (an acceleration jump at a point of a cubic shows up in full) — within the
 /// nominal jerk limit × the jerk scaling; both with `acceleration_fraction` of slack.
+///
+/// Exact, with fewer evaluations: a segment whose bounds ([`Interpolant::sample_bounds`]: the analytic
+/// peaks of its acceleration and jerk, rounding included) cannot beat either running worst is not
+/// evaluated inside; only its first and last samples are (their differences with the neighbouring
+/// segments' samples are computed as ever, an acceleration jump at a point included). A sample that is
+/// skipped could not have lowered a margin ([`Worst::at_most`] keeps the first strictly lower one), so
+/// the two worsts are every sample's, bit for bit ([`controller_every_sample`], the reference, in the
+/// tests).
 fn controller(i: &Input) -> (Worst, Worst) {
+    let (tol, nominal, s) = (i.tol, i.nominal, i.problem.scaling);
+    let slack = 1.0 + tol.acceleration_fraction;
+    let ahi: Joints = std::array::from_fn(|j| nominal.qdd_max[j] * s.acceleration * slack);
+    let jhi: Joints = std::array::from_fn(|j| nominal.jerk_max[j] * s.jerk * slack);
+    let mut wa = Worst::new(ahi[0], Comparison::AtMost);
+    let mut wj = Worst::new(jhi[0], Comparison::AtMost);
+    let ip = Interpolant::new(i.traj);
+    let last_segment = ip.segments() - 1;
+    let mut hint = 0;
+    let mut times = ip.control_times(CONTROL_PERIOD).peekable();
+    let mut here = times.peek().map(|&t| (t, ip.locate(t, &mut hint)));
+    // The previous sample (time, acceleration) when it was evaluated; the segment being sampled and
+    // whether its inside is skipped.
+    let mut prev: Option<(f64, Joints)> = None;
+    let mut segment: Option<(usize, bool)> = None;
+    while let Some((t, (k, tau, fraction))) = here {
+        times.next();
+        here = times.peek().map(|&t| (t, ip.locate(t, &mut hint)));
+        let first = segment.is_none_or(|(sk, _)| sk != k);
+        if first {
+            // The last segment holds the final sample, less than a period after the one before.
+            let skip = k < last_segment && {
+                let (ab, jb) = ip.sample_bounds(k, 0.5 * CONTROL_PERIOD);
+                (0..DOF).all(|j| ahi[j] - ab[j] >= wa.margin && jhi[j] - jb[j] >= wj.margin)
+            };
+            segment = Some((k, skip));
+        }
+        let last = here.is_none_or(|(_, (nk, ..))| nk != k);
+        if segment.is_some_and(|(_, skip)| skip) && !first && !last {
+            prev = None;
+            continue;
+        }
+        let acc = ip.acceleration_at(k, tau);
+        let loc = |j| Loc {
+            segment: Some(k),
+            fraction: Some(fraction),
+            joint: Some(j),
+            ..Loc::default()
+        };
+        for j in 0..DOF {
+            wa.at_most(acc[j].abs(), ahi[j], loc(j));
+        }
+        if let Some((t0, a0)) = prev {
+            let dt = t - t0;
+            for j in 0..DOF {
+                wj.at_most(((acc[j] - a0[j]) / dt).abs(), jhi[j], loc(j));
+            }
+        }
+        prev = Some((t, acc));
+    }
+    (wa, wj)
+}
+
+/// [`controller`] by every sample: the reference the tests hold it to.
+#[cfg(test)]
+pub(super) fn controller_every_sample(i: &Input) -> (Worst, Worst) {
     let (tol, nominal, s) = (i.tol, i.nominal, i.problem.scaling);
     let slack = 1.0 + tol.acceleration_fraction;
     let ahi: Joints = std::array::from_fn(|j| nominal.qdd_max[j] * s.acceleration * slack);

@@ -27,20 +27,29 @@ impl Piece {
     #[inline]
     pub(super) fn eval(&self, w: f64) -> (Joints, Joints, Joints) {
         let q = self.position(w);
+        let dq = self.velocity(w);
         match &self.shape {
-            Shape::Line { a, b } => (
-                q,
-                std::array::from_fn(|j| (b[j] - a[j]) / self.len),
-                [0.0; DOF],
-            ),
+            Shape::Line { .. } => (q, dq, [0.0; DOF]),
+            Shape::Blend { p0, v, p2 } => {
+                let r = 0.5 * self.len;
+                (
+                    q,
+                    dq,
+                    std::array::from_fn(|j| (p0[j] - v[j] + (p2[j] - v[j])) / (2.0 * r * r)),
+                )
+            }
+        }
+    }
+
+    /// dq/du alone at local parameter `w`, as [`Piece::eval`] computes it.
+    #[inline]
+    pub(super) fn velocity(&self, w: f64) -> Joints {
+        match &self.shape {
+            Shape::Line { a, b } => std::array::from_fn(|j| (b[j] - a[j]) / self.len),
             Shape::Blend { p0, v, p2 } => {
                 let r = 0.5 * self.len;
                 let (m, l) = self.weights(w);
-                (
-                    q,
-                    std::array::from_fn(|j| (m * (v[j] - p0[j]) + l * (p2[j] - v[j])) / r),
-                    std::array::from_fn(|j| (p0[j] - v[j] + (p2[j] - v[j])) / (2.0 * r * r)),
-                )
+                std::array::from_fn(|j| (m * (v[j] - p0[j]) + l * (p2[j] - v[j])) / r)
             }
         }
     }

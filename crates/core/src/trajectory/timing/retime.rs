@@ -291,28 +291,35 @@ struct Grid {
 impl Grid {
     fn new(bp: &BlendedPath, intervals: usize) -> Self {
         let delta = bp.length / intervals.max(1) as f64;
-        let mut us: Vec<f64> = Vec::new();
-        let mut dqs: Vec<Joints> = Vec::new();
-        let mut ddqs: Vec<Joints> = Vec::new();
-        let mut piece: Vec<usize> = Vec::new();
-        for (pi, p) in bp.pieces.iter().enumerate() {
-            let min_n = match p.shape {
-                Shape::Blend { .. } => MIN_BLEND_INTERVALS,
-                Shape::Line { .. } => 1,
-            };
-            let n = ((p.len / delta).ceil() as usize).max(min_n);
+        let counts: Vec<usize> = bp
+            .pieces
+            .iter()
+            .map(|p| {
+                let min_n = match p.shape {
+                    Shape::Blend { .. } => MIN_BLEND_INTERVALS,
+                    Shape::Line { .. } => 1,
+                };
+                ((p.len / delta).ceil() as usize).max(min_n)
+            })
+            .collect();
+        let nodes = counts.iter().sum::<usize>() + 1;
+        let mut us: Vec<f64> = Vec::with_capacity(nodes);
+        let mut dqs: Vec<Joints> = Vec::with_capacity(nodes);
+        let mut ddqs: Vec<Joints> = Vec::with_capacity(nodes);
+        let mut piece: Vec<usize> = Vec::with_capacity(nodes);
+        for ((pi, p), &n) in bp.pieces.iter().enumerate().zip(&counts) {
             let ddq = p.ddq();
             for k in 0..n {
                 let w = p.len * k as f64 / n as f64;
                 us.push(p.u0 + w);
-                dqs.push(p.eval(w).1);
+                dqs.push(p.velocity(w));
                 ddqs.push(ddq);
                 piece.push(pi);
             }
         }
         if let Some(p) = bp.pieces.last() {
             us.push(bp.length);
-            dqs.push(p.eval(p.len).1);
+            dqs.push(p.velocity(p.len));
         }
         Grid {
             us,

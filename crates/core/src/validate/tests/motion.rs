@@ -297,3 +297,80 @@ fn duration_trips_past_max_duration() {
     p.max_duration = 3.0;
     assert!(v.validate(&p, &t).valid);
 }
+
+/// The controller's pass skips the inside of segments that cannot beat the running worsts: on every
+/// kind of interpolation, valid and failing, smooth and cornered, scaled down or not, its two worsts
+/// (margin, value, location) are the every-sample reference's, bit for bit.
+#[test]
+fn the_controller_pass_skipping_segments_is_every_samples() {
+    use super::super::checks::{Input, controller_every_sample};
+    use crate::trajectory::timing::{JointLimits, RetimeOptions, retime_time_optimal};
+    use rand::{RngExt, SeedableRng};
+    let r = robot();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(27);
+    let tol = Tolerances::default();
+    let (mut compared, mut failing) = (0, 0);
+    for case in 0..240 {
+        let start = READY;
+        let n = 2 + case % 5;
+        let path: Vec<Joints> = (0..n)
+            .map(|k| {
+                let mut q = READY;
+                for j in 0..DOF {
+                    let d = if k == 0 {
+                        0.0
+                    } else {
+                        rng.random_range(-0.8..0.8)
+                    };
+                    q[j] = (q[j] + d).clamp(r.limits.q_min[j] + 0.05, r.limits.q_max[j] - 0.05);
+                }
+                q
+            })
+            .collect();
+        let goal = *path.last().unwrap();
+        let mut p = nominal(&r, start, goal, Task::Unconstrained, 30.0);
+        let limits = JointLimits::nominal(&r.limits);
+        let timed = match case % 4 {
+            // The service's timing: quintic through its own derivatives.
+            0 | 1 => retime_time_optimal(&path, &limits, &RetimeOptions::default()).unwrap(),
+            // Minimum jerk, corners unblended (acceleration jumps) or blended.
+            2 => min_jerk_path_with(&path, rng.random_range(0.6..4.0), 64, 0.0).unwrap(),
+            _ => min_jerk_path_with(&path, rng.random_range(0.6..4.0), 48, 0.2).unwrap(),
+        };
+        let trajectories = [
+            timed.clone(),
+            Trajectory {
+                accelerations: None,
+                ..timed.clone()
+            },
+            bare(timed),
+        ];
+        for t in &trajectories {
+            // Full limits, then scaled down until samples fail.
+            for scale in [1.0, 0.7, 0.3] {
+                p.scaling.acceleration = scale;
+                p.scaling.jerk = scale;
+                let input = Input {
+                    problem: &p,
+                    traj: t,
+                    tol: &tol,
+                    nominal: &r.limits,
+                    controller: Default::default(),
+                };
+                let (fast, every) = (input.controller(), controller_every_sample(&input));
+                assert_eq!(
+                    format!("{fast:?}"),
+                    format!("{every:?}"),
+                    "case {case}, scale {scale}"
+                );
+                compared += 1;
+                failing += (!every.0.passed() || !every.1.passed()) as usize;
+            }
+        }
+    }
+    // Both kinds of answer were compared, many times each.
+    assert!(
+        failing > 300 && compared - failing > 300,
+        "{failing} of {compared} failing"
+    );
+}
