@@ -247,24 +247,31 @@ impl Interpolant {
         })
     }
 
-    /// What samples of segment `k` can show, per joint, as computed in `f64`: a bound on the
-    /// `|acceleration|` of any sample in it, and on `|Δa / Δt|` between two samples in it at least
-    /// `dt_min` apart. The exact peaks ([`peaks`]: the mean value theorem bounds the difference
-    /// quotient by the largest jerk) plus the rounding of the samples' Horner sums (a few ulps of the
-    /// sum of their terms' magnitudes, taken generously), so a sample never exceeds its bound.
-    pub fn sample_bounds(&self, k: usize, dt_min: f64) -> (Joints, Joints) {
+    /// Whether every sample of segment `k`, as computed in `f64`, has `|acceleration| ≤ a_max[j]` and
+    /// `|Δa / Δt| ≤ j_max[j]` between two samples in it at least `dt_min` apart, per joint. Each joint is
+    /// judged by the sum of its terms' magnitudes (a bound on the cubic and the quadratic over the
+    /// segment, cheap), then, where that is not enough, by the exact peaks ([`peaks`]; the mean value
+    /// theorem bounds a difference quotient by the largest jerk); both plus the rounding of the samples'
+    /// Horner sums (a few ulps of the sum of their terms' magnitudes, taken generously), so a sample
+    /// never exceeds what was proven.
+    pub fn samples_within(&self, k: usize, dt_min: f64, a_max: &Joints, j_max: &Joints) -> bool {
         let h = self.times[k + 1] - self.times[k];
-        let (mut a, mut jk) = ([0.0; DOF], [0.0; DOF]);
-        for j in 0..DOF {
+        (0..DOF).all(|j| {
             let c = &self.segs[k][j];
-            let (pa, pj) = peaks(c, h);
             let terms = (2.0 * c[2]).abs()
                 + h * ((6.0 * c[3]).abs() + h * ((12.0 * c[4]).abs() + h * (20.0 * c[5]).abs()));
+            let jerk_terms =
+                (6.0 * c[3]).abs() + h * ((24.0 * c[4]).abs() + h * (60.0 * c[5]).abs());
             let round = 64.0 * f64::EPSILON * terms;
-            a[j] = pa * (1.0 + 1e-9) + round + 1e-12;
-            jk[j] = pj * (1.0 + 1e-9) + 2.0 * round / dt_min + 1e-9;
-        }
-        (a, jk)
+            let within = |pa: f64, pj: f64| {
+                pa * (1.0 + 1e-9) + round + 1e-12 <= a_max[j]
+                    && pj * (1.0 + 1e-9) + 2.0 * round / dt_min + 1e-9 <= j_max[j]
+            };
+            within(terms, jerk_terms) || {
+                let (pa, pj) = peaks(c, h);
+                within(pa, pj)
+            }
+        })
     }
 
     /// The sample times at the control rate: `0, period, 2·period, …` and the last point's time.

@@ -217,8 +217,8 @@ pub(super) fn accelerations(i: &Input) -> Worst {
 /// a 1 kHz controller sees (an acceleration jump at a point of a cubic shows up in full) — within the
 /// nominal jerk limit × the jerk scaling; both with `acceleration_fraction` of slack.
 ///
-/// Exact, with fewer evaluations: a segment whose bounds ([`Interpolant::sample_bounds`]: the analytic
-/// peaks of its acceleration and jerk, rounding included) cannot beat either running worst is not
+/// Exact, with fewer evaluations: a segment whose bounds ([`Interpolant::samples_within`]: the bounds of
+/// its acceleration and jerk, rounding included) cannot beat either running worst is not
 /// evaluated inside; only its first and last samples are (their differences with the neighbouring
 /// segments' samples are computed as ever, an acceleration jump at a point included). A sample that is
 /// skipped could not have lowered a margin ([`Worst::at_most`] keeps the first strictly lower one), so
@@ -247,8 +247,9 @@ fn controller(i: &Input) -> (Worst, Worst) {
         if first {
             // The last segment holds the final sample, less than a period after the one before.
             let skip = k < last_segment && {
-                let (ab, jb) = ip.sample_bounds(k, 0.5 * CONTROL_PERIOD);
-                (0..DOF).all(|j| ahi[j] - ab[j] >= wa.margin && jhi[j] - jb[j] >= wj.margin)
+                let a_max = ahi.map(|x| x - wa.margin);
+                let j_max = jhi.map(|x| x - wj.margin);
+                ip.samples_within(k, 0.5 * CONTROL_PERIOD, &a_max, &j_max)
             };
             segment = Some((k, skip));
         }
