@@ -346,7 +346,9 @@ impl<'w> WorldProbe<'w> {
             let b = &link.environment_bounding;
             let pose = self.link_pose(l);
             let bc = pose * b.center;
-            for i in 0..scene.len() {
+            // Only the objects whose bound may lie below the best so far (which only falls): the rest
+            // the test below would skip.
+            for i in scene.near(&bc, b.radius + pad, closest.best) {
                 if scene.bound(i, &bc, b.radius + pad) >= closest.best {
                     continue;
                 }

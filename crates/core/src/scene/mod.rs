@@ -151,6 +151,30 @@ fn check_unique<'a>(prefix: &str, ids: impl Iterator<Item = &'a str>) -> Result<
     Ok(())
 }
 
+/// [`Scene::near`]'s objects, ascending.
+#[derive(Debug, Clone)]
+pub struct Near {
+    words: [u64; MAX_OBJECTS.div_ceil(64)],
+    word: usize,
+}
+
+impl Iterator for Near {
+    type Item = usize;
+
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        while self.word < self.words.len() {
+            let m = self.words[self.word];
+            if m != 0 {
+                self.words[self.word] = m & (m - 1);
+                return Some(64 * self.word + m.trailing_zeros() as usize);
+            }
+            self.word += 1;
+        }
+        None
+    }
+}
+
 /// An object placed in the world, with what the distance queries need precomputed.
 #[derive(Debug, Clone, PartialEq)]
 struct Placed {
@@ -166,6 +190,8 @@ pub struct Scene {
     objects: Vec<CollisionObject>,
     padding: f64,
     placed: Vec<Placed>,
+    /// The bounding spheres again, structure of arrays (centre x, y, z, radius): [`Scene::near`]'s pass.
+    bounds: [Vec<f64>; 4],
 }
 
 impl Default for Scene {
@@ -174,6 +200,7 @@ impl Default for Scene {
             objects: Vec::new(),
             padding: 0.0,
             placed: Vec::new(),
+            bounds: Default::default(),
         }
     }
 }
@@ -209,11 +236,18 @@ impl Scene {
                     bound_radius: radius + padding,
                 }
             })
-            .collect();
+            .collect::<Vec<Placed>>();
+        let bounds = [
+            placed.iter().map(|p| p.center.x).collect(),
+            placed.iter().map(|p| p.center.y).collect(),
+            placed.iter().map(|p| p.center.z).collect(),
+            placed.iter().map(|p| p.bound_radius).collect(),
+        ];
         Ok(Scene {
             objects,
             padding,
             placed,
+            bounds,
         })
     }
 
@@ -239,6 +273,33 @@ impl Scene {
         let mut objects = self.objects.clone();
         objects.extend(more.objects.iter().cloned());
         Scene::new(objects, self.padding.max(more.padding))
+    }
+
+    /// The objects whose [`Scene::bound`] to the sphere (`center`, `radius`) may lie below `below`, in
+    /// ascending order: every object for which `bound(i, center, radius) < below`, and perhaps a few
+    /// more (squared distances against a threshold widened far beyond their rounding, so none is ever
+    /// dropped; a caller keeps its own `bound` test). One pass without square roots over the
+    /// bounding spheres, 64 objects a step (hand-written: the structure of arrays is what lets the
+    /// compiler vectorize the pass; a broad-phase crate would build a tree for a few dozen objects).
+    pub fn near(&self, center: &Point3<f64>, radius: f64, below: f64) -> Near {
+        let [xs, ys, zs, rs] = &self.bounds;
+        let n = xs.len();
+        let mut words = [0u64; MAX_OBJECTS.div_ceil(64)];
+        for (w, word) in words.iter_mut().enumerate().take(n.div_ceil(64)) {
+            let lo = 64 * w;
+            let hi = (lo + 64).min(n);
+            let mut m = 0u64;
+            for (k, i) in (lo..hi).enumerate() {
+                let (dx, dy, dz) = (center.x - xs[i], center.y - ys[i], center.z - zs[i]);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                let s = below + radius + rs[i];
+                let s = s + 1e-9 * (1.0 + s.abs());
+                let keep = s <= 0.0 || !(d2 > s * s);
+                m |= (keep as u64) << k;
+            }
+            *word = m;
+        }
+        Near { words, word: 0 }
     }
 
     /// A lower bound of [`Scene::sphere_distance`] for object `i` and every sphere inside the sphere

@@ -250,3 +250,45 @@ fn a_mesh_object_is_exact_against_brute_force() {
     }
     assert!(signs[0] > 0 && signs[1] > 0, "{signs:?}");
 }
+
+/// [`Scene::near`] keeps every object whose bound lies below the threshold, in ascending order, and
+/// drops most of the others (on seeded scenes of 1 to 256 objects, thresholds from −0.1 m to ∞).
+#[test]
+fn the_near_pass_keeps_every_object_the_bound_keeps() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let (mut kept_extra, mut dropped) = (0usize, 0usize);
+    for (case, n) in [1, 7, 50, 64, 65, 130, 256].into_iter().enumerate() {
+        let scene = random_scene(n, 100 + case as u64);
+        for _ in 0..300 {
+            let c = nalgebra::Point3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-0.2..1.4),
+            );
+            let r = rng.random_range(0.0..0.3);
+            let below = match rng.random_range(0..6) {
+                0 => f64::INFINITY,
+                1 => rng.random_range(-0.1..0.0),
+                _ => rng.random_range(0.0..0.2),
+            };
+            let near: Vec<usize> = scene.near(&c, r, below).collect();
+            assert!(near.windows(2).all(|w| w[0] < w[1]), "ascending");
+            assert!(near.iter().all(|&i| i < n));
+            for i in 0..n {
+                let inside = scene.bound(i, &c, r) < below;
+                let listed = near.binary_search(&i).is_ok();
+                assert!(
+                    !inside || listed,
+                    "object {i} of {n}: bound below {below}, not listed"
+                );
+                kept_extra += (listed && !inside) as usize;
+                dropped += !listed as usize;
+            }
+        }
+    }
+    // The pass prunes (the thresholds are widened by far less than the objects' spacing).
+    assert!(
+        dropped > 20 * (kept_extra + 1),
+        "{dropped} dropped, {kept_extra} kept beyond"
+    );
+}
