@@ -294,7 +294,7 @@ impl Scene {
                 let d2 = dx * dx + dy * dy + dz * dz;
                 let s = below + radius + rs[i];
                 let s = s + 1e-9 * (1.0 + s.abs());
-                let keep = s <= 0.0 || !(d2 > s * s);
+                let keep = !(s > 0.0 && d2 > s * s);
                 m |= (keep as u64) << k;
             }
             *word = m;
