@@ -247,6 +247,27 @@ impl Interpolant {
         })
     }
 
+    /// Segment `k`'s sums of term magnitudes per joint: bounds on its `|acceleration|` and `|jerk|`
+    /// over the segment (looser than [`Interpolant::segment_peaks`], no roots to find).
+    #[inline]
+    pub fn term_bounds(&self, k: usize) -> (Joints, Joints) {
+        let h = self.times[k + 1] - self.times[k];
+        let (mut a, mut jk) = ([0.0; DOF], [0.0; DOF]);
+        for j in 0..DOF {
+            let c = &self.segs[k][j];
+            a[j] = (2.0 * c[2]).abs()
+                + h * ((6.0 * c[3]).abs() + h * ((12.0 * c[4]).abs() + h * (20.0 * c[5]).abs()));
+            jk[j] = (6.0 * c[3]).abs() + h * ((24.0 * c[4]).abs() + h * (60.0 * c[5]).abs());
+        }
+        (a, jk)
+    }
+
+    /// Start and end times of segment `k`.
+    #[inline]
+    pub fn segment_span(&self, k: usize) -> (f64, f64) {
+        (self.times[k], self.times[k + 1])
+    }
+
     /// Whether every sample of segment `k`, as computed in `f64`, has `|acceleration| ≤ a_max[j]` and
     /// `|Δa / Δt| ≤ j_max[j]` between two samples in it at least `dt_min` apart, per joint. Each joint is
     /// judged by the sum of its terms' magnitudes (a bound on the cubic and the quadratic over the
@@ -256,12 +277,10 @@ impl Interpolant {
     /// never exceeds what was proven.
     pub fn samples_within(&self, k: usize, dt_min: f64, a_max: &Joints, j_max: &Joints) -> bool {
         let h = self.times[k + 1] - self.times[k];
+        let (terms, jerk_terms) = self.term_bounds(k);
         (0..DOF).all(|j| {
             let c = &self.segs[k][j];
-            let terms = (2.0 * c[2]).abs()
-                + h * ((6.0 * c[3]).abs() + h * ((12.0 * c[4]).abs() + h * (20.0 * c[5]).abs()));
-            let jerk_terms =
-                (6.0 * c[3]).abs() + h * ((24.0 * c[4]).abs() + h * (60.0 * c[5]).abs());
+            let (terms, jerk_terms) = (terms[j], jerk_terms[j]);
             let round = 64.0 * f64::EPSILON * terms;
             let within = |pa: f64, pj: f64| {
                 pa * (1.0 + 1e-9) + round + 1e-12 <= a_max[j]

@@ -233,31 +233,26 @@ fn controller(i: &Input) -> (Worst, Worst) {
     let mut wj = Worst::new(jhi[0], Comparison::AtMost);
     let ip = Interpolant::new(i.traj);
     let last_segment = ip.segments() - 1;
+    let (pilot_a, pilot_j) = pilot_margins(&ip, &ahi, &jhi);
+    // The samples of `control_times`, by index: n·period for n ≤ n_end, then the end if it is later.
+    let end = ip.segment_span(last_segment).1;
+    let n_end = (end / CONTROL_PERIOD).floor() as usize;
+    let count = n_end + 1 + usize::from((n_end as f64 * CONTROL_PERIOD) < end - 1e-12);
+    let time = |n: usize| {
+        if n <= n_end {
+            n as f64 * CONTROL_PERIOD
+        } else {
+            end
+        }
+    };
     let mut hint = 0;
-    let mut times = ip.control_times(CONTROL_PERIOD).peekable();
-    let mut here = times.peek().map(|&t| (t, ip.locate(t, &mut hint)));
-    // The previous sample (time, acceleration) when it was evaluated; the segment being sampled and
-    // whether its inside is skipped.
+    // The previous sample (time, acceleration) when it was evaluated; the segment being sampled.
     let mut prev: Option<(f64, Joints)> = None;
-    let mut segment: Option<(usize, bool)> = None;
-    while let Some((t, (k, tau, fraction))) = here {
-        times.next();
-        here = times.peek().map(|&t| (t, ip.locate(t, &mut hint)));
-        let first = segment.is_none_or(|(sk, _)| sk != k);
-        if first {
-            // The last segment holds the final sample, less than a period after the one before.
-            let skip = k < last_segment && {
-                let a_max = ahi.map(|x| x - wa.margin);
-                let j_max = jhi.map(|x| x - wj.margin);
-                ip.samples_within(k, 0.5 * CONTROL_PERIOD, &a_max, &j_max)
-            };
-            segment = Some((k, skip));
-        }
-        let last = here.is_none_or(|(_, (nk, ..))| nk != k);
-        if segment.is_some_and(|(_, skip)| skip) && !first && !last {
-            prev = None;
-            continue;
-        }
+    let mut segment: Option<usize> = None;
+    let evaluate = |wa: &mut Worst,
+                    wj: &mut Worst,
+                    prev: &mut Option<(f64, Joints)>,
+                    (t, k, tau, fraction): (f64, usize, f64, f64)| {
         let acc = ip.acceleration_at(k, tau);
         let loc = |j| Loc {
             segment: Some(k),
@@ -266,17 +261,128 @@ fn controller(i: &Input) -> (Worst, Worst) {
             ..Loc::default()
         };
         for j in 0..DOF {
-            wa.at_most(acc[j].abs(), ahi[j], loc(j));
+            wa.at_most_with(acc[j].abs(), ahi[j], || loc(j));
         }
-        if let Some((t0, a0)) = prev {
+        if let Some((t0, a0)) = *prev {
             let dt = t - t0;
             for j in 0..DOF {
-                wj.at_most(((acc[j] - a0[j]) / dt).abs(), jhi[j], loc(j));
+                wj.at_most_with(((acc[j] - a0[j]) / dt).abs(), jhi[j], || loc(j));
             }
         }
-        prev = Some((t, acc));
+        *prev = Some((t, acc));
+    };
+    let mut n = 0;
+    while n < count {
+        let t = time(n);
+        let (k, tau, fraction) = ip.locate(t, &mut hint);
+        if segment != Some(k) {
+            segment = Some(k);
+            // The last segment holds the final sample, less than a period after the one before.
+            let skip = k < last_segment && {
+                let (ma, mj) = (wa.margin.min(pilot_a), wj.margin.min(pilot_j));
+                let a_max = ahi.map(|x| x - ma);
+                let j_max = jhi.map(|x| x - mj);
+                ip.samples_within(k, 0.5 * CONTROL_PERIOD, &a_max, &j_max)
+            };
+            if skip {
+                // This first sample, then the segment's last one (both as ever: their differences
+                // with the neighbouring segments' samples count); none in between.
+                let t1 = ip.segment_span(k).1;
+                let mut last = ((t1 / CONTROL_PERIOD).ceil() as usize).clamp(n, n_end);
+                while last > n && time(last) >= t1 {
+                    last -= 1;
+                }
+                while last < n_end && time(last + 1) < t1 {
+                    last += 1;
+                }
+                if last > n + 1 {
+                    evaluate(&mut wa, &mut wj, &mut prev, (t, k, tau, fraction));
+                    prev = None;
+                    n = last;
+                    continue;
+                }
+            }
+        }
+        evaluate(&mut wa, &mut wj, &mut prev, (t, k, tau, fraction));
+        n += 1;
     }
     (wa, wj)
+}
+
+/// Margins that real samples reach, found before the pass so that it can skip from the start: the
+/// smallest acceleration margin among the samples of the two segments around the point whose
+/// acceleration comes closest to the limits and of the segment whose term bounds do, and the smallest
+/// jerk margin among consecutive samples of the segment closest by jerk;
+/// computed as the pass computes them (the same times, segments and expressions). The worst is at or
+/// below each, so a sample whose bound keeps it above one is never the worst, nor the first to reach it
+/// (a bound carries absolute slack, so "above" is strict).
+fn pilot_margins(ip: &Interpolant, ahi: &Joints, jhi: &Joints) -> (f64, f64) {
+    let closest = |limits: &Joints, pick: fn((Joints, Joints)) -> Joints| {
+        (0..ip.segments())
+            .map(|k| {
+                let b = pick(ip.term_bounds(k));
+                let m = (0..DOF)
+                    .map(|j| limits[j] - b[j])
+                    .fold(f64::INFINITY, f64::min);
+                (k, m)
+            })
+            .min_by(|x, y| x.1.total_cmp(&y.1))
+            .map(|(k, _)| k)
+    };
+    let last_index = (ip.segment_span(ip.segments() - 1).1 / CONTROL_PERIOD).floor() as usize;
+    // The samples n·period inside segment `k` (as `control_times` writes them), with their
+    // accelerations.
+    let samples = |k: usize| {
+        let (t0, t1) = ip.segment_span(k);
+        let mut hint = k;
+        let first = (t0 / CONTROL_PERIOD).floor() as usize;
+        (first..=last_index)
+            .map(|n| n as f64 * CONTROL_PERIOD)
+            .skip_while(move |&t| t < t0)
+            .take_while(move |&t| t < t1)
+            .map(move |t| {
+                let (k, tau, _) = ip.locate(t, &mut hint);
+                (t, ip.acceleration_at(k, tau))
+            })
+    };
+    // By acceleration: the two segments around the point whose acceleration comes closest to the
+    // limits (the worst sample usually lies next to it), then the one closest by its term bounds.
+    let at_point = (0..ip.segments())
+        .map(|k| {
+            let a = ip.acceleration_at(k, 0.0);
+            let m = (0..DOF)
+                .map(|j| ahi[j] - a[j].abs())
+                .fold(f64::INFINITY, f64::min);
+            (k, m)
+        })
+        .min_by(|x, y| x.1.total_cmp(&y.1))
+        .map(|(k, _)| k);
+    let mut pa = f64::INFINITY;
+    let around = at_point
+        .into_iter()
+        .flat_map(|k| [k.checked_sub(1), Some(k)])
+        .flatten();
+    for k in around.chain(closest(ahi, |b| b.0)) {
+        for (_, a) in samples(k) {
+            for j in 0..DOF {
+                pa = pa.min(ahi[j] - a[j].abs());
+            }
+        }
+    }
+    let mut pj = f64::INFINITY;
+    if let Some(k) = closest(jhi, |b| b.1) {
+        let mut prev: Option<(f64, Joints)> = None;
+        for (t, a) in samples(k) {
+            if let Some((t0, a0)) = prev {
+                let dt = t - t0;
+                for j in 0..DOF {
+                    pj = pj.min(jhi[j] - ((a[j] - a0[j]) / dt).abs());
+                }
+            }
+            prev = Some((t, a));
+        }
+    }
+    (pa, pj)
 }
 
 /// [`controller`] by every sample: the reference the tests hold it to.

@@ -317,6 +317,15 @@ impl Worst {
         }
     }
 
+    /// [`Worst::at_most`] with the location built only when it is kept (hot loops).
+    #[inline]
+    pub fn at_most_with(&mut self, value: f64, limit: f64, loc: impl FnOnce() -> Loc) {
+        let m = limit - value;
+        if m < self.margin || m.is_nan() {
+            self.at_most(value, limit, loc());
+        }
+    }
+
     #[inline]
     pub fn at_least(&mut self, value: f64, limit: f64, loc: Loc) {
         let m = value - limit;
