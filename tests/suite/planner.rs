@@ -221,6 +221,50 @@ fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
     assert!(Validator::new(&robot).validate(&p5, &t).valid);
 }
 
+/// A failed joint can leave the exact line out of reach by a few millimetres: the Cartesian planner's
+/// own 1 mm gives up, the service's `CARTESIAN_POSITION_TOLERANCE` answers, and the answer is valid
+/// (the quick evaluation's condition 6, pair 3).
+#[test]
+fn the_service_answers_a_line_a_failed_joint_misses_by_millimetres() {
+    use deft::classical::{CartesianConfig, ClassicalError, cartesian};
+    use deft::eval::draw::{draw_condition, draw_pairs};
+    use deft::planning::CARTESIAN_POSITION_TOLERANCE;
+    use deft::sampling::{FailureDistribution, PairConfig};
+    let robot = Robot::panda().unwrap();
+    let c = draw_condition(&robot.limits, &FailureDistribution::default(), 1, 6);
+    let drawn = draw_pairs(&robot, &c, 10, &PairConfig::default());
+    let pair = drawn.pairs.iter().find(|p| p.index == 3).unwrap();
+    assert_eq!(pair.task, Task::Constrained);
+    let problem = Problem::new(pair.start, pair.goal, *c.embodiment(), pair.task, 5.0).unwrap();
+    let strict = cartesian::plan(
+        &robot,
+        &problem.embodiment,
+        &problem.start,
+        &problem.goal,
+        &CartesianConfig::default(),
+    );
+    match strict {
+        Err(ClassicalError::IkFailed { position_error, .. }) => assert!(
+            position_error > 1e-3 && position_error <= CARTESIAN_POSITION_TOLERANCE,
+            "{position_error}"
+        ),
+        other => panic!("expected the 1 mm planner to miss the line: {other:?}"),
+    }
+    let out = rt()
+        .block_on(planner(false).plan(
+            problem,
+            PlanOptions {
+                seed: pair.seed,
+                planner: PlannerKind::Classical(ClassicalPlanner::Cartesian),
+                ..PlanOptions::default()
+            },
+        ))
+        .unwrap();
+    assert!(out.found, "{:?}", out.message);
+    let t = out.trajectory.unwrap();
+    assert!(Validator::new(&robot).validate(&problem, &t).valid);
+}
+
 fn easy_problem(robot: &Robot) -> Problem {
     let e = Embodiment::nominal(&robot.limits);
     let goal = [0.9, -0.4, 0.3, -2.0, 0.2, 1.9, 0.5];

@@ -48,5 +48,5 @@ pub use error::PlanError;
 pub use goal::{Goal, GoalProblem, ResolvedGoal};
 pub use kind::{PlannedBy, PlannerKind};
 pub use outcome::{Attempt, PlanOutcome, Timings};
-pub use planner::{PlanOptions, Planner, check_endpoints};
+pub use planner::{CARTESIAN_POSITION_TOLERANCE, PlanOptions, Planner, check_endpoints};
 pub use strategy::Strategy;

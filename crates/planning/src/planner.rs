@@ -526,7 +526,10 @@ impl Planner {
                 e,
                 &problem.start,
                 &problem.goal,
-                &CartesianConfig::default(),
+                &CartesianConfig {
+                    position_tolerance: CARTESIAN_POSITION_TOLERANCE,
+                    ..CartesianConfig::default()
+                },
             )
             .map(|p| p.path),
         };
@@ -580,6 +583,13 @@ impl Planner {
         })
     }
 }
+
+/// How far (m) a Cartesian waypoint's TCP may stay from the line when the IK cannot close the gap (a
+/// failed joint can make the exact line unreachable by a millimetre or two): half the validator's
+/// plane tolerance (EVALUATION.md §2: 1 cm; the line's is 2 cm). The path is then refined and the
+/// trajectory validated like any other. The planner's own default (1 mm) stays for the training data,
+/// which must lie on the line.
+pub const CARTESIAN_POSITION_TOLERANCE: f64 = 5e-3;
 
 /// RRT-Connect runs of a classical plan among scene objects, until one is valid.
 const SCENE_RRT_ATTEMPTS: usize = 3;
