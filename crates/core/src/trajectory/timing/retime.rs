@@ -340,6 +340,19 @@ impl Grid {
         self.us[i + 1] - self.us[i]
     }
 
+    /// Whether interval `i` (> 0) and the one before have a zero d²q/du² and the same dq/du at all their
+    /// nodes, bit for bit: the same [`IntervalBounds`] inputs but the length, which then only
+    /// multiplies the zero.
+    #[inline]
+    fn flat_like_previous(&self, i: usize) -> bool {
+        let bits = |x: &Joints| x.map(f64::to_bits);
+        i > 0
+            && self.ddqs[i].iter().all(|&d| d == 0.0)
+            && bits(&self.ddqs[i]) == bits(&self.ddqs[i - 1])
+            && bits(&self.dqs[i - 1]) == bits(&self.dqs[i])
+            && bits(&self.dqs[i]) == bits(&self.dqs[i + 1])
+    }
+
     /// The acceleration constraints of interval `i`.
     #[inline]
     fn bounds(&self, i: usize, qdd: &Joints) -> IntervalBounds {
@@ -386,8 +399,17 @@ impl Profile {
         let vcap = grid.velocity_caps(limits);
         let amax = &limits.qdd_max;
 
-        // Each interval's acceleration bounds, once for both passes (a pure function of the grid).
-        let bounds: Vec<IntervalBounds> = (0..m).map(|i| grid.bounds(i, amax)).collect();
+        // Each interval's acceleration bounds, once for both passes (a pure function of the grid). Along
+        // a straight piece consecutive intervals have the same inputs (the interval's length only
+        // multiplies a zero d²q/du²), so the same bounds: copied, not recomputed.
+        let mut bounds: Vec<IntervalBounds> = Vec::with_capacity(m);
+        for i in 0..m {
+            let b = match bounds.last() {
+                Some(prev) if grid.flat_like_previous(i) => prev.clone(),
+                _ => grid.bounds(i, amax),
+            };
+            bounds.push(b);
+        }
 
         // Backward pass: the largest x from which the rest of the path can be braked to rest.
         let mut kmax = vec![0.0; m + 1];
