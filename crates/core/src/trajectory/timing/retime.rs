@@ -219,7 +219,7 @@ impl ProfileMotion<'_> {
     #[inline]
     fn at(&self, t: f64, hint: &mut usize) -> (usize, f64, f64, f64) {
         let p = self.profile;
-        let (xs, accs, ts, us) = (&p.xs, &p.accs, &p.ts, &self.grid.us);
+        let (accs, ts, us) = (&p.accs, &p.ts, &self.grid.us);
         let m = accs.len();
         let mut i = (*hint).min(m - 1);
         if ts[i] > t {
@@ -229,7 +229,7 @@ impl ProfileMotion<'_> {
             i += 1;
         }
         *hint = i;
-        let sd0 = xs[i].sqrt();
+        let sd0 = p.sds[i];
         let a = accs[i];
         let tau = (t - ts[i]).clamp(0.0, ts[i + 1] - ts[i]);
         let u = (us[i] + sd0 * tau + 0.5 * a * tau * tau).clamp(us[i], us[i + 1]);
@@ -386,7 +386,8 @@ impl Grid {
 /// The time-optimal motion on a grid: `x = u̇²` per node, the constant path acceleration per
 /// interval, and the time of every node.
 struct Profile {
-    xs: Vec<f64>,
+    /// `√x` at each node (u̇, x = u̇²), once: every evaluation of the motion needs its interval's.
+    sds: Vec<f64>,
     accs: Vec<f64>,
     ts: Vec<f64>,
 }
@@ -430,10 +431,11 @@ impl Profile {
         }
 
         // Times at the nodes.
+        let sds: Vec<f64> = xs.iter().map(|x| x.sqrt()).collect();
         let mut ts = vec![0.0; m + 1];
         for i in 0..m {
             let h = grid.h(i);
-            let dt = 2.0 * h / (xs[i].sqrt() + xs[i + 1].sqrt());
+            let dt = 2.0 * h / (sds[i] + sds[i + 1]);
             if !dt.is_finite() {
                 return Err(TimingError::Stuck {
                     u: grid.us[i],
@@ -442,7 +444,7 @@ impl Profile {
             }
             ts[i + 1] = ts[i] + dt;
         }
-        Ok(Profile { xs, accs, ts })
+        Ok(Profile { sds, accs, ts })
     }
 
     fn duration(&self) -> f64 {
