@@ -209,6 +209,17 @@ pub(super) fn accelerations(i: &Input) -> Worst {
     w
 }
 
+/// The controller checks' limits per joint: acceleration and jerk, nominal × the problem's scaling × the
+/// slack.
+fn controller_limits(i: &Input) -> (Joints, Joints) {
+    let (tol, nominal, s) = (i.tol, i.nominal, i.problem.scaling);
+    let slack = 1.0 + tol.acceleration_fraction;
+    (
+        std::array::from_fn(|j| nominal.qdd_max[j] * s.acceleration * slack),
+        std::array::from_fn(|j| nominal.jerk_max[j] * s.jerk * slack),
+    )
+}
+
 /// `interpolated_accelerations` and `jerks`: the controller's interpolation of the points
 /// ([`Interpolant`]: quintic through positions, velocities and accelerations; cubic without
 /// accelerations; quintic through estimated derivatives without velocities) sampled at 1 kHz
@@ -225,10 +236,7 @@ pub(super) fn accelerations(i: &Input) -> Worst {
 /// the two worsts are every sample's, bit for bit ([`controller_every_sample`], the reference, in the
 /// tests).
 fn controller(i: &Input) -> (Worst, Worst) {
-    let (tol, nominal, s) = (i.tol, i.nominal, i.problem.scaling);
-    let slack = 1.0 + tol.acceleration_fraction;
-    let ahi: Joints = std::array::from_fn(|j| nominal.qdd_max[j] * s.acceleration * slack);
-    let jhi: Joints = std::array::from_fn(|j| nominal.jerk_max[j] * s.jerk * slack);
+    let (ahi, jhi) = controller_limits(i);
     let mut wa = Worst::new(ahi[0], Comparison::AtMost);
     let mut wj = Worst::new(jhi[0], Comparison::AtMost);
     let ip = Interpolant::new(i.traj);
@@ -388,10 +396,7 @@ fn pilot_margins(ip: &Interpolant, ahi: &Joints, jhi: &Joints) -> (f64, f64) {
 /// [`controller`] by every sample: the reference the tests hold it to.
 #[cfg(test)]
 pub(super) fn controller_every_sample(i: &Input) -> (Worst, Worst) {
-    let (tol, nominal, s) = (i.tol, i.nominal, i.problem.scaling);
-    let slack = 1.0 + tol.acceleration_fraction;
-    let ahi: Joints = std::array::from_fn(|j| nominal.qdd_max[j] * s.acceleration * slack);
-    let jhi: Joints = std::array::from_fn(|j| nominal.jerk_max[j] * s.jerk * slack);
+    let (ahi, jhi) = controller_limits(i);
     let mut wa = Worst::new(ahi[0], Comparison::AtMost);
     let mut wj = Worst::new(jhi[0], Comparison::AtMost);
     let ip = Interpolant::new(i.traj);
