@@ -295,11 +295,26 @@ impl Interpolant {
 
     /// The sample times at the control rate: `0, period, 2·period, …` and the last point's time.
     pub fn control_times(&self, period: f64) -> impl Iterator<Item = f64> + '_ {
+        (0..self.control_count(period)).map(move |n| self.control_time(period, n))
+    }
+
+    /// How many samples [`Interpolant::control_times`] gives.
+    pub fn control_count(&self, period: f64) -> usize {
         let end = self.times[self.times.len() - 1];
         let n = (end / period).floor() as usize;
-        (0..=n)
-            .map(move |k| k as f64 * period)
-            .chain((n as f64 * period < end - 1e-12).then_some(end))
+        n + 1 + usize::from((n as f64 * period) < end - 1e-12)
+    }
+
+    /// Sample `n` of [`Interpolant::control_times`] (`n < control_count`): `n·period`, or the last
+    /// point's time for the sample after the last whole period.
+    #[inline]
+    pub fn control_time(&self, period: f64, n: usize) -> f64 {
+        let end = self.times[self.times.len() - 1];
+        if n <= (end / period).floor() as usize {
+            n as f64 * period
+        } else {
+            end
+        }
     }
 }
 

@@ -242,17 +242,9 @@ fn controller(i: &Input) -> (Worst, Worst) {
     let ip = Interpolant::new(i.traj);
     let last_segment = ip.segments() - 1;
     let (pilot_a, pilot_j) = pilot_margins(&ip, &ahi, &jhi);
-    // The samples of `control_times`, by index: n·period for n ≤ n_end, then the end if it is later.
-    let end = ip.segment_span(last_segment).1;
-    let n_end = (end / CONTROL_PERIOD).floor() as usize;
-    let count = n_end + 1 + usize::from((n_end as f64 * CONTROL_PERIOD) < end - 1e-12);
-    let time = |n: usize| {
-        if n <= n_end {
-            n as f64 * CONTROL_PERIOD
-        } else {
-            end
-        }
-    };
+    // The samples of `control_times`, by index.
+    let count = ip.control_count(CONTROL_PERIOD);
+    let time = |n: usize| ip.control_time(CONTROL_PERIOD, n);
     let mut hint = 0;
     // The previous sample (time, acceleration) when it was evaluated; the segment being sampled.
     let mut prev: Option<(f64, Joints)> = None;
@@ -296,11 +288,11 @@ fn controller(i: &Input) -> (Worst, Worst) {
                 // This first sample, then the segment's last one (both as ever: their differences
                 // with the neighbouring segments' samples count); none in between.
                 let t1 = ip.segment_span(k).1;
-                let mut last = ((t1 / CONTROL_PERIOD).ceil() as usize).clamp(n, n_end);
+                let mut last = ((t1 / CONTROL_PERIOD).ceil() as usize).clamp(n, count - 1);
                 while last > n && time(last) >= t1 {
                     last -= 1;
                 }
-                while last < n_end && time(last + 1) < t1 {
+                while last + 1 < count && time(last + 1) < t1 {
                     last += 1;
                 }
                 if last > n + 1 {
@@ -337,15 +329,14 @@ fn pilot_margins(ip: &Interpolant, ahi: &Joints, jhi: &Joints) -> (f64, f64) {
             .min_by(|x, y| x.1.total_cmp(&y.1))
             .map(|(k, _)| k)
     };
-    let last_index = (ip.segment_span(ip.segments() - 1).1 / CONTROL_PERIOD).floor() as usize;
-    // The samples n·period inside segment `k` (as `control_times` writes them), with their
-    // accelerations.
+    let count = ip.control_count(CONTROL_PERIOD);
+    // The samples of `control_times` inside segment `k`, with their accelerations.
     let samples = |k: usize| {
         let (t0, t1) = ip.segment_span(k);
         let mut hint = k;
         let first = (t0 / CONTROL_PERIOD).floor() as usize;
-        (first..=last_index)
-            .map(|n| n as f64 * CONTROL_PERIOD)
+        (first.min(count)..count)
+            .map(|n| ip.control_time(CONTROL_PERIOD, n))
             .skip_while(move |&t| t < t0)
             .take_while(move |&t| t < t1)
             .map(move |t| {
