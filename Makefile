@@ -110,6 +110,7 @@ lint-python: $(RUFF_STAMP)
 	$(VENV)/bin/ruff check .
 
 # clippy in the release profile: its dependency metadata is built once per clean clone (~1.5 min here).
+# CI lints the same targets without this second pass: clippy-driver compiles our crates in its builds (.ci/run).
 lint-rust:
 	cargo clippy --workspace --all-targets --features deft/bench --release --locked -- -D warnings
 	python3 scripts/house_rules.py
