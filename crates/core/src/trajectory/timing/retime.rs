@@ -37,7 +37,7 @@ pub struct RetimeOptions {
     /// Cap on the corner blend radius, rad (default: as large as the segments allow).
     pub max_blend: f64,
     /// Target number of grid intervals over the whole path (default 400); every blend gets at least
-    /// 4. The acceleration limits hold exactly whatever the grid; a finer grid places the switches
+    /// 1 to 16, by how sharply it turns. The acceleration limits hold exactly whatever the grid; a finer grid places the switches
     /// of the bang–bang profile more precisely (400 is within about 0.5 % of the optimum) and tracks the
     /// velocity limit more closely inside blends.
     pub grid_intervals: usize,
@@ -61,8 +61,38 @@ impl Default for RetimeOptions {
         }
     }
 }
-/// Minimal intervals per blend in the retiming grid.
-const MIN_BLEND_INTERVALS: usize = 16;
+/// Most intervals a blend is given whatever its length (more when the grid's spacing asks for more):
+/// the count that kept the velocity inside a sharply turning blend's intervals within the limits (four
+/// let it overshoot by 4 % on wiggly DEFT samples).
+const MAX_BLEND_MIN_INTERVALS: usize = 16;
+/// How far, at most, dq/du turns over one interval of a blend that gets fewer than
+/// [`MAX_BLEND_MIN_INTERVALS`] (rad, the norm of its change): a blend turning 0.25 rad or more keeps
+/// all 16, a gentle one as few as 1 (the velocity cap is enforced at the nodes, and between them it
+/// moves with dq/du). A Cartesian line's 64 waypoints are ~60 blends of ~0.01 rad each: 16 intervals
+/// apiece made their grid ~1,000 intervals against the 400 the spacing asks for, and the timing's
+/// cost follows the intervals.
+const BLEND_TURN_PER_INTERVAL: f64 = 1.0 / 64.0;
+
+/// The fewest intervals of the blend `p0`, `v`, `p2` of length `len`: enough that none turns dq/du by
+/// more than [`BLEND_TURN_PER_INTERVAL`], at least 1, at most [`MAX_BLEND_MIN_INTERVALS`].
+fn blend_intervals(p0: &Joints, v: &Joints, p2: &Joints, len: f64) -> usize {
+    // dq/du is (v − p0)/r at the blend's start and (p2 − v)/r at its end (r = len/2), linear between.
+    let r = 0.5 * len;
+    let turn = (0..DOF)
+        .map(|j| {
+            let d = ((p2[j] - v[j]) - (v[j] - p0[j])) / r;
+            d * d
+        })
+        .sum::<f64>()
+        .sqrt();
+    let n = (turn / BLEND_TURN_PER_INTERVAL).ceil();
+    // `n` is finite and ≥ 0 (a blend has r > 0); NaN falls to 16 too.
+    if n.is_finite() && n < MAX_BLEND_MIN_INTERVALS as f64 {
+        (n as usize).max(1)
+    } else {
+        MAX_BLEND_MIN_INTERVALS
+    }
+}
 mod bounds;
 use bounds::IntervalBounds;
 
@@ -296,7 +326,7 @@ impl Grid {
             .iter()
             .map(|p| {
                 let min_n = match p.shape {
-                    Shape::Blend { .. } => MIN_BLEND_INTERVALS,
+                    Shape::Blend { p0, v, p2 } => blend_intervals(&p0, &v, &p2, p.len),
                     Shape::Line { .. } => 1,
                 };
                 ((p.len / delta).ceil() as usize).max(min_n)
@@ -519,110 +549,4 @@ fn slowest_joint(path: &[Joints], limits: &JointLimits) -> (usize, f64) {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::robot::{READY, Robot};
-    use smooth::Motion;
-
-    /// The averaging integrates `position`, the samples use `eval`: both must give the same q, bit for
-    /// bit, or the jerk-limited timing would change with the shortcut.
-    #[test]
-    fn position_is_evals_q_bit_for_bit() {
-        let robot = Robot::panda().unwrap();
-        let limits = JointLimits::nominal(&robot.limits);
-        // A zig-zag path: lines and blends of several sizes.
-        let path: Vec<Joints> = (0..12)
-            .map(|k| {
-                let mut q = READY;
-                let s = k as f64 / 11.0;
-                q[0] += 0.8 * s;
-                q[1] += 0.3 * (7.0 * s).sin();
-                q[3] += if k % 2 == 0 { 0.2 } else { -0.1 } * s;
-                q
-            })
-            .collect();
-        let bp = BlendedPath::new(&path, f64::INFINITY).unwrap();
-        let grid = Grid::new(&bp, 400);
-        let profile = Profile::fastest(&grid, &limits, bp.length).unwrap();
-        let motion = ProfileMotion {
-            profile: &profile,
-            bp: &bp,
-            grid: &grid,
-        };
-        let d = motion.duration();
-        let (mut h_eval, mut h_pos) = (0, 0);
-        for k in 0..=2000 {
-            let t = d * k as f64 / 2000.0;
-            let q = motion.eval(t, &mut h_eval).0;
-            assert_eq!(motion.position(t, &mut h_pos), q, "t = {t}");
-            // Whatever the hint.
-            assert_eq!(motion.position(t, &mut (2000 - k)), q, "t = {t}");
-            let mut hint = 7;
-            let u = bp.length * k as f64 / 2000.0;
-            assert_eq!(bp.position_with_hint(u, &mut hint), bp.eval(u).0, "u = {u}");
-        }
-        // The grid nodes themselves, where u sits on a piece boundary.
-        for &t in &profile.ts {
-            assert_eq!(motion.position(t, &mut 0), motion.eval(t, &mut 0).0);
-        }
-    }
-
-    /// The averaging integrates the time-optimal motion with three Gauss points per grid interval
-    /// (`ProfileMotion::QUADRATURE`): exact because q(t) is a quartic there. The five-point rule
-    /// (exact to degree 9) must agree to rounding on every interval and on parts of intervals.
-    #[test]
-    fn three_gauss_points_integrate_a_grid_interval_exactly() {
-        let robot = Robot::panda().unwrap();
-        let limits = JointLimits::nominal(&robot.limits);
-        let path: Vec<Joints> = (0..9)
-            .map(|k| {
-                let mut q = READY;
-                let s = k as f64 / 8.0;
-                q[0] += 1.1 * s;
-                q[2] -= 0.4 * (5.0 * s).sin();
-                q[5] += if k % 2 == 0 { 0.3 } else { -0.2 } * s;
-                q
-            })
-            .collect();
-        let bp = BlendedPath::new(&path, f64::INFINITY).unwrap();
-        let grid = Grid::new(&bp, 300);
-        let profile = Profile::fastest(&grid, &limits, bp.length).unwrap();
-        let motion = ProfileMotion {
-            profile: &profile,
-            bp: &bp,
-            grid: &grid,
-        };
-        let integral = |rule: &[(f64, f64)], lo: f64, hi: f64| -> Joints {
-            let (c, r) = (0.5 * (lo + hi), 0.5 * (hi - lo));
-            let mut s = [0.0; DOF];
-            for &(x, w) in rule {
-                let q = motion.position(c + r * x, &mut 0);
-                for j in 0..DOF {
-                    s[j] += w * r * (q[j] - READY[j]);
-                }
-            }
-            s
-        };
-        let rules: [&[(f64, f64)]; 2] = [&smooth::GAUSS_3, &smooth::GAUSS_5];
-        let both = |a, b| rules.map(|rule| integral(rule, a, b));
-        let mut worst: f64 = 0.0;
-        for w in profile.ts.windows(2) {
-            let (lo, hi) = (w[0], w[1]);
-            for (x, y) in [(0.0, 1.0), (0.0, 0.3), (0.4, 1.0)] {
-                let (a, b) = (lo + x * (hi - lo), lo + y * (hi - lo));
-                let [i3, i5] = both(a, b);
-                for j in 0..DOF {
-                    // Relative to the interval's length times the largest excursion (~1 rad).
-                    worst = worst.max((i3[j] - i5[j]).abs() / (b - a));
-                }
-            }
-        }
-        assert!(worst < 1e-13, "three vs five points: {worst:e} rad");
-        // Over the whole motion (hundreds of grid nodes, where the path acceleration jumps) the
-        // rules differ: the agreement above is the polynomial, not a test that cannot tell.
-        let (a, b) = (0.0, motion.duration());
-        let [i3, i5] = both(a, b);
-        let across = (0..DOF).map(|j| (i3[j] - i5[j]).abs()).fold(0.0, f64::max) / (b - a);
-        assert!(across > 1e-11, "across grid nodes: {across:e} rad");
-    }
-}
+mod tests;
