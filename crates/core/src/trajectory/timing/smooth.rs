@@ -162,13 +162,16 @@ impl<'m, M: Motion> Averaged<'m, M> {
         s
     }
 
-    /// Position, velocity, acceleration of the averaged motion at `t ∈ [0, D + T]`.
-    pub(super) fn eval(&self, t: f64, hint: &mut usize) -> (Joints, Joints, Joints) {
+    /// Position, velocity, acceleration of the averaged motion at `t ∈ [0, D + T]`. `hint` holds the
+    /// window's two ends' places in the motion (`t − T` and `t`): each follows its end from call to
+    /// call, so increasing times walk forward instead of searching (any hints give the same answer).
+    pub(super) fn eval(&self, t: f64, hint: &mut [usize; 2]) -> (Joints, Joints, Joints) {
         let tw = self.window;
         let (lo, hi) = (t - tw, t);
-        let mut h0 = *hint;
-        let (q_lo, v_lo, _) = self.at(lo, &mut h0);
-        let (q_hi, v_hi, _) = self.at(hi, hint);
+        let [h_lo, h_hi] = hint;
+        let (q_lo, v_lo, _) = self.at(lo, h_lo);
+        let h0 = *h_lo;
+        let (q_hi, v_hi, _) = self.at(hi, h_hi);
         let v: Joints = std::array::from_fn(|j| (q_hi[j] - q_lo[j]) / tw);
         let a: Joints = std::array::from_fn(|j| (v_hi[j] - v_lo[j]) / tw);
         // ∫ over [lo, hi], split at 0, D and the breakpoints inside, in ascending order: 0 comes
@@ -212,8 +215,8 @@ pub(super) fn sample_for_controller<M: Motion>(
     limits: &JointLimits,
 ) -> Result<Trajectory, TimingError> {
     let total = f.duration();
-    let mut hint = 0;
-    let point = |t: f64, hint: &mut usize| -> Point {
+    let mut hint = [0; 2];
+    let point = |t: f64, hint: &mut [usize; 2]| -> Point {
         let (q, v, a) = f.eval(t, hint);
         (t, q, v, a)
     };
@@ -249,7 +252,7 @@ pub(super) fn sample_for_controller<M: Motion>(
             }
         }
         // Every segment's quintic: peaks and deviation at the middle.
-        let mut hint = 0;
+        let mut hint = [0; 2];
         for k in 0..n - 1 {
             let (quintic_bad, _) = *checked[k].get_or_insert_with(|| {
                 let (t0, q0, v0, a0) = pts[k];
