@@ -144,7 +144,7 @@ fn a_gentle_blend_gets_few_intervals_a_sharp_one_sixteen() {
 fn the_velocity_inside_gentle_blends_stays_within_the_limit() {
     let robot = Robot::panda().unwrap();
     let nominal = JointLimits::nominal(&robot.limits);
-    let mut slowed = nominal.clone();
+    let mut slowed = nominal;
     slowed.qd_min[0] *= 0.05;
     slowed.qd_max[0] *= 0.05;
     let path: Vec<Joints> = (0..64)
@@ -176,7 +176,7 @@ fn the_velocity_inside_gentle_blends_stays_within_the_limit() {
         let used = JointLimits {
             qd_min: limits.qd_min.map(|v| v * 0.999),
             qd_max: limits.qd_max.map(|v| v * 0.999),
-            ..limits.clone()
+            ..*limits
         };
         let profile = Profile::fastest(&grid, &used, bp.length).unwrap();
         let motion = ProfileMotion {
