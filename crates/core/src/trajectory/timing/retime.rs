@@ -5,7 +5,7 @@
 // Joint-indexed loops over several parallel arrays read clearer with an index.
 #![allow(clippy::needless_range_loop)]
 
-use super::blend::Shape;
+use super::blend::{Piece, Shape};
 use super::smooth;
 use super::{
     BlendedPath, DQ_ZERO, JointLimits, STATIONARY_DURATION, TimingError, check_duration,
@@ -37,9 +37,9 @@ pub struct RetimeOptions {
     /// Cap on the corner blend radius, rad (default: as large as the segments allow).
     pub max_blend: f64,
     /// Target number of grid intervals over the whole path (default 400); every blend gets at least
-    /// 1 to 16, by how sharply it turns. The acceleration limits hold exactly whatever the grid; a finer grid places the switches
-    /// of the bang–bang profile more precisely (400 is within about 0.5 % of the optimum) and tracks the
-    /// velocity limit more closely inside blends.
+    /// 1 to 16, by how sharply it turns. The acceleration limits hold exactly whatever the grid; a
+    /// finer grid places the switches of the bang–bang profile more precisely (400 is within about
+    /// 0.5 % of the optimum) and tracks the velocity limit more closely inside blends.
     pub grid_intervals: usize,
     /// Fraction of the velocity and acceleration limits that the retiming uses (default 0.999). The
     /// acceleration constraints hold exactly between grid nodes; the velocity constraints are
@@ -73,20 +73,17 @@ const MAX_BLEND_MIN_INTERVALS: usize = 16;
 /// cost follows the intervals.
 const BLEND_TURN_PER_INTERVAL: f64 = 1.0 / 64.0;
 
-/// The fewest intervals of the blend `p0`, `v`, `p2` of length `len`: enough that none turns dq/du by
-/// more than [`BLEND_TURN_PER_INTERVAL`], at least 1, at most [`MAX_BLEND_MIN_INTERVALS`].
-fn blend_intervals(p0: &Joints, v: &Joints, p2: &Joints, len: f64) -> usize {
-    // dq/du is (v − p0)/r at the blend's start and (p2 − v)/r at its end (r = len/2), linear between.
-    let r = 0.5 * len;
+/// The fewest intervals of the blend `p`: enough that none turns dq/du by more than
+/// [`BLEND_TURN_PER_INTERVAL`], at least 1, at most [`MAX_BLEND_MIN_INTERVALS`].
+fn blend_intervals(p: &Piece) -> usize {
+    // dq/du is linear along a blend: its change is the difference of its two ends'.
+    let (d0, d1) = (p.velocity(0.0), p.velocity(p.len));
     let turn = (0..DOF)
-        .map(|j| {
-            let d = ((p2[j] - v[j]) - (v[j] - p0[j])) / r;
-            d * d
-        })
+        .map(|j| (d1[j] - d0[j]) * (d1[j] - d0[j]))
         .sum::<f64>()
         .sqrt();
     let n = (turn / BLEND_TURN_PER_INTERVAL).ceil();
-    // `n` is finite and ≥ 0 (a blend has r > 0); NaN falls to 16 too.
+    // `n` is finite and ≥ 0 (a blend has len > 0); NaN falls to 16 too.
     if n.is_finite() && n < MAX_BLEND_MIN_INTERVALS as f64 {
         (n as usize).max(1)
     } else {
@@ -326,7 +323,7 @@ impl Grid {
             .iter()
             .map(|p| {
                 let min_n = match p.shape {
-                    Shape::Blend { p0, v, p2 } => blend_intervals(&p0, &v, &p2, p.len),
+                    Shape::Blend { .. } => blend_intervals(p),
                     Shape::Line { .. } => 1,
                 };
                 ((p.len / delta).ceil() as usize).max(min_n)

@@ -120,7 +120,12 @@ fn a_gentle_blend_gets_few_intervals_a_sharp_one_sixteen() {
             1 => v[1] + r * angle.sin(),
             _ => v[j],
         });
-        blend_intervals(&p0, &v, &p2, 2.0 * r)
+        let shape = Shape::Blend { p0, v, p2 };
+        blend_intervals(&Piece {
+            u0: 0.0,
+            len: 2.0 * r,
+            shape,
+        })
     };
     assert_eq!(corner(0.0), 1);
     assert_eq!(corner(0.01), 1); // a Cartesian line's typical corner
@@ -129,10 +134,17 @@ fn a_gentle_blend_gets_few_intervals_a_sharp_one_sixteen() {
     assert_eq!(corner(0.5), MAX_BLEND_MIN_INTERVALS);
     assert_eq!(corner(3.0), MAX_BLEND_MIN_INTERVALS);
     let nan = [f64::NAN; DOF];
-    assert_eq!(
-        blend_intervals(&nan, &READY, &READY, 0.2),
-        MAX_BLEND_MIN_INTERVALS
-    );
+    let shape = Shape::Blend {
+        p0: nan,
+        v: READY,
+        p2: READY,
+    };
+    let piece = Piece {
+        u0: 0.0,
+        len: 0.2,
+        shape,
+    };
+    assert_eq!(blend_intervals(&piece), MAX_BLEND_MIN_INTERVALS);
 }
 
 /// With gentle blends on fewer intervals (a Cartesian-like path: 64 waypoints along a curve, every
