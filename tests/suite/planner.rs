@@ -188,22 +188,17 @@ fn a_start_in_self_collision_is_the_callers_error() {
 /// timing is collision free.
 #[test]
 fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
-    use deft::eval::draw::{draw_condition, draw_pairs};
     use deft::planning::postprocess::PostOptions;
-    use deft::sampling::{FailureDistribution, PairConfig};
     let robot = Robot::panda().unwrap();
-    let c = draw_condition(&robot.limits, &FailureDistribution::default(), 1, 39);
-    let drawn = draw_pairs(&robot, &c, 10, &PairConfig::default());
-    let pair = drawn.pairs.iter().find(|p| p.index == 8).unwrap();
-    assert_eq!(pair.task, Task::Unconstrained);
-    let problem = Problem::new(pair.start, pair.goal, *c.embodiment(), pair.task, 10.0).unwrap();
+    let (problem, seed) = evaluation_pair(&robot, 39, 8, 10.0);
+    assert_eq!(problem.task, Task::Unconstrained);
     let p = planner(false).with_post_options(PostOptions::default());
     let out = rt()
         .block_on(p.plan(
             problem,
             PlanOptions {
                 samples: 1,
-                seed: pair.seed,
+                seed,
                 planner: PlannerKind::Classical(ClassicalPlanner::RrtConnect),
                 ..PlanOptions::default()
             },
@@ -227,15 +222,10 @@ fn a_timing_whose_blends_cut_through_the_floor_is_tightened() {
 #[test]
 fn the_service_answers_a_line_a_failed_joint_misses_by_millimetres() {
     use deft::classical::{CartesianConfig, ClassicalError, cartesian};
-    use deft::eval::draw::{draw_condition, draw_pairs};
     use deft::planning::CARTESIAN_POSITION_TOLERANCE;
-    use deft::sampling::{FailureDistribution, PairConfig};
     let robot = Robot::panda().unwrap();
-    let c = draw_condition(&robot.limits, &FailureDistribution::default(), 1, 6);
-    let drawn = draw_pairs(&robot, &c, 10, &PairConfig::default());
-    let pair = drawn.pairs.iter().find(|p| p.index == 3).unwrap();
-    assert_eq!(pair.task, Task::Constrained);
-    let problem = Problem::new(pair.start, pair.goal, *c.embodiment(), pair.task, 5.0).unwrap();
+    let (problem, seed) = evaluation_pair(&robot, 6, 3, 5.0);
+    assert_eq!(problem.task, Task::Constrained);
     let strict = cartesian::plan(
         &robot,
         &problem.embodiment,
@@ -254,7 +244,7 @@ fn the_service_answers_a_line_a_failed_joint_misses_by_millimetres() {
         .block_on(planner(false).plan(
             problem,
             PlanOptions {
-                seed: pair.seed,
+                seed,
                 planner: PlannerKind::Classical(ClassicalPlanner::Cartesian),
                 ..PlanOptions::default()
             },
@@ -263,6 +253,30 @@ fn the_service_answers_a_line_a_failed_joint_misses_by_millimetres() {
     assert!(out.found, "{:?}", out.message);
     let t = out.trajectory.unwrap();
     assert!(Validator::new(&robot).validate(&problem, &t).valid);
+}
+
+/// Pair `index` of condition `condition` of the quick evaluation's draws (seed 1, 10 pairs per
+/// condition) as a problem with `max_duration`, and the pair's seed.
+fn evaluation_pair(
+    robot: &Robot,
+    condition: usize,
+    index: usize,
+    max_duration: f64,
+) -> (Problem, u64) {
+    use deft::eval::draw::{draw_condition, draw_pairs};
+    use deft::sampling::{FailureDistribution, PairConfig};
+    let c = draw_condition(&robot.limits, &FailureDistribution::default(), 1, condition);
+    let drawn = draw_pairs(robot, &c, 10, &PairConfig::default());
+    let pair = drawn.pairs.iter().find(|p| p.index == index).unwrap();
+    let problem = Problem::new(
+        pair.start,
+        pair.goal,
+        *c.embodiment(),
+        pair.task,
+        max_duration,
+    )
+    .unwrap();
+    (problem, pair.seed)
 }
 
 fn easy_problem(robot: &Robot) -> Problem {
