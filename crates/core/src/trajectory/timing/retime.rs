@@ -267,7 +267,8 @@ impl ProfileMotion<'_> {
 
 impl smooth::Motion for ProfileMotion<'_> {
     /// Within a grid interval u(t) is quadratic and q(u) is at most quadratic (one path piece), so
-    /// q(t) is a quartic: three points are exact.
+    /// q(t) is a quartic: three points are exact (the averaging uses the closed form,
+    /// `ProfileMotion::integral`; the tests check one against the other).
     const QUADRATURE: &'static [(f64, f64)] = &smooth::GAUSS_3;
 
     fn duration(&self) -> f64 {
@@ -297,6 +298,39 @@ impl smooth::Motion for ProfileMotion<'_> {
         &self.profile.ts
     }
 
+    /// In closed form: within grid interval `i`, λ = (u − u0)/len on the interval's piece is the
+    /// quadratic `l0 + l1·τ + l2·τ²` of τ = t − tᵢ, and q is linear (a line) or quadratic (a blend)
+    /// in λ, so the integral is a polynomial's. Three position evaluations of the Gauss rule cost
+    /// more than the whole formula, and the averaging integrates every interval of the motion.
+    fn integral(&self, lo: f64, hi: f64, hint: &mut usize) -> Option<Joints> {
+        let (i, ..) = self.at(0.5 * (lo + hi), hint);
+        let p = self.profile;
+        let piece = &self.bp.pieces[self.grid.piece[i]];
+        let span = p.ts[i + 1] - p.ts[i];
+        let (t1, t2) = (
+            (lo - p.ts[i]).clamp(0.0, span),
+            (hi - p.ts[i]).clamp(0.0, span),
+        );
+        let l0 = (self.grid.us[i] - piece.u0) / piece.len;
+        let (l1, l2) = (p.sds[i] / piece.len, 0.5 * p.accs[i] / piece.len);
+        let dt = t2 - t1;
+        let q0 = self.bp.start;
+        Some(match &piece.shape {
+            Shape::Line { a, b } => {
+                let il = poly_integral(&[l0, l1, l2], t1, t2);
+                std::array::from_fn(|j| (a[j] - q0[j]) * dt + (b[j] - a[j]) * il)
+            }
+            Shape::Blend { p0, v, p2 } => {
+                // q = v + (1 − λ)²·(p0 − v) + λ²·(p2 − v), as `Piece::position` writes it.
+                let il2 = square_integral(l0, l1, l2, t1, t2);
+                let im2 = square_integral(1.0 - l0, -l1, -l2, t1, t2);
+                std::array::from_fn(|j| {
+                    (v[j] - q0[j]) * dt + (p0[j] - v[j]) * im2 + (p2[j] - v[j]) * il2
+                })
+            }
+        })
+    }
+
     fn start(&self) -> Joints {
         self.bp.start
     }
@@ -304,6 +338,32 @@ impl smooth::Motion for ProfileMotion<'_> {
     fn end(&self) -> Joints {
         self.bp.end
     }
+}
+
+/// `∫_{t1}^{t2} Σ c_k τ^k dτ`.
+fn poly_integral(c: &[f64], t1: f64, t2: f64) -> f64 {
+    let anti = |t: f64| {
+        c.iter()
+            .enumerate()
+            .rev()
+            .fold(0.0, |acc, (k, &ck)| (acc + ck / (k + 1) as f64) * t)
+    };
+    anti(t2) - anti(t1)
+}
+
+/// `∫_{t1}^{t2} (c0 + c1·τ + c2·τ²)² dτ`.
+fn square_integral(c0: f64, c1: f64, c2: f64, t1: f64, t2: f64) -> f64 {
+    poly_integral(
+        &[
+            c0 * c0,
+            2.0 * c0 * c1,
+            c1 * c1 + 2.0 * c0 * c2,
+            2.0 * c1 * c2,
+            c2 * c2,
+        ],
+        t1,
+        t2,
+    )
 }
 
 /// The grid: every piece subdivided, nodes at the piece boundaries. Per node u and dq/du
@@ -429,21 +489,23 @@ impl Profile {
 
         // Each interval's acceleration bounds, once for both passes (a pure function of the grid). Along
         // a straight piece consecutive intervals have the same inputs (the interval's length only
-        // multiplies a zero d²q/du²), so the same bounds: copied, not recomputed.
-        let mut bounds: Vec<IntervalBounds> = Vec::with_capacity(m);
+        // multiplies a zero d²q/du²), so the same bounds: shared, not recomputed (`of[i]` is interval
+        // i's entry in `distinct`).
+        let mut distinct: Vec<IntervalBounds> = Vec::with_capacity(m);
+        let mut of: Vec<usize> = Vec::with_capacity(m);
         for i in 0..m {
-            let b = match bounds.last() {
-                Some(prev) if grid.flat_like_previous(i) => prev.clone(),
-                _ => grid.bounds(i, amax),
-            };
-            bounds.push(b);
+            if distinct.is_empty() || !grid.flat_like_previous(i) {
+                distinct.push(grid.bounds(i, amax));
+            }
+            of.push(distinct.len() - 1);
         }
+        let bounds = |i: usize| &distinct[of[i]];
 
         // Backward pass: the largest x from which the rest of the path can be braked to rest.
         let mut kmax = vec![0.0; m + 1];
         for i in (0..m).rev() {
             let h = grid.h(i);
-            kmax[i] = bounds[i].brakable(h, kmax[i + 1], vcap[i]);
+            kmax[i] = bounds(i).brakable(h, kmax[i + 1], vcap[i]);
         }
 
         // Forward pass: accelerate as hard as allowed, staying inside the brakable set.
@@ -451,7 +513,7 @@ impl Profile {
         let mut accs = vec![0.0; m];
         for i in 0..m {
             let h = grid.h(i);
-            let a = bounds[i].a_max(xs[i], h, kmax[i + 1]);
+            let a = bounds(i).a_max(xs[i], h, kmax[i + 1]);
             let next = (xs[i] + 2.0 * h * a).max(0.0);
             xs[i + 1] = next;
             accs[i] = (next - xs[i]) / (2.0 * h);

@@ -21,10 +21,11 @@
 //! Against a jerk-limited time optimum (Ruckig, rest to rest) the window costs `T − A/J` (a few ms per
 //! motion); against the acceleration-limited optimum `T`.
 //!
-//! The position integral is Gauss–Legendre on the pieces of the original between its breakpoints, with
-//! the motion's own rule (`Motion::QUADRATURE`; the breakpoints are where its acceleration may jump):
-//! three points, exact for the time-optimal profile (quartic in t per grid interval), and five points
-//! within rounding for minimum jerk (degree 10 per path piece, intervals ≤ T).
+//! The position integral is taken piece by piece of the original between its breakpoints (where its
+//! acceleration may jump): in closed form where the motion has one (`Motion::integral`: the
+//! time-optimal profile, quartic in t per grid interval), else Gauss–Legendre with the motion's own
+//! rule (`Motion::QUADRATURE`: five points, within rounding for minimum jerk, degree 10 per path
+//! piece, intervals ≤ T).
 //!
 //! # The points
 //!
@@ -94,6 +95,12 @@ pub(super) trait Motion {
     /// are exact for the motion's positions between two breakpoints (every point is a position
     /// evaluation, most of the averaging's cost).
     const QUADRATURE: &'static [(f64, f64)];
+    /// `∫_{lo}^{hi} (q − start)` over one smooth piece (`0 ≤ lo < hi ≤ duration`, no breakpoint
+    /// strictly inside) in closed form, where the motion has one (`None`: the averaging integrates
+    /// with [`Motion::QUADRATURE`]). A joint that never moves must integrate to exactly zero.
+    fn integral(&self, _lo: f64, _hi: f64, _hint: &mut usize) -> Option<Joints> {
+        None
+    }
     fn start(&self) -> Joints;
     fn end(&self) -> Joints;
 }
@@ -150,8 +157,19 @@ impl<'m, M: Motion> Averaged<'m, M> {
     /// `∫_{lo}^{hi} (q − q_start)` (lo < hi, within one smooth piece or outside `[0, D]`). Relative to
     /// the start so that a joint that never moves (a locked joint) averages to exactly its angle.
     fn integral_piece(&self, lo: f64, hi: f64, hint: &mut usize) -> Joints {
-        let (c, r) = (0.5 * (lo + hi), 0.5 * (hi - lo));
         let q0 = self.m.start();
+        let d = self.m.duration();
+        if hi <= 0.0 {
+            return [0.0; DOF];
+        }
+        if lo >= d {
+            let q1 = self.m.end();
+            return std::array::from_fn(|j| (hi - lo) * (q1[j] - q0[j]));
+        }
+        if let Some(s) = self.m.integral(lo, hi, hint) {
+            return s;
+        }
+        let (c, r) = (0.5 * (lo + hi), 0.5 * (hi - lo));
         let mut s = [0.0; DOF];
         for &(x, w) in M::QUADRATURE {
             let q = self.position_at(c + r * x, hint);

@@ -47,11 +47,13 @@ fn position_is_evals_q_bit_for_bit() {
     }
 }
 
-/// The averaging integrates the time-optimal motion with three Gauss points per grid interval
-/// (`ProfileMotion::QUADRATURE`): exact because q(t) is a quartic there. The five-point rule
-/// (exact to degree 9) must agree to rounding on every interval and on parts of intervals.
+/// The averaging integrates the time-optimal motion in closed form per grid interval
+/// (`ProfileMotion::integral`); three Gauss points (`ProfileMotion::QUADRATURE`) are exact too,
+/// because q(t) is a quartic there. Both must agree with the five-point rule (exact to degree 9) to
+/// rounding on every interval and on parts of intervals, and the joints that never move must
+/// integrate to exactly zero.
 #[test]
-fn three_gauss_points_integrate_a_grid_interval_exactly() {
+fn the_closed_form_and_three_gauss_points_integrate_a_grid_interval_exactly() {
     let robot = Robot::panda().unwrap();
     let limits = JointLimits::nominal(&robot.limits);
     let path: Vec<Joints> = (0..9)
@@ -85,19 +87,37 @@ fn three_gauss_points_integrate_a_grid_interval_exactly() {
     };
     let rules: [&[(f64, f64)]; 2] = [&smooth::GAUSS_3, &smooth::GAUSS_5];
     let both = |a, b| rules.map(|rule| integral(rule, a, b));
-    let mut worst: f64 = 0.0;
-    for w in profile.ts.windows(2) {
+    let (mut worst, mut worst_closed, mut hint): (f64, f64, usize) = (0.0, 0.0, 0);
+    let (mut blends, mut lines) = (0, 0);
+    for (i, w) in profile.ts.windows(2).enumerate() {
         let (lo, hi) = (w[0], w[1]);
-        for (x, y) in [(0.0, 1.0), (0.0, 0.3), (0.4, 1.0)] {
+        match bp.pieces[grid.piece[i]].shape {
+            Shape::Blend { .. } => blends += 1,
+            Shape::Line { .. } => lines += 1,
+        }
+        for (x, y) in [(0.0, 1.0), (0.0, 0.3), (0.4, 1.0), (0.25, 0.75)] {
             let (a, b) = (lo + x * (hi - lo), lo + y * (hi - lo));
             let [i3, i5] = both(a, b);
+            let closed = motion.integral(a, b, &mut hint).unwrap();
             for j in 0..DOF {
                 // Relative to the interval's length times the largest excursion (~1 rad).
                 worst = worst.max((i3[j] - i5[j]).abs() / (b - a));
+                worst_closed = worst_closed.max((closed[j] - i5[j]).abs() / (b - a));
+            }
+            for j in [1, 3, 4, 6] {
+                assert_eq!(closed[j], 0.0, "joint {j} never moves, interval {i}");
             }
         }
     }
+    assert!(
+        blends > 0 && lines > 0,
+        "{blends} blend and {lines} line intervals"
+    );
     assert!(worst < 1e-13, "three vs five points: {worst:e} rad");
+    assert!(
+        worst_closed < 1e-13,
+        "closed form vs five points: {worst_closed:e} rad"
+    );
     // Over the whole motion (hundreds of grid nodes, where the path acceleration jumps) the
     // rules differ: the agreement above is the polynomial, not a test that cannot tell.
     let (a, b) = (0.0, motion.duration());
