@@ -432,12 +432,14 @@ impl Grid {
     /// multiplies the zero.
     #[inline]
     fn flat_like_previous(&self, i: usize) -> bool {
-        let bits = |x: &Joints| x.map(f64::to_bits);
+        // Element by element: comparing two mapped arrays called memcmp, 7 % of the timing.
+        let same =
+            |x: &Joints, y: &Joints| x.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits());
         i > 0
             && self.ddqs[i].iter().all(|&d| d == 0.0)
-            && bits(&self.ddqs[i]) == bits(&self.ddqs[i - 1])
-            && bits(&self.dqs[i - 1]) == bits(&self.dqs[i])
-            && bits(&self.dqs[i]) == bits(&self.dqs[i + 1])
+            && same(&self.ddqs[i], &self.ddqs[i - 1])
+            && same(&self.dqs[i - 1], &self.dqs[i])
+            && same(&self.dqs[i], &self.dqs[i + 1])
     }
 
     /// The acceleration constraints of interval `i`.
