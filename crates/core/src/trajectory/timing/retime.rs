@@ -242,12 +242,11 @@ struct ProfileMotion<'a> {
 }
 
 impl ProfileMotion<'_> {
-    /// At time `t`: the grid interval, the path parameter u, u̇ and ü.
+    /// The grid interval at time `t`, searching from `hint` (updated to it).
     #[inline]
-    fn at(&self, t: f64, hint: &mut usize) -> (usize, f64, f64, f64) {
-        let p = self.profile;
-        let (accs, ts, us) = (&p.accs, &p.ts, &self.grid.us);
-        let m = accs.len();
+    fn interval(&self, t: f64, hint: &mut usize) -> usize {
+        let ts = &self.profile.ts;
+        let m = self.profile.accs.len();
         let mut i = (*hint).min(m - 1);
         if ts[i] > t {
             i = ts.partition_point(|&x| x <= t).saturating_sub(1).min(m - 1);
@@ -256,6 +255,15 @@ impl ProfileMotion<'_> {
             i += 1;
         }
         *hint = i;
+        i
+    }
+
+    /// At time `t`: the grid interval, the path parameter u, u̇ and ü.
+    #[inline]
+    fn at(&self, t: f64, hint: &mut usize) -> (usize, f64, f64, f64) {
+        let p = self.profile;
+        let (accs, ts, us) = (&p.accs, &p.ts, &self.grid.us);
+        let i = self.interval(t, hint);
         let sd0 = p.sds[i];
         let a = accs[i];
         let tau = (t - ts[i]).clamp(0.0, ts[i + 1] - ts[i]);
@@ -303,7 +311,7 @@ impl smooth::Motion for ProfileMotion<'_> {
     /// in λ, so the integral is a polynomial's. Three position evaluations of the Gauss rule cost
     /// more than the whole formula, and the averaging integrates every interval of the motion.
     fn integral(&self, lo: f64, hi: f64, hint: &mut usize) -> Option<Joints> {
-        let (i, ..) = self.at(0.5 * (lo + hi), hint);
+        let i = self.interval(0.5 * (lo + hi), hint);
         let p = self.profile;
         let piece = &self.bp.pieces[self.grid.piece[i]];
         let span = p.ts[i + 1] - p.ts[i];

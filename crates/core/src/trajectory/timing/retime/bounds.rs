@@ -13,7 +13,6 @@ const MAX_BOUNDS: usize = 2 * DOF;
 /// Within an interval (inside one piece) `q'` is linear in u and so is `x(u) = x + 2(u − u_i)a`, so
 /// joint j's acceleration `q'_j(u)·a + q''_j·x(u)` is linear in u: requiring it at both ends requires it
 /// everywhere. At the end it reads `(q'_j(u_i + h) + 2h·q''_j)·a + q''_j·x`, again affine in `(x, a)`.
-#[derive(Clone)]
 pub(super) struct IntervalBounds {
     /// Upper bounds `(α, β)`: `a ≤ α + β·x`; the matching lower bound is `a ≥ −α + β·x`.
     hi: [(f64, f64); MAX_BOUNDS],
